@@ -1,0 +1,129 @@
+//! Argument definitions and dispatch for the `spac` binary.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::{Parser, Subcommand};
+use spac_env::GameKind;
+
+use crate::render::Player;
+
+/// Self-Play Actor-Critic: train game-playing agents by self-play with a comprehensive critic.
+#[derive(Debug, Parser)]
+#[command(name = "spac", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Play one episode with built-in players and write it as an animated GIF.
+    Render(RenderArgs),
+    /// List the games with their observation, state and action sizes.
+    Games,
+    /// Print machine-readable throughput figures.
+    Bench {
+        /// What to measure.
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+}
+
+/// Arguments of `spac render`.
+#[derive(Debug, clap::Args)]
+pub struct RenderArgs {
+    /// The game to play.
+    #[arg(long, default_value = "pong", value_parser = parse_game)]
+    pub game: GameKind,
+    /// Output GIF file.
+    #[arg(long, default_value = "episode.gif")]
+    pub out: PathBuf,
+    /// Player on side 0 (blue).
+    #[arg(long, value_enum, default_value = "scripted")]
+    pub blue: Player,
+    /// Player on side 1 (red).
+    #[arg(long, value_enum, default_value = "random")]
+    pub red: Player,
+    /// Episode seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 480)]
+    pub width: u32,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 320)]
+    pub height: u32,
+}
+
+/// `spac bench` targets.
+#[derive(Debug, Subcommand)]
+pub enum BenchWhat {
+    /// Env-steps per second of a VecGame on one core, for each game.
+    Games {
+        /// Games to measure (default: all).
+        #[arg(long = "game", value_parser = parse_game)]
+        games: Vec<GameKind>,
+        /// Instances in the VecGame.
+        #[arg(long, default_value_t = 64)]
+        envs: usize,
+        /// Seconds to measure each game.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+}
+
+fn parse_game(s: &str) -> Result<GameKind, String> {
+    s.parse::<GameKind>().map_err(|e| e.to_string())
+}
+
+/// Runs the parsed command.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Render(a) => {
+            let s = crate::render::render(a.game, [a.blue, a.red], a.seed, &a.out, (a.width, a.height))?;
+            println!(
+                "rendered {} ({} steps) to {}: blue {:.3}, red {:.3}, events {:?}",
+                a.game,
+                s.length,
+                a.out.display(),
+                s.returns[0],
+                s.returns[1],
+                s.events
+            );
+        }
+        Command::Games => {
+            println!("game       players obs state action max_steps dt");
+            for k in GameKind::ALL {
+                let s = k.spec();
+                println!(
+                    "{:<10} {:>7} {:>3} {:>5} {:>6} {:>9} {}",
+                    k.name(),
+                    s.players,
+                    s.obs_dim,
+                    s.state_dim(),
+                    s.action_dim,
+                    s.max_steps,
+                    s.dt
+                );
+            }
+        }
+        Command::Bench { what } => match what {
+            BenchWhat::Games { games, envs, seconds, seed } => {
+                anyhow::ensure!(envs > 0, "--envs must be at least 1");
+                anyhow::ensure!(seconds.is_finite() && seconds > 0.0, "--seconds must be a positive number");
+                let games = if games.is_empty() { GameKind::ALL.to_vec() } else { games };
+                for g in games {
+                    let r = crate::bench::games(g, envs, Duration::from_secs_f64(seconds), seed)?;
+                    println!("{}", r.line());
+                }
+            }
+        },
+    }
+    Ok(())
+}
