@@ -19,7 +19,7 @@ pub struct EpisodeSummary {
 /// `on_step` sees the game after the reset and after every step (for rendering).
 pub fn play_episode(
     game: &mut dyn Game,
-    mut policies: [&mut dyn Policy; SIDES],
+    policies: [&mut dyn Policy; SIDES],
     seed: u64,
     mut on_step: impl FnMut(&dyn Game),
 ) -> Result<EpisodeSummary, GameError> {
@@ -106,7 +106,11 @@ pub fn head_to_head(
         };
         m.a_returns.push(s.returns[a_side]);
         m.b_returns.push(s.returns[1 - a_side]);
-        m.events.push(if a_side == 0 { s.events } else { s.events.swapped() });
+        m.events.push(if a_side == 0 {
+            s.events
+        } else {
+            s.events.swapped()
+        });
     }
     Ok(m)
 }

@@ -72,7 +72,11 @@ mod tests {
 
     #[test]
     fn random_policy_is_seeded_and_in_range() {
-        let (mut a, mut b, mut c) = (RandomPolicy::new(1), RandomPolicy::new(1), RandomPolicy::new(2));
+        let (mut a, mut b, mut c) = (
+            RandomPolicy::new(1),
+            RandomPolicy::new(1),
+            RandomPolicy::new(2),
+        );
         let (mut xa, mut xb, mut xc) = ([0.0; 3], [0.0; 3], [0.0; 3]);
         a.act(&[], &mut xa);
         b.act(&[], &mut xb);

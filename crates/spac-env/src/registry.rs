@@ -75,9 +75,9 @@ impl GameKind {
     pub fn scripted(self) -> Box<dyn Policy> {
         match self {
             GameKind::Push => Box::new(push::Scripted),
-            GameKind::Pong | GameKind::PongCoop => Box::new(pong::Scripted::default()),
+            GameKind::Pong | GameKind::PongCoop => Box::new(pong::Scripted),
             GameKind::Tennis => Box::new(tennis::Scripted::default()),
-            GameKind::Soccer => Box::new(soccer::Scripted::default()),
+            GameKind::Soccer => Box::new(soccer::Scripted),
         }
     }
 }
@@ -113,7 +113,10 @@ mod tests {
             assert_eq!(k.make().spec().name, k.name());
         }
         let err = "chess".parse::<GameKind>().unwrap_err().to_string();
-        assert!(err.contains("chess") && err.contains("push, pong, pong-coop, tennis, soccer"), "{err}");
+        assert!(
+            err.contains("chess") && err.contains("push, pong, pong-coop, tennis, soccer"),
+            "{err}"
+        );
     }
 
     #[test]

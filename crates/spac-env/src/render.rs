@@ -32,7 +32,12 @@ pub struct Renderer {
 
 impl std::fmt::Debug for Renderer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "Renderer({}x{})", self.pixmap.width(), self.pixmap.height())
+        write!(
+            f,
+            "Renderer({}x{})",
+            self.pixmap.width(),
+            self.pixmap.height()
+        )
     }
 }
 
@@ -67,7 +72,8 @@ impl Renderer {
     /// returns the RGBA bytes (premultiplied alpha; every pixel is opaque).
     pub fn render(&mut self, scene: &Scene) -> &[u8] {
         let bg = Rgba::BACKGROUND;
-        self.pixmap.fill(tiny_skia::Color::from_rgba8(bg.0, bg.1, bg.2, 255));
+        self.pixmap
+            .fill(tiny_skia::Color::from_rgba8(bg.0, bg.1, bg.2, 255));
         let [x0, y0, x1, y1] = scene.bounds;
         let (w, h) = (self.pixmap.width() as f32, self.pixmap.height() as f32);
         let (bw, bh) = ((x1 - x0).max(1e-6), (y1 - y0).max(1e-6));
@@ -77,12 +83,24 @@ impl Renderer {
         let world = Transform::from_row(scale, 0.0, 0.0, -scale, ox - x0 * scale, oy + y1 * scale);
         for shape in &scene.shapes {
             match *shape {
-                Shape::Circle { center, radius, color } => {
-                    if let Some(path) = PathBuilder::from_circle(center[0], center[1], radius.max(1e-4)) {
-                        self.pixmap.fill_path(&path, &paint(color), FillRule::Winding, world, None);
+                Shape::Circle {
+                    center,
+                    radius,
+                    color,
+                } => {
+                    if let Some(path) =
+                        PathBuilder::from_circle(center[0], center[1], radius.max(1e-4))
+                    {
+                        self.pixmap
+                            .fill_path(&path, &paint(color), FillRule::Winding, world, None);
                     }
                 }
-                Shape::Rect { center, half_extents, angle, color } => {
+                Shape::Rect {
+                    center,
+                    half_extents,
+                    angle,
+                    color,
+                } => {
                     let [hx, hy] = half_extents;
                     if let Some(rect) = Rect::from_ltrb(-hx, -hy, hx, hy) {
                         let t = world
@@ -91,13 +109,22 @@ impl Renderer {
                         self.pixmap.fill_rect(rect, &paint(color), t, None);
                     }
                 }
-                Shape::Line { from, to, width, color } => {
+                Shape::Line {
+                    from,
+                    to,
+                    width,
+                    color,
+                } => {
                     let mut pb = PathBuilder::new();
                     pb.move_to(from[0], from[1]);
                     pb.line_to(to[0], to[1]);
                     if let Some(path) = pb.finish() {
-                        let stroke = Stroke { width, ..Stroke::default() };
-                        self.pixmap.stroke_path(&path, &paint(color), &stroke, world, None);
+                        let stroke = Stroke {
+                            width,
+                            ..Stroke::default()
+                        };
+                        self.pixmap
+                            .stroke_path(&path, &paint(color), &stroke, world, None);
                     }
                 }
             }
@@ -109,11 +136,16 @@ impl Renderer {
     /// Score pips: one small square per point, side 0 top-left, side 1 top-right.
     fn draw_score(&mut self, score: [u32; 2]) {
         let w = self.pixmap.width() as f32;
-        for side in 0..SIDES {
-            for k in 0..score[side].min(20) {
-                let x = if side == 0 { 6.0 + 9.0 * k as f32 } else { w - 12.0 - 9.0 * k as f32 };
+        for (side, &points) in score.iter().enumerate() {
+            for k in 0..points.min(20) {
+                let x = if side == 0 {
+                    6.0 + 9.0 * k as f32
+                } else {
+                    w - 12.0 - 9.0 * k as f32
+                };
                 if let Some(r) = Rect::from_xywh(x, 6.0, 6.0, 6.0) {
-                    self.pixmap.fill_rect(r, &paint(Rgba::side(side)), Transform::identity(), None);
+                    self.pixmap
+                        .fill_rect(r, &paint(Rgba::side(side)), Transform::identity(), None);
                 }
             }
         }
@@ -131,7 +163,11 @@ pub struct GifRecorder<W: Write> {
 
 impl<W: Write> std::fmt::Debug for GifRecorder<W> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "GifRecorder({:?}, {} frames)", self.renderer, self.frames)
+        write!(
+            f,
+            "GifRecorder({:?}, {} frames)",
+            self.renderer, self.frames
+        )
     }
 }
 
@@ -203,10 +239,11 @@ pub fn record_episode<W: Write>(
     let max = game.spec().max_steps;
     let summary = play_episode(game, policies, seed, |g| {
         let last = g.elapsed() == max;
-        if err.is_none() && (t % every == 0 || last) {
-            if let Err(e) = rec.push_game(g) {
-                err = Some(e);
-            }
+        if err.is_none()
+            && (t.is_multiple_of(every) || last)
+            && let Err(e) = rec.push_game(g)
+        {
+            err = Some(e);
         }
         t += 1;
     })?;
@@ -214,4 +251,56 @@ pub fn record_episode<W: Write>(
         return Err(e);
     }
     Ok((summary, rec.finish()?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{GameKind, RandomPolicy};
+
+    #[test]
+    fn world_maps_into_the_image_with_y_up() {
+        let mut r = Renderer::new(100, 50).unwrap();
+        let mut s = Scene {
+            bounds: [-2.0, -1.0, 2.0, 1.0],
+            ..Scene::default()
+        };
+        s.circle([0.0, 0.6], 0.2, Rgba::SIDE1);
+        let px = r.render(&s).to_vec();
+        let at = |x: usize, y: usize| &px[(y * 100 + x) * 4..(y * 100 + x) * 4 + 3];
+        // World (0, 0.6) -> pixel (50, 25 - 0.6 * 25 = 10): red, and the mirror pixel below is background.
+        assert_eq!(at(50, 10), &[220, 50, 50]);
+        assert_eq!(at(50, 40), &[245, 245, 240]);
+    }
+
+    #[test]
+    fn records_an_episode_as_a_decodable_gif() {
+        let mut g = GameKind::Push.make();
+        let (mut a, mut b) = (RandomPolicy::new(1), RandomPolicy::new(2));
+        let (summary, bytes) =
+            record_episode(&mut *g, [&mut a, &mut b], 3, Vec::new(), (64, 48)).unwrap();
+        assert_eq!(summary.length, 25);
+        let mut opts = gif::DecodeOptions::new();
+        opts.set_color_output(gif::ColorOutput::RGBA);
+        let mut dec = opts.read_info(&bytes[..]).unwrap();
+        assert_eq!((dec.width(), dec.height()), (64, 48));
+        let mut frames = 0;
+        while let Some(f) = dec.read_next_frame().unwrap() {
+            assert_eq!(f.delay, 10, "push runs at dt 0.1 s = 10 cs per frame");
+            frames += 1;
+        }
+        assert_eq!(frames, 26, "the reset frame plus one per step");
+    }
+
+    #[test]
+    fn absurd_sizes_are_errors() {
+        assert!(matches!(
+            Renderer::new(0, 10),
+            Err(RenderError::Size { .. })
+        ));
+        assert!(matches!(
+            Renderer::new(10, 100_000),
+            Err(RenderError::Size { .. })
+        ));
+    }
 }

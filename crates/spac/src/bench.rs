@@ -33,14 +33,21 @@ impl GameThroughput {
 /// actions (pre-generated, as the Python peer does) for at least `min_time`, after a short
 /// warm-up. The full step is timed: physics, observations, comprehensive states, rewards,
 /// auto-reset.
-pub fn games(game: GameKind, envs: usize, min_time: Duration, seed: u64) -> anyhow::Result<GameThroughput> {
+pub fn games(
+    game: GameKind,
+    envs: usize,
+    min_time: Duration,
+    seed: u64,
+) -> anyhow::Result<GameThroughput> {
     let mut vg = VecGame::new(envs, seed, || game.make());
     let spec = vg.spec().clone();
     let mut buf = VecBuffers::new(&spec, envs);
     let per_step = envs * spec.joint_action_dim();
     const CHUNK: usize = 64;
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
-    let actions: Vec<f32> = (0..CHUNK * per_step).map(|_| rng.random_range(-1.0..=1.0)).collect();
+    let actions: Vec<f32> = (0..CHUNK * per_step)
+        .map(|_| rng.random_range(-1.0..=1.0))
+        .collect();
     let mut k = 0;
     let mut step = |vg: &mut VecGame, buf: &mut VecBuffers| -> anyhow::Result<u64> {
         let a = &actions[k * per_step..(k + 1) * per_step];

@@ -86,7 +86,13 @@ fn parse_game(s: &str) -> Result<GameKind, String> {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Render(a) => {
-            let s = crate::render::render(a.game, [a.blue, a.red], a.seed, &a.out, (a.width, a.height))?;
+            let s = crate::render::render(
+                a.game,
+                [a.blue, a.red],
+                a.seed,
+                &a.out,
+                (a.width, a.height),
+            )?;
             println!(
                 "rendered {} ({} steps) to {}: blue {:.3}, red {:.3}, events {:?}",
                 a.game,
@@ -114,10 +120,22 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Bench { what } => match what {
-            BenchWhat::Games { games, envs, seconds, seed } => {
+            BenchWhat::Games {
+                games,
+                envs,
+                seconds,
+                seed,
+            } => {
                 anyhow::ensure!(envs > 0, "--envs must be at least 1");
-                anyhow::ensure!(seconds.is_finite() && seconds > 0.0, "--seconds must be a positive number");
-                let games = if games.is_empty() { GameKind::ALL.to_vec() } else { games };
+                anyhow::ensure!(
+                    seconds.is_finite() && seconds > 0.0,
+                    "--seconds must be a positive number"
+                );
+                let games = if games.is_empty() {
+                    GameKind::ALL.to_vec()
+                } else {
+                    games
+                };
                 for g in games {
                     let r = crate::bench::games(g, envs, Duration::from_secs_f64(seconds), seed)?;
                     println!("{}", r.line());

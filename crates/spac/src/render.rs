@@ -38,8 +38,14 @@ pub fn render(
     let mut p0 = players[0].policy(game, derive_seed(seed, 1, 0));
     let mut p1 = players[1].policy(game, derive_seed(seed, 1, 1));
     let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let (summary, w) = record_episode(&mut *g, [&mut *p0, &mut *p1], seed, BufWriter::new(file), size)
-        .with_context(|| format!("rendering {game} to {}", out.display()))?;
+    let (summary, w) = record_episode(
+        &mut *g,
+        [&mut *p0, &mut *p1],
+        seed,
+        BufWriter::new(file),
+        size,
+    )
+    .with_context(|| format!("rendering {game} to {}", out.display()))?;
     w.into_inner()
         .map_err(|e| e.into_error())
         .and_then(|f| f.sync_all())

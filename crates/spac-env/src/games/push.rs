@@ -92,7 +92,9 @@ impl Push {
         let mut agents = [RigidBodyHandle::invalid(); 2];
         let mut colliders = [ColliderHandle::invalid(); 2];
         for i in 0..2 {
-            let body = RigidBodyBuilder::dynamic().lock_rotations().can_sleep(false);
+            let body = RigidBodyBuilder::dynamic()
+                .lock_rotations()
+                .can_sleep(false);
             let coll = ColliderBuilder::ball(cfg.agent_radius)
                 .mass(cfg.mass)
                 .friction(0.0)
@@ -204,7 +206,10 @@ impl Game for Push {
     }
 
     fn mirror(&mut self) {
-        let (p, v) = ([self.position(1), self.position(0)], [self.velocity(1), self.velocity(0)]);
+        let (p, v) = (
+            [self.position(1), self.position(0)],
+            [self.velocity(1), self.velocity(0)],
+        );
         self.set_state(p, v, self.landmark);
     }
 
@@ -264,14 +269,30 @@ mod tests {
         let d0 = 1.03f32;
         let d1 = 2.0f32.sqrt();
         assert!((g.position(0).x - 1.03).abs() < 1e-5, "{:?}", g.position(0));
-        assert!((step.rewards[0] - (d1 - 2.0 * d0)).abs() < 1e-4, "{:?}", step.rewards);
-        assert!((step.rewards[1] - (d0 - 2.0 * d1)).abs() < 1e-4, "{:?}", step.rewards);
+        assert!(
+            (step.rewards[0] - (d1 - 2.0 * d0)).abs() < 1e-4,
+            "{:?}",
+            step.rewards
+        );
+        assert!(
+            (step.rewards[1] - (d0 - 2.0 * d1)).abs() < 1e-4,
+            "{:?}",
+            step.rewards
+        );
         // A second step with a full push on agent 1 along +x: v1 = 5 * 0.1 = 0.5, x1 = -0.95.
         let step = g.step(&[0.0, 0.0, 1.0, 0.0]).unwrap();
         let x0 = 1.03 + 0.3 * 0.75 * 0.1;
         let d1 = (0.95f32 * 0.95 + 1.0).sqrt();
-        assert!((step.rewards[0] - (d1 - 2.0 * x0)).abs() < 1e-4, "{:?}", step.rewards);
-        assert!((step.rewards[1] - (x0 - 2.0 * d1)).abs() < 1e-4, "{:?}", step.rewards);
+        assert!(
+            (step.rewards[0] - (d1 - 2.0 * x0)).abs() < 1e-4,
+            "{:?}",
+            step.rewards
+        );
+        assert!(
+            (step.rewards[1] - (x0 - 2.0 * d1)).abs() < 1e-4,
+            "{:?}",
+            step.rewards
+        );
     }
 
     #[test]
@@ -293,8 +314,17 @@ mod tests {
             touched |= s.events.collisions > 0;
         }
         assert!(touched, "the agents never touched");
-        assert!(g.position(1).x > 0.3, "the pushed agent did not move: {:?}", g.position(1));
-        assert!(g.position(0).x < g.position(1).x - 0.29, "the agents overlap: {:?} {:?}", g.position(0), g.position(1));
+        assert!(
+            g.position(1).x > 0.3,
+            "the pushed agent did not move: {:?}",
+            g.position(1)
+        );
+        assert!(
+            g.position(0).x < g.position(1).x - 0.29,
+            "the agents overlap: {:?} {:?}",
+            g.position(0),
+            g.position(1)
+        );
     }
 
     #[test]
@@ -310,7 +340,11 @@ mod tests {
         testing::assert_mirror_swaps(&mut g);
         // Push has no sides: observations are egocentric, so shifting the whole world changes
         // nothing an agent sees.
-        let (p, v, l) = ([g.position(0), g.position(1)], [g.velocity(0), g.velocity(1)], g.landmark());
+        let (p, v, l) = (
+            [g.position(0), g.position(1)],
+            [g.velocity(0), g.velocity(1)],
+            g.landmark(),
+        );
         let (mut o0, mut o1) = ([0.0; 4], [0.0; 4]);
         g.observe(0, &mut o0);
         g.observe(1, &mut o1);

@@ -49,10 +49,22 @@ fn trajectory(g: &mut dyn Game, seed: u64, steps: usize) -> Vec<u32> {
 pub(crate) fn assert_deterministic(make: &mut dyn FnMut() -> Box<dyn Game>) {
     let (mut a, mut b) = (make(), make());
     let ta = trajectory(&mut *a, 11, 300);
-    assert_eq!(ta, trajectory(&mut *b, 11, 300), "two fresh instances diverged");
+    assert_eq!(
+        ta,
+        trajectory(&mut *b, 11, 300),
+        "two fresh instances diverged"
+    );
     // `a` has played 300 steps: a reset must make it forget them.
-    assert_eq!(ta, trajectory(&mut *a, 11, 300), "a reset did not restore a fresh episode");
-    assert_ne!(ta, trajectory(&mut *b, 12, 300), "different seeds gave the same trajectory");
+    assert_eq!(
+        ta,
+        trajectory(&mut *a, 11, 300),
+        "a reset did not restore a fresh episode"
+    );
+    assert_ne!(
+        ta,
+        trajectory(&mut *b, 12, 300),
+        "different seeds gave the same trajectory"
+    );
 }
 
 /// Mirroring swaps what the sides see: after `mirror()`, each side-0 player observes what the
@@ -67,10 +79,18 @@ pub(crate) fn assert_mirror_swaps(g: &mut dyn Game) {
     let after = observe(g);
     for p in 0..spec.players {
         let q = (p + k) % spec.players; // same slot on the other side
-        close(&after[p * d..(p + 1) * d], &before[q * d..(q + 1) * d], &format!("player {p} after mirror vs player {q} before"));
+        close(
+            &after[p * d..(p + 1) * d],
+            &before[q * d..(q + 1) * d],
+            &format!("player {p} after mirror vs player {q} before"),
+        );
     }
     for s in 0..SIDES {
-        close(&extra(g, s), &extras[1 - s], &format!("extra state of side {s} after mirror"));
+        close(
+            &extra(g, s),
+            &extras[1 - s],
+            &format!("extra state of side {s} after mirror"),
+        );
     }
     g.mirror();
     close(&observe(g), &before, "mirroring twice");
@@ -81,7 +101,10 @@ pub(crate) fn assert_mirror_swaps(g: &mut dyn Game) {
 pub(crate) fn close(a: &[f32], b: &[f32], what: &str) {
     assert_eq!(a.len(), b.len(), "{what}: lengths");
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
-        assert!((x - y).abs() <= 1e-4, "{what}: index {i}: {x} vs {y}\n  {a:?}\n  {b:?}");
+        assert!(
+            (x - y).abs() <= 1e-4,
+            "{what}: index {i}: {x} vs {y}\n  {a:?}\n  {b:?}"
+        );
     }
 }
 
@@ -94,21 +117,35 @@ pub(crate) fn assert_bad_actions(g: &mut dyn Game) {
     g.reset(5);
     let before = observe(g);
     let err = g.step_into(&vec![0.0; n + 1], &mut rewards).unwrap_err();
-    assert!(matches!(err, GameError::ActionLength { expected, got, .. } if expected == n && got == n + 1), "{err}");
-    assert!(err.to_string().contains(&format!("expected {n} action values")), "{err}");
+    assert!(
+        matches!(err, GameError::ActionLength { expected, got, .. } if expected == n && got == n + 1),
+        "{err}"
+    );
+    assert!(
+        err.to_string()
+            .contains(&format!("expected {n} action values")),
+        "{err}"
+    );
     for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
         let mut a = vec![0.0; n];
         a[n - 1] = bad;
         let err = g.step_into(&a, &mut rewards).unwrap_err();
-        assert!(matches!(err, GameError::NonFiniteAction { player, .. } if player == spec.players - 1), "{err}");
+        assert!(
+            matches!(err, GameError::NonFiniteAction { player, .. } if player == spec.players - 1),
+            "{err}"
+        );
         assert!(err.to_string().contains("must be finite"), "{err}");
     }
-    let err = g.step_into(&vec![0.0; n], &mut [0.0; 7][..spec.players + 1]).unwrap_err();
+    let err = g
+        .step_into(&vec![0.0; n], &mut [0.0; 7][..spec.players + 1])
+        .unwrap_err();
     assert!(matches!(err, GameError::BufferLength { .. }), "{err}");
     assert_eq!(observe(g), before, "a rejected step changed the game");
     assert_eq!(g.elapsed(), 0, "a rejected step advanced time");
     // Clipping: 7.5 acts exactly like 1.0, -3 like -1.
-    let wild: Vec<f32> = (0..n).map(|i| if i % 2 == 0 { 7.5 } else { -3.0 }).collect();
+    let wild: Vec<f32> = (0..n)
+        .map(|i| if i % 2 == 0 { 7.5 } else { -3.0 })
+        .collect();
     let tame: Vec<f32> = wild.iter().map(|a| a.clamp(-1.0, 1.0)).collect();
     g.reset(5);
     let sw = g.step(&wild).expect("finite actions are clipped");
@@ -119,11 +156,21 @@ pub(crate) fn assert_bad_actions(g: &mut dyn Game) {
 
 /// The scripted policy beats the random one by at least `margin` in mean episode return over
 /// `episodes` episodes, sides alternating.
-pub(crate) fn assert_scripted_beats_random(g: &mut dyn Game, scripted: &mut dyn Policy, episodes: usize, margin: f32) {
+pub(crate) fn assert_scripted_beats_random(
+    g: &mut dyn Game,
+    scripted: &mut dyn Policy,
+    episodes: usize,
+    margin: f32,
+) {
     let mut random = RandomPolicy::new(1);
     let m = head_to_head(g, scripted, &mut random, episodes, 2024).expect("valid actions");
     let (s, r) = (m.mean_a(), m.mean_b());
-    assert!(s - r >= margin, "{}: scripted {s:.3} vs random {r:.3}: margin {:.3} < {margin}", g.spec().name, s - r);
+    assert!(
+        s - r >= margin,
+        "{}: scripted {s:.3} vs random {r:.3}: margin {:.3} < {margin}",
+        g.spec().name,
+        s - r
+    );
 }
 
 /// With zero actions the episode is not done before `limit` steps and is truncated (not
@@ -134,7 +181,10 @@ pub(crate) fn assert_time_limit(g: &mut dyn Game, limit: u32) {
     for t in 1..=limit {
         let s = g.step(&vec![0.0; n]).expect("valid");
         if t < limit {
-            assert!(!s.terminated && !s.truncated, "episode ended early at step {t}");
+            assert!(
+                !s.terminated && !s.truncated,
+                "episode ended early at step {t}"
+            );
         } else {
             assert!(s.truncated && !s.terminated, "step {t}: {s:?}");
         }

@@ -1,0 +1,147 @@
+//! `spac render`, `spac games`, `spac bench games` and their error messages.
+
+use crate::util::{decode_gif, run};
+
+#[test]
+fn render_writes_a_gif_that_decodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("pong.gif");
+    let o = run(&[
+        "render",
+        "--game",
+        "pong",
+        "--out",
+        out.to_str().unwrap(),
+        "--width",
+        "240",
+        "--height",
+        "160",
+    ]);
+    assert!(
+        o.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let (w, h, frames, delay) = decode_gif(&out);
+    assert_eq!((w, h), (240, 160));
+    // Pong runs 200 frames of 0.05 s: the reset frame plus one per step, 5 cs each.
+    assert_eq!(frames, 201);
+    assert_eq!(delay, 5);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("rendered pong (200 steps)"), "{stdout}");
+}
+
+#[test]
+fn render_every_game_with_both_players() {
+    let dir = tempfile::tempdir().unwrap();
+    for game in ["push", "pong-coop", "tennis", "soccer"] {
+        let out = dir.path().join(format!("{game}.gif"));
+        let o = run(&[
+            "render",
+            "--game",
+            game,
+            "--blue",
+            "random",
+            "--red",
+            "scripted",
+            "--seed",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+            "--width",
+            "96",
+            "--height",
+            "64",
+        ]);
+        assert!(
+            o.status.success(),
+            "{game}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let (w, h, frames, _) = decode_gif(&out);
+        assert_eq!((w, h), (96, 64), "{game}");
+        assert!(frames >= 2, "{game}: {frames} frames");
+    }
+}
+
+#[test]
+fn unknown_game_fails_and_lists_the_valid_ones() {
+    let o = run(&["render", "--game", "chess", "--out", "never.gif"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("unknown game `chess`"), "{err}");
+    assert!(
+        err.contains("push, pong, pong-coop, tennis, soccer"),
+        "{err}"
+    );
+    assert!(!std::path::Path::new("never.gif").exists());
+}
+
+#[test]
+fn unwritable_output_is_a_clear_error() {
+    let o = run(&[
+        "render",
+        "--game",
+        "push",
+        "--out",
+        "/nonexistent-dir/x.gif",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("cannot create /nonexistent-dir/x.gif"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn games_lists_every_game_with_sizes() {
+    let o = run(&["games"]);
+    assert!(o.status.success());
+    let s = String::from_utf8_lossy(&o.stdout);
+    for g in ["push", "pong", "pong-coop", "tennis", "soccer"] {
+        assert!(
+            s.lines().any(|l| l.starts_with(g)),
+            "{g} missing from:\n{s}"
+        );
+    }
+}
+
+#[test]
+fn bench_games_prints_machine_readable_lines() {
+    let o = run(&[
+        "bench",
+        "games",
+        "--game",
+        "push",
+        "--game",
+        "soccer",
+        "--envs",
+        "4",
+        "--seconds",
+        "0.2",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<&str> = s
+        .lines()
+        .filter(|l| l.starts_with("bench games "))
+        .collect();
+    assert_eq!(lines.len(), 2, "{s}");
+    for (line, game) in lines.iter().zip(["push", "soccer"]) {
+        assert!(
+            line.starts_with(&format!("bench games game={game} env_steps_per_s=")),
+            "{line}"
+        );
+        let rate: f64 = line
+            .split_whitespace()
+            .find_map(|kv| kv.strip_prefix("env_steps_per_s="))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no rate in {line}"));
+        assert!(rate > 100.0, "{line}");
+    }
+    let o = run(&["bench", "games", "--envs", "0"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--envs must be at least 1"));
+}
