@@ -1,0 +1,28 @@
+//! # spac-model: the learning core of SPAC
+//!
+//! Self-play actor-critic learners in candle, following Liu et al. (Neurocomputing 2021),
+//! equations (4)-(8). Each side of a self-play match has an actor that sees only its own
+//! player's observation and a critic whose input is an explicit [`CriticInput`] choice:
+//! the player's own observation (the self-play DDPG / PPO baselines), the comprehensive state
+//! `S` (SPAC with the opponent's observations) or `S` and every player's action (full SPAC).
+//!
+//! A plain library: no async runtime, no networking. The learner service wraps it.
+//!
+//! # Layout
+//! - [`critic`]: [`CriticInput`] and the pure input-assembly functions;
+//! - [`nets`]: seeded MLPs, soft updates and copies; [`adam`]: Adam with saveable moments;
+//! - [`replay`]: the replay buffer of the self-play tuple; [`noise`]: Gaussian / OU exploration;
+//! - [`ddpg`]: self-play DDPG and SPAC-DDPG.
+
+pub mod adam;
+pub mod critic;
+pub mod ddpg;
+pub mod error;
+pub mod nets;
+pub mod noise;
+pub mod replay;
+
+pub use critic::CriticInput;
+pub use ddpg::{Ddpg, DdpgConfig, UpdateStats};
+pub use error::{ModelError, Result};
+pub use replay::{ReplayBuffer, Transition};

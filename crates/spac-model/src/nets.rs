@@ -1,0 +1,267 @@
+//! Multi-layer perceptrons with seeded initialisation, and the operations self-play needs on
+//! them: hard copies (replacement), soft updates (target networks), named parameters
+//! (checkpoints).
+
+use candle_core::{DType, Device, Tensor, Var};
+use rand::Rng;
+use rand_pcg::Pcg64Mcg;
+
+use crate::Result;
+
+/// Hidden-layer activation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// max(0, x), the paper's choice.
+    Relu,
+    /// tanh(x).
+    Tanh,
+}
+
+/// One fully connected layer `y = x W + b`, `W` stored as `(in, out)` so no transpose is needed.
+#[derive(Debug, Clone)]
+pub struct Dense {
+    /// Weights, shape `(in, out)`.
+    pub w: Var,
+    /// Bias, shape `(out)`.
+    pub b: Var,
+}
+
+/// A multi-layer perceptron: `sizes[0]` inputs, hidden layers with `activation`, linear output.
+#[derive(Debug, Clone)]
+pub struct Mlp {
+    layers: Vec<Dense>,
+    sizes: Vec<usize>,
+    activation: Activation,
+}
+
+fn uniform(
+    rng: &mut Pcg64Mcg,
+    n: usize,
+    bound: f32,
+    device: &Device,
+    shape: &[usize],
+) -> Result<Var> {
+    let data: Vec<f32> = (0..n).map(|_| rng.random_range(-bound..=bound)).collect();
+    Ok(Var::from_tensor(&Tensor::from_vec(data, shape, device)?)?)
+}
+
+impl Mlp {
+    /// A new network. Weights and biases of every layer are uniform in `±1/sqrt(fan_in)` (as
+    /// PyTorch's `Linear`), except the output layer, uniform in `±out_scale` (DDPG's 3e-3 keeps
+    /// initial actions and values near zero). All randomness comes from `rng`.
+    pub fn new(
+        sizes: &[usize],
+        activation: Activation,
+        out_scale: f32,
+        rng: &mut Pcg64Mcg,
+        device: &Device,
+    ) -> Result<Mlp> {
+        if sizes.len() < 2 || sizes.contains(&0) {
+            return Err(crate::ModelError::Config(format!(
+                "a network needs at least an input and an output size, all positive; got {sizes:?}"
+            )));
+        }
+        let mut layers = Vec::with_capacity(sizes.len() - 1);
+        for (k, io) in sizes.windows(2).enumerate() {
+            let (i, o) = (io[0], io[1]);
+            let last = k == sizes.len() - 2;
+            let bound = if last {
+                out_scale
+            } else {
+                1.0 / (i as f32).sqrt()
+            };
+            layers.push(Dense {
+                w: uniform(rng, i * o, bound, device, &[i, o])?,
+                b: uniform(rng, o, bound, device, &[o])?,
+            });
+        }
+        Ok(Mlp {
+            layers,
+            sizes: sizes.to_vec(),
+            activation,
+        })
+    }
+
+    /// Layer sizes, input first.
+    pub fn sizes(&self) -> &[usize] {
+        &self.sizes
+    }
+
+    /// Inputs expected.
+    pub fn input_dim(&self) -> usize {
+        self.sizes[0]
+    }
+
+    /// Outputs produced.
+    pub fn output_dim(&self) -> usize {
+        self.sizes[self.sizes.len() - 1]
+    }
+
+    /// Forward pass on a `(batch, input_dim)` tensor.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        let n = self.layers.len();
+        for (k, l) in self.layers.iter().enumerate() {
+            h = h.matmul(l.w.as_tensor())?.broadcast_add(l.b.as_tensor())?;
+            if k + 1 < n {
+                h = match self.activation {
+                    Activation::Relu => h.relu()?,
+                    Activation::Tanh => h.tanh()?,
+                };
+            }
+        }
+        Ok(h)
+    }
+
+    /// Every parameter, layer by layer (weight, then bias).
+    pub fn vars(&self) -> Vec<Var> {
+        self.layers
+            .iter()
+            .flat_map(|l| [l.w.clone(), l.b.clone()])
+            .collect()
+    }
+
+    /// Parameters with stable names: `{prefix}.{k}.w` and `{prefix}.{k}.b`.
+    pub fn named_vars(&self, prefix: &str) -> Vec<(String, Var)> {
+        self.layers
+            .iter()
+            .enumerate()
+            .flat_map(|(k, l)| {
+                [
+                    (format!("{prefix}.{k}.w"), l.w.clone()),
+                    (format!("{prefix}.{k}.b"), l.b.clone()),
+                ]
+            })
+            .collect()
+    }
+
+    /// An independent copy (new parameter storage).
+    pub fn deep_clone(&self) -> Result<Mlp> {
+        let layers = self
+            .layers
+            .iter()
+            .map(|l| {
+                Ok(Dense {
+                    w: Var::from_tensor(&l.w.as_tensor().copy()?)?,
+                    b: Var::from_tensor(&l.b.as_tensor().copy()?)?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Mlp {
+            layers,
+            sizes: self.sizes.clone(),
+            activation: self.activation,
+        })
+    }
+
+    /// Overwrites these parameters with `src`'s (same architecture).
+    pub fn copy_from(&self, src: &Mlp) -> Result<()> {
+        for (d, s) in self.vars().iter().zip(src.vars()) {
+            d.set(&s.as_tensor().copy()?)?;
+        }
+        Ok(())
+    }
+
+    /// Polyak averaging `θ <- (1 - τ) θ + τ θ_src`, the target-network update.
+    pub fn soft_update_from(&self, src: &Mlp, tau: f64) -> Result<()> {
+        for (d, s) in self.vars().iter().zip(src.vars()) {
+            let next = ((d.as_tensor() * (1.0 - tau))? + (s.as_tensor() * tau)?)?;
+            d.set(&next)?;
+        }
+        Ok(())
+    }
+
+    /// Parameter count.
+    pub fn parameters(&self) -> usize {
+        self.sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
+    }
+}
+
+/// Rows of `data` (row-major, `cols` wide) as a `(rows, cols)` f32 tensor.
+pub fn matrix(data: &[f32], cols: usize, device: &Device) -> Result<Tensor> {
+    let rows = data.len().checked_div(cols).unwrap_or(0);
+    crate::error::check_len("matrix", data.len(), rows * cols)?;
+    Ok(Tensor::from_slice(data, (rows, cols), device)?)
+}
+
+/// A tensor's values as a flat vector.
+pub fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
+    Ok(t.flatten_all()?.to_dtype(DType::F32)?.to_vec1::<f32>()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn net(seed: u64) -> Mlp {
+        Mlp::new(
+            &[3, 4, 2],
+            Activation::Relu,
+            0.5,
+            &mut Pcg64Mcg::seed_from_u64(seed),
+            &Device::Cpu,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn seeded_init_and_shapes() {
+        let (a, b, c) = (net(1), net(1), net(2));
+        let x = matrix(&[0.1, -0.2, 0.3, 1.0, 0.0, -1.0], 3, &Device::Cpu).unwrap();
+        let ya = to_vec(&a.forward(&x).unwrap()).unwrap();
+        assert_eq!(ya.len(), 4);
+        assert_eq!(ya, to_vec(&b.forward(&x).unwrap()).unwrap());
+        assert_ne!(ya, to_vec(&c.forward(&x).unwrap()).unwrap());
+        assert_eq!(a.parameters(), 3 * 4 + 4 + 4 * 2 + 2);
+    }
+
+    #[test]
+    fn forward_matches_hand_computation() {
+        let a = net(3);
+        let v: Vec<Vec<f32>> = a
+            .vars()
+            .iter()
+            .map(|v| to_vec(v.as_tensor()).unwrap())
+            .collect();
+        let (w0, b0, w1, b1) = (&v[0], &v[1], &v[2], &v[3]);
+        let x = [0.5f32, -1.0, 2.0];
+        let h: Vec<f32> = (0..4)
+            .map(|j| (0..3).map(|i| x[i] * w0[i * 4 + j]).sum::<f32>() + b0[j])
+            .map(|z| z.max(0.0))
+            .collect();
+        let y: Vec<f32> = (0..2)
+            .map(|j| (0..4).map(|i| h[i] * w1[i * 2 + j]).sum::<f32>() + b1[j])
+            .collect();
+        let got = to_vec(&a.forward(&matrix(&x, 3, &Device::Cpu).unwrap()).unwrap()).unwrap();
+        for k in 0..2 {
+            assert!((got[k] - y[k]).abs() < 1e-5, "{got:?} vs {y:?}");
+        }
+    }
+
+    #[test]
+    fn soft_update_and_copy() {
+        let (t, s) = (net(1), net(2));
+        let before: Vec<f32> = to_vec(t.vars()[1].as_tensor()).unwrap();
+        let src: Vec<f32> = to_vec(s.vars()[1].as_tensor()).unwrap();
+        t.soft_update_from(&s, 0.25).unwrap();
+        let after = to_vec(t.vars()[1].as_tensor()).unwrap();
+        for k in 0..after.len() {
+            // reference: 0.75 * target + 0.25 * source
+            assert!((after[k] - (0.75 * before[k] + 0.25 * src[k])).abs() < 1e-6);
+        }
+        let c = s.deep_clone().unwrap();
+        t.copy_from(&s).unwrap();
+        assert_eq!(
+            to_vec(t.vars()[0].as_tensor()).unwrap(),
+            to_vec(s.vars()[0].as_tensor()).unwrap()
+        );
+        // The deep clone does not alias: changing s leaves c alone.
+        s.soft_update_from(&net(9), 1.0).unwrap();
+        assert_ne!(
+            to_vec(c.vars()[0].as_tensor()).unwrap(),
+            to_vec(s.vars()[0].as_tensor()).unwrap()
+        );
+    }
+}

@@ -1,0 +1,254 @@
+//! The replay buffer of the paper's self-play tuple `(S, o_1, o_2, a_1, a_2, r_1, r_2, S', done)`.
+//!
+//! Each entry is one step of one environment: every player's observation, each side's extra state
+//! (together they are `S`, see [`crate::critic`]), every player's action and reward, the same for
+//! the next step, and whether the episode *terminated* there. Truncated steps are stored as
+//! ordinary transitions whose next state is the final one, so that learners bootstrap from it.
+
+use rand::Rng;
+use rand_pcg::Pcg64Mcg;
+use spac_env::{GameSpec, SIDES};
+
+use crate::Result;
+use crate::error::check_len;
+
+/// One environment step, borrowed from the rollout buffers.
+#[derive(Debug, Clone, Copy)]
+pub struct Transition<'a> {
+    /// Every player's observation (`players * obs_dim`).
+    pub obs: &'a [f32],
+    /// Each side's extra state (`SIDES * extra_state_dim`).
+    pub extra: &'a [f32],
+    /// Every player's action (`players * action_dim`).
+    pub actions: &'a [f32],
+    /// Every player's reward (`players`).
+    pub rewards: &'a [f32],
+    /// Every player's next observation (the final one if the episode ended).
+    pub next_obs: &'a [f32],
+    /// Each side's next extra state.
+    pub next_extra: &'a [f32],
+    /// The episode reached a terminal state at this step (no bootstrapping).
+    pub terminated: bool,
+}
+
+/// A ring buffer of transitions in flat columns.
+#[derive(Debug, Clone)]
+pub struct ReplayBuffer {
+    spec: GameSpec,
+    capacity: usize,
+    len: usize,
+    next: usize,
+    obs: Vec<f32>,
+    extra: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    next_obs: Vec<f32>,
+    next_extra: Vec<f32>,
+    terminated: Vec<f32>,
+}
+
+/// Column widths of one entry.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Widths {
+    pub(crate) obs: usize,
+    pub(crate) extra: usize,
+    pub(crate) actions: usize,
+    pub(crate) rewards: usize,
+}
+
+impl ReplayBuffer {
+    /// An empty buffer holding at most `capacity` transitions (memory is reserved as it fills).
+    pub fn new(spec: &GameSpec, capacity: usize) -> Result<ReplayBuffer> {
+        if capacity == 0 {
+            return Err(crate::ModelError::Config(
+                "replay capacity must be at least 1".into(),
+            ));
+        }
+        Ok(ReplayBuffer {
+            spec: spec.clone(),
+            capacity,
+            len: 0,
+            next: 0,
+            obs: Vec::new(),
+            extra: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            next_obs: Vec::new(),
+            next_extra: Vec::new(),
+            terminated: Vec::new(),
+        })
+    }
+
+    pub(crate) fn widths(&self) -> Widths {
+        let s = &self.spec;
+        Widths {
+            obs: s.players * s.obs_dim,
+            extra: SIDES * s.extra_state_dim,
+            actions: s.players * s.action_dim,
+            rewards: s.players,
+        }
+    }
+
+    /// Transitions stored.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True when nothing is stored.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Maximum transitions held.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Adds a transition (overwriting the oldest when full). Wrong lengths or non-finite values
+    /// are rejected and nothing is stored.
+    pub fn push(&mut self, t: &Transition<'_>) -> Result<()> {
+        let w = self.widths();
+        check_len("transition obs", t.obs.len(), w.obs)?;
+        check_len("transition next_obs", t.next_obs.len(), w.obs)?;
+        check_len("transition extra", t.extra.len(), w.extra)?;
+        check_len("transition next_extra", t.next_extra.len(), w.extra)?;
+        check_len("transition actions", t.actions.len(), w.actions)?;
+        check_len("transition rewards", t.rewards.len(), w.rewards)?;
+        let all = [
+            t.obs,
+            t.extra,
+            t.actions,
+            t.rewards,
+            t.next_obs,
+            t.next_extra,
+        ];
+        if all.iter().any(|c| c.iter().any(|x| !x.is_finite())) {
+            return Err(crate::ModelError::Config(
+                "transition holds NaN or infinity; it was not stored".into(),
+            ));
+        }
+        let term = if t.terminated { 1.0 } else { 0.0 };
+        if self.len < self.capacity {
+            self.obs.extend_from_slice(t.obs);
+            self.extra.extend_from_slice(t.extra);
+            self.actions.extend_from_slice(t.actions);
+            self.rewards.extend_from_slice(t.rewards);
+            self.next_obs.extend_from_slice(t.next_obs);
+            self.next_extra.extend_from_slice(t.next_extra);
+            self.terminated.push(term);
+            self.len += 1;
+        } else {
+            let i = self.next;
+            self.obs[i * w.obs..(i + 1) * w.obs].copy_from_slice(t.obs);
+            self.extra[i * w.extra..(i + 1) * w.extra].copy_from_slice(t.extra);
+            self.actions[i * w.actions..(i + 1) * w.actions].copy_from_slice(t.actions);
+            self.rewards[i * w.rewards..(i + 1) * w.rewards].copy_from_slice(t.rewards);
+            self.next_obs[i * w.obs..(i + 1) * w.obs].copy_from_slice(t.next_obs);
+            self.next_extra[i * w.extra..(i + 1) * w.extra].copy_from_slice(t.next_extra);
+            self.terminated[i] = term;
+        }
+        self.next = (self.next + 1) % self.capacity;
+        Ok(())
+    }
+
+    /// `n` indices drawn uniformly with replacement into `out` (cleared first).
+    pub fn sample_into(&self, rng: &mut Pcg64Mcg, n: usize, out: &mut Vec<usize>) {
+        out.clear();
+        if self.len == 0 {
+            return;
+        }
+        out.extend((0..n).map(|_| rng.random_range(0..self.len)));
+    }
+
+    /// Entry `i` as a borrowed transition.
+    pub fn get(&self, i: usize) -> Transition<'_> {
+        let w = self.widths();
+        Transition {
+            obs: &self.obs[i * w.obs..(i + 1) * w.obs],
+            extra: &self.extra[i * w.extra..(i + 1) * w.extra],
+            actions: &self.actions[i * w.actions..(i + 1) * w.actions],
+            rewards: &self.rewards[i * w.rewards..(i + 1) * w.rewards],
+            next_obs: &self.next_obs[i * w.obs..(i + 1) * w.obs],
+            next_extra: &self.next_extra[i * w.extra..(i + 1) * w.extra],
+            terminated: self.terminated[i] != 0.0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use spac_env::GameKind;
+
+    fn t(v: f32, spec: &GameSpec, obs: &mut Vec<f32>) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+        *obs = vec![v; spec.players * spec.obs_dim];
+        (
+            vec![v; 2 * spec.extra_state_dim],
+            vec![v; spec.players * spec.action_dim],
+            vec![v; spec.players],
+            vec![v + 0.5; spec.players * spec.obs_dim],
+        )
+    }
+
+    #[test]
+    fn ring_overwrites_oldest_and_rejects_bad_input() {
+        let spec = GameKind::Push.spec();
+        let mut rb = ReplayBuffer::new(&spec, 3).unwrap();
+        let mut obs = Vec::new();
+        for k in 0..5 {
+            let (e, a, r, n) = t(k as f32, &spec, &mut obs);
+            rb.push(&Transition {
+                obs: &obs,
+                extra: &e,
+                actions: &a,
+                rewards: &r,
+                next_obs: &n,
+                next_extra: &e,
+                terminated: k == 4,
+            })
+            .unwrap();
+        }
+        assert_eq!(rb.len(), 3);
+        // Entries 0 and 1 were overwritten by 3 and 4.
+        let firsts: Vec<f32> = (0..3).map(|i| rb.get(i).obs[0]).collect();
+        assert_eq!(firsts, [3.0, 4.0, 2.0]);
+        assert!(rb.get(1).terminated && !rb.get(0).terminated);
+        assert_eq!(rb.get(2).next_obs[0], 2.5);
+        let (e, a, mut r, n) = t(9.0, &spec, &mut obs);
+        r[1] = f32::NAN;
+        assert!(
+            rb.push(&Transition {
+                obs: &obs,
+                extra: &e,
+                actions: &a,
+                rewards: &r,
+                next_obs: &n,
+                next_extra: &e,
+                terminated: false
+            })
+            .is_err()
+        );
+        assert!(
+            rb.push(&Transition {
+                obs: &obs[1..],
+                extra: &e,
+                actions: &a,
+                rewards: &r,
+                next_obs: &n,
+                next_extra: &e,
+                terminated: false
+            })
+            .is_err()
+        );
+        assert_eq!(
+            firsts,
+            (0..3).map(|i| rb.get(i).obs[0]).collect::<Vec<_>>(),
+            "a rejected push changed the buffer"
+        );
+        let mut idx = Vec::new();
+        rb.sample_into(&mut Pcg64Mcg::seed_from_u64(1), 50, &mut idx);
+        assert_eq!(idx.len(), 50);
+        assert!(idx.iter().all(|&i| i < 3));
+    }
+}
