@@ -15,6 +15,7 @@ use spac_env::GameSpec;
 use crate::adam::{Adam, AdamConfig};
 use crate::critic::{CriticInput, observation_part, others, others_actions_part};
 use crate::nets::{Activation, Mlp, matrix, to_vec};
+use crate::noise::NoiseConfig;
 use crate::replay::ReplayBuffer;
 use crate::{ModelError, Result};
 
@@ -38,6 +39,14 @@ pub struct DdpgConfig {
     pub critic_adam: AdamConfig,
     /// Transitions per update (paper: 32).
     pub batch_size: usize,
+    /// Replay buffer capacity, in environment steps.
+    pub replay_capacity: usize,
+    /// Environment steps collected (with exploration) before the first update.
+    pub warmup_steps: u64,
+    /// Updates of each side per environment step collected (0.25: one update per four steps).
+    pub updates_per_step: f64,
+    /// Exploration noise added to the actors' actions while collecting.
+    pub noise: NoiseConfig,
 }
 
 impl Default for DdpgConfig {
@@ -51,6 +60,10 @@ impl Default for DdpgConfig {
             actor_adam: AdamConfig::default(),
             critic_adam: AdamConfig::default(),
             batch_size: 32,
+            replay_capacity: 1_000_000,
+            warmup_steps: 1_000,
+            updates_per_step: 0.25,
+            noise: NoiseConfig::default(),
         }
     }
 }
@@ -64,6 +77,15 @@ impl DdpgConfig {
         }
         if !(self.tau > 0.0 && self.tau <= 1.0) {
             return bad(format!("tau must be in (0, 1], got {}", self.tau));
+        }
+        if self.replay_capacity == 0 {
+            return bad("replay_capacity must be at least 1".into());
+        }
+        if !(self.updates_per_step.is_finite() && self.updates_per_step >= 0.0) {
+            return bad(format!(
+                "updates_per_step must be a finite number >= 0, got {}",
+                self.updates_per_step
+            ));
         }
         if self.batch_size == 0 {
             return bad("batch_size must be at least 1".into());
@@ -432,6 +454,8 @@ impl Ddpg {
         &mut self.sides[side]
     }
 }
+
+pub mod learner;
 
 #[cfg(test)]
 mod tests {

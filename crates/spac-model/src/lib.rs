@@ -12,7 +12,8 @@
 //! - [`critic`]: [`CriticInput`] and the pure input-assembly functions;
 //! - [`nets`]: seeded MLPs, soft updates and copies; [`adam`]: Adam with saveable moments;
 //! - [`replay`]: the replay buffer of the self-play tuple; [`noise`]: Gaussian / OU exploration;
-//! - [`ddpg`]: self-play DDPG and SPAC-DDPG.
+//! - [`ddpg`]: self-play DDPG and SPAC-DDPG ([`ddpg::learner::DdpgLearner`] adds replay and noise);
+//! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop.
 
 pub mod adam;
 pub mod critic;
@@ -21,8 +22,10 @@ pub mod error;
 pub mod nets;
 pub mod noise;
 pub mod replay;
+pub mod selfplay;
 
 pub use critic::CriticInput;
 pub use ddpg::{Ddpg, DdpgConfig, UpdateStats};
 pub use error::{ModelError, Result};
 pub use replay::{ReplayBuffer, Transition};
+pub use selfplay::{Experience, LearnStats, SelfPlayConfig, SelfPlayLearner, SelfPlayReport};

@@ -1,0 +1,186 @@
+//! [`DdpgLearner`]: (SPAC-)DDPG with its replay buffer and exploration noise, as a
+//! [`SelfPlayLearner`].
+
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+use spac_env::{GameSpec, Policy, SIDES, derive_seed};
+
+use crate::Result;
+use crate::ddpg::{Ddpg, DdpgConfig};
+use crate::nets::{Mlp, matrix, to_vec};
+use crate::noise::Noise;
+use crate::replay::{ReplayBuffer, Transition};
+use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
+
+/// Self-play (SPAC-)DDPG with replay and exploration.
+#[derive(Debug)]
+pub struct DdpgLearner {
+    ddpg: Ddpg,
+    replay: ReplayBuffer,
+    noise: Option<Noise>,
+    rng: Pcg64Mcg,
+    steps: u64,
+    update_credit: f64,
+    side_obs: [Vec<f32>; 2],
+    side_act: [Vec<f32>; 2],
+}
+
+impl DdpgLearner {
+    /// A learner for `spec`, networks and noise seeded from `seed`.
+    pub fn new(spec: &GameSpec, cfg: DdpgConfig, seed: u64) -> Result<DdpgLearner> {
+        let replay = ReplayBuffer::new(spec, cfg.replay_capacity)?;
+        Ok(DdpgLearner {
+            ddpg: Ddpg::new(spec, cfg, derive_seed(seed, 0xdd9, 0))?,
+            replay,
+            noise: None,
+            rng: Pcg64Mcg::seed_from_u64(derive_seed(seed, 0xdd9, 1)),
+            steps: 0,
+            update_credit: 0.0,
+            side_obs: [Vec::new(), Vec::new()],
+            side_act: [Vec::new(), Vec::new()],
+        })
+    }
+
+    /// The algorithm (networks, optimizers).
+    pub fn ddpg(&self) -> &Ddpg {
+        &self.ddpg
+    }
+
+    /// Mutable access to the algorithm (checkpoint loading).
+    pub fn ddpg_mut(&mut self) -> &mut Ddpg {
+        &mut self.ddpg
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.replay
+    }
+
+    /// Environment steps recorded.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+}
+
+impl SelfPlayLearner for DdpgLearner {
+    fn spec(&self) -> &GameSpec {
+        self.ddpg.spec()
+    }
+
+    fn act(&mut self, obs: &[f32], explore: bool, actions: &mut [f32]) -> Result<()> {
+        let spec = self.ddpg.spec().clone();
+        let (od, ad, k) = (spec.obs_dim, spec.action_dim, spec.players_per_side);
+        let envs = obs.len() / (spec.players * od);
+        crate::error::check_len("observations", obs.len(), envs * spec.players * od)?;
+        crate::error::check_len("actions", actions.len(), envs * spec.players * ad)?;
+        // Batch every environment's players of one side through that side's actor.
+        for side in 0..SIDES {
+            let (so, sa) = (&mut self.side_obs[side], &mut self.side_act[side]);
+            so.clear();
+            for e in 0..envs {
+                let p0 = e * spec.players + side * k;
+                so.extend_from_slice(&obs[p0 * od..(p0 + k) * od]);
+            }
+            sa.resize(envs * k * ad, 0.0);
+            self.ddpg.act(side, so, sa)?;
+            for e in 0..envs {
+                let p0 = e * spec.players + side * k;
+                actions[p0 * ad..(p0 + k) * ad].copy_from_slice(&sa[e * k * ad..(e + 1) * k * ad]);
+            }
+        }
+        if explore {
+            let noise = self
+                .noise
+                .get_or_insert_with(|| Noise::new(self.ddpg.config().noise.clone(), actions.len()));
+            noise.apply(&mut self.rng, self.steps, actions);
+        }
+        Ok(())
+    }
+
+    fn record(&mut self, exp: &Experience<'_>) -> Result<Option<LearnStats>> {
+        let spec = self.ddpg.spec().clone();
+        let envs = exp.terminated.len();
+        let (od, ed, ad, np) = (
+            spec.players * spec.obs_dim,
+            SIDES * spec.extra_state_dim,
+            spec.joint_action_dim(),
+            spec.players,
+        );
+        for i in 0..envs {
+            self.replay.push(&Transition {
+                obs: &exp.obs[i * od..(i + 1) * od],
+                extra: &exp.extra[i * ed..(i + 1) * ed],
+                actions: &exp.actions[i * ad..(i + 1) * ad],
+                rewards: &exp.rewards[i * np..(i + 1) * np],
+                next_obs: &exp.next_obs[i * od..(i + 1) * od],
+                next_extra: &exp.next_extra[i * ed..(i + 1) * ed],
+                terminated: exp.terminated[i],
+            })?;
+            if (exp.terminated[i] || exp.truncated[i])
+                && let Some(n) = &mut self.noise
+            {
+                n.reset(i * ad..(i + 1) * ad);
+            }
+        }
+        self.steps += envs as u64;
+        let cfg = self.ddpg.config();
+        if self.steps < cfg.warmup_steps {
+            return Ok(None);
+        }
+        self.update_credit += cfg.updates_per_step * envs as f64;
+        let mut stats = LearnStats::default();
+        while self.update_credit >= 1.0 {
+            self.update_credit -= 1.0;
+            for side in 0..SIDES {
+                let s = self.ddpg.update(side, &self.replay)?;
+                stats.updates += 1;
+                stats.critic_loss += s.critic_loss;
+                stats.actor_loss += s.actor_loss;
+            }
+        }
+        if stats.updates == 0 {
+            return Ok(None);
+        }
+        stats.critic_loss /= stats.updates as f32;
+        stats.actor_loss /= stats.updates as f32;
+        Ok(Some(stats))
+    }
+
+    fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
+        self.ddpg.replace(winner, loser)
+    }
+
+    fn policy(&self, side: usize) -> Result<Box<dyn Policy>> {
+        Ok(Box::new(ActorPolicy {
+            actor: self.ddpg.side(side).actor.deep_clone()?,
+            name: format!("ddpg-side{side}"),
+        }))
+    }
+}
+
+/// A deterministic actor (`tanh(μ(o))`) frozen as a [`Policy`].
+#[derive(Debug)]
+pub struct ActorPolicy {
+    /// The network.
+    pub actor: Mlp,
+    /// Name for reports.
+    pub name: String,
+}
+
+impl Policy for ActorPolicy {
+    fn act(&mut self, obs: &[f32], action: &mut [f32]) {
+        let dev = candle_core::Device::Cpu;
+        let out = matrix(obs, obs.len(), &dev)
+            .and_then(|x| Ok(self.actor.forward(&x)?.tanh()?))
+            .and_then(|a| to_vec(&a));
+        match out {
+            Ok(v) if v.len() == action.len() => action.copy_from_slice(&v),
+            // A shape error here means the policy was built for another game; act neutrally.
+            _ => action.fill(0.0),
+        }
+    }
+
+    fn name(&self) -> &str {
+        &self.name
+    }
+}
