@@ -1,0 +1,69 @@
+//! "It learns" tests, in pairs: the feature learns on a tiny budget, and a deliberately broken
+//! variant (learning rates of zero) does not.
+
+use spac_core::ReplacementConfig;
+use spac_env::{GameKind, RandomPolicy, head_to_head};
+use spac_model::ddpg::learner::DdpgLearner;
+use spac_model::{CriticInput, DdpgConfig, SelfPlayConfig, SelfPlayLearner, selfplay};
+
+/// Trains (SPAC-)DDPG on push and returns side 0's margin over a random policy in a 50-episode
+/// head-to-head (sides alternating): mean return of the trained policy minus random's.
+fn push_margin(input: CriticInput, lr: f64, seed: u64) -> f32 {
+    let spec = GameKind::Push.spec();
+    let mut cfg = DdpgConfig {
+        critic_input: input,
+        batch_size: 64,
+        warmup_steps: 1_000,
+        updates_per_step: 0.25,
+        ..DdpgConfig::default()
+    };
+    cfg.actor_adam.lr = lr;
+    cfg.critic_adam.lr = lr * 10.0;
+    cfg.noise.anneal_steps = 20_000;
+    let mut learner = DdpgLearner::new(&spec, cfg, seed).unwrap();
+    let sp = SelfPlayConfig {
+        envs: 8,
+        env_steps: 24_000,
+        replacement: ReplacementConfig {
+            window: 200,
+            margin: 5.0,
+            enabled: true,
+        },
+        seed,
+    };
+    let report = selfplay::run(GameKind::Push, &mut learner, &sp, |_| {}).unwrap();
+    assert!(report.updates > 0);
+    let mut game = GameKind::Push.make();
+    let mut trained = learner.policy(0).unwrap();
+    let m = head_to_head(
+        &mut *game,
+        &mut *trained,
+        &mut RandomPolicy::new(seed),
+        50,
+        99,
+    )
+    .unwrap();
+    eprintln!(
+        "{input:?} lr {lr}: trained {:.2} vs random {:.2} ({} updates)",
+        m.mean_a(),
+        m.mean_b(),
+        report.updates
+    );
+    m.mean_a() - m.mean_b()
+}
+
+#[test]
+fn spac_ddpg_learns_push_and_a_broken_learner_does_not() {
+    let learned = push_margin(CriticInput::StateAndActions, 1e-3, 1);
+    let broken = push_margin(CriticInput::StateAndActions, 0.0, 1);
+    // Measured (seed 1, 24k env steps, ~20 s each in the test profile): margin 60.6 trained,
+    // -1.5 broken. The bar sits far from both.
+    assert!(
+        learned >= 20.0,
+        "SPAC-DDPG should beat random by >= 20 return per episode, got {learned:.2}"
+    );
+    assert!(
+        broken < 20.0,
+        "a learner with zero learning rates must not reach the bar, got {broken:.2}"
+    );
+}
