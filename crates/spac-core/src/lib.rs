@@ -7,11 +7,17 @@
 //! # Layout
 //! - [`Side`], [`PolicyVersion`], [`MatchResult`]: who played, with which weights, and the outcome;
 //! - [`replacement`]: the paper's rule "if one agent beats another by a certain score, its opponent
-//!   is replaced with the winner", over a window of episode results.
+//!   is replaced with the winner", over a window of episode results;
+//! - [`tensor_file`]: named f32 tensors in safetensors with strict, hostile-input-safe loading
+//!   and atomic writes; [`snapshot`]: [`PolicySnapshot`], an actor's weights with a content hash.
 
 pub mod replacement;
+pub mod snapshot;
+pub mod tensor_file;
 
 pub use replacement::{Replacement, ReplacementConfig, ReplacementRule};
+pub use snapshot::{POLICY_FORMAT, PolicyKind, PolicySnapshot};
+pub use tensor_file::{TensorFile, TensorFileError};
 
 use std::fmt;
 
