@@ -13,9 +13,11 @@
 //! - [`nets`]: seeded MLPs, soft updates and copies; [`adam`]: Adam with saveable moments;
 //! - [`replay`]: the replay buffer of the self-play tuple; [`noise`]: Gaussian / OU exploration;
 //! - [`ddpg`]: self-play DDPG and SPAC-DDPG ([`ddpg::learner::DdpgLearner`] adds replay and noise);
+//! - [`checkpoint`]: policy snapshots and complete training states in safetensors;
 //! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop.
 
 pub mod adam;
+pub mod checkpoint;
 pub mod critic;
 pub mod ddpg;
 pub mod error;

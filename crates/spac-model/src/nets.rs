@@ -83,6 +83,49 @@ impl Mlp {
         })
     }
 
+    /// Rebuilds a network from per-layer `(weights (in, out) row-major, bias)` values.
+    pub fn from_layers(
+        sizes: &[usize],
+        activation: Activation,
+        layers: &[(Vec<f32>, Vec<f32>)],
+        device: &Device,
+    ) -> Result<Mlp> {
+        if sizes.len() < 2 || layers.len() != sizes.len() - 1 {
+            return Err(crate::ModelError::Config(format!(
+                "{} layers do not fit sizes {sizes:?}",
+                layers.len()
+            )));
+        }
+        let layers = layers
+            .iter()
+            .zip(sizes.windows(2))
+            .map(|((w, b), io)| {
+                Ok(Dense {
+                    w: Var::from_tensor(&Tensor::from_slice(w, (io[0], io[1]), device)?)?,
+                    b: Var::from_tensor(&Tensor::from_slice(b, io[1], device)?)?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Mlp {
+            layers,
+            sizes: sizes.to_vec(),
+            activation,
+        })
+    }
+
+    /// Per-layer `(weights, bias)` values (for snapshots).
+    pub fn to_layers(&self) -> Result<Vec<(Vec<f32>, Vec<f32>)>> {
+        self.layers
+            .iter()
+            .map(|l| Ok((to_vec(l.w.as_tensor())?, to_vec(l.b.as_tensor())?)))
+            .collect()
+    }
+
+    /// The hidden activation.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
     /// Layer sizes, input first.
     pub fn sizes(&self) -> &[usize] {
         &self.sizes

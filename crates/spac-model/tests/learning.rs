@@ -1,6 +1,7 @@
 //! "It learns" tests, in pairs: the feature learns on a tiny budget, and a deliberately broken
 //! variant (learning rates of zero) does not.
 
+#![allow(clippy::unwrap_used)] // a failed unwrap is a failed test
 use spac_core::ReplacementConfig;
 use spac_env::{GameKind, RandomPolicy, head_to_head};
 use spac_model::ddpg::learner::DdpgLearner;
