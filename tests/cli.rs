@@ -145,3 +145,31 @@ fn bench_games_prints_machine_readable_lines() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--envs must be at least 1"));
 }
+
+#[test]
+fn bench_model_prints_machine_readable_lines() {
+    let o = run(&[
+        "bench",
+        "model",
+        "--batch",
+        "8",
+        "--batch",
+        "16",
+        "--updates",
+        "4",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = String::from_utf8_lossy(&o.stdout);
+    let updates: Vec<&str> = s
+        .lines()
+        .filter(|l| l.starts_with("bench model algo=spac-ddpg batch="))
+        .collect();
+    assert_eq!(updates.len(), 2, "{s}");
+    assert!(updates[0].contains("batch=8 us_per_update="), "{s}");
+    assert!(
+        s.lines().any(|l| l.starts_with("bench model actor_b1_us=")),
+        "{s}"
+    );
+    let o = run(&["bench", "model", "--batch", "0"]);
+    assert!(!o.status.success());
+}

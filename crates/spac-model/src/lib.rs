@@ -14,6 +14,7 @@
 //! - [`replay`]: the replay buffer of the self-play tuple; [`noise`]: Gaussian / OU exploration;
 //! - [`ddpg`]: self-play DDPG and SPAC-DDPG ([`ddpg::learner::DdpgLearner`] adds replay and noise);
 //! - [`checkpoint`]: policy snapshots and complete training states in safetensors;
+//! - [`inference`]: [`inference::FastActor`], candle-free batch-1 inference of a snapshot;
 //! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop.
 
 pub mod adam;
@@ -21,6 +22,7 @@ pub mod checkpoint;
 pub mod critic;
 pub mod ddpg;
 pub mod error;
+pub mod inference;
 pub mod nets;
 pub mod noise;
 pub mod replay;

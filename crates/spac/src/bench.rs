@@ -74,3 +74,121 @@ pub fn games(
         episodes,
     })
 }
+
+/// Median, 10th and 90th percentile of microsecond timings.
+fn percentiles(mut us: Vec<f64>) -> (f64, f64, f64) {
+    us.sort_by(f64::total_cmp);
+    let at = |q: f64| us[((us.len() - 1) as f64 * q).round() as usize];
+    (at(0.5), at(0.1), at(0.9))
+}
+
+/// The shapes of the PyTorch peer (`maddpg_update_torch.py`): 2 players, observation 16 and
+/// action 2 each, no extra state, so the full-SPAC critic sees 2x16 + 2x2 = 36 inputs.
+pub fn peer_spec() -> spac_env::GameSpec {
+    spac_env::GameSpec {
+        name: "bench-maddpg",
+        players: 2,
+        players_per_side: 1,
+        obs_dim: 16,
+        action_dim: 2,
+        extra_state_dim: 0,
+        max_steps: 25,
+        dt: 0.1,
+    }
+}
+
+/// One line of `spac bench model`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UpdateTiming {
+    /// Transitions per update.
+    pub batch: usize,
+    /// Median microseconds of one side's update.
+    pub one_side_us: f64,
+    /// Median microseconds of updating both sides.
+    pub two_sides_us: f64,
+    /// 10th / 90th percentile of one side's update.
+    pub p10_p90: (f64, f64),
+}
+
+/// Times SPAC-DDPG updates (critic TD step + actor step through the critic + soft updates,
+/// replay sampling and batch assembly included) on the PyTorch peer's shapes.
+pub fn model_updates(batch: usize, updates: usize, warmup: usize) -> anyhow::Result<UpdateTiming> {
+    use spac_model::{Ddpg, DdpgConfig, ReplayBuffer, Transition};
+    let spec = peer_spec();
+    let mut rng = Pcg64Mcg::seed_from_u64(0);
+    let mut replay = ReplayBuffer::new(&spec, 8192)?;
+    let mut v = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0..=1.0)).collect() };
+    for _ in 0..8192 {
+        let (o, a, r, n) = (v(32), v(4), v(2), v(32));
+        replay.push(&Transition {
+            obs: &o,
+            extra: &[],
+            actions: &a,
+            rewards: &r,
+            next_obs: &n,
+            next_extra: &[],
+            terminated: false,
+        })?;
+    }
+    let cfg = DdpgConfig {
+        batch_size: batch,
+        ..DdpgConfig::default()
+    };
+    let mut d = Ddpg::new(&spec, cfg, 0)?;
+    for _ in 0..warmup {
+        d.update(0, &replay)?;
+    }
+    let mut one = Vec::with_capacity(updates);
+    for _ in 0..updates {
+        let t = Instant::now();
+        d.update(0, &replay)?;
+        one.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    let mut two = Vec::with_capacity(updates / 2);
+    for _ in 0..updates / 2 {
+        let t = Instant::now();
+        d.update(0, &replay)?;
+        d.update(1, &replay)?;
+        two.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    let (m, p10, p90) = percentiles(one);
+    Ok(UpdateTiming {
+        batch,
+        one_side_us: m,
+        two_sides_us: percentiles(two).0,
+        p10_p90: (p10, p90),
+    })
+}
+
+/// Median microseconds of one batch-1 actor forward through candle (`Ddpg::act`) and through
+/// the candle-free [`spac_model::inference::FastActor`] that workers use.
+pub fn actor_b1(n: usize) -> anyhow::Result<(f64, f64)> {
+    use spac_model::{Ddpg, DdpgConfig};
+    let spec = peer_spec();
+    let d = Ddpg::new(&spec, DdpgConfig::default(), 0)?;
+    let obs: Vec<f32> = (0..16).map(|i| i as f32 * 0.05 - 0.4).collect();
+    let mut out = [0.0f32; 2];
+    let mut candle = Vec::with_capacity(n);
+    for k in 0..n + n / 10 {
+        let t = Instant::now();
+        d.act(0, &obs, &mut out)?;
+        if k >= n / 10 {
+            candle.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    let snap = spac_model::checkpoint::deterministic_snapshot(
+        "bench",
+        &d.side(0).actor,
+        spac_core::PolicyVersion(0),
+    )?;
+    let mut fast = spac_model::inference::FastActor::from_snapshot(&snap)?;
+    let mut plain = Vec::with_capacity(n);
+    for k in 0..n + n / 10 {
+        let t = Instant::now();
+        fast.act_into(&obs, &mut out);
+        if k >= n / 10 {
+            plain.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    Ok((percentiles(candle).0, percentiles(plain).0))
+}

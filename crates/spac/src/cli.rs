@@ -76,6 +76,15 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// One side's (SPAC-)DDPG update and actor inference on the PyTorch peer's shapes.
+    Model {
+        /// Batch sizes to time.
+        #[arg(long = "batch", default_values_t = [32usize, 256, 1024])]
+        batches: Vec<usize>,
+        /// Timed updates per batch size (after a tenth as many warm-up updates).
+        #[arg(long, default_value_t = 500)]
+        updates: usize,
+    },
 }
 
 fn parse_game(s: &str) -> Result<GameKind, String> {
@@ -140,6 +149,19 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     let r = crate::bench::games(g, envs, Duration::from_secs_f64(seconds), seed)?;
                     println!("{}", r.line());
                 }
+            }
+            BenchWhat::Model { batches, updates } => {
+                anyhow::ensure!(updates >= 2, "--updates must be at least 2");
+                for b in batches {
+                    anyhow::ensure!(b > 0, "--batch must be at least 1");
+                    let t = crate::bench::model_updates(b, updates, (updates / 10).max(1))?;
+                    println!(
+                        "bench model algo=spac-ddpg batch={} us_per_update={:.1} us_p10={:.1} us_p90={:.1} two_sides_us={:.1}",
+                        t.batch, t.one_side_us, t.p10_p90.0, t.p10_p90.1, t.two_sides_us
+                    );
+                }
+                let (candle, fast) = crate::bench::actor_b1(20_000)?;
+                println!("bench model actor_b1_us={fast:.2} candle_actor_b1_us={candle:.2}");
             }
         },
     }

@@ -1,0 +1,140 @@
+//! [`FastActor`]: candle-free inference of a policy snapshot, for rollout workers and evaluation.
+//!
+//! Workers run an actor forward pass every environment step, mostly at small batch sizes where a
+//! tensor library's per-op overhead dominates (candle: ~10-20 µs at batch 1 for a 16-64-64-2
+//! network). These loops over plain `f32` slices do the same arithmetic with no allocation.
+
+use spac_core::{PolicyKind, PolicySnapshot};
+use spac_env::Policy;
+
+use crate::{ModelError, Result};
+
+/// A snapshot's actor as plain `f32` arrays.
+#[derive(Debug, Clone)]
+pub struct FastActor {
+    kind: PolicyKind,
+    relu: bool,
+    sizes: Vec<usize>,
+    layers: Vec<(Vec<f32>, Vec<f32>)>,
+    a: Vec<f32>,
+    b: Vec<f32>,
+    name: String,
+}
+
+impl FastActor {
+    /// Builds the actor of `s` (already verified when it was loaded).
+    pub fn from_snapshot(s: &PolicySnapshot) -> Result<FastActor> {
+        s.validate("<snapshot>").map_err(ModelError::from)?;
+        let width = s.sizes.iter().copied().max().unwrap_or(0);
+        Ok(FastActor {
+            kind: s.kind,
+            relu: s.activation == "relu",
+            sizes: s.sizes.clone(),
+            layers: s.layers.clone(),
+            a: vec![0.0; width],
+            b: vec![0.0; width],
+            name: format!("{}@{}", s.game, s.version),
+        })
+    }
+
+    /// Observation size.
+    pub fn obs_dim(&self) -> usize {
+        self.sizes[0]
+    }
+
+    /// Action size.
+    pub fn action_dim(&self) -> usize {
+        self.sizes[self.sizes.len() - 1]
+    }
+
+    /// The deterministic action for one observation: `tanh(mlp(o))` for deterministic
+    /// policies, the Gaussian mean clipped to [-1, 1] for Gaussian ones. Inputs of the wrong
+    /// length give a zero action (callers validate shapes at their boundary).
+    pub fn act_into(&mut self, obs: &[f32], action: &mut [f32]) {
+        if obs.len() != self.obs_dim() || action.len() != self.action_dim() {
+            action.fill(0.0);
+            return;
+        }
+        let ad = self.action_dim();
+        let (a, b) = (&mut self.a, &mut self.b);
+        a[..obs.len()].copy_from_slice(obs);
+        let last = self.layers.len() - 1;
+        for (k, ((w, bias), io)) in self.layers.iter().zip(self.sizes.windows(2)).enumerate() {
+            let (i, o) = (io[0], io[1]);
+            let out = &mut b[..o];
+            out.copy_from_slice(bias);
+            for (x, row) in a[..i].iter().zip(w.chunks_exact(o)) {
+                for (y, wij) in out.iter_mut().zip(row) {
+                    *y += x * wij;
+                }
+            }
+            if k < last {
+                for y in out.iter_mut() {
+                    *y = if self.relu { y.max(0.0) } else { y.tanh() };
+                }
+            }
+            std::mem::swap(a, b);
+        }
+        for (dst, y) in action.iter_mut().zip(&a[..ad]) {
+            *dst = match self.kind {
+                PolicyKind::Deterministic => y.tanh(),
+                PolicyKind::Gaussian => y.clamp(-1.0, 1.0),
+            };
+        }
+    }
+}
+
+impl Policy for FastActor {
+    fn act(&mut self, obs: &[f32], action: &mut [f32]) {
+        self.act_into(obs, action)
+    }
+
+    fn name(&self) -> &str {
+        &self.name
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::checkpoint::deterministic_snapshot;
+    use crate::nets::{Activation, Mlp, matrix, to_vec};
+    use candle_core::Device;
+    use rand::SeedableRng;
+    use rand_pcg::Pcg64Mcg;
+
+    #[test]
+    fn matches_the_candle_network() {
+        for act in [Activation::Relu, Activation::Tanh] {
+            let net = Mlp::new(
+                &[5, 7, 6, 3],
+                act,
+                0.5,
+                &mut Pcg64Mcg::seed_from_u64(4),
+                &Device::Cpu,
+            )
+            .unwrap();
+            let snap = deterministic_snapshot("t", &net, spac_core::PolicyVersion(1)).unwrap();
+            let mut fast = FastActor::from_snapshot(&snap).unwrap();
+            let obs = [0.3, -0.7, 1.2, 0.0, -0.1];
+            let want = to_vec(
+                &net.forward(&matrix(&obs, 5, &Device::Cpu).unwrap())
+                    .unwrap()
+                    .tanh()
+                    .unwrap(),
+            )
+            .unwrap();
+            let mut got = [0.0; 3];
+            fast.act_into(&obs, &mut got);
+            for k in 0..3 {
+                assert!(
+                    (got[k] - want[k]).abs() < 1e-5,
+                    "{act:?}: {got:?} vs {want:?}"
+                );
+            }
+            let mut bad = [9.0; 3];
+            fast.act_into(&obs[1..], &mut bad);
+            assert_eq!(bad, [0.0; 3]);
+        }
+    }
+}
