@@ -192,3 +192,101 @@ pub fn run(
     }
     Ok(report)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use spac_env::games::push;
+
+    /// Side `s` plays the scripted push policy if `smart[s]`, else stands still.
+    struct Mock {
+        spec: GameSpec,
+        smart: [bool; 2],
+        replaced: Vec<(usize, usize)>,
+        recorded: u64,
+    }
+
+    impl SelfPlayLearner for Mock {
+        fn spec(&self) -> &GameSpec {
+            &self.spec
+        }
+        fn act(&mut self, obs: &[f32], _explore: bool, actions: &mut [f32]) -> Result<()> {
+            for (p, (o, a)) in obs
+                .chunks_exact(4)
+                .zip(actions.chunks_exact_mut(2))
+                .enumerate()
+            {
+                if self.smart[p % 2] {
+                    push::Scripted.act(o, a);
+                } else {
+                    a.fill(0.0);
+                }
+            }
+            Ok(())
+        }
+        fn record(&mut self, exp: &Experience<'_>) -> Result<Option<LearnStats>> {
+            assert_eq!(exp.obs.len(), exp.next_obs.len());
+            assert_eq!(exp.extra.len(), exp.terminated.len() * 2 * 6);
+            self.recorded += exp.terminated.len() as u64;
+            Ok(None)
+        }
+        fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
+            self.replaced.push((winner, loser));
+            self.smart[loser] = self.smart[winner];
+            Ok(())
+        }
+        fn policy(&self, _side: usize) -> Result<Box<dyn Policy>> {
+            Ok(Box::new(push::Scripted))
+        }
+    }
+
+    #[test]
+    fn the_loser_is_replaced_once_the_winner_leads_by_the_margin() {
+        let mut m = Mock {
+            spec: GameKind::Push.spec(),
+            smart: [true, false],
+            replaced: vec![],
+            recorded: 0,
+        };
+        let cfg = SelfPlayConfig {
+            envs: 2,
+            env_steps: 2 * 25 * 30,
+            replacement: ReplacementConfig {
+                window: 10,
+                margin: 10.0,
+                enabled: true,
+            },
+            seed: 3,
+        };
+        let report = run(GameKind::Push, &mut m, &cfg, |_| {}).unwrap();
+        assert_eq!(m.recorded, 1500);
+        assert_eq!(report.episodes.len(), 60);
+        // Side 0 leads from the start: replaced after exactly one full window (10 episodes).
+        assert_eq!(m.replaced, [(0, 1)], "{:?}", report.replacements);
+        assert_eq!(report.replacements[0].0, 10);
+        // Afterwards both play alike: window means stay below the margin (measured |mean| <= 5.3).
+        assert!(m.smart[1]);
+        let late = &report.episodes[40..];
+        let mean = late
+            .iter()
+            .map(|e| e.returns[0] - e.returns[1])
+            .sum::<f32>()
+            / late.len() as f32;
+        assert!(mean.abs() < 10.0, "{mean}");
+    }
+
+    #[test]
+    fn a_learner_for_another_game_is_refused() {
+        let mut m = Mock {
+            spec: GameKind::Pong.spec(),
+            smart: [false; 2],
+            replaced: vec![],
+            recorded: 0,
+        };
+        let err = run(GameKind::Push, &mut m, &SelfPlayConfig::default(), |_| {}).unwrap_err();
+        assert!(
+            err.to_string().contains("built for pong, not push"),
+            "{err}"
+        );
+    }
+}
