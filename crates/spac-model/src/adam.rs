@@ -89,6 +89,11 @@ impl Adam {
             .zip(self.v.iter_mut())
         {
             let Some(g) = grads.get(var) else { continue };
+            // candle leaves parameter gradients attached to the graph that produced them; folding
+            // them into the moments unchanged would chain every step's graph to the next (memory
+            // growth, slower steps, and a stack overflow when the chain is finally dropped).
+            let g = g.detach();
+            let g = &g;
             *m = ((&*m * beta1)? + (g * (1.0 - beta1))?)?;
             *v = ((&*v * beta2)? + (g.sqr()? * (1.0 - beta2))?)?;
             let step = ((&*m * (lr * c1))? / ((&*v * c2)?.sqrt()? + eps)?)?;

@@ -15,6 +15,7 @@
 //! - [`ddpg`]: self-play DDPG and SPAC-DDPG ([`ddpg::learner::DdpgLearner`] adds replay and noise);
 //! - [`checkpoint`]: policy snapshots and complete training states in safetensors;
 //! - [`inference`]: [`inference::FastActor`], candle-free batch-1 inference of a snapshot;
+//! - [`ppo`]: self-play PPO and SPAC-PPO, Gaussian actors and value critics ([`ppo::PpoLearner`]);
 //! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop.
 
 pub mod adam;
@@ -25,11 +26,13 @@ pub mod error;
 pub mod inference;
 pub mod nets;
 pub mod noise;
+pub mod ppo;
 pub mod replay;
 pub mod selfplay;
 
 pub use critic::CriticInput;
 pub use ddpg::{Ddpg, DdpgConfig, UpdateStats};
 pub use error::{ModelError, Result};
+pub use ppo::{Objective, PpoConfig, PpoLearner};
 pub use replay::{ReplayBuffer, Transition};
 pub use selfplay::{Experience, LearnStats, SelfPlayConfig, SelfPlayLearner, SelfPlayReport};

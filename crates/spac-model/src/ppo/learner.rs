@@ -1,0 +1,410 @@
+//! [`PpoLearner`]: self-play (SPAC-)PPO as a [`SelfPlayLearner`].
+//!
+//! `act(explore = true)` samples every player's action from its side's Gaussian policy (one
+//! batched actor pass per side over all environments) and remembers the samples, means and
+//! log-probabilities; `record` stores the step (building each row's value-critic input) and,
+//! once every environment has [`PpoConfig::rollout`] steps, updates both sides and clears the
+//! rollout. State values are computed at update time in one batched critic pass per side (the
+//! critic does not change during a rollout, so they equal values computed while acting).
+//!
+//! Truncation: where an episode is truncated, and at the rollout's last step, GAE bootstraps
+//! from the value of the observation after the step (the final one where the episode ended).
+//! For a `StateAndActions` critic that value needs the other players' actions at that
+//! observation, which were never played: they are sampled from the current policies. At a
+//! termination nothing is bootstrapped.
+//!
+//! Replacement: the loser gets copies of the winner's actor, log-std and critic, and fresh
+//! optimizers. PPO is on-policy, so the rollout in progress (collected partly by the replaced
+//! policy) is discarded and collection starts afresh.
+
+use candle_core::{Device, Tensor, Var};
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use rand_pcg::Pcg64Mcg;
+use spac_env::{GameSpec, Policy, SIDES, derive_seed};
+
+use super::rollout::{Pending, Rollout};
+use super::{PpoConfig, gaussian_log_prob, sizes};
+use crate::adam::{Adam, AdamConfig};
+use crate::critic::{CriticInput, observation_part, others_actions_part};
+use crate::ddpg::learner::ActorPolicy;
+use crate::error::check_len;
+use crate::nets::{Mlp, matrix, to_vec};
+use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
+use crate::{ModelError, Result};
+
+mod update;
+
+/// One side's networks and optimizers.
+#[derive(Debug)]
+pub struct PpoSide {
+    /// Mean network: `tanh(actor(o))` is the policy's mean.
+    pub actor: Mlp,
+    /// State-independent log standard deviation, shape `(action_dim)`.
+    pub log_std: Var,
+    /// Value critic `V(x)`, input as [`CriticInput::v_input_dim`].
+    pub critic: Mlp,
+    /// Optimizer of the actor and the log-std.
+    pub actor_opt: Adam,
+    /// Optimizer of the critic.
+    pub critic_opt: Adam,
+    /// Gradient steps applied to this side.
+    pub updates: u64,
+}
+
+fn new_side(spec: &GameSpec, cfg: &PpoConfig, rng: &mut Pcg64Mcg, dev: &Device) -> Result<PpoSide> {
+    let ad = spec.action_dim;
+    let actor = Mlp::new(
+        &sizes(spec.obs_dim, &cfg.actor_hidden, ad),
+        cfg.activation,
+        0.01,
+        rng,
+        dev,
+    )?;
+    let critic = Mlp::new(
+        &sizes(cfg.critic_input.v_input_dim(spec), &cfg.critic_hidden, 1),
+        cfg.activation,
+        0.01,
+        rng,
+        dev,
+    )?;
+    let log_std = Var::from_tensor(&Tensor::from_vec(
+        vec![cfg.init_log_std as f32; ad],
+        ad,
+        dev,
+    )?)?;
+    let mut actor_vars = actor.vars();
+    actor_vars.push(log_std.clone());
+    let adam = |lr: f64| AdamConfig {
+        lr,
+        ..AdamConfig::default()
+    };
+    Ok(PpoSide {
+        actor_opt: Adam::new(actor_vars, adam(cfg.actor_lr))?,
+        critic_opt: Adam::new(critic.vars(), adam(cfg.critic_lr))?,
+        actor,
+        log_std,
+        critic,
+        updates: 0,
+    })
+}
+
+/// Self-play (SPAC-)PPO for both sides of a game, with its rollout buffer.
+#[derive(Debug)]
+pub struct PpoLearner {
+    spec: GameSpec,
+    cfg: PpoConfig,
+    sides: [PpoSide; 2],
+    device: Device,
+    rng: Pcg64Mcg,
+    pending: Option<Pending>,
+    rollout: Rollout,
+    steps: u64,
+}
+
+impl PpoLearner {
+    /// A learner for `spec`, networks and sampling seeded from `seed`.
+    pub fn new(spec: &GameSpec, cfg: PpoConfig, seed: u64) -> Result<PpoLearner> {
+        cfg.validate()?;
+        if spec.players_per_side == 0 || spec.players != SIDES * spec.players_per_side {
+            return Err(ModelError::Config(format!(
+                "{}: {} players cannot form two sides of {}",
+                spec.name, spec.players, spec.players_per_side
+            )));
+        }
+        let device = Device::Cpu;
+        let mut init = Pcg64Mcg::seed_from_u64(derive_seed(seed, 0x990, 0));
+        let sides = [
+            new_side(spec, &cfg, &mut init, &device)?,
+            new_side(spec, &cfg, &mut init, &device)?,
+        ];
+        Ok(PpoLearner {
+            spec: spec.clone(),
+            cfg,
+            sides,
+            device,
+            rng: Pcg64Mcg::seed_from_u64(derive_seed(seed, 0x990, 1)),
+            pending: None,
+            rollout: Rollout::default(),
+            steps: 0,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PpoConfig {
+        &self.cfg
+    }
+
+    /// One side's networks (`side` 0 or 1).
+    pub fn side(&self, side: usize) -> Result<&PpoSide> {
+        self.sides.get(side).ok_or_else(|| bad_side(side))
+    }
+
+    /// Environment steps recorded (summed over environments).
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Steps per environment in the rollout being collected.
+    pub fn rollout_len(&self) -> usize {
+        self.rollout.steps
+    }
+
+    /// The rollout being collected (tests).
+    #[cfg(test)]
+    pub(crate) fn rollout(&self) -> &Rollout {
+        &self.rollout
+    }
+
+    /// Policy means `tanh(actor(o))` of `side` for `obs` (`rows * obs_dim`), `rows * action_dim`.
+    fn means(&self, side: usize, obs: &[f32]) -> Result<Vec<f32>> {
+        let o = matrix(obs, self.spec.obs_dim, &self.device)?;
+        to_vec(&self.sides[side].actor.forward(&o)?.tanh()?)
+    }
+
+    /// Samples `N(mu, σ²)` row by row into `actions`; log-probabilities into `logp`.
+    fn sample(
+        &mut self,
+        side: usize,
+        mu: &[f32],
+        actions: &mut Vec<f32>,
+        logp: &mut Vec<f32>,
+    ) -> Result<()> {
+        let log_std = to_vec(self.sides[side].log_std.as_tensor())?;
+        let ad = self.spec.action_dim;
+        actions.clear();
+        logp.clear();
+        for m in mu.chunks_exact(ad) {
+            let start = actions.len();
+            for (mu_d, ls) in m.iter().zip(&log_std) {
+                let eps: f32 = self.rng.sample(StandardNormal);
+                actions.push(mu_d + ls.exp() * eps);
+            }
+            logp.push(gaussian_log_prob(&actions[start..], m, &log_std));
+        }
+        Ok(())
+    }
+
+    /// Joint actions (`[envs, players, action_dim]`, clipped to [-1, 1]) sampled from the current
+    /// policies at `obs`, for the environments in `need` (zeros elsewhere).
+    fn sample_joint(&mut self, obs: &[f32], need: &[bool]) -> Result<Vec<f32>> {
+        let spec = self.spec.clone();
+        let (od, ad, k) = (spec.obs_dim, spec.action_dim, spec.players_per_side);
+        let mut joint = vec![0.0; need.len() * spec.joint_action_dim()];
+        let envs: Vec<usize> = (0..need.len()).filter(|&e| need[e]).collect();
+        let (mut acts, mut logp) = (Vec::new(), Vec::new());
+        for side in 0..SIDES {
+            let mut rows = Vec::with_capacity(envs.len() * k * od);
+            for &e in &envs {
+                let p0 = e * spec.players + side * k;
+                rows.extend_from_slice(&obs[p0 * od..(p0 + k) * od]);
+            }
+            let mu = self.means(side, &rows)?;
+            self.sample(side, &mu, &mut acts, &mut logp)?;
+            for (j, &e) in envs.iter().enumerate() {
+                let p0 = e * spec.players + side * k;
+                for (dst, src) in joint[p0 * ad..(p0 + k) * ad]
+                    .iter_mut()
+                    .zip(&acts[j * k * ad..(j + 1) * k * ad])
+                {
+                    *dst = src.clamp(-1.0, 1.0);
+                }
+            }
+        }
+        Ok(joint)
+    }
+}
+
+fn bad_side(side: usize) -> ModelError {
+    ModelError::Config(format!("there is no side {side}; sides are 0 and 1"))
+}
+
+/// Writes row `(player, side)`'s value-critic input: observation part from `obs`/`extra`
+/// (the side's extra state), other players' actions from `joint` (already clipped).
+fn critic_row(
+    input: CriticInput,
+    spec: &GameSpec,
+    player: usize,
+    obs: &[f32],
+    extra: &[f32],
+    joint: &[f32],
+    out: &mut [f32],
+) {
+    let xd = input.observation_dim(spec);
+    let (x, a) = out.split_at_mut(xd);
+    observation_part(input, spec, player, obs, extra, x);
+    others_actions_part(input, spec, player, joint, a);
+}
+
+impl SelfPlayLearner for PpoLearner {
+    fn spec(&self) -> &GameSpec {
+        &self.spec
+    }
+
+    fn act(&mut self, obs: &[f32], explore: bool, actions: &mut [f32]) -> Result<()> {
+        let spec = self.spec.clone();
+        let (od, ad, k) = (spec.obs_dim, spec.action_dim, spec.players_per_side);
+        let envs = obs.len().checked_div(spec.players * od).unwrap_or(0);
+        if envs == 0 {
+            return Err(ModelError::Config(
+                "act needs at least one environment".into(),
+            ));
+        }
+        check_len("observations", obs.len(), envs * spec.players * od)?;
+        check_len("actions", actions.len(), envs * spec.players * ad)?;
+        let mut pending = Pending {
+            envs,
+            obs: obs.to_vec(),
+            ..Pending::default()
+        };
+        // Batch every environment's players of one side through that side's actor.
+        for side in 0..SIDES {
+            let so = &mut pending.side_obs[side];
+            for e in 0..envs {
+                let p0 = e * spec.players + side * k;
+                so.extend_from_slice(&obs[p0 * od..(p0 + k) * od]);
+            }
+            let mu = self.means(side, &pending.side_obs[side])?;
+            if explore {
+                let (mut a, mut lp) = (Vec::new(), Vec::new());
+                self.sample(side, &mu, &mut a, &mut lp)?;
+                pending.actions[side] = a;
+                pending.logp[side] = lp;
+            } else {
+                pending.actions[side] = mu.clone();
+            }
+            let sa = &pending.actions[side];
+            for e in 0..envs {
+                let p0 = e * spec.players + side * k;
+                actions[p0 * ad..(p0 + k) * ad].copy_from_slice(&sa[e * k * ad..(e + 1) * k * ad]);
+            }
+            pending.mu[side] = mu;
+        }
+        if explore {
+            self.pending = Some(pending);
+        }
+        Ok(())
+    }
+
+    fn record(&mut self, exp: &Experience<'_>) -> Result<Option<LearnStats>> {
+        let Some(p) = self.pending.take() else {
+            return Err(ModelError::Config(
+                "record needs a preceding exploring act".into(),
+            ));
+        };
+        let spec = self.spec.clone();
+        let input = self.cfg.critic_input;
+        let envs = p.envs;
+        let (od, ed, ja) = (
+            spec.players * spec.obs_dim,
+            spec.extra_state_dim,
+            spec.joint_action_dim(),
+        );
+        check_len("experience observations", exp.obs.len(), envs * od)?;
+        check_len(
+            "experience next observations",
+            exp.next_obs.len(),
+            envs * od,
+        )?;
+        check_len("experience extra state", exp.extra.len(), envs * SIDES * ed)?;
+        check_len(
+            "experience next extra state",
+            exp.next_extra.len(),
+            envs * SIDES * ed,
+        )?;
+        check_len("experience actions", exp.actions.len(), envs * ja)?;
+        check_len("experience rewards", exp.rewards.len(), envs * spec.players)?;
+        check_len("experience terminated", exp.terminated.len(), envs)?;
+        check_len("experience truncated", exp.truncated.len(), envs)?;
+        if exp.obs != p.obs.as_slice() {
+            return Err(ModelError::Config(
+                "record's observations are not those of the last exploring act".into(),
+            ));
+        }
+        if self.rollout.steps == 0 {
+            self.rollout.envs = envs;
+        } else if self.rollout.envs != envs {
+            return Err(ModelError::Shape {
+                what: "environments in the rollout",
+                expected: self.rollout.envs,
+                got: envs,
+            });
+        }
+        let last = self.rollout.steps + 1 >= self.cfg.rollout;
+        let need: Vec<bool> = (0..envs)
+            .map(|e| !exp.terminated[e] && (exp.truncated[e] || last))
+            .collect();
+        let joint_next = if input == CriticInput::StateAndActions && need.contains(&true) {
+            self.sample_joint(exp.next_obs, &need)?
+        } else {
+            vec![0.0; envs * ja]
+        };
+        let joint: Vec<f32> = exp.actions.iter().map(|a| a.clamp(-1.0, 1.0)).collect();
+        let vd = input.v_input_dim(&spec);
+        for side in 0..SIDES {
+            let sr = &mut self.rollout.sides[side];
+            sr.obs.extend_from_slice(&p.side_obs[side]);
+            sr.actions.extend_from_slice(&p.actions[side]);
+            sr.mu.extend_from_slice(&p.mu[side]);
+            sr.logp.extend_from_slice(&p.logp[side]);
+            for e in 0..envs {
+                let (o, no) = (
+                    &exp.obs[e * od..(e + 1) * od],
+                    &exp.next_obs[e * od..(e + 1) * od],
+                );
+                let x_side = (e * SIDES + side) * ed..(e * SIDES + side + 1) * ed;
+                let (ex, nex) = (&exp.extra[x_side.clone()], &exp.next_extra[x_side]);
+                let (j, nj) = (
+                    &joint[e * ja..(e + 1) * ja],
+                    &joint_next[e * ja..(e + 1) * ja],
+                );
+                for player in spec.players_of(side) {
+                    let at = sr.x.len();
+                    sr.x.resize(at + vd, 0.0);
+                    critic_row(input, &spec, player, o, ex, j, &mut sr.x[at..]);
+                    sr.x_boot.resize(at + vd, 0.0);
+                    if need[e] {
+                        critic_row(input, &spec, player, no, nex, nj, &mut sr.x_boot[at..]);
+                    }
+                    sr.rewards.push(exp.rewards[e * spec.players + player]);
+                    sr.terminated.push(exp.terminated[e]);
+                    sr.truncated.push(exp.truncated[e]);
+                }
+            }
+        }
+        self.rollout.steps += 1;
+        self.steps += envs as u64;
+        if !last {
+            return Ok(None);
+        }
+        let stats = self.update();
+        self.rollout.clear();
+        stats.map(Some)
+    }
+
+    fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
+        if winner == loser || winner >= SIDES || loser >= SIDES {
+            return Err(ModelError::Config(format!(
+                "cannot replace side {loser} with side {winner}"
+            )));
+        }
+        let [s0, s1] = &mut self.sides;
+        let (w, l) = if winner == 0 { (&*s0, s1) } else { (&*s1, s0) };
+        l.actor.copy_from(&w.actor)?;
+        l.critic.copy_from(&w.critic)?;
+        l.log_std.set(&w.log_std.as_tensor().copy()?)?;
+        l.actor_opt.reset()?;
+        l.critic_opt.reset()?;
+        // On-policy: the steps collected so far came (partly) from the replaced policy.
+        self.rollout.clear();
+        self.pending = None;
+        Ok(())
+    }
+
+    fn policy(&self, side: usize) -> Result<Box<dyn Policy>> {
+        Ok(Box::new(ActorPolicy {
+            actor: self.side(side)?.actor.deep_clone()?,
+            name: format!("ppo-side{side}"),
+        }))
+    }
+}

@@ -1,0 +1,489 @@
+use super::*;
+use crate::nets::to_vec;
+use crate::selfplay::{self, Experience, SelfPlayConfig, SelfPlayLearner};
+use candle_core::Device;
+use spac_core::ReplacementConfig;
+use spac_env::{GameKind, Matchup, Policy, RandomPolicy, head_to_head};
+
+fn close(got: f32, want: f32, what: &str) {
+    assert!((got - want).abs() < 1e-5, "{what}: got {got}, want {want}");
+}
+
+fn t1(v: &[f32]) -> Tensor {
+    Tensor::from_slice(v, v.len(), &Device::Cpu).unwrap()
+}
+
+fn t2(v: &[f32], cols: usize) -> Tensor {
+    crate::nets::matrix(v, cols, &Device::Cpu).unwrap()
+}
+
+#[test]
+fn gaussian_log_prob_and_entropy_by_hand() {
+    // Dim 1: σ = 1, z = 0.5: -0.125 - 0 - 0.9189385 = -1.0439385.
+    // Dim 2: σ = 2, z = -0.5: -0.125 - ln 2 - 0.9189385 = -1.7370857.
+    let ls = [0.0, std::f32::consts::LN_2];
+    let want = -2.781_024_2;
+    close(
+        gaussian_log_prob(&[0.5, -1.0], &[0.0, 0.0], &ls),
+        want,
+        "log-prob",
+    );
+    // The training (tensor) version agrees, row by row.
+    let lp = log_prob_t(&t2(&[0.5, -1.0, 0.0, 0.0], 2), &t2(&[0.0; 4], 2), &t1(&ls)).unwrap();
+    let lp = to_vec(&lp).unwrap();
+    close(lp[0], want, "tensor log-prob");
+    // a = mu: only the normalisers: -0.9189385 * 2 - ln 2.
+    close(lp[1], -2.531_024_2, "tensor log-prob at the mean");
+    // H = Σ log σ + (1 + ln 2π) / 2 per dim = ln 2 + 2 * 1.4189385.
+    let h = entropy_t(&t1(&ls)).unwrap().to_scalar::<f32>().unwrap();
+    close(h, 3.531_024_2, "entropy");
+}
+
+#[test]
+fn gaussian_kl_by_hand() {
+    // Dim 1: same σ = 1, means 0 vs 1: 0 + (1 + 1) / 2 - 0.5 = 0.5.
+    // Dim 2: same mean, σ 1 -> 2: ln 2 + 1 / 8 - 0.5 = 0.3181472.
+    let (mo, lo, mn, ln) = (
+        [0.0, 1.0],
+        [0.0, 0.0],
+        [1.0, 1.0],
+        [0.0, std::f32::consts::LN_2],
+    );
+    close(gaussian_kl(&mo, &lo, &mn, &ln), 0.818_147_2, "KL");
+    close(
+        gaussian_kl(&mn, &ln, &mn, &ln),
+        0.0,
+        "KL of a distribution with itself",
+    );
+    // KL is not symmetric: KL(new || old) on dim 2 = -ln 2 + 4 / 2 - 0.5 = 0.8068528.
+    close(
+        gaussian_kl(&mn, &ln, &mo, &lo),
+        0.5 + 0.806_852_8,
+        "reverse KL",
+    );
+    let kl = kl_t(&t2(&mo, 2), &t1(&lo), &t2(&mn, 2), &t1(&ln)).unwrap();
+    close(to_vec(&kl).unwrap()[0], 0.818_147_2, "tensor KL");
+}
+
+#[test]
+fn gae_by_hand_with_a_termination_and_a_truncation() {
+    // Two rows, three steps, γ = 0.9, λ = 0.5, layout [t, row].
+    // Row 0 terminates at t = 1; the rollout ends at t = 2 (bootstrap 4).
+    //   t2: δ = 2 + 0.9 * 4 - 1.5 = 4.1, A = 4.1
+    //   t1: terminated: δ = 0 + 0 - 1 = -1, nothing flows back: A = -1
+    //   t0: δ = 1 + 0.9 * V(t1) 1.0 - 0.5 = 1.4, A = 1.4 + 0.45 * -1 = 0.95
+    // Row 1 is truncated at t = 0 (final observation worth 3); the rollout ends at t = 2 (10).
+    //   t2: δ = 0 + 0.9 * 10 - 0 = 9, A = 9
+    //   t1: δ = 1 + 0.9 * V(t2) 0 - 1 = 0, A = 0 + 0.45 * 9 = 4.05
+    //   t0: δ = 0 + 0.9 * 3 - 2 = 0.7 (the final observation, not V(t1)), A = 0.7
+    let rewards = [1.0, 0.0, 0.0, 1.0, 2.0, 0.0];
+    let values = [0.5, 2.0, 1.0, 1.0, 1.5, 0.0];
+    // Bootstrap entries where they are not used hold junk that must be ignored.
+    let bootstrap = [77.0, 3.0, 99.0, 55.0, 4.0, 10.0];
+    let terminated = [false, false, true, false, false, false];
+    let truncated = [false, true, false, false, false, false];
+    let (mut adv, mut ret) = (Vec::new(), Vec::new());
+    gae(
+        &rewards,
+        &values,
+        &bootstrap,
+        &terminated,
+        &truncated,
+        2,
+        0.9,
+        0.5,
+        &mut adv,
+        &mut ret,
+    )
+    .unwrap();
+    let want_adv = [0.95, 0.7, -1.0, 4.05, 4.1, 9.0];
+    for k in 0..6 {
+        close(adv[k], want_adv[k], &format!("advantage {k}"));
+        close(ret[k], want_adv[k] + values[k], &format!("return {k}"));
+    }
+    assert!(
+        gae(
+            &rewards,
+            &values[1..],
+            &bootstrap,
+            &terminated,
+            &truncated,
+            2,
+            0.9,
+            0.5,
+            &mut adv,
+            &mut ret
+        )
+        .is_err()
+    );
+    assert!(
+        gae(
+            &rewards[1..],
+            &values,
+            &bootstrap,
+            &terminated,
+            &truncated,
+            2,
+            0.9,
+            0.5,
+            &mut adv,
+            &mut ret
+        )
+        .is_err()
+    );
+    let mut x = vec![1.0, 3.0];
+    normalise(&mut x);
+    assert_eq!(x, [-1.0, 1.0]);
+}
+
+#[test]
+fn kl_penalty_and_clipped_losses_by_hand() {
+    // ratios 1, 2, 1.5; advantages 1, -1, 2; KL 0.1, 0.3, 0.
+    let logp_new = t1(&[0.0, std::f32::consts::LN_2, 1.5f32.ln()]);
+    let logp_old = t1(&[0.0, 0.0, 0.0]);
+    let adv = t1(&[1.0, -1.0, 2.0]);
+    let kl = t1(&[0.1, 0.3, 0.0]);
+    // Eq. 8, β = 0.5: -1 + 0.05 = -0.95; 2 + 0.15 = 2.15; -3 + 0 = -3; mean -0.6.
+    let loss = surrogate_loss(
+        Objective::KlPenalty { beta: 0.5 },
+        &logp_new,
+        &logp_old,
+        &adv,
+        &kl,
+    );
+    close(
+        loss.unwrap().to_scalar::<f32>().unwrap(),
+        -0.6,
+        "KL-penalty loss",
+    );
+    // Clipped, ε = 0.2: -min(1, 1) = -1; -min(-2, 1.2 * -1) = 2; -min(3, 1.2 * 2) = -2.4.
+    let loss = surrogate_loss(
+        Objective::Clipped { epsilon: 0.2 },
+        &logp_new,
+        &logp_old,
+        &adv,
+        &kl,
+    );
+    close(
+        loss.unwrap().to_scalar::<f32>().unwrap(),
+        -1.4 / 3.0,
+        "clipped loss",
+    );
+}
+
+fn small_cfg(input: CriticInput) -> PpoConfig {
+    PpoConfig {
+        critic_input: input,
+        rollout: 4,
+        minibatch: 16,
+        epochs: 2,
+        ..PpoConfig::default()
+    }
+}
+
+/// One exploring act and a hand-made step on `envs` environments of `game`; returns the actions.
+fn step_once(l: &mut PpoLearner, game: GameKind, envs: usize, truncated: bool) -> Vec<f32> {
+    let spec = game.spec();
+    let od = spec.players * spec.obs_dim;
+    let obs: Vec<f32> = (0..envs * od).map(|i| (i % 7) as f32 * 0.1).collect();
+    let next: Vec<f32> = (0..envs * od).map(|i| (i % 5) as f32 * -0.1).collect();
+    let extra = vec![0.5; envs * 2 * spec.extra_state_dim];
+    let mut actions = vec![0.0; envs * spec.joint_action_dim()];
+    l.act(&obs, true, &mut actions).unwrap();
+    let rewards = vec![0.1; envs * spec.players];
+    let (term, trunc) = (vec![false; envs], vec![truncated; envs]);
+    let exp = Experience {
+        obs: &obs,
+        extra: &extra,
+        actions: &actions,
+        rewards: &rewards,
+        next_obs: &next,
+        next_extra: &extra,
+        terminated: &term,
+        truncated: &trunc,
+    };
+    l.record(&exp).unwrap();
+    actions
+}
+
+#[test]
+fn state_and_actions_critic_input_contains_the_other_players_actions() {
+    let game = GameKind::Push; // obs 4, extra 6, actions 2, one player a side
+    let spec = game.spec();
+    let mut l = PpoLearner::new(&spec, small_cfg(CriticInput::StateAndActions), 3).unwrap();
+    assert_eq!(l.side(0).unwrap().critic.input_dim(), spec.state_dim() + 2);
+    let actions: Vec<f32> = step_once(&mut l, game, 1, true)
+        .iter()
+        .map(|a| a.clamp(-1.0, 1.0))
+        .collect();
+    let r = l.rollout();
+    let sd = spec.state_dim();
+    // Side 0's row ends with player 1's action, side 1's with player 0's.
+    assert_eq!(r.sides[0].x[sd..], actions[2..4]);
+    assert_eq!(r.sides[1].x[sd..], actions[0..2]);
+    let o = |i: usize| (i % 7) as f32 * 0.1;
+    assert_eq!(
+        r.sides[0].x[..4],
+        [o(0), o(1), o(2), o(3)],
+        "own observation first"
+    );
+    assert_eq!(
+        r.sides[0].x[4..8],
+        [o(4), o(5), o(6), o(7)],
+        "then the opponent's"
+    );
+    // Truncated: the bootstrap input is built from the final observation.
+    let n = |i: usize| (i % 5) as f32 * -0.1;
+    assert_eq!(r.sides[0].x_boot[..4], [n(0), n(1), n(2), n(3)]);
+    assert!(
+        r.sides[0].x_boot[sd..]
+            .iter()
+            .all(|a| (-1.0..=1.0).contains(a))
+    );
+    assert_eq!(r.sides[0].logp.len(), 1);
+
+    // The baseline critic sees only its own observation; soccer's sees three other players.
+    let mut local = PpoLearner::new(&spec, small_cfg(CriticInput::Local), 3).unwrap();
+    step_once(&mut local, game, 1, false);
+    assert_eq!(local.rollout().sides[1].x, [o(4), o(5), o(6), o(7)]);
+    assert!(
+        local.rollout().sides[1].x_boot.iter().all(|&v| v == 0.0),
+        "no bootstrap needed"
+    );
+    let soccer = GameKind::Soccer.spec();
+    let mut s = PpoLearner::new(&soccer, small_cfg(CriticInput::StateAndActions), 3).unwrap();
+    for _ in 0..4 {
+        step_once(&mut s, GameKind::Soccer, 2, false);
+    }
+    assert_eq!(
+        s.rollout_len(),
+        0,
+        "the fourth step trained and cleared the rollout"
+    );
+    assert!(s.side(1).unwrap().updates > 0);
+}
+
+#[test]
+fn replacement_copies_the_winner_and_discards_the_rollout() {
+    let game = GameKind::PongCoop;
+    let spec = game.spec();
+    let mut l = PpoLearner::new(&spec, small_cfg(CriticInput::StateAndActions), 5).unwrap();
+    for _ in 0..4 {
+        step_once(&mut l, game, 2, false); // one update, so the optimizers have state
+    }
+    step_once(&mut l, game, 2, false);
+    assert_eq!(l.rollout_len(), 1);
+    let obs: Vec<f32> = (0..spec.obs_dim).map(|i| 0.3 - 0.05 * i as f32).collect();
+    let act = |p: &mut Box<dyn Policy>| {
+        let mut a = [0.0; 2];
+        p.act(&obs, &mut a);
+        a
+    };
+    let (mut p0, mut p1) = (l.policy(0).unwrap(), l.policy(1).unwrap());
+    assert_ne!(act(&mut p0), act(&mut p1));
+    l.replace(0, 1).unwrap();
+    assert_eq!(
+        act(&mut p0),
+        act(&mut l.policy(1).unwrap()),
+        "the loser acts exactly like the winner"
+    );
+    let (s0, s1) = (l.side(0).unwrap(), l.side(1).unwrap());
+    assert_eq!(
+        to_vec(s0.log_std.as_tensor()).unwrap(),
+        to_vec(s1.log_std.as_tensor()).unwrap()
+    );
+    assert_eq!(s1.actor_opt.steps(), 0);
+    assert_eq!(s1.critic_opt.steps(), 0);
+    assert!(s0.actor_opt.steps() > 0);
+    assert_eq!(
+        l.rollout_len(),
+        0,
+        "on-policy: the rollout in progress is dropped"
+    );
+    assert!(l.replace(1, 1).is_err() && l.replace(0, 2).is_err());
+}
+
+#[test]
+fn bad_inputs_are_errors_not_panics() {
+    let spec = GameKind::Pong.spec();
+    let mut l = PpoLearner::new(&spec, small_cfg(CriticInput::State), 1).unwrap();
+    let mut a = vec![0.0; 4];
+    assert!(l.act(&[0.0; 25], true, &mut a).is_err());
+    assert!(l.act(&[], true, &mut []).is_err());
+    assert!(l.act(&[0.0; 26], true, &mut a[..3]).is_err());
+    assert!(l.policy(2).is_err());
+    let exp = Experience {
+        obs: &[0.0; 26],
+        extra: &[],
+        actions: &[0.0; 4],
+        rewards: &[0.0; 2],
+        next_obs: &[0.0; 26],
+        next_extra: &[],
+        terminated: &[false],
+        truncated: &[false],
+    };
+    assert!(l.record(&exp).is_err(), "record without an exploring act");
+    l.act(&[0.0; 26], true, &mut a).unwrap();
+    assert!(
+        l.record(&Experience {
+            rewards: &[0.0; 3],
+            ..exp
+        })
+        .is_err()
+    );
+    l.act(&[0.1; 26], true, &mut a).unwrap();
+    assert!(
+        l.record(&exp).is_err(),
+        "observations differ from the act's"
+    );
+    for bad in [
+        PpoConfig {
+            gamma: 1.5,
+            ..PpoConfig::default()
+        },
+        PpoConfig {
+            minibatch: 0,
+            ..PpoConfig::default()
+        },
+        PpoConfig {
+            actor_lr: f64::NAN,
+            ..PpoConfig::default()
+        },
+        PpoConfig {
+            objective: Objective::Clipped { epsilon: 0.0 },
+            ..PpoConfig::default()
+        },
+        PpoConfig {
+            objective: Objective::KlPenalty { beta: -1.0 },
+            ..PpoConfig::default()
+        },
+        PpoConfig {
+            actor_hidden: vec![0],
+            ..PpoConfig::default()
+        },
+    ] {
+        assert!(PpoLearner::new(&spec, bad, 0).is_err());
+    }
+    let cfg = PpoConfig {
+        objective: Objective::Clipped { epsilon: 0.1 },
+        ..PpoConfig::default()
+    };
+    let json = serde_json::to_string(&cfg).unwrap();
+    assert_eq!(serde_json::from_str::<PpoConfig>(&json).unwrap(), cfg);
+    assert!(serde_json::from_str::<PpoConfig>(r#"{"betta": 1}"#).is_err());
+    let d: PpoConfig = serde_json::from_str(r#"{"rollout": 64}"#).unwrap();
+    assert_eq!(
+        (d.rollout, d.objective),
+        (64, Objective::KlPenalty { beta: 0.95 })
+    );
+}
+
+fn short_run(seed: u64) -> (Vec<[f32; 2]>, Vec<f32>, PpoLearner) {
+    let game = GameKind::PongCoop;
+    let cfg = PpoConfig {
+        rollout: 16,
+        minibatch: 64,
+        ..PpoConfig::default()
+    };
+    let mut l = PpoLearner::new(&game.spec(), cfg, seed).unwrap();
+    let sp = SelfPlayConfig {
+        envs: 4,
+        env_steps: 4 * 16 * 13,
+        seed,
+        ..SelfPlayConfig::default()
+    };
+    let rep = selfplay::run(game, &mut l, &sp, |_| {}).unwrap();
+    assert!(rep.updates > 0 && rep.episodes.len() >= 4);
+    let returns = rep.episodes.iter().map(|e| e.returns).collect();
+    (
+        returns,
+        to_vec(l.side(1).unwrap().actor.vars()[0].as_tensor()).unwrap(),
+        l,
+    )
+}
+
+#[test]
+fn same_seed_same_run_and_moments_stay_detached() {
+    let (ra, wa, l) = short_run(11);
+    let (rb, wb, _) = short_run(11);
+    assert_eq!(ra, rb);
+    assert_eq!(wa, wb);
+    let (_, wc, _) = short_run(12);
+    assert_ne!(wa, wc);
+    // Regression: candle leaves parameter gradients attached to their graph; if they reached
+    // Adam's moments, every moment would chain all earlier steps (memory, stack overflow).
+    let s = l.side(0).unwrap();
+    assert!(s.actor_opt.steps() > 0);
+    for opt in [&s.actor_opt, &s.critic_opt] {
+        let (m, v) = opt.moments();
+        assert!(m.iter().chain(v).all(|t| !t.track_op()));
+    }
+}
+
+/// The learning test's bar: trained bounces >= FACTOR * random bounces.
+const FACTOR: f32 = 1.3;
+
+fn bounces(m: &Matchup) -> u32 {
+    m.events.iter().map(|e| e.paddle_bounces()).sum()
+}
+
+/// Random vs random bounces over the 20 evaluation episodes (81 when measured).
+fn random_bounces() -> u32 {
+    let mut g = GameKind::PongCoop.make();
+    let (mut r1, mut r2) = (RandomPolicy::new(1), RandomPolicy::new(2));
+    bounces(&head_to_head(&mut g, &mut r1, &mut r2, 20, 7).unwrap())
+}
+
+/// Trains SPAC-PPO on cooperative pong by self-play (no replacement) and returns the paddle
+/// bounces of its two deterministic policies over 20 episodes.
+fn trained_bounces(lr: f64, seed: u64) -> u32 {
+    let game = GameKind::PongCoop;
+    // Faster than the defaults: larger steps and minibatches (candle's per-op overhead makes a
+    // gradient step on 512 rows about as dear as one on 32).
+    let cfg = PpoConfig {
+        actor_lr: lr,
+        critic_lr: lr,
+        rollout: 128,
+        minibatch: 512,
+        epochs: 10,
+        ..PpoConfig::default()
+    };
+    let mut l = PpoLearner::new(&game.spec(), cfg, seed).unwrap();
+    let sp = SelfPlayConfig {
+        envs: 8,
+        env_steps: 120 * 128 * 8, // 120 updates
+        replacement: ReplacementConfig {
+            enabled: false,
+            ..ReplacementConfig::default()
+        },
+        seed,
+    };
+    selfplay::run(game, &mut l, &sp, |_| {}).unwrap();
+    let (mut a, mut b) = (l.policy(0).unwrap(), l.policy(1).unwrap());
+    bounces(&head_to_head(&mut game.make(), &mut a, &mut b, 20, 7).unwrap())
+}
+
+// Measured (seeds 0-4, 122,880 steps, ~20 s each in the test profile): 175, 167, 158, 120 and
+// 144 bounces against random's 81, i.e. 1.48x-2.16x; the bar is 1.3x (105.3).
+#[test]
+fn spac_ppo_learns_to_keep_the_ball_in_play_in_cooperative_pong() {
+    let (random, trained) = (random_bounces(), trained_bounces(3e-3, 0));
+    eprintln!(
+        "cooperative pong, 20 episodes: trained pair {trained} bounces, random pair {random}"
+    );
+    assert!(
+        trained as f32 >= FACTOR * random as f32,
+        "trained pair {trained} bounces vs random pair {random} (bar {FACTOR}x)"
+    );
+}
+
+// The same run with learning rates 0 keeps the initial near-zero means: ~45 bounces.
+#[test]
+fn a_learner_that_cannot_learn_does_not_reach_the_bar() {
+    let (random, broken) = (random_bounces(), trained_bounces(0.0, 0));
+    eprintln!("cooperative pong, 20 episodes: learning rate 0 {broken} bounces, random {random}");
+    assert!(
+        (broken as f32) < FACTOR * random as f32,
+        "a learner with learning rate 0 made {broken} bounces vs random {random}"
+    );
+}
