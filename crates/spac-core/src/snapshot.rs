@@ -17,7 +17,7 @@ pub const POLICY_FORMAT: &str = "spac-policy/1";
 pub enum PolicyKind {
     /// `a = tanh(mlp(o))` (DDPG family).
     Deterministic,
-    /// `a ~ N(mlp(o), exp(log_std)^2)`; the mean is the deterministic action (PPO family).
+    /// `a ~ N(tanh(mlp(o)), exp(log_std)^2)`; the mean is the deterministic action (PPO family).
     Gaussian,
 }
 

@@ -61,6 +61,24 @@ pub fn deterministic_snapshot(
     })
 }
 
+/// A Gaussian actor's snapshot: mean network (`tanh`-squashed) and log standard deviation.
+pub fn gaussian_snapshot(
+    game: &str,
+    mean: &Mlp,
+    log_std: &Var,
+    version: PolicyVersion,
+) -> Result<PolicySnapshot> {
+    Ok(PolicySnapshot {
+        game: game.into(),
+        kind: PolicyKind::Gaussian,
+        activation: activation_name(mean.activation()).into(),
+        sizes: mean.sizes().to_vec(),
+        layers: mean.to_layers()?,
+        log_std: Some(to_vec(log_std.as_tensor())?),
+        version,
+    })
+}
+
 /// Rebuilds the actor network of a snapshot (shapes were verified when it was loaded), checking
 /// that it fits a game with `obs_dim` observations and `action_dim` actions.
 pub fn actor_from_snapshot(s: &PolicySnapshot, obs_dim: usize, action_dim: usize) -> Result<Mlp> {

@@ -5,6 +5,7 @@
 //! network). These loops over plain `f32` slices do the same arithmetic with no allocation.
 
 use spac_core::{PolicyKind, PolicySnapshot};
+
 use spac_env::Policy;
 
 use crate::{ModelError, Result};
@@ -37,6 +38,11 @@ impl FastActor {
         })
     }
 
+    /// Deterministic or Gaussian (for Gaussian policies the action computed is the mean).
+    pub fn kind(&self) -> PolicyKind {
+        self.kind
+    }
+
     /// Observation size.
     pub fn obs_dim(&self) -> usize {
         self.sizes[0]
@@ -47,8 +53,8 @@ impl FastActor {
         self.sizes[self.sizes.len() - 1]
     }
 
-    /// The deterministic action for one observation: `tanh(mlp(o))` for deterministic
-    /// policies, the Gaussian mean clipped to [-1, 1] for Gaussian ones. Inputs of the wrong
+    /// The deterministic action for one observation: `tanh(mlp(o))`, which is the action of a
+    /// deterministic policy and the mean of a Gaussian one. Inputs of the wrong
     /// length give a zero action (callers validate shapes at their boundary).
     pub fn act_into(&mut self, obs: &[f32], action: &mut [f32]) {
         if obs.len() != self.obs_dim() || action.len() != self.action_dim() {
@@ -75,11 +81,9 @@ impl FastActor {
             }
             std::mem::swap(a, b);
         }
+        // Both kinds squash with tanh: the deterministic action, or the Gaussian policy's mean.
         for (dst, y) in action.iter_mut().zip(&a[..ad]) {
-            *dst = match self.kind {
-                PolicyKind::Deterministic => y.tanh(),
-                PolicyKind::Gaussian => y.clamp(-1.0, 1.0),
-            };
+            *dst = y.tanh();
         }
     }
 }
@@ -135,6 +139,34 @@ mod tests {
             let mut bad = [9.0; 3];
             fast.act_into(&obs[1..], &mut bad);
             assert_eq!(bad, [0.0; 3]);
+        }
+    }
+
+    #[test]
+    fn a_ppo_snapshot_acts_like_the_ppo_policy() {
+        use crate::selfplay::SelfPlayLearner;
+        use crate::{PpoConfig, PpoLearner};
+        let spec = spac_env::GameKind::Pong.spec();
+        let ppo = PpoLearner::new(&spec, PpoConfig::default(), 5).unwrap();
+        let side = ppo.side(1).unwrap();
+        let snap = crate::checkpoint::gaussian_snapshot(
+            "pong",
+            &side.actor,
+            &side.log_std,
+            spac_core::PolicyVersion(3),
+        )
+        .unwrap();
+        let snap = PolicySnapshot::from_bytes(&snap.to_bytes().unwrap()).unwrap();
+        assert_eq!(snap.log_std.as_ref().map(Vec::len), Some(2));
+        let mut fast = FastActor::from_snapshot(&snap).unwrap();
+        assert_eq!(fast.kind(), PolicyKind::Gaussian);
+        let mut slow = ppo.policy(1).unwrap();
+        let obs: Vec<f32> = (0..13).map(|i| (i as f32 * 0.37).sin()).collect();
+        let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
+        fast.act_into(&obs, &mut a);
+        slow.act(&obs, &mut b);
+        for k in 0..2 {
+            assert!((a[k] - b[k]).abs() < 1e-5, "{a:?} vs {b:?}");
         }
     }
 }
