@@ -118,28 +118,120 @@ fn put_adam(f: &mut TensorFile, prefix: &str, opt: &Adam) -> Result<()> {
     Ok(())
 }
 
-/// The complete training state of DDPG side `side`.
+fn parse_u64(f: &TensorFile, key: &str, path: &str) -> Result<u64> {
+    f.meta(key, path)?
+        .parse::<u64>()
+        .map_err(|e| ckpt(path, format!("metadata `{key}`: {e}")))
+}
+
+/// Writes a side's training state: every named parameter, every optimizer's moments and step
+/// count, and the metadata loaders check.
+fn save_side(
+    header: [(&str, String); 4],
+    named: Vec<(String, Var)>,
+    opts: &[(&str, &Adam)],
+) -> Result<TensorFile> {
+    let mut f = TensorFile::default();
+    put_vars(&mut f, named)?;
+    for (prefix, opt) in opts {
+        put_adam(&mut f, prefix, opt)?;
+    }
+    for (k, v) in header {
+        f.metadata.insert(k.into(), v);
+    }
+    Ok(f)
+}
+
+/// Restores a side written by [`save_side`]: checks the format tag, the game, every tensor's
+/// presence and shape and the exact tensor count before changing anything; returns the
+/// `updates` counter.
+fn load_side(
+    f: &TensorFile,
+    path: &str,
+    format: &str,
+    game: &str,
+    named: Vec<(String, Var)>,
+    opts: Vec<(&str, &mut Adam)>,
+) -> Result<u64> {
+    let found = f.meta("format", path)?;
+    if found != format {
+        return Err(ckpt(path, format!("format `{found}` is not `{format}`")));
+    }
+    let g = f.meta("game", path)?;
+    if g != game {
+        return Err(ckpt(
+            path,
+            format!("checkpoint is for game `{g}`, this learner plays `{game}`"),
+        ));
+    }
+    for (n, v) in &named {
+        f.expect(n, v.dims(), path)?;
+    }
+    let mut expected = named.len();
+    let dims: Vec<Vec<Vec<usize>>> = opts
+        .iter()
+        .map(|(_, o)| o.moments().0.iter().map(|t| t.dims().to_vec()).collect())
+        .collect();
+    for ((prefix, _), dims) in opts.iter().zip(&dims) {
+        for (i, dim) in dims.iter().enumerate() {
+            f.expect(&format!("{prefix}.m.{i}"), dim, path)?;
+            f.expect(&format!("{prefix}.v.{i}"), dim, path)?;
+        }
+        parse_u64(f, &format!("{prefix}.steps"), path)?;
+        expected += 2 * dims.len();
+    }
+    if f.tensors.len() != expected {
+        return Err(ckpt(
+            path,
+            format!(
+                "{} tensors, expected {expected}: the architecture differs",
+                f.tensors.len()
+            ),
+        ));
+    }
+    let updates = parse_u64(f, "updates", path)?;
+    set_vars(f, named, path)?;
+    for ((prefix, opt), dims) in opts.into_iter().zip(&dims) {
+        take_adam(f, prefix, opt, dims, path)?;
+    }
+    Ok(updates)
+}
+
+fn header(format: &str, game: &str, updates: u64, config: String) -> [(&'static str, String); 4] {
+    [
+        ("format", format.into()),
+        ("game", game.into()),
+        ("updates", updates.to_string()),
+        ("config", config),
+    ]
+}
+
+fn config_json<T: serde::Serialize>(c: &T) -> Result<String> {
+    serde_json::to_string(c).map_err(|e| ModelError::Config(e.to_string()))
+}
+
+fn ddpg_named(s: &crate::ddpg::DdpgSide) -> Vec<(String, Var)> {
+    let mut v = s.actor.named_vars("actor");
+    v.extend(s.critic.named_vars("critic"));
+    v.extend(s.target_actor.named_vars("target_actor"));
+    v.extend(s.target_critic.named_vars("target_critic"));
+    v
+}
+
+/// The complete training state of DDPG side `side`: actor, critic, both targets, both
+/// optimizers' moments and step counts, the update counter and the config.
 pub fn save_ddpg_side(d: &Ddpg, side: usize) -> Result<TensorFile> {
     let s = d.side(side);
-    let mut f = TensorFile::default();
-    put_vars(&mut f, s.actor.named_vars("actor"))?;
-    put_vars(&mut f, s.critic.named_vars("critic"))?;
-    put_vars(&mut f, s.target_actor.named_vars("target_actor"))?;
-    put_vars(&mut f, s.target_critic.named_vars("target_critic"))?;
-    put_adam(&mut f, "opt.actor", &s.actor_opt)?;
-    put_adam(&mut f, "opt.critic", &s.critic_opt)?;
-    let m = &mut f.metadata;
-    m.insert("format".into(), DDPG_SIDE_FORMAT.into());
-    m.insert("game".into(), d.spec().name.into());
-    m.insert("side".into(), side.to_string());
-    m.insert("updates".into(), s.updates.to_string());
-    m.insert("actor_sizes".into(), format!("{:?}", s.actor.sizes()));
-    m.insert("critic_sizes".into(), format!("{:?}", s.critic.sizes()));
-    m.insert(
-        "config".into(),
-        serde_json::to_string(d.config()).map_err(|e| ModelError::Config(e.to_string()))?,
-    );
-    Ok(f)
+    save_side(
+        header(
+            DDPG_SIDE_FORMAT,
+            d.spec().name,
+            s.updates,
+            config_json(d.config())?,
+        ),
+        ddpg_named(s),
+        &[("opt.actor", &s.actor_opt), ("opt.critic", &s.critic_opt)],
+    )
 }
 
 fn set_vars(f: &TensorFile, named: Vec<(String, Var)>, path: &str) -> Result<()> {
@@ -159,93 +251,85 @@ fn take_adam(
 ) -> Result<()> {
     let (mut m, mut v) = (Vec::new(), Vec::new());
     for (i, d) in dims.iter().enumerate() {
-        m.push(Tensor::from_slice(
-            &f.expect(&format!("{prefix}.m.{i}"), d, path)?.data,
-            d.as_slice(),
-            &Device::Cpu,
-        )?);
-        v.push(Tensor::from_slice(
-            &f.expect(&format!("{prefix}.v.{i}"), d, path)?.data,
-            d.as_slice(),
-            &Device::Cpu,
-        )?);
+        for (kind, out) in [("m", &mut m), ("v", &mut v)] {
+            let t = f.expect(&format!("{prefix}.{kind}.{i}"), d, path)?;
+            out.push(Tensor::from_slice(&t.data, d.as_slice(), &Device::Cpu)?);
+        }
     }
-    let steps = f
-        .meta(&format!("{prefix}.steps"), path)?
-        .parse::<u64>()
-        .map_err(|e| ckpt(path, format!("{prefix}.steps: {e}")))?;
-    opt.restore(m, v, steps)
+    opt.restore(m, v, parse_u64(f, &format!("{prefix}.steps"), path)?)
 }
 
 /// Restores side `side` of `d` from a file written by [`save_ddpg_side`]. The file must be for the
 /// same game and architecture; nothing is changed if any check fails.
 pub fn load_ddpg_side(d: &mut Ddpg, side: usize, f: &TensorFile, path: &str) -> Result<()> {
-    let format = f.meta("format", path)?;
-    if format != DDPG_SIDE_FORMAT {
-        return Err(ckpt(
-            path,
-            format!("format `{format}` is not `{DDPG_SIDE_FORMAT}`"),
-        ));
-    }
-    let game = f.meta("game", path)?;
-    if game != d.spec().name {
-        return Err(ckpt(
-            path,
-            format!(
-                "checkpoint is for game `{game}`, this learner plays `{}`",
-                d.spec().name
-            ),
-        ));
-    }
-    let s = d.side(side);
-    // Check every tensor before touching anything.
-    let nets = [
-        s.actor.named_vars("actor"),
-        s.critic.named_vars("critic"),
-        s.target_actor.named_vars("target_actor"),
-        s.target_critic.named_vars("target_critic"),
-    ];
-    let mut expected = 0;
-    for named in &nets {
-        for (n, v) in named {
-            f.expect(n, v.dims(), path)?;
-            expected += 1;
-        }
-    }
-    let adims = |m: &Mlp| {
-        m.vars()
-            .iter()
-            .map(|v| v.dims().to_vec())
-            .collect::<Vec<_>>()
-    };
-    let (ad, cd) = (adims(&s.actor), adims(&s.critic));
-    for (prefix, dims) in [("opt.actor", &ad), ("opt.critic", &cd)] {
-        for (i, dim) in dims.iter().enumerate() {
-            f.expect(&format!("{prefix}.m.{i}"), dim, path)?;
-            f.expect(&format!("{prefix}.v.{i}"), dim, path)?;
-        }
-        f.meta(&format!("{prefix}.steps"), path)?;
-    }
-    expected += 2 * (ad.len() + cd.len());
-    if f.tensors.len() != expected {
-        return Err(ckpt(
-            path,
-            format!(
-                "{} tensors, expected {expected}: the architecture differs",
-                f.tensors.len()
-            ),
-        ));
-    }
-    let updates = f
-        .meta("updates", path)?
-        .parse::<u64>()
-        .map_err(|e| ckpt(path, format!("updates: {e}")))?;
-    for named in nets {
-        set_vars(f, named, path)?;
-    }
+    let game = d.spec().name;
     let s = d.side_mut(side);
-    take_adam(f, "opt.actor", &mut s.actor_opt, &ad, path)?;
-    take_adam(f, "opt.critic", &mut s.critic_opt, &cd, path)?;
+    let named = ddpg_named(s);
+    let updates = load_side(
+        f,
+        path,
+        DDPG_SIDE_FORMAT,
+        game,
+        named,
+        vec![
+            ("opt.actor", &mut s.actor_opt),
+            ("opt.critic", &mut s.critic_opt),
+        ],
+    )?;
+    s.updates = updates;
+    Ok(())
+}
+
+/// Format tag of a PPO side's training state.
+pub const PPO_SIDE_FORMAT: &str = "spac-ppo-side/1";
+
+fn ppo_named(s: &crate::ppo::learner::PpoSide) -> Vec<(String, Var)> {
+    let mut v = s.actor.named_vars("actor");
+    v.push(("actor.log_std".into(), s.log_std.clone()));
+    v.extend(s.critic.named_vars("critic"));
+    v
+}
+
+/// The complete training state of PPO side `side`: mean network, log-std, value critic, both
+/// optimizers, the update counter and the config.
+pub fn save_ppo_side(p: &crate::PpoLearner, side: usize) -> Result<TensorFile> {
+    use crate::selfplay::SelfPlayLearner;
+    let s = p.side(side)?;
+    save_side(
+        header(
+            PPO_SIDE_FORMAT,
+            p.spec().name,
+            s.updates,
+            config_json(p.config())?,
+        ),
+        ppo_named(s),
+        &[("opt.actor", &s.actor_opt), ("opt.critic", &s.critic_opt)],
+    )
+}
+
+/// Restores PPO side `side` from a file written by [`save_ppo_side`]; nothing changes on error.
+/// The rollout in progress is kept: it is the caller's choice to resume collecting.
+pub fn load_ppo_side(
+    p: &mut crate::PpoLearner,
+    side: usize,
+    f: &TensorFile,
+    path: &str,
+) -> Result<()> {
+    use crate::selfplay::SelfPlayLearner;
+    let game = p.spec().name;
+    let s = p.side_mut(side)?;
+    let named = ppo_named(s);
+    let updates = load_side(
+        f,
+        path,
+        PPO_SIDE_FORMAT,
+        game,
+        named,
+        vec![
+            ("opt.actor", &mut s.actor_opt),
+            ("opt.critic", &mut s.critic_opt),
+        ],
+    )?;
     s.updates = updates;
     Ok(())
 }
@@ -441,5 +525,31 @@ mod tests {
             load_ddpg(&mut d, dir.path()),
             Err(ModelError::Io { .. })
         ));
+    }
+
+    #[test]
+    fn ppo_side_round_trips_and_rejects_a_ddpg_file() {
+        use crate::selfplay::SelfPlayLearner;
+        use crate::{PpoConfig, PpoLearner};
+        let spec = GameKind::Pong.spec();
+        let a = PpoLearner::new(&spec, PpoConfig::default(), 1).unwrap();
+        let mut b = PpoLearner::new(&spec, PpoConfig::default(), 2).unwrap();
+        let f = TensorFile::from_bytes(&save_ppo_side(&a, 0).unwrap().to_bytes().unwrap(), "p")
+            .unwrap();
+        load_ppo_side(&mut b, 1, &f, "p").unwrap();
+        let obs: Vec<f32> = (0..13).map(|i| i as f32 * 0.05).collect();
+        let (mut x, mut y) = ([0.0; 2], [0.0; 2]);
+        a.policy(0).unwrap().act(&obs, &mut x);
+        b.policy(1).unwrap().act(&obs, &mut y);
+        assert_eq!(x, y);
+        assert_eq!(
+            to_vec(b.side(1).unwrap().log_std.as_tensor()).unwrap(),
+            to_vec(a.side(0).unwrap().log_std.as_tensor()).unwrap()
+        );
+        let ddpg = save_ddpg_side(&trained(1), 0).unwrap();
+        let err = load_ppo_side(&mut b, 0, &ddpg, "d")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("is not `spac-ppo-side/1`"), "{err}");
     }
 }

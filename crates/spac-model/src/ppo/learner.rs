@@ -140,6 +140,11 @@ impl PpoLearner {
         self.sides.get(side).ok_or_else(|| bad_side(side))
     }
 
+    /// One side's networks and optimizers, mutably (checkpoint loading).
+    pub fn side_mut(&mut self, side: usize) -> Result<&mut PpoSide> {
+        self.sides.get_mut(side).ok_or_else(|| bad_side(side))
+    }
+
     /// Environment steps recorded (summed over environments).
     pub fn steps(&self) -> u64 {
         self.steps
