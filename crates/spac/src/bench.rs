@@ -192,3 +192,53 @@ pub fn actor_b1(n: usize) -> anyhow::Result<(f64, f64)> {
     }
     Ok((percentiles(candle).0, percentiles(plain).0))
 }
+
+/// Times SPAC-PPO's update on the peer's shapes: a rollout of `rollout` steps x 8 environments
+/// is collected with synthetic observations, then the update (GAE, one epoch of minibatches for
+/// both sides) is timed. Returns microseconds per minibatch step of one side.
+pub fn ppo_update(minibatch: usize, rollout: usize, repeats: usize) -> anyhow::Result<f64> {
+    use spac_model::selfplay::{Experience, SelfPlayLearner};
+    use spac_model::{PpoConfig, PpoLearner};
+    let spec = peer_spec();
+    let envs = 8;
+    let cfg = PpoConfig {
+        rollout,
+        minibatch,
+        epochs: 1,
+        ..PpoConfig::default()
+    };
+    let mut ppo = PpoLearner::new(&spec, cfg, 0)?;
+    let mut rng = Pcg64Mcg::seed_from_u64(1);
+    let n_obs = envs * spec.players * spec.obs_dim;
+    let mut actions = vec![0.0; envs * spec.joint_action_dim()];
+    let (term, trunc) = (vec![false; envs], vec![false; envs]);
+    let mut times = Vec::new();
+    let mut obs: Vec<f32> = (0..n_obs).map(|_| rng.random_range(-1.0..=1.0)).collect();
+    while times.len() < repeats {
+        ppo.act(&obs, true, &mut actions)?;
+        let next: Vec<f32> = (0..n_obs).map(|_| rng.random_range(-1.0..=1.0)).collect();
+        let rewards: Vec<f32> = (0..envs * spec.players)
+            .map(|_| rng.random_range(-1.0..=1.0))
+            .collect();
+        let exp = Experience {
+            obs: &obs,
+            extra: &[],
+            actions: &actions,
+            rewards: &rewards,
+            next_obs: &next,
+            next_extra: &[],
+            terminated: &term,
+            truncated: &trunc,
+        };
+        let t = Instant::now();
+        let stats = ppo.record(&exp)?;
+        let us = t.elapsed().as_secs_f64() * 1e6;
+        if let Some(s) = stats
+            && s.updates > 0
+        {
+            times.push(us / s.updates as f64);
+        }
+        obs = next;
+    }
+    Ok(percentiles(times).0)
+}

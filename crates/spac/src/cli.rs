@@ -160,6 +160,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                         t.batch, t.one_side_us, t.p10_p90.0, t.p10_p90.1, t.two_sides_us
                     );
                 }
+                for b in [32usize, 256, 1024] {
+                    let us = crate::bench::ppo_update(b, 128, 3)?;
+                    println!(
+                        "bench model algo=spac-ppo minibatch={b} us_per_minibatch_step={us:.1}"
+                    );
+                }
                 let (candle, fast) = crate::bench::actor_b1(20_000)?;
                 println!("bench model actor_b1_us={fast:.2} candle_actor_b1_us={candle:.2}");
             }
