@@ -8,6 +8,7 @@ use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 
 use crate::Result;
+use crate::nets::{set_values, to_vec, with_values};
 
 /// Adam hyper-parameters.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -72,33 +73,81 @@ impl Adam {
 
     /// Applies one update from `grads`; parameters without a gradient are left alone.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        // Gradients are read out as plain values: candle leaves a parameter's gradient attached
+        // to the graph that produced it, and folding tensors into the moments would chain every
+        // step's graph to the next (memory growth and, when dropped, a stack overflow).
+        let gs = self
+            .vars
+            .iter()
+            .map(|var| grads.get(var).map(to_vec).transpose())
+            .collect::<Result<Vec<Option<Vec<f32>>>>>()?;
         self.t += 1;
+        for (k, g) in gs.iter().enumerate() {
+            if let Some(g) = g {
+                self.apply(k, g)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Applies one update from plain gradients, one per parameter in construction order
+    /// (row-major values, as many as the parameter has). The same update as [`Adam::step`],
+    /// computed in a single pass over each parameter.
+    pub fn step_values(&mut self, grads: &[Vec<f32>]) -> Result<()> {
+        crate::error::check_len("gradients", grads.len(), self.vars.len())?;
+        for (g, var) in grads.iter().zip(&self.vars) {
+            crate::error::check_len("gradient", g.len(), var.elem_count())?;
+        }
+        self.t += 1;
+        for (k, g) in grads.iter().enumerate() {
+            self.apply(k, g)?;
+        }
+        Ok(())
+    }
+
+    /// The fused Adam update of parameter `k` at step `self.t`:
+    /// `m <- b1 m + (1 - b1) g`, `v <- b2 v + (1 - b2) g^2`,
+    /// `p <- p - lr c1 m / (sqrt(c2 v) + eps)` with `c1 = 1 / (1 - b1^t)`, `c2 = 1 / (1 - b2^t)`.
+    fn apply(&mut self, k: usize, g: &[f32]) -> Result<()> {
         let AdamConfig {
             lr,
             beta1,
             beta2,
             eps,
         } = self.cfg;
-        let t = self.t as i32;
+        let t = self.t.min(i32::MAX as u64) as i32;
         let c1 = 1.0 / (1.0 - beta1.powi(t));
         let c2 = 1.0 / (1.0 - beta2.powi(t));
-        for ((var, m), v) in self
-            .vars
-            .iter()
-            .zip(self.m.iter_mut())
-            .zip(self.v.iter_mut())
-        {
-            let Some(g) = grads.get(var) else { continue };
-            // candle leaves parameter gradients attached to the graph that produced them; folding
-            // them into the moments unchanged would chain every step's graph to the next (memory
-            // growth, slower steps, and a stack overflow when the chain is finally dropped).
-            let g = g.detach();
-            let g = &g;
-            *m = ((&*m * beta1)? + (g * (1.0 - beta1))?)?;
-            *v = ((&*v * beta2)? + (g.sqr()? * (1.0 - beta2))?)?;
-            let step = ((&*m * (lr * c1))? / ((&*v * c2)?.sqrt()? + eps)?)?;
-            var.set(&(var.as_tensor() - step)?)?;
-        }
+        let (b1, b2, nb1, nb2) = (
+            beta1 as f32,
+            beta2 as f32,
+            (1.0 - beta1) as f32,
+            (1.0 - beta2) as f32,
+        );
+        let (lrc1, c2, eps) = ((lr * c1) as f32, c2 as f32, eps as f32);
+        let var = &self.vars[k];
+        let n = g.len();
+        let (mut m, mut v, mut p) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
+        with_values(&self.m[k], |mv| {
+            with_values(&self.v[k], |vv| {
+                with_values(var.as_tensor(), |pv| {
+                    let (mv, vv, pv) = (&mv[..n], &vv[..n], &pv[..n]);
+                    for i in 0..n {
+                        let g = g[i];
+                        let m1 = b1 * mv[i] + nb1 * g;
+                        let v1 = b2 * vv[i] + nb2 * (g * g);
+                        m[i] = m1;
+                        v[i] = v1;
+                        p[i] = pv[i] - (lrc1 * m1) / ((v1 * c2).sqrt() + eps);
+                    }
+                })
+            })
+        })???;
+        crate::error::check_len("optimizer state", p.len(), n)?;
+        let shape = var.shape().clone();
+        self.m[k] = Tensor::from_vec(m, &shape, var.device())?;
+        self.v[k] = Tensor::from_vec(v, &shape, var.device())?;
+        set_values(var, p)?;
         Ok(())
     }
 
@@ -179,6 +228,56 @@ mod tests {
         opt.reset().unwrap();
         assert_eq!(opt.steps(), 0);
         assert_eq!(opt.moments().0[0].to_vec1::<f32>().unwrap(), [0.0; 3]);
+    }
+
+    #[test]
+    fn fused_step_matches_the_tensor_reference() {
+        // Reference: the textbook update with tensor ops, m and v kept alongside.
+        let dev = Device::Cpu;
+        let cfg = AdamConfig {
+            lr: 0.01,
+            ..AdamConfig::default()
+        };
+        let init = [0.5f32, -1.5, 2.0, 0.0, 3.0, -0.25];
+        let x = Var::from_tensor(&Tensor::from_slice(&init, (2, 3), &dev).unwrap()).unwrap();
+        let mut opt = Adam::new(vec![x.clone()], cfg).unwrap();
+        let mut p = Tensor::from_slice(&init, (2, 3), &dev).unwrap();
+        let (mut m, mut v) = (p.zeros_like().unwrap(), p.zeros_like().unwrap());
+        for t in 1..=20i32 {
+            let g: Vec<f32> = (0..6)
+                .map(|i| ((i as f32 + 1.0) * (t as f32) * 0.7).sin() * (i as f32 + 0.5))
+                .collect();
+            let gt = Tensor::from_slice(&g, (2, 3), &dev).unwrap();
+            if t % 2 == 0 {
+                opt.step_values(std::slice::from_ref(&g)).unwrap();
+            } else {
+                // The GradStore path must give the same update.
+                let loss = (x.as_tensor() * &gt).unwrap().sum_all().unwrap();
+                opt.step(&loss.backward().unwrap()).unwrap();
+            }
+            let (b1, b2) = (cfg.beta1, cfg.beta2);
+            let c1 = 1.0 / (1.0 - b1.powi(t));
+            let c2 = 1.0 / (1.0 - b2.powi(t));
+            m = ((&m * b1).unwrap() + (&gt * (1.0 - b1)).unwrap()).unwrap();
+            v = ((&v * b2).unwrap() + (gt.sqr().unwrap() * (1.0 - b2)).unwrap()).unwrap();
+            let step = ((&m * (cfg.lr * c1)).unwrap()
+                / ((&v * c2).unwrap().sqrt().unwrap() + cfg.eps).unwrap())
+            .unwrap();
+            p = (&p - step).unwrap();
+            let (got, want) = (to_vec(x.as_tensor()).unwrap(), to_vec(&p).unwrap());
+            for (a, b) in got.iter().zip(&want) {
+                assert!((a - b).abs() < 1e-6, "step {t}: {got:?} vs {want:?}");
+            }
+            let (om, ov) = opt.moments();
+            for (a, b) in [(&om[0], &m), (&ov[0], &v)] {
+                assert_eq!(a.dims(), &[2, 3]);
+                for (a, b) in to_vec(a).unwrap().iter().zip(to_vec(b).unwrap()) {
+                    assert!((a - b).abs() < 1e-6);
+                }
+            }
+        }
+        assert_eq!(opt.steps(), 20);
+        assert!(opt.step_values(&[vec![0.0; 5]]).is_err());
     }
 
     #[test]

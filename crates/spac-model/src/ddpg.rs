@@ -7,14 +7,14 @@
 //! Teammates (soccer) share their side's actor and critic: every player of the side contributes
 //! one row per sampled transition.
 
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use spac_env::GameSpec;
 
 use crate::adam::{Adam, AdamConfig};
 use crate::critic::{CriticInput, observation_part, others, others_actions_part};
-use crate::nets::{Activation, Mlp, matrix, to_vec};
+use crate::nets::{Activation, Mlp, axpy, dot, matrix, storage, take_values, to_vec, values};
 use crate::noise::NoiseConfig;
 use crate::replay::ReplayBuffer;
 use crate::{ModelError, Result};
@@ -150,17 +150,21 @@ pub fn td_targets(
     );
 }
 
-/// CPU-side columns of one sampled batch for one side.
+/// Gradients of a network's parameters, in [`Mlp::vars`] order.
+type Grads = Vec<Vec<f32>>;
+
+/// CPU-side columns of one sampled batch for one side (buffers reused between updates).
 #[derive(Debug, Default)]
 struct Batch {
-    x: Vec<f32>,
-    x_next: Vec<f32>,
+    /// Critic inputs `[x, a_own, a_others]` of the sampled transitions, `(rows, q_input_dim)`.
+    xin: Vec<f32>,
+    /// Critic inputs at the next state; the action columns hold the target actors' actions.
+    xin_next: Vec<f32>,
     own_obs: Vec<f32>,
-    own_act: Vec<f32>,
-    others_act: Vec<f32>,
     rewards: Vec<f32>,
     not_done: Vec<f32>,
     next_obs: [Vec<f32>; 2],
+    y: Vec<f32>,
 }
 
 /// Self-play (SPAC-)DDPG for both sides of a game.
@@ -250,24 +254,18 @@ impl Ddpg {
         Ok(())
     }
 
-    /// Fills `self.batch` for `side` from `self.idx`.
+    /// Fills `self.batch` for `side` from `self.idx` (the next-state action columns are left
+    /// for [`Ddpg::target_actions`]).
     fn gather(&mut self, side: usize, replay: &ReplayBuffer) {
         let (spec, input, b) = (&self.spec, self.cfg.critic_input, &mut self.batch);
-        let (xd, od, ad, oad) = (
-            input.observation_dim(spec),
-            spec.obs_dim,
-            spec.action_dim,
-            input.others_action_dim(spec),
-        );
+        let (xd, od, ad) = (input.observation_dim(spec), spec.obs_dim, spec.action_dim);
+        let qd = input.q_input_dim(spec);
         let rows = self.idx.len() * spec.players_per_side;
-        for v in [&mut b.x, &mut b.x_next] {
+        for v in [&mut b.xin, &mut b.xin_next] {
             v.clear();
-            v.resize(rows * xd, 0.0);
+            v.resize(rows * qd, 0.0);
         }
         b.own_obs.clear();
-        b.own_act.clear();
-        b.others_act.clear();
-        b.others_act.resize(rows * oad, 0.0);
         b.rewards.clear();
         b.not_done.clear();
         for v in b.next_obs.iter_mut() {
@@ -285,25 +283,19 @@ impl Ddpg {
             for p in spec.players_of(side) {
                 let extra = &t.extra[side * e..(side + 1) * e];
                 let next_extra = &t.next_extra[side * e..(side + 1) * e];
-                observation_part(input, spec, p, t.obs, extra, &mut b.x[r * xd..(r + 1) * xd]);
+                let row = &mut b.xin[r * qd..(r + 1) * qd];
+                observation_part(input, spec, p, t.obs, extra, &mut row[..xd]);
+                row[xd..xd + ad].copy_from_slice(&t.actions[p * ad..(p + 1) * ad]);
+                others_actions_part(input, spec, p, t.actions, &mut row[xd + ad..]);
                 observation_part(
                     input,
                     spec,
                     p,
                     t.next_obs,
                     next_extra,
-                    &mut b.x_next[r * xd..(r + 1) * xd],
-                );
-                others_actions_part(
-                    input,
-                    spec,
-                    p,
-                    t.actions,
-                    &mut b.others_act[r * oad..(r + 1) * oad],
+                    &mut b.xin_next[r * qd..r * qd + xd],
                 );
                 b.own_obs.extend_from_slice(&t.obs[p * od..(p + 1) * od]);
-                b.own_act
-                    .extend_from_slice(&t.actions[p * ad..(p + 1) * ad]);
                 b.rewards.push(t.rewards[p]);
                 b.not_done.push(if t.terminated { 0.0 } else { 1.0 });
                 r += 1;
@@ -311,53 +303,86 @@ impl Ddpg {
         }
     }
 
-    /// The target actions of every player for the batch: own `(rows, A)` and others'
-    /// `(rows, others)` laid out like the critic input.
-    fn target_actions(&self, side: usize) -> Result<(Vec<f32>, Vec<f32>)> {
+    /// Writes the target actions of every player (own, then the others laid out like the
+    /// critic input) into the action columns of `self.batch.xin_next`. No gradient.
+    fn target_actions(&mut self, side: usize) -> Result<()> {
         let spec = &self.spec;
-        let (ad, k) = (spec.action_dim, spec.players_per_side);
+        let (ad, k, od) = (spec.action_dim, spec.players_per_side, spec.obs_dim);
+        let input = self.cfg.critic_input;
+        let (xd, oad, qd) = (
+            input.observation_dim(spec),
+            input.others_action_dim(spec),
+            input.q_input_dim(spec),
+        );
+        let b = &mut self.batch;
         let mut next: [Vec<f32>; 2] = [Vec::new(), Vec::new()];
         for (q, out) in next.iter_mut().enumerate() {
-            let o = matrix(&self.batch.next_obs[q], spec.obs_dim, &self.device)?;
-            *out = to_vec(&self.sides[q].target_actor.forward(&o)?.tanh()?)?;
+            let obs = storage(std::mem::take(&mut b.next_obs[q]));
+            let n = values(&obs).len() / od;
+            let mut a = self.sides[q].target_actor.view().forward(&obs, n)?.out;
+            b.next_obs[q] = take_values(obs);
+            a.iter_mut().for_each(|v| *v = v.tanh());
+            *out = a;
         }
-        let b = self.idx.len();
-        let oad = self.cfg.critic_input.others_action_dim(spec);
-        let (mut own, mut oth) = (
-            Vec::with_capacity(b * k * ad),
-            Vec::with_capacity(b * k * oad),
-        );
         // Row of (transition t, player p) in next[side(p)] is t * k + (p - first player of that side).
         let at = |t: usize, p: usize| {
             let q = spec.side_of(p);
             let row = t * k + (p - q * k);
             &next[q][row * ad..(row + 1) * ad]
         };
-        for t in 0..b {
+        let mut r = 0;
+        for t in 0..self.idx.len() {
             for p in spec.players_of(side) {
-                own.extend_from_slice(at(t, p));
+                let row = &mut b.xin_next[r * qd..(r + 1) * qd];
+                row[xd..xd + ad].copy_from_slice(at(t, p));
                 if oad > 0 {
-                    for q in others(spec, p) {
-                        oth.extend_from_slice(at(t, q));
+                    for (slot, q) in others(spec, p).enumerate() {
+                        let o = xd + ad + slot * ad;
+                        row[o..o + ad].copy_from_slice(at(t, q));
                     }
                 }
+                r += 1;
             }
         }
-        Ok((own, oth))
-    }
-
-    fn critic_in(&self, x: &Tensor, own: &Tensor, oth: &[f32]) -> Result<Tensor> {
-        let oad = self.cfg.critic_input.others_action_dim(&self.spec);
-        if oad == 0 {
-            return Ok(Tensor::cat(&[x, own], 1)?);
-        }
-        let o = matrix(oth, oad, &self.device)?;
-        Ok(Tensor::cat(&[x, own, &o], 1)?)
+        Ok(())
     }
 
     /// One update of `side`: a critic TD step, an actor step through the critic, soft updates
     /// of both targets. Needs at least one stored transition.
+    ///
+    /// Forward and backward passes are computed by hand on CPU buffers (candle's gemm for the
+    /// matrix products, no autograd graph): the target networks and the TD target need no
+    /// gradient, and the actor step back-propagates through the critic to the action only.
+    /// The actor step uses the critic's weights from before this update's critic step.
     pub fn update(&mut self, side: usize, replay: &ReplayBuffer) -> Result<UpdateStats> {
+        let (critic_grads, actor_grads, stats) = self.gradients(side, replay)?;
+        let tau = self.cfg.tau;
+        let s = &mut self.sides[side];
+        s.critic_opt.step_values(&critic_grads)?;
+        s.actor_opt.step_values(&actor_grads)?;
+        s.target_critic.soft_update_from(&s.critic, tau)?;
+        s.target_actor.soft_update_from(&s.actor, tau)?;
+        s.updates += 1;
+        let UpdateStats {
+            critic_loss,
+            actor_loss,
+            ..
+        } = stats;
+        if !(critic_loss.is_finite() && actor_loss.is_finite()) {
+            return Err(ModelError::Config(format!(
+                "side {side}: losses became non-finite (critic {critic_loss}, actor {actor_loss}); lower the learning rates"
+            )));
+        }
+        Ok(stats)
+    }
+
+    /// Samples a batch and computes the critic's and the actor's loss gradients (in
+    /// [`Mlp::vars`] order) of one update of `side`, without applying them.
+    fn gradients(
+        &mut self,
+        side: usize,
+        replay: &ReplayBuffer,
+    ) -> Result<(Grads, Grads, UpdateStats)> {
         if replay.is_empty() {
             return Err(ModelError::Config(
                 "cannot update from an empty replay buffer".into(),
@@ -367,67 +392,100 @@ impl Ddpg {
         replay.sample_into(&mut self.rng, self.cfg.batch_size, &mut idx);
         self.idx = idx;
         self.gather(side, replay);
+        self.target_actions(side)?;
         let spec = &self.spec;
-        let dev = &self.device;
-        let xd = self.cfg.critic_input.observation_dim(spec);
-        let (own_next, oth_next) = self.target_actions(side)?;
-        let b = &self.batch;
+        let input = self.cfg.critic_input;
+        let (xd, ad, qd) = (
+            input.observation_dim(spec),
+            spec.action_dim,
+            input.q_input_dim(spec),
+        );
+        let b = &mut self.batch;
         let rows = b.rewards.len();
+        let inv = 1.0 / rows as f32;
+        let s = &self.sides[side];
 
-        // Critic: minimise (Q(x, a) - y)^2 with y from the target networks (no gradient).
-        let x_next = matrix(&b.x_next, xd, dev)?;
-        let a_next = matrix(&own_next, spec.action_dim, dev)?;
-        let q_next = to_vec(
-            &self.sides[side]
-                .target_critic
-                .forward(&self.critic_in(&x_next, &a_next, &oth_next)?)?,
-        )?;
-        let mut y = Vec::with_capacity(rows);
+        // TD target y = r + γ (1 - done) Q'(S', a') from the target critic (no gradient).
+        let xin_next = storage(std::mem::take(&mut b.xin_next));
+        let q_next = s.target_critic.view().forward(&xin_next, rows)?.out;
+        b.xin_next = take_values(xin_next);
         td_targets(
             &b.rewards,
             &b.not_done,
             &q_next,
             self.cfg.gamma as f32,
-            &mut y,
+            &mut b.y,
         );
-        let y = Tensor::from_vec(y, (rows, 1), dev)?;
-        let x = matrix(&b.x, xd, dev)?;
-        let a = matrix(&b.own_act, spec.action_dim, dev)?;
-        let s = &self.sides[side];
-        let q = s.critic.forward(&self.critic_in(&x, &a, &b.others_act)?)?;
-        let critic_loss = (&q - &y)?.sqr()?.mean_all()?;
-        let grads = critic_loss.backward()?;
-        let q_mean = q.mean_all()?.to_scalar::<f32>()?;
-        let critic_loss_v = critic_loss.to_scalar::<f32>()?;
 
-        // Actor: maximise Q(x, μ(o), a_others) (Eq. 4 / 6); other players' actions from replay.
-        let o = matrix(&b.own_obs, spec.obs_dim, dev)?;
-        let mu = s.actor.forward(&o)?.tanh()?;
-        let actor_loss = s
-            .critic
-            .forward(&self.critic_in(&x, &mu, &b.others_act)?)?
-            .mean_all()?
-            .neg()?;
-        let actor_grads = actor_loss.backward()?;
-        let actor_loss_v = actor_loss.to_scalar::<f32>()?;
+        let cv = s.critic.view();
+        let av = s.actor.view();
+        let xin = storage(std::mem::take(&mut b.xin));
+        let obs = storage(std::mem::take(&mut b.own_obs));
+        let hid = cv.sizes[1];
 
-        let tau = self.cfg.tau;
-        let s = &mut self.sides[side];
-        s.critic_opt.step(&grads)?;
-        s.actor_opt.step(&actor_grads)?;
-        s.target_critic.soft_update_from(&s.critic, tau)?;
-        s.target_actor.soft_update_from(&s.actor, tau)?;
-        s.updates += 1;
-        if !(critic_loss_v.is_finite() && actor_loss_v.is_finite()) {
-            return Err(ModelError::Config(format!(
-                "side {side}: losses became non-finite (critic {critic_loss_v}, actor {actor_loss_v}); lower the learning rates"
-            )));
+        // Actor forward μ(o), and the critic's first pre-activation for both the replayed
+        // actions (critic step) and μ(o) (actor step): they differ only in the own-action rows
+        // of W1, z1(μ) = z1(a) + (μ - a) W1[own action rows].
+        let at = av.forward(&obs, rows)?;
+        let mu: Vec<f32> = at.out.iter().map(|v| v.tanh()).collect();
+        let z1c = cv.linear(0, &xin, rows)?;
+        let w1 = cv.weights(0)?;
+        let w_own = &w1[xd * hid..(xd + ad) * hid];
+        let mut z1a = z1c.clone();
+        let xv = values(&xin);
+        for (r, z) in z1a.chunks_exact_mut(hid).enumerate() {
+            for (c, w) in w_own.chunks_exact(hid).enumerate() {
+                axpy(mu[r * ad + c] - xv[r * qd + xd + c], w, z);
+            }
         }
-        Ok(UpdateStats {
-            critic_loss: critic_loss_v,
-            actor_loss: actor_loss_v,
-            q_mean,
-        })
+
+        // Critic: minimise mean (Q(x, a) - y)^2.
+        let ct = cv.finish(rows, z1c)?;
+        let (mut loss, mut qsum) = (0.0f64, 0.0f64);
+        let dq: Vec<f32> = ct
+            .out
+            .iter()
+            .zip(&b.y)
+            .map(|(q, y)| {
+                let e = q - y;
+                loss += f64::from(e * e);
+                qsum += f64::from(*q);
+                2.0 * e * inv
+            })
+            .collect();
+        let critic_loss_v = (loss / rows as f64) as f32;
+        let q_mean = (qsum / rows as f64) as f32;
+        let (critic_grads, _) = cv.backward(Some(&xin), &ct, dq, rows)?;
+
+        // Actor: maximise Q(x, μ(o), a_others) (Eq. 4 / 6), other players' actions from
+        // replay; the gradient flows through the critic to the action only.
+        let qt = cv.finish(rows, z1a)?;
+        let actor_loss_v =
+            -(qt.out.iter().map(|&q| f64::from(q)).sum::<f64>() / rows as f64) as f32;
+        let (_, dz1) = cv.backward(None, &qt, vec![-inv; rows], rows)?;
+        let mut dout = vec![0.0f32; rows * ad];
+        for r in 0..rows {
+            let dz = &dz1[r * hid..(r + 1) * hid];
+            for c in 0..ad {
+                let dmu = dot(dz, &w_own[c * hid..(c + 1) * hid]);
+                let m = mu[r * ad + c];
+                dout[r * ad + c] = dmu * (1.0 - m * m);
+            }
+        }
+        let (actor_grads, _) = av.backward(Some(&obs), &at, dout, rows)?;
+        drop((cv, av));
+        b.xin = take_values(xin);
+        b.own_obs = take_values(obs);
+
+        Ok((
+            critic_grads,
+            actor_grads,
+            UpdateStats {
+                critic_loss: critic_loss_v,
+                actor_loss: actor_loss_v,
+                q_mean,
+            },
+        ))
     }
 
     /// Self-play replacement: `loser` becomes a copy of `winner` (actor, critic, both targets);
@@ -525,6 +583,96 @@ mod tests {
                 for side in 0..2 {
                     let s = d.update(side, &rb).unwrap();
                     assert!(s.critic_loss.is_finite() && s.actor_loss.is_finite());
+                }
+            }
+        }
+    }
+
+    /// Largest absolute difference, relative to the reference's largest magnitude.
+    fn rel_diff(got: &[f32], want: &[f32]) -> f32 {
+        assert_eq!(got.len(), want.len());
+        let scale = want.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+        got.iter()
+            .zip(want)
+            .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()))
+            / scale
+    }
+
+    #[test]
+    fn manual_gradients_match_candle_autograd() {
+        // The hand-written forward/backward must give exactly the gradients of the paper's
+        // losses as candle's autograd computes them on the same batch.
+        use candle_core::Tensor;
+        for game in [GameKind::Push, GameKind::Soccer] {
+            let spec = game.spec();
+            let rb = filled_replay(&spec, 64);
+            for input in CriticInput::ALL {
+                let cfg = DdpgConfig {
+                    critic_input: input,
+                    batch_size: 16,
+                    actor_adam: AdamConfig {
+                        lr: 1e-2,
+                        ..AdamConfig::default()
+                    },
+                    critic_adam: AdamConfig {
+                        lr: 1e-2,
+                        ..AdamConfig::default()
+                    },
+                    ..DdpgConfig::default()
+                };
+                let mut d = Ddpg::new(&spec, cfg, 3).unwrap();
+                // Move away from the initialisation (tiny output layers) first.
+                for _ in 0..5 {
+                    d.update(0, &rb).unwrap();
+                    d.update(1, &rb).unwrap();
+                }
+                for side in 0..2 {
+                    let (cg, ag, stats) = d.gradients(side, &rb).unwrap();
+                    let (s, b, dev) = (&d.sides[side], &d.batch, &Device::Cpu);
+                    let (xd, ad, qd) = (
+                        input.observation_dim(&spec),
+                        spec.action_dim,
+                        input.q_input_dim(&spec),
+                    );
+                    let rows = b.rewards.len();
+                    let xn = matrix(&b.xin_next, qd, dev).unwrap();
+                    let qn = to_vec(&s.target_critic.forward(&xn).unwrap()).unwrap();
+                    let mut y = Vec::new();
+                    td_targets(&b.rewards, &b.not_done, &qn, 0.99, &mut y);
+                    let y = Tensor::from_vec(y, (rows, 1), dev).unwrap();
+                    let xin = matrix(&b.xin, qd, dev).unwrap();
+                    let q = s.critic.forward(&xin).unwrap();
+                    let lc = (&q - &y).unwrap().sqr().unwrap().mean_all().unwrap();
+                    let lcv = lc.to_scalar::<f32>().unwrap();
+                    assert!((lcv - stats.critic_loss).abs() <= 1e-4 * lcv.abs().max(1e-3));
+                    let g = lc.backward().unwrap();
+                    for (k, v) in s.critic.vars().iter().enumerate() {
+                        let want = to_vec(g.get(v).unwrap()).unwrap();
+                        let e = rel_diff(&cg[k], &want);
+                        assert!(e < 1e-3, "{game:?} {input:?} critic param {k}: {e}");
+                    }
+                    let o = matrix(&b.own_obs, spec.obs_dim, dev).unwrap();
+                    let mu = s.actor.forward(&o).unwrap().tanh().unwrap();
+                    let mut parts = vec![xin.narrow(1, 0, xd).unwrap(), mu];
+                    if qd > xd + ad {
+                        parts.push(xin.narrow(1, xd + ad, qd - xd - ad).unwrap());
+                    }
+                    let la = s
+                        .critic
+                        .forward(&Tensor::cat(&parts, 1).unwrap())
+                        .unwrap()
+                        .mean_all()
+                        .unwrap()
+                        .neg()
+                        .unwrap();
+                    let lav = la.to_scalar::<f32>().unwrap();
+                    assert!((lav - stats.actor_loss).abs() <= 1e-4 * lav.abs().max(1e-3));
+                    let g = la.backward().unwrap();
+                    for (k, v) in s.actor.vars().iter().enumerate() {
+                        let want = to_vec(g.get(v).unwrap()).unwrap();
+                        let e = rel_diff(&ag[k], &want);
+                        assert!(e < 1e-3, "{game:?} {input:?} actor param {k}: {e}");
+                    }
                 }
             }
         }

@@ -2,7 +2,8 @@
 //! them: hard copies (replacement), soft updates (target networks), named parameters
 //! (checkpoints).
 
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, DType, Device, Layout, Shape, Storage, StorageRef, Tensor, Var};
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 
@@ -206,18 +207,334 @@ impl Mlp {
         Ok(())
     }
 
-    /// Polyak averaging `θ <- (1 - τ) θ + τ θ_src`, the target-network update.
+    /// Polyak averaging `θ <- (1 - τ) θ + τ θ_src`, the target-network update (one pass over
+    /// each parameter's values).
     pub fn soft_update_from(&self, src: &Mlp, tau: f64) -> Result<()> {
+        let (keep, take) = ((1.0 - tau) as f32, tau as f32);
         for (d, s) in self.vars().iter().zip(src.vars()) {
-            let next = ((d.as_tensor() * (1.0 - tau))? + (s.as_tensor() * tau)?)?;
-            d.set(&next)?;
+            let next = with_values(d.as_tensor(), |dv| {
+                with_values(s.as_tensor(), |sv| {
+                    dv.iter()
+                        .zip(sv)
+                        .map(|(d, s)| keep * d + take * s)
+                        .collect::<Vec<f32>>()
+                })
+            })??;
+            crate::error::check_len("soft update", next.len(), d.elem_count())?;
+            set_values(d, next)?;
         }
         Ok(())
+    }
+
+    /// Read access to the parameters for the manual update path.
+    pub(crate) fn view(&self) -> MlpView<'_> {
+        fn lock(v: &Var) -> (StorageRef<'_>, usize) {
+            let (s, l) = v.as_tensor().storage_and_layout();
+            (s, l.start_offset())
+        }
+        MlpView {
+            w: self.layers.iter().map(|l| lock(&l.w)).collect(),
+            b: self.layers.iter().map(|l| lock(&l.b)).collect(),
+            sizes: &self.sizes,
+            activation: self.activation,
+        }
     }
 
     /// Parameter count.
     pub fn parameters(&self) -> usize {
         self.sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
+    }
+}
+
+/// Calls `f` with a tensor's values as a row-major f32 slice, without a copy when the tensor is
+/// a contiguous f32 CPU tensor (a copy otherwise).
+pub(crate) fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
+    if t.dtype() == DType::F32 && t.layout().is_contiguous() {
+        let (st, l) = t.storage_and_layout();
+        if let Storage::Cpu(cpu) = &*st {
+            let v = cpu.as_slice::<f32>()?;
+            let o = l.start_offset();
+            return Ok(f(&v[o..o + t.elem_count()]));
+        }
+    }
+    Ok(f(&to_vec(t)?))
+}
+
+/// Overwrites a variable with `values` (same element count, row-major).
+pub(crate) fn set_values(var: &Var, values: Vec<f32>) -> Result<()> {
+    let t = Tensor::from_vec(values, var.shape(), var.device())?;
+    var.set(&t)?;
+    Ok(())
+}
+
+fn cpu_of<'a>(s: &'a StorageRef<'_>) -> Result<&'a CpuStorage> {
+    match &**s {
+        Storage::Cpu(c) => Ok(c),
+        _ => Err(crate::ModelError::Config(
+            "the manual update path needs CPU tensors".into(),
+        )),
+    }
+}
+
+fn into_f32(s: CpuStorage) -> Result<Vec<f32>> {
+    match s {
+        CpuStorage::F32(v) => Ok(v),
+        _ => Err(crate::ModelError::Config(
+            "the manual update path needs f32 tensors".into(),
+        )),
+    }
+}
+
+fn f32_of(s: &CpuStorage) -> &[f32] {
+    match s {
+        CpuStorage::F32(v) => v,
+        _ => &[],
+    }
+}
+
+/// Row-major `(rows, cols)` layout.
+fn dense(rows: usize, cols: usize) -> Layout {
+    Layout::contiguous((rows, cols))
+}
+
+/// The transpose `(cols, rows)` of a row-major `(rows, cols)` matrix starting at `offset`.
+fn transposed(rows: usize, cols: usize, offset: usize) -> Layout {
+    Layout::new(Shape::from((cols, rows)), vec![1, cols], offset)
+}
+
+/// `lhs (m, k) · rhs (k, n)` through candle's CPU gemm, into a new row-major vector.
+fn gemm(
+    lhs: &CpuStorage,
+    ll: &Layout,
+    rhs: &CpuStorage,
+    rl: &Layout,
+    (m, n, k): (usize, usize, usize),
+) -> Result<Vec<f32>> {
+    into_f32(lhs.matmul(rhs, (1, m, n, k), ll, rl)?)
+}
+
+/// Layers at most this wide (outputs of the actor and critic) are multiplied by hand: candle's
+/// gemm is 5-10x below its usual throughput on such thin matrices.
+const THIN: usize = 4;
+
+/// `a · b` with eight independent partial sums (vectorizes; a plain fold does not).
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    let mut acc = [0.0f32; 8];
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `y += alpha * x`.
+pub(crate) fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += alpha * x;
+    }
+}
+
+/// The transpose of a row-major `(rows, cols)` matrix.
+fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0f32; a.len()];
+    for r in 0..rows {
+        for c in 0..cols {
+            t[c * rows + r] = a[r * cols + c];
+        }
+    }
+    t
+}
+
+/// Forward activations kept for [`MlpView::backward`].
+#[derive(Debug)]
+pub(crate) struct Trace {
+    /// Post-activation outputs of the hidden layers, `(rows, sizes[l + 1])` each.
+    hidden: Vec<CpuStorage>,
+    /// The linear output, `(rows, output_dim)`.
+    pub(crate) out: Vec<f32>,
+}
+
+/// Read access to an [`Mlp`]'s parameters for a manual (graph-free) forward and backward pass.
+/// Holds read locks on the variables: drop it before updating them.
+pub(crate) struct MlpView<'a> {
+    w: Vec<(StorageRef<'a>, usize)>,
+    b: Vec<(StorageRef<'a>, usize)>,
+    pub(crate) sizes: &'a [usize],
+    activation: Activation,
+}
+
+impl MlpView<'_> {
+    /// Layer `l`'s weights `(in, out)` row-major.
+    pub(crate) fn weights(&self, l: usize) -> Result<&[f32]> {
+        let (s, o) = &self.w[l];
+        let n = self.sizes[l] * self.sizes[l + 1];
+        Ok(&cpu_of(s)?.as_slice::<f32>()?[*o..*o + n])
+    }
+
+    fn bias(&self, l: usize) -> Result<&[f32]> {
+        let (s, o) = &self.b[l];
+        Ok(&cpu_of(s)?.as_slice::<f32>()?[*o..*o + self.sizes[l + 1]])
+    }
+
+    /// `x W_l + b_l` for a `(rows, sizes[l])` input.
+    pub(crate) fn linear(&self, l: usize, x: &CpuStorage, rows: usize) -> Result<Vec<f32>> {
+        let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+        let (ws, wo) = &self.w[l];
+        let mut z = if o <= THIN {
+            let wt = transpose(self.weights(l)?, i, o);
+            let mut z = vec![0.0f32; rows * o];
+            for (x, z) in f32_of(x).chunks_exact(i).zip(z.chunks_exact_mut(o)) {
+                for (z, w) in z.iter_mut().zip(wt.chunks_exact(i)) {
+                    *z = dot(x, w);
+                }
+            }
+            z
+        } else {
+            gemm(
+                x,
+                &dense(rows, i),
+                cpu_of(ws)?,
+                &Layout::contiguous_with_offset((i, o), *wo),
+                (rows, o, i),
+            )?
+        };
+        let b = self.bias(l)?;
+        for row in z.chunks_exact_mut(o) {
+            for (z, b) in row.iter_mut().zip(b) {
+                *z += b;
+            }
+        }
+        Ok(z)
+    }
+
+    /// The rest of a forward pass from the first layer's pre-activation `z1`.
+    pub(crate) fn finish(&self, rows: usize, z1: Vec<f32>) -> Result<Trace> {
+        let n = self.sizes.len() - 1;
+        let mut hidden = Vec::with_capacity(n - 1);
+        let mut z = z1;
+        for l in 1..n {
+            match self.activation {
+                Activation::Relu => z.iter_mut().for_each(|v| *v = v.max(0.0)),
+                Activation::Tanh => z.iter_mut().for_each(|v| *v = v.tanh()),
+            }
+            hidden.push(CpuStorage::F32(z));
+            z = self.linear(l, &hidden[l - 1], rows)?;
+        }
+        Ok(Trace { hidden, out: z })
+    }
+
+    /// A forward pass on a `(rows, input_dim)` input, keeping the activations.
+    pub(crate) fn forward(&self, x: &CpuStorage, rows: usize) -> Result<Trace> {
+        let z1 = self.linear(0, x, rows)?;
+        self.finish(rows, z1)
+    }
+
+    /// Back-propagates `dout` (the loss gradient of the linear output) through a forward pass.
+    /// With `x` (the forward's input), also returns the parameter gradients in [`Mlp::vars`]
+    /// order; always returns the gradient of the first layer's pre-activation.
+    pub(crate) fn backward(
+        &self,
+        x: Option<&CpuStorage>,
+        trace: &Trace,
+        dout: Vec<f32>,
+        rows: usize,
+    ) -> Result<(Vec<Vec<f32>>, Vec<f32>)> {
+        let n = self.sizes.len() - 1;
+        let mut grads = vec![Vec::new(); if x.is_some() { 2 * n } else { 0 }];
+        let mut dz = CpuStorage::F32(dout);
+        for l in (0..n).rev() {
+            let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+            if let Some(x) = x {
+                let input = if l == 0 { x } else { &trace.hidden[l - 1] };
+                grads[2 * l] = if o <= THIN {
+                    // dW^T row j = sum over rows of dz[r, j] * input row r.
+                    let mut gt = vec![0.0f32; o * i];
+                    for (h, d) in f32_of(input)
+                        .chunks_exact(i)
+                        .zip(f32_of(&dz).chunks_exact(o))
+                    {
+                        for (g, d) in gt.chunks_exact_mut(i).zip(d) {
+                            axpy(*d, h, g);
+                        }
+                    }
+                    transpose(&gt, o, i)
+                } else {
+                    gemm(
+                        input,
+                        &transposed(rows, i, 0),
+                        &dz,
+                        &dense(rows, o),
+                        (i, o, rows),
+                    )?
+                };
+                let mut db = vec![0.0f32; o];
+                for row in f32_of(&dz).chunks_exact(o) {
+                    for (a, g) in db.iter_mut().zip(row) {
+                        *a += g;
+                    }
+                }
+                grads[2 * l + 1] = db;
+            }
+            if l == 0 {
+                break;
+            }
+            let (ws, wo) = &self.w[l];
+            let mut dh = if o <= THIN {
+                let wt = transpose(self.weights(l)?, i, o);
+                let mut dh = vec![0.0f32; rows * i];
+                for (h, d) in dh.chunks_exact_mut(i).zip(f32_of(&dz).chunks_exact(o)) {
+                    for (w, d) in wt.chunks_exact(i).zip(d) {
+                        axpy(*d, w, h);
+                    }
+                }
+                dh
+            } else {
+                gemm(
+                    &dz,
+                    &dense(rows, o),
+                    cpu_of(ws)?,
+                    &transposed(i, o, *wo),
+                    (rows, i, o),
+                )?
+            };
+            let h = f32_of(&trace.hidden[l - 1]);
+            match self.activation {
+                // Branch-free (the sign pattern is random: a branch mispredicts half the time).
+                Activation::Relu => dh
+                    .iter_mut()
+                    .zip(h)
+                    .for_each(|(d, h)| *d = if *h > 0.0 { *d } else { 0.0 }),
+                Activation::Tanh => dh.iter_mut().zip(h).for_each(|(d, h)| *d *= 1.0 - h * h),
+            }
+            dz = CpuStorage::F32(dh);
+        }
+        Ok((grads, into_f32(dz)?))
+    }
+}
+
+/// `data` as a CPU storage for the manual path (no copy).
+pub(crate) fn storage(data: Vec<f32>) -> CpuStorage {
+    CpuStorage::F32(data)
+}
+
+/// A storage's values (no copy).
+pub(crate) fn values(s: &CpuStorage) -> &[f32] {
+    f32_of(s)
+}
+
+/// The vector inside a storage (no copy).
+pub(crate) fn take_values(s: CpuStorage) -> Vec<f32> {
+    match s {
+        CpuStorage::F32(v) => v,
+        _ => Vec::new(),
     }
 }
 
