@@ -161,19 +161,24 @@ pub fn model_updates(batch: usize, updates: usize, warmup: usize) -> anyhow::Res
 }
 
 /// Median microseconds of one batch-1 actor forward through candle (`Ddpg::act`) and through
-/// the candle-free [`spac_model::inference::FastActor`] that workers use.
+/// the candle-free [`spac_model::inference::FastActor`] that workers use. Calls are timed in
+/// groups of 100 so the clock's own cost does not count.
 pub fn actor_b1(n: usize) -> anyhow::Result<(f64, f64)> {
     use spac_model::{Ddpg, DdpgConfig};
+    const GROUP: usize = 100;
     let spec = peer_spec();
     let d = Ddpg::new(&spec, DdpgConfig::default(), 0)?;
     let obs: Vec<f32> = (0..16).map(|i| i as f32 * 0.05 - 0.4).collect();
     let mut out = [0.0f32; 2];
-    let mut candle = Vec::with_capacity(n);
-    for k in 0..n + n / 10 {
+    let groups = (n / GROUP).max(2);
+    let mut candle = Vec::with_capacity(groups);
+    for k in 0..groups + groups / 10 {
         let t = Instant::now();
-        d.act(0, &obs, &mut out)?;
-        if k >= n / 10 {
-            candle.push(t.elapsed().as_secs_f64() * 1e6);
+        for _ in 0..GROUP {
+            d.act(0, &obs, &mut out)?;
+        }
+        if k >= groups / 10 {
+            candle.push(t.elapsed().as_secs_f64() * 1e6 / GROUP as f64);
         }
     }
     let snap = spac_model::checkpoint::deterministic_snapshot(
@@ -182,12 +187,14 @@ pub fn actor_b1(n: usize) -> anyhow::Result<(f64, f64)> {
         spac_core::PolicyVersion(0),
     )?;
     let mut fast = spac_model::inference::FastActor::from_snapshot(&snap)?;
-    let mut plain = Vec::with_capacity(n);
-    for k in 0..n + n / 10 {
+    let mut plain = Vec::with_capacity(groups);
+    for k in 0..groups + groups / 10 {
         let t = Instant::now();
-        fast.act_into(&obs, &mut out);
-        if k >= n / 10 {
-            plain.push(t.elapsed().as_secs_f64() * 1e6);
+        for _ in 0..GROUP {
+            fast.act_into(std::hint::black_box(&obs), &mut out);
+        }
+        if k >= groups / 10 {
+            plain.push(t.elapsed().as_secs_f64() * 1e6 / GROUP as f64);
         }
     }
     Ok((percentiles(candle).0, percentiles(plain).0))
