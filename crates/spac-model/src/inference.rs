@@ -146,6 +146,7 @@ mod tests {
     fn a_ppo_snapshot_acts_like_the_ppo_policy() {
         use crate::selfplay::SelfPlayLearner;
         use crate::{PpoConfig, PpoLearner};
+        use spac_env::Policy;
         let spec = spac_env::GameKind::Pong.spec();
         let ppo = PpoLearner::new(&spec, PpoConfig::default(), 5).unwrap();
         let side = ppo.side(1).unwrap();
@@ -160,11 +161,16 @@ mod tests {
         assert_eq!(snap.log_std.as_ref().map(Vec::len), Some(2));
         let mut fast = FastActor::from_snapshot(&snap).unwrap();
         assert_eq!(fast.kind(), PolicyKind::Gaussian);
-        let mut slow = ppo.policy(1).unwrap();
+        // Reference: the candle mean network, tanh(actor(o)).
         let obs: Vec<f32> = (0..13).map(|i| (i as f32 * 0.37).sin()).collect();
         let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
         fast.act_into(&obs, &mut a);
-        slow.act(&obs, &mut b);
+        let x = matrix(&obs, 13, &Device::Cpu).unwrap();
+        b.copy_from_slice(&to_vec(&side.actor.forward(&x).unwrap().tanh().unwrap()).unwrap());
+        // The learner's evaluation policy is this same snapshot actor.
+        let (mut c, mut p) = ([0.0; 2], ppo.policy(1).unwrap());
+        p.act(&obs, &mut c);
+        assert_eq!(a, c);
         for k in 0..2 {
             assert!((a[k] - b[k]).abs() < 1e-5, "{a:?} vs {b:?}");
         }

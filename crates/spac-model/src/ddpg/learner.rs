@@ -6,11 +6,13 @@ use rand_pcg::Pcg64Mcg;
 use spac_env::{GameSpec, Policy, SIDES, derive_seed};
 
 use crate::Result;
+use crate::checkpoint::deterministic_snapshot;
 use crate::ddpg::{Ddpg, DdpgConfig};
-use crate::nets::{Mlp, matrix, to_vec};
+use crate::inference::FastActor;
 use crate::noise::Noise;
 use crate::replay::{ReplayBuffer, Transition};
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
+use spac_core::PolicyVersion;
 
 /// Self-play (SPAC-)DDPG with replay and exploration.
 #[derive(Debug)]
@@ -151,36 +153,9 @@ impl SelfPlayLearner for DdpgLearner {
     }
 
     fn policy(&self, side: usize) -> Result<Box<dyn Policy>> {
-        Ok(Box::new(ActorPolicy {
-            actor: self.ddpg.side(side).actor.deep_clone()?,
-            name: format!("ddpg-side{side}"),
-        }))
-    }
-}
-
-/// A deterministic actor (`tanh(μ(o))`) frozen as a [`Policy`].
-#[derive(Debug)]
-pub struct ActorPolicy {
-    /// The network.
-    pub actor: Mlp,
-    /// Name for reports.
-    pub name: String,
-}
-
-impl Policy for ActorPolicy {
-    fn act(&mut self, obs: &[f32], action: &mut [f32]) {
-        let dev = candle_core::Device::Cpu;
-        let out = matrix(obs, obs.len(), &dev)
-            .and_then(|x| Ok(self.actor.forward(&x)?.tanh()?))
-            .and_then(|a| to_vec(&a));
-        match out {
-            Ok(v) if v.len() == action.len() => action.copy_from_slice(&v),
-            // A shape error here means the policy was built for another game; act neutrally.
-            _ => action.fill(0.0),
-        }
-    }
-
-    fn name(&self) -> &str {
-        &self.name
+        let s = self.ddpg.side(side);
+        let snap =
+            deterministic_snapshot(self.ddpg.spec().name, &s.actor, PolicyVersion(s.updates))?;
+        Ok(Box::new(FastActor::from_snapshot(&snap)?))
     }
 }

@@ -26,9 +26,10 @@ use spac_env::{GameSpec, Policy, SIDES, derive_seed};
 use super::rollout::{Pending, Rollout};
 use super::{PpoConfig, gaussian_log_prob, sizes};
 use crate::adam::{Adam, AdamConfig};
+use crate::checkpoint::gaussian_snapshot;
 use crate::critic::{CriticInput, observation_part, others_actions_part};
-use crate::ddpg::learner::ActorPolicy;
 use crate::error::check_len;
+use crate::inference::FastActor;
 use crate::nets::{Mlp, matrix, to_vec};
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
 use crate::{ModelError, Result};
@@ -407,9 +408,13 @@ impl SelfPlayLearner for PpoLearner {
     }
 
     fn policy(&self, side: usize) -> Result<Box<dyn Policy>> {
-        Ok(Box::new(ActorPolicy {
-            actor: self.side(side)?.actor.deep_clone()?,
-            name: format!("ppo-side{side}"),
-        }))
+        let s = self.side(side)?;
+        let snap = gaussian_snapshot(
+            self.spec.name,
+            &s.actor,
+            &s.log_std,
+            spac_core::PolicyVersion(s.updates),
+        )?;
+        Ok(Box::new(FastActor::from_snapshot(&snap)?))
     }
 }
