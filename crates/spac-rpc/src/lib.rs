@@ -1,0 +1,259 @@
+//! # spac-rpc: what every spac server and client shares
+//!
+//! Measured on this kind of machine: serving from a plain listener stream skips `TCP_NODELAY`
+//! (Nagle cost ~8x throughput), and HTTP/2's default 64 KB windows are smaller than one
+//! transition batch (+40-70% with larger ones). Every spac server therefore takes its listener
+//! through [`incoming`] and its builder from [`server`]; every client connects with
+//! [`connect`] (same windows, nodelay, keepalive, a connect deadline) and retries with
+//! [`Backoff`] (exponential, jittered, capped).
+//!
+//! Each server also answers the standard gRPC health protocol and server reflection (v1 and
+//! v1alpha, for grpcurl 1.8): [`standard_router`] registers those services.
+//!
+//! # Layout
+//! - [`NetConfig`]: message-size, window, keepalive and timeout settings (serde, `Default`);
+//! - [`incoming`], [`server`]: the listener and server builder;
+//! - [`standard_router`]: health reporter plus health and reflection services;
+//! - [`connect`], [`Backoff`]: clients.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use rand::Rng;
+use tokio::net::TcpListener;
+use tonic::transport::server::TcpIncoming;
+use tonic::transport::{Channel, Endpoint, Server};
+
+pub use tonic_health::ServingStatus;
+pub use tonic_health::server::HealthReporter;
+
+/// Network settings shared by servers and clients.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetConfig {
+    /// Largest message a server decodes or a client accepts, in bytes.
+    pub max_message_bytes: usize,
+    /// HTTP/2 stream window, bytes (the default 64 KB is smaller than one batch).
+    pub stream_window: u32,
+    /// HTTP/2 connection window, bytes.
+    pub connection_window: u32,
+    /// HTTP/2 keepalive ping interval, milliseconds (detects dead peers).
+    pub keepalive_ms: u64,
+    /// How long a keepalive ping may go unanswered, milliseconds.
+    pub keepalive_timeout_ms: u64,
+    /// Deadline for establishing a connection, milliseconds.
+    pub connect_timeout_ms: u64,
+    /// Deadline of each unary call, milliseconds.
+    pub call_timeout_ms: u64,
+    /// Concurrent requests served per connection (load is shed above it).
+    pub concurrency_per_connection: usize,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        NetConfig {
+            max_message_bytes: 16 << 20,
+            stream_window: 4 << 20,
+            connection_window: 8 << 20,
+            keepalive_ms: 10_000,
+            keepalive_timeout_ms: 20_000,
+            connect_timeout_ms: 2_000,
+            call_timeout_ms: 10_000,
+            concurrency_per_connection: 64,
+        }
+    }
+}
+
+impl NetConfig {
+    /// The unary call deadline.
+    pub fn call_timeout(&self) -> Duration {
+        Duration::from_millis(self.call_timeout_ms)
+    }
+}
+
+/// Accepted connections of `listener` with `TCP_NODELAY` and TCP keepalive set.
+pub fn incoming(listener: TcpListener, cfg: &NetConfig) -> TcpIncoming {
+    TcpIncoming::from(listener)
+        .with_nodelay(Some(true))
+        .with_keepalive(Some(Duration::from_millis(cfg.keepalive_ms)))
+}
+
+/// A server builder with spac's windows, keepalive and per-connection concurrency limit.
+pub fn server(cfg: &NetConfig) -> Server {
+    Server::builder()
+        .initial_stream_window_size(cfg.stream_window)
+        .initial_connection_window_size(cfg.connection_window)
+        .http2_keepalive_interval(Some(Duration::from_millis(cfg.keepalive_ms)))
+        .http2_keepalive_timeout(Some(Duration::from_millis(cfg.keepalive_timeout_ms)))
+        .concurrency_limit_per_connection(cfg.concurrency_per_connection)
+        .load_shed(true)
+}
+
+/// Errors of the plumbing.
+#[derive(Debug, thiserror::Error)]
+pub enum RpcError {
+    /// The reflection descriptor set could not be loaded (a build problem).
+    #[error("reflection: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    /// A bad address.
+    #[error("bad address `{addr}`: {why}")]
+    Address {
+        /// The address given.
+        addr: String,
+        /// What was wrong.
+        why: String,
+    },
+    /// The connection failed.
+    #[error("cannot connect to {addr}: {source}")]
+    Connect {
+        /// The address.
+        addr: String,
+        /// Why.
+        source: tonic::transport::Error,
+    },
+}
+
+/// A router with the standard services every spac server answers: `grpc.health.v1.Health` and
+/// server reflection v1 and v1alpha (grpcurl 1.8 speaks only v1alpha) over spac's descriptor
+/// set. Add the server's own services to it; the reporter sets what health checks answer.
+pub fn standard_router(
+    builder: &mut Server,
+) -> Result<(HealthReporter, tonic::transport::server::Router), RpcError> {
+    let (reporter, health) = tonic_health::server::health_reporter();
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(spac_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(spac_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
+    let router = builder
+        .add_service(health)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha);
+    Ok((reporter, router))
+}
+
+/// Marks `service` (a fully qualified name such as `spac.v1.League`) and the server as a whole
+/// (`""`) with `status`.
+pub async fn set_status(reporter: &HealthReporter, service: &str, status: ServingStatus) {
+    reporter.set_service_status(service, status).await;
+    reporter.set_service_status("", status).await;
+}
+
+/// `http://host:port` for a socket address.
+pub fn url(addr: SocketAddr) -> String {
+    format!("http://{addr}")
+}
+
+/// A channel to `addr` (`host:port` or `http://host:port`) with spac's windows, nodelay,
+/// keepalive and connect deadline. Fails at once if the server is not reachable.
+pub async fn connect(addr: &str, cfg: &NetConfig) -> Result<Channel, RpcError> {
+    let uri = if addr.starts_with("http://") || addr.starts_with("https://") {
+        addr.to_string()
+    } else {
+        format!("http://{addr}")
+    };
+    let ep = Endpoint::from_shared(uri.clone())
+        .map_err(|e| RpcError::Address {
+            addr: addr.to_string(),
+            why: e.to_string(),
+        })?
+        .tcp_nodelay(true)
+        .connect_timeout(Duration::from_millis(cfg.connect_timeout_ms))
+        .initial_stream_window_size(cfg.stream_window)
+        .initial_connection_window_size(cfg.connection_window)
+        .http2_keep_alive_interval(Duration::from_millis(cfg.keepalive_ms))
+        .keep_alive_timeout(Duration::from_millis(cfg.keepalive_timeout_ms))
+        .keep_alive_while_idle(true);
+    ep.connect().await.map_err(|source| RpcError::Connect {
+        addr: uri,
+        source,
+    })
+}
+
+/// Exponential backoff with full jitter: attempt `n` waits a random time in
+/// `[base * 2^n / 2, base * 2^n]`, capped at `max`.
+#[derive(Debug, Clone)]
+pub struct Backoff {
+    base: Duration,
+    max: Duration,
+    attempt: u32,
+}
+
+impl Default for Backoff {
+    fn default() -> Self {
+        Backoff::new(Duration::from_millis(50), Duration::from_secs(2))
+    }
+}
+
+impl Backoff {
+    /// Starting at `base`, never above `max`.
+    pub fn new(base: Duration, max: Duration) -> Backoff {
+        Backoff {
+            base,
+            max,
+            attempt: 0,
+        }
+    }
+
+    /// The next wait.
+    pub fn next_delay(&mut self) -> Duration {
+        let exp = self
+            .base
+            .saturating_mul(1u32 << self.attempt.min(16))
+            .min(self.max);
+        self.attempt = self.attempt.saturating_add(1);
+        let lo = exp / 2;
+        let jitter = rand::rng().random_range(0..=(exp - lo).as_micros() as u64);
+        lo + Duration::from_micros(jitter)
+    }
+
+    /// Forgets past failures (after a success).
+    pub fn reset(&mut self) {
+        self.attempt = 0;
+    }
+
+    /// Sleeps for [`Backoff::next_delay`].
+    pub async fn wait(&mut self) {
+        tokio::time::sleep(self.next_delay()).await;
+    }
+}
+
+/// Retries `connect` with backoff until it succeeds or `give_up_after` has passed.
+pub async fn connect_with_backoff(
+    addr: &str,
+    cfg: &NetConfig,
+    give_up_after: Duration,
+) -> Result<Channel, RpcError> {
+    let deadline = tokio::time::Instant::now() + give_up_after;
+    let mut backoff = Backoff::default();
+    loop {
+        match connect(addr, cfg).await {
+            Ok(c) => return Ok(c),
+            Err(e) if tokio::time::Instant::now() >= deadline => return Err(e),
+            Err(e) => {
+                tracing::debug!(%addr, error = %e, "connect failed; retrying");
+                backoff.wait().await;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backoff_grows_with_jitter_and_is_capped() {
+        let mut b = Backoff::new(Duration::from_millis(100), Duration::from_secs(1));
+        let d: Vec<_> = (0..8).map(|_| b.next_delay()).collect();
+        assert!(d[0] >= Duration::from_millis(50) && d[0] <= Duration::from_millis(100));
+        assert!(d[2] >= Duration::from_millis(200) && d[2] <= Duration::from_millis(400));
+        assert!(d.iter().all(|x| *x <= Duration::from_secs(1)));
+        assert!(d[7] >= Duration::from_millis(500));
+        b.reset();
+        assert!(b.next_delay() <= Duration::from_millis(100));
+    }
+}
