@@ -5,7 +5,11 @@ use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR")?).join("../../proto");
-    let files = ["spac/v1/common.proto", "spac/v1/learner.proto", "spac/v1/league.proto"];
+    let files = [
+        "spac/v1/common.proto",
+        "spac/v1/learner.proto",
+        "spac/v1/league.proto",
+    ];
     for f in &files {
         println!("cargo:rerun-if-changed={}", root.join(f).display());
     }

@@ -74,6 +74,24 @@ impl VecBuffers {
         }
     }
 
+    /// What followed the last step, for learning: `obs` and `state`, except that rows of
+    /// environments whose episode ended take the final observation / state of that episode.
+    /// Output layouts as [`VecBuffers::obs`] and [`VecBuffers::state`].
+    pub fn next_into(&self, next_obs: &mut [f32], next_state: &mut [f32]) {
+        next_obs.copy_from_slice(&self.obs);
+        next_state.copy_from_slice(&self.state);
+        let envs = self.terminated.len().max(1);
+        let (od, sd) = (self.obs.len() / envs, self.state.len() / envs);
+        for i in 0..self.terminated.len() {
+            if self.terminated[i] || self.truncated[i] {
+                next_obs[i * od..(i + 1) * od]
+                    .copy_from_slice(&self.final_obs[i * od..(i + 1) * od]);
+                next_state[i * sd..(i + 1) * sd]
+                    .copy_from_slice(&self.final_state[i * sd..(i + 1) * sd]);
+            }
+        }
+    }
+
     /// Borrows every buffer for one step.
     pub fn view(&mut self) -> VecStep<'_> {
         VecStep {

@@ -19,6 +19,7 @@ pub struct FastActor {
     layers: Vec<(Vec<f32>, Vec<f32>)>,
     a: Vec<f32>,
     b: Vec<f32>,
+    log_std: Option<Vec<f32>>,
     name: String,
 }
 
@@ -34,6 +35,7 @@ impl FastActor {
             layers: s.layers.clone(),
             a: vec![0.0; width],
             b: vec![0.0; width],
+            log_std: s.log_std.clone(),
             name: format!("{}@{}", s.game, s.version),
         })
     }
@@ -41,6 +43,12 @@ impl FastActor {
     /// Deterministic or Gaussian (for Gaussian policies the action computed is the mean).
     pub fn kind(&self) -> PolicyKind {
         self.kind
+    }
+
+    /// The Gaussian policy's log standard deviation per action dimension (`None` for
+    /// deterministic policies).
+    pub fn log_std(&self) -> Option<&[f32]> {
+        self.log_std.as_deref()
     }
 
     /// Observation size.

@@ -16,12 +16,15 @@
 //! - [`checkpoint`]: policy snapshots and complete training states in safetensors;
 //! - [`inference`]: [`inference::FastActor`], candle-free batch-1 inference of a snapshot;
 //! - [`ppo`]: self-play PPO and SPAC-PPO, Gaussian actors and value critics ([`ppo::PpoLearner`]);
-//! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop.
+//! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop;
+//! - [`distributed`]: the same split for the service: [`Algo`], [`Trainer`] (fed worker
+//!   [`Segment`]s) and [`Behavior`] (what a rollout worker runs).
 
 pub mod adam;
 pub mod checkpoint;
 pub mod critic;
 pub mod ddpg;
+pub mod distributed;
 pub mod error;
 pub mod inference;
 pub mod nets;
@@ -32,6 +35,7 @@ pub mod selfplay;
 
 pub use critic::CriticInput;
 pub use ddpg::{Ddpg, DdpgConfig, UpdateStats};
+pub use distributed::{Algo, AlgoConfig, Behavior, Segment, Trainer, new_trainer};
 pub use error::{ModelError, Result};
 pub use ppo::{Objective, PpoConfig, PpoLearner};
 pub use replay::{ReplayBuffer, Transition};

@@ -25,7 +25,7 @@ use crate::nets::Activation;
 use crate::{ModelError, Result};
 
 pub mod learner;
-mod rollout;
+pub(crate) mod rollout;
 
 pub use learner::PpoLearner;
 

@@ -147,17 +147,7 @@ pub fn run(
         learner.act(&obs, true, &mut actions)?;
         vg.step(&actions, buf.view())?;
         // next_obs / next_extra: the final observation where an episode ended.
-        next_obs.copy_from_slice(&buf.obs);
-        next_state.copy_from_slice(&buf.state);
-        let od = spec.players * spec.obs_dim;
-        for i in 0..n {
-            if buf.terminated[i] || buf.truncated[i] {
-                next_obs[i * od..(i + 1) * od]
-                    .copy_from_slice(&buf.final_obs[i * od..(i + 1) * od]);
-                next_state[i * SIDES * sd..(i + 1) * SIDES * sd]
-                    .copy_from_slice(&buf.final_state[i * SIDES * sd..(i + 1) * SIDES * sd]);
-            }
-        }
+        buf.next_into(&mut next_obs, &mut next_state);
         extract(&next_state, &mut next_extra);
         let exp = Experience {
             obs: &obs,

@@ -26,7 +26,8 @@ pub mod v1 {
 }
 
 /// The encoded `FileDescriptorSet` of every spac proto, for tonic-reflection.
-pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/spac_descriptor.bin"));
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/spac_descriptor.bin"));
 
 /// Why a message could not be turned into spac's types.
 #[derive(Debug, thiserror::Error, PartialEq)]

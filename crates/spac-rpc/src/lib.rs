@@ -167,10 +167,9 @@ pub async fn connect(addr: &str, cfg: &NetConfig) -> Result<Channel, RpcError> {
         .http2_keep_alive_interval(Duration::from_millis(cfg.keepalive_ms))
         .keep_alive_timeout(Duration::from_millis(cfg.keepalive_timeout_ms))
         .keep_alive_while_idle(true);
-    ep.connect().await.map_err(|source| RpcError::Connect {
-        addr: uri,
-        source,
-    })
+    ep.connect()
+        .await
+        .map_err(|source| RpcError::Connect { addr: uri, source })
 }
 
 /// Exponential backoff with full jitter: attempt `n` waits a random time in

@@ -162,6 +162,17 @@ impl PpoLearner {
         &self.rollout
     }
 
+    #[cfg(test)]
+    pub(crate) fn pending(&self) -> Option<&Pending> {
+        self.pending.as_ref()
+    }
+
+    /// Forgets the rollout in progress (and any pending exploring `act`).
+    pub fn clear_rollout(&mut self) {
+        self.rollout.clear();
+        self.pending = None;
+    }
+
     /// Policy means `tanh(actor(o))` of `side` for `obs` (`rows * obs_dim`), `rows * action_dim`.
     fn means(&self, side: usize, obs: &[f32]) -> Result<Vec<f32>> {
         let o = matrix(obs, self.spec.obs_dim, &self.device)?;
@@ -218,6 +229,98 @@ impl PpoLearner {
             }
         }
         Ok(joint)
+    }
+
+    /// Stores one step whose sampling is described by `p` (from `act`, or rebuilt from a
+    /// worker's batch), and updates both sides when the rollout is complete.
+    pub(crate) fn store(
+        &mut self,
+        p: &Pending,
+        exp: &Experience<'_>,
+    ) -> Result<Option<LearnStats>> {
+        let spec = self.spec.clone();
+        let input = self.cfg.critic_input;
+        let envs = p.envs;
+        let (od, ed, ja) = (
+            spec.players * spec.obs_dim,
+            spec.extra_state_dim,
+            spec.joint_action_dim(),
+        );
+        check_len("experience observations", exp.obs.len(), envs * od)?;
+        check_len(
+            "experience next observations",
+            exp.next_obs.len(),
+            envs * od,
+        )?;
+        check_len("experience extra state", exp.extra.len(), envs * SIDES * ed)?;
+        check_len(
+            "experience next extra state",
+            exp.next_extra.len(),
+            envs * SIDES * ed,
+        )?;
+        check_len("experience actions", exp.actions.len(), envs * ja)?;
+        check_len("experience rewards", exp.rewards.len(), envs * spec.players)?;
+        check_len("experience terminated", exp.terminated.len(), envs)?;
+        check_len("experience truncated", exp.truncated.len(), envs)?;
+        if self.rollout.steps == 0 {
+            self.rollout.envs = envs;
+        } else if self.rollout.envs != envs {
+            return Err(ModelError::Shape {
+                what: "environments in the rollout",
+                expected: self.rollout.envs,
+                got: envs,
+            });
+        }
+        let last = self.rollout.steps + 1 >= self.cfg.rollout;
+        let need: Vec<bool> = (0..envs)
+            .map(|e| !exp.terminated[e] && (exp.truncated[e] || last))
+            .collect();
+        let joint_next = if input == CriticInput::StateAndActions && need.contains(&true) {
+            self.sample_joint(exp.next_obs, &need)?
+        } else {
+            vec![0.0; envs * ja]
+        };
+        let joint: Vec<f32> = exp.actions.iter().map(|a| a.clamp(-1.0, 1.0)).collect();
+        let vd = input.v_input_dim(&spec);
+        for side in 0..SIDES {
+            let sr = &mut self.rollout.sides[side];
+            sr.obs.extend_from_slice(&p.side_obs[side]);
+            sr.actions.extend_from_slice(&p.actions[side]);
+            sr.mu.extend_from_slice(&p.mu[side]);
+            sr.logp.extend_from_slice(&p.logp[side]);
+            for e in 0..envs {
+                let (o, no) = (
+                    &exp.obs[e * od..(e + 1) * od],
+                    &exp.next_obs[e * od..(e + 1) * od],
+                );
+                let x_side = (e * SIDES + side) * ed..(e * SIDES + side + 1) * ed;
+                let (ex, nex) = (&exp.extra[x_side.clone()], &exp.next_extra[x_side]);
+                let (j, nj) = (
+                    &joint[e * ja..(e + 1) * ja],
+                    &joint_next[e * ja..(e + 1) * ja],
+                );
+                for player in spec.players_of(side) {
+                    let at = sr.x.len();
+                    sr.x.resize(at + vd, 0.0);
+                    critic_row(input, &spec, player, o, ex, j, &mut sr.x[at..]);
+                    sr.x_boot.resize(at + vd, 0.0);
+                    if need[e] {
+                        critic_row(input, &spec, player, no, nex, nj, &mut sr.x_boot[at..]);
+                    }
+                    sr.rewards.push(exp.rewards[e * spec.players + player]);
+                    sr.terminated.push(exp.terminated[e]);
+                    sr.truncated.push(exp.truncated[e]);
+                }
+            }
+        }
+        self.rollout.steps += 1;
+        self.steps += envs as u64;
+        if !last {
+            return Ok(None);
+        }
+        let stats = self.update();
+        self.rollout.clear();
+        stats.map(Some)
     }
 }
 
@@ -298,94 +401,12 @@ impl SelfPlayLearner for PpoLearner {
                 "record needs a preceding exploring act".into(),
             ));
         };
-        let spec = self.spec.clone();
-        let input = self.cfg.critic_input;
-        let envs = p.envs;
-        let (od, ed, ja) = (
-            spec.players * spec.obs_dim,
-            spec.extra_state_dim,
-            spec.joint_action_dim(),
-        );
-        check_len("experience observations", exp.obs.len(), envs * od)?;
-        check_len(
-            "experience next observations",
-            exp.next_obs.len(),
-            envs * od,
-        )?;
-        check_len("experience extra state", exp.extra.len(), envs * SIDES * ed)?;
-        check_len(
-            "experience next extra state",
-            exp.next_extra.len(),
-            envs * SIDES * ed,
-        )?;
-        check_len("experience actions", exp.actions.len(), envs * ja)?;
-        check_len("experience rewards", exp.rewards.len(), envs * spec.players)?;
-        check_len("experience terminated", exp.terminated.len(), envs)?;
-        check_len("experience truncated", exp.truncated.len(), envs)?;
         if exp.obs != p.obs.as_slice() {
             return Err(ModelError::Config(
                 "record's observations are not those of the last exploring act".into(),
             ));
         }
-        if self.rollout.steps == 0 {
-            self.rollout.envs = envs;
-        } else if self.rollout.envs != envs {
-            return Err(ModelError::Shape {
-                what: "environments in the rollout",
-                expected: self.rollout.envs,
-                got: envs,
-            });
-        }
-        let last = self.rollout.steps + 1 >= self.cfg.rollout;
-        let need: Vec<bool> = (0..envs)
-            .map(|e| !exp.terminated[e] && (exp.truncated[e] || last))
-            .collect();
-        let joint_next = if input == CriticInput::StateAndActions && need.contains(&true) {
-            self.sample_joint(exp.next_obs, &need)?
-        } else {
-            vec![0.0; envs * ja]
-        };
-        let joint: Vec<f32> = exp.actions.iter().map(|a| a.clamp(-1.0, 1.0)).collect();
-        let vd = input.v_input_dim(&spec);
-        for side in 0..SIDES {
-            let sr = &mut self.rollout.sides[side];
-            sr.obs.extend_from_slice(&p.side_obs[side]);
-            sr.actions.extend_from_slice(&p.actions[side]);
-            sr.mu.extend_from_slice(&p.mu[side]);
-            sr.logp.extend_from_slice(&p.logp[side]);
-            for e in 0..envs {
-                let (o, no) = (
-                    &exp.obs[e * od..(e + 1) * od],
-                    &exp.next_obs[e * od..(e + 1) * od],
-                );
-                let x_side = (e * SIDES + side) * ed..(e * SIDES + side + 1) * ed;
-                let (ex, nex) = (&exp.extra[x_side.clone()], &exp.next_extra[x_side]);
-                let (j, nj) = (
-                    &joint[e * ja..(e + 1) * ja],
-                    &joint_next[e * ja..(e + 1) * ja],
-                );
-                for player in spec.players_of(side) {
-                    let at = sr.x.len();
-                    sr.x.resize(at + vd, 0.0);
-                    critic_row(input, &spec, player, o, ex, j, &mut sr.x[at..]);
-                    sr.x_boot.resize(at + vd, 0.0);
-                    if need[e] {
-                        critic_row(input, &spec, player, no, nex, nj, &mut sr.x_boot[at..]);
-                    }
-                    sr.rewards.push(exp.rewards[e * spec.players + player]);
-                    sr.terminated.push(exp.terminated[e]);
-                    sr.truncated.push(exp.truncated[e]);
-                }
-            }
-        }
-        self.rollout.steps += 1;
-        self.steps += envs as u64;
-        if !last {
-            return Ok(None);
-        }
-        let stats = self.update();
-        self.rollout.clear();
-        stats.map(Some)
+        self.store(&p, exp)
     }
 
     fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {

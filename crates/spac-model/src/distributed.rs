@@ -1,0 +1,584 @@
+//! The learning core split for the actor-learner service.
+//!
+//! In the local loop one object acts and learns. Distributed, rollout workers act with policy
+//! snapshots ([`Behavior`]) and send what they saw as [`Segment`]s; the learner feeds them to a
+//! [`Trainer`] and publishes new snapshots. [`Algo`] names the six algorithms and
+//! [`new_trainer`] builds any of them.
+//!
+//! On-policy data (the PPO family): a PPO segment is one complete rollout (exactly
+//! [`PpoConfig::rollout`] steps of the worker's environments), carries the sampling policy's
+//! log-probabilities and means, and triggers one update of both sides. Because the ratio in the
+//! PPO loss uses the recorded log-probabilities, a segment collected by a policy a version or
+//! two old is still a valid (slightly off-policy) sample; how much lag is accepted is the
+//! learner service's choice.
+
+use std::path::Path;
+use std::str::FromStr;
+
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use rand_pcg::Pcg64Mcg;
+use spac_core::{PolicyKind, PolicySnapshot, PolicyVersion, TensorFile};
+use spac_env::{GameSpec, SIDES};
+
+use crate::checkpoint::{
+    deterministic_snapshot, gaussian_snapshot, load_ddpg, load_ppo_side, save_ddpg, save_ppo_side,
+};
+use crate::ddpg::learner::DdpgLearner;
+use crate::error::check_len;
+use crate::inference::FastActor;
+use crate::noise::{Noise, NoiseConfig};
+use crate::ppo::gaussian_log_prob;
+use crate::ppo::rollout::Pending;
+use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
+use crate::{CriticInput, DdpgConfig, ModelError, PpoConfig, PpoLearner, Result};
+
+/// The algorithms spac trains, by the names users type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub enum Algo {
+    /// Self-play DDPG: each critic sees its own player's observation and action.
+    #[serde(rename = "ddpg")]
+    Ddpg,
+    /// SPAC-DDPG: critics see both sides' observations and actions (paper 4.2).
+    #[serde(rename = "spac-ddpg")]
+    SpacDdpg,
+    /// SPAC-DDPG with the opponent's observations only (paper 4.1).
+    #[serde(rename = "spac-ddpg-obs")]
+    SpacDdpgObs,
+    /// Self-play PPO: value critics of the player's own observation.
+    #[serde(rename = "ppo")]
+    Ppo,
+    /// SPAC-PPO: critics of both sides' observations and actions (paper 4.2, Eq. 8).
+    #[serde(rename = "spac-ppo")]
+    SpacPpo,
+    /// SPAC-PPO with the opponent's observations only (paper 4.1, Eq. 5).
+    #[serde(rename = "spac-ppo-obs")]
+    SpacPpoObs,
+}
+
+impl Algo {
+    /// Every algorithm.
+    pub const ALL: [Algo; 6] = [
+        Algo::Ddpg,
+        Algo::SpacDdpg,
+        Algo::SpacDdpgObs,
+        Algo::Ppo,
+        Algo::SpacPpo,
+        Algo::SpacPpoObs,
+    ];
+
+    /// The name users type.
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Ddpg => "ddpg",
+            Algo::SpacDdpg => "spac-ddpg",
+            Algo::SpacDdpgObs => "spac-ddpg-obs",
+            Algo::Ppo => "ppo",
+            Algo::SpacPpo => "spac-ppo",
+            Algo::SpacPpoObs => "spac-ppo-obs",
+        }
+    }
+
+    /// The critic input the algorithm uses.
+    pub fn critic_input(self) -> CriticInput {
+        match self {
+            Algo::Ddpg | Algo::Ppo => CriticInput::Local,
+            Algo::SpacDdpgObs | Algo::SpacPpoObs => CriticInput::State,
+            Algo::SpacDdpg | Algo::SpacPpo => CriticInput::StateAndActions,
+        }
+    }
+
+    /// Whether it is of the PPO (stochastic, on-policy) family.
+    pub fn is_ppo(self) -> bool {
+        matches!(self, Algo::Ppo | Algo::SpacPpo | Algo::SpacPpoObs)
+    }
+}
+
+impl std::fmt::Display for Algo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Algo {
+    type Err = ModelError;
+
+    fn from_str(s: &str) -> Result<Algo> {
+        Algo::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = Algo::ALL.iter().map(|a| a.name()).collect();
+                ModelError::Config(format!(
+                    "unknown algorithm `{s}`; valid algorithms: {}",
+                    names.join(", ")
+                ))
+            })
+    }
+}
+
+/// One worker batch as the learner sees it: `steps` consecutive steps of `envs` environments,
+/// step-major; column layouts as in [`Experience`] with a leading `steps` axis.
+#[derive(Debug, Clone, Copy)]
+pub struct Segment<'a> {
+    /// Steps in the segment.
+    pub steps: usize,
+    /// Environments per step.
+    pub envs: usize,
+    /// `[steps, envs, players, obs_dim]`.
+    pub obs: &'a [f32],
+    /// `[steps, envs, 2, extra_state_dim]`.
+    pub extra: &'a [f32],
+    /// `[steps, envs, players, action_dim]`, as taken (before clipping).
+    pub actions: &'a [f32],
+    /// `[steps, envs, players]`.
+    pub rewards: &'a [f32],
+    /// Like `obs`, after the step (final observations where an episode ended).
+    pub next_obs: &'a [f32],
+    /// Like `extra`, after the step.
+    pub next_extra: &'a [f32],
+    /// `[steps, envs]`.
+    pub terminated: &'a [bool],
+    /// `[steps, envs]`.
+    pub truncated: &'a [bool],
+    /// Stochastic policies: `[steps, envs, players]` log-probabilities of the actions.
+    pub log_probs: &'a [f32],
+    /// Stochastic policies: `[steps, envs, players, action_dim]` policy means.
+    pub means: &'a [f32],
+}
+
+impl Segment<'_> {
+    /// Checks every column's length against `spec`.
+    pub fn check(&self, spec: &GameSpec, stochastic: bool) -> Result<()> {
+        let rows = self.steps * self.envs;
+        if rows == 0 {
+            return Err(ModelError::Config(
+                "a segment needs at least one step".into(),
+            ));
+        }
+        let (p, od, ad, ed) = (
+            spec.players,
+            spec.obs_dim,
+            spec.action_dim,
+            spec.extra_state_dim,
+        );
+        check_len("segment observations", self.obs.len(), rows * p * od)?;
+        check_len(
+            "segment next observations",
+            self.next_obs.len(),
+            rows * p * od,
+        )?;
+        check_len("segment extra state", self.extra.len(), rows * SIDES * ed)?;
+        check_len(
+            "segment next extra",
+            self.next_extra.len(),
+            rows * SIDES * ed,
+        )?;
+        check_len("segment actions", self.actions.len(), rows * p * ad)?;
+        check_len("segment rewards", self.rewards.len(), rows * p)?;
+        check_len("segment terminated", self.terminated.len(), rows)?;
+        check_len("segment truncated", self.truncated.len(), rows)?;
+        if stochastic {
+            check_len("segment log-probabilities", self.log_probs.len(), rows * p)?;
+            check_len("segment means", self.means.len(), rows * p * ad)?;
+        }
+        Ok(())
+    }
+
+    /// Step `t` as an [`Experience`] of `envs` environments.
+    fn step(&self, spec: &GameSpec, t: usize) -> Experience<'_> {
+        let n = self.envs;
+        let (o, e, a, r) = (
+            n * spec.players * spec.obs_dim,
+            n * SIDES * spec.extra_state_dim,
+            n * spec.joint_action_dim(),
+            n * spec.players,
+        );
+        Experience {
+            obs: &self.obs[t * o..(t + 1) * o],
+            extra: &self.extra[t * e..(t + 1) * e],
+            actions: &self.actions[t * a..(t + 1) * a],
+            rewards: &self.rewards[t * r..(t + 1) * r],
+            next_obs: &self.next_obs[t * o..(t + 1) * o],
+            next_extra: &self.next_extra[t * e..(t + 1) * e],
+            terminated: &self.terminated[t * n..(t + 1) * n],
+            truncated: &self.truncated[t * n..(t + 1) * n],
+        }
+    }
+}
+
+/// What the learner service drives: a two-sided learner fed by worker segments.
+pub trait Trainer: Send {
+    /// The game.
+    fn spec(&self) -> &GameSpec;
+    /// The algorithm.
+    fn algo(&self) -> Algo;
+    /// Steps every segment must hold (`Some(rollout)` for the PPO family), `None` for any.
+    fn segment_steps(&self) -> Option<usize>;
+    /// Takes a segment and trains when due.
+    fn ingest(&mut self, seg: &Segment<'_>) -> Result<Option<LearnStats>>;
+    /// Replaces `loser`'s networks with copies of `winner`'s (optimizer state reset).
+    fn replace(&mut self, winner: usize, loser: usize) -> Result<()>;
+    /// `side`'s current actor as a snapshot labelled `version`.
+    fn snapshot(&self, side: usize, version: PolicyVersion) -> Result<PolicySnapshot>;
+    /// Gradient steps applied to `side`.
+    fn updates(&self, side: usize) -> u64;
+    /// Environment steps ingested.
+    fn env_steps(&self) -> u64;
+    /// Writes the complete training state into `dir` (which exists and is empty).
+    fn save(&self, dir: &Path) -> Result<()>;
+    /// Restores a state written by [`Trainer::save`]; nothing changes on error.
+    fn load(&mut self, dir: &Path) -> Result<()>;
+}
+
+/// Both families' configurations; the algorithm picks which one is used.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlgoConfig {
+    /// DDPG-family hyper-parameters (the critic input is set from the algorithm).
+    pub ddpg: DdpgConfig,
+    /// PPO-family hyper-parameters (the critic input is set from the algorithm).
+    pub ppo: PpoConfig,
+}
+
+/// A trainer for `algo` on `spec`, seeded from `seed`.
+pub fn new_trainer(
+    algo: Algo,
+    spec: &GameSpec,
+    cfg: &AlgoConfig,
+    seed: u64,
+) -> Result<Box<dyn Trainer>> {
+    if algo.is_ppo() {
+        let mut c = cfg.ppo.clone();
+        c.critic_input = algo.critic_input();
+        Ok(Box::new(PpoTrainer {
+            algo,
+            inner: PpoLearner::new(spec, c, seed)?,
+        }))
+    } else {
+        let mut c = cfg.ddpg.clone();
+        c.critic_input = algo.critic_input();
+        Ok(Box::new(DdpgTrainer {
+            algo,
+            inner: DdpgLearner::new(spec, c, seed)?,
+        }))
+    }
+}
+
+struct DdpgTrainer {
+    algo: Algo,
+    inner: DdpgLearner,
+}
+
+impl Trainer for DdpgTrainer {
+    fn spec(&self) -> &GameSpec {
+        self.inner.spec()
+    }
+
+    fn algo(&self) -> Algo {
+        self.algo
+    }
+
+    fn segment_steps(&self) -> Option<usize> {
+        None
+    }
+
+    fn ingest(&mut self, seg: &Segment<'_>) -> Result<Option<LearnStats>> {
+        seg.check(self.inner.spec(), false)?;
+        // Off-policy: the whole segment is one batch of independent transitions.
+        self.inner.record(&Experience {
+            obs: seg.obs,
+            extra: seg.extra,
+            actions: seg.actions,
+            rewards: seg.rewards,
+            next_obs: seg.next_obs,
+            next_extra: seg.next_extra,
+            terminated: seg.terminated,
+            truncated: seg.truncated,
+        })
+    }
+
+    fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
+        self.inner.replace(winner, loser)
+    }
+
+    fn snapshot(&self, side: usize, version: PolicyVersion) -> Result<PolicySnapshot> {
+        let d = self.inner.ddpg();
+        deterministic_snapshot(d.spec().name, &d.side(side).actor, version)
+    }
+
+    fn updates(&self, side: usize) -> u64 {
+        self.inner.ddpg().side(side).updates
+    }
+
+    fn env_steps(&self) -> u64 {
+        self.inner.steps()
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        save_ddpg(self.inner.ddpg(), dir)
+    }
+
+    fn load(&mut self, dir: &Path) -> Result<()> {
+        load_ddpg(self.inner.ddpg_mut(), dir)
+    }
+}
+
+struct PpoTrainer {
+    algo: Algo,
+    inner: PpoLearner,
+}
+
+impl Trainer for PpoTrainer {
+    fn spec(&self) -> &GameSpec {
+        SelfPlayLearner::spec(&self.inner)
+    }
+
+    fn algo(&self) -> Algo {
+        self.algo
+    }
+
+    fn segment_steps(&self) -> Option<usize> {
+        Some(self.inner.config().rollout)
+    }
+
+    fn ingest(&mut self, seg: &Segment<'_>) -> Result<Option<LearnStats>> {
+        let spec = SelfPlayLearner::spec(&self.inner).clone();
+        seg.check(&spec, true)?;
+        let rollout = self.inner.config().rollout;
+        if seg.steps != rollout {
+            return Err(ModelError::Config(format!(
+                "a PPO segment must be one complete rollout of {rollout} steps, not {}",
+                seg.steps
+            )));
+        }
+        self.inner.clear_rollout();
+        store_segment(&mut self.inner, &spec, seg)
+    }
+
+    fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
+        self.inner.replace(winner, loser)
+    }
+
+    fn snapshot(&self, side: usize, version: PolicyVersion) -> Result<PolicySnapshot> {
+        let s = self.inner.side(side)?;
+        gaussian_snapshot(
+            SelfPlayLearner::spec(&self.inner).name,
+            &s.actor,
+            &s.log_std,
+            version,
+        )
+    }
+
+    fn updates(&self, side: usize) -> u64 {
+        self.inner.side(side).map(|s| s.updates).unwrap_or(0)
+    }
+
+    fn env_steps(&self) -> u64 {
+        self.inner.steps()
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        for side in 0..SIDES {
+            save_ppo_side(&self.inner, side)?.save(&dir.join(format!("side{side}.safetensors")))?;
+        }
+        Ok(())
+    }
+
+    fn load(&mut self, dir: &Path) -> Result<()> {
+        let files = (0..SIDES)
+            .map(|side| {
+                let p = dir.join(format!("side{side}.safetensors"));
+                Ok((TensorFile::load(&p)?, p.display().to_string()))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        for (side, (f, p)) in files.iter().enumerate() {
+            load_ppo_side(&mut self.inner, side, f, p)?;
+        }
+        Ok(())
+    }
+}
+
+/// Stores every step of `seg` in `ppo`'s rollout, rebuilding what an exploring `act` would have
+/// remembered from the segment's columns; the last stored step's update report is returned.
+fn store_segment(
+    ppo: &mut PpoLearner,
+    spec: &GameSpec,
+    seg: &Segment<'_>,
+) -> Result<Option<LearnStats>> {
+    let (od, ad, k, n) = (
+        spec.obs_dim,
+        spec.action_dim,
+        spec.players_per_side,
+        seg.envs,
+    );
+    let mut last = None;
+    for t in 0..seg.steps {
+        let exp = seg.step(spec, t);
+        let mut p = Pending {
+            envs: n,
+            ..Pending::default()
+        };
+        let base = t * n * spec.players;
+        for side in 0..SIDES {
+            for e in 0..n {
+                let p0 = e * spec.players + side * k;
+                let g = base + p0;
+                p.side_obs[side].extend_from_slice(&exp.obs[p0 * od..(p0 + k) * od]);
+                p.actions[side].extend_from_slice(&exp.actions[p0 * ad..(p0 + k) * ad]);
+                p.mu[side].extend_from_slice(&seg.means[g * ad..(g + k) * ad]);
+                p.logp[side].extend_from_slice(&seg.log_probs[g..g + k]);
+            }
+        }
+        last = ppo.store(&p, &exp)?;
+    }
+    Ok(last)
+}
+
+/// What a rollout worker runs: both sides' policy snapshots, batched over environments, with
+/// exploration (noise for deterministic policies, sampling for Gaussian ones).
+#[derive(Debug)]
+pub struct Behavior {
+    spec: GameSpec,
+    actors: [FastActor; 2],
+    versions: [PolicyVersion; 2],
+    noise: Option<Noise>,
+    noise_cfg: NoiseConfig,
+    rng: Pcg64Mcg,
+}
+
+impl Behavior {
+    /// Behaviour of `spec` with `policies` (side 0, side 1) and `noise` for deterministic ones.
+    pub fn new(
+        spec: &GameSpec,
+        policies: [&PolicySnapshot; 2],
+        noise: NoiseConfig,
+        seed: u64,
+    ) -> Result<Behavior> {
+        let a0 = Self::checked(spec, policies[0])?;
+        let a1 = Self::checked(spec, policies[1])?;
+        if a0.kind() != a1.kind() {
+            return Err(ModelError::Config(
+                "both sides' policies must be of the same kind".into(),
+            ));
+        }
+        Ok(Behavior {
+            spec: spec.clone(),
+            actors: [a0, a1],
+            versions: [policies[0].version, policies[1].version],
+            noise: None,
+            noise_cfg: noise,
+            rng: Pcg64Mcg::seed_from_u64(seed),
+        })
+    }
+
+    fn checked(spec: &GameSpec, s: &PolicySnapshot) -> Result<FastActor> {
+        if s.game != spec.name || s.obs_dim() != spec.obs_dim || s.action_dim() != spec.action_dim {
+            return Err(ModelError::Config(format!(
+                "policy for {} ({} -> {}) cannot play {} ({} -> {})",
+                s.game,
+                s.obs_dim(),
+                s.action_dim(),
+                spec.name,
+                spec.obs_dim,
+                spec.action_dim
+            )));
+        }
+        FastActor::from_snapshot(s)
+    }
+
+    /// Swaps in a new policy for `side` (same kind and shapes).
+    pub fn set_policy(&mut self, side: usize, s: &PolicySnapshot) -> Result<()> {
+        let a = Self::checked(&self.spec, s)?;
+        let slot = self
+            .actors
+            .get_mut(side)
+            .ok_or_else(|| ModelError::Config(format!("there is no side {side}")))?;
+        if a.kind() != slot.kind() {
+            return Err(ModelError::Config(format!(
+                "side {side} plays a {:?} policy, not {:?}",
+                slot.kind(),
+                a.kind()
+            )));
+        }
+        *slot = a;
+        self.versions[side] = s.version;
+        Ok(())
+    }
+
+    /// Policy versions acting for side 0 and 1.
+    pub fn versions(&self) -> [PolicyVersion; 2] {
+        self.versions
+    }
+
+    /// Whether the policies are Gaussian (batches then carry log-probabilities and means).
+    pub fn is_stochastic(&self) -> bool {
+        self.actors[0].kind() == PolicyKind::Gaussian
+    }
+
+    /// Actions of every player of `envs` environments (`obs`: `[envs, players, obs_dim]`).
+    /// With `explore`, deterministic policies add noise annealed at `step` and Gaussian ones
+    /// sample, writing log-probabilities to `log_probs` (`[envs, players]`) and means to
+    /// `means`; otherwise the deterministic action (or mean) is played.
+    pub fn act(
+        &mut self,
+        obs: &[f32],
+        explore: Option<u64>,
+        actions: &mut [f32],
+        log_probs: &mut Vec<f32>,
+        means: &mut Vec<f32>,
+    ) -> Result<()> {
+        let (od, ad, k) = (
+            self.spec.obs_dim,
+            self.spec.action_dim,
+            self.spec.players_per_side,
+        );
+        let rows = obs.len() / od.max(1);
+        check_len("observations", obs.len(), rows * od)?;
+        check_len("actions", actions.len(), rows * ad)?;
+        for (r, (o, a)) in obs
+            .chunks_exact(od)
+            .zip(actions.chunks_exact_mut(ad))
+            .enumerate()
+        {
+            let side = (r % self.spec.players) / k;
+            self.actors[side].act_into(o, a);
+        }
+        log_probs.clear();
+        means.clear();
+        let Some(step) = explore else {
+            return Ok(());
+        };
+        if self.is_stochastic() {
+            means.extend_from_slice(actions);
+            for (r, a) in actions.chunks_exact_mut(ad).enumerate() {
+                let side = (r % self.spec.players) / k;
+                let ls = self.actors[side].log_std().unwrap_or(&[]);
+                let mu = &means[r * ad..(r + 1) * ad];
+                for ((x, m), l) in a.iter_mut().zip(mu).zip(ls) {
+                    let z: f32 = self.rng.sample(StandardNormal);
+                    *x = m + l.exp() * z;
+                }
+                log_probs.push(gaussian_log_prob(a, mu, ls));
+            }
+        } else {
+            let n = actions.len();
+            let noise = self
+                .noise
+                .get_or_insert_with(|| Noise::new(self.noise_cfg.clone(), n));
+            noise.apply(&mut self.rng, step, actions);
+        }
+        Ok(())
+    }
+
+    /// Resets the exploration noise of environment `env` (its episode ended).
+    pub fn episode_ended(&mut self, env: usize) {
+        let ja = self.spec.joint_action_dim();
+        if let Some(n) = &mut self.noise {
+            n.reset(env * ja..(env + 1) * ja);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,300 @@
+use super::*;
+use crate::noise::NoiseKind;
+use spac_env::{GameKind, VecBuffers, VecGame};
+
+fn ppo_cfg(rollout: usize, input: CriticInput) -> PpoConfig {
+    PpoConfig {
+        rollout,
+        critic_input: input,
+        ..PpoConfig::default()
+    }
+}
+
+/// Plays `steps` steps of `envs` pong-coop games with `ppo`'s exploring act + record, and
+/// returns the segment a worker would have sent for them.
+struct Columns {
+    obs: Vec<f32>,
+    extra: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    next_obs: Vec<f32>,
+    next_extra: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    log_probs: Vec<f32>,
+    means: Vec<f32>,
+}
+
+impl Columns {
+    fn segment(&self, steps: usize, envs: usize) -> Segment<'_> {
+        Segment {
+            steps,
+            envs,
+            obs: &self.obs,
+            extra: &self.extra,
+            actions: &self.actions,
+            rewards: &self.rewards,
+            next_obs: &self.next_obs,
+            next_extra: &self.next_extra,
+            terminated: &self.terminated,
+            truncated: &self.truncated,
+            log_probs: &self.log_probs,
+            means: &self.means,
+        }
+    }
+}
+
+fn play_locally(ppo: &mut PpoLearner, game: GameKind, envs: usize, steps: usize) -> Columns {
+    let mut vg = VecGame::new(envs, 5, || game.make());
+    let spec = vg.spec().clone();
+    let (sd, ed) = (spec.state_dim(), spec.extra_state_dim);
+    let mut buf = VecBuffers::new(&spec, envs);
+    let mut obs = vec![0.0; envs * spec.players * spec.obs_dim];
+    let mut state = vec![0.0; envs * SIDES * sd];
+    vg.observe(&mut obs, &mut state).unwrap();
+    let extras = |state: &[f32]| -> Vec<f32> {
+        state
+            .chunks_exact(sd)
+            .flat_map(|row| row[sd - ed..].to_vec())
+            .collect()
+    };
+    let mut c = Columns {
+        obs: vec![],
+        extra: vec![],
+        actions: vec![],
+        rewards: vec![],
+        next_obs: vec![],
+        next_extra: vec![],
+        terminated: vec![],
+        truncated: vec![],
+        log_probs: vec![],
+        means: vec![],
+    };
+    let mut actions = vec![0.0; envs * spec.joint_action_dim()];
+    for _ in 0..steps {
+        ppo.act(&obs, true, &mut actions).unwrap();
+        // The worker's columns are player-major per environment; the pending sample is
+        // side-major: interleave it back.
+        let p = ppo.pending().unwrap();
+        let (k, ad) = (spec.players_per_side, spec.action_dim);
+        for e in 0..envs {
+            for side in 0..SIDES {
+                let r = e * k..(e + 1) * k;
+                c.log_probs.extend_from_slice(&p.logp[side][r.clone()]);
+                c.means
+                    .extend_from_slice(&p.mu[side][r.start * ad..r.end * ad]);
+            }
+        }
+        let extra = extras(&state);
+        vg.step(&actions, buf.view()).unwrap();
+        let (mut next_obs, mut next_state) = (obs.clone(), state.clone());
+        buf.next_into(&mut next_obs, &mut next_state);
+        let next_extra = extras(&next_state);
+        c.obs.extend_from_slice(&obs);
+        c.extra.extend_from_slice(&extra);
+        c.actions.extend_from_slice(&actions);
+        c.rewards.extend_from_slice(&buf.rewards);
+        c.next_obs.extend_from_slice(&next_obs);
+        c.next_extra.extend_from_slice(&next_extra);
+        c.terminated.extend_from_slice(&buf.terminated);
+        c.truncated.extend_from_slice(&buf.truncated);
+        ppo.record(&Experience {
+            obs: &obs,
+            extra: &extra,
+            actions: &actions,
+            rewards: &buf.rewards,
+            next_obs: &next_obs,
+            next_extra: &next_extra,
+            terminated: &buf.terminated,
+            truncated: &buf.truncated,
+        })
+        .unwrap();
+        obs.copy_from_slice(&buf.obs);
+        state.copy_from_slice(&buf.state);
+    }
+    c
+}
+
+#[test]
+fn algorithm_names_round_trip_and_pick_the_critic() {
+    for a in Algo::ALL {
+        assert_eq!(a.name().parse::<Algo>().unwrap(), a);
+    }
+    assert_eq!(Algo::SpacDdpg.critic_input(), CriticInput::StateAndActions);
+    assert_eq!(Algo::SpacPpoObs.critic_input(), CriticInput::State);
+    assert_eq!(Algo::Ppo.critic_input(), CriticInput::Local);
+    let err = "maddpg".parse::<Algo>().unwrap_err().to_string();
+    assert!(err.contains("spac-ppo-obs"), "{err}");
+}
+
+#[test]
+fn a_worker_segment_fills_the_rollout_exactly_as_local_acting_does() {
+    for game in [GameKind::PongCoop, GameKind::Soccer] {
+        let spec = game.spec();
+        let (envs, steps) = (3, 6);
+        let cfg = ppo_cfg(100, CriticInput::State);
+        let mut local = PpoLearner::new(&spec, cfg.clone(), 9).unwrap();
+        let cols = play_locally(&mut local, game, envs, steps);
+        let mut remote = PpoLearner::new(&spec, cfg, 9).unwrap();
+        let seg = cols.segment(steps, envs);
+        seg.check(&spec, true).unwrap();
+        assert!(store_segment(&mut remote, &spec, &seg).unwrap().is_none());
+        let (a, b) = (local.rollout(), remote.rollout());
+        assert_eq!(a.steps, b.steps);
+        for side in 0..SIDES {
+            let (x, y) = (&a.sides[side], &b.sides[side]);
+            assert_eq!(x.obs, y.obs, "{game:?}");
+            assert_eq!(x.actions, y.actions);
+            assert_eq!(x.mu, y.mu);
+            assert_eq!(x.logp, y.logp);
+            assert_eq!(x.x, y.x);
+            assert_eq!(x.x_boot, y.x_boot);
+            assert_eq!(x.rewards, y.rewards);
+            assert_eq!(x.terminated, y.terminated);
+            assert_eq!(x.truncated, y.truncated);
+        }
+    }
+}
+
+#[test]
+fn ppo_trainer_takes_only_complete_rollouts_and_updates_on_each() {
+    let spec = GameKind::PongCoop.spec();
+    let (envs, steps) = (2, 8);
+    let mut gen_cfg = ppo_cfg(100, CriticInput::StateAndActions);
+    gen_cfg.minibatch = 8;
+    let mut local = PpoLearner::new(&spec, gen_cfg, 1).unwrap();
+    let cols = play_locally(&mut local, GameKind::PongCoop, envs, steps);
+    let mut cfg = AlgoConfig::default();
+    cfg.ppo.rollout = steps;
+    cfg.ppo.minibatch = 8;
+    let mut t = new_trainer(Algo::SpacPpo, &spec, &cfg, 3).unwrap();
+    assert_eq!(t.segment_steps(), Some(steps));
+    let short = cols.segment(steps - 1, envs);
+    let short = Segment {
+        obs: &short.obs[..short.obs.len() / steps * (steps - 1)],
+        ..short
+    };
+    assert!(t.ingest(&short).is_err());
+    let before = t.snapshot(0, PolicyVersion(0)).unwrap().content_hash();
+    let stats = t.ingest(&cols.segment(steps, envs)).unwrap().unwrap();
+    assert!(stats.updates > 0 && stats.critic_loss.is_finite());
+    assert!(t.updates(0) > 0 && t.updates(1) > 0);
+    assert_eq!(t.env_steps(), (envs * steps) as u64);
+    assert_ne!(
+        t.snapshot(0, PolicyVersion(0)).unwrap().content_hash(),
+        before
+    );
+    let mut bad = cols.segment(steps, envs);
+    bad.log_probs = &[];
+    assert!(t.ingest(&bad).is_err());
+}
+
+#[test]
+fn ddpg_trainer_learns_from_segments_and_saves_and_loads() {
+    let spec = GameKind::Push.spec();
+    let mut cfg = AlgoConfig::default();
+    cfg.ddpg.warmup_steps = 16;
+    cfg.ddpg.batch_size = 8;
+    let mut t = new_trainer(Algo::SpacDdpg, &spec, &cfg, 2).unwrap();
+    assert_eq!(t.segment_steps(), None);
+    let mut ppo = PpoLearner::new(&spec, ppo_cfg(100, CriticInput::Local), 0).unwrap();
+    let cols = play_locally(&mut ppo, GameKind::Push, 4, 10);
+    let mut seg = cols.segment(10, 4);
+    seg.log_probs = &[];
+    seg.means = &[];
+    let stats = t.ingest(&seg).unwrap().unwrap();
+    assert!(stats.updates > 0);
+    assert_eq!(t.env_steps(), 40);
+    let dir = tempfile::tempdir().unwrap();
+    t.save(dir.path()).unwrap();
+    let mut u = new_trainer(Algo::SpacDdpg, &spec, &cfg, 99).unwrap();
+    assert_ne!(
+        u.snapshot(1, PolicyVersion(1)).unwrap().content_hash(),
+        t.snapshot(1, PolicyVersion(1)).unwrap().content_hash()
+    );
+    u.load(dir.path()).unwrap();
+    for side in 0..SIDES {
+        assert_eq!(
+            u.snapshot(side, PolicyVersion(1)).unwrap().content_hash(),
+            t.snapshot(side, PolicyVersion(1)).unwrap().content_hash()
+        );
+        assert_eq!(u.updates(side), t.updates(side));
+    }
+    std::fs::write(dir.path().join("side1.safetensors"), b"garbage").unwrap();
+    assert!(u.load(dir.path()).is_err());
+}
+
+#[test]
+fn behavior_plays_snapshots_with_noise_or_sampling() {
+    let spec = GameKind::Soccer.spec();
+    let cfg = AlgoConfig::default();
+    let det = new_trainer(Algo::SpacDdpg, &spec, &cfg, 4).unwrap();
+    let snaps = [
+        det.snapshot(0, PolicyVersion(3)).unwrap(),
+        det.snapshot(1, PolicyVersion(4)).unwrap(),
+    ];
+    let noise = NoiseConfig {
+        kind: NoiseKind::Gaussian,
+        sigma_start: 0.3,
+        sigma_end: 0.3,
+        anneal_steps: 1,
+    };
+    let mut b = Behavior::new(&spec, [&snaps[0], &snaps[1]], noise.clone(), 1).unwrap();
+    assert_eq!(b.versions(), [PolicyVersion(3), PolicyVersion(4)]);
+    assert!(!b.is_stochastic());
+    let envs = 2;
+    let obs: Vec<f32> = (0..envs * spec.players * spec.obs_dim)
+        .map(|i| (i as f32 * 0.37).sin())
+        .collect();
+    let mut acts = vec![0.0; envs * spec.joint_action_dim()];
+    let (mut lp, mut mu) = (vec![], vec![]);
+    b.act(&obs, None, &mut acts, &mut lp, &mut mu).unwrap();
+    // Player 3 of environment 1 is on side 1: its action is side 1's actor's.
+    let mut want = vec![0.0; spec.action_dim];
+    let mut a1 = FastActor::from_snapshot(&snaps[1]).unwrap();
+    let row = spec.players + 3;
+    a1.act_into(
+        &obs[row * spec.obs_dim..(row + 1) * spec.obs_dim],
+        &mut want,
+    );
+    assert_eq!(
+        &acts[row * spec.action_dim..(row + 1) * spec.action_dim],
+        &want[..]
+    );
+    let clean = acts.clone();
+    b.act(&obs, Some(0), &mut acts, &mut lp, &mut mu).unwrap();
+    assert!(lp.is_empty() && mu.is_empty());
+    assert_ne!(acts, clean);
+    assert!(acts.iter().all(|a| (-1.0..=1.0).contains(a)));
+
+    let mut pcfg = AlgoConfig::default();
+    pcfg.ppo.init_log_std = -1.0;
+    let sto = new_trainer(Algo::SpacPpo, &spec, &pcfg, 4).unwrap();
+    let gs = [
+        sto.snapshot(0, PolicyVersion(1)).unwrap(),
+        sto.snapshot(1, PolicyVersion(1)).unwrap(),
+    ];
+    let mut g = Behavior::new(&spec, [&gs[0], &gs[1]], noise, 2).unwrap();
+    assert!(g.is_stochastic());
+    let mut means_only = vec![0.0; acts.len()];
+    g.act(&obs, None, &mut means_only, &mut lp, &mut mu)
+        .unwrap();
+    g.act(&obs, Some(0), &mut acts, &mut lp, &mut mu).unwrap();
+    assert_eq!(mu, means_only);
+    assert_eq!(lp.len(), envs * spec.players);
+    let ad = spec.action_dim;
+    let ls = vec![-1.0f32; ad];
+    for r in 0..envs * spec.players {
+        let want = gaussian_log_prob(&acts[r * ad..(r + 1) * ad], &mu[r * ad..(r + 1) * ad], &ls);
+        assert!((lp[r] - want).abs() < 1e-5);
+    }
+    // A deterministic policy cannot replace a Gaussian one, nor a push policy a soccer one.
+    assert!(g.set_policy(0, &snaps[0]).is_err());
+    let push = new_trainer(Algo::Ddpg, &GameKind::Push.spec(), &cfg, 0).unwrap();
+    assert!(
+        b.set_policy(0, &push.snapshot(0, PolicyVersion(9)).unwrap())
+            .is_err()
+    );
+    b.set_policy(1, &snaps[0]).unwrap();
+    assert_eq!(b.versions()[1], PolicyVersion(3));
+}
