@@ -1,1 +1,169 @@
-//! placeholder
+//! # spac-league: the authority on who is winning
+//!
+//! The league records match results, applies the paper's replacement rule (a mean score margin
+//! over a window of episodes, per run), keeps every snapshot a learner publishes with its
+//! monotonic version and content hash, rates versions with Elo (as ML-Agents' ghost trainer
+//! does) and broadcasts every replacement to every subscriber. One league serves many runs; every
+//! call names its run. It only coordinates and rates: it never runs a model.
+//!
+//! State lives in one SQLite file (WAL, `synchronous=FULL`): a result, a replacement or a
+//! snapshot is acknowledged only after its transaction is on disk, so after a crash every
+//! acknowledged write is there, nothing is applied twice (reports are idempotent by
+//! `(run_id, worker_id, report_id)`), and subscribers resume by sequence number without a gap.
+//!
+//! # Layout
+//! - [`LeagueConfig`], [`LeagueError`], [`serve`]: this file;
+//! - [`rating`]: Elo as pure functions;
+//! - `schema`: the SQLite tables; `store`: opening the database (WAL, `synchronous=FULL`),
+//!   rebuilding each run's replacement window, one transaction per report; `query`: read-only
+//!   questions (standings, snapshots, events); `run`: a run's in-memory state;
+//! - [`service`]: [`LeagueService`], the `spac.v1.League` implementation (streams included);
+//! - [`client`]: standings and a reconnecting replacement watcher, for the CLI.
+
+pub mod client;
+mod query;
+pub mod rating;
+mod run;
+mod schema;
+pub mod service;
+mod store;
+
+use std::future::Future;
+use std::path::PathBuf;
+
+use spac_proto::v1::league_server::{LeagueServer, SERVICE_NAME};
+use spac_rpc::{NetConfig, ServingStatus};
+use tokio::net::TcpListener;
+
+pub use service::LeagueService;
+
+/// Configuration of a league server.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LeagueConfig {
+    /// SQLite database file (created if missing; `-wal` and `-shm` files sit next to it).
+    pub db: PathBuf,
+    /// Network settings of the server.
+    pub net: NetConfig,
+    /// Elo step size K (ML-Agents' ghost trainer uses 16).
+    pub elo_k: f64,
+    /// An episode whose return difference |r0 - r1| is at or below this is a draw (0: only
+    /// exact ties are draws). Affects ratings and win counts, not the replacement rule.
+    pub draw_margin: f64,
+    /// Largest snapshot (safetensors bytes) the league stores; larger ones are refused.
+    pub max_snapshot_bytes: usize,
+}
+
+impl Default for LeagueConfig {
+    fn default() -> Self {
+        LeagueConfig {
+            db: PathBuf::from("league.db"),
+            net: NetConfig::default(),
+            elo_k: 16.0,
+            draw_margin: 0.0,
+            max_snapshot_bytes: 8 << 20,
+        }
+    }
+}
+
+/// Everything that can go wrong in the league.
+#[derive(Debug, thiserror::Error)]
+pub enum LeagueError {
+    /// A request field is malformed.
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+    /// A message failed spac-proto's checks.
+    #[error("invalid argument: {0}")]
+    Proto(#[from] spac_proto::ProtoError),
+    /// The run was never registered.
+    #[error("unknown run `{0}`: register it with RegisterRun first")]
+    UnknownRun(String),
+    /// A run exists with a different game or rule.
+    #[error("{0}")]
+    RunMismatch(String),
+    /// A snapshot version is already taken by different weights.
+    #[error("{0}")]
+    SnapshotConflict(String),
+    /// A snapshot exceeds `max_snapshot_bytes`.
+    #[error("snapshot of {got} bytes exceeds the league's limit of {limit} (max_snapshot_bytes)")]
+    TooLarge {
+        /// Bytes sent.
+        got: usize,
+        /// The limit.
+        limit: usize,
+    },
+    /// Nothing stored matches the request.
+    #[error("not found: {0}")]
+    NotFound(String),
+    /// The database failed.
+    #[error("league database: {0}")]
+    Store(#[from] rusqlite::Error),
+    /// An internal failure (a panicked task, a poisoned lock, an unusable database file).
+    #[error("internal: {0}")]
+    Internal(String),
+    /// Server or client plumbing failed.
+    #[error(transparent)]
+    Rpc(#[from] spac_rpc::RpcError),
+    /// The transport failed.
+    #[error("transport: {0}")]
+    Transport(#[from] tonic::transport::Error),
+    /// A call returned an error status (clients).
+    #[error("league answered {}: {}", .0.code(), .0.message())]
+    Status(#[from] tonic::Status),
+}
+
+impl From<LeagueError> for tonic::Status {
+    fn from(e: LeagueError) -> Self {
+        use tonic::Status;
+        let msg = e.to_string();
+        match e {
+            LeagueError::InvalidArgument(_) | LeagueError::Proto(_) => {
+                Status::invalid_argument(msg)
+            }
+            LeagueError::UnknownRun(_) | LeagueError::NotFound(_) => Status::not_found(msg),
+            LeagueError::RunMismatch(_) => Status::failed_precondition(msg),
+            LeagueError::SnapshotConflict(_) => Status::already_exists(msg),
+            LeagueError::TooLarge { .. } => Status::resource_exhausted(msg),
+            LeagueError::Store(_) | LeagueError::Internal(_) => Status::internal(msg),
+            LeagueError::Rpc(_) | LeagueError::Transport(_) => Status::unavailable(msg),
+            LeagueError::Status(s) => s,
+        }
+    }
+}
+
+/// Serves the league on `listener` until `shutdown` resolves: opens (or creates) the database,
+/// answers `spac.v1.League`, health and reflection, and on shutdown reports `NOT_SERVING`, ends
+/// every open `WatchReplacements` stream (a reconnecting watcher resumes from its sequence) and
+/// returns once in-flight calls are done.
+pub async fn serve<F>(
+    listener: TcpListener,
+    cfg: LeagueConfig,
+    shutdown: F,
+) -> Result<(), LeagueError>
+where
+    F: Future<Output = ()> + Send + 'static,
+{
+    tracing::info!(?cfg, addr = ?listener.local_addr().ok(), "league starting");
+    let open_cfg = cfg.clone();
+    let svc = tokio::task::spawn_blocking(move || LeagueService::open(&open_cfg))
+        .await
+        .map_err(|e| LeagueError::Internal(format!("opening the store panicked: {e}")))??;
+    let mut builder = spac_rpc::server(&cfg.net);
+    let (reporter, router) = spac_rpc::standard_router(&mut builder)?;
+    let router = router.add_service(
+        LeagueServer::new(svc.clone())
+            .max_decoding_message_size(cfg.net.max_message_bytes)
+            .max_encoding_message_size(cfg.net.max_message_bytes),
+    );
+    spac_rpc::set_status(&reporter, SERVICE_NAME, ServingStatus::Serving).await;
+    let signal = async move {
+        shutdown.await;
+        tracing::info!("league shutting down");
+        spac_rpc::set_status(&reporter, SERVICE_NAME, ServingStatus::NotServing).await;
+        svc.close_streams();
+    };
+    router
+        .serve_with_incoming_shutdown(spac_rpc::incoming(listener, &cfg.net), signal)
+        .await?;
+    Ok(())
+}

@@ -267,11 +267,6 @@ impl Transitions {
     pub fn is_stochastic(&self) -> bool {
         !self.log_probs.is_empty()
     }
-
-    /// Row `r`'s slice of a column with `width` values per row.
-    pub fn row<'a>(column: &'a [f32], width: usize, r: usize) -> &'a [f32] {
-        &column[r * width..(r + 1) * width]
-    }
 }
 
 #[cfg(test)]

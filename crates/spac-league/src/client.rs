@@ -1,0 +1,194 @@
+//! Client helpers for the CLI: fetch and print standings, and follow a run's replacements
+//! across league restarts without gaps or duplicates.
+
+use std::fmt::Write as _;
+
+use spac_proto::v1;
+use spac_proto::v1::league_client::LeagueClient;
+use spac_rpc::{Backoff, NetConfig};
+use tonic::Code;
+
+use crate::LeagueError;
+
+/// Ratings shown by [`format_standings`].
+const TOP_RATINGS: usize = 10;
+
+/// The standings of `run_id` from the league at `addr` (`host:port` or a URL).
+pub async fn standings(
+    addr: &str,
+    run_id: &str,
+    net: &NetConfig,
+) -> Result<v1::StandingsResponse, LeagueError> {
+    let mut client = LeagueClient::new(spac_rpc::connect(addr, net).await?)
+        .max_decoding_message_size(net.max_message_bytes);
+    let mut req = tonic::Request::new(v1::StandingsRequest {
+        run_id: run_id.to_string(),
+    });
+    req.set_timeout(net.call_timeout());
+    Ok(client.standings(req).await?.into_inner())
+}
+
+fn side_label(v: i32) -> &'static str {
+    if v == v1::Side::One as i32 { "1" } else { "0" }
+}
+
+fn short(hash: &str) -> &str {
+    if hash.is_empty() {
+        "-"
+    } else {
+        hash.get(..12).unwrap_or(hash)
+    }
+}
+
+/// A readable table: the run, the champion, the top ratings and the replacement history.
+pub fn format_standings(s: &v1::StandingsResponse) -> String {
+    let mut out = String::new();
+    let wins = |i: usize| s.side_wins.get(i).copied().unwrap_or(0);
+    let mean = |i: usize| s.window_means.get(i).copied().unwrap_or(0.0);
+    let _ = writeln!(
+        out,
+        "run {} ({} / {}): {} episodes, side 0 won {}, side 1 won {}, {} draws",
+        s.run_id,
+        s.game,
+        s.algo,
+        s.episodes,
+        wins(0),
+        wins(1),
+        s.draws
+    );
+    let _ = writeln!(
+        out,
+        "window: side 0 mean {:.3}, side 1 mean {:.3}; side {} leads by {:.3}",
+        mean(0),
+        mean(1),
+        side_label(s.leader),
+        s.leader_margin
+    );
+    match &s.champion {
+        Some(c) => {
+            let _ = writeln!(
+                out,
+                "champion: side {} v{} elo {:.1} (hash {})",
+                side_label(c.side),
+                c.version,
+                c.elo,
+                short(&c.content_hash)
+            );
+        }
+        None => out.push_str("champion: none yet\n"),
+    }
+    let _ = writeln!(
+        out,
+        "\n{:>4} {:>4} {:>8} {:>8} {:>6} {:>6} {:>6} {:>6}  hash",
+        "side", "ver", "elo", "games", "wins", "draws", "losses", ""
+    );
+    for r in s.ratings.iter().take(TOP_RATINGS) {
+        let _ = writeln!(
+            out,
+            "{:>4} {:>4} {:>8.1} {:>8} {:>6} {:>6} {:>6} {:>6}  {}",
+            side_label(r.side),
+            r.version,
+            r.elo,
+            r.games,
+            r.wins,
+            r.draws,
+            r.losses,
+            "",
+            short(&r.content_hash)
+        );
+    }
+    if s.ratings.len() > TOP_RATINGS {
+        let _ = writeln!(out, "  ... {} more", s.ratings.len() - TOP_RATINGS);
+    }
+    if s.history.is_empty() {
+        out.push_str("\nno replacements yet\n");
+    } else {
+        let _ = writeln!(
+            out,
+            "\n{:>4} {:>9} {:>6} {:>5} {:>9} {:>8}  winner hash",
+            "seq", "at_ep", "winner", "loser", "margin", "win_ver"
+        );
+        for e in &s.history {
+            let _ = writeln!(
+                out,
+                "{:>4} {:>9} {:>6} {:>5} {:>9.3} {:>8}  {}",
+                e.sequence,
+                e.at_episode,
+                side_label(e.winner),
+                side_label(e.loser),
+                e.margin,
+                e.winner_version,
+                short(&e.winner_hash)
+            );
+        }
+    }
+    out
+}
+
+/// Whether retrying a failed watch can help (the league may come back).
+fn retryable(code: Code) -> bool {
+    !matches!(
+        code,
+        Code::NotFound | Code::InvalidArgument | Code::PermissionDenied | Code::Unauthenticated
+    )
+}
+
+/// Follows the replacements of `run_id` with a sequence above `after`, calling `on_event` for
+/// each in order. On a lost connection or a league restart it reconnects with [`Backoff`] and
+/// resumes after the last sequence it delivered, so no event is missed or delivered twice.
+///
+/// Runs until the league answers with an error retrying cannot fix (an unknown run, a bad
+/// request), which it returns; drop the future to stop watching.
+pub async fn watch(
+    addr: &str,
+    run_id: &str,
+    after: u64,
+    net: &NetConfig,
+    mut on_event: impl FnMut(&v1::ReplacementEvent),
+) -> Result<(), LeagueError> {
+    let mut last = after;
+    let mut backoff = Backoff::default();
+    loop {
+        let channel = match spac_rpc::connect(addr, net).await {
+            Ok(c) => c,
+            Err(e) => {
+                tracing::debug!(%addr, error = %e, "league unreachable; retrying");
+                backoff.wait().await;
+                continue;
+            }
+        };
+        let mut client =
+            LeagueClient::new(channel).max_decoding_message_size(net.max_message_bytes);
+        let req = v1::WatchReplacementsRequest {
+            run_id: run_id.to_string(),
+            after_sequence: last,
+        };
+        let mut stream = match client.watch_replacements(req).await {
+            Ok(r) => r.into_inner(),
+            Err(s) if !retryable(s.code()) => return Err(s.into()),
+            Err(s) => {
+                tracing::debug!(status = %s, "watch refused; retrying");
+                backoff.wait().await;
+                continue;
+            }
+        };
+        loop {
+            match stream.message().await {
+                Ok(Some(ev)) => {
+                    backoff.reset();
+                    if ev.sequence > last {
+                        on_event(&ev);
+                        last = ev.sequence;
+                    }
+                }
+                Ok(None) => break,
+                Err(s) if !retryable(s.code()) => return Err(s.into()),
+                Err(s) => {
+                    tracing::debug!(status = %s, "watch stream broke; reconnecting");
+                    break;
+                }
+            }
+        }
+        backoff.wait().await;
+    }
+}

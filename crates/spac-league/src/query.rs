@@ -1,0 +1,222 @@
+//! Read-only questions to the store: replacement events, standings, snapshots, runs.
+
+use rusqlite::{Connection, OptionalExtension, Row, params};
+use spac_core::Side;
+use spac_proto::v1;
+
+use crate::LeagueError;
+use crate::store::{Store, side_sql, sql_u64};
+
+const EVENT_COLUMNS: &str = "run_id, sequence, winner, loser, margin, episodes, winner_version,
+    at_episode, winner_hash, unix_ms";
+
+fn event_row(r: &Row<'_>) -> rusqlite::Result<v1::ReplacementEvent> {
+    Ok(v1::ReplacementEvent {
+        run_id: r.get(0)?,
+        sequence: r.get::<_, i64>(1)? as u64,
+        winner: r.get(2)?,
+        loser: r.get(3)?,
+        margin: r.get(4)?,
+        episodes: r.get(5)?,
+        winner_version: r.get::<_, i64>(6)? as u64,
+        at_episode: r.get::<_, i64>(7)? as u64,
+        winner_hash: r.get(8)?,
+        unix_ms: r.get(9)?,
+    })
+}
+
+/// Replacement `sequence` of a run, if stored.
+pub(crate) fn event(
+    conn: &Connection,
+    run_id: &str,
+    sequence: i64,
+) -> Result<Option<v1::ReplacementEvent>, LeagueError> {
+    Ok(conn
+        .query_row(
+            &format!(
+                "SELECT {EVENT_COLUMNS} FROM replacements WHERE run_id = ?1 AND sequence = ?2"
+            ),
+            params![run_id, sequence],
+            event_row,
+        )
+        .optional()?)
+}
+
+const RATING_QUERY: &str = "SELECT r.side, r.version, r.elo, r.games, r.wins, r.draws, r.losses,
+      COALESCE(s.hash, '')
+    FROM ratings r LEFT JOIN snapshots s
+      ON s.run_id = r.run_id AND s.version = r.version AND s.side = r.side
+    WHERE r.run_id = ?1 ORDER BY r.elo DESC, r.version DESC";
+
+fn rating_row(r: &Row<'_>) -> rusqlite::Result<v1::Rating> {
+    Ok(v1::Rating {
+        side: r.get(0)?,
+        version: r.get::<_, i64>(1)? as u64,
+        elo: r.get(2)?,
+        games: r.get::<_, i64>(3)? as u64,
+        wins: r.get::<_, i64>(4)? as u64,
+        draws: r.get::<_, i64>(5)? as u64,
+        losses: r.get::<_, i64>(6)? as u64,
+        content_hash: r.get(7)?,
+    })
+}
+
+/// The champion among ratings sorted best first: the best with a snapshot, else the best.
+fn champion(ratings: &[v1::Rating]) -> Option<&v1::Rating> {
+    ratings
+        .iter()
+        .find(|r| !r.content_hash.is_empty())
+        .or_else(|| ratings.first())
+}
+
+impl Store {
+    /// Replacements of a run with a sequence above `after`, in order.
+    pub(crate) fn events_after(
+        &self,
+        run_id: &str,
+        after: u64,
+    ) -> Result<Vec<v1::ReplacementEvent>, LeagueError> {
+        self.run(run_id)?;
+        let after = sql_u64("after_sequence", after).unwrap_or(i64::MAX);
+        let mut stmt = self.conn.prepare_cached(&format!(
+            "SELECT {EVENT_COLUMNS} FROM replacements WHERE run_id = ?1 AND sequence > ?2
+             ORDER BY sequence"
+        ))?;
+        let rows = stmt
+            .query_map(params![run_id, after], event_row)?
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(rows)
+    }
+
+    /// Everything a `StandingsResponse` holds.
+    pub(crate) fn standings(&self, run_id: &str) -> Result<v1::StandingsResponse, LeagueError> {
+        let run = self.run(run_id)?;
+        let ratings = self
+            .conn
+            .prepare_cached(RATING_QUERY)?
+            .query_map(params![run_id], rating_row)?
+            .collect::<Result<Vec<_>, _>>()?;
+        let history = self.events_after(run_id, 0)?;
+        let mut side_wins = vec![0u64; 2];
+        let mut draws = 0;
+        let mut stmt = self.conn.prepare_cached(
+            "SELECT outcome, COUNT(*) FROM results WHERE run_id = ?1 GROUP BY outcome",
+        )?;
+        let counts = stmt
+            .query_map(params![run_id], |r| {
+                Ok((r.get::<_, i64>(0)?, r.get::<_, i64>(1)?))
+            })?
+            .collect::<Result<Vec<_>, _>>()?;
+        for (outcome, n) in counts {
+            match outcome {
+                0 | 1 => side_wins[outcome as usize] = n as u64,
+                _ => draws = n as u64,
+            }
+        }
+        let means = run.window_means();
+        let lead = means[0] - means[1];
+        let leader = if lead >= 0.0 { Side::Zero } else { Side::One };
+        Ok(v1::StandingsResponse {
+            run_id: run_id.to_string(),
+            game: run.game.clone(),
+            algo: run.algo.clone(),
+            episodes: run.episodes,
+            leader: spac_proto::side_to_wire(leader) as i32,
+            leader_margin: lead.abs(),
+            champion: champion(&ratings).cloned(),
+            ratings,
+            history,
+            side_wins,
+            draws,
+            window_means: means.to_vec(),
+        })
+    }
+
+    /// A stored snapshot: by version, the latest of a side, or the champion's.
+    pub(crate) fn policy(
+        &self,
+        run_id: &str,
+        which: Option<&v1::get_policy_request::Which>,
+    ) -> Result<v1::PolicySnapshot, LeagueError> {
+        use v1::get_policy_request::Which;
+        self.run(run_id)?;
+        let (clause, arg, what) = match which {
+            None => {
+                return Err(LeagueError::InvalidArgument(
+                    "GetPolicy needs `version`, `latest_of` or `champion`".into(),
+                ));
+            }
+            Some(Which::Version(v)) => (
+                "version = ?2",
+                sql_u64("version", *v)?,
+                format!("version {v}"),
+            ),
+            Some(Which::LatestOf(s)) => {
+                let side = spac_proto::side_from_wire(*s)?;
+                (
+                    "side = ?2 ORDER BY version DESC LIMIT 1",
+                    side_sql(side),
+                    format!("{side}"),
+                )
+            }
+            Some(Which::Champion(_)) => {
+                let best: Option<(i64, i64)> = self
+                    .conn
+                    .query_row(
+                        "SELECT s.version, s.side FROM ratings r JOIN snapshots s
+                           ON s.run_id = r.run_id AND s.version = r.version AND s.side = r.side
+                         WHERE r.run_id = ?1 ORDER BY r.elo DESC, r.version DESC LIMIT 1",
+                        params![run_id],
+                        |r| Ok((r.get(0)?, r.get(1)?)),
+                    )
+                    .optional()?;
+                let Some((version, _)) = best else {
+                    return Err(LeagueError::NotFound(format!(
+                        "run `{run_id}` has no rated version with a stored snapshot yet"
+                    )));
+                };
+                ("version = ?2", version, "the champion".to_string())
+            }
+        };
+        self.conn
+            .query_row(
+                &format!(
+                    "SELECT side, version, hash, bytes, learner_updates, env_steps FROM snapshots
+                     WHERE run_id = ?1 AND {clause}"
+                ),
+                params![run_id, arg],
+                |r| {
+                    Ok(v1::PolicySnapshot {
+                        run_id: run_id.to_string(),
+                        side: r.get(0)?,
+                        version: r.get::<_, i64>(1)? as u64,
+                        content_hash: r.get(2)?,
+                        safetensors: r.get::<_, Vec<u8>>(3)?.into(),
+                        learner_updates: r.get::<_, i64>(4)? as u64,
+                        env_steps: r.get::<_, i64>(5)? as u64,
+                    })
+                },
+            )
+            .optional()?
+            .ok_or_else(|| {
+                LeagueError::NotFound(format!("run `{run_id}` has no snapshot for {what}"))
+            })
+    }
+
+    /// Every run, by id.
+    pub(crate) fn list_runs(&self) -> Vec<v1::RunInfo> {
+        let mut runs: Vec<_> = self
+            .runs
+            .iter()
+            .map(|(id, s)| v1::RunInfo {
+                run_id: id.clone(),
+                game: s.game.clone(),
+                algo: s.algo.clone(),
+                episodes: s.episodes,
+                replacements: s.last_sequence,
+            })
+            .collect();
+        runs.sort_by(|a, b| a.run_id.cmp(&b.run_id));
+        runs
+    }
+}

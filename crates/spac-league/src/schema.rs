@@ -1,0 +1,70 @@
+//! The SQLite schema of the league (see the `store` module for how it is used).
+
+/// Every table, created if missing. `STRICT` tables: SQLite refuses a value of the wrong type.
+pub(crate) const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS runs (
+  run_id TEXT PRIMARY KEY NOT NULL,
+  game TEXT NOT NULL,
+  algo TEXT NOT NULL,
+  rule_window INTEGER NOT NULL,
+  rule_margin REAL NOT NULL,
+  rule_enabled INTEGER NOT NULL,
+  created INTEGER NOT NULL,
+  seed_elo0 REAL,
+  seed_elo1 REAL
+) STRICT;
+CREATE TABLE IF NOT EXISTS results (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  episode INTEGER NOT NULL,
+  worker_id TEXT NOT NULL,
+  report_id INTEGER NOT NULL,
+  return0 REAL NOT NULL,
+  return1 REAL NOT NULL,
+  version0 INTEGER NOT NULL,
+  version1 INTEGER NOT NULL,
+  length INTEGER NOT NULL,
+  outcome INTEGER NOT NULL,
+  events BLOB,
+  replacement INTEGER,
+  unix_ms INTEGER NOT NULL,
+  PRIMARY KEY (run_id, episode),
+  UNIQUE (run_id, worker_id, report_id)
+) STRICT;
+CREATE TABLE IF NOT EXISTS replacements (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  sequence INTEGER NOT NULL,
+  winner INTEGER NOT NULL,
+  loser INTEGER NOT NULL,
+  margin REAL NOT NULL,
+  episodes INTEGER NOT NULL,
+  winner_version INTEGER NOT NULL,
+  at_episode INTEGER NOT NULL,
+  winner_hash TEXT NOT NULL,
+  winner_elo REAL NOT NULL,
+  unix_ms INTEGER NOT NULL,
+  PRIMARY KEY (run_id, sequence)
+) STRICT;
+CREATE TABLE IF NOT EXISTS snapshots (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  version INTEGER NOT NULL,
+  side INTEGER NOT NULL,
+  hash TEXT NOT NULL,
+  bytes BLOB NOT NULL,
+  learner_updates INTEGER NOT NULL,
+  env_steps INTEGER NOT NULL,
+  unix_ms INTEGER NOT NULL,
+  PRIMARY KEY (run_id, version)
+) STRICT;
+CREATE INDEX IF NOT EXISTS snapshots_by_side ON snapshots(run_id, side, version);
+CREATE TABLE IF NOT EXISTS ratings (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  side INTEGER NOT NULL,
+  version INTEGER NOT NULL,
+  elo REAL NOT NULL,
+  games INTEGER NOT NULL,
+  wins INTEGER NOT NULL,
+  draws INTEGER NOT NULL,
+  losses INTEGER NOT NULL,
+  PRIMARY KEY (run_id, side, version)
+) STRICT;
+";

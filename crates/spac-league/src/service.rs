@@ -1,0 +1,308 @@
+//! [`LeagueService`]: the `spac.v1.League` gRPC service over the store.
+//!
+//! SQLite calls block, so every call runs on `spawn_blocking` under one mutex (the league's load
+//! is a few reports per second per worker; serialising them also gives each run a total order).
+//! Replacements are broadcast from inside that lock right after their commit, so live
+//! subscribers see them in sequence order.
+
+use std::sync::{Arc, Mutex};
+
+use spac_proto::v1;
+use spac_proto::v1::league_server::League;
+use tokio::sync::{broadcast, mpsc, watch};
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status};
+
+use crate::run::{NewSnapshot, Report};
+use crate::store::Store;
+use crate::{LeagueConfig, LeagueError};
+
+/// Live replacements buffered per subscriber before it lags (and re-reads the database).
+const BROADCAST_CAPACITY: usize = 256;
+/// Events buffered per open stream.
+const STREAM_BUFFER: usize = 64;
+/// Longest run id accepted.
+const MAX_ID_LEN: usize = 256;
+
+/// The league service: cheap to clone, every clone shares one store.
+#[derive(Clone)]
+pub struct LeagueService {
+    inner: Arc<Inner>,
+}
+
+struct Inner {
+    store: Arc<Mutex<Store>>,
+    events: broadcast::Sender<v1::ReplacementEvent>,
+    closing: watch::Sender<bool>,
+    max_snapshot_bytes: usize,
+}
+
+impl std::fmt::Debug for LeagueService {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LeagueService").finish_non_exhaustive()
+    }
+}
+
+fn check_id(field: &str, id: &str) -> Result<(), LeagueError> {
+    if id.is_empty() || id.len() > MAX_ID_LEN || id.chars().any(char::is_control) {
+        return Err(LeagueError::InvalidArgument(format!(
+            "{field} must be 1 to {MAX_ID_LEN} printable characters, got {id:?}"
+        )));
+    }
+    Ok(())
+}
+
+impl LeagueService {
+    /// Opens (or creates) the database of `cfg` and restores every run. Blocks (file I/O):
+    /// call it from `spawn_blocking` inside a runtime.
+    pub fn open(cfg: &LeagueConfig) -> Result<LeagueService, LeagueError> {
+        if !(cfg.elo_k.is_finite() && cfg.elo_k > 0.0) {
+            return Err(LeagueError::InvalidArgument(format!(
+                "elo_k must be a finite number > 0, got {}",
+                cfg.elo_k
+            )));
+        }
+        if !(cfg.draw_margin.is_finite() && cfg.draw_margin >= 0.0) {
+            return Err(LeagueError::InvalidArgument(format!(
+                "draw_margin must be a finite number >= 0, got {}",
+                cfg.draw_margin
+            )));
+        }
+        let (events, _) = broadcast::channel(BROADCAST_CAPACITY);
+        let store = Store::open(&cfg.db, cfg.elo_k, cfg.draw_margin, events.clone())?;
+        let (closing, _) = watch::channel(false);
+        Ok(LeagueService {
+            inner: Arc::new(Inner {
+                store: Arc::new(Mutex::new(store)),
+                events,
+                closing,
+                max_snapshot_bytes: cfg.max_snapshot_bytes,
+            }),
+        })
+    }
+
+    /// Ends every open `WatchReplacements` stream (and any opened later): graceful shutdown
+    /// waits for open streams, so the server calls this when it is asked to stop.
+    pub fn close_streams(&self) {
+        self.inner.closing.send_replace(true);
+    }
+
+    async fn with_store<T, F>(&self, f: F) -> Result<T, LeagueError>
+    where
+        T: Send + 'static,
+        F: FnOnce(&mut Store) -> Result<T, LeagueError> + Send + 'static,
+    {
+        let store = self.inner.store.clone();
+        tokio::task::spawn_blocking(move || {
+            let mut guard = store
+                .lock()
+                .map_err(|_| LeagueError::Internal("store lock poisoned by a panic".into()))?;
+            f(&mut guard)
+        })
+        .await
+        .map_err(|e| LeagueError::Internal(format!("store task failed: {e}")))?
+    }
+}
+
+#[tonic::async_trait]
+impl League for LeagueService {
+    async fn register_run(
+        &self,
+        request: Request<v1::RegisterRunRequest>,
+    ) -> Result<Response<v1::RegisterRunResponse>, Status> {
+        let m = request.into_inner();
+        check_id("run_id", &m.run_id)?;
+        let rule = m.rule.ok_or_else(|| {
+            LeagueError::InvalidArgument("RegisterRun needs a replacement rule".into())
+        })?;
+        crate::run::rule_config(&rule)
+            .validate()
+            .map_err(|e| LeagueError::InvalidArgument(format!("replacement rule: {e}")))?;
+        let (created, last_sequence) = self
+            .with_store(move |s| s.register(&m.run_id, &m.game, &m.algo, rule))
+            .await?;
+        Ok(Response::new(v1::RegisterRunResponse {
+            created,
+            last_sequence,
+        }))
+    }
+
+    async fn report_result(
+        &self,
+        request: Request<v1::ReportResultRequest>,
+    ) -> Result<Response<v1::ReportResultResponse>, Status> {
+        let m = request.into_inner();
+        check_id("worker_id", &m.worker_id)?;
+        let result = spac_proto::match_result_from_wire(&m).map_err(LeagueError::from)?;
+        let report = Report {
+            returns: [m.returns[0], m.returns[1]],
+            run_id: m.run_id,
+            worker_id: m.worker_id,
+            report_id: m.report_id,
+            result,
+            events: m.events,
+        };
+        let reply = self.with_store(move |s| s.report(report)).await?;
+        Ok(Response::new(reply))
+    }
+
+    type WatchReplacementsStream = ReceiverStream<Result<v1::ReplacementEvent, Status>>;
+
+    async fn watch_replacements(
+        &self,
+        request: Request<v1::WatchReplacementsRequest>,
+    ) -> Result<Response<Self::WatchReplacementsStream>, Status> {
+        let m = request.into_inner();
+        // Subscribe before reading the stored events: whatever commits after the read is then
+        // in the broadcast, and what is in both is skipped by sequence number.
+        let live = self.inner.events.subscribe();
+        let run_id = m.run_id.clone();
+        let stored = self
+            .with_store(move |s| s.events_after(&run_id, m.after_sequence))
+            .await?;
+        let (tx, rx) = mpsc::channel(STREAM_BUFFER);
+        let watcher = Watcher {
+            svc: self.clone(),
+            run_id: m.run_id,
+            last: m.after_sequence,
+            tx,
+            closing: self.inner.closing.subscribe(),
+        };
+        tokio::spawn(watcher.run(stored, live));
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+
+    async fn standings(
+        &self,
+        request: Request<v1::StandingsRequest>,
+    ) -> Result<Response<v1::StandingsResponse>, Status> {
+        let run_id = request.into_inner().run_id;
+        Ok(Response::new(
+            self.with_store(move |s| s.standings(&run_id)).await?,
+        ))
+    }
+
+    async fn publish_policy(
+        &self,
+        request: Request<v1::PublishPolicyRequest>,
+    ) -> Result<Response<v1::PublishPolicyResponse>, Status> {
+        let wire = request
+            .into_inner()
+            .snapshot
+            .ok_or_else(|| LeagueError::InvalidArgument("PublishPolicy needs a snapshot".into()))?;
+        let limit = self.inner.max_snapshot_bytes;
+        if wire.safetensors.len() > limit {
+            return Err(LeagueError::TooLarge {
+                got: wire.safetensors.len(),
+                limit,
+            }
+            .into());
+        }
+        // Parsing and hashing a few MB is CPU work: keep it off the async workers too.
+        let snap = tokio::task::spawn_blocking(move || {
+            let (side, snap) = spac_proto::snapshot_from_wire(&wire)?;
+            Ok::<_, LeagueError>(NewSnapshot {
+                side,
+                hash: snap.content_hash(),
+                game: snap.game,
+                wire,
+            })
+        })
+        .await
+        .map_err(|e| LeagueError::Internal(format!("snapshot check failed: {e}")))??;
+        Ok(Response::new(
+            self.with_store(move |s| s.publish(snap)).await?,
+        ))
+    }
+
+    async fn get_policy(
+        &self,
+        request: Request<v1::GetPolicyRequest>,
+    ) -> Result<Response<v1::PolicySnapshot>, Status> {
+        let m = request.into_inner();
+        Ok(Response::new(
+            self.with_store(move |s| s.policy(&m.run_id, m.which.as_ref()))
+                .await?,
+        ))
+    }
+
+    async fn list_runs(
+        &self,
+        _request: Request<v1::ListRunsRequest>,
+    ) -> Result<Response<v1::ListRunsResponse>, Status> {
+        let runs = self.with_store(|s| Ok(s.list_runs())).await?;
+        Ok(Response::new(v1::ListRunsResponse { runs }))
+    }
+}
+
+/// The task behind one `WatchReplacements` stream.
+struct Watcher {
+    svc: LeagueService,
+    run_id: String,
+    /// Highest sequence sent (or the subscriber's `after_sequence`).
+    last: u64,
+    tx: mpsc::Sender<Result<v1::ReplacementEvent, Status>>,
+    closing: watch::Receiver<bool>,
+}
+
+impl Watcher {
+    async fn run(
+        mut self,
+        mut stored: Vec<v1::ReplacementEvent>,
+        mut live: broadcast::Receiver<v1::ReplacementEvent>,
+    ) {
+        loop {
+            for ev in stored.drain(..) {
+                if ev.sequence > self.last {
+                    let seq = ev.sequence;
+                    if !self.send(ev).await {
+                        return;
+                    }
+                    self.last = seq;
+                }
+            }
+            // Live events until a gap or a lag, then catch up from the database again.
+            loop {
+                let got = tokio::select! {
+                    biased;
+                    _ = self.closing.wait_for(|c| *c) => return,
+                    _ = self.tx.closed() => return,
+                    got = live.recv() => got,
+                };
+                match got {
+                    Ok(ev) if ev.run_id != self.run_id || ev.sequence <= self.last => {}
+                    Ok(ev) if ev.sequence == self.last + 1 => {
+                        let seq = ev.sequence;
+                        if !self.send(ev).await {
+                            return;
+                        }
+                        self.last = seq;
+                    }
+                    Ok(_) | Err(broadcast::error::RecvError::Lagged(_)) => break,
+                    Err(broadcast::error::RecvError::Closed) => return,
+                }
+            }
+            let (run_id, after) = (self.run_id.clone(), self.last);
+            match self
+                .svc
+                .with_store(move |s| s.events_after(&run_id, after))
+                .await
+            {
+                Ok(evs) => stored = evs,
+                Err(e) => {
+                    let _ = self.tx.send(Err(e.into())).await;
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Sends one event; false when the subscriber left or the league is closing.
+    async fn send(&mut self, ev: v1::ReplacementEvent) -> bool {
+        tokio::select! {
+            biased;
+            _ = self.closing.wait_for(|c| *c) => false,
+            sent = self.tx.send(Ok(ev)) => sent.is_ok(),
+        }
+    }
+}

@@ -1,0 +1,514 @@
+//! The league's durable state: one SQLite file in WAL mode with `synchronous=FULL`, so a commit
+//! has reached the disk before the league acknowledges it.
+//!
+//! Each report is applied in one transaction (result row, both rating rows, the replacement row
+//! if it triggered one); the in-memory state of its run (replacement window, counters) is
+//! updated only after that commit, and the replacement is broadcast only after it too. On open,
+//! each run's window is rebuilt from its stored results after its last replacement, so a
+//! restarted league decides exactly as the old one would have.
+//!
+//! Ratings: a version's rating row is created by its first result. A new version of a side
+//! starts at the rating of that side's highest rated version (the ghost trainer carries the
+//! current policy's rating over), or [`INITIAL_ELO`]; the first new version of a side after that
+//! side lost a replacement starts at the winner's rating instead (the replacement stores it in
+//! `runs.seed_elo<side>` and the first new version consumes it).
+//!
+//! # Schema
+//! ```sql
+//! runs(run_id TEXT PK, game, algo, rule_window, rule_margin REAL, rule_enabled, created,
+//!      seed_elo0 REAL NULL, seed_elo1 REAL NULL)
+//! results(run_id, episode, worker_id, report_id, return0, return1, version0, version1, length,
+//!         outcome /* 0, 1: that side won; 2: draw */, events BLOB /* GameEvents */,
+//!         replacement /* sequence it triggered, NULL */, unix_ms,
+//!         PK(run_id, episode), UNIQUE(run_id, worker_id, report_id))
+//! replacements(run_id, sequence, winner, loser, margin, episodes, winner_version, at_episode,
+//!              winner_hash, winner_elo, unix_ms, PK(run_id, sequence))
+//! snapshots(run_id, version, side, hash, bytes BLOB, learner_updates, env_steps, unix_ms,
+//!           PK(run_id, version))
+//! ratings(run_id, side, version, elo, games, wins, draws, losses, PK(run_id, side, version))
+//! ```
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use prost::Message;
+use rusqlite::{Connection, OptionalExtension, Transaction, params};
+use spac_core::{MatchResult, Side};
+use spac_proto::v1;
+use tokio::sync::broadcast;
+
+use crate::LeagueError;
+use crate::rating::{self, INITIAL_ELO};
+use crate::run::{NewSnapshot, Report, RunState};
+use crate::schema::SCHEMA;
+
+/// Result outcome codes of `results.outcome`.
+const OUTCOME_DRAW: i64 = 2;
+
+/// The database connection plus every run's in-memory state.
+pub(crate) struct Store {
+    pub(crate) conn: Connection,
+    pub(crate) runs: HashMap<String, RunState>,
+    elo_k: f64,
+    draw_margin: f64,
+    events: broadcast::Sender<v1::ReplacementEvent>,
+}
+
+pub(crate) fn now_ms() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+/// A u64 that SQLite must order (versions): refused above `i64::MAX`.
+pub(crate) fn sql_u64(field: &str, v: u64) -> Result<i64, LeagueError> {
+    i64::try_from(v)
+        .map_err(|_| LeagueError::InvalidArgument(format!("{field} {v} is above 2^63 - 1")))
+}
+
+pub(crate) fn side_sql(side: Side) -> i64 {
+    side.index() as i64
+}
+
+pub(crate) fn side_of(v: i64) -> Side {
+    if v == 1 { Side::One } else { Side::Zero }
+}
+
+/// A stored rating row.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct RatingRow {
+    side: Side,
+    version: u64,
+    elo: f64,
+    games: u64,
+    wins: u64,
+    draws: u64,
+    losses: u64,
+}
+
+impl Store {
+    /// Opens (or creates) the database at `path` and rebuilds every run's state.
+    pub(crate) fn open(
+        path: &Path,
+        elo_k: f64,
+        draw_margin: f64,
+        events: broadcast::Sender<v1::ReplacementEvent>,
+    ) -> Result<Store, LeagueError> {
+        let conn = Connection::open(path)?;
+        let mode: String =
+            conn.pragma_update_and_check(None, "journal_mode", "WAL", |r| r.get(0))?;
+        if !mode.eq_ignore_ascii_case("wal") {
+            return Err(LeagueError::Internal(format!(
+                "{} does not support WAL (journal mode is {mode})",
+                path.display()
+            )));
+        }
+        conn.pragma_update(None, "synchronous", "FULL")?;
+        conn.pragma_update(None, "foreign_keys", "ON")?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))?;
+        conn.execute_batch(SCHEMA)?;
+        let mut store = Store {
+            conn,
+            runs: HashMap::new(),
+            elo_k,
+            draw_margin,
+            events,
+        };
+        store.rebuild()?;
+        Ok(store)
+    }
+
+    fn rebuild(&mut self) -> Result<(), LeagueError> {
+        let mut stmt = self.conn.prepare(
+            "SELECT run_id, game, algo, rule_window, rule_margin, rule_enabled FROM runs",
+        )?;
+        let rows = stmt
+            .query_map([], |r| {
+                Ok((
+                    r.get::<_, String>(0)?,
+                    r.get::<_, String>(1)?,
+                    r.get::<_, String>(2)?,
+                    v1::ReplacementRule {
+                        window: r.get(3)?,
+                        margin: r.get(4)?,
+                        enabled: r.get(5)?,
+                    },
+                ))
+            })?
+            .collect::<Result<Vec<_>, _>>()?;
+        drop(stmt);
+        for (run_id, game, algo, rule) in rows {
+            let mut state = RunState::new(game, algo, rule)?;
+            let (episodes, last_sequence, last_at): (i64, i64, i64) = self.conn.query_row(
+                "SELECT (SELECT COUNT(*) FROM results WHERE run_id = ?1),
+                        COALESCE((SELECT MAX(sequence) FROM replacements WHERE run_id = ?1), 0),
+                        COALESCE((SELECT at_episode FROM replacements WHERE run_id = ?1
+                                  ORDER BY sequence DESC LIMIT 1), 0)",
+                params![run_id],
+                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
+            )?;
+            state.episodes = episodes as u64;
+            state.last_sequence = last_sequence as u64;
+            let mut stmt = self.conn.prepare(
+                "SELECT return0, return1, version0, version1, length FROM results
+                 WHERE run_id = ?1 AND episode > ?2 ORDER BY episode DESC LIMIT ?3",
+            )?;
+            let mut recent = stmt
+                .query_map(params![run_id, last_at, state.rule_wire.window], |r| {
+                    Ok(MatchResult {
+                        returns: [r.get::<_, f64>(0)? as f32, r.get::<_, f64>(1)? as f32],
+                        versions: [
+                            spac_core::PolicyVersion(r.get::<_, i64>(2)? as u64),
+                            spac_core::PolicyVersion(r.get::<_, i64>(3)? as u64),
+                        ],
+                        length: r.get(4)?,
+                    })
+                })?
+                .collect::<Result<Vec<_>, _>>()?;
+            recent.reverse();
+            for res in &recent {
+                if state.observe(res).is_some() {
+                    // Cannot happen: the old league would have replaced at that result.
+                    tracing::warn!(%run_id, "rebuilt window calls for a replacement; ignored");
+                }
+            }
+            tracing::info!(%run_id, episodes, last_sequence, window = recent.len(), "run restored");
+            self.runs.insert(run_id, state);
+        }
+        Ok(())
+    }
+
+    /// The state of a known run.
+    pub(crate) fn run(&self, run_id: &str) -> Result<&RunState, LeagueError> {
+        self.runs
+            .get(run_id)
+            .ok_or_else(|| LeagueError::UnknownRun(run_id.to_string()))
+    }
+
+    /// Creates a run, or checks an existing one; returns (created, last sequence).
+    pub(crate) fn register(
+        &mut self,
+        run_id: &str,
+        game: &str,
+        algo: &str,
+        rule: v1::ReplacementRule,
+    ) -> Result<(bool, u64), LeagueError> {
+        if let Some(s) = self.runs.get(run_id) {
+            if s.game != game || s.rule_wire != rule {
+                return Err(LeagueError::RunMismatch(format!(
+                    "run `{run_id}` exists with game `{}` and rule {:?}; this registration asks \
+                     for game `{game}` and rule {rule:?} (use a new run id for a new setup)",
+                    s.game, s.rule_wire
+                )));
+            }
+            return Ok((false, s.last_sequence));
+        }
+        let state = RunState::new(game.to_string(), algo.to_string(), rule)?;
+        self.conn.execute(
+            "INSERT INTO runs (run_id, game, algo, rule_window, rule_margin, rule_enabled, created)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+            params![
+                run_id,
+                game,
+                algo,
+                rule.window,
+                rule.margin,
+                rule.enabled,
+                now_ms()
+            ],
+        )?;
+        self.runs.insert(run_id.to_string(), state);
+        Ok((true, 0))
+    }
+
+    /// Applies one report in one transaction; broadcasts the replacement it triggered.
+    pub(crate) fn report(&mut self, rep: Report) -> Result<v1::ReportResultResponse, LeagueError> {
+        let mut state = self.run(&rep.run_id)?.clone();
+        let versions = [
+            sql_u64("versions[0]", rep.result.versions[0].0)?,
+            sql_u64("versions[1]", rep.result.versions[1].0)?,
+        ];
+        let report_id = rep.report_id as i64; // only compared, so the bit pattern is enough
+        let tx = self.conn.transaction()?;
+        let earlier: Option<Option<i64>> = tx
+            .query_row(
+                "SELECT replacement FROM results WHERE run_id = ?1 AND worker_id = ?2 AND report_id = ?3",
+                params![rep.run_id, rep.worker_id, report_id],
+                |r| r.get(0),
+            )
+            .optional()?;
+        if let Some(seq) = earlier {
+            let replacement = match seq {
+                Some(s) => crate::query::event(&tx, &rep.run_id, s)?,
+                None => None,
+            };
+            return Ok(v1::ReportResultResponse {
+                duplicate: true,
+                episodes: state.episodes,
+                replacement,
+            });
+        }
+        let episode = state.episodes + 1;
+        let diff = rep.returns[0] - rep.returns[1];
+        let (outcome, score0) = if diff > self.draw_margin {
+            (0, 1.0)
+        } else if diff < -self.draw_margin {
+            (1, 0.0)
+        } else {
+            (OUTCOME_DRAW, 0.5)
+        };
+        let mut r0 = rating_or_seed(&tx, &rep.run_id, Side::Zero, versions[0])?;
+        let mut r1 = rating_or_seed(&tx, &rep.run_id, Side::One, versions[1])?;
+        let (e0, e1) = rating::update(r0.elo, r1.elo, score0, self.elo_k);
+        r0.elo = e0;
+        r1.elo = e1;
+        for (r, won) in [(&mut r0, outcome == 0), (&mut r1, outcome == 1)] {
+            r.games += 1;
+            if outcome == OUTCOME_DRAW {
+                r.draws += 1;
+            } else if won {
+                r.wins += 1;
+            } else {
+                r.losses += 1;
+            }
+            save_rating(&tx, &rep.run_id, r)?;
+        }
+        let mut event = None;
+        if let Some(d) = state.observe(&rep.result) {
+            let sequence = state.last_sequence + 1;
+            let winner_hash: String = tx
+                .query_row(
+                    "SELECT hash FROM snapshots WHERE run_id = ?1 AND side = ?2
+                     ORDER BY version DESC LIMIT 1",
+                    params![rep.run_id, side_sql(d.winner)],
+                    |r| r.get(0),
+                )
+                .optional()?
+                .unwrap_or_default();
+            let winner_elo = if d.winner == Side::Zero { e0 } else { e1 };
+            let ev = v1::ReplacementEvent {
+                run_id: rep.run_id.clone(),
+                sequence,
+                winner: spac_proto::side_to_wire(d.winner) as i32,
+                loser: spac_proto::side_to_wire(d.loser) as i32,
+                margin: f64::from(d.margin),
+                episodes: d.episodes as u32,
+                winner_version: rep.result.versions[d.winner.index()].0,
+                at_episode: episode,
+                winner_hash,
+                unix_ms: now_ms(),
+            };
+            tx.execute(
+                "INSERT INTO replacements (run_id, sequence, winner, loser, margin, episodes,
+                   winner_version, at_episode, winner_hash, winner_elo, unix_ms)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+                params![
+                    ev.run_id,
+                    sequence as i64,
+                    side_sql(d.winner),
+                    side_sql(d.loser),
+                    ev.margin,
+                    ev.episodes,
+                    versions[d.winner.index()],
+                    episode as i64,
+                    ev.winner_hash,
+                    winner_elo,
+                    ev.unix_ms
+                ],
+            )?;
+            let seed_col = if d.loser == Side::Zero {
+                "seed_elo0"
+            } else {
+                "seed_elo1"
+            };
+            tx.execute(
+                &format!("UPDATE runs SET {seed_col} = ?2 WHERE run_id = ?1"),
+                params![rep.run_id, winner_elo],
+            )?;
+            state.last_sequence = sequence;
+            event = Some(ev);
+        }
+        tx.execute(
+            "INSERT INTO results (run_id, episode, worker_id, report_id, return0, return1,
+               version0, version1, length, outcome, events, replacement, unix_ms)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+            params![
+                rep.run_id,
+                episode as i64,
+                rep.worker_id,
+                report_id,
+                rep.returns[0],
+                rep.returns[1],
+                versions[0],
+                versions[1],
+                rep.result.length,
+                outcome,
+                rep.events.as_ref().map(|e| e.encode_to_vec()),
+                event.as_ref().map(|e| e.sequence as i64),
+                now_ms()
+            ],
+        )?;
+        tx.commit()?;
+        state.episodes = episode;
+        let run_id = rep.run_id;
+        self.runs.insert(run_id, state);
+        if let Some(ev) = &event {
+            tracing::info!(run_id = %ev.run_id, sequence = ev.sequence, winner = ev.winner,
+                margin = ev.margin, "replacement");
+            // No receivers is fine: watchers catch up from the database.
+            let _ = self.events.send(ev.clone());
+        }
+        Ok(v1::ReportResultResponse {
+            duplicate: false,
+            episodes: episode,
+            replacement: event,
+        })
+    }
+
+    /// Stores a checked snapshot.
+    pub(crate) fn publish(
+        &mut self,
+        snap: NewSnapshot,
+    ) -> Result<v1::PublishPolicyResponse, LeagueError> {
+        let run_id = snap.wire.run_id.clone();
+        let run = self.run(&run_id)?;
+        if run.game != snap.game {
+            return Err(LeagueError::InvalidArgument(format!(
+                "snapshot plays `{}` but run `{run_id}` plays `{}`",
+                snap.game, run.game
+            )));
+        }
+        let version = sql_u64("version", snap.wire.version)?;
+        let existing: Option<(i64, String)> = self
+            .conn
+            .query_row(
+                "SELECT side, hash FROM snapshots WHERE run_id = ?1 AND version = ?2",
+                params![run_id, version],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()?;
+        if let Some((side, hash)) = existing {
+            if side_of(side) == snap.side && hash == snap.hash {
+                return Ok(v1::PublishPolicyResponse {
+                    content_hash: hash,
+                    duplicate: true,
+                });
+            }
+            return Err(LeagueError::SnapshotConflict(format!(
+                "run `{run_id}` already holds version {version} ({} , hash {hash}); this one is \
+                 {} with hash {} (versions are never reused: publish a new version)",
+                side_of(side),
+                snap.side,
+                snap.hash
+            )));
+        }
+        self.conn.execute(
+            "INSERT INTO snapshots (run_id, version, side, hash, bytes, learner_updates,
+               env_steps, unix_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+            params![
+                run_id,
+                version,
+                side_sql(snap.side),
+                snap.hash,
+                snap.wire.safetensors.as_ref(),
+                snap.wire.learner_updates as i64,
+                snap.wire.env_steps as i64,
+                now_ms()
+            ],
+        )?;
+        Ok(v1::PublishPolicyResponse {
+            content_hash: snap.hash,
+            duplicate: false,
+        })
+    }
+}
+
+/// The rating row of (side, version), or a fresh one seeded as the module doc says.
+fn rating_or_seed(
+    tx: &Transaction<'_>,
+    run_id: &str,
+    side: Side,
+    version: i64,
+) -> Result<RatingRow, LeagueError> {
+    let row = tx
+        .query_row(
+            "SELECT elo, games, wins, draws, losses FROM ratings
+             WHERE run_id = ?1 AND side = ?2 AND version = ?3",
+            params![run_id, side_sql(side), version],
+            |r| {
+                Ok(RatingRow {
+                    side,
+                    version: version as u64,
+                    elo: r.get(0)?,
+                    games: r.get::<_, i64>(1)? as u64,
+                    wins: r.get::<_, i64>(2)? as u64,
+                    draws: r.get::<_, i64>(3)? as u64,
+                    losses: r.get::<_, i64>(4)? as u64,
+                })
+            },
+        )
+        .optional()?;
+    if let Some(row) = row {
+        return Ok(row);
+    }
+    let seed_col = if side == Side::Zero {
+        "seed_elo0"
+    } else {
+        "seed_elo1"
+    };
+    let seed: Option<f64> = tx.query_row(
+        &format!("SELECT {seed_col} FROM runs WHERE run_id = ?1"),
+        params![run_id],
+        |r| r.get(0),
+    )?;
+    let elo = match seed {
+        Some(e) => {
+            tx.execute(
+                &format!("UPDATE runs SET {seed_col} = NULL WHERE run_id = ?1"),
+                params![run_id],
+            )?;
+            e
+        }
+        None => tx
+            .query_row(
+                "SELECT elo FROM ratings WHERE run_id = ?1 AND side = ?2
+                 ORDER BY version DESC LIMIT 1",
+                params![run_id, side_sql(side)],
+                |r| r.get(0),
+            )
+            .optional()?
+            .unwrap_or(INITIAL_ELO),
+    };
+    Ok(RatingRow {
+        side,
+        version: version as u64,
+        elo,
+        games: 0,
+        wins: 0,
+        draws: 0,
+        losses: 0,
+    })
+}
+
+fn save_rating(tx: &Transaction<'_>, run_id: &str, r: &RatingRow) -> Result<(), LeagueError> {
+    tx.execute(
+        "INSERT INTO ratings (run_id, side, version, elo, games, wins, draws, losses)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)
+         ON CONFLICT (run_id, side, version) DO UPDATE SET
+           elo = excluded.elo, games = excluded.games, wins = excluded.wins,
+           draws = excluded.draws, losses = excluded.losses",
+        params![
+            run_id,
+            side_sql(r.side),
+            r.version as i64,
+            r.elo,
+            r.games as i64,
+            r.wins as i64,
+            r.draws as i64,
+            r.losses as i64
+        ],
+    )?;
+    Ok(())
+}
