@@ -1,1 +1,210 @@
-//! placeholder
+//! # spac-learner: the learner role
+//!
+//! Holds both sides' actors and comprehensive critics (a [`spac_model::Trainer`]), ingests
+//! transition batches from any number of rollout workers over gRPC, trains on a dedicated
+//! thread, publishes policy versions (`WatchPolicies`), applies the replacements the league
+//! announces, and writes checkpoints.
+//!
+//! Data path: worker → `StreamTransitions` → decode + validate (shape, finiteness, rewards,
+//! run) → bounded queue → training thread (dedup by worker id and sequence number, policy
+//! version check) → [`spac_model::Trainer::ingest`] → ack. Every rejection has a status code
+//! (INVALID_ARGUMENT, FAILED_PRECONDITION for stale versions, RESOURCE_EXHAUSTED when
+//! dropping, NOT_FOUND for another run) and a counter in `Status`.
+//!
+//! On-policy data (PPO family): a batch must be one complete rollout; it is trained on if its
+//! policy versions are at most [`LearnerConfig::max_version_lag`] publications old (PPO's ratio
+//! uses the recorded log-probabilities, so that is a valid, slightly off-policy sample) and
+//! rejected as stale otherwise. The learner publishes after every PPO update.
+//!
+//! # Layout
+//! - [`config`]: [`LearnerConfig`];
+//! - [`service`]: the gRPC handlers; [`shared`]: counters and the current policies;
+//! - `train`: the training thread; [`checkpoint`]: atomic, verified checkpoint directories;
+//! - `league`: registering the run, publishing snapshots, following replacements.
+
+pub mod checkpoint;
+pub mod config;
+mod error;
+mod league;
+pub mod service;
+pub mod shared;
+mod train;
+
+use std::future::Future;
+use std::sync::Arc;
+use std::time::Duration;
+
+use spac_env::GameKind;
+use spac_proto::v1::learner_server::LearnerServer;
+use tokio::net::TcpListener;
+use tokio::sync::{mpsc, watch};
+
+pub use checkpoint::LearnerState;
+pub use config::LearnerConfig;
+pub use error::LearnerError;
+pub use shared::{Board, Counters, Shared};
+
+use train::{TrainLoop, Work};
+
+/// What a finished learner did.
+#[derive(Debug, Clone, Default)]
+pub struct LearnerReport {
+    /// Environment steps ingested over the run.
+    pub env_steps: u64,
+    /// Gradient steps (both sides).
+    pub updates: u64,
+    /// Batches ingested.
+    pub batches: u64,
+    /// Replacements applied.
+    pub replacements: u64,
+    /// Name of the checkpoint it resumed from.
+    pub resumed_from: Option<String>,
+}
+
+/// Serves the learner on `listener` until `shutdown` resolves, then ends open streams, writes
+/// a final checkpoint (when a checkpoint directory is configured) and returns.
+pub async fn serve(
+    listener: TcpListener,
+    cfg: LearnerConfig,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<LearnerReport, LearnerError> {
+    serve_with(listener, cfg, shutdown, |_| {}).await
+}
+
+/// [`serve`], handing the shared state (counters, policies) to `on_start` once training runs.
+pub async fn serve_with(
+    listener: TcpListener,
+    cfg: LearnerConfig,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+    on_start: impl FnOnce(Arc<Shared>),
+) -> Result<LearnerReport, LearnerError> {
+    let game: GameKind = cfg
+        .game
+        .parse()
+        .map_err(|e: spac_env::GameError| LearnerError::Config(e.to_string()))?;
+    if cfg.run_id.is_empty() {
+        return Err(LearnerError::Config("run_id must not be empty".into()));
+    }
+    cfg.replacement
+        .validate()
+        .map_err(|e| LearnerError::Config(e.to_string()))?;
+    let spec = game.spec();
+    let mut trainer = spac_model::new_trainer(cfg.algo, &spec, &cfg.model, cfg.seed)?;
+    let mut state = LearnerState {
+        run_id: cfg.run_id.clone(),
+        game: spec.name.to_string(),
+        algo: cfg.algo.name().to_string(),
+        env_steps: 0,
+        next_version: 1,
+        applied_replacement: 0,
+        updates: [0, 0],
+    };
+    let mut resumed_from = None;
+    if cfg.resume {
+        let Some(dir) = &cfg.checkpoint_dir else {
+            return Err(LearnerError::Config("resume needs a checkpoint_dir".into()));
+        };
+        match checkpoint::resume(dir, trainer.as_mut())? {
+            Some((name, s)) => {
+                if s.run_id != cfg.run_id {
+                    return Err(LearnerError::Config(format!(
+                        "checkpoint {name} belongs to run `{}`, not `{}`",
+                        s.run_id, cfg.run_id
+                    )));
+                }
+                tracing::info!(%name, env_steps = s.env_steps, "resumed");
+                state = s;
+                resumed_from = Some(name);
+            }
+            None => tracing::warn!(dir = %dir.display(), "no valid checkpoint; starting afresh"),
+        }
+    }
+    let (closing_tx, closing) = watch::channel(false);
+    let (work_tx, work_rx) = mpsc::channel::<Work>(cfg.queue_batches.max(1));
+    let mut to_league = None;
+    let mut league_tasks = Vec::new();
+    if let Some(addr) = &cfg.league {
+        let (client, latest) = league::register(&cfg, addr, Duration::from_secs(30)).await?;
+        // Versions stay unique across restarts: start above anything the league stores.
+        state.next_version = state.next_version.max(latest + 1);
+        let (tx, rx) = mpsc::channel(64);
+        to_league = Some(tx);
+        league_tasks.push(tokio::spawn(league::publish_loop(
+            client.clone(),
+            cfg.net.clone(),
+            rx,
+        )));
+        league_tasks.push(tokio::spawn(league::watch_loop(
+            client,
+            cfg.clone(),
+            state.applied_replacement,
+            work_tx.clone(),
+            closing.clone(),
+        )));
+    }
+    let shared = Arc::new(Shared::new(
+        cfg.run_id.clone(),
+        spec.clone(),
+        cfg.algo,
+        trainer.segment_steps(),
+    ));
+    shared
+        .counters
+        .env_steps
+        .store(state.env_steps, std::sync::atomic::Ordering::Relaxed);
+    let mut train = TrainLoop::new(trainer, shared.clone(), cfg.clone(), state, to_league);
+    train.publish()?;
+    let thread = std::thread::Builder::new()
+        .name("spac-train".into())
+        .spawn(move || train.run(work_rx))
+        .map_err(|e| LearnerError::Config(format!("cannot start the training thread: {e}")))?;
+
+    let cfg = Arc::new(cfg);
+    let svc = service::LearnerService::new(shared.clone(), cfg.clone(), work_tx.clone(), closing);
+    let mut builder = spac_rpc::server(&cfg.net);
+    let (reporter, router) = spac_rpc::standard_router(&mut builder)?;
+    spac_rpc::set_status(
+        &reporter,
+        "spac.v1.Learner",
+        spac_rpc::ServingStatus::Serving,
+    )
+    .await;
+    let router = router.add_service(
+        LearnerServer::new(svc)
+            .max_decoding_message_size(cfg.net.max_message_bytes)
+            .max_encoding_message_size(cfg.net.max_message_bytes),
+    );
+    on_start(shared.clone());
+    let incoming = spac_rpc::incoming(listener, &cfg.net);
+    let stop = async move {
+        shutdown.await;
+        spac_rpc::set_status(
+            &reporter,
+            "spac.v1.Learner",
+            spac_rpc::ServingStatus::NotServing,
+        )
+        .await;
+        // tonic waits for open streams: end ours.
+        let _ = closing_tx.send(true);
+    };
+    let served = router.serve_with_incoming_shutdown(incoming, stop).await;
+    for t in league_tasks {
+        t.abort();
+    }
+    let _ = work_tx.send(Work::Stop).await;
+    drop(work_tx);
+    let joined = tokio::task::spawn_blocking(move || thread.join()).await;
+    if !matches!(joined, Ok(Ok(()))) {
+        tracing::error!("the training thread panicked");
+    }
+    served?;
+    let c = &shared.counters;
+    use std::sync::atomic::Ordering::Relaxed;
+    Ok(LearnerReport {
+        env_steps: c.env_steps.load(Relaxed),
+        updates: c.updates.load(Relaxed),
+        batches: c.accepted.load(Relaxed),
+        replacements: c.replacements.load(Relaxed),
+        resumed_from,
+    })
+}

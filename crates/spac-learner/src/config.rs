@@ -1,0 +1,76 @@
+//! [`LearnerConfig`]: everything the learner role reads, with the paper's defaults.
+
+use std::path::PathBuf;
+
+use spac_core::ReplacementConfig;
+use spac_model::{Algo, AlgoConfig};
+use spac_rpc::NetConfig;
+
+/// Configuration of the learner role.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Run this learner trains; every call must name it.
+    pub run_id: String,
+    /// Game name (`push`, `pong`, `pong-coop`, `tennis`, `soccer`).
+    pub game: String,
+    /// Algorithm (`ddpg`, `spac-ddpg`, `spac-ddpg-obs`, `ppo`, `spac-ppo`, `spac-ppo-obs`).
+    pub algo: Algo,
+    /// Hyper-parameters of both families (the algorithm picks one and sets its critic input).
+    pub model: AlgoConfig,
+    /// Seed of the networks and of sampling.
+    pub seed: u64,
+    /// Batches waiting for the training thread; a full queue stops reading the streams, so
+    /// HTTP/2 flow control slows the workers down.
+    pub queue_batches: usize,
+    /// Reject (RESOURCE_EXHAUSTED, counted) instead of waiting when the queue is full.
+    pub drop_when_full: bool,
+    /// On-policy algorithms: accept batches whose policy versions are at most this many
+    /// publications behind the current ones (PPO's ratio uses the recorded log-probabilities,
+    /// so a slightly old batch is still a valid sample); older ones are rejected as stale.
+    pub max_version_lag: u64,
+    /// Publish new policies after this many gradient steps per side (the PPO family publishes
+    /// after every update).
+    pub publish_every: u64,
+    /// Largest absolute reward accepted in a batch (absurd values are rejected).
+    pub max_abs_reward: f32,
+    /// Where checkpoints go (`None`: no checkpoints).
+    pub checkpoint_dir: Option<PathBuf>,
+    /// Write a checkpoint after this many gradient steps per side (0: only at shutdown).
+    pub checkpoint_every: u64,
+    /// Checkpoints kept (older ones are deleted).
+    pub keep_checkpoints: usize,
+    /// Continue from the latest valid checkpoint in `checkpoint_dir`.
+    pub resume: bool,
+    /// League address; the learner registers its run there, publishes snapshots and applies
+    /// the replacements the league announces.
+    pub league: Option<String>,
+    /// The replacement rule registered with the league.
+    pub replacement: ReplacementConfig,
+    /// Network settings.
+    pub net: NetConfig,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig {
+            run_id: "default".into(),
+            game: "push".into(),
+            algo: Algo::SpacDdpg,
+            model: AlgoConfig::default(),
+            seed: 0,
+            queue_batches: 16,
+            drop_when_full: false,
+            max_version_lag: 1,
+            publish_every: 20,
+            max_abs_reward: 1.0e6,
+            checkpoint_dir: None,
+            checkpoint_every: 0,
+            keep_checkpoints: 3,
+            resume: false,
+            league: None,
+            replacement: ReplacementConfig::default(),
+            net: NetConfig::default(),
+        }
+    }
+}

@@ -1,0 +1,150 @@
+//! The learner's link to the league: register the run, publish snapshots, and turn the
+//! league's replacement announcements into work for the training thread (resuming after the
+//! last applied sequence number, so a reconnect neither misses nor repeats one).
+
+use std::time::Duration;
+
+use spac_proto::v1;
+use spac_proto::v1::league_client::LeagueClient;
+use spac_rpc::{Backoff, NetConfig};
+use tokio::sync::{mpsc, watch};
+use tonic::transport::Channel;
+
+use crate::LearnerConfig;
+use crate::train::Work;
+
+/// A request with the configured deadline.
+fn call<T>(msg: T, net: &NetConfig) -> tonic::Request<T> {
+    let mut r = tonic::Request::new(msg);
+    r.set_timeout(net.call_timeout());
+    r
+}
+
+/// Connects (with backoff, up to `give_up`) and registers the run; returns the client and the
+/// highest policy version the league stores for the run (0 if none).
+pub(crate) async fn register(
+    cfg: &LearnerConfig,
+    addr: &str,
+    give_up: Duration,
+) -> Result<(LeagueClient<Channel>, u64), crate::LearnerError> {
+    let ch = spac_rpc::connect_with_backoff(addr, &cfg.net, give_up).await?;
+    let mut client = LeagueClient::new(ch).max_decoding_message_size(cfg.net.max_message_bytes);
+    let rule = v1::ReplacementRule {
+        window: cfg.replacement.window as u32,
+        margin: f64::from(cfg.replacement.margin),
+        enabled: cfg.replacement.enabled,
+    };
+    client
+        .register_run(call(
+            v1::RegisterRunRequest {
+                run_id: cfg.run_id.clone(),
+                game: cfg.game.clone(),
+                algo: cfg.algo.name().to_string(),
+                rule: Some(rule),
+            },
+            &cfg.net,
+        ))
+        .await
+        .map_err(|s| crate::LearnerError::Config(format!("league refused the run: {s}")))?;
+    let mut latest = 0;
+    for side in [v1::Side::Zero, v1::Side::One] {
+        let r = client
+            .get_policy(call(
+                v1::GetPolicyRequest {
+                    run_id: cfg.run_id.clone(),
+                    which: Some(v1::get_policy_request::Which::LatestOf(side as i32)),
+                },
+                &cfg.net,
+            ))
+            .await;
+        match r {
+            Ok(s) => latest = latest.max(s.into_inner().version),
+            Err(s) if s.code() == tonic::Code::NotFound => {}
+            Err(s) => return Err(crate::LearnerError::Config(format!("league: {s}"))),
+        }
+    }
+    Ok((client, latest))
+}
+
+/// Publishes every snapshot the training thread hands over (retrying a few times).
+pub(crate) async fn publish_loop(
+    mut client: LeagueClient<Channel>,
+    net: NetConfig,
+    mut rx: mpsc::Receiver<v1::PolicySnapshot>,
+) {
+    while let Some(snap) = rx.recv().await {
+        let mut backoff = Backoff::default();
+        for attempt in 0..5 {
+            let req = call(
+                v1::PublishPolicyRequest {
+                    snapshot: Some(snap.clone()),
+                },
+                &net,
+            );
+            match client.publish_policy(req).await {
+                Ok(_) => break,
+                Err(s) if s.code() == tonic::Code::Unavailable && attempt < 4 => {
+                    backoff.wait().await
+                }
+                Err(s) => {
+                    tracing::warn!(version = snap.version, status = %s, "league did not take a snapshot");
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// Follows the run's replacements from `after` on, forever (reconnecting), until `closing`.
+pub(crate) async fn watch_loop(
+    mut client: LeagueClient<Channel>,
+    cfg: LearnerConfig,
+    mut after: u64,
+    work: mpsc::Sender<Work>,
+    mut closing: watch::Receiver<bool>,
+) {
+    let mut backoff = Backoff::default();
+    loop {
+        let req = v1::WatchReplacementsRequest {
+            run_id: cfg.run_id.clone(),
+            after_sequence: after,
+        };
+        let stream = tokio::select! {
+            s = client.watch_replacements(req) => s,
+            _ = closing.wait_for(|c| *c) => return,
+        };
+        match stream {
+            Ok(s) => {
+                let mut s = s.into_inner();
+                loop {
+                    let msg = tokio::select! {
+                        m = s.message() => m,
+                        _ = closing.wait_for(|c| *c) => return,
+                    };
+                    match msg {
+                        Ok(Some(ev)) => {
+                            backoff.reset();
+                            if ev.sequence <= after {
+                                continue;
+                            }
+                            after = ev.sequence;
+                            if work.send(Work::Replace(ev)).await.is_err() {
+                                return;
+                            }
+                        }
+                        Ok(None) => break,
+                        Err(s) => {
+                            tracing::debug!(status = %s, "replacement stream broke");
+                            break;
+                        }
+                    }
+                }
+            }
+            Err(s) => tracing::debug!(status = %s, "cannot watch replacements"),
+        }
+        tokio::select! {
+            _ = backoff.wait() => {}
+            _ = closing.wait_for(|c| *c) => return,
+        }
+    }
+}

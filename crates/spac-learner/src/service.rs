@@ -1,0 +1,349 @@
+//! The gRPC face of the learner: decode and validate batches, queue them for the training
+//! thread, answer in order; stream policy publications.
+//!
+//! `StreamTransitions` runs two tasks per stream (as in tonic's streaming examples): a reader
+//! that decodes, validates and queues each batch, and a writer that awaits the training
+//! thread's verdicts in arrival order and sends the acks. The queue to the training thread is
+//! bounded: while it is full the reader stops reading, HTTP/2 flow control fills up, and the
+//! workers slow down (or, with `drop_when_full`, the batch is rejected with
+//! RESOURCE_EXHAUSTED and counted). Nothing grows without bound.
+
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+
+use spac_proto::v1::learner_server::Learner;
+use spac_proto::{Transitions, side_from_wire, v1};
+use tokio::sync::{mpsc, oneshot, watch};
+use tokio_stream::Stream;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::shared::Shared;
+use crate::train::{Ingested, Work};
+use crate::{LearnerConfig, LearnerError};
+
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+/// The learner's gRPC service.
+#[derive(Clone)]
+pub struct LearnerService {
+    shared: Arc<Shared>,
+    cfg: Arc<LearnerConfig>,
+    work: mpsc::Sender<Work>,
+    closing: watch::Receiver<bool>,
+}
+
+enum Verdict {
+    Now(v1::BatchAck),
+    Later(u64, oneshot::Receiver<Result<Ingested, LearnerError>>),
+}
+
+impl LearnerService {
+    pub(crate) fn new(
+        shared: Arc<Shared>,
+        cfg: Arc<LearnerConfig>,
+        work: mpsc::Sender<Work>,
+        closing: watch::Receiver<bool>,
+    ) -> LearnerService {
+        LearnerService {
+            shared,
+            cfg,
+            work,
+            closing,
+        }
+    }
+
+    fn check_run(&self, run_id: &str) -> Result<(), LearnerError> {
+        if run_id != self.shared.run_id {
+            return Err(LearnerError::UnknownRun {
+                trains: self.shared.run_id.clone(),
+                asked: run_id.to_string(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Decodes and checks a batch against the game and the algorithm.
+    fn validate(&self, m: &v1::TransitionBatch) -> Result<Transitions, LearnerError> {
+        self.check_run(&m.run_id)?;
+        if m.worker_id.is_empty() || m.worker_id.len() > 256 {
+            return Err(LearnerError::Invalid(
+                "worker_id must be 1 to 256 bytes".into(),
+            ));
+        }
+        let t = Transitions::decode(m)?;
+        let spec = &self.shared.spec;
+        let s = &t.shape;
+        if (s.players, s.obs_dim, s.action_dim, s.extra_dim)
+            != (
+                spec.players,
+                spec.obs_dim,
+                spec.action_dim,
+                spec.extra_state_dim,
+            )
+        {
+            return Err(LearnerError::Invalid(format!(
+                "batch has {} players with obs {}, action {}, extra {}; {} has {} players with \
+                 obs {}, action {}, extra {}",
+                s.players,
+                s.obs_dim,
+                s.action_dim,
+                s.extra_dim,
+                spec.name,
+                spec.players,
+                spec.obs_dim,
+                spec.action_dim,
+                spec.extra_state_dim
+            )));
+        }
+        if let Some(n) = self.shared.segment_steps {
+            if s.steps != n {
+                return Err(LearnerError::Invalid(format!(
+                    "{} batches must be one complete rollout of {n} steps, not {}",
+                    self.shared.algo, s.steps
+                )));
+            }
+            if !t.is_stochastic() {
+                return Err(LearnerError::Invalid(format!(
+                    "{} batches must carry log_probs and means",
+                    self.shared.algo
+                )));
+            }
+        }
+        let limit = self.cfg.max_abs_reward;
+        if let Some(r) = t.rewards.iter().find(|r| r.abs() > limit) {
+            return Err(LearnerError::Invalid(format!(
+                "reward {r} is beyond the limit of {limit}"
+            )));
+        }
+        Ok(t)
+    }
+
+    fn count_rejection(&self, e: &LearnerError) {
+        let c = &self.shared.counters;
+        match e {
+            LearnerError::Overloaded => c.rejected_dropped.fetch_add(1, Relaxed),
+            LearnerError::Stale(_) => 0, // counted by the training thread
+            _ => c.rejected_invalid.fetch_add(1, Relaxed),
+        };
+    }
+
+    /// Validates and queues one batch.
+    async fn submit(&self, m: v1::TransitionBatch) -> Verdict {
+        let seq = m.sequence;
+        let batch = match self.validate(&m) {
+            Ok(t) => t,
+            Err(e) => {
+                self.count_rejection(&e);
+                return Verdict::Now(self.reject(seq, &e));
+            }
+        };
+        let (tx, rx) = oneshot::channel();
+        let work = Work::Batch {
+            batch: Box::new(batch),
+            reply: tx,
+        };
+        self.shared.counters.queue_depth.fetch_add(1, Relaxed);
+        let sent = if self.cfg.drop_when_full {
+            self.work.try_send(work).map_err(|e| match e {
+                mpsc::error::TrySendError::Full(_) => LearnerError::Overloaded,
+                mpsc::error::TrySendError::Closed(_) => LearnerError::ShuttingDown,
+            })
+        } else {
+            self.work
+                .send(work)
+                .await
+                .map_err(|_| LearnerError::ShuttingDown)
+        };
+        match sent {
+            Ok(()) => Verdict::Later(seq, rx),
+            Err(e) => {
+                self.shared.counters.queue_depth.fetch_sub(1, Relaxed);
+                self.count_rejection(&e);
+                Verdict::Now(self.reject(seq, &e))
+            }
+        }
+    }
+
+    fn versions(&self) -> Vec<u64> {
+        self.shared.board().versions.to_vec()
+    }
+
+    fn reject(&self, sequence: u64, e: &LearnerError) -> v1::BatchAck {
+        v1::BatchAck {
+            sequence,
+            accepted: false,
+            code: e.code() as i32,
+            message: e.to_string(),
+            duplicate: false,
+            policy_versions: self.versions(),
+        }
+    }
+
+    async fn resolve(&self, v: Verdict) -> v1::BatchAck {
+        match v {
+            Verdict::Now(a) => a,
+            Verdict::Later(seq, rx) => match rx.await {
+                Ok(Ok(ing)) => v1::BatchAck {
+                    sequence: seq,
+                    accepted: true,
+                    code: 0,
+                    message: String::new(),
+                    duplicate: ing == Ingested::Duplicate,
+                    policy_versions: self.versions(),
+                },
+                Ok(Err(e)) => self.reject(seq, &e),
+                Err(_) => self.reject(seq, &LearnerError::ShuttingDown),
+            },
+        }
+    }
+}
+
+#[tonic::async_trait]
+impl Learner for LearnerService {
+    type StreamTransitionsStream = BoxStream<v1::BatchAck>;
+    type WatchPoliciesStream = BoxStream<v1::PolicySnapshot>;
+
+    async fn stream_transitions(
+        &self,
+        req: Request<Streaming<v1::TransitionBatch>>,
+    ) -> Result<Response<Self::StreamTransitionsStream>, Status> {
+        let mut inbound = req.into_inner();
+        let depth = self.cfg.queue_batches.max(1) * 2;
+        let (verdict_tx, mut verdict_rx) = mpsc::channel::<Verdict>(depth);
+        let (ack_tx, ack_rx) = mpsc::channel::<Result<v1::BatchAck, Status>>(depth);
+        let reader = self.clone();
+        let mut closing = self.closing.clone();
+        tokio::spawn(async move {
+            reader
+                .shared
+                .counters
+                .connected_workers
+                .fetch_add(1, Relaxed);
+            loop {
+                let msg = tokio::select! {
+                    m = inbound.message() => m,
+                    _ = closing.wait_for(|c| *c) => break,
+                };
+                match msg {
+                    Ok(Some(m)) => {
+                        let v = reader.submit(m).await;
+                        if verdict_tx.send(v).await.is_err() {
+                            break;
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(status) => {
+                        tracing::debug!(%status, "transition stream ended with an error");
+                        break;
+                    }
+                }
+            }
+            reader
+                .shared
+                .counters
+                .connected_workers
+                .fetch_sub(1, Relaxed);
+        });
+        let writer = self.clone();
+        tokio::spawn(async move {
+            while let Some(v) = verdict_rx.recv().await {
+                let ack = writer.resolve(v).await;
+                if ack_tx.send(Ok(ack)).await.is_err() {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(ack_rx))))
+    }
+
+    async fn push_transitions(
+        &self,
+        req: Request<v1::TransitionBatch>,
+    ) -> Result<Response<v1::BatchAck>, Status> {
+        let v = self.submit(req.into_inner()).await;
+        let ack = self.resolve(v).await;
+        if ack.accepted {
+            Ok(Response::new(ack))
+        } else {
+            Err(Status::new(tonic::Code::from(ack.code), ack.message))
+        }
+    }
+
+    async fn watch_policies(
+        &self,
+        req: Request<v1::WatchPoliciesRequest>,
+    ) -> Result<Response<Self::WatchPoliciesStream>, Status> {
+        let r = req.into_inner();
+        self.check_run(&r.run_id)?;
+        let mut after = r.after_version;
+        let mut board = self.shared.subscribe();
+        let mut closing = self.closing.clone();
+        let (tx, rx) = mpsc::channel(4);
+        tokio::spawn(async move {
+            loop {
+                let b = board.borrow_and_update().clone();
+                let mut newest = after;
+                for s in &b.snapshots {
+                    if s.version > after {
+                        newest = newest.max(s.version);
+                        if tx.send(Ok(s.clone())).await.is_err() {
+                            return;
+                        }
+                    }
+                }
+                after = newest;
+                tokio::select! {
+                    changed = board.changed() => if changed.is_err() { return },
+                    _ = closing.wait_for(|c| *c) => return,
+                    _ = tx.closed() => return,
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn get_policy(
+        &self,
+        req: Request<v1::LearnerPolicyRequest>,
+    ) -> Result<Response<v1::PolicySnapshot>, Status> {
+        let r = req.into_inner();
+        self.check_run(&r.run_id)?;
+        let side = side_from_wire(r.side).map_err(LearnerError::from)?;
+        Ok(Response::new(
+            self.shared.board().snapshots[side.index()].clone(),
+        ))
+    }
+
+    async fn status(
+        &self,
+        req: Request<v1::LearnerStatusRequest>,
+    ) -> Result<Response<v1::LearnerStatus>, Status> {
+        self.check_run(&req.into_inner().run_id)?;
+        let c = &self.shared.counters;
+        let (critic_loss, actor_loss) = self.shared.losses();
+        Ok(Response::new(v1::LearnerStatus {
+            run_id: self.shared.run_id.clone(),
+            game: self.shared.spec.name.to_string(),
+            algo: self.shared.algo.name().to_string(),
+            env_steps: c.env_steps.load(Relaxed),
+            updates: c.updates.load(Relaxed),
+            policy_versions: self.versions(),
+            batches_accepted: c.accepted.load(Relaxed),
+            batches_duplicate: c.duplicate.load(Relaxed),
+            rejected_invalid: c.rejected_invalid.load(Relaxed),
+            rejected_stale: c.rejected_stale.load(Relaxed),
+            rejected_dropped: c.rejected_dropped.load(Relaxed),
+            replacements: c.replacements.load(Relaxed),
+            queue_depth: c.queue_depth.load(Relaxed) as u32,
+            connected_workers: c.connected_workers.load(Relaxed) as u32,
+            critic_loss,
+            actor_loss,
+            last_checkpoint: self.shared.last_checkpoint(),
+            segment_steps: self.shared.segment_steps.unwrap_or(0) as u32,
+            max_version_lag: self.cfg.max_version_lag,
+            stochastic: self.shared.algo.is_ppo(),
+        }))
+    }
+}

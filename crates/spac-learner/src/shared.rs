@@ -1,0 +1,117 @@
+//! State shared by the gRPC handlers and the training thread: counters, the current policies
+//! (a `watch` channel, so every `WatchPolicies` stream sees each publication), losses.
+
+use std::sync::atomic::AtomicU64;
+use std::sync::{Arc, Mutex};
+
+use spac_env::GameSpec;
+use spac_model::Algo;
+use spac_proto::v1;
+use tokio::sync::watch;
+
+/// Monotonic counters of the learner (exported in `Status`).
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Environment steps ingested over the run.
+    pub env_steps: AtomicU64,
+    /// Gradient steps over both sides.
+    pub updates: AtomicU64,
+    /// Batches ingested.
+    pub accepted: AtomicU64,
+    /// Batches seen before (retries), acknowledged without ingesting.
+    pub duplicate: AtomicU64,
+    /// Batches rejected as malformed.
+    pub rejected_invalid: AtomicU64,
+    /// Batches rejected for stale or unknown policy versions.
+    pub rejected_stale: AtomicU64,
+    /// Batches dropped because the queue was full.
+    pub rejected_dropped: AtomicU64,
+    /// Replacements applied.
+    pub replacements: AtomicU64,
+    /// Work items waiting for the training thread.
+    pub queue_depth: AtomicU64,
+    /// Open transition streams.
+    pub connected_workers: AtomicU64,
+}
+
+/// The current policy of each side.
+#[derive(Debug, Clone, Default)]
+pub struct Board {
+    /// Version of side 0 and side 1.
+    pub versions: [u64; 2],
+    /// Their snapshots as wire messages.
+    pub snapshots: [v1::PolicySnapshot; 2],
+}
+
+/// Everything the handlers and the training thread share.
+#[derive(Debug)]
+pub struct Shared {
+    /// Run trained.
+    pub run_id: String,
+    /// The game.
+    pub spec: GameSpec,
+    /// The algorithm.
+    pub algo: Algo,
+    /// Steps per batch required (`Some` for the PPO family).
+    pub segment_steps: Option<usize>,
+    /// Counters.
+    pub counters: Counters,
+    board: watch::Sender<Arc<Board>>,
+    losses: Mutex<(f32, f32)>,
+    last_checkpoint: Mutex<String>,
+}
+
+impl Shared {
+    /// Shared state with an empty board.
+    pub fn new(run_id: String, spec: GameSpec, algo: Algo, segment_steps: Option<usize>) -> Shared {
+        Shared {
+            run_id,
+            spec,
+            algo,
+            segment_steps,
+            counters: Counters::default(),
+            board: watch::Sender::new(Arc::new(Board::default())),
+            losses: Mutex::new((0.0, 0.0)),
+            last_checkpoint: Mutex::new(String::new()),
+        }
+    }
+
+    /// The current policies.
+    pub fn board(&self) -> Arc<Board> {
+        self.board.borrow().clone()
+    }
+
+    /// Follows publications.
+    pub fn subscribe(&self) -> watch::Receiver<Arc<Board>> {
+        self.board.subscribe()
+    }
+
+    pub(crate) fn set_board(&self, b: Board) {
+        self.board.send_replace(Arc::new(b));
+    }
+
+    /// Mean critic and actor loss of the last update.
+    pub fn losses(&self) -> (f32, f32) {
+        self.losses.lock().map(|l| *l).unwrap_or_default()
+    }
+
+    pub(crate) fn set_losses(&self, critic: f32, actor: f32) {
+        if let Ok(mut l) = self.losses.lock() {
+            *l = (critic, actor);
+        }
+    }
+
+    /// Name of the last checkpoint written.
+    pub fn last_checkpoint(&self) -> String {
+        self.last_checkpoint
+            .lock()
+            .map(|l| l.clone())
+            .unwrap_or_default()
+    }
+
+    pub(crate) fn set_last_checkpoint(&self, name: &str) {
+        if let Ok(mut l) = self.last_checkpoint.lock() {
+            *l = name.to_string();
+        }
+    }
+}

@@ -1,0 +1,312 @@
+//! The training thread: the only owner of the [`Trainer`]. It takes work from a bounded queue
+//! (batches, league replacements), trains, publishes policy versions and
+//! writes checkpoints. Candle runs here, never on the async runtime's threads.
+
+use std::collections::{HashMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+
+use spac_core::{PolicyVersion, Side};
+use spac_model::{Segment, Trainer};
+use spac_proto::{DONE_TERMINATED, DONE_TRUNCATED, Transitions, snapshot_to_wire, v1};
+use tokio::sync::{mpsc, oneshot};
+
+use crate::checkpoint::{self, LearnerState};
+use crate::shared::{Board, Shared};
+use crate::{LearnerConfig, LearnerError};
+
+/// Publication events remembered for the on-policy lag check.
+const LAG_HISTORY: usize = 64;
+
+/// What the training thread is asked to do.
+#[derive(Debug)]
+pub(crate) enum Work {
+    /// Ingest a validated batch; the reply says whether it was new.
+    Batch {
+        batch: Box<Transitions>,
+        reply: oneshot::Sender<Result<Ingested, LearnerError>>,
+    },
+    /// Apply a league replacement.
+    Replace(v1::ReplacementEvent),
+    /// Final checkpoint, then exit.
+    Stop,
+}
+
+/// How a batch was taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Ingested {
+    /// New data, trained on.
+    New,
+    /// Seen before (a retry); not ingested again.
+    Duplicate,
+}
+
+/// The thread's state.
+pub(crate) struct TrainLoop {
+    pub(crate) trainer: Box<dyn Trainer>,
+    pub(crate) shared: Arc<Shared>,
+    pub(crate) cfg: LearnerConfig,
+    pub(crate) state: LearnerState,
+    /// env steps of the trainer at resume (its own counter restarts at 0).
+    pub(crate) steps_offset: u64,
+    pub(crate) to_league: Option<mpsc::Sender<v1::PolicySnapshot>>,
+    pub(crate) seen: HashMap<String, u64>,
+    pub(crate) published: VecDeque<[u64; 2]>,
+    pub(crate) last_publish: u64,
+    pub(crate) last_checkpoint: u64,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+}
+
+impl TrainLoop {
+    pub(crate) fn new(
+        trainer: Box<dyn Trainer>,
+        shared: Arc<Shared>,
+        cfg: LearnerConfig,
+        state: LearnerState,
+        to_league: Option<mpsc::Sender<v1::PolicySnapshot>>,
+    ) -> TrainLoop {
+        let steps_offset = state.env_steps;
+        let updates = trainer.updates(0);
+        TrainLoop {
+            trainer,
+            shared,
+            cfg,
+            state,
+            steps_offset,
+            to_league,
+            seen: HashMap::new(),
+            published: VecDeque::new(),
+            last_publish: updates,
+            last_checkpoint: updates,
+            terminated: Vec::new(),
+            truncated: Vec::new(),
+        }
+    }
+
+    /// Runs until [`Work::Stop`] or until every sender is gone.
+    pub(crate) fn run(mut self, mut rx: mpsc::Receiver<Work>) {
+        while let Some(work) = rx.blocking_recv() {
+            match work {
+                Work::Batch { batch, reply } => {
+                    self.shared.counters.queue_depth.fetch_sub(1, Relaxed);
+                    let r = self.ingest(&batch);
+                    if let Err(e) = &r {
+                        tracing::debug!(error = %e, worker = %batch.worker_id, "batch rejected");
+                    }
+                    let _ = reply.send(r);
+                }
+                Work::Replace(ev) => {
+                    if let Err(e) = self.replace(&ev) {
+                        tracing::error!(error = %e, "cannot apply replacement {}", ev.sequence);
+                    }
+                }
+                Work::Stop => break,
+            }
+        }
+        if self.cfg.checkpoint_dir.is_some() {
+            match self.checkpoint() {
+                Ok(name) => tracing::info!(%name, "final checkpoint written"),
+                Err(e) => tracing::error!(error = %e, "final checkpoint failed"),
+            }
+        }
+    }
+
+    fn env_steps(&self) -> u64 {
+        self.steps_offset + self.trainer.env_steps()
+    }
+
+    /// Versions are run-global and increase by one per snapshot; both sides are published
+    /// together.
+    pub(crate) fn publish(&mut self) -> Result<(), LearnerError> {
+        let env_steps = self.env_steps();
+        let mut snaps = Vec::with_capacity(2);
+        let mut versions = [0u64; 2];
+        for (i, side) in Side::BOTH.into_iter().enumerate() {
+            let v = self.state.next_version;
+            self.state.next_version += 1;
+            let snap = self.trainer.snapshot(i, PolicyVersion(v))?;
+            let wire = snapshot_to_wire(
+                &self.cfg.run_id,
+                side,
+                &snap,
+                self.trainer.updates(i),
+                env_steps,
+            )?;
+            versions[i] = v;
+            snaps.push(wire);
+        }
+        if let Some(tx) = &self.to_league {
+            for s in &snaps {
+                if tx.try_send(s.clone()).is_err() {
+                    tracing::warn!(
+                        version = s.version,
+                        "league publication queue full; skipped"
+                    );
+                }
+            }
+        }
+        self.published.push_back(versions);
+        while self.published.len() > LAG_HISTORY {
+            self.published.pop_front();
+        }
+        let [s0, s1]: [v1::PolicySnapshot; 2] = snaps
+            .try_into()
+            .map_err(|_| LearnerError::Config("two sides".into()))?;
+        self.shared.set_board(Board {
+            versions,
+            snapshots: [s0, s1],
+        });
+        self.last_publish = self.trainer.updates(0);
+        Ok(())
+    }
+
+    /// Publications between the one that produced `version` for `side` and now.
+    fn lag(&self, side: usize, version: u64) -> Option<u64> {
+        let n = self.published.len();
+        self.published
+            .iter()
+            .rposition(|v| v[side] == version)
+            .map(|i| (n - 1 - i) as u64)
+    }
+
+    fn check_versions(&self, b: &Transitions) -> Result<(), LearnerError> {
+        let current = self.shared.board().versions;
+        for side in 0..2 {
+            let v = b.policy_versions[side];
+            if v > current[side] {
+                return Err(LearnerError::Stale(format!(
+                    "side {side} acted with version {v}, newer than this learner's {}",
+                    current[side]
+                )));
+            }
+            if self.trainer.segment_steps().is_some() {
+                match self.lag(side, v) {
+                    Some(lag) if lag <= self.cfg.max_version_lag => {}
+                    Some(lag) => {
+                        return Err(LearnerError::Stale(format!(
+                            "side {side} acted with version {v}, {lag} publications old \
+                             (on-policy limit {})",
+                            self.cfg.max_version_lag
+                        )));
+                    }
+                    None => {
+                        return Err(LearnerError::Stale(format!(
+                            "side {side} acted with version {v}, which this learner did not publish recently"
+                        )));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn ingest(&mut self, b: &Transitions) -> Result<Ingested, LearnerError> {
+        if let Some(&last) = self.seen.get(&b.worker_id)
+            && b.sequence <= last
+        {
+            self.shared.counters.duplicate.fetch_add(1, Relaxed);
+            return Ok(Ingested::Duplicate);
+        }
+        if let Err(e) = self.check_versions(b) {
+            self.shared.counters.rejected_stale.fetch_add(1, Relaxed);
+            return Err(e);
+        }
+        self.terminated.clear();
+        self.truncated.clear();
+        for &d in &b.done {
+            self.terminated.push(d & DONE_TERMINATED != 0);
+            self.truncated.push(d & DONE_TRUNCATED != 0);
+        }
+        let seg = Segment {
+            steps: b.shape.steps,
+            envs: b.shape.envs,
+            obs: &b.obs,
+            extra: &b.extra,
+            actions: &b.actions,
+            rewards: &b.rewards,
+            next_obs: &b.next_obs,
+            next_extra: &b.next_extra,
+            terminated: &self.terminated,
+            truncated: &self.truncated,
+            log_probs: &b.log_probs,
+            means: &b.means,
+        };
+        let stats = match self.trainer.ingest(&seg) {
+            Ok(s) => s,
+            Err(e) => {
+                self.shared.counters.rejected_invalid.fetch_add(1, Relaxed);
+                return Err(LearnerError::Invalid(e.to_string()));
+            }
+        };
+        if self.seen.len() > 100_000 {
+            self.seen.clear();
+        }
+        self.seen.insert(b.worker_id.clone(), b.sequence);
+        let c = &self.shared.counters;
+        c.accepted.fetch_add(1, Relaxed);
+        c.env_steps.store(self.env_steps(), Relaxed);
+        if let Some(s) = stats {
+            c.updates.fetch_add(s.updates, Relaxed);
+            if s.critic_loss.is_finite() && s.actor_loss.is_finite() {
+                self.shared.set_losses(s.critic_loss, s.actor_loss);
+            } else {
+                tracing::warn!("non-finite loss reported by the trainer");
+            }
+            let u = self.trainer.updates(0);
+            let on_policy = self.trainer.segment_steps().is_some();
+            if on_policy || u >= self.last_publish + self.cfg.publish_every.max(1) {
+                self.publish()?;
+            }
+            if self.cfg.checkpoint_every > 0
+                && u >= self.last_checkpoint + self.cfg.checkpoint_every
+            {
+                match self.checkpoint() {
+                    Ok(name) => tracing::info!(%name, "checkpoint written"),
+                    Err(e) => tracing::error!(error = %e, "checkpoint failed"),
+                }
+            }
+        }
+        Ok(Ingested::New)
+    }
+
+    fn replace(&mut self, ev: &v1::ReplacementEvent) -> Result<(), LearnerError> {
+        if ev.sequence <= self.state.applied_replacement {
+            return Ok(());
+        }
+        let winner = spac_proto::side_from_wire(ev.winner)?;
+        let loser = spac_proto::side_from_wire(ev.loser)?;
+        if winner == loser {
+            return Err(LearnerError::Invalid("a side cannot replace itself".into()));
+        }
+        self.trainer.replace(winner.index(), loser.index())?;
+        self.state.applied_replacement = ev.sequence;
+        self.shared.counters.replacements.fetch_add(1, Relaxed);
+        tracing::info!(
+            sequence = ev.sequence,
+            winner = winner.index(),
+            loser = loser.index(),
+            margin = ev.margin,
+            "replacement applied"
+        );
+        self.publish()
+    }
+
+    fn checkpoint(&mut self) -> Result<String, LearnerError> {
+        let Some(root) = self.cfg.checkpoint_dir.clone() else {
+            return Err(LearnerError::Config("no checkpoint_dir configured".into()));
+        };
+        self.state.env_steps = self.env_steps();
+        self.state.updates = [self.trainer.updates(0), self.trainer.updates(1)];
+        let name = checkpoint::save(
+            &PathBuf::from(root),
+            self.trainer.as_ref(),
+            &self.state,
+            self.cfg.keep_checkpoints,
+        )?;
+        self.last_checkpoint = self.trainer.updates(0);
+        self.shared.set_last_checkpoint(&name);
+        Ok(name)
+    }
+}
