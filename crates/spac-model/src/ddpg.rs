@@ -13,8 +13,8 @@ use rand_pcg::Pcg64Mcg;
 use spac_env::GameSpec;
 
 use crate::adam::{Adam, AdamConfig};
-use crate::critic::{CriticInput, observation_part, others, others_actions_part};
-use crate::nets::{Activation, Mlp, axpy, dot, matrix, storage, take_values, to_vec, values};
+use crate::critic::CriticInput;
+use crate::nets::{Activation, Mlp, matrix, to_vec};
 use crate::noise::NoiseConfig;
 use crate::replay::ReplayBuffer;
 use crate::{ModelError, Result};
@@ -47,6 +47,9 @@ pub struct DdpgConfig {
     pub updates_per_step: f64,
     /// Exploration noise added to the actors' actions while collecting.
     pub noise: NoiseConfig,
+    /// Threads one update may use, 1 or 2: with 2, batches of at least [`PARALLEL_ROWS`] rows
+    /// compute the actor's step on a second thread while the critic's runs (same results).
+    pub update_threads: usize,
 }
 
 impl Default for DdpgConfig {
@@ -64,6 +67,7 @@ impl Default for DdpgConfig {
             warmup_steps: 1_000,
             updates_per_step: 0.25,
             noise: NoiseConfig::default(),
+            update_threads: 2,
         }
     }
 }
@@ -85,6 +89,12 @@ impl DdpgConfig {
             return bad(format!(
                 "updates_per_step must be a finite number >= 0, got {}",
                 self.updates_per_step
+            ));
+        }
+        if !(1..=2).contains(&self.update_threads) {
+            return bad(format!(
+                "update_threads must be 1 or 2, got {}",
+                self.update_threads
             ));
         }
         if self.batch_size == 0 {
@@ -177,6 +187,7 @@ pub struct Ddpg {
     rng: Pcg64Mcg,
     idx: Vec<usize>,
     batch: Batch,
+    helper: helper::Helper,
 }
 
 fn new_side(
@@ -222,6 +233,7 @@ impl Ddpg {
             rng,
             idx: Vec::new(),
             batch: Batch::default(),
+            helper: helper::Helper::default(),
         })
     }
 
@@ -254,99 +266,6 @@ impl Ddpg {
         Ok(())
     }
 
-    /// Fills `self.batch` for `side` from `self.idx` (the next-state action columns are left
-    /// for [`Ddpg::target_actions`]).
-    fn gather(&mut self, side: usize, replay: &ReplayBuffer) {
-        let (spec, input, b) = (&self.spec, self.cfg.critic_input, &mut self.batch);
-        let (xd, od, ad) = (input.observation_dim(spec), spec.obs_dim, spec.action_dim);
-        let qd = input.q_input_dim(spec);
-        let rows = self.idx.len() * spec.players_per_side;
-        for v in [&mut b.xin, &mut b.xin_next] {
-            v.clear();
-            v.resize(rows * qd, 0.0);
-        }
-        b.own_obs.clear();
-        b.rewards.clear();
-        b.not_done.clear();
-        for v in b.next_obs.iter_mut() {
-            v.clear();
-        }
-        let e = spec.extra_state_dim;
-        let mut r = 0;
-        for &i in &self.idx {
-            let t = replay.get(i);
-            for q in 0..2 {
-                for p in spec.players_of(q) {
-                    b.next_obs[q].extend_from_slice(&t.next_obs[p * od..(p + 1) * od]);
-                }
-            }
-            for p in spec.players_of(side) {
-                let extra = &t.extra[side * e..(side + 1) * e];
-                let next_extra = &t.next_extra[side * e..(side + 1) * e];
-                let row = &mut b.xin[r * qd..(r + 1) * qd];
-                observation_part(input, spec, p, t.obs, extra, &mut row[..xd]);
-                row[xd..xd + ad].copy_from_slice(&t.actions[p * ad..(p + 1) * ad]);
-                others_actions_part(input, spec, p, t.actions, &mut row[xd + ad..]);
-                observation_part(
-                    input,
-                    spec,
-                    p,
-                    t.next_obs,
-                    next_extra,
-                    &mut b.xin_next[r * qd..r * qd + xd],
-                );
-                b.own_obs.extend_from_slice(&t.obs[p * od..(p + 1) * od]);
-                b.rewards.push(t.rewards[p]);
-                b.not_done.push(if t.terminated { 0.0 } else { 1.0 });
-                r += 1;
-            }
-        }
-    }
-
-    /// Writes the target actions of every player (own, then the others laid out like the
-    /// critic input) into the action columns of `self.batch.xin_next`. No gradient.
-    fn target_actions(&mut self, side: usize) -> Result<()> {
-        let spec = &self.spec;
-        let (ad, k, od) = (spec.action_dim, spec.players_per_side, spec.obs_dim);
-        let input = self.cfg.critic_input;
-        let (xd, oad, qd) = (
-            input.observation_dim(spec),
-            input.others_action_dim(spec),
-            input.q_input_dim(spec),
-        );
-        let b = &mut self.batch;
-        let mut next: [Vec<f32>; 2] = [Vec::new(), Vec::new()];
-        for (q, out) in next.iter_mut().enumerate() {
-            let obs = storage(std::mem::take(&mut b.next_obs[q]));
-            let n = values(&obs).len() / od;
-            let mut a = self.sides[q].target_actor.view().forward(&obs, n)?.out;
-            b.next_obs[q] = take_values(obs);
-            a.iter_mut().for_each(|v| *v = v.tanh());
-            *out = a;
-        }
-        // Row of (transition t, player p) in next[side(p)] is t * k + (p - first player of that side).
-        let at = |t: usize, p: usize| {
-            let q = spec.side_of(p);
-            let row = t * k + (p - q * k);
-            &next[q][row * ad..(row + 1) * ad]
-        };
-        let mut r = 0;
-        for t in 0..self.idx.len() {
-            for p in spec.players_of(side) {
-                let row = &mut b.xin_next[r * qd..(r + 1) * qd];
-                row[xd..xd + ad].copy_from_slice(at(t, p));
-                if oad > 0 {
-                    for (slot, q) in others(spec, p).enumerate() {
-                        let o = xd + ad + slot * ad;
-                        row[o..o + ad].copy_from_slice(at(t, q));
-                    }
-                }
-                r += 1;
-            }
-        }
-        Ok(())
-    }
-
     /// One update of `side`: a critic TD step, an actor step through the critic, soft updates
     /// of both targets. Needs at least one stored transition.
     ///
@@ -376,118 +295,6 @@ impl Ddpg {
         Ok(stats)
     }
 
-    /// Samples a batch and computes the critic's and the actor's loss gradients (in
-    /// [`Mlp::vars`] order) of one update of `side`, without applying them.
-    fn gradients(
-        &mut self,
-        side: usize,
-        replay: &ReplayBuffer,
-    ) -> Result<(Grads, Grads, UpdateStats)> {
-        if replay.is_empty() {
-            return Err(ModelError::Config(
-                "cannot update from an empty replay buffer".into(),
-            ));
-        }
-        let mut idx = std::mem::take(&mut self.idx);
-        replay.sample_into(&mut self.rng, self.cfg.batch_size, &mut idx);
-        self.idx = idx;
-        self.gather(side, replay);
-        self.target_actions(side)?;
-        let spec = &self.spec;
-        let input = self.cfg.critic_input;
-        let (xd, ad, qd) = (
-            input.observation_dim(spec),
-            spec.action_dim,
-            input.q_input_dim(spec),
-        );
-        let b = &mut self.batch;
-        let rows = b.rewards.len();
-        let inv = 1.0 / rows as f32;
-        let s = &self.sides[side];
-
-        // TD target y = r + γ (1 - done) Q'(S', a') from the target critic (no gradient).
-        let xin_next = storage(std::mem::take(&mut b.xin_next));
-        let q_next = s.target_critic.view().forward(&xin_next, rows)?.out;
-        b.xin_next = take_values(xin_next);
-        td_targets(
-            &b.rewards,
-            &b.not_done,
-            &q_next,
-            self.cfg.gamma as f32,
-            &mut b.y,
-        );
-
-        let cv = s.critic.view();
-        let av = s.actor.view();
-        let xin = storage(std::mem::take(&mut b.xin));
-        let obs = storage(std::mem::take(&mut b.own_obs));
-        let hid = cv.sizes[1];
-
-        // Actor forward μ(o), and the critic's first pre-activation for both the replayed
-        // actions (critic step) and μ(o) (actor step): they differ only in the own-action rows
-        // of W1, z1(μ) = z1(a) + (μ - a) W1[own action rows].
-        let at = av.forward(&obs, rows)?;
-        let mu: Vec<f32> = at.out.iter().map(|v| v.tanh()).collect();
-        let z1c = cv.linear(0, &xin, rows)?;
-        let w1 = cv.weights(0)?;
-        let w_own = &w1[xd * hid..(xd + ad) * hid];
-        let mut z1a = z1c.clone();
-        let xv = values(&xin);
-        for (r, z) in z1a.chunks_exact_mut(hid).enumerate() {
-            for (c, w) in w_own.chunks_exact(hid).enumerate() {
-                axpy(mu[r * ad + c] - xv[r * qd + xd + c], w, z);
-            }
-        }
-
-        // Critic: minimise mean (Q(x, a) - y)^2.
-        let ct = cv.finish(rows, z1c)?;
-        let (mut loss, mut qsum) = (0.0f64, 0.0f64);
-        let dq: Vec<f32> = ct
-            .out
-            .iter()
-            .zip(&b.y)
-            .map(|(q, y)| {
-                let e = q - y;
-                loss += f64::from(e * e);
-                qsum += f64::from(*q);
-                2.0 * e * inv
-            })
-            .collect();
-        let critic_loss_v = (loss / rows as f64) as f32;
-        let q_mean = (qsum / rows as f64) as f32;
-        let (critic_grads, _) = cv.backward(Some(&xin), &ct, dq, rows)?;
-
-        // Actor: maximise Q(x, μ(o), a_others) (Eq. 4 / 6), other players' actions from
-        // replay; the gradient flows through the critic to the action only.
-        let qt = cv.finish(rows, z1a)?;
-        let actor_loss_v =
-            -(qt.out.iter().map(|&q| f64::from(q)).sum::<f64>() / rows as f64) as f32;
-        let (_, dz1) = cv.backward(None, &qt, vec![-inv; rows], rows)?;
-        let mut dout = vec![0.0f32; rows * ad];
-        for r in 0..rows {
-            let dz = &dz1[r * hid..(r + 1) * hid];
-            for c in 0..ad {
-                let dmu = dot(dz, &w_own[c * hid..(c + 1) * hid]);
-                let m = mu[r * ad + c];
-                dout[r * ad + c] = dmu * (1.0 - m * m);
-            }
-        }
-        let (actor_grads, _) = av.backward(Some(&obs), &at, dout, rows)?;
-        drop((cv, av));
-        b.xin = take_values(xin);
-        b.own_obs = take_values(obs);
-
-        Ok((
-            critic_grads,
-            actor_grads,
-            UpdateStats {
-                critic_loss: critic_loss_v,
-                actor_loss: actor_loss_v,
-                q_mean,
-            },
-        ))
-    }
-
     /// Self-play replacement: `loser` becomes a copy of `winner` (actor, critic, both targets);
     /// the loser's optimizer state is reset.
     pub fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
@@ -513,7 +320,11 @@ impl Ddpg {
     }
 }
 
+mod grads;
+mod helper;
 pub mod learner;
+
+pub use grads::PARALLEL_ROWS;
 
 #[cfg(test)]
 mod tests {
@@ -676,6 +487,36 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_two_thread_update_is_bit_identical_to_the_one_thread_update() {
+        let spec = GameKind::Soccer.spec();
+        let rb = filled_replay(&spec, 256);
+        let run = |threads: usize| {
+            let cfg = DdpgConfig {
+                batch_size: PARALLEL_ROWS.div_ceil(spec.players_per_side),
+                update_threads: threads,
+                ..DdpgConfig::default()
+            };
+            let mut d = Ddpg::new(&spec, cfg, 4).unwrap();
+            let mut stats = Vec::new();
+            for _ in 0..3 {
+                for side in 0..2 {
+                    stats.push(d.update(side, &rb).unwrap());
+                }
+            }
+            let params: Vec<Vec<f32>> = d
+                .sides
+                .iter()
+                .flat_map(|s| s.actor.vars().into_iter().chain(s.critic.vars()))
+                .map(|v| to_vec(v.as_tensor()).unwrap())
+                .collect();
+            (stats, params)
+        };
+        let (one, two) = (run(1), run(2));
+        assert!(two.0.iter().all(|s| s.critic_loss.is_finite()));
+        assert_eq!(one, two);
     }
 
     #[test]
