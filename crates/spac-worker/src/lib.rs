@@ -1,1 +1,293 @@
-//! placeholder
+//! # spac-worker: the rollout worker role
+//!
+//! A worker plays self-play games with the learner's current policies and streams what it saw
+//! to the learner as columnar transition batches; finished episodes go to the league as match
+//! results. [`run`] is the whole role as a library function: it takes a [`WorkerConfig`] and a
+//! shutdown future and returns a [`WorkerReport`]; [`run_with_stats`] also lets the caller
+//! watch [`WorkerStats`] while it runs.
+//!
+//! Start-up: connect to the learner (with backoff), ask its `Status` (the game must match; a
+//! PPO-family learner's `segment_steps` sets the batch length), fetch and verify both sides'
+//! policies. Then four pieces run until shutdown or the env-step limit:
+//! - the **stepping thread** (a dedicated OS thread): a `VecGame` with one batched inference
+//!   call per step, cut into batches tagged with run, worker, sequence 1, 2, 3, ... and the
+//!   policy versions that played them; new policies are applied only between batches;
+//! - the **transport**: the `StreamTransitions` stream, at most `max_unacked` batches in flight
+//!   (backpressure reaches the thread), reconnecting and resending unacked batches with their
+//!   original sequence numbers;
+//! - the **policy task**: `WatchPolicies`, every snapshot verified before the thread sees it;
+//! - the **league task** (optional): `ReportResult` per finished episode, never blocking the
+//!   games (a full queue drops its oldest result).
+//!
+//! # Layout
+//! - [`config`] — [`WorkerConfig`];
+//! - [`stats`] — [`WorkerStats`] (live counters) and [`WorkerReport`];
+//! - [`error`] — [`WorkerError`];
+//! - `stepper` — the stepping thread;
+//! - `transport` — the transition stream with acks, resends and reconnects;
+//! - `policies` — the policy watch;
+//! - `results` — the drop-oldest result queue and the league task.
+
+#![forbid(unsafe_code)]
+
+pub mod config;
+pub mod error;
+mod policies;
+mod results;
+pub mod stats;
+mod stepper;
+mod transport;
+
+use std::future::Future;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use spac_core::{PolicySnapshot, Side};
+use spac_model::Behavior;
+use spac_proto::v1::{self, learner_client::LearnerClient};
+use spac_proto::{side_to_wire, snapshot_from_wire};
+use tonic::transport::Channel;
+
+pub use config::WorkerConfig;
+pub use error::WorkerError;
+pub use stats::{WorkerReport, WorkerStats};
+
+use results::ResultQueue;
+use stepper::{Links, Stepper, StepperParams};
+use transport::{BATCH_QUEUE, Transport};
+
+/// Runs a rollout worker until `shutdown` resolves or `cfg.env_steps` are played, then waits
+/// (at most `cfg.flush_ms`) for in-flight batches and results to be acknowledged.
+pub async fn run(
+    cfg: WorkerConfig,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<WorkerReport, WorkerError> {
+    run_with_stats(cfg, Arc::new(WorkerStats::default()), shutdown).await
+}
+
+/// [`run`], counting into `stats` (which the caller may read while it runs).
+pub async fn run_with_stats(
+    cfg: WorkerConfig,
+    stats: Arc<WorkerStats>,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<WorkerReport, WorkerError> {
+    cfg.validate()?;
+    let worker_id = cfg.resolved_worker_id();
+    tracing::info!(%worker_id, config = ?cfg, "rollout worker starting");
+    let mut shutdown = std::pin::pin!(shutdown);
+    let started = tokio::select! {
+        s = start(&cfg) => s?,
+        () = shutdown.as_mut() => {
+            tracing::info!("shutdown before the worker had started");
+            let mut report = stats.report();
+            report.worker_id = worker_id;
+            return Ok(report);
+        }
+    };
+    let Started {
+        client,
+        status,
+        batch_steps,
+        behavior,
+        snaps,
+        learner_steps,
+    } = started;
+    for (v, s) in stats.versions.iter().zip(&snaps) {
+        v.store(s.version.0, Ordering::Relaxed);
+    }
+    let highest = snaps[0].version.0.max(snaps[1].version.0);
+    tracing::info!(
+        %worker_id,
+        algo = %status.algo,
+        batch_steps,
+        versions = ?[snaps[0].version.0, snaps[1].version.0],
+        "connected to the learner"
+    );
+
+    let (batch_tx, batch_rx) = tokio::sync::mpsc::channel(BATCH_QUEUE);
+    let (policy_tx, policy_rx) = std::sync::mpsc::channel();
+    let queue = cfg
+        .league
+        .as_ref()
+        .map(|_| Arc::new(ResultQueue::new(cfg.max_queued_results)));
+    let stop = Arc::new(AtomicBool::new(false));
+    let stepper = Stepper::new(
+        cfg.game,
+        behavior,
+        StepperParams {
+            run_id: cfg.run_id.clone(),
+            worker_id: worker_id.clone(),
+            envs: cfg.envs,
+            batch_steps,
+            seed: cfg.seed,
+            limit: cfg.env_steps,
+            anneal_base: learner_steps,
+        },
+    );
+    let thread = stepper
+        .spawn(Links {
+            batches: batch_tx,
+            policies: policy_rx,
+            results: queue.clone(),
+            stats: stats.clone(),
+            stop: stop.clone(),
+        })
+        .map_err(|e| WorkerError::Thread(format!("cannot start: {e}")))?;
+
+    let watch = tokio::spawn(policies::watch(
+        client.clone(),
+        cfg.run_id.clone(),
+        highest,
+        policy_tx,
+        stats.clone(),
+    ));
+    let league = match (&cfg.league, &queue) {
+        (Some(addr), Some(q)) => Some(tokio::spawn(results::report_results(
+            addr.clone(),
+            cfg.net.clone(),
+            cfg.run_id.clone(),
+            worker_id.clone(),
+            q.clone(),
+            stats.clone(),
+        ))),
+        _ => None,
+    };
+
+    let transport = Transport::new(client, batch_rx, stop.clone(), stats.clone(), &cfg);
+    let sent = transport.run(shutdown.as_mut()).await;
+    // The transport (and with it the batch receiver) is gone: a blocked thread wakes up.
+    stop.store(true, Ordering::Relaxed);
+    watch.abort();
+    if let (Some(task), Some(q)) = (league, &queue) {
+        if !results::drained(q, cfg.flush()).await {
+            tracing::warn!("stopping with unreported results");
+        }
+        task.abort();
+    }
+    let stepped = tokio::task::spawn_blocking(move || thread.join())
+        .await
+        .map_err(|e| WorkerError::Thread(e.to_string()))?
+        .map_err(|_| WorkerError::Thread("the stepping thread panicked".into()))?;
+    sent?;
+    stepped?;
+    let mut report = stats.report();
+    report.worker_id = worker_id;
+    report.batch_steps = batch_steps;
+    tracing::info!(report = ?report, "rollout worker stopped");
+    Ok(report)
+}
+
+/// What start-up learned from the learner.
+struct Started {
+    client: LearnerClient<Channel>,
+    status: v1::LearnerStatus,
+    batch_steps: usize,
+    behavior: Behavior,
+    snaps: [PolicySnapshot; 2],
+    learner_steps: u64,
+}
+
+/// Connects to the learner, checks its status and builds the behaviour from its policies.
+async fn start(cfg: &WorkerConfig) -> Result<Started, WorkerError> {
+    let channel = spac_rpc::connect_with_backoff(&cfg.learner, &cfg.net, cfg.give_up())
+        .await
+        .map_err(|source| WorkerError::Connect {
+            addr: cfg.learner.clone(),
+            source,
+        })?;
+    let mut client = LearnerClient::new(channel)
+        .max_decoding_message_size(cfg.net.max_message_bytes)
+        .max_encoding_message_size(cfg.net.max_message_bytes);
+
+    let status = client
+        .status(with_deadline(
+            v1::LearnerStatusRequest {
+                run_id: cfg.run_id.clone(),
+            },
+            cfg,
+        ))
+        .await
+        .map_err(|s| WorkerError::learner("Status", s))?
+        .into_inner();
+    if status.game != cfg.game.name() {
+        return Err(WorkerError::WrongGame {
+            learner: status.game,
+            worker: cfg.game.name().into(),
+        });
+    }
+    let batch_steps = match status.segment_steps {
+        0 => cfg.batch_steps,
+        n => n as usize,
+    };
+
+    let (snaps, learner_steps) = initial_policies(&mut client, cfg).await?;
+    let spec = cfg.game.spec();
+    let behavior = Behavior::new(
+        &spec,
+        [&snaps[0], &snaps[1]],
+        cfg.noise.clone(),
+        spac_env::derive_seed(cfg.seed, u64::MAX, 0),
+    )
+    .map_err(|e| WorkerError::BadPolicy(e.to_string()))?;
+    if behavior.is_stochastic() != status.stochastic {
+        return Err(WorkerError::BadPolicy(format!(
+            "the learner's status says stochastic = {} but its policies are {}",
+            status.stochastic,
+            if behavior.is_stochastic() {
+                "Gaussian"
+            } else {
+                "deterministic"
+            }
+        )));
+    }
+    Ok(Started {
+        client,
+        status,
+        batch_steps,
+        behavior,
+        snaps,
+        learner_steps,
+    })
+}
+
+/// A unary request with the configured deadline.
+fn with_deadline<T>(msg: T, cfg: &WorkerConfig) -> tonic::Request<T> {
+    let mut req = tonic::Request::new(msg);
+    req.set_timeout(cfg.net.call_timeout());
+    req
+}
+
+/// Both sides' current policies, verified, and the learner env steps of the newer one.
+async fn initial_policies(
+    client: &mut LearnerClient<Channel>,
+    cfg: &WorkerConfig,
+) -> Result<([PolicySnapshot; 2], u64), WorkerError> {
+    let mut out = Vec::with_capacity(2);
+    let mut env_steps = 0;
+    for side in Side::BOTH {
+        let m = client
+            .get_policy(with_deadline(
+                v1::LearnerPolicyRequest {
+                    run_id: cfg.run_id.clone(),
+                    side: side_to_wire(side) as i32,
+                },
+                cfg,
+            ))
+            .await
+            .map_err(|s| WorkerError::learner("GetPolicy", s))?
+            .into_inner();
+        let (got, snap) =
+            snapshot_from_wire(&m).map_err(|e| WorkerError::BadPolicy(format!("{side}: {e}")))?;
+        if got != side {
+            return Err(WorkerError::BadPolicy(format!(
+                "asked for {side}'s policy, got {got}'s"
+            )));
+        }
+        env_steps = env_steps.max(m.env_steps);
+        out.push(snap);
+    }
+    let [s0, s1]: [PolicySnapshot; 2] = out
+        .try_into()
+        .map_err(|_| WorkerError::BadPolicy("expected two policies".into()))?;
+    Ok(([s0, s1], env_steps))
+}

@@ -1,0 +1,158 @@
+//! [`WorkerConfig`]: everything a rollout worker needs to know, serde-deserializable with a
+//! default for every field.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use spac_env::GameKind;
+use spac_model::noise::NoiseConfig;
+use spac_rpc::NetConfig;
+
+use crate::WorkerError;
+
+/// Settings of one rollout worker.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WorkerConfig {
+    /// Run the worker plays for (must match the learner's).
+    pub run_id: String,
+    /// Stable id of this worker; empty: generated as `host-pid-unixms` at start. The learner
+    /// deduplicates batches by (worker id, sequence) and sequences restart at 1 with every
+    /// process, so an explicit id must not be reused by a restarted worker of the same run.
+    pub worker_id: String,
+    /// Game to play (must be the learner's).
+    pub game: GameKind,
+    /// Learner address, `host:port` or `http://host:port`.
+    pub learner: String,
+    /// League address for match results; `None`: results are not reported.
+    pub league: Option<String>,
+    /// Game instances stepped together (one batched inference call per step).
+    pub envs: usize,
+    /// Steps per transition batch; PPO-family learners set it (their `segment_steps`).
+    pub batch_steps: usize,
+    /// Seed of the environments and of the exploration noise.
+    pub seed: u64,
+    /// Environment steps (summed over instances) after which the worker stops; 0: run until
+    /// shutdown. Batches are never cut short, so the last batch may go past the limit.
+    pub env_steps: u64,
+    /// Exploration noise of deterministic (DDPG-family) policies.
+    pub noise: NoiseConfig,
+    /// Batches sent but not yet acknowledged before the worker stops stepping (backpressure).
+    pub max_unacked: usize,
+    /// How long to keep retrying to reach the learner (at start and after each failure), ms.
+    pub give_up_ms: u64,
+    /// How long shutdown waits for in-flight batches and results to be acknowledged, ms.
+    pub flush_ms: u64,
+    /// Finished-episode results held for the league; when full the oldest is dropped.
+    pub max_queued_results: usize,
+    /// Network settings (message sizes, windows, keepalive, deadlines).
+    pub net: NetConfig,
+}
+
+impl Default for WorkerConfig {
+    fn default() -> Self {
+        WorkerConfig {
+            run_id: "default".into(),
+            worker_id: String::new(),
+            game: GameKind::Push,
+            learner: "127.0.0.1:50051".into(),
+            league: None,
+            envs: 8,
+            batch_steps: 16,
+            seed: 0,
+            env_steps: 0,
+            noise: NoiseConfig::default(),
+            max_unacked: 8,
+            give_up_ms: 30_000,
+            flush_ms: 2_000,
+            max_queued_results: 1024,
+            net: NetConfig::default(),
+        }
+    }
+}
+
+impl WorkerConfig {
+    /// Checks the values that have no sensible meaning at zero.
+    pub fn validate(&self) -> Result<(), WorkerError> {
+        let positive = [
+            ("envs", self.envs),
+            ("batch_steps", self.batch_steps),
+            ("max_unacked", self.max_unacked),
+            ("max_queued_results", self.max_queued_results),
+        ];
+        for (field, v) in positive {
+            if v == 0 {
+                return Err(WorkerError::Config(format!("`{field}` must be at least 1")));
+            }
+        }
+        if self.run_id.is_empty() {
+            return Err(WorkerError::Config("`run_id` must not be empty".into()));
+        }
+        Ok(())
+    }
+
+    /// How long to keep retrying the learner.
+    pub fn give_up(&self) -> Duration {
+        Duration::from_millis(self.give_up_ms)
+    }
+
+    /// How long shutdown waits for acknowledgements.
+    pub fn flush(&self) -> Duration {
+        Duration::from_millis(self.flush_ms)
+    }
+
+    /// The configured worker id, or a fresh `host-pid-unixms[-n]` one.
+    pub fn resolved_worker_id(&self) -> String {
+        if !self.worker_id.is_empty() {
+            return self.worker_id.clone();
+        }
+        generated_worker_id()
+    }
+}
+
+/// `host-pid-unixms`, with `-n` appended for the n-th further worker of this process.
+fn generated_worker_id() -> String {
+    static STARTED: AtomicU64 = AtomicU64::new(0);
+    let host = std::env::var("HOSTNAME")
+        .ok()
+        .or_else(|| std::fs::read_to_string("/etc/hostname").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "worker".into());
+    let ms = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis())
+        .unwrap_or(0);
+    let id = format!("{host}-{}-{ms}", std::process::id());
+    match STARTED.fetch_add(1, Ordering::Relaxed) {
+        0 => id,
+        n => format!("{id}-{n}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_fill_missing_fields_and_unknown_ones_are_refused() {
+        let c: WorkerConfig = toml::from_str("").unwrap();
+        assert_eq!(c, WorkerConfig::default());
+        assert!(c.validate().is_ok());
+        let c: WorkerConfig = toml::from_str("game = \"pong\"\nenvs = 2\n").unwrap();
+        assert_eq!((c.game, c.envs), (GameKind::Pong, 2));
+        assert!(toml::from_str::<WorkerConfig>("env = 2").is_err());
+        let bad = WorkerConfig {
+            envs: 0,
+            ..WorkerConfig::default()
+        };
+        assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn generated_worker_ids_differ() {
+        let a = WorkerConfig::default().resolved_worker_id();
+        let b = WorkerConfig::default().resolved_worker_id();
+        assert_ne!(a, b);
+    }
+}

@@ -1,0 +1,231 @@
+//! Finished episodes on their way to the league: a bounded drop-oldest queue filled by the
+//! stepping thread, and the task that reports them.
+//!
+//! The league must never slow the games down, so the stepping thread never waits for it: when
+//! the queue is full the *oldest* result is dropped (and counted in
+//! [`WorkerStats::results_dropped`]), keeping the freshest results, which matter most to the
+//! replacement rule. Each result gets a per-worker report id (1, 2, 3, ...); a call that fails
+//! with UNAVAILABLE or DEADLINE_EXCEEDED is retried with the same id, so the league records it
+//! once.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use spac_env::Events;
+use spac_proto::v1::{self, league_client::LeagueClient};
+use spac_rpc::{Backoff, NetConfig};
+use tokio::sync::Notify;
+use tonic::Code;
+use tonic::transport::Channel;
+
+use crate::WorkerStats;
+
+/// One finished episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct EpisodeResult {
+    /// Each side's return (mean over its players).
+    pub(crate) returns: [f32; 2],
+    /// Versions each side played with.
+    pub(crate) versions: [u64; 2],
+    /// Steps.
+    pub(crate) length: u32,
+    /// Game events of the episode.
+    pub(crate) events: Events,
+}
+
+/// A bounded queue that drops its oldest entry when full.
+#[derive(Debug)]
+pub(crate) struct ResultQueue {
+    items: Mutex<VecDeque<EpisodeResult>>,
+    ready: Notify,
+    cap: usize,
+    /// Results pushed and not yet reported (or given up on): queued plus the one in flight.
+    outstanding: AtomicUsize,
+}
+
+impl ResultQueue {
+    /// A queue holding at most `cap` results.
+    pub(crate) fn new(cap: usize) -> ResultQueue {
+        ResultQueue {
+            items: Mutex::new(VecDeque::with_capacity(cap)),
+            ready: Notify::new(),
+            cap,
+            outstanding: AtomicUsize::new(0),
+        }
+    }
+
+    /// Adds `r`, dropping the oldest result if the queue is full. Never blocks on the league.
+    pub(crate) fn push(&self, r: EpisodeResult, stats: &WorkerStats) {
+        {
+            let mut q = self.items.lock().unwrap_or_else(|p| p.into_inner());
+            if q.len() >= self.cap {
+                q.pop_front();
+                WorkerStats::add(&stats.results_dropped, 1);
+            } else {
+                self.outstanding.fetch_add(1, Ordering::AcqRel);
+            }
+            q.push_back(r);
+        }
+        self.ready.notify_one();
+    }
+
+    fn pop(&self) -> Option<EpisodeResult> {
+        self.items
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .pop_front()
+    }
+
+    /// The result taken last is finished with (reported or given up on).
+    fn done(&self) {
+        self.outstanding.fetch_sub(1, Ordering::AcqRel);
+    }
+
+    /// The oldest result, waiting for one.
+    async fn next(&self) -> EpisodeResult {
+        loop {
+            if let Some(r) = self.pop() {
+                return r;
+            }
+            // notify_one leaves a permit when nobody waits, so a push between `pop` and here
+            // is not lost.
+            self.ready.notified().await;
+        }
+    }
+}
+
+/// The message of one result.
+fn request(
+    run_id: &str,
+    worker_id: &str,
+    report_id: u64,
+    r: &EpisodeResult,
+) -> v1::ReportResultRequest {
+    v1::ReportResultRequest {
+        run_id: run_id.to_string(),
+        worker_id: worker_id.to_string(),
+        report_id,
+        returns: r.returns.iter().map(|&x| f64::from(x)).collect(),
+        versions: r.versions.to_vec(),
+        length: r.length,
+        events: Some(v1::GameEvents {
+            hits: r.events.hits.to_vec(),
+            misses: r.events.misses.to_vec(),
+            scores: r.events.scores.to_vec(),
+            wall_bounces: r.events.wall_bounces,
+            collisions: r.events.collisions,
+        }),
+    }
+}
+
+/// Reports queued results to the league at `addr`, forever (the caller aborts it, or lets it
+/// finish the queue during shutdown). Connection problems are retried; a refused result is
+/// logged, counted as dropped and skipped.
+pub(crate) async fn report_results(
+    addr: String,
+    net: NetConfig,
+    run_id: String,
+    worker_id: String,
+    queue: Arc<ResultQueue>,
+    stats: Arc<WorkerStats>,
+) {
+    let mut backoff = Backoff::default();
+    let mut client: Option<LeagueClient<Channel>> = None;
+    let mut report_id = 0u64;
+    loop {
+        let r = queue.next().await;
+        report_id += 1;
+        let msg = request(&run_id, &worker_id, report_id, &r);
+        loop {
+            let c = match &mut client {
+                Some(c) => c,
+                None => match spac_rpc::connect(&addr, &net).await {
+                    Ok(ch) => client.insert(LeagueClient::new(ch)),
+                    Err(e) => {
+                        tracing::debug!(%addr, error = %e, "league unreachable; retrying");
+                        backoff.wait().await;
+                        continue;
+                    }
+                },
+            };
+            let mut req = tonic::Request::new(msg.clone());
+            req.set_timeout(net.call_timeout());
+            match c.report_result(req).await {
+                Ok(_) => {
+                    backoff.reset();
+                    WorkerStats::add(&stats.results_reported, 1);
+                    break;
+                }
+                Err(s) if matches!(s.code(), Code::Unavailable | Code::DeadlineExceeded) => {
+                    tracing::debug!(report_id, error = %s, "league call failed; retrying");
+                    backoff.wait().await;
+                }
+                Err(s) => {
+                    tracing::warn!(report_id, code = ?s.code(), message = s.message(), "league refused a result");
+                    WorkerStats::add(&stats.results_dropped, 1);
+                    break;
+                }
+            }
+        }
+        queue.done();
+    }
+}
+
+/// Waits until every queued result has been reported (or given up on), at most `limit`.
+pub(crate) async fn drained(queue: &ResultQueue, limit: Duration) -> bool {
+    let wait = async {
+        loop {
+            if queue.outstanding.load(Ordering::Acquire) == 0 {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    };
+    tokio::time::timeout(limit, wait).await.is_ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(length: u32) -> EpisodeResult {
+        EpisodeResult {
+            returns: [1.0, -1.0],
+            versions: [1, 2],
+            length,
+            events: Events::default(),
+        }
+    }
+
+    #[test]
+    fn a_full_queue_drops_its_oldest_result() {
+        let stats = WorkerStats::default();
+        let q = ResultQueue::new(2);
+        for len in 1..=3 {
+            q.push(result(len), &stats);
+        }
+        assert_eq!(stats.report().results_dropped, 1);
+        assert_eq!(q.pop().map(|r| r.length), Some(2));
+        assert_eq!(q.pop().map(|r| r.length), Some(3));
+        assert_eq!(q.pop(), None);
+        // Two results are still unfinished (taken, not yet reported).
+        assert_eq!(q.outstanding.load(Ordering::Acquire), 2);
+    }
+
+    #[test]
+    fn requests_carry_ids_returns_and_events() {
+        let mut r = result(25);
+        r.events.hits = [3, 4];
+        r.events.collisions = 2;
+        let m = request("run", "w", 7, &r);
+        assert_eq!((m.report_id, m.length), (7, 25));
+        assert_eq!(
+            (m.returns.as_slice(), m.versions.as_slice()),
+            (&[1.0, -1.0][..], &[1, 2][..])
+        );
+        let ev = m.events.unwrap_or_default();
+        assert_eq!((ev.hits.as_slice(), ev.collisions), (&[3, 4][..], 2));
+    }
+}

@@ -1,0 +1,306 @@
+//! The stepping thread: a [`VecGame`] played by both sides' current policies with one batched
+//! inference call per step, cut into transition batches of `batch_steps` steps.
+//!
+//! It runs on a dedicated OS thread (inference and physics are CPU-bound and must not stall
+//! tokio's workers) and talks to the async side through channels only: finished batches go out
+//! over a bounded tokio channel with `blocking_send` (so a slow transport stops the stepping),
+//! verified snapshots come in over a std channel that is drained between batches (a batch is
+//! played by one version per side), finished episodes go to the [`ResultQueue`].
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Receiver;
+
+use spac_core::{PolicySnapshot, Side};
+use spac_env::{GameSpec, SIDES, VecBuffers, VecGame};
+use spac_model::Behavior;
+use spac_proto::v1::TransitionBatch;
+use spac_proto::{BatchShape, DONE_TERMINATED, DONE_TRUNCATED, Transitions};
+use tokio::sync::mpsc;
+
+use crate::results::{EpisodeResult, ResultQueue};
+use crate::{WorkerError, WorkerStats};
+
+/// A verified snapshot for the stepping thread.
+#[derive(Debug)]
+pub(crate) struct PolicyUpdate {
+    /// Side it is for.
+    pub(crate) side: Side,
+    /// The weights.
+    pub(crate) snap: PolicySnapshot,
+    /// Environment steps the learner had ingested when it was taken.
+    pub(crate) env_steps: u64,
+}
+
+/// The stepping thread's ends of the channels.
+pub(crate) struct Links {
+    /// Finished batches, encoded.
+    pub(crate) batches: mpsc::Sender<TransitionBatch>,
+    /// New policies.
+    pub(crate) policies: Receiver<PolicyUpdate>,
+    /// Finished episodes for the league, if one is configured.
+    pub(crate) results: Option<Arc<ResultQueue>>,
+    /// Shared counters.
+    pub(crate) stats: Arc<WorkerStats>,
+    /// Set by the async side to stop stepping.
+    pub(crate) stop: Arc<AtomicBool>,
+}
+
+/// The game, the behaviour and every buffer of the stepping loop (allocated once).
+pub(crate) struct Stepper {
+    vg: VecGame,
+    spec: GameSpec,
+    behavior: Behavior,
+    buf: VecBuffers,
+    obs: Vec<f32>,
+    extra: Vec<f32>,
+    next_obs: Vec<f32>,
+    next_state: Vec<f32>,
+    next_extra: Vec<f32>,
+    actions: Vec<f32>,
+    log_probs: Vec<f32>,
+    means: Vec<f32>,
+    /// The batch being filled; its columns keep their capacity from batch to batch.
+    batch: Transitions,
+    /// Environment steps after which to stop (0: never).
+    limit: u64,
+    /// Environment steps played in complete batches.
+    played: u64,
+    /// Learner env steps of the newest applied snapshot (noise annealing).
+    anneal_base: u64,
+    /// Own env steps since `anneal_base` was set.
+    anneal_own: u64,
+}
+
+/// What the stepper needs from the config and the learner.
+pub(crate) struct StepperParams {
+    /// Run id for the batch tags.
+    pub(crate) run_id: String,
+    /// See [`crate::WorkerConfig::worker_id`] (resolved).
+    pub(crate) worker_id: String,
+    /// Environments.
+    pub(crate) envs: usize,
+    /// Steps per batch.
+    pub(crate) batch_steps: usize,
+    /// Environment seed.
+    pub(crate) seed: u64,
+    /// Env-step limit (0: none).
+    pub(crate) limit: u64,
+    /// Learner env steps of the initial snapshots.
+    pub(crate) anneal_base: u64,
+}
+
+impl Stepper {
+    /// A stepper playing `game` with `behavior`.
+    pub(crate) fn new(game: spac_env::GameKind, behavior: Behavior, p: StepperParams) -> Stepper {
+        let vg = VecGame::new(p.envs, p.seed, || game.make());
+        let spec = vg.spec().clone();
+        let n = p.envs;
+        let shape = BatchShape {
+            steps: p.batch_steps,
+            envs: n,
+            players: spec.players,
+            obs_dim: spec.obs_dim,
+            action_dim: spec.action_dim,
+            extra_dim: spec.extra_state_dim,
+        };
+        let stochastic = behavior.is_stochastic();
+        let cap = |len: usize| Vec::with_capacity(len);
+        let batch = Transitions {
+            run_id: p.run_id,
+            worker_id: p.worker_id,
+            sequence: 0,
+            policy_versions: [0; 2],
+            shape,
+            obs: cap(shape.obs_len()),
+            extra: cap(shape.extra_len()),
+            actions: cap(shape.action_len()),
+            rewards: cap(shape.player_len()),
+            next_obs: cap(shape.obs_len()),
+            next_extra: cap(shape.extra_len()),
+            done: Vec::with_capacity(shape.rows()),
+            log_probs: if stochastic {
+                cap(shape.player_len())
+            } else {
+                Vec::new()
+            },
+            means: if stochastic {
+                cap(shape.action_len())
+            } else {
+                Vec::new()
+            },
+        };
+        let obs_len = n * spec.players * spec.obs_dim;
+        let state_len = n * SIDES * spec.state_dim();
+        let extra_len = n * SIDES * spec.extra_state_dim;
+        Stepper {
+            buf: VecBuffers::new(&spec, n),
+            obs: vec![0.0; obs_len],
+            extra: vec![0.0; extra_len],
+            next_obs: vec![0.0; obs_len],
+            next_state: vec![0.0; state_len],
+            next_extra: vec![0.0; extra_len],
+            actions: vec![0.0; n * spec.joint_action_dim()],
+            log_probs: Vec::with_capacity(n * spec.players),
+            means: Vec::with_capacity(n * spec.joint_action_dim()),
+            vg,
+            spec,
+            behavior,
+            batch,
+            limit: p.limit,
+            played: 0,
+            anneal_base: p.anneal_base,
+            anneal_own: 0,
+        }
+    }
+
+    /// Starts the loop on its own OS thread.
+    pub(crate) fn spawn(
+        self,
+        links: Links,
+    ) -> std::io::Result<std::thread::JoinHandle<Result<(), WorkerError>>> {
+        std::thread::Builder::new()
+            .name("spac-worker-step".into())
+            .spawn(move || self.run(links))
+    }
+
+    /// Plays batches until stopped, the env-step limit is reached, or the transport is gone.
+    fn run(mut self, links: Links) -> Result<(), WorkerError> {
+        let mut state = vec![0.0; self.next_state.len()];
+        self.vg.observe(&mut self.obs, &mut state)?;
+        extract(&self.spec, &state, &mut self.extra);
+        let mut sequence = 0u64;
+        let steps = self.batch.shape.steps;
+        let per_batch = (steps * self.batch.shape.envs) as u64;
+        loop {
+            if self.limit > 0 && self.played >= self.limit {
+                return Ok(());
+            }
+            self.apply_policies(&links);
+            self.clear_batch();
+            for _ in 0..steps {
+                // A partial batch is dropped: on-policy learners need complete segments.
+                if links.stop.load(Ordering::Relaxed) {
+                    return Ok(());
+                }
+                self.step(&links)?;
+            }
+            sequence += 1;
+            self.batch.sequence = sequence;
+            let msg = self.batch.encode();
+            if links.batches.blocking_send(msg).is_err() {
+                return Ok(());
+            }
+            self.played += per_batch;
+            WorkerStats::add(&links.stats.env_steps, per_batch);
+        }
+    }
+
+    /// Applies every snapshot that arrived since the last batch (newer versions only).
+    fn apply_policies(&mut self, links: &Links) {
+        while let Ok(u) = links.policies.try_recv() {
+            let side = u.side.index();
+            if u.snap.version <= self.behavior.versions()[side] {
+                continue;
+            }
+            match self.behavior.set_policy(side, &u.snap) {
+                Ok(()) => {
+                    WorkerStats::add(&links.stats.policy_updates, 1);
+                    links.stats.versions[side].store(u.snap.version.0, Ordering::Relaxed);
+                    if u.env_steps > self.anneal_base {
+                        self.anneal_base = u.env_steps;
+                        self.anneal_own = 0;
+                    }
+                    tracing::info!(side, version = u.snap.version.0, "acting with a new policy");
+                }
+                Err(e) => {
+                    WorkerStats::add(&links.stats.policies_rejected, 1);
+                    tracing::warn!(side, version = u.snap.version.0, error = %e, "policy refused");
+                }
+            }
+        }
+    }
+
+    fn clear_batch(&mut self) {
+        let b = &mut self.batch;
+        let v = self.behavior.versions();
+        b.policy_versions = [v[0].0, v[1].0];
+        for col in [
+            &mut b.obs,
+            &mut b.extra,
+            &mut b.actions,
+            &mut b.rewards,
+            &mut b.next_obs,
+            &mut b.next_extra,
+            &mut b.log_probs,
+            &mut b.means,
+        ] {
+            col.clear();
+        }
+        b.done.clear();
+    }
+
+    /// One step of every environment, appended to the batch (the same columns as the local
+    /// loop of `spac_model::selfplay::run`).
+    fn step(&mut self, links: &Links) -> Result<(), WorkerError> {
+        let explore = self.anneal_base + self.anneal_own;
+        self.behavior.act(
+            &self.obs,
+            Some(explore),
+            &mut self.actions,
+            &mut self.log_probs,
+            &mut self.means,
+        )?;
+        self.vg.step(&self.actions, self.buf.view())?;
+        // next_obs / next_extra: the final observation where an episode ended.
+        self.buf.next_into(&mut self.next_obs, &mut self.next_state);
+        extract(&self.spec, &self.next_state, &mut self.next_extra);
+        let b = &mut self.batch;
+        b.obs.extend_from_slice(&self.obs);
+        b.extra.extend_from_slice(&self.extra);
+        b.actions.extend_from_slice(&self.actions);
+        b.rewards.extend_from_slice(&self.buf.rewards);
+        b.next_obs.extend_from_slice(&self.next_obs);
+        b.next_extra.extend_from_slice(&self.next_extra);
+        for (&term, &trunc) in self.buf.terminated.iter().zip(&self.buf.truncated) {
+            b.done.push(
+                if term { DONE_TERMINATED } else { 0 } | if trunc { DONE_TRUNCATED } else { 0 },
+            );
+        }
+        if self.behavior.is_stochastic() {
+            b.log_probs.extend_from_slice(&self.log_probs);
+            b.means.extend_from_slice(&self.means);
+        }
+        let versions = self.batch.policy_versions;
+        for f in self.vg.finished() {
+            self.behavior.episode_ended(f.env);
+            WorkerStats::add(&links.stats.episodes, 1);
+            if let Some(q) = &links.results {
+                q.push(
+                    EpisodeResult {
+                        returns: f.summary.returns,
+                        versions,
+                        length: f.summary.length,
+                        events: f.summary.events,
+                    },
+                    &links.stats,
+                );
+            }
+        }
+        self.obs.copy_from_slice(&self.buf.obs);
+        extract(&self.spec, &self.buf.state, &mut self.extra);
+        self.anneal_own += self.batch.shape.envs as u64;
+        Ok(())
+    }
+}
+
+/// Each side's extra state: the last `extra_state_dim` values of its state row.
+fn extract(spec: &GameSpec, state: &[f32], out: &mut [f32]) {
+    let (sd, e) = (spec.state_dim(), spec.extra_state_dim);
+    if e == 0 {
+        return;
+    }
+    for (row, o) in state.chunks_exact(sd).zip(out.chunks_exact_mut(e)) {
+        o.copy_from_slice(&row[sd - e..]);
+    }
+}

@@ -1,0 +1,304 @@
+//! The worker against in-process fake learners and leagues: batches flow and are consistent,
+//! new policies tag later batches, a dropped stream is resumed without gaps, a wrong game is
+//! refused, PPO segments are whole and carry log-probabilities.
+
+#![allow(clippy::unwrap_used)]
+
+mod support;
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use spac_core::Side;
+use spac_env::{GameKind, GameSpec};
+use spac_model::Algo;
+use spac_proto::{BatchShape, DONE_TRUNCATED, Transitions, snapshot_from_wire};
+use spac_worker::{WorkerConfig, WorkerError, WorkerStats};
+use support::{FakeLeague, FakeLearner, RUN, initial, serve_league, serve_learner, wait_for};
+
+const ENVS: usize = 4;
+const LIMIT: Duration = Duration::from_secs(15);
+
+fn config(learner: std::net::SocketAddr) -> WorkerConfig {
+    WorkerConfig {
+        run_id: RUN.into(),
+        worker_id: "w1".into(),
+        learner: learner.to_string(),
+        envs: ENVS,
+        batch_steps: 16,
+        seed: 7,
+        give_up_ms: 5_000,
+        ..WorkerConfig::default()
+    }
+}
+
+/// Every batch has the game's shape and `steps` steps, sequences are 1..n, and consecutive
+/// steps (across batch boundaries too) chain: where an env's episode did not end, `next_obs`
+/// and `next_extra` of step t are `obs` and `extra` of step t+1. Push episodes are truncated
+/// after exactly 25 steps.
+fn check_batches(batches: &[Transitions], spec: &GameSpec, steps: usize) {
+    assert!(!batches.is_empty());
+    let shape = BatchShape {
+        steps,
+        envs: ENVS,
+        players: spec.players,
+        obs_dim: spec.obs_dim,
+        action_dim: spec.action_dim,
+        extra_dim: spec.extra_state_dim,
+    };
+    for (i, b) in batches.iter().enumerate() {
+        assert_eq!(b.sequence, i as u64 + 1, "sequence numbers have a gap");
+        assert_eq!(b.shape, shape);
+        assert_eq!((b.run_id.as_str(), b.worker_id.as_str()), (RUN, "w1"));
+        assert!(b.rewards.iter().all(|r| r.is_finite()));
+    }
+    let od = spec.players * spec.obs_dim;
+    let ed = 2 * spec.extra_state_dim;
+    // Rows (global step, env) over the whole run.
+    let row = |g: usize, e: usize| (&batches[g / steps], (g % steps) * ENVS + e);
+    let total = batches.len() * steps;
+    for g in 0..total {
+        for e in 0..ENVS {
+            let (b, r) = row(g, e);
+            let ended = (g + 1) % 25 == 0;
+            assert_eq!(
+                b.done[r],
+                if ended { DONE_TRUNCATED } else { 0 },
+                "step {g} env {e}"
+            );
+            if g + 1 == total {
+                continue;
+            }
+            let (b2, r2) = row(g + 1, e);
+            if ended {
+                // next_obs is the episode's final observation, not the reset one after it.
+                assert_ne!(
+                    &b.next_obs[r * od..(r + 1) * od],
+                    &b2.obs[r2 * od..(r2 + 1) * od],
+                    "next_obs of the last step of an episode is the next episode's start"
+                );
+                continue;
+            }
+            assert_eq!(
+                &b.next_obs[r * od..(r + 1) * od],
+                &b2.obs[r2 * od..(r2 + 1) * od],
+                "next_obs of step {g} env {e} is not the next obs"
+            );
+            assert_eq!(
+                &b.next_extra[r * ed..(r + 1) * ed],
+                &b2.extra[r2 * ed..(r2 + 1) * ed]
+            );
+        }
+    }
+}
+
+#[tokio::test]
+async fn batches_flow_and_episodes_are_reported() {
+    let fake = FakeLearner::new(initial(Algo::SpacDdpg));
+    let learner = serve_learner(fake.clone()).await;
+    let league_fake = FakeLeague::default();
+    let league = serve_league(league_fake.clone()).await;
+    let cfg = WorkerConfig {
+        league: Some(league.addr.to_string()),
+        env_steps: (ENVS * 16 * 4) as u64,
+        ..config(learner.addr)
+    };
+    let report = tokio::time::timeout(LIMIT, spac_worker::run(cfg, std::future::pending()))
+        .await
+        .unwrap()
+        .unwrap();
+    let spec = GameKind::Push.spec();
+    let batches = fake.batches();
+    assert_eq!(batches.len(), 4);
+    check_batches(&batches, &spec, 16);
+    assert!(batches.iter().all(|b| !b.is_stochastic()));
+    assert!(batches.iter().all(|b| b.policy_versions == [1, 2]));
+    assert_eq!(report.env_steps, 256);
+    assert_eq!((report.batches_sent, report.batches_acked), (4, 4));
+    assert_eq!((report.batches_rejected, report.reconnects), (0, 0));
+    // 64 steps per env: every env finished two 25-step episodes.
+    assert_eq!(report.episodes, 8);
+    assert_eq!(report.results_reported, 8);
+    let results = league_fake.results.lock().unwrap().clone();
+    assert_eq!(results.len(), 8);
+    let mut ids: Vec<_> = results.iter().map(|r| r.report_id).collect();
+    ids.sort_unstable();
+    assert_eq!(ids, (1..=8).collect::<Vec<_>>());
+    for r in &results {
+        assert_eq!((r.run_id.as_str(), r.worker_id.as_str()), (RUN, "w1"));
+        assert_eq!((r.length, r.versions.as_slice()), (25, &[1u64, 2][..]));
+        assert!(r.returns.len() == 2 && r.returns.iter().all(|x| x.is_finite()));
+        let ev = r.events.as_ref().unwrap();
+        assert_eq!((ev.hits.len(), ev.misses.len(), ev.scores.len()), (2, 2, 2));
+    }
+}
+
+#[tokio::test]
+async fn a_new_policy_tags_later_batches_and_a_corrupt_one_is_refused() {
+    let fake = FakeLearner::new(initial(Algo::SpacDdpg));
+    let learner = serve_learner(fake.clone()).await;
+    let stats = Arc::new(WorkerStats::default());
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let worker = tokio::spawn(spac_worker::run_with_stats(
+        config(learner.addr),
+        stats.clone(),
+        async {
+            let _ = stopped.await;
+        },
+    ));
+    wait_for("two batches", LIMIT, || fake.count() >= 2).await;
+    wait_for("acks counted while running", LIMIT, || {
+        stats.report().batches_acked >= 2
+    })
+    .await;
+    // Version 3 with a content hash that does not match its weights: never applied.
+    let mut corrupt = support::wire_snapshot(Algo::SpacDdpg, GameKind::Push, 9, Side::Zero, 3);
+    corrupt.content_hash = "0".repeat(64);
+    assert!(snapshot_from_wire(&corrupt).is_err());
+    fake.push_raw(corrupt);
+    fake.publish(support::wire_snapshot(
+        Algo::SpacDdpg,
+        GameKind::Push,
+        5,
+        Side::Zero,
+        4,
+    ));
+    wait_for("a batch played by version 4", LIMIT, || {
+        fake.batches().iter().any(|b| b.policy_versions[0] == 4)
+    })
+    .await;
+    stop.send(()).unwrap();
+    let report = tokio::time::timeout(LIMIT, worker)
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
+
+    let batches = fake.batches();
+    check_batches(&batches, &GameKind::Push.spec(), 16);
+    assert_eq!(batches[0].policy_versions, [1, 2]);
+    assert_eq!(batches[1].policy_versions, [1, 2]);
+    assert!(batches.iter().all(|b| b.policy_versions[1] == 2));
+    assert!(
+        batches
+            .windows(2)
+            .all(|w| w[0].policy_versions[0] <= w[1].policy_versions[0]),
+        "versions went backwards"
+    );
+    assert!(batches.iter().all(|b| b.policy_versions[0] != 3));
+    assert_eq!(report.versions, [4, 2]);
+    assert_eq!(report.policy_updates, 1);
+    assert!(report.policies_rejected >= 1);
+    assert_eq!(report.batches_acked, report.batches_sent);
+    assert_eq!(report.batches_acked as usize, batches.len());
+}
+
+#[tokio::test]
+async fn a_dropped_stream_is_resumed_with_the_unacked_batches() {
+    let mut fake = FakeLearner::new(initial(Algo::SpacDdpg));
+    fake.fail_after = Some(3);
+    let learner = serve_learner(fake.clone()).await;
+    let cfg = WorkerConfig {
+        env_steps: (ENVS * 16 * 10) as u64,
+        ..config(learner.addr)
+    };
+    let report = tokio::time::timeout(LIMIT, spac_worker::run(cfg, std::future::pending()))
+        .await
+        .unwrap()
+        .unwrap();
+    let batches = fake.batches();
+    assert_eq!(batches.len(), 10);
+    check_batches(&batches, &GameKind::Push.spec(), 16);
+    let seen = fake.seen.lock().unwrap();
+    assert!(seen.streams >= 2, "the worker did not reconnect");
+    // Batch 3 was ingested but its ack was lost with the stream: it came again.
+    assert!(seen.duplicates >= 1);
+    assert_eq!(seen.invalid, 0);
+    assert!(report.reconnects >= 1);
+    assert!(report.duplicates >= 1);
+    assert_eq!((report.batches_sent, report.batches_acked), (10, 10));
+}
+
+#[tokio::test]
+async fn a_learner_of_another_game_is_refused_clearly() {
+    let mut fake = FakeLearner::new(initial(Algo::SpacDdpg));
+    fake.game = "pong".into();
+    let learner = serve_learner(fake.clone()).await;
+    let err = spac_worker::run(config(learner.addr), std::future::pending())
+        .await
+        .unwrap_err();
+    assert!(matches!(err, WorkerError::WrongGame { .. }), "{err}");
+    let msg = err.to_string();
+    assert!(msg.contains("`pong`") && msg.contains("`push`"), "{msg}");
+    assert_eq!(fake.count(), 0);
+}
+
+#[tokio::test]
+async fn an_unreachable_learner_gives_up_after_the_configured_time() {
+    let addr = {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        l.local_addr().unwrap()
+    };
+    let cfg = WorkerConfig {
+        give_up_ms: 200,
+        ..config(addr)
+    };
+    let err = tokio::time::timeout(LIMIT, spac_worker::run(cfg, std::future::pending()))
+        .await
+        .unwrap()
+        .unwrap_err();
+    assert!(matches!(err, WorkerError::Connect { .. }), "{err}");
+    // Shutdown while still trying to connect ends the worker at once, without an error.
+    let cfg = WorkerConfig {
+        give_up_ms: 60_000,
+        ..config(addr)
+    };
+    let report = tokio::time::timeout(LIMIT, spac_worker::run(cfg, std::future::ready(())))
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(report.batches_sent, 0);
+}
+
+#[tokio::test]
+async fn ppo_batches_are_whole_segments_with_log_probs() {
+    let policies = initial(Algo::SpacPpo);
+    let log_std: Vec<Vec<f32>> = policies
+        .iter()
+        .map(|m| snapshot_from_wire(m).unwrap().1.log_std.unwrap())
+        .collect();
+    let mut fake = FakeLearner::new(policies);
+    fake.segment_steps = 8;
+    fake.stochastic = true;
+    let learner = serve_learner(fake.clone()).await;
+    let cfg = WorkerConfig {
+        env_steps: (ENVS * 8 * 3) as u64,
+        ..config(learner.addr)
+    };
+    let report = tokio::time::timeout(LIMIT, spac_worker::run(cfg, std::future::pending()))
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(report.batch_steps, 8);
+    let batches = fake.batches();
+    assert_eq!(batches.len(), 3);
+    check_batches(&batches, &GameKind::Push.spec(), 8);
+    let spec = GameKind::Push.spec();
+    let ad = spec.action_dim;
+    for b in &batches {
+        assert!(b.is_stochastic());
+        assert_eq!(b.log_probs.len(), b.shape.player_len());
+        assert_eq!(b.means.len(), b.shape.action_len());
+        // Each log-probability is that of the action under the recorded mean.
+        for (p, &lp) in b.log_probs.iter().enumerate() {
+            let side = (p % spec.players) / spec.players_per_side;
+            let (a, mu) = (
+                &b.actions[p * ad..(p + 1) * ad],
+                &b.means[p * ad..(p + 1) * ad],
+            );
+            let want = spac_model::ppo::gaussian_log_prob(a, mu, &log_std[side]);
+            assert!((lp - want).abs() < 1e-4, "player row {p}: {lp} vs {want}");
+        }
+        assert_ne!(b.actions, b.means, "actions were not sampled");
+    }
+}
