@@ -17,7 +17,7 @@
 //! rejected as stale otherwise. The learner publishes after every PPO update.
 //!
 //! # Layout
-//! - [`config`]: [`LearnerConfig`];
+//! - [`config`]: the role's configuration, [`LearnerConfig`];
 //! - [`service`]: the gRPC handlers; [`shared`]: counters and the current policies;
 //! - `train`: the training thread; [`checkpoint`]: atomic, verified checkpoint directories;
 //! - `league`: registering the run, publishing snapshots, following replacements.

@@ -3,7 +3,6 @@
 //! writes checkpoints. Candle runs here, never on the async runtime's threads.
 
 use std::collections::{HashMap, VecDeque};
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
 
@@ -173,12 +172,10 @@ impl TrainLoop {
 
     fn check_versions(&self, b: &Transitions) -> Result<(), LearnerError> {
         let current = self.shared.board().versions;
-        for side in 0..2 {
-            let v = b.policy_versions[side];
-            if v > current[side] {
+        for (side, (&v, &now)) in b.policy_versions.iter().zip(&current).enumerate() {
+            if v > now {
                 return Err(LearnerError::Stale(format!(
-                    "side {side} acted with version {v}, newer than this learner's {}",
-                    current[side]
+                    "side {side} acted with version {v}, newer than this learner's {now}"
                 )));
             }
             if self.trainer.segment_steps().is_some() {
@@ -300,7 +297,7 @@ impl TrainLoop {
         self.state.env_steps = self.env_steps();
         self.state.updates = [self.trainer.updates(0), self.trainer.updates(1)];
         let name = checkpoint::save(
-            &PathBuf::from(root),
+            &root,
             self.trainer.as_ref(),
             &self.state,
             self.cfg.keep_checkpoints,

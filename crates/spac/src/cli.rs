@@ -20,6 +20,15 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Train by self-play: league, learner and workers on this machine, with a progress bar and
+    /// a run directory (`runs/<run-id>/`).
+    Train(crate::train::TrainArgs),
+    /// Serve the league (no subcommand), or query one.
+    League(LeagueCmd),
+    /// Serve the learner.
+    Learner(crate::roles::LearnerArgs),
+    /// Run a rollout worker.
+    Worker(crate::roles::WorkerArgs),
     /// Play one episode with built-in players and write it as an animated GIF.
     Render(RenderArgs),
     /// List the games with their observation, state and action sizes.
@@ -30,6 +39,53 @@ pub enum Command {
         #[command(subcommand)]
         what: BenchWhat,
     },
+}
+
+/// `spac league`: serve, or a client subcommand.
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct LeagueCmd {
+    /// Client subcommands (none: serve the league).
+    #[command(subcommand)]
+    pub query: Option<LeagueQuery>,
+    /// Serving arguments.
+    #[command(flatten)]
+    pub serve: crate::roles::LeagueArgs,
+}
+
+/// Client subcommands of `spac league`.
+#[derive(Debug, Subcommand)]
+pub enum LeagueQuery {
+    /// Ratings, champion and replacement history of a run.
+    Standings(QueryArgs),
+    /// Follow a run's replacements live (catching up first).
+    Watch {
+        /// Which league and run.
+        #[command(flatten)]
+        q: QueryArgs,
+        /// Start after this replacement sequence number.
+        #[arg(long, default_value_t = 0)]
+        after: u64,
+    },
+    /// Every replacement of a run, in order.
+    History(QueryArgs),
+    /// The runs the league knows.
+    Runs {
+        /// League address.
+        #[arg(long, default_value = "127.0.0.1:50050")]
+        addr: String,
+    },
+}
+
+/// Which league and run a query is about.
+#[derive(Debug, clap::Args)]
+pub struct QueryArgs {
+    /// League address.
+    #[arg(long, default_value = "127.0.0.1:50050")]
+    pub addr: String,
+    /// Run id.
+    #[arg(long)]
+    pub run: String,
 }
 
 /// Arguments of `spac render`.
@@ -87,13 +143,22 @@ pub enum BenchWhat {
     },
 }
 
-fn parse_game(s: &str) -> Result<GameKind, String> {
+pub(crate) fn parse_game(s: &str) -> Result<GameKind, String> {
     s.parse::<GameKind>().map_err(|e| e.to_string())
 }
 
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Train(a) => {
+            crate::train::train(a)?;
+        }
+        Command::League(l) => match l.query {
+            None => crate::roles::league(l.serve)?,
+            Some(q) => crate::league_cli::query(q)?,
+        },
+        Command::Learner(a) => crate::roles::learner(a)?,
+        Command::Worker(a) => crate::roles::worker(a)?,
         Command::Render(a) => {
             let s = crate::render::render(
                 a.game,

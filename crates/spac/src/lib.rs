@@ -6,8 +6,16 @@
 //! # Layout
 //! - [`cli`]: argument definitions and dispatch;
 //! - [`render`]: `spac render`, an episode as an animated GIF;
-//! - [`bench`]: `spac bench`, machine-readable throughput lines.
+//! - [`bench`]: `spac bench`, machine-readable throughput lines;
+//! - [`roles`]: `spac league|learner|worker`, each role alone;
+//! - [`train`]: `spac train`, the whole system on one machine with a run directory;
+//! - [`league_cli`]: `spac league standings|watch|history|runs`;
+//! - [`tensorboard`]: TensorBoard event files.
 
 pub mod bench;
 pub mod cli;
+pub mod league_cli;
 pub mod render;
+pub mod roles;
+pub mod tensorboard;
+pub mod train;

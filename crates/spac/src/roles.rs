@@ -1,0 +1,289 @@
+//! `spac league`, `spac learner`, `spac worker`: each role alone, for multi-machine runs and for
+//! the process tree `spac train` starts.
+//!
+//! Every role reads an optional TOML file (the role's config struct, every field optional),
+//! applies command-line overrides, logs the resolved config, binds, prints one line
+//! `listening on <addr>` on stdout (and writes the address to `--addr-file` if given), and runs
+//! until Ctrl-C, SIGTERM or, with `--exit-on-stdin-eof`, until its standard input closes (how
+//! `spac train` stops its children, and why they never outlive it).
+
+use std::future::Future;
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::pin::Pin;
+
+use anyhow::Context;
+use serde::de::DeserializeOwned;
+
+/// Arguments every serving role takes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeArgs {
+    /// TOML configuration file (every field optional; see the README).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Address to listen on (port 0: any free port, printed on stdout).
+    #[arg(long)]
+    pub addr: Option<SocketAddr>,
+    /// Write the bound address to this file.
+    #[arg(long)]
+    pub addr_file: Option<PathBuf>,
+    /// Shut down gracefully when standard input closes.
+    #[arg(long, hide = true)]
+    pub exit_on_stdin_eof: bool,
+}
+
+/// Reads a TOML config, or the default when there is no file.
+pub fn load_config<T: DeserializeOwned + Default>(path: Option<&Path>) -> anyhow::Result<T> {
+    let Some(path) = path else {
+        return Ok(T::default());
+    };
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read config file {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("bad config file {}", path.display()))
+}
+
+/// A multi-threaded runtime with `threads` workers (CPU-heavy work has its own threads).
+pub fn runtime(threads: usize) -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(threads.max(1))
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+/// Resolves on Ctrl-C, SIGTERM, or (if asked) end of standard input.
+pub fn shutdown_signal(stdin_eof: bool) -> Pin<Box<dyn Future<Output = ()> + Send>> {
+    Box::pin(async move {
+        let stdin = async {
+            if stdin_eof {
+                // A detached thread, not `spawn_blocking`: the runtime would wait for it at exit.
+                let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+                std::thread::spawn(move || {
+                    let mut buf = [0u8; 256];
+                    let mut stdin = std::io::stdin();
+                    while matches!(std::io::Read::read(&mut stdin, &mut buf), Ok(n) if n > 0) {}
+                    let _ = tx.send(());
+                });
+                let _ = rx.await;
+            } else {
+                std::future::pending::<()>().await;
+            }
+        };
+        #[cfg(unix)]
+        let term = async {
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(mut s) => {
+                    s.recv().await;
+                }
+                Err(_) => std::future::pending::<()>().await,
+            }
+        };
+        #[cfg(not(unix))]
+        let term = std::future::pending::<()>();
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => tracing::info!("interrupted; shutting down"),
+            _ = term => tracing::info!("terminated; shutting down"),
+            _ = stdin => tracing::info!("standard input closed; shutting down"),
+        }
+    })
+}
+
+/// Binds `addr` and announces the bound address.
+pub async fn bind(addr: SocketAddr, args: &ServeArgs) -> anyhow::Result<tokio::net::TcpListener> {
+    let l = tokio::net::TcpListener::bind(addr)
+        .await
+        .with_context(|| format!("cannot listen on {addr}"))?;
+    let bound = l.local_addr()?;
+    if let Some(f) = &args.addr_file {
+        spac_core::tensor_file::write_atomic(f, bound.to_string().as_bytes())
+            .with_context(|| format!("cannot write {}", f.display()))?;
+    }
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "listening on {bound}")?;
+    out.flush()?;
+    Ok(l)
+}
+
+/// Logs a resolved config as TOML.
+pub fn log_config<T: serde::Serialize>(role: &str, cfg: &T) {
+    match toml::to_string(cfg) {
+        Ok(t) => tracing::info!(role, "resolved config:\n{t}"),
+        Err(e) => tracing::warn!(role, error = %e, "cannot print the config"),
+    }
+}
+
+/// Overrides of `spac league`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LeagueArgs {
+    /// Common serving arguments.
+    #[command(flatten)]
+    pub serve: ServeArgs,
+    /// SQLite database file.
+    #[arg(long)]
+    pub db: Option<PathBuf>,
+}
+
+/// Runs the league until shut down.
+pub fn league(a: LeagueArgs) -> anyhow::Result<()> {
+    let mut cfg: spac_league::LeagueConfig = load_config(a.serve.config.as_deref())?;
+    if let Some(db) = a.db {
+        cfg.db = db;
+    }
+    log_config("league", &cfg);
+    let addr = a
+        .serve
+        .addr
+        .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50050)));
+    runtime(2)?.block_on(async move {
+        let l = bind(addr, &a.serve).await?;
+        spac_league::serve(l, cfg, shutdown_signal(a.serve.exit_on_stdin_eof)).await?;
+        Ok(())
+    })
+}
+
+/// Overrides of `spac learner`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LearnerArgs {
+    /// Common serving arguments.
+    #[command(flatten)]
+    pub serve: ServeArgs,
+    /// Run id.
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Game.
+    #[arg(long)]
+    pub game: Option<String>,
+    /// Algorithm (ddpg, spac-ddpg, spac-ddpg-obs, ppo, spac-ppo, spac-ppo-obs).
+    #[arg(long)]
+    pub algo: Option<spac_model::Algo>,
+    /// League address.
+    #[arg(long)]
+    pub league: Option<String>,
+    /// Checkpoint directory.
+    #[arg(long)]
+    pub checkpoint_dir: Option<PathBuf>,
+    /// Continue from the latest valid checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+/// Runs the learner until shut down.
+pub fn learner(a: LearnerArgs) -> anyhow::Result<()> {
+    let mut cfg: spac_learner::LearnerConfig = load_config(a.serve.config.as_deref())?;
+    if let Some(v) = a.run_id {
+        cfg.run_id = v;
+    }
+    if let Some(v) = a.game {
+        cfg.game = v;
+    }
+    if let Some(v) = a.algo {
+        cfg.algo = v;
+    }
+    if a.league.is_some() {
+        cfg.league = a.league;
+    }
+    if a.checkpoint_dir.is_some() {
+        cfg.checkpoint_dir = a.checkpoint_dir;
+    }
+    cfg.resume |= a.resume;
+    if let Some(v) = a.seed {
+        cfg.seed = v;
+    }
+    log_config("learner", &cfg);
+    let addr = a
+        .serve
+        .addr
+        .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50051)));
+    runtime(2)?.block_on(async move {
+        let l = bind(addr, &a.serve).await?;
+        let r = spac_learner::serve(l, cfg, shutdown_signal(a.serve.exit_on_stdin_eof)).await?;
+        tracing::info!(
+            env_steps = r.env_steps,
+            updates = r.updates,
+            batches = r.batches,
+            replacements = r.replacements,
+            "learner stopped"
+        );
+        Ok(())
+    })
+}
+
+/// Overrides of `spac worker`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WorkerArgs {
+    /// TOML configuration file.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Learner address.
+    #[arg(long)]
+    pub learner: Option<String>,
+    /// League address.
+    #[arg(long)]
+    pub league: Option<String>,
+    /// Run id.
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Game.
+    #[arg(long, value_parser = crate::cli::parse_game)]
+    pub game: Option<spac_env::GameKind>,
+    /// Environments stepped together.
+    #[arg(long)]
+    pub envs: Option<usize>,
+    /// Environment steps to play (0: until stopped).
+    #[arg(long)]
+    pub env_steps: Option<u64>,
+    /// Seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Worker id (default: generated, unique per process).
+    #[arg(long)]
+    pub worker_id: Option<String>,
+    /// Shut down gracefully when standard input closes.
+    #[arg(long, hide = true)]
+    pub exit_on_stdin_eof: bool,
+}
+
+/// Runs a rollout worker until its budget is played or it is shut down.
+pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
+    let mut cfg: spac_worker::WorkerConfig = load_config(a.config.as_deref())?;
+    if let Some(v) = a.learner {
+        cfg.learner = v;
+    }
+    if a.league.is_some() {
+        cfg.league = a.league;
+    }
+    if let Some(v) = a.run_id {
+        cfg.run_id = v;
+    }
+    if let Some(v) = a.game {
+        cfg.game = v;
+    }
+    if let Some(v) = a.envs {
+        cfg.envs = v;
+    }
+    if let Some(v) = a.env_steps {
+        cfg.env_steps = v;
+    }
+    if let Some(v) = a.seed {
+        cfg.seed = v;
+    }
+    if let Some(v) = a.worker_id {
+        cfg.worker_id = v;
+    }
+    log_config("worker", &cfg);
+    runtime(1)?.block_on(async move {
+        let r = spac_worker::run(cfg, shutdown_signal(a.exit_on_stdin_eof)).await?;
+        tracing::info!(
+            worker = %r.worker_id,
+            env_steps = r.env_steps,
+            episodes = r.episodes,
+            batches = r.batches_acked,
+            "worker stopped"
+        );
+        Ok(())
+    })
+}

@@ -1,0 +1,438 @@
+//! `spac train`: a league, a learner and N workers as child processes on loopback, a progress
+//! bar, and a run directory:
+//!
+//! ```text
+//! runs/<run-id>/
+//!   config.toml              resolved run config (what `--resume` reads back)
+//!   league.toml learner.toml worker-<i>.toml   each child's resolved config
+//!   league.db                the league's database (results, ratings, replacements, snapshots)
+//!   checkpoints/ckpt-*/      learner checkpoints (atomic, with manifests)
+//!   policies/side{0,1}.safetensors   final policy snapshots
+//!   metrics.csv  tb/events.out.tfevents.*   learning curves
+//!   logs/<role>.log          each child's log
+//! ```
+//!
+//! Children are stopped by closing their standard input (`--exit-on-stdin-eof`), so they stop
+//! gracefully when training ends and never outlive this process; Ctrl-C reaches them through
+//! the terminal's process group and they stop the same way, keeping the checkpoints.
+
+pub mod config;
+mod metrics;
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use spac_proto::v1;
+use tokio::io::{AsyncBufReadExt, BufReader};
+use tokio::process::{Child, Command};
+
+pub use config::TrainConfig;
+use metrics::Metrics;
+
+/// Arguments of `spac train`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// A preset name (push, pong, pong-coop, tennis, soccer) or a TOML file; default: the
+    /// preset of `--game` (push).
+    #[arg(long)]
+    pub config: Option<String>,
+    /// Game (picks its preset when no --config is given).
+    #[arg(long)]
+    pub game: Option<String>,
+    /// Algorithm: ddpg, spac-ddpg, spac-ddpg-obs, ppo, spac-ppo, spac-ppo-obs.
+    #[arg(long)]
+    pub algo: Option<spac_model::Algo>,
+    /// Worker processes.
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Environment steps over all workers.
+    #[arg(long)]
+    pub env_steps: Option<u64>,
+    /// Run seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Run id (default: generated).
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Directory of run directories.
+    #[arg(long)]
+    pub runs_dir: Option<PathBuf>,
+    /// Continue the run with this id (its config, checkpoints and league database).
+    #[arg(long)]
+    pub resume: Option<String>,
+    /// No progress bar (periodic log lines instead).
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    /// The run directory.
+    pub dir: PathBuf,
+    /// Environment steps the learner ingested.
+    pub env_steps: u64,
+    /// Gradient steps.
+    pub updates: u64,
+    /// Episodes the league recorded.
+    pub episodes: u64,
+    /// Replacements.
+    pub replacements: u64,
+}
+
+fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
+    if let Some(run) = &a.resume {
+        let runs = a.runs_dir.clone().unwrap_or_else(|| PathBuf::from("runs"));
+        let path = runs.join(run).join("config.toml");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot resume `{run}`: no {}", path.display()))?;
+        let mut cfg: TrainConfig =
+            toml::from_str(&text).with_context(|| format!("bad run config {}", path.display()))?;
+        if let Some(n) = a.env_steps {
+            cfg.env_steps = n;
+        }
+        if let Some(n) = a.workers {
+            cfg.workers = n;
+        }
+        cfg.runs_dir = runs;
+        return Ok((cfg, true));
+    }
+    let mut cfg = match (&a.config, &a.game) {
+        (Some(c), _) => TrainConfig::load(c)?,
+        (None, Some(g)) => TrainConfig::for_game(g)?,
+        (None, None) => TrainConfig::load("push")?,
+    };
+    if let Some(g) = &a.game {
+        cfg.game = g.clone();
+    }
+    if let Some(v) = a.algo {
+        cfg.algo = v;
+    }
+    if let Some(v) = a.workers {
+        cfg.workers = v;
+    }
+    if let Some(v) = a.env_steps {
+        cfg.env_steps = v;
+    }
+    if let Some(v) = a.seed {
+        cfg.seed = v;
+    }
+    if let Some(v) = &a.run_id {
+        cfg.run_id = v.clone();
+    }
+    if let Some(v) = &a.runs_dir {
+        cfg.runs_dir = v.clone();
+    }
+    let _: spac_env::GameKind = cfg
+        .game
+        .parse()
+        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+    anyhow::ensure!(cfg.workers >= 1, "workers must be at least 1");
+    anyhow::ensure!(cfg.env_steps >= 1, "env_steps must be at least 1");
+    if cfg.run_id.is_empty() {
+        let t = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        cfg.run_id = format!("{}-{}-{t}", cfg.game, cfg.algo);
+    }
+    anyhow::ensure!(
+        cfg.run_id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)),
+        "run id `{}` may only hold letters, digits, '-', '_' and '.'",
+        cfg.run_id
+    );
+    Ok((cfg, false))
+}
+
+fn write_toml<T: serde::Serialize>(path: &Path, v: &T) -> anyhow::Result<()> {
+    let text = toml::to_string(v).context("cannot serialise a config")?;
+    spac_core::tensor_file::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// A child process of the run.
+struct Role {
+    name: String,
+    child: Child,
+}
+
+impl Role {
+    async fn spawn(
+        name: &str,
+        args: &[String],
+        logs: &Path,
+    ) -> anyhow::Result<(Role, Option<String>)> {
+        let exe = std::env::current_exe().context("cannot find the spac executable")?;
+        let log = std::fs::File::create(logs.join(format!("{name}.log")))
+            .with_context(|| format!("cannot create the {name} log"))?;
+        let mut child = Command::new(exe)
+            .args(args)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(log))
+            .kill_on_drop(true)
+            .spawn()
+            .with_context(|| format!("cannot start the {name}"))?;
+        let mut addr = None;
+        if let Some(out) = child.stdout.take() {
+            let mut lines = BufReader::new(out).lines();
+            if args.iter().any(|a| a == "--addr") {
+                let line = tokio::time::timeout(Duration::from_secs(60), lines.next_line())
+                    .await
+                    .with_context(|| format!("the {name} did not start within 60 s"))??;
+                let line = line.with_context(|| {
+                    format!(
+                        "the {name} exited at start; see {}",
+                        logs.join(format!("{name}.log")).display()
+                    )
+                })?;
+                addr = line.strip_prefix("listening on ").map(str::to_string);
+                anyhow::ensure!(
+                    addr.is_some(),
+                    "unexpected first line from the {name}: {line}"
+                );
+            }
+            tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
+        }
+        Ok((
+            Role {
+                name: name.to_string(),
+                child,
+            },
+            addr,
+        ))
+    }
+
+    /// Closes stdin (the child shuts down gracefully) and waits up to `grace`.
+    async fn stop(mut self, grace: Duration) {
+        drop(self.child.stdin.take());
+        match tokio::time::timeout(grace, self.child.wait()).await {
+            Ok(Ok(s)) if s.success() => {}
+            Ok(Ok(s)) => tracing::warn!(role = %self.name, status = %s, "exited with an error"),
+            Ok(Err(e)) => tracing::warn!(role = %self.name, error = %e, "cannot wait"),
+            Err(_) => {
+                tracing::warn!(role = %self.name, "did not stop in time; killing");
+                let _ = self.child.kill().await;
+            }
+        }
+    }
+}
+
+/// Runs `spac train`.
+pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
+    let (mut cfg, resume) = resolve(&a)?;
+    let dir = cfg.runs_dir.join(&cfg.run_id);
+    std::fs::create_dir_all(dir.join("logs"))
+        .with_context(|| format!("cannot create {}", dir.display()))?;
+    let dir = dir.canonicalize()?;
+    // The roles' run-wide fields come from the run.
+    cfg.learner.run_id = cfg.run_id.clone();
+    cfg.learner.game = cfg.game.clone();
+    cfg.learner.algo = cfg.algo;
+    cfg.learner.seed = cfg.seed;
+    cfg.learner.checkpoint_dir = Some(dir.join("checkpoints"));
+    cfg.learner.resume = resume;
+    cfg.league.db = dir.join("league.db");
+    cfg.worker.run_id = cfg.run_id.clone();
+    cfg.worker.game = cfg
+        .game
+        .parse()
+        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+    cfg.worker.noise = cfg.learner.model.ddpg.noise.clone();
+    write_toml(&dir.join("config.toml"), &cfg)?;
+    crate::roles::log_config("train", &cfg);
+    crate::roles::runtime(2)?.block_on(run(cfg, dir, a.no_progress))
+}
+
+async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Result<TrainSummary> {
+    let logs = dir.join("logs");
+    let s = |p: PathBuf| p.display().to_string();
+    write_toml(&dir.join("league.toml"), &cfg.league)?;
+    let (league, league_addr) = Role::spawn(
+        "league",
+        &[
+            "league".into(),
+            "--config".into(),
+            s(dir.join("league.toml")),
+            "--addr".into(),
+            "127.0.0.1:0".into(),
+            "--exit-on-stdin-eof".into(),
+        ],
+        &logs,
+    )
+    .await?;
+    let league_addr = league_addr.context("league address")?;
+    let mut lcfg = cfg.learner.clone();
+    lcfg.league = Some(league_addr.clone());
+    write_toml(&dir.join("learner.toml"), &lcfg)?;
+    let (learner, learner_addr) = Role::spawn(
+        "learner",
+        &[
+            "learner".into(),
+            "--config".into(),
+            s(dir.join("learner.toml")),
+            "--addr".into(),
+            "127.0.0.1:0".into(),
+            "--exit-on-stdin-eof".into(),
+        ],
+        &logs,
+    )
+    .await?;
+    let learner_addr = learner_addr.context("learner address")?;
+    let net = cfg.learner.net.clone();
+    let mut lc =
+        v1::learner_client::LearnerClient::new(spac_rpc::connect(&learner_addr, &net).await?)
+            .max_decoding_message_size(net.max_message_bytes);
+    let status = lc
+        .status(v1::LearnerStatusRequest {
+            run_id: cfg.run_id.clone(),
+        })
+        .await?
+        .into_inner();
+    let start_steps = status.env_steps;
+    let remaining = cfg.env_steps.saturating_sub(start_steps);
+    let mut workers = Vec::new();
+    for i in 0..cfg.workers {
+        let mut w = cfg.worker.clone();
+        w.learner = learner_addr.clone();
+        w.league = Some(league_addr.clone());
+        w.seed = cfg
+            .seed
+            .wrapping_add(1 + i as u64)
+            .wrapping_add(start_steps);
+        let share =
+            remaining / cfg.workers as u64 + u64::from((i as u64) < remaining % cfg.workers as u64);
+        w.env_steps = share.max(1);
+        let name = format!("worker-{i}");
+        write_toml(&dir.join(format!("{name}.toml")), &w)?;
+        let (role, _) = Role::spawn(
+            &name,
+            &[
+                "worker".into(),
+                "--config".into(),
+                s(dir.join(format!("{name}.toml"))),
+                "--exit-on-stdin-eof".into(),
+            ],
+            &logs,
+        )
+        .await?;
+        workers.push(role);
+    }
+    let mut league_client =
+        v1::league_client::LeagueClient::new(spac_rpc::connect(&league_addr, &net).await?);
+    let mut metrics = Metrics::create(&dir, cfg.env_steps, start_steps, no_progress)?;
+    let started = Instant::now();
+    let mut interrupted = false;
+    let mut last_row = Instant::now() - Duration::from_secs(3600);
+    let ctrl_c = tokio::signal::ctrl_c();
+    tokio::pin!(ctrl_c);
+    loop {
+        let mut running = 0;
+        for w in &mut workers {
+            if matches!(w.child.try_wait(), Ok(None)) {
+                running += 1;
+            }
+        }
+        let st = lc
+            .status(v1::LearnerStatusRequest {
+                run_id: cfg.run_id.clone(),
+            })
+            .await
+            .ok()
+            .map(|r| r.into_inner());
+        let standings = league_client
+            .standings(v1::StandingsRequest {
+                run_id: cfg.run_id.clone(),
+            })
+            .await
+            .ok()
+            .map(|r| r.into_inner());
+        let row_due = last_row.elapsed().as_secs_f64() >= cfg.metrics_every_s;
+        metrics.update(st.as_ref(), standings.as_ref(), started.elapsed(), row_due)?;
+        if row_due {
+            last_row = Instant::now();
+        }
+        if running == 0 || interrupted {
+            break;
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(Duration::from_millis(250)) => {}
+            _ = &mut ctrl_c => { interrupted = true; }
+        }
+    }
+    for w in workers {
+        w.stop(Duration::from_secs(10)).await;
+    }
+    // Final policies, before the learner goes.
+    let pol = dir.join("policies");
+    std::fs::create_dir_all(&pol)?;
+    for side in 0..2 {
+        match lc
+            .get_policy(v1::LearnerPolicyRequest {
+                run_id: cfg.run_id.clone(),
+                side,
+            })
+            .await
+        {
+            Ok(p) => {
+                let (_, snap) = spac_proto::snapshot_from_wire(&p.into_inner())?;
+                snap.save(&pol.join(format!("side{side}.safetensors")))?;
+            }
+            Err(e) => tracing::warn!(side, status = %e, "cannot fetch the final policy"),
+        }
+    }
+    let st = lc
+        .status(v1::LearnerStatusRequest {
+            run_id: cfg.run_id.clone(),
+        })
+        .await?
+        .into_inner();
+    learner.stop(Duration::from_secs(120)).await;
+    let standings = league_client
+        .standings(v1::StandingsRequest {
+            run_id: cfg.run_id.clone(),
+        })
+        .await?
+        .into_inner();
+    league.stop(Duration::from_secs(30)).await;
+    metrics.update(Some(&st), Some(&standings), started.elapsed(), true)?;
+    metrics.finish();
+    let elapsed = started.elapsed().as_secs_f64();
+    println!(
+        "{} run {} ({} {}): {} env steps, {} updates, {} episodes, {} replacements in {:.1} s ({:.0} env steps/s)",
+        if interrupted { "stopped" } else { "finished" },
+        cfg.run_id,
+        cfg.algo,
+        cfg.game,
+        st.env_steps,
+        st.updates,
+        standings.episodes,
+        standings.history.len(),
+        elapsed,
+        (st.env_steps - start_steps) as f64 / elapsed.max(1e-9)
+    );
+    println!("{}", spac_league::client::format_standings(&standings));
+    println!(
+        "run directory: {}\n  policies: {}\n  checkpoints: {} (last: {})\n  metrics: {}",
+        dir.display(),
+        pol.display(),
+        dir.join("checkpoints").display(),
+        if st.last_checkpoint.is_empty() {
+            "-"
+        } else {
+            &st.last_checkpoint
+        },
+        dir.join("metrics.csv").display()
+    );
+    Ok(TrainSummary {
+        dir,
+        env_steps: st.env_steps,
+        updates: st.updates,
+        episodes: standings.episodes,
+        replacements: standings.history.len() as u64,
+    })
+}

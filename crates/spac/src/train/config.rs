@@ -1,0 +1,126 @@
+//! [`TrainConfig`]: one file describing a whole local run, and the presets compiled into the
+//! binary.
+
+use std::path::PathBuf;
+
+use spac_model::Algo;
+
+/// A local training run: the run's identity and budget, and each role's configuration. The
+/// run-wide fields (run id, game, algorithm, seed, addresses, checkpoint directory) are copied
+/// into the role configs, whatever those say.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Run id (empty: `<game>-<algo>-<unix time>`).
+    pub run_id: String,
+    /// Game name.
+    pub game: String,
+    /// Algorithm name.
+    pub algo: Algo,
+    /// Run seed (networks; worker `i` plays with `seed + 1 + i`).
+    pub seed: u64,
+    /// Rollout worker processes.
+    pub workers: usize,
+    /// Environment steps to play over all workers.
+    pub env_steps: u64,
+    /// Where run directories are created.
+    pub runs_dir: PathBuf,
+    /// Seconds between metric rows (CSV and TensorBoard).
+    pub metrics_every_s: f64,
+    /// The learner (its `run_id`, `game`, `algo`, `seed`, `league` and `checkpoint_dir` are set
+    /// from the run).
+    pub learner: spac_learner::LearnerConfig,
+    /// Every worker (its `run_id`, `game`, `learner`, `league`, `seed`, `env_steps` and noise are
+    /// set from the run; the noise is the DDPG config's).
+    pub worker: spac_worker::WorkerConfig,
+    /// The league (its `db` is set to the run directory's `league.db`).
+    pub league: spac_league::LeagueConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            run_id: String::new(),
+            game: "push".into(),
+            algo: Algo::SpacDdpg,
+            seed: 0,
+            workers: 2,
+            env_steps: 100_000,
+            runs_dir: PathBuf::from("runs"),
+            metrics_every_s: 1.0,
+            learner: spac_learner::LearnerConfig::default(),
+            worker: spac_worker::WorkerConfig::default(),
+            league: spac_league::LeagueConfig::default(),
+        }
+    }
+}
+
+/// Presets compiled into the binary: `(name, TOML)`. The files live in `deploy/configs/paper/`.
+pub const PRESETS: &[(&str, &str)] = &[
+    (
+        "push",
+        include_str!("../../../../deploy/configs/paper/push.toml"),
+    ),
+    (
+        "pong",
+        include_str!("../../../../deploy/configs/paper/pong.toml"),
+    ),
+    (
+        "pong-coop",
+        include_str!("../../../../deploy/configs/paper/pong-coop.toml"),
+    ),
+    (
+        "tennis",
+        include_str!("../../../../deploy/configs/paper/tennis.toml"),
+    ),
+    (
+        "soccer",
+        include_str!("../../../../deploy/configs/paper/soccer.toml"),
+    ),
+];
+
+impl TrainConfig {
+    /// A preset by name, or a TOML file by path.
+    pub fn load(what: &str) -> anyhow::Result<TrainConfig> {
+        let text = match PRESETS.iter().find(|(n, _)| *n == what) {
+            Some((_, t)) => (*t).to_string(),
+            None => std::fs::read_to_string(what).map_err(|e| {
+                let names: Vec<_> = PRESETS.iter().map(|(n, _)| *n).collect();
+                anyhow::anyhow!(
+                    "`{what}` is neither a preset ({}) nor a readable file: {e}",
+                    names.join(", ")
+                )
+            })?,
+        };
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("bad config `{what}`: {e}"))
+    }
+
+    /// The preset for a game (its paper configuration), or the defaults.
+    pub fn for_game(game: &str) -> anyhow::Result<TrainConfig> {
+        if PRESETS.iter().any(|(n, _)| *n == game) {
+            TrainConfig::load(game)
+        } else {
+            Ok(TrainConfig {
+                game: game.into(),
+                ..TrainConfig::default()
+            })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_parses_and_names_its_game() {
+        for (name, _) in PRESETS {
+            let c = TrainConfig::load(name).unwrap();
+            assert_eq!(&c.game, name);
+            let _: spac_env::GameKind = c.game.parse().unwrap();
+            assert!(c.env_steps > 0 && c.workers > 0);
+        }
+        assert!(TrainConfig::load("no-such-preset").is_err());
+        assert!(toml::from_str::<TrainConfig>("gmae = \"push\"").is_err());
+    }
+}

@@ -1,0 +1,148 @@
+//! The progress bar and the learning curves of a run (`metrics.csv`, TensorBoard events).
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+use std::time::Duration;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use spac_proto::v1;
+
+use crate::tensorboard::EventWriter;
+
+/// Columns of `metrics.csv`.
+pub(crate) const CSV_HEADER: &str = "wall_s,env_steps,updates,episodes,mean_return_side0,\
+mean_return_side1,critic_loss,actor_loss,replacements,version_side0,version_side1,\
+batches_accepted,batches_rejected,champion_version,champion_elo";
+
+pub(crate) struct Metrics {
+    csv: BufWriter<File>,
+    tb: EventWriter,
+    bar: ProgressBar,
+    quiet: bool,
+    next_print: f64,
+}
+
+impl Metrics {
+    pub(crate) fn create(
+        dir: &Path,
+        budget: u64,
+        start: u64,
+        no_progress: bool,
+    ) -> anyhow::Result<Metrics> {
+        let path = dir.join("metrics.csv");
+        let exists = path.exists();
+        let mut csv = BufWriter::new(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&path)?,
+        );
+        if !exists {
+            writeln!(csv, "{CSV_HEADER}")?;
+        }
+        let bar = if no_progress {
+            ProgressBar::with_draw_target(Some(budget), ProgressDrawTarget::hidden())
+        } else {
+            ProgressBar::new(budget)
+        };
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30.cyan/blue} {human_pos}/{human_len} steps \
+                 ({per_sec}) {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_position(start);
+        bar.enable_steady_tick(Duration::from_millis(200));
+        Ok(Metrics {
+            csv,
+            tb: EventWriter::create(&dir.join("tb"))?,
+            quiet: bar.is_hidden(),
+            bar,
+            next_print: 0.0,
+        })
+    }
+
+    pub(crate) fn update(
+        &mut self,
+        st: Option<&v1::LearnerStatus>,
+        sd: Option<&v1::StandingsResponse>,
+        wall: Duration,
+        row: bool,
+    ) -> anyhow::Result<()> {
+        let Some(st) = st else { return Ok(()) };
+        let mean = |i: usize| {
+            sd.and_then(|s| s.window_means.get(i).copied())
+                .unwrap_or(f64::NAN)
+        };
+        let episodes = sd.map(|s| s.episodes).unwrap_or(0);
+        let replacements = sd
+            .map(|s| s.history.len() as u64)
+            .unwrap_or(st.replacements);
+        let (cv, ce) = sd
+            .and_then(|s| s.champion.as_ref())
+            .map(|c| (c.version, c.elo))
+            .unwrap_or((0, f64::NAN));
+        let v = |i: usize| st.policy_versions.get(i).copied().unwrap_or(0);
+        self.bar.set_position(st.env_steps);
+        let msg = format!(
+            "| ret {:+.2}/{:+.2} | ep {} | upd {} | repl {} | champ v{} ({:.0})",
+            mean(0),
+            mean(1),
+            episodes,
+            st.updates,
+            replacements,
+            cv,
+            ce
+        );
+        self.bar.set_message(msg.clone());
+        if self.quiet && wall.as_secs_f64() >= self.next_print {
+            eprintln!("{} env steps {msg}", st.env_steps);
+            self.next_print = wall.as_secs_f64() + 10.0;
+        }
+        if row {
+            let rejected = st.rejected_invalid + st.rejected_stale + st.rejected_dropped;
+            writeln!(
+                self.csv,
+                "{:.2},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                wall.as_secs_f64(),
+                st.env_steps,
+                st.updates,
+                episodes,
+                mean(0),
+                mean(1),
+                st.critic_loss,
+                st.actor_loss,
+                replacements,
+                v(0),
+                v(1),
+                st.batches_accepted,
+                rejected,
+                cv,
+                ce
+            )?;
+            self.csv.flush()?;
+            self.tb.scalars(
+                st.env_steps,
+                &[
+                    ("return/side0", mean(0)),
+                    ("return/side1", mean(1)),
+                    ("loss/critic", f64::from(st.critic_loss)),
+                    ("loss/actor", f64::from(st.actor_loss)),
+                    ("league/episodes", episodes as f64),
+                    ("league/replacements", replacements as f64),
+                    ("league/champion_elo", ce),
+                    ("learner/updates", st.updates as f64),
+                    ("learner/rejected", rejected as f64),
+                ],
+            )?;
+            self.tb.flush()?;
+        }
+        Ok(())
+    }
+
+    pub(crate) fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
