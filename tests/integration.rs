@@ -1,4 +1,6 @@
 //! The one integration-test binary (ripgrep style): every test runs the real `spac` program.
+#![allow(clippy::unwrap_used)]
 
 mod cli;
+mod e2e;
 mod util;

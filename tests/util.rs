@@ -33,3 +33,76 @@ pub(crate) fn decode_gif(path: &Path) -> (u16, u16, usize, u16) {
     }
     (w, h, frames, delay)
 }
+
+/// Runs `spac args...` with `SPAC_LOG=level` (children inherit it) and returns its output.
+pub(crate) fn run_env(args: &[&str], level: &str) -> Output {
+    spac()
+        .env("SPAC_LOG", level)
+        .args(args)
+        .output()
+        .expect("the spac binary runs")
+}
+
+/// A current-thread tokio runtime for gRPC clients in tests.
+pub(crate) fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .expect("runtime")
+}
+
+/// A running `spac` role, killed when dropped.
+pub(crate) struct Proc {
+    child: std::process::Child,
+    /// The address it printed (`listening on <addr>`), or "" for roles that do not serve.
+    pub(crate) addr: String,
+}
+
+impl Proc {
+    /// Starts `spac args...` (logs to stderr, discarded) and waits for its address line.
+    pub(crate) fn start(args: &[&str], level: &str) -> Proc {
+        Proc::spawn(args, level, std::process::Stdio::null())
+    }
+
+    /// Starts `spac args...` with its log in `log`.
+    pub(crate) fn start_logged(args: &[&str], level: &str, log: &Path) -> Proc {
+        let f = std::fs::File::create(log).expect("log file");
+        Proc::spawn(args, level, std::process::Stdio::from(f))
+    }
+
+    fn spawn(args: &[&str], level: &str, stderr: std::process::Stdio) -> Proc {
+        use std::io::BufRead;
+        let mut child = spac()
+            .env("SPAC_LOG", level)
+            .args(args)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
+            .stderr(stderr)
+            .spawn()
+            .expect("spac starts");
+        let serves = args.contains(&"--addr");
+        let mut addr = String::new();
+        if serves {
+            let out = child.stdout.take().expect("stdout");
+            let mut line = String::new();
+            // Blocks until the role has bound its port (or exits).
+            std::io::BufReader::new(out)
+                .read_line(&mut line)
+                .expect("read the address line");
+            addr = line
+                .trim()
+                .strip_prefix("listening on ")
+                .unwrap_or_else(|| panic!("unexpected first line {line:?} from {args:?}"))
+                .to_string();
+        }
+        Proc { child, addr }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}

@@ -95,6 +95,25 @@ pub(crate) async fn publish_loop(
     }
 }
 
+/// Publishes `snaps` and waits for the league's answers (a failure is logged, not fatal).
+pub(crate) async fn publish_now(
+    mut client: LeagueClient<Channel>,
+    net: &NetConfig,
+    snaps: &[v1::PolicySnapshot],
+) {
+    for s in snaps {
+        let req = call(
+            v1::PublishPolicyRequest {
+                snapshot: Some(s.clone()),
+            },
+            net,
+        );
+        if let Err(e) = client.publish_policy(req).await {
+            tracing::warn!(version = s.version, status = %e, "league did not take a snapshot");
+        }
+    }
+}
+
 /// Follows the run's replacements from `after` on, forever (reconnecting), until `closing`.
 pub(crate) async fn watch_loop(
     mut client: LeagueClient<Channel>,

@@ -122,6 +122,7 @@ pub async fn serve_with(
     let (closing_tx, closing) = watch::channel(false);
     let (work_tx, work_rx) = mpsc::channel::<Work>(cfg.queue_batches.max(1));
     let mut to_league = None;
+    let mut initial_client = None;
     let mut league_tasks = Vec::new();
     if let Some(addr) = &cfg.league {
         let (client, latest) = league::register(&cfg, addr, Duration::from_secs(30)).await?;
@@ -129,6 +130,7 @@ pub async fn serve_with(
         state.next_version = state.next_version.max(latest + 1);
         let (tx, rx) = mpsc::channel(64);
         to_league = Some(tx);
+        initial_client = Some(client.clone());
         league_tasks.push(tokio::spawn(league::publish_loop(
             client.clone(),
             cfg.net.clone(),
@@ -154,6 +156,12 @@ pub async fn serve_with(
         .store(state.env_steps, std::sync::atomic::Ordering::Relaxed);
     let mut train = TrainLoop::new(trainer, shared.clone(), cfg.clone(), state, to_league);
     train.publish()?;
+    if let Some(client) = &initial_client {
+        // The first versions are stored before any worker can play with them, so every
+        // result the league records refers to a snapshot it has.
+        let board = shared.board();
+        league::publish_now(client.clone(), &cfg.net, &board.snapshots).await;
+    }
     let thread = std::thread::Builder::new()
         .name("spac-train".into())
         .spawn(move || train.run(work_rx))
