@@ -254,11 +254,14 @@ fn a_replacement_reaches_the_learner_both_workers_and_a_late_subscriber() {
             "{first:?}\n{}",
             std::fs::read_to_string(dir.path().join("learner.log")).unwrap_or_default()
         );
-        // Both workers switched to those versions; the league stores them with the same hash.
+        // Both workers switched to those versions or later ones (a later replacement copies the
+        // same weights again, and a worker may skip a version that was replaced at once); the
+        // league stores what they took with the winner's hash.
+        let low = versions.iter().copied().min().unwrap();
         for w in 0..2 {
             let path = dir.path().join(format!("worker-{w}.log"));
             let deadline = Instant::now() + Duration::from_secs(20);
-            loop {
+            let took = loop {
                 let log = std::fs::read_to_string(&path).unwrap_or_default();
                 let took: Vec<u64> = log
                     .lines()
@@ -268,35 +271,36 @@ fn a_replacement_reaches_the_learner_both_workers_and_a_late_subscriber() {
                             .next()
                             .and_then(|v| v.trim().parse().ok())
                     })
+                    .filter(|&v| v >= low)
                     .collect();
-                if versions.iter().all(|v| took.contains(v)) {
-                    break;
+                if took.len() >= 2 {
+                    break took;
                 }
                 assert!(
                     Instant::now() < deadline,
-                    "worker {w} never took {versions:?}: {took:?}"
+                    "worker {w} never took a version from {low} on: {took:?}"
                 );
                 tokio::time::sleep(Duration::from_millis(50)).await;
-            }
-        }
-        for &v in &versions {
-            let deadline = Instant::now() + Duration::from_secs(20);
-            let stored = loop {
-                let r = lc
-                    .get_policy(v1::GetPolicyRequest {
-                        run_id: "repl".into(),
-                        which: Some(v1::get_policy_request::Which::Version(v)),
-                    })
-                    .await;
-                match r {
-                    Ok(s) => break s.into_inner(),
-                    Err(_) if Instant::now() < deadline => {
-                        tokio::time::sleep(Duration::from_millis(20)).await
-                    }
-                    Err(e) => panic!("{e}"),
-                }
             };
-            assert_eq!(stored.content_hash, hash);
+            for &v in &took[..2] {
+                let deadline = Instant::now() + Duration::from_secs(20);
+                let stored = loop {
+                    let r = lc
+                        .get_policy(v1::GetPolicyRequest {
+                            run_id: "repl".into(),
+                            which: Some(v1::get_policy_request::Which::Version(v)),
+                        })
+                        .await;
+                    match r {
+                        Ok(s) => break s.into_inner(),
+                        Err(_) if Instant::now() < deadline => {
+                            tokio::time::sleep(Duration::from_millis(20)).await
+                        }
+                        Err(e) => panic!("{e}"),
+                    }
+                };
+                assert_eq!(stored.content_hash, hash, "worker {w} version {v}");
+            }
         }
     });
     // A subscriber that connects late catches up on everything, in order, with no gap.

@@ -162,9 +162,16 @@ pub async fn serve_with(
         let board = shared.board();
         league::publish_now(client.clone(), &cfg.net, &board.snapshots).await;
     }
+    let rt = tokio::runtime::Handle::current();
+    // Fires when the training thread ends for any reason, a panic included: the learner then
+    // stops serving instead of accepting batches nobody trains on.
+    let (ended_tx, ended_rx) = tokio::sync::oneshot::channel::<()>();
     let thread = std::thread::Builder::new()
         .name("spac-train".into())
-        .spawn(move || train.run(work_rx))
+        .spawn(move || {
+            let _ended = ended_tx;
+            train.run(work_rx, rt)
+        })
         .map_err(|e| LearnerError::Config(format!("cannot start the training thread: {e}")))?;
 
     let cfg = Arc::new(cfg);
@@ -185,7 +192,10 @@ pub async fn serve_with(
     on_start(shared.clone());
     let incoming = spac_rpc::incoming(listener, &cfg.net);
     let stop = async move {
-        shutdown.await;
+        tokio::select! {
+            _ = shutdown => {}
+            _ = ended_rx => tracing::error!("the training thread ended; shutting down"),
+        }
         spac_rpc::set_status(
             &reporter,
             "spac.v1.Learner",
@@ -203,7 +213,9 @@ pub async fn serve_with(
     drop(work_tx);
     let joined = tokio::task::spawn_blocking(move || thread.join()).await;
     if !matches!(joined, Ok(Ok(()))) {
-        tracing::error!("the training thread panicked");
+        return Err(LearnerError::Config(
+            "the training thread panicked (see the log above)".into(),
+        ));
     }
     served?;
     let c = &shared.counters;

@@ -247,9 +247,14 @@ impl Learner for LearnerService {
                 .fetch_sub(1, Relaxed);
         });
         let writer = self.clone();
+        let mut closing = self.closing.clone();
         tokio::spawn(async move {
             while let Some(v) = verdict_rx.recv().await {
-                let ack = writer.resolve(v).await;
+                let ack = tokio::select! {
+                    a = writer.resolve(v) => a,
+                    // Ending the stream lets the server shut down; unacked batches are resent.
+                    _ = closing.wait_for(|c| *c) => break,
+                };
                 if ack_tx.send(Ok(ack)).await.is_err() {
                     break;
                 }

@@ -18,6 +18,12 @@ use crate::{LearnerConfig, LearnerError};
 /// Publication events remembered for the on-policy lag check.
 const LAG_HISTORY: usize = 64;
 
+/// How often waiting on-policy segments are reconsidered.
+const GATHER_TICK: std::time::Duration = std::time::Duration::from_millis(20);
+
+/// Longest wait for other workers' segments before training on those that arrived.
+const MAX_GATHER_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// What the training thread is asked to do.
 #[derive(Debug)]
 pub(crate) enum Work {
@@ -56,6 +62,55 @@ pub(crate) struct TrainLoop {
     pub(crate) last_checkpoint: u64,
     terminated: Vec<bool>,
     truncated: Vec<bool>,
+    /// On-policy segments waiting to be trained on together, with their replies.
+    pending: Vec<Pending>,
+    /// When the first of them arrived.
+    pending_since: std::time::Instant,
+}
+
+type Pending = (
+    Box<Transitions>,
+    oneshot::Sender<Result<Ingested, LearnerError>>,
+);
+
+/// Segments of equal length side by side: one segment whose environments are all of theirs.
+fn merge<'a>(parts: impl Iterator<Item = &'a Transitions> + Clone) -> Transitions {
+    let mut it = parts.clone();
+    let Some(first) = it.next() else {
+        return Transitions::default();
+    };
+    if it.next().is_none() {
+        return first.clone();
+    }
+    let s = first.shape;
+    let envs: usize = parts.clone().map(|p| p.shape.envs).sum();
+    let mut out = Transitions {
+        run_id: first.run_id.clone(),
+        worker_id: first.worker_id.clone(),
+        sequence: first.sequence,
+        policy_versions: first.policy_versions,
+        shape: spac_proto::BatchShape { envs, ..s },
+        ..Transitions::default()
+    };
+    let (p, od, ad, ed) = (s.players, s.obs_dim, s.action_dim, s.extra_dim);
+    for t in 0..s.steps {
+        for b in parts.clone() {
+            let n = b.shape.envs;
+            let cut = |col: &[f32], w: usize| col[t * n * w..(t + 1) * n * w].to_vec();
+            out.obs.extend(cut(&b.obs, p * od));
+            out.extra.extend(cut(&b.extra, 2 * ed));
+            out.actions.extend(cut(&b.actions, p * ad));
+            out.rewards.extend(cut(&b.rewards, p));
+            out.next_obs.extend(cut(&b.next_obs, p * od));
+            out.next_extra.extend(cut(&b.next_extra, 2 * ed));
+            out.done.extend_from_slice(&b.done[t * n..(t + 1) * n]);
+            if !b.log_probs.is_empty() {
+                out.log_probs.extend(cut(&b.log_probs, p));
+                out.means.extend(cut(&b.means, p * ad));
+            }
+        }
+    }
+    out
 }
 
 impl TrainLoop {
@@ -81,15 +136,43 @@ impl TrainLoop {
             last_checkpoint: updates,
             terminated: Vec::new(),
             truncated: Vec::new(),
+            pending: Vec::new(),
+            pending_since: std::time::Instant::now(),
         }
     }
 
     /// Runs until [`Work::Stop`] or until every sender is gone.
-    pub(crate) fn run(mut self, mut rx: mpsc::Receiver<Work>) {
-        while let Some(work) = rx.blocking_recv() {
+    pub(crate) fn run(mut self, mut rx: mpsc::Receiver<Work>, rt: tokio::runtime::Handle) {
+        // Timers need the runtime's context; the thread is not one of its workers.
+        let _context = rt.enter();
+        loop {
+            let work = if self.pending.is_empty() {
+                rx.blocking_recv()
+            } else {
+                // Segments are waiting for other workers' ones: train anyway once the workers
+                // that were counted are gone or the wait is over.
+                match rt.block_on(tokio::time::timeout(GATHER_TICK, rx.recv())) {
+                    Ok(w) => w,
+                    Err(_) => {
+                        let workers =
+                            self.shared.counters.connected_workers.load(Relaxed).max(1) as usize;
+                        if self.pending.len() >= workers
+                            || self.pending_since.elapsed() >= MAX_GATHER_WAIT
+                        {
+                            self.train_pending();
+                        }
+                        continue;
+                    }
+                }
+            };
+            let Some(work) = work else { break };
             match work {
                 Work::Batch { batch, reply } => {
                     self.shared.counters.queue_depth.fetch_sub(1, Relaxed);
+                    if self.trainer.segment_steps().is_some() {
+                        self.gather(batch, reply);
+                        continue;
+                    }
                     let r = self.ingest(&batch);
                     if let Err(e) = &r {
                         tracing::debug!(error = %e, worker = %batch.worker_id, "batch rejected");
@@ -104,6 +187,7 @@ impl TrainLoop {
                 Work::Stop => break,
             }
         }
+        self.train_pending();
         if self.cfg.checkpoint_dir.is_some() {
             match self.checkpoint() {
                 Ok(name) => tracing::info!(%name, "final checkpoint written"),
@@ -197,6 +281,67 @@ impl TrainLoop {
             }
         }
         Ok(())
+    }
+
+    /// On-policy: holds fresh segments until every connected worker has sent one (or one
+    /// sends a second), then trains on all of them in one update, so that every worker's
+    /// rollout comes from the same policy version and none goes stale while others train.
+    fn gather(
+        &mut self,
+        batch: Box<Transitions>,
+        reply: oneshot::Sender<Result<Ingested, LearnerError>>,
+    ) {
+        if let Some(&last) = self.seen.get(&batch.worker_id)
+            && batch.sequence <= last
+        {
+            self.shared.counters.duplicate.fetch_add(1, Relaxed);
+            let _ = reply.send(Ok(Ingested::Duplicate));
+            return;
+        }
+        if let Err(e) = self.check_versions(&batch) {
+            self.shared.counters.rejected_stale.fetch_add(1, Relaxed);
+            let _ = reply.send(Err(e));
+            return;
+        }
+        let again = self
+            .pending
+            .iter()
+            .any(|(b, _)| b.worker_id == batch.worker_id);
+        if again {
+            self.train_pending();
+        }
+        if self.pending.is_empty() {
+            self.pending_since = std::time::Instant::now();
+        }
+        self.pending.push((batch, reply));
+        let workers = self.shared.counters.connected_workers.load(Relaxed).max(1) as usize;
+        if self.pending.len() >= workers {
+            self.train_pending();
+        }
+    }
+
+    fn train_pending(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let pending = std::mem::take(&mut self.pending);
+        let merged = merge(pending.iter().map(|(b, _)| b.as_ref()));
+        let r = self.ingest(&merged);
+        if r.is_ok() {
+            // Every merged batch counts; `ingest` counted one.
+            let c = &self.shared.counters;
+            c.accepted.fetch_add(pending.len() as u64 - 1, Relaxed);
+            for (b, _) in &pending {
+                self.seen.insert(b.worker_id.clone(), b.sequence);
+            }
+        }
+        for (_, reply) in pending {
+            let _ = reply.send(
+                r.as_ref()
+                    .map(|i| *i)
+                    .map_err(|e| LearnerError::Invalid(e.to_string())),
+            );
+        }
     }
 
     fn ingest(&mut self, b: &Transitions) -> Result<Ingested, LearnerError> {

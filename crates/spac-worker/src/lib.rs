@@ -122,6 +122,7 @@ pub async fn run_with_stats(
             seed: cfg.seed,
             limit: cfg.env_steps,
             anneal_base: learner_steps,
+            on_policy_wait: (status.segment_steps > 0).then(|| cfg.give_up()),
         },
     );
     let thread = stepper

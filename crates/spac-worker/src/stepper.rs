@@ -70,6 +70,8 @@ pub(crate) struct Stepper {
     anneal_base: u64,
     /// Own env steps since `anneal_base` was set.
     anneal_own: u64,
+    /// See [`StepperParams::on_policy_wait`].
+    on_policy_wait: Option<std::time::Duration>,
 }
 
 /// What the stepper needs from the config and the learner.
@@ -88,6 +90,9 @@ pub(crate) struct StepperParams {
     pub(crate) limit: u64,
     /// Learner env steps of the initial snapshots.
     pub(crate) anneal_base: u64,
+    /// On-policy learners: after each batch, wait up to this long for a newer policy before
+    /// playing the next one (a batch from an old policy would be rejected as stale).
+    pub(crate) on_policy_wait: Option<std::time::Duration>,
 }
 
 impl Stepper {
@@ -151,6 +156,7 @@ impl Stepper {
             played: 0,
             anneal_base: p.anneal_base,
             anneal_own: 0,
+            on_policy_wait: p.on_policy_wait,
         }
     }
 
@@ -193,30 +199,63 @@ impl Stepper {
             }
             self.played += per_batch;
             WorkerStats::add(&links.stats.env_steps, per_batch);
+            if let Some(wait) = self.on_policy_wait {
+                self.await_newer_policy(&links, wait);
+            }
+        }
+    }
+
+    /// Blocks until a policy newer than the one that played the last batch arrives (the learner
+    /// publishes after every on-policy update), the worker is stopped, or `wait` passes.
+    fn await_newer_policy(&mut self, links: &Links, wait: std::time::Duration) {
+        let played = self.behavior.versions();
+        let deadline = std::time::Instant::now() + wait;
+        while self.behavior.versions() == played && !links.stop.load(Ordering::Relaxed) {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                tracing::debug!("no newer policy arrived; playing on with the current one");
+                return;
+            }
+            match links
+                .policies
+                .recv_timeout(left.min(std::time::Duration::from_millis(50)))
+            {
+                Ok(u) => {
+                    self.apply_one(links, u);
+                    self.apply_policies(links);
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return,
+            }
         }
     }
 
     /// Applies every snapshot that arrived since the last batch (newer versions only).
     fn apply_policies(&mut self, links: &Links) {
         while let Ok(u) = links.policies.try_recv() {
-            let side = u.side.index();
-            if u.snap.version <= self.behavior.versions()[side] {
-                continue;
+            self.apply_one(links, u);
+        }
+    }
+
+    /// Applies one snapshot if it is newer than the side's current one.
+    fn apply_one(&mut self, links: &Links, u: PolicyUpdate) {
+        let side = u.side.index();
+        if u.snap.version <= self.behavior.versions()[side] {
+            return;
+        }
+        match self.behavior.set_policy(side, &u.snap) {
+            Ok(()) => {
+                WorkerStats::add(&links.stats.policy_updates, 1);
+                links.stats.versions[side].store(u.snap.version.0, Ordering::Relaxed);
+                if u.env_steps > self.anneal_base {
+                    self.anneal_base = u.env_steps;
+                    self.anneal_own = 0;
+                }
+                tracing::info!(side, version = u.snap.version.0, "acting with a new policy");
             }
-            match self.behavior.set_policy(side, &u.snap) {
-                Ok(()) => {
-                    WorkerStats::add(&links.stats.policy_updates, 1);
-                    links.stats.versions[side].store(u.snap.version.0, Ordering::Relaxed);
-                    if u.env_steps > self.anneal_base {
-                        self.anneal_base = u.env_steps;
-                        self.anneal_own = 0;
-                    }
-                    tracing::info!(side, version = u.snap.version.0, "acting with a new policy");
-                }
-                Err(e) => {
-                    WorkerStats::add(&links.stats.policies_rejected, 1);
-                    tracing::warn!(side, version = u.snap.version.0, error = %e, "policy refused");
-                }
+            Err(e) => {
+                WorkerStats::add(&links.stats.policies_rejected, 1);
+                tracing::warn!(side, version = u.snap.version.0, error = %e, "policy refused");
             }
         }
     }

@@ -236,6 +236,17 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     cfg.learner.seed = cfg.seed;
     cfg.learner.checkpoint_dir = Some(dir.join("checkpoints"));
     cfg.learner.resume = resume;
+    let lag = 2 * cfg.workers as u64;
+    if cfg.algo.is_ppo() && cfg.learner.max_version_lag < lag {
+        // Every worker's rollout is one update, so with N workers a segment arrives up to ~2N
+        // publications old (measured); a smaller limit would reject many of them.
+        tracing::warn!(
+            from = cfg.learner.max_version_lag,
+            to = lag,
+            "raising learner.max_version_lag to twice the number of workers"
+        );
+        cfg.learner.max_version_lag = lag;
+    }
     cfg.league.db = dir.join("league.db");
     cfg.worker.run_id = cfg.run_id.clone();
     cfg.worker.game = cfg
