@@ -3,4 +3,5 @@
 
 mod cli;
 mod e2e;
+mod outside;
 mod util;
