@@ -154,6 +154,10 @@ pub async fn serve_with(
         .counters
         .env_steps
         .store(state.env_steps, std::sync::atomic::Ordering::Relaxed);
+    shared.counters.updates.store(
+        state.updates[0] + state.updates[1],
+        std::sync::atomic::Ordering::Relaxed,
+    );
     let mut train = TrainLoop::new(trainer, shared.clone(), cfg.clone(), state, to_league);
     train.publish()?;
     if let Some(client) = &initial_client {

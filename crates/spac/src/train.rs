@@ -167,7 +167,11 @@ impl Role {
         logs: &Path,
     ) -> anyhow::Result<(Role, Option<String>)> {
         let exe = std::env::current_exe().context("cannot find the spac executable")?;
-        let log = std::fs::File::create(logs.join(format!("{name}.log")))
+        // Appended to, so a resumed run keeps the earlier logs.
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(logs.join(format!("{name}.log")))
             .with_context(|| format!("cannot create the {name} log"))?;
         let mut child = Command::new(exe)
             .args(args)

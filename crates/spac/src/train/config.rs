@@ -123,4 +123,17 @@ mod tests {
         assert!(TrainConfig::load("no-such-preset").is_err());
         assert!(toml::from_str::<TrainConfig>("gmae = \"push\"").is_err());
     }
+
+    #[test]
+    fn the_readme_configuration_example_parses() {
+        let readme = include_str!("../../../../README.md");
+        let start = readme.find("```toml\n").unwrap() + "```toml\n".len();
+        let len = readme[start..].find("```").unwrap();
+        let c: TrainConfig = toml::from_str(&readme[start..start + len]).unwrap();
+        assert_eq!(
+            (c.game.as_str(), c.workers, c.env_steps),
+            ("push", 2, 60_000)
+        );
+        assert_eq!(c.worker.max_unacked, 8);
+    }
 }
