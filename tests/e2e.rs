@@ -415,3 +415,46 @@ fn bad_input_over_the_wire_is_rejected_with_codes_and_counted() {
     });
     drop(learner);
 }
+
+#[test]
+fn distributed_ppo_trains_on_every_workers_fresh_segments() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = crate::util::run_env(
+        &[
+            "train",
+            "--config",
+            "pong-coop",
+            "--workers",
+            "2",
+            "--env-steps",
+            "20480",
+            "--runs-dir",
+            dir.path().to_str().unwrap(),
+            "--run-id",
+            "ppo",
+            "--no-progress",
+        ],
+        "warn",
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(summary_number(&stdout, "env") >= 20_480, "{stdout}");
+    // The last metrics row: batches accepted and rejected (stale segments would show here).
+    let csv = std::fs::read_to_string(dir.path().join("ppo/metrics.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let last: Vec<&str> = csv.lines().last().unwrap().split(',').collect();
+    let col = |name: &str| -> f64 {
+        last[header.iter().position(|h| *h == name).unwrap()]
+            .parse()
+            .unwrap()
+    };
+    let (accepted, rejected) = (col("batches_accepted"), col("batches_rejected"));
+    // 2 workers x 8 envs x 64-step segments of 512 steps: 20,480 steps are 40 batches.
+    assert!(accepted >= 36.0, "accepted {accepted}, rejected {rejected}");
+    assert!(rejected <= 2.0, "accepted {accepted}, rejected {rejected}");
+    assert!(col("updates") > 0.0);
+}

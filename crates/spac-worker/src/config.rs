@@ -41,6 +41,9 @@ pub struct WorkerConfig {
     pub max_unacked: usize,
     /// How long to keep retrying to reach the learner (at start and after each failure), ms.
     pub give_up_ms: u64,
+    /// On-policy learners: how long to wait after each segment for a newer policy before
+    /// playing the next segment with the current one anyway, ms.
+    pub on_policy_wait_ms: u64,
     /// How long shutdown waits for in-flight batches and results to be acknowledged, ms.
     pub flush_ms: u64,
     /// Finished-episode results held for the league; when full the oldest is dropped.
@@ -64,6 +67,7 @@ impl Default for WorkerConfig {
             noise: NoiseConfig::default(),
             max_unacked: 8,
             give_up_ms: 30_000,
+            on_policy_wait_ms: 5_000,
             flush_ms: 2_000,
             max_queued_results: 1024,
             net: NetConfig::default(),

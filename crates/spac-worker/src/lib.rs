@@ -122,7 +122,8 @@ pub async fn run_with_stats(
             seed: cfg.seed,
             limit: cfg.env_steps,
             anneal_base: learner_steps,
-            on_policy_wait: (status.segment_steps > 0).then(|| cfg.give_up()),
+            on_policy_wait: (status.segment_steps > 0)
+                .then(|| std::time::Duration::from_millis(cfg.on_policy_wait_ms)),
         },
     );
     let thread = stepper

@@ -273,6 +273,8 @@ async fn ppo_batches_are_whole_segments_with_log_probs() {
     let learner = serve_learner(fake.clone()).await;
     let cfg = WorkerConfig {
         env_steps: (ENVS * 8 * 3) as u64,
+        // The fake learner never publishes: do not wait long for a newer policy.
+        on_policy_wait_ms: 50,
         ..config(learner.addr)
     };
     let report = tokio::time::timeout(LIMIT, spac_worker::run(cfg, std::future::pending()))
