@@ -141,6 +141,34 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 500)]
         updates: usize,
     },
+    /// The push preset trained by the local loop and by league + learner + workers over
+    /// loopback gRPC: env-steps/s, updates/s, and how long the learner waited for data.
+    E2e {
+        /// Environment steps over all workers.
+        #[arg(long, default_value_t = 60_000)]
+        env_steps: u64,
+        /// Rollout workers of the gRPC run.
+        #[arg(long, default_value_t = 2)]
+        workers: usize,
+        /// Environments per worker (the local loop steps workers x envs).
+        #[arg(long, default_value_t = 8)]
+        envs: usize,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Transitions per second through one StreamTransitions stream to a decode-and-ack server.
+    Transport {
+        /// Transitions per batch (one line each).
+        #[arg(long = "batch-transitions", default_values_t = [128usize, 1024])]
+        batch_transitions: Vec<usize>,
+        /// Seconds to measure each batch size.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// Unacknowledged batches in flight (a worker's max_unacked).
+        #[arg(long, default_value_t = 8)]
+        window: usize,
+    },
 }
 
 pub(crate) fn parse_game(s: &str) -> Result<GameKind, String> {
@@ -233,6 +261,24 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 }
                 let (candle, fast) = crate::bench::actor_b1(20_000)?;
                 println!("bench model actor_b1_us={fast:.2} candle_actor_b1_us={candle:.2}");
+            }
+            BenchWhat::E2e {
+                env_steps,
+                workers,
+                envs,
+                seed,
+            } => crate::bench_e2e::e2e_command(&crate::bench_e2e::E2eParams {
+                env_steps,
+                workers,
+                envs,
+                seed,
+            })?,
+            BenchWhat::Transport {
+                batch_transitions,
+                seconds,
+                window,
+            } => {
+                crate::bench_e2e::transport::transport_command(&batch_transitions, seconds, window)?
             }
         },
     }

@@ -7,12 +7,14 @@
 //! - [`cli`]: argument definitions and dispatch;
 //! - [`render`]: `spac render`, an episode as an animated GIF;
 //! - [`bench`]: `spac bench`, machine-readable throughput lines;
+//! - [`bench_e2e`]: `spac bench e2e|transport`, local loop vs loopback gRPC, and one stream;
 //! - [`roles`]: `spac league|learner|worker`, each role alone;
 //! - [`train`]: `spac train`, the whole system on one machine with a run directory;
 //! - [`league_cli`]: `spac league standings|watch|history|runs`;
 //! - [`tensorboard`]: TensorBoard event files.
 
 pub mod bench;
+pub mod bench_e2e;
 pub mod cli;
 pub mod league_cli;
 pub mod render;

@@ -1,0 +1,410 @@
+//! `spac bench e2e`: the push preset's training run two ways, with the same DDPG configuration
+//! and update-to-data ratio: the learning core's local loop ([`spac_model::selfplay::run`], no
+//! gRPC), and a league, a learner and N rollout workers in this process talking over loopback
+//! TCP (the library `serve` / `run_with_stats` functions, not child processes).
+//!
+//! The local figure times the whole loop (acting, stepping, replay, updates on one thread). The
+//! gRPC figure is timed from the first batch the learner ingests to the learner having ingested
+//! every env step the workers play, from the learner's `Shared` counters polled every
+//! millisecond. Checkpoints are off in both (the local loop has none).
+//!
+//! How much the training thread waited for data is read from the kernel's per-thread
+//! scheduler statistics (`/proc/self/task/<tid>/schedstat`: time on a CPU, time runnable but
+//! waiting for one): what is neither was spent blocked, and the training thread blocks only in
+//! its queue's `blocking_recv` (batch 32 leaves the DDPG helper thread unused). The queue depth
+//! is also sampled every millisecond (`queue_empty_pct`); an empty queue while a batch is being
+//! trained on is not idleness, so that figure is an upper bound.
+//!
+//! [`transport`] is `spac bench transport`: one `StreamTransitions` stream to a server that only
+//! decodes and acknowledges.
+
+pub mod transport;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use spac_env::GameKind;
+use spac_model::ddpg::learner::DdpgLearner;
+use spac_model::{DdpgConfig, SelfPlayConfig};
+use tokio::net::TcpListener;
+
+use crate::train::TrainConfig;
+
+/// What `spac bench e2e` runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct E2eParams {
+    /// Environment steps over all workers (the local loop plays exactly this many).
+    pub env_steps: u64,
+    /// Rollout workers of the gRPC run.
+    pub workers: usize,
+    /// Environments per worker (the local loop steps `workers * envs` together).
+    pub envs: usize,
+    /// Seed of the networks and environments.
+    pub seed: u64,
+}
+
+/// One `bench e2e mode=...` line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct E2eFigures {
+    /// `local` or `grpc`.
+    pub mode: &'static str,
+    /// Env steps counted in the timed window.
+    pub env_steps: u64,
+    /// Gradient steps (both sides) in the timed window.
+    pub updates: u64,
+    /// Length of the timed window, seconds.
+    pub secs: f64,
+    /// Share of the window the training thread was blocked (waiting for data), percent;
+    /// `None` when the kernel's scheduler statistics are unavailable.
+    pub learner_idle_pct: Option<f64>,
+    /// Share of the window the training thread was runnable but had no CPU, percent.
+    pub learner_runqueue_pct: Option<f64>,
+    /// gRPC only: share of 1 ms samples that found the training queue empty, percent.
+    pub queue_empty_pct: Option<f64>,
+}
+
+impl E2eFigures {
+    /// Env steps per second.
+    pub fn env_steps_per_s(&self) -> f64 {
+        self.env_steps as f64 / self.secs.max(1e-9)
+    }
+
+    /// Gradient steps per second.
+    pub fn updates_per_s(&self) -> f64 {
+        self.updates as f64 / self.secs.max(1e-9)
+    }
+
+    /// The machine-readable line `bench e2e mode=<m> env_steps_per_s=<N> updates_per_s=<N> ...`.
+    pub fn line(&self) -> String {
+        let pct = |v: Option<f64>| v.map_or_else(|| "na".to_string(), |x| format!("{x:.1}"));
+        let mut s = format!(
+            "bench e2e mode={} env_steps_per_s={:.0} updates_per_s={:.0} env_steps={} updates={} secs={:.3} learner_idle_pct={} learner_runqueue_pct={}",
+            self.mode,
+            self.env_steps_per_s(),
+            self.updates_per_s(),
+            self.env_steps,
+            self.updates,
+            self.secs,
+            pct(self.learner_idle_pct),
+            pct(self.learner_runqueue_pct),
+        );
+        if self.mode == "grpc" {
+            s.push_str(&format!(" queue_empty_pct={}", pct(self.queue_empty_pct)));
+        }
+        s
+    }
+}
+
+/// The `bench e2e summary ...` line: gRPC over local.
+pub fn summary_line(local: &E2eFigures, grpc: &E2eFigures) -> String {
+    format!(
+        "bench e2e summary ratio_env_steps={:.3} ratio_updates={:.3}",
+        grpc.env_steps_per_s() / local.env_steps_per_s().max(1e-9),
+        grpc.updates_per_s() / local.updates_per_s().max(1e-9),
+    )
+}
+
+/// Runs both modes and prints their lines and the summary.
+pub fn e2e_command(p: &E2eParams) -> anyhow::Result<()> {
+    anyhow::ensure!(p.workers >= 1, "--workers must be at least 1");
+    anyhow::ensure!(p.envs >= 1, "--envs must be at least 1");
+    anyhow::ensure!(p.env_steps >= 1, "--env-steps must be at least 1");
+    let l = local(p)?;
+    println!("{}", l.line());
+    let g = grpc(p)?;
+    println!("{}", g.line());
+    println!("{}", summary_line(&l, &g));
+    Ok(())
+}
+
+/// The push preset (`deploy/configs/paper/push.toml`), checked to be a DDPG-family run.
+fn preset() -> anyhow::Result<(TrainConfig, GameKind, DdpgConfig)> {
+    let cfg = TrainConfig::load("push")?;
+    anyhow::ensure!(
+        !cfg.algo.is_ppo(),
+        "the push preset must be a DDPG-family run"
+    );
+    let game: GameKind = cfg
+        .game
+        .parse()
+        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+    let mut ddpg = cfg.learner.model.ddpg.clone();
+    ddpg.critic_input = cfg.algo.critic_input();
+    Ok((cfg, game, ddpg))
+}
+
+/// The local loop: `workers * envs` environments on the calling thread, timed end to end.
+pub fn local(p: &E2eParams) -> anyhow::Result<E2eFigures> {
+    let (cfg, game, ddpg) = preset()?;
+    let mut learner = DdpgLearner::new(&game.spec(), ddpg, p.seed)?;
+    let sp = SelfPlayConfig {
+        envs: p.workers * p.envs,
+        env_steps: p.env_steps,
+        replacement: cfg.learner.replacement.clone(),
+        seed: p.seed,
+    };
+    let me = std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| SchedStat::parse(&s));
+    let t0 = Instant::now();
+    let report = spac_model::selfplay::run(game, &mut learner, &sp, |_| {})?;
+    let secs = t0.elapsed().as_secs_f64();
+    let after = std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| SchedStat::parse(&s));
+    let (idle, runq) = split(me, after, secs);
+    Ok(E2eFigures {
+        mode: "local",
+        env_steps: report.env_steps,
+        updates: report.updates,
+        secs,
+        learner_idle_pct: idle,
+        learner_runqueue_pct: runq,
+        queue_empty_pct: None,
+    })
+}
+
+/// A thread's scheduler statistics: nanoseconds on a CPU and runnable-but-waiting.
+#[derive(Debug, Clone, Copy)]
+struct SchedStat {
+    on_cpu_ns: u64,
+    runqueue_ns: u64,
+}
+
+impl SchedStat {
+    fn parse(s: &str) -> Option<SchedStat> {
+        let mut it = s.split_whitespace().map(str::parse::<u64>);
+        Some(SchedStat {
+            on_cpu_ns: it.next()?.ok()?,
+            runqueue_ns: it.next()?.ok()?,
+        })
+    }
+
+    fn of_task(tid: &str) -> Option<SchedStat> {
+        let s = std::fs::read_to_string(format!("/proc/self/task/{tid}/schedstat")).ok()?;
+        SchedStat::parse(&s)
+    }
+}
+
+/// (blocked %, runnable-without-CPU %) of a `secs` window between two readings.
+fn split(a: Option<SchedStat>, b: Option<SchedStat>, secs: f64) -> (Option<f64>, Option<f64>) {
+    let (Some(a), Some(b)) = (a, b) else {
+        return (None, None);
+    };
+    let wall = secs * 1e9;
+    let cpu = b.on_cpu_ns.saturating_sub(a.on_cpu_ns) as f64;
+    let runq = b.runqueue_ns.saturating_sub(a.runqueue_ns) as f64;
+    let idle = (1.0 - (cpu + runq) / wall).max(0.0) * 100.0;
+    (Some(idle), Some(runq / wall * 100.0))
+}
+
+/// The thread id of this process's thread named `name`.
+fn find_thread(name: &str) -> Option<String> {
+    std::fs::read_dir("/proc/self/task")
+        .ok()?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .find(|tid| {
+            std::fs::read_to_string(format!("/proc/self/task/{tid}/comm"))
+                .is_ok_and(|c| c.trim() == name)
+        })
+}
+
+/// What the 1 ms sampler saw.
+#[derive(Debug, Default)]
+struct Sampled {
+    /// (instant, env steps, updates) when the first batch had been ingested.
+    first: Option<(Instant, u64, u64)>,
+    /// The same once every expected env step was in.
+    last: Option<(Instant, u64, u64)>,
+    samples: u64,
+    empty: u64,
+    sched: (Option<SchedStat>, Option<SchedStat>),
+}
+
+/// Polls the learner's counters every millisecond until `expected` env steps are in or `stop`.
+fn sample(shared: &spac_learner::Shared, expected: u64, stop: &AtomicBool) -> Sampled {
+    use Ordering::Relaxed;
+    let tid = find_thread("spac-train");
+    let sched = || tid.as_deref().and_then(SchedStat::of_task);
+    let c = &shared.counters;
+    let mut out = Sampled::default();
+    loop {
+        let (steps, updates) = (c.env_steps.load(Relaxed), c.updates.load(Relaxed));
+        let now = Instant::now();
+        if out.first.is_none() && steps > 0 {
+            out.first = Some((now, steps, updates));
+            out.sched.0 = sched();
+        }
+        if steps >= expected {
+            out.last = Some((now, steps, updates));
+            out.sched.1 = sched();
+            return out;
+        }
+        if stop.load(Relaxed) {
+            return out;
+        }
+        if out.first.is_some() {
+            out.samples += 1;
+            out.empty += u64::from(c.queue_depth.load(Relaxed) == 0);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// The gRPC run: league, learner and `workers` workers in this process over loopback TCP.
+pub fn grpc(p: &E2eParams) -> anyhow::Result<E2eFigures> {
+    let (cfg, game, ddpg) = preset()?;
+    let dir = std::env::temp_dir().join(format!(
+        "spac-bench-e2e-{}-{}",
+        std::process::id(),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0)
+    ));
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let out = crate::roles::runtime(2)?.block_on(grpc_run(p, cfg, game, ddpg, &dir));
+    let _ = std::fs::remove_dir_all(&dir);
+    out
+}
+
+async fn grpc_run(
+    p: &E2eParams,
+    cfg: TrainConfig,
+    game: GameKind,
+    ddpg: DdpgConfig,
+    dir: &std::path::Path,
+) -> anyhow::Result<E2eFigures> {
+    let run_id = "bench-e2e".to_string();
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let stopped = move || {
+        let mut rx = stop_rx.clone();
+        async move {
+            let _ = rx.wait_for(|s| *s).await;
+        }
+    };
+
+    let league_l = TcpListener::bind("127.0.0.1:0").await?;
+    let league_addr = league_l.local_addr()?.to_string();
+    let league_cfg = spac_league::LeagueConfig {
+        db: dir.join("league.db"),
+        ..cfg.league.clone()
+    };
+    let league = tokio::spawn(spac_league::serve(league_l, league_cfg, stopped()));
+
+    let learner_l = TcpListener::bind("127.0.0.1:0").await?;
+    let learner_addr = learner_l.local_addr()?.to_string();
+    let mut model = cfg.learner.model.clone();
+    model.ddpg = ddpg.clone();
+    let lcfg = spac_learner::LearnerConfig {
+        run_id: run_id.clone(),
+        game: cfg.game.clone(),
+        algo: cfg.algo,
+        model,
+        seed: p.seed,
+        checkpoint_dir: None,
+        checkpoint_every: 0,
+        resume: false,
+        league: Some(league_addr.clone()),
+        replacement: cfg.learner.replacement.clone(),
+        ..cfg.learner.clone()
+    };
+    let (shared_tx, shared_rx) = tokio::sync::oneshot::channel();
+    let learner = tokio::spawn(spac_learner::serve_with(
+        learner_l,
+        lcfg,
+        stopped(),
+        move |s| {
+            let _ = shared_tx.send(s);
+        },
+    ));
+    let shared = match shared_rx.await {
+        Ok(s) => s,
+        Err(_) => {
+            let _ = stop_tx.send(true);
+            let e = match learner.await {
+                Ok(Err(e)) => anyhow::Error::from(e),
+                _ => anyhow::anyhow!("the learner stopped before serving"),
+            };
+            return Err(e.context("the learner did not start"));
+        }
+    };
+
+    let rows = (p.envs * cfg.worker.batch_steps.max(1)) as u64;
+    let n = p.workers as u64;
+    let shares: Vec<u64> = (0..n)
+        .map(|i| (p.env_steps / n + u64::from(i < p.env_steps % n)).max(1))
+        .collect();
+    // Batches are never cut short: each worker plays whole batches up to its share.
+    let expected: u64 = shares.iter().map(|s| s.div_ceil(rows) * rows).sum();
+    let abort = Arc::new(AtomicBool::new(false));
+    let sampler = {
+        let (shared, abort) = (shared.clone(), abort.clone());
+        std::thread::Builder::new()
+            .name("bench-sampler".into())
+            .spawn(move || sample(&shared, expected, &abort))?
+    };
+    let mut workers = Vec::new();
+    for (i, share) in (0..n).zip(shares) {
+        let w = spac_worker::WorkerConfig {
+            run_id: run_id.clone(),
+            worker_id: format!("bench-e2e-{i}"),
+            game,
+            learner: learner_addr.clone(),
+            league: Some(league_addr.clone()),
+            envs: p.envs,
+            seed: p.seed.wrapping_add(1 + i),
+            env_steps: share,
+            noise: ddpg.noise.clone(),
+            ..cfg.worker.clone()
+        };
+        let stats = Arc::new(spac_worker::WorkerStats::default());
+        workers.push(tokio::spawn(spac_worker::run_with_stats(
+            w,
+            stats,
+            stopped(),
+        )));
+    }
+    let mut failed = None;
+    for w in workers {
+        match w.await {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => failed = failed.or(Some(anyhow::Error::from(e))),
+            Err(e) => failed = failed.or(Some(anyhow::anyhow!("a worker panicked: {e}"))),
+        }
+    }
+    abort.store(true, Ordering::Relaxed);
+    let sampled = tokio::task::spawn_blocking(move || sampler.join())
+        .await?
+        .map_err(|_| anyhow::anyhow!("the sampler panicked"))?;
+    let _ = stop_tx.send(true);
+    let learned = learner.await;
+    let _ = league.await;
+    if let Some(e) = failed {
+        return Err(e.context("a worker failed"));
+    }
+    learned??;
+    let (Some(first), Some(last)) = (sampled.first, sampled.last) else {
+        anyhow::bail!(
+            "the learner ingested {} of {expected} env steps",
+            shared
+                .counters
+                .env_steps
+                .load(std::sync::atomic::Ordering::Relaxed)
+        );
+    };
+    let secs = last.0.duration_since(first.0).as_secs_f64();
+    let (idle, runq) = split(sampled.sched.0, sampled.sched.1, secs);
+    Ok(E2eFigures {
+        mode: "grpc",
+        env_steps: last.1 - first.1,
+        updates: last.2 - first.2,
+        secs,
+        learner_idle_pct: idle,
+        learner_runqueue_pct: runq,
+        queue_empty_pct: Some(sampled.empty as f64 * 100.0 / sampled.samples.max(1) as f64),
+    })
+}
