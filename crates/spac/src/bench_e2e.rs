@@ -18,8 +18,10 @@
 //! [`transport`] is `spac bench transport`: one `StreamTransitions` stream to a server that only
 //! decodes and acknowledges.
 
+mod threads;
 pub mod transport;
 
+use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -31,6 +33,7 @@ use spac_model::{DdpgConfig, SelfPlayConfig};
 use tokio::net::TcpListener;
 
 use crate::train::TrainConfig;
+use threads::{RUNTIME, STEPPERS, SchedStat, cpu_of, cpu_since, find_threads, refresh, split};
 
 /// What `spac bench e2e` runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -63,6 +66,10 @@ pub struct E2eFigures {
     pub learner_runqueue_pct: Option<f64>,
     /// gRPC only: share of 1 ms samples that found the training queue empty, percent.
     pub queue_empty_pct: Option<f64>,
+    /// gRPC only: CPU the workers' stepping threads used, percent of one core.
+    pub steppers_cpu_pct: Option<f64>,
+    /// gRPC only: CPU the async runtime's threads used (gRPC, league), percent of one core.
+    pub runtime_cpu_pct: Option<f64>,
 }
 
 impl E2eFigures {
@@ -91,7 +98,12 @@ impl E2eFigures {
             pct(self.learner_runqueue_pct),
         );
         if self.mode == "grpc" {
-            s.push_str(&format!(" queue_empty_pct={}", pct(self.queue_empty_pct)));
+            s.push_str(&format!(
+                " queue_empty_pct={} steppers_cpu_pct={} runtime_cpu_pct={}",
+                pct(self.queue_empty_pct),
+                pct(self.steppers_cpu_pct),
+                pct(self.runtime_cpu_pct)
+            ));
         }
         s
     }
@@ -145,15 +157,11 @@ pub fn local(p: &E2eParams) -> anyhow::Result<E2eFigures> {
         replacement: cfg.learner.replacement.clone(),
         seed: p.seed,
     };
-    let me = std::fs::read_to_string("/proc/thread-self/schedstat")
-        .ok()
-        .and_then(|s| SchedStat::parse(&s));
+    let me = SchedStat::of_this_thread();
     let t0 = Instant::now();
     let report = spac_model::selfplay::run(game, &mut learner, &sp, |_| {})?;
     let secs = t0.elapsed().as_secs_f64();
-    let after = std::fs::read_to_string("/proc/thread-self/schedstat")
-        .ok()
-        .and_then(|s| SchedStat::parse(&s));
+    let after = SchedStat::of_this_thread();
     let (idle, runq) = split(me, after, secs);
     Ok(E2eFigures {
         mode: "local",
@@ -163,53 +171,9 @@ pub fn local(p: &E2eParams) -> anyhow::Result<E2eFigures> {
         learner_idle_pct: idle,
         learner_runqueue_pct: runq,
         queue_empty_pct: None,
+        steppers_cpu_pct: None,
+        runtime_cpu_pct: None,
     })
-}
-
-/// A thread's scheduler statistics: nanoseconds on a CPU and runnable-but-waiting.
-#[derive(Debug, Clone, Copy)]
-struct SchedStat {
-    on_cpu_ns: u64,
-    runqueue_ns: u64,
-}
-
-impl SchedStat {
-    fn parse(s: &str) -> Option<SchedStat> {
-        let mut it = s.split_whitespace().map(str::parse::<u64>);
-        Some(SchedStat {
-            on_cpu_ns: it.next()?.ok()?,
-            runqueue_ns: it.next()?.ok()?,
-        })
-    }
-
-    fn of_task(tid: &str) -> Option<SchedStat> {
-        let s = std::fs::read_to_string(format!("/proc/self/task/{tid}/schedstat")).ok()?;
-        SchedStat::parse(&s)
-    }
-}
-
-/// (blocked %, runnable-without-CPU %) of a `secs` window between two readings.
-fn split(a: Option<SchedStat>, b: Option<SchedStat>, secs: f64) -> (Option<f64>, Option<f64>) {
-    let (Some(a), Some(b)) = (a, b) else {
-        return (None, None);
-    };
-    let wall = secs * 1e9;
-    let cpu = b.on_cpu_ns.saturating_sub(a.on_cpu_ns) as f64;
-    let runq = b.runqueue_ns.saturating_sub(a.runqueue_ns) as f64;
-    let idle = (1.0 - (cpu + runq) / wall).max(0.0) * 100.0;
-    (Some(idle), Some(runq / wall * 100.0))
-}
-
-/// The thread id of this process's thread named `name`.
-fn find_thread(name: &str) -> Option<String> {
-    std::fs::read_dir("/proc/self/task")
-        .ok()?
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .find(|tid| {
-            std::fs::read_to_string(format!("/proc/self/task/{tid}/comm"))
-                .is_ok_and(|c| c.trim() == name)
-        })
 }
 
 /// What the 1 ms sampler saw.
@@ -222,12 +186,15 @@ struct Sampled {
     samples: u64,
     empty: u64,
     sched: (Option<SchedStat>, Option<SchedStat>),
+    /// CPU of the stepping and runtime threads at `first`, and their latest readings (refreshed
+    /// every 20 ms, as the stepping threads exit before the last batch is ingested).
+    others: [(HashMap<String, u64>, HashMap<String, u64>); 2],
 }
 
 /// Polls the learner's counters every millisecond until `expected` env steps are in or `stop`.
 fn sample(shared: &spac_learner::Shared, expected: u64, stop: &AtomicBool) -> Sampled {
     use Ordering::Relaxed;
-    let tid = find_thread("spac-train");
+    let tid = find_threads("spac-train").into_iter().next();
     let sched = || tid.as_deref().and_then(SchedStat::of_task);
     let c = &shared.counters;
     let mut out = Sampled::default();
@@ -237,10 +204,16 @@ fn sample(shared: &spac_learner::Shared, expected: u64, stop: &AtomicBool) -> Sa
         if out.first.is_none() && steps > 0 {
             out.first = Some((now, steps, updates));
             out.sched.0 = sched();
+            out.others = [
+                (cpu_of(STEPPERS), HashMap::new()),
+                (cpu_of(RUNTIME), HashMap::new()),
+            ];
         }
         if steps >= expected {
             out.last = Some((now, steps, updates));
             out.sched.1 = sched();
+            refresh(&mut out.others[0].1, STEPPERS);
+            refresh(&mut out.others[1].1, RUNTIME);
             return out;
         }
         if stop.load(Relaxed) {
@@ -249,6 +222,10 @@ fn sample(shared: &spac_learner::Shared, expected: u64, stop: &AtomicBool) -> Sa
         if out.first.is_some() {
             out.samples += 1;
             out.empty += u64::from(c.queue_depth.load(Relaxed) == 0);
+            if out.samples % 20 == 0 {
+                refresh(&mut out.others[0].1, STEPPERS);
+                refresh(&mut out.others[1].1, RUNTIME);
+            }
         }
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -398,6 +375,7 @@ async fn grpc_run(
     };
     let secs = last.0.duration_since(first.0).as_secs_f64();
     let (idle, runq) = split(sampled.sched.0, sampled.sched.1, secs);
+    let [steppers, runtime] = &sampled.others;
     Ok(E2eFigures {
         mode: "grpc",
         env_steps: last.1 - first.1,
@@ -406,5 +384,7 @@ async fn grpc_run(
         learner_idle_pct: idle,
         learner_runqueue_pct: runq,
         queue_empty_pct: Some(sampled.empty as f64 * 100.0 / sampled.samples.max(1) as f64),
+        steppers_cpu_pct: Some(cpu_since(&steppers.0, &steppers.1) / secs.max(1e-9) * 100.0),
+        runtime_cpu_pct: Some(cpu_since(&runtime.0, &runtime.1) / secs.max(1e-9) * 100.0),
     })
 }
