@@ -18,13 +18,13 @@
 //! [`transport`] is `spac bench transport`: one `StreamTransitions` stream to a server that only
 //! decodes and acknowledges.
 
+mod sampler;
 mod threads;
 pub mod transport;
 
-use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::Context;
 use spac_env::GameKind;
@@ -33,7 +33,8 @@ use spac_model::{DdpgConfig, SelfPlayConfig};
 use tokio::net::TcpListener;
 
 use crate::train::TrainConfig;
-use threads::{RUNTIME, STEPPERS, SchedStat, cpu_of, cpu_since, find_threads, refresh, split};
+use sampler::{GROUPS, LEAGUE, sample};
+use threads::{SchedStat, cpu_since, cpu_us_per, split};
 
 /// What `spac bench e2e` runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -66,10 +67,13 @@ pub struct E2eFigures {
     pub learner_runqueue_pct: Option<f64>,
     /// gRPC only: share of 1 ms samples that found the training queue empty, percent.
     pub queue_empty_pct: Option<f64>,
-    /// gRPC only: CPU the workers' stepping threads used, percent of one core.
-    pub steppers_cpu_pct: Option<f64>,
-    /// gRPC only: CPU the async runtime's threads used (gRPC, league), percent of one core.
-    pub runtime_cpu_pct: Option<f64>,
+    /// CPU microseconds of the training thread per gradient step (the local loop's thread
+    /// also acts and steps the games).
+    pub learner_cpu_us_per_update: Option<f64>,
+    /// gRPC only: CPU of other thread groups, percent of one core: `steppers` (the workers'
+    /// stepping threads), `runtime` (the learner's and workers' async runtime: gRPC, policy
+    /// watch, result reports), `league` (the league's runtime: SQLite, snapshots).
+    pub others_cpu_pct: Vec<(&'static str, f64)>,
 }
 
 impl E2eFigures {
@@ -87,7 +91,7 @@ impl E2eFigures {
     pub fn line(&self) -> String {
         let pct = |v: Option<f64>| v.map_or_else(|| "na".to_string(), |x| format!("{x:.1}"));
         let mut s = format!(
-            "bench e2e mode={} env_steps_per_s={:.0} updates_per_s={:.0} env_steps={} updates={} secs={:.3} learner_idle_pct={} learner_runqueue_pct={}",
+            "bench e2e mode={} env_steps_per_s={:.0} updates_per_s={:.0} env_steps={} updates={} secs={:.3} learner_idle_pct={} learner_runqueue_pct={} learner_cpu_us_per_update={}",
             self.mode,
             self.env_steps_per_s(),
             self.updates_per_s(),
@@ -96,14 +100,13 @@ impl E2eFigures {
             self.secs,
             pct(self.learner_idle_pct),
             pct(self.learner_runqueue_pct),
+            pct(self.learner_cpu_us_per_update),
         );
         if self.mode == "grpc" {
-            s.push_str(&format!(
-                " queue_empty_pct={} steppers_cpu_pct={} runtime_cpu_pct={}",
-                pct(self.queue_empty_pct),
-                pct(self.steppers_cpu_pct),
-                pct(self.runtime_cpu_pct)
-            ));
+            s.push_str(&format!(" queue_empty_pct={}", pct(self.queue_empty_pct)));
+        }
+        for (name, v) in &self.others_cpu_pct {
+            s.push_str(&format!(" {name}_cpu_pct={v:.1}"));
         }
         s
     }
@@ -171,64 +174,9 @@ pub fn local(p: &E2eParams) -> anyhow::Result<E2eFigures> {
         learner_idle_pct: idle,
         learner_runqueue_pct: runq,
         queue_empty_pct: None,
-        steppers_cpu_pct: None,
-        runtime_cpu_pct: None,
+        learner_cpu_us_per_update: cpu_us_per(me, after, report.updates),
+        others_cpu_pct: Vec::new(),
     })
-}
-
-/// What the 1 ms sampler saw.
-#[derive(Debug, Default)]
-struct Sampled {
-    /// (instant, env steps, updates) when the first batch had been ingested.
-    first: Option<(Instant, u64, u64)>,
-    /// The same once every expected env step was in.
-    last: Option<(Instant, u64, u64)>,
-    samples: u64,
-    empty: u64,
-    sched: (Option<SchedStat>, Option<SchedStat>),
-    /// CPU of the stepping and runtime threads at `first`, and their latest readings (refreshed
-    /// every 20 ms, as the stepping threads exit before the last batch is ingested).
-    others: [(HashMap<String, u64>, HashMap<String, u64>); 2],
-}
-
-/// Polls the learner's counters every millisecond until `expected` env steps are in or `stop`.
-fn sample(shared: &spac_learner::Shared, expected: u64, stop: &AtomicBool) -> Sampled {
-    use Ordering::Relaxed;
-    let tid = find_threads("spac-train").into_iter().next();
-    let sched = || tid.as_deref().and_then(SchedStat::of_task);
-    let c = &shared.counters;
-    let mut out = Sampled::default();
-    loop {
-        let (steps, updates) = (c.env_steps.load(Relaxed), c.updates.load(Relaxed));
-        let now = Instant::now();
-        if out.first.is_none() && steps > 0 {
-            out.first = Some((now, steps, updates));
-            out.sched.0 = sched();
-            out.others = [
-                (cpu_of(STEPPERS), HashMap::new()),
-                (cpu_of(RUNTIME), HashMap::new()),
-            ];
-        }
-        if steps >= expected {
-            out.last = Some((now, steps, updates));
-            out.sched.1 = sched();
-            refresh(&mut out.others[0].1, STEPPERS);
-            refresh(&mut out.others[1].1, RUNTIME);
-            return out;
-        }
-        if stop.load(Relaxed) {
-            return out;
-        }
-        if out.first.is_some() {
-            out.samples += 1;
-            out.empty += u64::from(c.queue_depth.load(Relaxed) == 0);
-            if out.samples % 20 == 0 {
-                refresh(&mut out.others[0].1, STEPPERS);
-                refresh(&mut out.others[1].1, RUNTIME);
-            }
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
 }
 
 /// The gRPC run: league, learner and `workers` workers in this process over loopback TCP.
@@ -243,7 +191,15 @@ pub fn grpc(p: &E2eParams) -> anyhow::Result<E2eFigures> {
             .unwrap_or(0)
     ));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let out = crate::roles::runtime(2)?.block_on(grpc_run(p, cfg, game, ddpg, &dir));
+    let league_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name(LEAGUE)
+        .enable_all()
+        .build()
+        .context("cannot start the league's runtime")?;
+    let out =
+        crate::roles::runtime(2)?.block_on(grpc_run(p, cfg, game, ddpg, &dir, league_rt.handle()));
+    drop(league_rt);
     let _ = std::fs::remove_dir_all(&dir);
     out
 }
@@ -254,6 +210,7 @@ async fn grpc_run(
     game: GameKind,
     ddpg: DdpgConfig,
     dir: &std::path::Path,
+    league_rt: &tokio::runtime::Handle,
 ) -> anyhow::Result<E2eFigures> {
     let run_id = "bench-e2e".to_string();
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
@@ -264,13 +221,29 @@ async fn grpc_run(
         }
     };
 
-    let league_l = TcpListener::bind("127.0.0.1:0").await?;
-    let league_addr = league_l.local_addr()?.to_string();
+    // The league has a runtime of its own (as its own process would), so that its CPU time
+    // (SQLite with synchronous=FULL, snapshot storage) is reported apart.
     let league_cfg = spac_league::LeagueConfig {
         db: dir.join("league.db"),
         ..cfg.league.clone()
     };
-    let league = tokio::spawn(spac_league::serve(league_l, league_cfg, stopped()));
+    let (addr_tx, addr_rx) = tokio::sync::oneshot::channel();
+    let league_stop = stopped();
+    let league = league_rt.spawn(async move {
+        let l = TcpListener::bind("127.0.0.1:0").await?;
+        let _ = addr_tx.send(l.local_addr()?);
+        spac_league::serve(l, league_cfg, league_stop).await?;
+        anyhow::Ok(())
+    });
+    let league_addr = match addr_rx.await {
+        Ok(a) => a.to_string(),
+        Err(_) => {
+            return Err(match league.await {
+                Ok(Err(e)) => e.context("the league did not start"),
+                _ => anyhow::anyhow!("the league did not start"),
+            });
+        }
+    };
 
     let learner_l = TcpListener::bind("127.0.0.1:0").await?;
     let learner_addr = learner_l.local_addr()?.to_string();
@@ -375,7 +348,11 @@ async fn grpc_run(
     };
     let secs = last.0.duration_since(first.0).as_secs_f64();
     let (idle, runq) = split(sampled.sched.0, sampled.sched.1, secs);
-    let [steppers, runtime] = &sampled.others;
+    let others_cpu_pct = GROUPS
+        .iter()
+        .zip(&sampled.others)
+        .map(|((name, _), (a, b))| (*name, cpu_since(a, b) / secs.max(1e-9) * 100.0))
+        .collect();
     Ok(E2eFigures {
         mode: "grpc",
         env_steps: last.1 - first.1,
@@ -384,7 +361,7 @@ async fn grpc_run(
         learner_idle_pct: idle,
         learner_runqueue_pct: runq,
         queue_empty_pct: Some(sampled.empty as f64 * 100.0 / sampled.samples.max(1) as f64),
-        steppers_cpu_pct: Some(cpu_since(&steppers.0, &steppers.1) / secs.max(1e-9) * 100.0),
-        runtime_cpu_pct: Some(cpu_since(&runtime.0, &runtime.1) / secs.max(1e-9) * 100.0),
+        learner_cpu_us_per_update: cpu_us_per(sampled.sched.0, sampled.sched.1, last.2 - first.2),
+        others_cpu_pct,
     })
 }

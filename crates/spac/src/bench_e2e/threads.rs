@@ -4,6 +4,9 @@
 
 use std::collections::HashMap;
 
+/// On-CPU nanoseconds by thread id.
+pub(super) type CpuMap = HashMap<String, u64>;
+
 /// A thread's scheduler statistics: nanoseconds on a CPU and runnable-but-waiting.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct SchedStat {
@@ -48,6 +51,12 @@ pub(super) fn split(
     (Some(idle), Some(runq / wall * 100.0))
 }
 
+/// CPU microseconds between two readings per unit of `n`.
+pub(super) fn cpu_us_per(a: Option<SchedStat>, b: Option<SchedStat>, n: u64) -> Option<f64> {
+    let (a, b) = (a?, b?);
+    (n > 0).then(|| b.on_cpu_ns.saturating_sub(a.on_cpu_ns) as f64 / 1e3 / n as f64)
+}
+
 /// The ids of this process's threads named `name` (as the kernel truncates it: 15 bytes).
 pub(super) fn find_threads(name: &str) -> Vec<String> {
     let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
@@ -84,11 +93,6 @@ pub(super) fn cpu_since(before: &HashMap<String, u64>, after: &HashMap<String, u
         .sum::<u64>() as f64
         / 1e9
 }
-
-/// Thread names whose CPU time the gRPC line reports: the workers' stepping threads and the
-/// async runtime's threads (gRPC encode/decode, league, blocking pool).
-pub(super) const STEPPERS: &str = "spac-worker-ste";
-pub(super) const RUNTIME: &str = "tokio-rt-worker";
 
 #[cfg(test)]
 mod tests {
