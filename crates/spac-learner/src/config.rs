@@ -32,6 +32,9 @@ pub struct LearnerConfig {
     /// Publish new policies after this many gradient steps per side (the PPO family publishes
     /// after every update).
     pub publish_every: u64,
+    /// Store every this-many-th publication in the league (the first one and those after a
+    /// replacement always are): each stored snapshot is a durable write there.
+    pub league_publish_every: u64,
     /// Largest absolute reward accepted in a batch (absurd values are rejected).
     pub max_abs_reward: f32,
     /// Where checkpoints go (`None`: no checkpoints).
@@ -63,6 +66,7 @@ impl Default for LearnerConfig {
             drop_when_full: false,
             max_version_lag: 1,
             publish_every: 20,
+            league_publish_every: 10,
             max_abs_reward: 1.0e6,
             checkpoint_dir: None,
             checkpoint_every: 0,

@@ -159,7 +159,7 @@ pub async fn serve_with(
         std::sync::atomic::Ordering::Relaxed,
     );
     let mut train = TrainLoop::new(trainer, shared.clone(), cfg.clone(), state, to_league);
-    train.publish()?;
+    train.publish(true)?;
     if let Some(client) = &initial_client {
         // The first versions are stored before any worker can play with them, so every
         // result the league records refers to a snapshot it has.

@@ -59,6 +59,8 @@ pub(crate) struct TrainLoop {
     pub(crate) seen: HashMap<String, u64>,
     pub(crate) published: VecDeque<[u64; 2]>,
     pub(crate) last_publish: u64,
+    /// Publications so far (the league gets every `league_publish_every`-th).
+    publications: u64,
     pub(crate) last_checkpoint: u64,
     terminated: Vec<bool>,
     truncated: Vec<bool>,
@@ -133,6 +135,7 @@ impl TrainLoop {
             seen: HashMap::new(),
             published: VecDeque::new(),
             last_publish: updates,
+            publications: 0,
             last_checkpoint: updates,
             terminated: Vec::new(),
             truncated: Vec::new(),
@@ -202,7 +205,11 @@ impl TrainLoop {
 
     /// Versions are run-global and increase by one per snapshot; both sides are published
     /// together.
-    pub(crate) fn publish(&mut self) -> Result<(), LearnerError> {
+    /// With `to_league`, or on every `league_publish_every`-th publication, the snapshots are
+    /// also stored in the league.
+    pub(crate) fn publish(&mut self, to_league: bool) -> Result<(), LearnerError> {
+        self.publications += 1;
+        let to_league = to_league || self.publications % self.cfg.league_publish_every.max(1) == 0;
         let env_steps = self.env_steps();
         let mut snaps = Vec::with_capacity(2);
         let mut versions = [0u64; 2];
@@ -220,7 +227,7 @@ impl TrainLoop {
             versions[i] = v;
             snaps.push(wire);
         }
-        if let Some(tx) = &self.to_league {
+        if let Some(tx) = self.to_league.as_ref().filter(|_| to_league) {
             for s in &snaps {
                 if tx.try_send(s.clone()).is_err() {
                     tracing::warn!(
@@ -399,7 +406,7 @@ impl TrainLoop {
             let u = self.trainer.updates(0);
             let on_policy = self.trainer.segment_steps().is_some();
             if on_policy || u >= self.last_publish + self.cfg.publish_every.max(1) {
-                self.publish()?;
+                self.publish(false)?;
             }
             if self.cfg.checkpoint_every > 0
                 && u >= self.last_checkpoint + self.cfg.checkpoint_every
@@ -432,7 +439,7 @@ impl TrainLoop {
             margin = ev.margin,
             "replacement applied"
         );
-        self.publish()
+        self.publish(true)
     }
 
     fn checkpoint(&mut self) -> Result<String, LearnerError> {
