@@ -209,7 +209,10 @@ impl TrainLoop {
     /// also stored in the league.
     pub(crate) fn publish(&mut self, to_league: bool) -> Result<(), LearnerError> {
         self.publications += 1;
-        let to_league = to_league || self.publications % self.cfg.league_publish_every.max(1) == 0;
+        let to_league = to_league
+            || self
+                .publications
+                .is_multiple_of(self.cfg.league_publish_every.max(1));
         let env_steps = self.env_steps();
         let mut snaps = Vec::with_capacity(2);
         let mut versions = [0u64; 2];
@@ -343,11 +346,12 @@ impl TrainLoop {
             }
         }
         for (_, reply) in pending {
-            let _ = reply.send(
-                r.as_ref()
-                    .map(|i| *i)
-                    .map_err(|e| LearnerError::Invalid(e.to_string())),
-            );
+            let mine = match &r {
+                Ok(i) => Ok(*i),
+                Err(LearnerError::Stale(m)) => Err(LearnerError::Stale(m.clone())),
+                Err(e) => Err(LearnerError::Invalid(e.to_string())),
+            };
+            let _ = reply.send(mine);
         }
     }
 

@@ -210,7 +210,10 @@ impl Stepper {
     fn await_newer_policy(&mut self, links: &Links, wait: std::time::Duration) {
         let played = self.behavior.versions();
         let deadline = std::time::Instant::now() + wait;
-        while self.behavior.versions() == played && !links.stop.load(Ordering::Relaxed) {
+        // The learner publishes both sides together: wait for both, or the next segment would
+        // be played by one fresh and one stale policy.
+        let fresh = |b: &Behavior| b.versions().iter().zip(&played).all(|(now, was)| now > was);
+        while !fresh(&self.behavior) && !links.stop.load(Ordering::Relaxed) {
             let left = deadline.saturating_duration_since(std::time::Instant::now());
             if left.is_zero() {
                 tracing::debug!("no newer policy arrived; playing on with the current one");
