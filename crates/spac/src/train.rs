@@ -226,6 +226,19 @@ impl Role {
     }
 }
 
+/// Mean returns of the policy in `path` and of a random policy over 50 episodes of `game`.
+fn vs_random(game: &str, path: &Path, seed: u64) -> anyhow::Result<(f32, f32)> {
+    let kind: spac_env::GameKind = game
+        .parse()
+        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+    let snap = spac_core::PolicySnapshot::load(path)?;
+    let mut actor = spac_model::inference::FastActor::from_snapshot(&snap)?;
+    let mut random = spac_env::RandomPolicy::new(seed);
+    let mut g = kind.make();
+    let m = spac_env::head_to_head(&mut *g, &mut actor, &mut random, 50, seed ^ 0x5eed)?;
+    Ok((m.mean_a(), m.mean_b()))
+}
+
 /// Runs `spac train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     let (mut cfg, resume) = resolve(&a)?;
@@ -431,6 +444,13 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         (st.env_steps - start_steps) as f64 / elapsed.max(1e-9)
     );
     println!("{}", spac_league::client::format_standings(&standings));
+    match vs_random(&cfg.game, &pol.join("side0.safetensors"), cfg.seed) {
+        Ok((a, b)) => println!(
+            "side 0's final policy vs a random policy, 50 episodes (sides alternate): {a:+.3} vs {b:+.3} (margin {:+.3})",
+            a - b
+        ),
+        Err(e) => tracing::warn!(error = %e, "cannot evaluate the final policy"),
+    }
     println!(
         "run directory: {}\n  policies: {}\n  checkpoints: {} (last: {})\n  metrics: {}",
         dir.display(),
