@@ -308,6 +308,13 @@ async fn discover(addr: &str, expected: &[&str], symbols: &[&str]) -> Outside {
         for s in expected.iter().chain([&own]) {
             assert!(r.services.iter().any(|x| x == s), "{s} not in {r:?}");
         }
+        // Only what the server serves is listed (the other spac service is not).
+        for s in &r.services {
+            assert!(
+                expected.contains(&s.as_str()) || s.starts_with("grpc.reflection."),
+                "{s} listed by a server that does not serve it: {r:?}"
+            );
+        }
     }
     let not_reflection = |r: &Reflected| -> Vec<String> {
         r.services
@@ -357,12 +364,11 @@ fn an_outside_client_drives_league_and_learner_through_reflection() {
     );
     rt().block_on(async {
         let deadline = Instant::now() + Duration::from_secs(10);
-        let expected = ["spac.v1.League", "spac.v1.Learner", "grpc.health.v1.Health"];
 
         // The learner.
         let l = discover(
             &learner.addr,
-            &expected,
+            &["spac.v1.Learner", "grpc.health.v1.Health"],
             &["spac.v1.Learner", "grpc.health.v1.Health"],
         )
         .await;
@@ -384,7 +390,7 @@ fn an_outside_client_drives_league_and_learner_through_reflection() {
         // The league.
         let g = discover(
             &league.addr,
-            &expected,
+            &["spac.v1.League", "grpc.health.v1.Health"],
             &["spac.v1.League", "grpc.health.v1.Health"],
         )
         .await;

@@ -149,7 +149,7 @@ where
         .await
         .map_err(|e| LeagueError::Internal(format!("opening the store panicked: {e}")))??;
     let mut builder = spac_rpc::server(&cfg.net);
-    let (reporter, router) = spac_rpc::standard_router(&mut builder)?;
+    let (reporter, router) = spac_rpc::standard_router(&mut builder, "spac.v1.League")?;
     let router = router.add_service(
         LeagueServer::new(svc.clone())
             .max_decoding_message_size(cfg.net.max_message_bytes)

@@ -181,7 +181,7 @@ pub async fn serve_with(
     let cfg = Arc::new(cfg);
     let svc = service::LearnerService::new(shared.clone(), cfg.clone(), work_tx.clone(), closing);
     let mut builder = spac_rpc::server(&cfg.net);
-    let (reporter, router) = spac_rpc::standard_router(&mut builder)?;
+    let (reporter, router) = spac_rpc::standard_router(&mut builder, "spac.v1.Learner")?;
     spac_rpc::set_status(
         &reporter,
         "spac.v1.Learner",

@@ -115,19 +115,24 @@ pub enum RpcError {
 
 /// A router with the standard services every spac server answers: `grpc.health.v1.Health` and
 /// server reflection v1 and v1alpha (grpcurl 1.8 speaks only v1alpha) over spac's descriptor
-/// set. Add the server's own services to it; the reporter sets what health checks answer.
+/// set, listing `service` (e.g. `spac.v1.League`). Add the server's own service to it; the reporter sets what health checks answer.
 pub fn standard_router(
     builder: &mut Server,
+    service: &str,
 ) -> Result<(HealthReporter, tonic::transport::server::Router), RpcError> {
     let (reporter, health) = tonic_health::server::health_reporter();
-    let reflection_v1 = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(spac_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
-    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(spac_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1alpha()?;
+    // Every spac service is in one descriptor set: list only what this server serves.
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(spac_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .with_service_name(service)
+            .with_service_name("grpc.health.v1.Health")
+            .with_service_name("grpc.reflection.v1.ServerReflection")
+            .with_service_name("grpc.reflection.v1alpha.ServerReflection")
+    };
+    let reflection_v1 = reflection().build_v1()?;
+    let reflection_v1alpha = reflection().build_v1alpha()?;
     let router = builder
         .add_service(health)
         .add_service(reflection_v1)
