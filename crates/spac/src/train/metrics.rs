@@ -86,8 +86,9 @@ impl Metrics {
             .unwrap_or((0, f64::NAN));
         let v = |i: usize| st.policy_versions.get(i).copied().unwrap_or(0);
         self.bar.set_position(st.env_steps);
+        let eps = episodes as f64 / wall.as_secs_f64().max(1e-3);
         let msg = format!(
-            "| ret {:+.2}/{:+.2} | ep {} | upd {} | repl {} | champ v{} ({:.0})",
+            "| ret {:+.2}/{:+.2} | ep {} ({eps:.0}/s) | upd {} | repl {} | champ v{} ({:.0})",
             mean(0),
             mean(1),
             episodes,
