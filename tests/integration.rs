@@ -3,5 +3,6 @@
 
 mod cli;
 mod e2e;
+mod eval;
 mod outside;
 mod util;

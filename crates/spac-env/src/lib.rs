@@ -27,6 +27,7 @@
 //! - [`vec_game`]: [`VecGame`], N instances with automatic reset into flat buffers;
 //! - [`policy`]: the [`Policy`] trait, [`RandomPolicy`], seed derivation;
 //! - [`play`]: whole episodes and head-to-head series with fixed policies;
+//! - [`pk`]: the paper's PK statistics (means with 95% intervals, wins, draws, losses, metrics);
 //! - [`registry`]: [`GameKind`], names to games and scripted policies;
 //! - [`scene`] and [`render`]: frames as shapes, rasterised to RGBA and animated GIFs;
 //! - [`events`]: hits, misses, scores, bounces; [`error`]: [`GameError`].
@@ -35,6 +36,7 @@ pub mod error;
 pub mod events;
 pub mod game;
 pub mod games;
+pub mod pk;
 pub mod play;
 pub mod policy;
 pub mod registry;
@@ -45,6 +47,7 @@ pub mod vec_game;
 pub use error::GameError;
 pub use events::Events;
 pub use game::{Game, GameSpec, MAX_JOINT_ACTION, SIDES, Status, Step, StepInfo};
+pub use pk::{PkReport, PkSide, pk_report};
 pub use play::{EpisodeSummary, Matchup, head_to_head, play_episode};
 pub use policy::{Policy, RandomPolicy, derive_seed, mix64};
 pub use registry::GameKind;

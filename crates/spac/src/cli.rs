@@ -6,7 +6,7 @@ use std::time::Duration;
 use clap::{Parser, Subcommand};
 use spac_env::GameKind;
 
-use crate::render::Player;
+use crate::eval::PolicyRef;
 
 /// Self-Play Actor-Critic: train game-playing agents by self-play with a comprehensive critic.
 #[derive(Debug, Parser)]
@@ -29,7 +29,11 @@ pub enum Command {
     Learner(crate::roles::LearnerArgs),
     /// Run a rollout worker.
     Worker(crate::roles::WorkerArgs),
-    /// Play one episode with built-in players and write it as an animated GIF.
+    /// Head-to-head ("PK") between two policies, each on each side half the time.
+    Pk(PkArgs),
+    /// Evaluate one policy against random, scripted or another policy.
+    Eval(EvalArgs),
+    /// Play one episode (built-in players or trained policies) and write it as an animated GIF.
     Render(RenderArgs),
     /// List the games with their observation, state and action sizes.
     Games,
@@ -88,21 +92,85 @@ pub struct QueryArgs {
     pub run: String,
 }
 
+/// Options of a PK series.
+#[derive(Debug, clap::Args)]
+pub struct PkOpts {
+    /// The game (default: the policies' game).
+    #[arg(long, value_parser = parse_game)]
+    pub game: Option<GameKind>,
+    /// Episodes to play.
+    #[arg(long, default_value_t = 50)]
+    pub episodes: usize,
+    /// Seed of the episodes and of random players.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Return difference at or below which an episode is a draw.
+    #[arg(long, default_value_t = 0.0)]
+    pub draw_margin: f64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Arguments of `spac pk`.
+#[derive(Debug, clap::Args)]
+pub struct PkArgs {
+    /// Policy A: `random`, `scripted`, a policy file, or a run directory (`runs/<id>[:side]`).
+    pub a: String,
+    /// Policy B, the same forms.
+    pub b: String,
+    /// Series options.
+    #[command(flatten)]
+    pub opts: PkOpts,
+}
+
+/// Arguments of `spac eval`.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// The policy to evaluate (policy file or run directory).
+    pub policy: String,
+    /// Opponent: `random`, `scripted`, or a (well-trained) policy.
+    #[arg(long, default_value = "random")]
+    pub vs: String,
+    /// Series options.
+    #[command(flatten)]
+    pub opts: PkOpts,
+}
+
+fn pk_command(a: &str, b: &str, o: &PkOpts) -> anyhow::Result<()> {
+    let (a, b): (PolicyRef, PolicyRef) = (a.parse()?, b.parse()?);
+    let game = crate::eval::resolve_game(o.game, &[&a, &b])?;
+    anyhow::ensure!(o.draw_margin >= 0.0, "--draw-margin must be at least 0");
+    let r = crate::eval::pk(game, &a, &b, o.episodes, o.seed, o.draw_margin)?;
+    if o.json {
+        println!("{}", crate::eval::json(game, &a, &b, &r));
+    } else {
+        print!("{}", crate::eval::format(game, &a, &b, &r));
+    }
+    Ok(())
+}
+
 /// Arguments of `spac render`.
 #[derive(Debug, clap::Args)]
 pub struct RenderArgs {
-    /// The game to play.
-    #[arg(long, default_value = "pong", value_parser = parse_game)]
-    pub game: GameKind,
+    /// The game to play (default: the policies' game, or pong with built-in players).
+    #[arg(long, value_parser = parse_game)]
+    pub game: Option<GameKind>,
     /// Output GIF file.
     #[arg(long, default_value = "episode.gif")]
     pub out: PathBuf,
-    /// Player on side 0 (blue).
-    #[arg(long, value_enum, default_value = "scripted")]
-    pub blue: Player,
-    /// Player on side 1 (red).
-    #[arg(long, value_enum, default_value = "random")]
-    pub red: Player,
+    /// Policy on side 0 (blue): `random`, `scripted`, a policy file or a run directory.
+    #[arg(value_name = "POLICY")]
+    pub policy: Option<String>,
+    /// Policy on side 1 (red) when POLICY is given (default: random).
+    #[arg(long)]
+    pub vs: Option<String>,
+    /// Player on side 0 (blue) when no POLICY is given.
+    #[arg(long, default_value = "scripted")]
+    pub blue: String,
+    /// Player on side 1 (red) when no POLICY is given.
+    #[arg(long, default_value = "random")]
+    pub red: String,
     /// Episode seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -187,17 +255,25 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         },
         Command::Learner(a) => crate::roles::learner(a)?,
         Command::Worker(a) => crate::roles::worker(a)?,
+        Command::Pk(a) => pk_command(&a.a, &a.b, &a.opts)?,
+        Command::Eval(a) => pk_command(&a.policy, &a.vs, &a.opts)?,
         Command::Render(a) => {
-            let s = crate::render::render(
-                a.game,
-                [a.blue, a.red],
-                a.seed,
-                &a.out,
-                (a.width, a.height),
-            )?;
+            let (blue, red): (PolicyRef, PolicyRef) = match &a.policy {
+                Some(p) => (p.parse()?, a.vs.as_deref().unwrap_or("random").parse()?),
+                None => (a.blue.parse()?, a.red.parse()?),
+            };
+            let any_file = [&blue, &red]
+                .iter()
+                .any(|p| matches!(p, PolicyRef::File(_)));
+            let game = match a.game {
+                None if !any_file => GameKind::Pong,
+                g => crate::eval::resolve_game(g, &[&blue, &red])?,
+            };
+            let s =
+                crate::render::render(game, [&blue, &red], a.seed, &a.out, (a.width, a.height))?;
             println!(
                 "rendered {} ({} steps) to {}: blue {:.3}, red {:.3}, events {:?}",
-                a.game,
+                game,
                 s.length,
                 a.out.display(),
                 s.returns[0],

@@ -6,6 +6,7 @@
 //! # Layout
 //! - [`cli`]: argument definitions and dispatch;
 //! - [`render`]: `spac render`, an episode as an animated GIF;
+//! - [`eval`]: `spac pk` and `spac eval`, head-to-head series with confidence intervals;
 //! - [`bench`]: `spac bench`, machine-readable throughput lines;
 //! - [`bench_e2e`]: `spac bench e2e|transport`, local loop vs loopback gRPC, and one stream;
 //! - [`roles`]: `spac league|learner|worker`, each role alone;
@@ -16,6 +17,7 @@
 pub mod bench;
 pub mod bench_e2e;
 pub mod cli;
+pub mod eval;
 pub mod league_cli;
 pub mod render;
 pub mod roles;

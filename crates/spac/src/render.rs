@@ -6,37 +6,22 @@ use std::path::Path;
 
 use anyhow::Context;
 use spac_env::render::record_episode;
-use spac_env::{EpisodeSummary, GameKind, Policy, RandomPolicy, derive_seed};
+use spac_env::{EpisodeSummary, GameKind, derive_seed};
 
-/// Which built-in player controls a side.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Player {
-    /// Uniform random actions, as in the paper's "vs random" evaluation.
-    Random,
-    /// The game's scripted heuristic.
-    Scripted,
-}
+use crate::eval::PolicyRef;
 
-impl Player {
-    fn policy(self, game: GameKind, seed: u64) -> Box<dyn Policy> {
-        match self {
-            Player::Random => Box::new(RandomPolicy::new(seed)),
-            Player::Scripted => game.scripted(),
-        }
-    }
-}
-
-/// Plays one episode of `game` with `players[s]` on side `s` and writes it to `out`.
+/// Plays one episode of `game` with `players[s]` on side `s` (built-in players or trained
+/// policies) and writes it to `out`.
 pub fn render(
     game: GameKind,
-    players: [Player; 2],
+    players: [&PolicyRef; 2],
     seed: u64,
     out: &Path,
     size: (u32, u32),
 ) -> anyhow::Result<EpisodeSummary> {
     let mut g = game.make();
-    let mut p0 = players[0].policy(game, derive_seed(seed, 1, 0));
-    let mut p1 = players[1].policy(game, derive_seed(seed, 1, 1));
+    let mut p0 = players[0].load(game, derive_seed(seed, 1, 0))?;
+    let mut p1 = players[1].load(game, derive_seed(seed, 1, 1))?;
     let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
     let (summary, w) = record_episode(
         &mut *g,

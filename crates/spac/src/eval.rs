@@ -1,0 +1,186 @@
+//! `spac pk` and `spac eval`: the paper's head-to-head ("PK") evaluation and its complementary
+//! evaluations (vs random, vs scripted, vs a well-trained policy).
+//!
+//! A policy is named by a [`PolicyRef`]: `random`, `scripted`, a policy snapshot file
+//! (`*.safetensors`), or a run directory (`runs/<id>`, its final `policies/side0.safetensors`;
+//! `runs/<id>:1` for side 1).
+
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use anyhow::Context;
+use spac_core::PolicySnapshot;
+use spac_env::{GameKind, PkReport, Policy, RandomPolicy, head_to_head, pk_report};
+use spac_model::inference::FastActor;
+
+/// Where a policy comes from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PolicyRef {
+    /// Uniform random actions.
+    Random,
+    /// The game's scripted heuristic.
+    Scripted,
+    /// A policy snapshot file.
+    File(PathBuf),
+}
+
+impl FromStr for PolicyRef {
+    type Err = anyhow::Error;
+
+    fn from_str(s: &str) -> anyhow::Result<PolicyRef> {
+        match s {
+            "random" => return Ok(PolicyRef::Random),
+            "scripted" => return Ok(PolicyRef::Scripted),
+            _ => {}
+        }
+        let (path, side) = match s.rsplit_once(':') {
+            Some((p, side @ ("0" | "1"))) => (p, side),
+            _ => (s, "0"),
+        };
+        let p = Path::new(path);
+        if p.is_dir() {
+            let f = p.join(format!("policies/side{side}.safetensors"));
+            anyhow::ensure!(
+                f.is_file(),
+                "{} is a directory without {} (is it a finished spac run?)",
+                p.display(),
+                f.display()
+            );
+            return Ok(PolicyRef::File(f));
+        }
+        anyhow::ensure!(
+            p.is_file(),
+            "`{s}` is not `random`, `scripted`, a policy file or a run directory"
+        );
+        Ok(PolicyRef::File(p.to_path_buf()))
+    }
+}
+
+impl PolicyRef {
+    /// The game a snapshot was trained on (`None` for built-in players).
+    pub fn game(&self) -> anyhow::Result<Option<GameKind>> {
+        match self {
+            PolicyRef::File(p) => {
+                let s = PolicySnapshot::load(p)
+                    .with_context(|| format!("cannot load policy {}", p.display()))?;
+                Ok(Some(s.game.parse().map_err(|e: spac_env::GameError| {
+                    anyhow::anyhow!("{}: {e}", p.display())
+                })?))
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// A policy that plays `game`.
+    pub fn load(&self, game: GameKind, seed: u64) -> anyhow::Result<Box<dyn Policy>> {
+        Ok(match self {
+            PolicyRef::Random => Box::new(RandomPolicy::new(seed)),
+            PolicyRef::Scripted => game.scripted(),
+            PolicyRef::File(p) => {
+                let s = PolicySnapshot::load(p)
+                    .with_context(|| format!("cannot load policy {}", p.display()))?;
+                let spec = game.spec();
+                anyhow::ensure!(
+                    s.game == spec.name && s.obs_dim() == spec.obs_dim,
+                    "{} is a {} policy; it cannot play {}",
+                    p.display(),
+                    s.game,
+                    spec.name
+                );
+                Box::new(FastActor::from_snapshot(&s)?)
+            }
+        })
+    }
+
+    /// A short label.
+    pub fn label(&self) -> String {
+        match self {
+            PolicyRef::Random => "random".into(),
+            PolicyRef::Scripted => "scripted".into(),
+            PolicyRef::File(p) => p.display().to_string(),
+        }
+    }
+}
+
+/// The game of a series: `--game`, else the first snapshot's game; snapshots must agree.
+pub fn resolve_game(game: Option<GameKind>, refs: &[&PolicyRef]) -> anyhow::Result<GameKind> {
+    let mut found = game;
+    for r in refs {
+        if let Some(g) = r.game()? {
+            match found {
+                None => found = Some(g),
+                Some(f) if f != g => {
+                    anyhow::bail!("{} is a {g} policy, but the series is {f}", r.label())
+                }
+                _ => {}
+            }
+        }
+    }
+    found.context("name the game with --game (no policy file to take it from)")
+}
+
+/// Plays `episodes` PK episodes of A against B (A on each side half the time).
+pub fn pk(
+    game: GameKind,
+    a: &PolicyRef,
+    b: &PolicyRef,
+    episodes: usize,
+    seed: u64,
+    draw_margin: f64,
+) -> anyhow::Result<PkReport> {
+    anyhow::ensure!(episodes >= 2, "--episodes must be at least 2");
+    let mut pa = a.load(game, spac_env::derive_seed(seed, 0xa, 0))?;
+    let mut pb = b.load(game, spac_env::derive_seed(seed, 0xb, 0))?;
+    let mut g = game.make();
+    let m = head_to_head(&mut *g, &mut *pa, &mut *pb, episodes, seed)?;
+    Ok(pk_report(&m, draw_margin))
+}
+
+/// The report as text.
+pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> String {
+    let side = |name: &str, s: &spac_env::PkSide| {
+        format!(
+            "{name:<40} {:+9.3} ± {:<7.3} {:>4} {:>5} {:>6} {:>7.2} {:>7.2}\n",
+            s.mean, s.ci95, s.wins, s.draws, s.losses, s.hits, s.scores
+        )
+    };
+    let mut out = format!(
+        "{game}: {} episodes, each policy on each side half the time\n{:<40} {:>21} {:>4} {:>5} {:>6} {:>7} {:>7}\n",
+        r.a.episodes, "policy", "mean return ± 95% CI", "wins", "draws", "losses", "hits", "scores"
+    );
+    out += &side(&a.label(), &r.a);
+    out += &side(&b.label(), &r.b);
+    out += &format!(
+        "margin A - B: {:+.3} ± {:.3} ({}); paddle bounces per episode: {:.2}\n",
+        r.margin,
+        r.margin_ci95,
+        if r.a_significantly_better() {
+            "A significantly better"
+        } else if r.margin + r.margin_ci95 < 0.0 {
+            "B significantly better"
+        } else {
+            "not significant"
+        },
+        r.paddle_bounces
+    );
+    out
+}
+
+/// The report as one JSON object.
+pub fn json(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> serde_json::Value {
+    let side = |label: String, s: &spac_env::PkSide| {
+        serde_json::json!({
+            "policy": label, "mean": s.mean, "ci95": s.ci95, "wins": s.wins, "draws": s.draws,
+            "losses": s.losses, "episodes": s.episodes,
+            "metrics": { "hits": s.hits, "scores": s.scores },
+        })
+    };
+    serde_json::json!({
+        "game": game.name(),
+        "a": side(a.label(), &r.a),
+        "b": side(b.label(), &r.b),
+        "margin": r.margin,
+        "margin_ci95": r.margin_ci95,
+        "metrics": { "paddle_bounces": r.paddle_bounces },
+    })
+}

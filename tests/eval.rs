@@ -1,0 +1,107 @@
+//! `spac pk`, `spac eval` and `spac render POLICY` on a policy trained by `spac train`.
+
+use crate::util::run;
+
+fn json(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn pk_of_a_trained_policy_against_random_and_against_itself() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().to_str().unwrap();
+    let out = run(&[
+        "train",
+        "--workers",
+        "1",
+        "--env-steps",
+        "24000",
+        "--seed",
+        "3",
+        "--runs-dir",
+        runs,
+        "--run-id",
+        "pk",
+        "--no-progress",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run_dir = dir.path().join("pk");
+    let policy = run_dir.to_str().unwrap();
+
+    let r = json(&run(&[
+        "pk",
+        policy,
+        "random",
+        "--episodes",
+        "50",
+        "--json",
+    ]));
+    assert_eq!(r["game"], "push");
+    let (a, b) = (&r["a"], &r["b"]);
+    assert_eq!(a["episodes"], 50);
+    let margin = r["margin"].as_f64().unwrap();
+    let ci = r["margin_ci95"].as_f64().unwrap();
+    assert!(margin - ci > 0.0, "trained vs random not significant: {r}");
+    assert!(a["wins"].as_u64().unwrap() >= 35, "{r}");
+    assert_eq!(
+        a["wins"].as_u64().unwrap() + a["draws"].as_u64().unwrap() + a["losses"].as_u64().unwrap(),
+        50
+    );
+    assert_eq!(a["wins"], b["losses"]);
+    assert!(a["mean"].as_f64().unwrap() > b["mean"].as_f64().unwrap());
+
+    // Against itself: each copy plays each side half the time, so the margin is ~0.
+    let file = run_dir.join("policies/side0.safetensors");
+    let f = file.to_str().unwrap();
+    let r = json(&run(&["pk", f, f, "--episodes", "50", "--json"]));
+    let margin = r["margin"].as_f64().unwrap();
+    let ci = r["margin_ci95"].as_f64().unwrap();
+    assert!(
+        margin.abs() <= ci,
+        "a policy against itself should be even: {r}"
+    );
+
+    // The text form, and eval against the scripted player.
+    let out = run(&["eval", policy, "--vs", "scripted", "--episodes", "10"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && text.contains("margin A - B"),
+        "{text}"
+    );
+
+    // A replay of the trained policy; the game comes from the snapshot.
+    let gif = dir.path().join("match.gif");
+    let out = run(&[
+        "render",
+        policy,
+        "--vs",
+        "random",
+        "--out",
+        gif.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (_, _, frames, _) = crate::util::decode_gif(&gif);
+    assert_eq!(frames, 26, "push: the reset frame and 25 steps");
+
+    // A push policy cannot play pong; a missing file is named.
+    let out = run(&["pk", f, "random", "--game", "pong"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("push"), "{err}");
+    let out = run(&["pk", "no/such.safetensors", "random"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no/such.safetensors"));
+}
