@@ -97,6 +97,47 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
     let (_, _, frames, _) = crate::util::decode_gif(&gif);
     assert_eq!(frames, 26, "push: the reset frame and 25 steps");
 
+    // The run's league database, served again: its champion and latest snapshots by reference.
+    let league = crate::util::Proc::start(
+        &[
+            "league",
+            "--addr",
+            "127.0.0.1:0",
+            "--db",
+            run_dir.join("league.db").to_str().unwrap(),
+        ],
+        "warn",
+    );
+    let champion = format!("league://{}/pk/champion", league.addr);
+    let latest = format!("league://{}/pk/side1", league.addr);
+    let r = json(&run(&[
+        "pk",
+        &champion,
+        "random",
+        "--episodes",
+        "30",
+        "--json",
+    ]));
+    assert_eq!(r["a"]["policy"], champion.as_str());
+    assert!(r["margin"].as_f64().unwrap() > 0.0, "{r}");
+    let r = json(&run(&[
+        "pk",
+        &latest,
+        &champion,
+        "--episodes",
+        "10",
+        "--json",
+    ]));
+    assert_eq!(r["a"]["episodes"], 10);
+    let out = run(&[
+        "pk",
+        &format!("league://{}/nope/champion", league.addr),
+        "random",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("nope"), "{err}");
+    drop(league);
+
     // A push policy cannot play pong; a missing file is named.
     let out = run(&["pk", f, "random", "--game", "pong"]);
     let err = String::from_utf8_lossy(&out.stderr);

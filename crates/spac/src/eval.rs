@@ -3,7 +3,8 @@
 //!
 //! A policy is named by a [`PolicyRef`]: `random`, `scripted`, a policy snapshot file
 //! (`*.safetensors`), or a run directory (`runs/<id>`, its final `policies/side0.safetensors`;
-//! `runs/<id>:1` for side 1).
+//! `runs/<id>:1` for side 1), or a snapshot stored in a league:
+//! `league://HOST:PORT/RUN/champion`, `.../RUN/side0` (latest of a side) or `.../RUN/v12`.
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -22,6 +23,8 @@ pub enum PolicyRef {
     Scripted,
     /// A policy snapshot file.
     File(PathBuf),
+    /// A snapshot fetched from a league (`league://...`), and where it came from.
+    Stored(Box<PolicySnapshot>, String),
 }
 
 impl FromStr for PolicyRef {
@@ -32,6 +35,11 @@ impl FromStr for PolicyRef {
             "random" => return Ok(PolicyRef::Random),
             "scripted" => return Ok(PolicyRef::Scripted),
             _ => {}
+        }
+        if let Some(rest) = s.strip_prefix("league://") {
+            let snap = fetch_from_league(rest)
+                .with_context(|| format!("cannot fetch the policy `{s}` from its league"))?;
+            return Ok(PolicyRef::Stored(Box::new(snap), s.to_string()));
         }
         let (path, side) = match s.rsplit_once(':') {
             Some((p, side @ ("0" | "1"))) => (p, side),
@@ -60,6 +68,11 @@ impl PolicyRef {
     /// The game a snapshot was trained on (`None` for built-in players).
     pub fn game(&self) -> anyhow::Result<Option<GameKind>> {
         match self {
+            PolicyRef::Stored(snap, _) => {
+                Ok(Some(snap.game.parse().map_err(
+                    |e: spac_env::GameError| anyhow::anyhow!("{e}"),
+                )?))
+            }
             PolicyRef::File(p) => {
                 let s = PolicySnapshot::load(p)
                     .with_context(|| format!("cannot load policy {}", p.display()))?;
@@ -76,6 +89,16 @@ impl PolicyRef {
         Ok(match self {
             PolicyRef::Random => Box::new(RandomPolicy::new(seed)),
             PolicyRef::Scripted => game.scripted(),
+            PolicyRef::Stored(snap, name) => {
+                let spec = game.spec();
+                anyhow::ensure!(
+                    snap.game == spec.name && snap.obs_dim() == spec.obs_dim,
+                    "{name} is a {} policy; it cannot play {}",
+                    snap.game,
+                    spec.name
+                );
+                Box::new(FastActor::from_snapshot(snap)?)
+            }
             PolicyRef::File(p) => {
                 let s = PolicySnapshot::load(p)
                     .with_context(|| format!("cannot load policy {}", p.display()))?;
@@ -98,8 +121,43 @@ impl PolicyRef {
             PolicyRef::Random => "random".into(),
             PolicyRef::Scripted => "scripted".into(),
             PolicyRef::File(p) => p.display().to_string(),
+            PolicyRef::Stored(_, name) => name.clone(),
         }
     }
+}
+
+/// `HOST:PORT/RUN/WHICH` → the league's stored snapshot (hash and shapes checked).
+fn fetch_from_league(rest: &str) -> anyhow::Result<PolicySnapshot> {
+    use spac_proto::v1::get_policy_request::Which;
+    let mut parts = rest.splitn(3, '/');
+    let (addr, run, which) = match (parts.next(), parts.next(), parts.next()) {
+        (Some(a), Some(r), Some(w)) if !a.is_empty() && !r.is_empty() => (a, r, w),
+        _ => anyhow::bail!("expected league://HOST:PORT/RUN/champion|side0|side1|v<N>"),
+    };
+    let which = match which {
+        "champion" => Which::Champion(true),
+        "side0" => Which::LatestOf(spac_proto::v1::Side::Zero as i32),
+        "side1" => Which::LatestOf(spac_proto::v1::Side::One as i32),
+        v => Which::Version(
+            v.strip_prefix('v')
+                .and_then(|n| n.parse().ok())
+                .with_context(|| format!("`{v}` is not champion, side0, side1 or v<N>"))?,
+        ),
+    };
+    let net = spac_rpc::NetConfig::default();
+    crate::roles::runtime(1)?.block_on(async {
+        let ch = spac_rpc::connect(addr, &net).await?;
+        let mut c = spac_proto::v1::league_client::LeagueClient::new(ch)
+            .max_decoding_message_size(net.max_message_bytes);
+        let mut req = tonic::Request::new(spac_proto::v1::GetPolicyRequest {
+            run_id: run.to_string(),
+            which: Some(which),
+        });
+        req.set_timeout(net.call_timeout());
+        let m = c.get_policy(req).await?.into_inner();
+        let (_, snap) = spac_proto::snapshot_from_wire(&m)?;
+        Ok(snap)
+    })
 }
 
 /// The game of a series: `--game`, else the first snapshot's game; snapshots must agree.
