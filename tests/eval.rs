@@ -136,6 +136,38 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("nope"), "{err}");
+    // A round-robin among the best stored snapshots.
+    let out = run(&[
+        "league",
+        "tournament",
+        "--addr",
+        &league.addr,
+        "--run",
+        "pk",
+        "--top",
+        "3",
+        "--episodes",
+        "4",
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(text.contains("3 snapshots, 4 episodes per pair"), "{text}");
+    // Each entrant plays 2 opponents x 4 episodes.
+    let rows: Vec<&str> = text.lines().skip(2).collect();
+    assert_eq!(rows.len(), 3, "{text}");
+    for r in &rows {
+        let f: Vec<u32> = r
+            .split_whitespace()
+            .skip(5)
+            .take(3)
+            .map(|x| x.parse().unwrap())
+            .collect();
+        assert_eq!(f.iter().sum::<u32>(), 8, "{r}");
+    }
     drop(league);
 
     // A push policy cannot play pong; a missing file is named.

@@ -79,6 +79,22 @@ pub enum LeagueQuery {
         #[arg(long, default_value = "127.0.0.1:50050")]
         addr: String,
     },
+    /// Round-robin PK among a run's best-rated stored snapshots, rated by Elo (printed, not
+    /// stored in the league).
+    Tournament {
+        /// Which league and run.
+        #[command(flatten)]
+        q: QueryArgs,
+        /// Snapshots taking part (the best-rated ones that have stored weights).
+        #[arg(long, default_value_t = 6)]
+        top: usize,
+        /// Episodes per pair (each policy on each side half the time).
+        #[arg(long, default_value_t = 20)]
+        episodes: usize,
+        /// Episode seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
 }
 
 /// Which league and run a query is about.
