@@ -108,30 +108,24 @@ pub fn pk_report(m: &Matchup, draw_margin: f64) -> PkReport {
             m.events.iter().map(|e| f64::from(f(e))).sum::<f64>() / n as f64
         }
     };
-    let (ma, ca) = mean_ci95(&a);
-    let (mb, cb) = mean_ci95(&b);
     let (margin, margin_ci95) = mean_ci95(&diff);
+    // One policy's line; `i` is its side in the events (A = 0, B = 1).
+    let side = |returns: &[f64], wins, losses, i: usize| {
+        let (mean, ci95) = mean_ci95(returns);
+        PkSide {
+            mean,
+            ci95,
+            wins,
+            draws: d,
+            losses,
+            episodes: n,
+            hits: per(&|e| e.hits[i]),
+            scores: per(&|e| e.scores[i]),
+        }
+    };
     PkReport {
-        a: PkSide {
-            mean: ma,
-            ci95: ca,
-            wins: wa,
-            draws: d,
-            losses: wb,
-            episodes: n,
-            hits: per(&|e| e.hits[0]),
-            scores: per(&|e| e.scores[0]),
-        },
-        b: PkSide {
-            mean: mb,
-            ci95: cb,
-            wins: wb,
-            draws: d,
-            losses: wa,
-            episodes: n,
-            hits: per(&|e| e.hits[1]),
-            scores: per(&|e| e.scores[1]),
-        },
+        a: side(&a, wa, wb, 0),
+        b: side(&b, wb, wa, 1),
         margin,
         margin_ci95,
         paddle_bounces: per(&|e| e.paddle_bounces()),

@@ -98,17 +98,19 @@ fn merge<'a>(parts: impl Iterator<Item = &'a Transitions> + Clone) -> Transition
     for t in 0..s.steps {
         for b in parts.clone() {
             let n = b.shape.envs;
-            let cut = |col: &[f32], w: usize| col[t * n * w..(t + 1) * n * w].to_vec();
-            out.obs.extend(cut(&b.obs, p * od));
-            out.extra.extend(cut(&b.extra, 2 * ed));
-            out.actions.extend(cut(&b.actions, p * ad));
-            out.rewards.extend(cut(&b.rewards, p));
-            out.next_obs.extend(cut(&b.next_obs, p * od));
-            out.next_extra.extend(cut(&b.next_extra, 2 * ed));
+            // Step t's rows of a column with w values per environment.
+            let rows = |w: usize| (t * n * w)..((t + 1) * n * w);
+            out.obs.extend_from_slice(&b.obs[rows(p * od)]);
+            out.extra.extend_from_slice(&b.extra[rows(2 * ed)]);
+            out.actions.extend_from_slice(&b.actions[rows(p * ad)]);
+            out.rewards.extend_from_slice(&b.rewards[rows(p)]);
+            out.next_obs.extend_from_slice(&b.next_obs[rows(p * od)]);
+            out.next_extra
+                .extend_from_slice(&b.next_extra[rows(2 * ed)]);
             out.done.extend_from_slice(&b.done[t * n..(t + 1) * n]);
             if !b.log_probs.is_empty() {
-                out.log_probs.extend(cut(&b.log_probs, p));
-                out.means.extend(cut(&b.means, p * ad));
+                out.log_probs.extend_from_slice(&b.log_probs[rows(p)]);
+                out.means.extend_from_slice(&b.means[rows(p * ad)]);
             }
         }
     }

@@ -273,7 +273,17 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     cfg.worker.noise = cfg.learner.model.ddpg.noise.clone();
     write_toml(&dir.join("config.toml"), &cfg)?;
     crate::roles::log_config("train", &cfg);
-    crate::roles::runtime(2)?.block_on(run(cfg, dir, a.no_progress))
+    let (game, seed) = (cfg.game.clone(), cfg.seed);
+    let summary = crate::roles::runtime(2)?.block_on(run(cfg, dir, a.no_progress))?;
+    // Episodes are CPU work: played here, not on the runtime.
+    match vs_random(&game, &summary.dir.join("policies/side0.safetensors"), seed) {
+        Ok((a, b)) => println!(
+            "side 0's final policy vs a random policy, 50 episodes (sides alternate): {a:+.3} vs {b:+.3} (margin {:+.3})",
+            a - b
+        ),
+        Err(e) => tracing::warn!(error = %e, "cannot evaluate the final policy"),
+    }
+    Ok(summary)
 }
 
 async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Result<TrainSummary> {
@@ -444,13 +454,6 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         (st.env_steps - start_steps) as f64 / elapsed.max(1e-9)
     );
     println!("{}", spac_league::client::format_standings(&standings));
-    match vs_random(&cfg.game, &pol.join("side0.safetensors"), cfg.seed) {
-        Ok((a, b)) => println!(
-            "side 0's final policy vs a random policy, 50 episodes (sides alternate): {a:+.3} vs {b:+.3} (margin {:+.3})",
-            a - b
-        ),
-        Err(e) => tracing::warn!(error = %e, "cannot evaluate the final policy"),
-    }
     println!(
         "run directory: {}\n  policies: {}\n  checkpoints: {} (last: {})\n  metrics: {}",
         dir.display(),
