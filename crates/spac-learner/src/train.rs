@@ -437,7 +437,6 @@ impl TrainLoop {
         }
         self.trainer.replace(winner.index(), loser.index())?;
         self.state.applied_replacement = ev.sequence;
-        self.shared.counters.replacements.fetch_add(1, Relaxed);
         tracing::info!(
             sequence = ev.sequence,
             winner = winner.index(),
@@ -445,7 +444,11 @@ impl TrainLoop {
             margin = ev.margin,
             "replacement applied"
         );
-        self.publish(true)
+        self.publish(true)?;
+        // Counted once both sides' new versions are visible, so a client that sees the count
+        // also sees the winner's weights on both sides.
+        self.shared.counters.replacements.fetch_add(1, Relaxed);
+        Ok(())
     }
 
     fn checkpoint(&mut self) -> Result<String, LearnerError> {

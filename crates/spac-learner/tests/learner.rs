@@ -407,6 +407,13 @@ async fn a_league_replacement_copies_the_winner_into_the_loser() {
             .await
             .unwrap();
     }
+    // Every batch trained (and published) before the league decides: nothing trains after the
+    // replacement, so both sides must then hold exactly the same weights.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while status(&mut l.client).await.batches_accepted < 4 {
+        assert!(Instant::now() < deadline, "batches never trained");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     let board = |c: &LearnerClient<Channel>| {
         let c = c.clone();
         async move {
