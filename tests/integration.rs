@@ -5,4 +5,5 @@ mod cli;
 mod e2e;
 mod eval;
 mod outside;
+mod plot;
 mod util;

@@ -35,6 +35,8 @@ pub enum Command {
     Eval(EvalArgs),
     /// Play one episode (built-in players or trained policies) and write it as an animated GIF.
     Render(RenderArgs),
+    /// Draw learning curves of run directories (their metrics.csv) as PNG and SVG.
+    Plot(crate::plot_cli::PlotArgs),
     /// List the games with their observation, state and action sizes.
     Games,
     /// Print machine-readable throughput figures.
@@ -296,6 +298,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 s.returns[1],
                 s.events
             );
+        }
+        Command::Plot(a) => {
+            let (png, svg) = crate::plot_cli::plot(&a)?;
+            println!("wrote {}", png.display());
+            println!("wrote {}", svg.display());
         }
         Command::Games => {
             println!("game       players obs state action max_steps dt");

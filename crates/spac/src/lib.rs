@@ -12,6 +12,8 @@
 //! - [`roles`]: `spac league|learner|worker`, each role alone;
 //! - [`train`]: `spac train`, the whole system on one machine with a run directory;
 //! - [`league_cli`]: `spac league standings|watch|history|runs`;
+//! - [`plot`]: figures of means with 95% bands, drawn as PNG and SVG;
+//! - [`plot_cli`]: `spac plot`, learning curves of run directories;
 //! - [`tensorboard`]: TensorBoard event files.
 
 pub mod bench;
@@ -19,6 +21,8 @@ pub mod bench_e2e;
 pub mod cli;
 pub mod eval;
 pub mod league_cli;
+pub mod plot;
+pub mod plot_cli;
 pub mod render;
 pub mod roles;
 pub mod tensorboard;

@@ -1,0 +1,573 @@
+//! Figures: series of means with 95% bands, drawn as PNG and SVG.
+//!
+//! A [`Figure`] is one row of [`Panel`]s under a shared title; each panel holds [`Series`] of
+//! [`Band`]s (the mean across seeds at one x, and its Student-t 95% interval), drawn as a line
+//! for the mean over a translucent band of the same colour. Text is rendered with a font
+//! embedded in the binary (DejaVu Sans, see `crates/spac/assets/README.md`), so drawing needs no
+//! system fonts. Non-finite values are skipped; degenerate ranges are padded.
+
+use std::io::Write;
+use std::path::Path;
+use std::sync::OnceLock;
+
+use anyhow::Context;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+/// One x position of a series: mean across seeds and its 95% band.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Band {
+    /// The x position.
+    pub x: f64,
+    /// Mean of the samples.
+    pub mean: f64,
+    /// Lower end of the 95% interval.
+    pub lo: f64,
+    /// Upper end of the 95% interval.
+    pub hi: f64,
+    /// Number of (finite) samples.
+    pub n: usize,
+}
+
+impl Band {
+    /// Mean and Student-t 95% interval of `samples` (lo == hi == mean for one sample).
+    ///
+    /// Non-finite samples are ignored; with none left, mean, lo and hi are NaN (the point is
+    /// skipped when drawn).
+    pub fn of(x: f64, samples: &[f64]) -> Band {
+        let finite: Vec<f64> = samples.iter().copied().filter(|v| v.is_finite()).collect();
+        let n = finite.len();
+        match n {
+            0 => Band {
+                x,
+                mean: f64::NAN,
+                lo: f64::NAN,
+                hi: f64::NAN,
+                n,
+            },
+            1 => Band {
+                x,
+                mean: finite[0],
+                lo: finite[0],
+                hi: finite[0],
+                n,
+            },
+            _ => {
+                let (mean, half) = spac_env::pk::mean_ci95(&finite);
+                Band {
+                    x,
+                    mean,
+                    lo: mean - half,
+                    hi: mean + half,
+                    n,
+                }
+            }
+        }
+    }
+}
+
+/// A named series of points (one line with its band).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// Legend name.
+    pub name: String,
+    /// The points, in x order.
+    pub points: Vec<Band>,
+}
+
+/// One chart: axes, series and an optional reference line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Panel {
+    /// Caption above the chart.
+    pub title: String,
+    /// X axis label.
+    pub x_label: String,
+    /// Y axis label.
+    pub y_label: String,
+    /// The series drawn.
+    pub series: Vec<Series>,
+    /// optional horizontal reference line (e.g. 0 = even)
+    pub hline: Option<f64>,
+}
+
+/// Panels side by side under one title.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Figure {
+    /// Shared title.
+    pub title: String,
+    /// The panels, left to right.
+    pub panels: Vec<Panel>,
+}
+
+/// Width of one panel in pixels.
+const PANEL_W: u32 = 480;
+/// Height of one panel in pixels.
+const PANEL_H: u32 = 360;
+/// Height of the shared title strip in pixels.
+const TITLE_H: u32 = 40;
+/// The family the embedded font is registered under (plotters' name for sans-serif).
+const FONT: &str = "sans-serif";
+
+/// Series colours (Tableau 10), reused cyclically.
+const COLOURS: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+/// Registers the embedded font with plotters (once per process).
+fn register_fonts() -> anyhow::Result<()> {
+    static DEJAVU: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+    static DONE: OnceLock<bool> = OnceLock::new();
+    let ok = *DONE.get_or_init(|| {
+        [FontStyle::Normal, FontStyle::Bold]
+            .into_iter()
+            .all(|style| plotters::style::register_font(FONT, style, DEJAVU).is_ok())
+    });
+    anyhow::ensure!(ok, "the embedded DejaVu Sans font does not parse");
+    Ok(())
+}
+
+/// Size of the whole figure in pixels.
+fn figure_size(fig: &Figure) -> (u32, u32) {
+    let panels = u32::try_from(fig.panels.len().max(1)).unwrap_or(u32::MAX / PANEL_W);
+    (PANEL_W.saturating_mul(panels), PANEL_H + TITLE_H)
+}
+
+/// Draws `fig` (panels side by side, ~480x360 px each, one shared title) as PNG and SVG.
+pub fn draw(fig: &Figure, png: &std::path::Path, svg: &std::path::Path) -> anyhow::Result<()> {
+    register_fonts()?;
+    let (w, h) = figure_size(fig);
+
+    let mut rgb = vec![255u8; w as usize * h as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        render(&root, fig).with_context(|| format!("drawing {}", png.display()))?;
+    }
+    let mut png_bytes = Vec::new();
+    {
+        let mut enc = ::png::Encoder::new(&mut png_bytes, w, h);
+        enc.set_color(::png::ColorType::Rgb);
+        enc.set_depth(::png::BitDepth::Eight);
+        enc.write_header()
+            .and_then(|mut wr| {
+                wr.write_image_data(&rgb)?;
+                wr.finish()
+            })
+            .with_context(|| format!("encoding {}", png.display()))?;
+    }
+
+    let mut svg_text = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg_text, (w, h)).into_drawing_area();
+        render(&root, fig).with_context(|| format!("drawing {}", svg.display()))?;
+    }
+
+    write_atomic(png, &png_bytes)?;
+    write_atomic(svg, svg_text.as_bytes())?;
+    Ok(())
+}
+
+/// Writes `bytes` to a temporary file next to `path`, then renames it over `path`.
+fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let name = path
+        .file_name()
+        .with_context(|| format!("{} is not a file path", path.display()))?;
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(name);
+    tmp_name.push(format!(".tmp{}", std::process::id()));
+    let tmp = path.with_file_name(tmp_name);
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.with_context(|| format!("writing {}", path.display()))
+}
+
+/// Draws the whole figure on `root`.
+fn render<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Figure) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let body = root.titled(&fig.title, (FONT, 22))?;
+    let areas = body.split_evenly((1, fig.panels.len().max(1)));
+    for (area, panel) in areas.iter().zip(&fig.panels) {
+        draw_panel(area, panel)?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// The padded range covering `values` (finite ones only); `(0, 1)` if there are none.
+fn range(values: impl Iterator<Item = f64>) -> anyhow::Result<(f64, f64)> {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if lo > hi {
+        return Ok((0.0, 1.0));
+    }
+    let span = hi - lo;
+    anyhow::ensure!(span.is_finite(), "values too large to plot ({lo} to {hi})");
+    // All-equal values: pad by a tenth of their size (or by 1 around 0).
+    if span <= hi.abs().max(lo.abs()) * 1e-12 {
+        let pad = if lo.abs() > 0.0 { lo.abs() * 0.1 } else { 1.0 };
+        return Ok((lo - pad, hi + pad));
+    }
+    Ok((lo - span * 0.05, hi + span * 0.05))
+}
+
+/// A compact tick label: SI suffix for large numbers, trailing zeros trimmed.
+fn tick(v: f64) -> String {
+    let a = v.abs();
+    let (scaled, suffix) = if a >= 1e9 {
+        (v / 1e9, "G")
+    } else if a >= 1e6 {
+        (v / 1e6, "M")
+    } else if a >= 1e4 {
+        (v / 1e3, "k")
+    } else {
+        (v, "")
+    };
+    let s = if scaled.abs() >= 100.0 || scaled == scaled.round() {
+        format!("{scaled:.0}")
+    } else if scaled.abs() >= 0.01 || scaled == 0.0 {
+        let s = format!("{scaled:.2}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        format!("{scaled:.1e}")
+    };
+    let s = if s == "-0" { "0".to_string() } else { s };
+    format!("{s}{suffix}")
+}
+
+/// The corner of the chart that the fewest drawn points fall in, for the legend.
+fn legend_corner(p: &Panel, (x0, x1): (f64, f64), (y0, y1): (f64, f64)) -> SeriesLabelPosition {
+    use SeriesLabelPosition::{LowerLeft, LowerRight, UpperLeft, UpperRight};
+    let mut counts = [0usize; 4];
+    for b in p.series.iter().flat_map(|s| s.points.iter()) {
+        let fx = (b.x - x0) / (x1 - x0);
+        for v in [b.mean, b.lo, b.hi] {
+            let fy = (v - y0) / (y1 - y0);
+            if !(fx.is_finite() && fy.is_finite()) {
+                continue;
+            }
+            let (left, right, top, bottom) = (fx < 0.4, fx > 0.6, fy > 0.65, fy < 0.35);
+            for (k, hit) in [left && top, right && top, left && bottom, right && bottom]
+                .into_iter()
+                .enumerate()
+            {
+                counts[k] += usize::from(hit);
+            }
+        }
+    }
+    let best = (0..4).min_by_key(|&k| counts[k]).unwrap_or(0);
+    [UpperLeft, UpperRight, LowerLeft, LowerRight][best].clone()
+}
+
+/// Draws one panel on `area`.
+fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let points = || p.series.iter().flat_map(|s| s.points.iter());
+    let (x0, x1) = range(points().map(|b| b.x))?;
+    let (y0, y1) = range(points().flat_map(|b| [b.mean, b.lo, b.hi]).chain(p.hline))?;
+    let mut chart = ChartBuilder::on(area)
+        .caption(&p.title, (FONT, 16))
+        .margin(10)
+        .x_label_area_size(36)
+        .y_label_area_size(52)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc(&p.x_label)
+        .y_desc(&p.y_label)
+        .x_labels(6)
+        .y_labels(6)
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
+        .label_style((FONT, 12))
+        .axis_desc_style((FONT, 13))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .draw()?;
+    if let Some(y) = p.hline.filter(|y| y.is_finite()) {
+        chart.draw_series(std::iter::once(PathElement::new(
+            vec![(x0, y), (x1, y)],
+            BLACK.mix(0.5).stroke_width(1),
+        )))?;
+    }
+    for (i, s) in p.series.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let band: Vec<&Band> = s
+            .points
+            .iter()
+            .filter(|b| b.x.is_finite() && b.lo.is_finite() && b.hi.is_finite())
+            .collect();
+        if band.iter().any(|b| b.hi > b.lo) {
+            let outline: Vec<(f64, f64)> = band
+                .iter()
+                .map(|b| (b.x, b.hi))
+                .chain(band.iter().rev().map(|b| (b.x, b.lo)))
+                .collect();
+            chart.draw_series(std::iter::once(Polygon::new(
+                outline,
+                colour.mix(0.2).filled(),
+            )))?;
+        }
+        let line: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .filter(|b| b.x.is_finite() && b.mean.is_finite())
+            .map(|b| (b.x, b.mean))
+            .collect();
+        let style = colour.stroke_width(2);
+        if line.len() == 1 {
+            // A single point has no line: mark it.
+            chart.draw_series(line.iter().map(|&c| Circle::new(c, 3, colour.filled())))?;
+        }
+        chart
+            .draw_series(LineSeries::new(line, style))?
+            .label(&s.name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
+    }
+    if !p.series.is_empty() {
+        chart
+            .configure_series_labels()
+            .position(legend_corner(p, (x0, x1), (y0, y1)))
+            .label_font((FONT, 12))
+            .background_style(WHITE.mix(0.8))
+            .border_style(RGBColor(190, 190, 190))
+            .draw()?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < 1e-9
+    }
+
+    #[test]
+    fn band_of_three_samples_is_a_t_interval() {
+        let b = Band::of(5.0, &[1.0, 2.0, 3.0]);
+        let half = 4.303 / 3f64.sqrt();
+        assert_eq!((b.x, b.n), (5.0, 3));
+        assert!(close(b.mean, 2.0), "{b:?}");
+        assert!(close(b.lo, 2.0 - half) && close(b.hi, 2.0 + half), "{b:?}");
+    }
+
+    #[test]
+    fn band_of_two_samples() {
+        // Sample sd of [0, 2] is sqrt(2); t(0.975, 1) = 12.706; sem = sqrt(2)/sqrt(2) = 1.
+        let b = Band::of(0.0, &[0.0, 2.0]);
+        assert!(close(b.mean, 1.0) && close(b.hi - b.mean, 12.706), "{b:?}");
+        assert!(close(b.mean - b.lo, 12.706), "{b:?}");
+    }
+
+    #[test]
+    fn band_of_one_sample_or_none() {
+        let b = Band::of(1.0, &[4.5]);
+        assert_eq!(
+            b,
+            Band {
+                x: 1.0,
+                mean: 4.5,
+                lo: 4.5,
+                hi: 4.5,
+                n: 1
+            }
+        );
+        let e = Band::of(1.0, &[]);
+        assert_eq!(e.n, 0);
+        assert!(e.mean.is_nan() && e.lo.is_nan() && e.hi.is_nan());
+        // NaN samples are ignored.
+        let nan = Band::of(1.0, &[f64::NAN, 4.5]);
+        assert_eq!(nan, b);
+        // Equal samples: a zero-width interval.
+        let eq = Band::of(0.0, &[3.0, 3.0, 3.0]);
+        assert!(close(eq.lo, 3.0) && close(eq.hi, 3.0), "{eq:?}");
+    }
+
+    #[test]
+    fn ranges_are_padded_and_never_degenerate() {
+        assert_eq!(range([].into_iter()).unwrap(), (0.0, 1.0));
+        assert_eq!(range([f64::NAN].into_iter()).unwrap(), (0.0, 1.0));
+        assert_eq!(range([0.0, 0.0].into_iter()).unwrap(), (-1.0, 1.0));
+        let (lo, hi) = range([5.0].into_iter()).unwrap();
+        assert!(close(lo, 4.5) && close(hi, 5.5));
+        let (lo, hi) = range([0.0, 10.0, f64::INFINITY].into_iter()).unwrap();
+        assert!(close(lo, -0.5) && close(hi, 10.5));
+        assert!(range([-f64::MAX, f64::MAX].into_iter()).is_err());
+    }
+
+    #[test]
+    fn tick_labels_are_compact() {
+        assert_eq!(tick(0.0), "0");
+        assert_eq!(tick(-0.0), "0");
+        assert_eq!(tick(0.25), "0.25");
+        assert_eq!(tick(1.5), "1.5");
+        assert_eq!(tick(200_000.0), "200k");
+        assert_eq!(tick(1_500_000.0), "1.5M");
+        assert_eq!(tick(0.001), "1.0e-3");
+    }
+
+    fn series(name: &str, f: impl Fn(f64) -> f64) -> Series {
+        Series {
+            name: name.to_string(),
+            points: (0..20)
+                .map(|i| {
+                    let x = f64::from(i) * 1000.0;
+                    Band::of(x, &[f(x) - 0.3, f(x), f(x) + 0.3])
+                })
+                .collect(),
+        }
+    }
+
+    fn panel(title: &str, series: Vec<Series>, hline: Option<f64>) -> Panel {
+        Panel {
+            title: title.to_string(),
+            x_label: "env steps".to_string(),
+            y_label: title.to_string(),
+            series,
+            hline,
+        }
+    }
+
+    /// Decodes a PNG: (width, height, number of distinct RGB colours).
+    fn decode(path: &Path) -> (u32, u32, usize) {
+        let dec = ::png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+        let mut reader = dec.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!(info.color_type, ::png::ColorType::Rgb);
+        let colours: std::collections::HashSet<&[u8]> =
+            buf[..info.buffer_size()].chunks(3).collect();
+        (info.width, info.height, colours.len())
+    }
+
+    #[test]
+    fn draws_a_two_panel_figure_as_png_and_svg() {
+        let dir = tempfile::tempdir().unwrap();
+        let (png, svg) = (dir.path().join("fig.png"), dir.path().join("fig.svg"));
+        let fig = Figure {
+            title: "two panels".to_string(),
+            panels: vec![
+                panel(
+                    "return",
+                    vec![
+                        series("alpha-run", |x| x / 1e4),
+                        series("beta-run", |x| -x / 1e4),
+                    ],
+                    Some(0.0),
+                ),
+                panel("loss", vec![series("gamma-run", |x| (x / 3e3).sin())], None),
+            ],
+        };
+        draw(&fig, &png, &svg).unwrap();
+        let (w, h, colours) = decode(&png);
+        assert_eq!((w, h), (2 * PANEL_W, PANEL_H + TITLE_H));
+        assert!(colours > 2, "{colours} colours");
+        let text = std::fs::read_to_string(&svg).unwrap();
+        assert!(text.contains("<svg"), "{text}");
+        for name in ["alpha-run", "beta-run", "gamma-run", "two panels"] {
+            assert!(text.contains(name), "{name} missing from the SVG");
+        }
+        // No temporary files are left behind.
+        let mut names: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["fig.png", "fig.svg"]);
+    }
+
+    #[test]
+    fn degenerate_inputs_draw_without_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let (png, svg) = (dir.path().join("d.png"), dir.path().join("d.svg"));
+        let one = |x: f64, v: f64| Band::of(x, &[v]);
+        let named = |name: &str, points: Vec<Band>| Series {
+            name: name.to_string(),
+            points,
+        };
+        let fig = Figure {
+            title: String::new(),
+            panels: vec![
+                panel("no series", vec![], None),
+                panel("empty series", vec![named("empty", vec![])], Some(0.0)),
+                panel(
+                    "one point",
+                    vec![named("single", vec![one(10.0, 2.0)])],
+                    None,
+                ),
+                panel(
+                    "nan",
+                    vec![
+                        named(
+                            "with-nan",
+                            vec![
+                                one(0.0, 1.0),
+                                one(1.0, f64::NAN),
+                                one(f64::NAN, 2.0),
+                                one(3.0, f64::INFINITY),
+                                one(4.0, 3.0),
+                            ],
+                        ),
+                        named("all-nan", vec![one(0.0, f64::NAN), one(1.0, f64::NAN)]),
+                    ],
+                    Some(f64::NAN),
+                ),
+                panel(
+                    "all equal",
+                    vec![named(
+                        "flat",
+                        (0..5).map(|i| one(f64::from(i), 7.0)).collect(),
+                    )],
+                    None,
+                ),
+            ],
+        };
+        draw(&fig, &png, &svg).unwrap();
+        let (w, h, _) = decode(&png);
+        assert_eq!((w, h), (5 * PANEL_W, PANEL_H + TITLE_H));
+        let no_panels = Figure {
+            title: "nothing".to_string(),
+            panels: vec![],
+        };
+        draw(&no_panels, &png, &svg).unwrap();
+        assert_eq!(decode(&png).0, PANEL_W);
+    }
+
+    #[test]
+    fn unwritable_paths_are_errors_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("no/such/dir/f.png");
+        let svg = dir.path().join("f.svg");
+        let fig = Figure {
+            title: "t".to_string(),
+            panels: vec![],
+        };
+        let err = format!("{:#}", draw(&fig, &png, &svg).unwrap_err());
+        assert!(err.contains("f.png"), "{err}");
+    }
+}

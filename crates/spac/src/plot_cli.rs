@@ -1,0 +1,297 @@
+//! `spac plot RUN...`: learning curves of run directories, from their `metrics.csv`.
+//!
+//! One panel per metric (x = env steps), one series per run, named by the run directory.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use crate::plot::{Band, Figure, Panel, Series};
+
+/// Metrics drawn when no `--metric` is given.
+pub const DEFAULT_METRICS: [&str; 4] = [
+    "mean_return_side0",
+    "critic_loss",
+    "actor_loss",
+    "replacements",
+];
+
+/// Arguments of `spac plot`.
+#[derive(Debug, clap::Args)]
+pub struct PlotArgs {
+    /// Run directories, or run ids under `--runs-dir`.
+    #[arg(value_name = "RUN", required = true)]
+    pub runs: Vec<String>,
+    /// Output PNG file; the SVG is written next to it (same name, `.svg`).
+    #[arg(long, default_value = "plot.png")]
+    pub out: PathBuf,
+    /// A `metrics.csv` column to draw, one panel each (repeatable; default: mean_return_side0,
+    /// critic_loss, actor_loss, replacements).
+    #[arg(long = "metric", value_name = "COL")]
+    pub metrics: Vec<String>,
+    /// Trailing moving average over this many rows.
+    #[arg(long, default_value_t = 1)]
+    pub smooth: usize,
+    /// Directory of run directories, where run ids are looked up.
+    #[arg(long, default_value = "runs")]
+    pub runs_dir: PathBuf,
+}
+
+/// A parsed `metrics.csv`: column names and rows of values (NaN for empty cells).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Table {
+    /// Column names from the header.
+    pub columns: Vec<String>,
+    /// Rows, each as long as `columns`.
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl Table {
+    /// Parses CSV text (header, then comma-separated numbers; empty cells are NaN). An
+    /// unterminated last line that does not parse is dropped: the run may be writing it.
+    pub fn parse(text: &str) -> anyhow::Result<Table> {
+        let mut lines = text.lines().enumerate();
+        let header = lines
+            .by_ref()
+            .find(|(_, l)| !l.trim().is_empty())
+            .context("the file is empty")?
+            .1;
+        let columns: Vec<String> = header.split(',').map(|c| c.trim().to_string()).collect();
+        anyhow::ensure!(
+            columns.iter().all(|c| !c.is_empty()),
+            "the header `{header}` has an empty column name"
+        );
+        let lines: Vec<(usize, &str)> = lines.filter(|(_, l)| !l.trim().is_empty()).collect();
+        let partial_last = !text.ends_with('\n');
+        let mut rows = Vec::with_capacity(lines.len());
+        for (k, &(i, line)) in lines.iter().enumerate() {
+            match parse_row(line, columns.len()) {
+                Ok(r) => rows.push(r),
+                Err(_) if partial_last && k + 1 == lines.len() => {}
+                Err(e) => return Err(e.context(format!("line {}", i + 1))),
+            }
+        }
+        anyhow::ensure!(!rows.is_empty(), "no data rows (only a header)");
+        Ok(Table { columns, rows })
+    }
+
+    /// Reads and parses `path`.
+    pub fn read(path: &Path) -> anyhow::Result<Table> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        Table::parse(&text).with_context(|| format!("bad metrics file {}", path.display()))
+    }
+
+    /// Index of column `name`, or an error listing the columns.
+    pub fn column(&self, name: &str) -> anyhow::Result<usize> {
+        self.columns
+            .iter()
+            .position(|c| c == name)
+            .with_context(|| {
+                format!(
+                    "unknown metric `{name}`; available columns: {}",
+                    self.columns.join(", ")
+                )
+            })
+    }
+}
+
+fn parse_row(line: &str, width: usize) -> anyhow::Result<Vec<f64>> {
+    let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+    anyhow::ensure!(
+        cells.len() == width,
+        "{} cells where the header has {width}",
+        cells.len()
+    );
+    cells
+        .iter()
+        .map(|c| {
+            if c.is_empty() {
+                Ok(f64::NAN)
+            } else {
+                c.parse::<f64>()
+                    .with_context(|| format!("`{c}` is not a number"))
+            }
+        })
+        .collect()
+}
+
+/// Trailing moving average over `n` values (the finite ones in each window; NaN if none).
+pub fn smooth(values: &[f64], n: usize) -> Vec<f64> {
+    let n = n.max(1);
+    (0..values.len())
+        .map(|i| {
+            let window = &values[(i + 1).saturating_sub(n)..=i];
+            let (sum, count) = window
+                .iter()
+                .filter(|v| v.is_finite())
+                .fold((0.0, 0usize), |(s, c), v| (s + v, c + 1));
+            if count == 0 {
+                f64::NAN
+            } else {
+                sum / count as f64
+            }
+        })
+        .collect()
+}
+
+/// The directory of `run`: a directory path, or a run id under `runs_dir`.
+pub fn resolve_run(run: &str, runs_dir: &Path) -> anyhow::Result<PathBuf> {
+    let direct = PathBuf::from(run);
+    if direct.is_dir() {
+        return Ok(direct);
+    }
+    let under = runs_dir.join(run);
+    if under.is_dir() {
+        return Ok(under);
+    }
+    anyhow::bail!(
+        "run `{run}` not found: neither {} nor {} is a directory",
+        direct.display(),
+        under.display()
+    )
+}
+
+/// The name of a run directory (its last component).
+fn run_name(dir: &Path) -> String {
+    dir.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .or_else(|| {
+            std::fs::canonicalize(dir)
+                .ok()
+                .and_then(|d| d.file_name().map(|n| n.to_string_lossy().into_owned()))
+        })
+        .unwrap_or_else(|| dir.display().to_string())
+}
+
+/// The figure of `runs` (name, table): one panel per metric, one series per run.
+pub fn figure(runs: &[(String, Table)], metrics: &[String], smooth_n: usize) -> Figure {
+    let panels = metrics
+        .iter()
+        .map(|m| Panel {
+            title: m.clone(),
+            x_label: "env steps".to_string(),
+            y_label: m.clone(),
+            series: runs
+                .iter()
+                .map(|(name, t)| {
+                    let (xi, yi) = (t.column("env_steps"), t.column(m));
+                    let points = match (xi, yi) {
+                        (Ok(xi), Ok(yi)) => {
+                            let ys: Vec<f64> = t.rows.iter().map(|r| r[yi]).collect();
+                            t.rows
+                                .iter()
+                                .zip(smooth(&ys, smooth_n))
+                                .map(|(r, y)| Band::of(r[xi], &[y]))
+                                .collect()
+                        }
+                        _ => Vec::new(),
+                    };
+                    Series {
+                        name: name.clone(),
+                        points,
+                    }
+                })
+                .collect(),
+            hline: m.starts_with("mean_return").then_some(0.0),
+        })
+        .collect();
+    let names: Vec<&str> = runs.iter().map(|(n, _)| n.as_str()).collect();
+    let title = if names.len() <= 3 {
+        format!("Learning curves: {}", names.join(", "))
+    } else {
+        format!("Learning curves: {} runs", names.len())
+    };
+    Figure { title, panels }
+}
+
+/// `spac plot`: reads the runs' metrics, draws the figure, and returns (PNG, SVG) paths.
+pub fn plot(a: &PlotArgs) -> anyhow::Result<(PathBuf, PathBuf)> {
+    anyhow::ensure!(a.smooth >= 1, "--smooth must be at least 1");
+    let png = a.out.clone();
+    anyhow::ensure!(
+        png.extension().is_none_or(|e| e != "svg"),
+        "--out {} should name the PNG file (the SVG is written next to it)",
+        png.display()
+    );
+    let svg = png.with_extension("svg");
+    let metrics: Vec<String> = if a.metrics.is_empty() {
+        DEFAULT_METRICS.iter().map(|m| m.to_string()).collect()
+    } else {
+        a.metrics.clone()
+    };
+    let mut runs = Vec::with_capacity(a.runs.len());
+    for run in &a.runs {
+        let dir = resolve_run(run, &a.runs_dir)?;
+        let path = dir.join("metrics.csv");
+        anyhow::ensure!(
+            path.is_file(),
+            "run `{run}` has no metrics file {}",
+            path.display()
+        );
+        let table = Table::read(&path)?;
+        for col in std::iter::once("env_steps").chain(metrics.iter().map(String::as_str)) {
+            table
+                .column(col)
+                .with_context(|| path.display().to_string())?;
+        }
+        runs.push((run_name(&dir), table));
+    }
+    let fig = figure(&runs, &metrics, a.smooth);
+    crate::plot::draw(&fig, &png, &svg)?;
+    Ok((png, svg))
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn parses_header_rows_empty_cells_and_nan() {
+        let t = Table::parse("a,b,c\n1,2,3\n4,,NaN\n").unwrap();
+        assert_eq!(t.columns, ["a", "b", "c"]);
+        assert_eq!(t.rows[0], [1.0, 2.0, 3.0]);
+        assert_eq!(t.rows[1][0], 4.0);
+        assert!(t.rows[1][1].is_nan() && t.rows[1][2].is_nan());
+        assert_eq!(t.column("c").unwrap(), 2);
+        let e = format!("{:#}", t.column("zz").unwrap_err());
+        assert!(
+            e.contains("unknown metric `zz`") && e.contains("a, b, c"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_partial_last_line_is_dropped_but_other_bad_lines_are_errors() {
+        let t = Table::parse("a,b\n1,2\n3,").unwrap();
+        // "3," is complete (an empty cell), so it is kept.
+        assert_eq!(t.rows.len(), 2);
+        let t = Table::parse("a,b\n1,2\n3").unwrap();
+        assert_eq!(t.rows.len(), 1);
+        let e = format!("{:#}", Table::parse("a,b\n1,x\n3,4\n").unwrap_err());
+        assert!(
+            e.contains("line 2") && e.contains("`x` is not a number"),
+            "{e}"
+        );
+        let e = format!("{:#}", Table::parse("a,b\n1\n").unwrap_err());
+        assert!(e.contains("1 cells where the header has 2"), "{e}");
+        assert!(Table::parse("").is_err());
+        assert!(Table::parse("a,b\n").is_err());
+    }
+
+    #[test]
+    fn smoothing_is_a_trailing_mean_over_finite_values() {
+        assert_eq!(smooth(&[1.0, 2.0, 3.0], 1), [1.0, 2.0, 3.0]);
+        assert_eq!(smooth(&[1.0, 3.0, 5.0, 7.0], 2), [1.0, 2.0, 4.0, 6.0]);
+        let s = smooth(&[f64::NAN, 2.0, f64::NAN, f64::NAN], 2);
+        assert!(s[0].is_nan() && s[3].is_nan());
+        assert_eq!(&s[1..3], [2.0, 2.0]);
+    }
+
+    #[test]
+    fn run_names_are_the_last_component() {
+        assert_eq!(run_name(Path::new("runs/abc/")), "abc");
+        assert_eq!(run_name(Path::new("/tmp/x")), "x");
+    }
+}
