@@ -229,6 +229,9 @@ pub trait Trainer: Send {
     fn save(&self, dir: &Path) -> Result<()>;
     /// Restores a state written by [`Trainer::save`]; nothing changes on error.
     fn load(&mut self, dir: &Path) -> Result<()>;
+    /// The same learner driven step by step by the local loop ([`crate::selfplay`]), as
+    /// experiments do.
+    fn learner(&mut self) -> &mut dyn SelfPlayLearner;
 }
 
 /// Both families' configurations; the algorithm picks which one is used.
@@ -322,6 +325,10 @@ impl Trainer for DdpgTrainer {
     fn load(&mut self, dir: &Path) -> Result<()> {
         load_ddpg(self.inner.ddpg_mut(), dir)
     }
+
+    fn learner(&mut self) -> &mut dyn SelfPlayLearner {
+        &mut self.inner
+    }
 }
 
 struct PpoTrainer {
@@ -396,6 +403,10 @@ impl Trainer for PpoTrainer {
             load_ppo_side(&mut self.inner, side, f, p)?;
         }
         Ok(())
+    }
+
+    fn learner(&mut self) -> &mut dyn SelfPlayLearner {
+        &mut self.inner
     }
 }
 

@@ -39,4 +39,6 @@ pub use distributed::{Algo, AlgoConfig, Behavior, Segment, Trainer, new_trainer}
 pub use error::{ModelError, Result};
 pub use ppo::{Objective, PpoConfig, PpoLearner};
 pub use replay::{ReplayBuffer, Transition};
-pub use selfplay::{Experience, LearnStats, SelfPlayConfig, SelfPlayLearner, SelfPlayReport};
+pub use selfplay::{
+    Experience, LearnStats, SelfPlay, SelfPlayConfig, SelfPlayLearner, SelfPlayReport,
+};

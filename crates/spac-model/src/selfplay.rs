@@ -107,80 +107,156 @@ pub fn run(
     game: GameKind,
     learner: &mut dyn SelfPlayLearner,
     cfg: &SelfPlayConfig,
-    mut on_episode: impl FnMut(&EpisodeSummary),
+    on_episode: impl FnMut(&EpisodeSummary),
 ) -> Result<SelfPlayReport> {
-    if cfg.envs == 0 {
-        return Err(ModelError::Config("envs must be at least 1".into()));
-    }
-    let mut rule = ReplacementRule::new(cfg.replacement.clone())
-        .map_err(|e| ModelError::Config(e.to_string()))?;
-    let mut vg = VecGame::new(cfg.envs, cfg.seed, || game.make());
-    let spec = vg.spec().clone();
-    if &spec != learner.spec() {
-        return Err(ModelError::Config(format!(
-            "the learner was built for {}, not {}",
-            learner.spec().name,
-            spec.name
-        )));
-    }
-    let n = cfg.envs;
-    let (sd, e) = (spec.state_dim(), spec.extra_state_dim);
-    let mut buf = VecBuffers::new(&spec, n);
-    let mut obs = vec![0.0; n * spec.players * spec.obs_dim];
-    let mut state = vec![0.0; n * SIDES * sd];
-    vg.observe(&mut obs, &mut state)?;
-    let mut actions = vec![0.0; n * spec.joint_action_dim()];
-    let (mut extra, mut next_extra) = (vec![0.0; n * SIDES * e], vec![0.0; n * SIDES * e]);
-    let mut next_obs = vec![0.0; obs.len()];
-    let extract = |state: &[f32], out: &mut [f32]| {
-        for (row, o) in state.chunks_exact(sd).zip(out.chunks_exact_mut(e.max(1))) {
-            if e > 0 {
-                o.copy_from_slice(&row[sd - e..]);
-            }
+    let mut sp = SelfPlay::new(game, learner.spec(), cfg)?;
+    sp.advance(learner, cfg.env_steps, on_episode)?;
+    Ok(sp.into_report())
+}
+
+/// The local loop as a value, to be advanced in stages (evaluations between them): the same
+/// run as [`run`] whatever the stages.
+pub struct SelfPlay {
+    vg: VecGame,
+    spec: GameSpec,
+    rule: ReplacementRule,
+    buf: VecBuffers,
+    obs: Vec<f32>,
+    state: Vec<f32>,
+    next_obs: Vec<f32>,
+    next_state: Vec<f32>,
+    actions: Vec<f32>,
+    extra: Vec<f32>,
+    next_extra: Vec<f32>,
+    versions: [PolicyVersion; 2],
+    report: SelfPlayReport,
+}
+
+impl SelfPlay {
+    /// A loop over `cfg.envs` instances of `game` (seeded from `cfg.seed`) for a learner built
+    /// for `learner_spec`.
+    pub fn new(game: GameKind, learner_spec: &GameSpec, cfg: &SelfPlayConfig) -> Result<Self> {
+        if cfg.envs == 0 {
+            return Err(ModelError::Config("envs must be at least 1".into()));
         }
-    };
-    extract(&state, &mut extra);
-    let mut report = SelfPlayReport::default();
-    let mut versions = [PolicyVersion(0); 2];
-    let mut next_state = vec![0.0; state.len()];
-    while report.env_steps < cfg.env_steps {
-        learner.act(&obs, true, &mut actions)?;
-        vg.step(&actions, buf.view())?;
-        // next_obs / next_extra: the final observation where an episode ended.
-        buf.next_into(&mut next_obs, &mut next_state);
-        extract(&next_state, &mut next_extra);
-        let exp = Experience {
-            obs: &obs,
-            extra: &extra,
-            actions: &actions,
-            rewards: &buf.rewards,
-            next_obs: &next_obs,
-            next_extra: &next_extra,
-            terminated: &buf.terminated,
-            truncated: &buf.truncated,
+        let rule = ReplacementRule::new(cfg.replacement.clone())
+            .map_err(|e| ModelError::Config(e.to_string()))?;
+        let vg = VecGame::new(cfg.envs, cfg.seed, || game.make());
+        let spec = vg.spec().clone();
+        if &spec != learner_spec {
+            return Err(ModelError::Config(format!(
+                "the learner was built for {}, not {}",
+                learner_spec.name, spec.name
+            )));
+        }
+        let n = cfg.envs;
+        let (sd, e) = (spec.state_dim(), spec.extra_state_dim);
+        let buf = VecBuffers::new(&spec, n);
+        let mut obs = vec![0.0; n * spec.players * spec.obs_dim];
+        let mut state = vec![0.0; n * SIDES * sd];
+        vg.observe(&mut obs, &mut state)?;
+        let mut sp = SelfPlay {
+            actions: vec![0.0; n * spec.joint_action_dim()],
+            extra: vec![0.0; n * SIDES * e],
+            next_extra: vec![0.0; n * SIDES * e],
+            next_obs: vec![0.0; obs.len()],
+            next_state: vec![0.0; state.len()],
+            vg,
+            rule,
+            buf,
+            obs,
+            state,
+            versions: [PolicyVersion(0); 2],
+            report: SelfPlayReport::default(),
+            spec,
         };
-        if let Some(s) = learner.record(&exp)? {
-            report.updates += s.updates;
-        }
-        report.env_steps += n as u64;
-        for f in vg.finished() {
-            report.episodes.push(f.summary);
-            on_episode(&f.summary);
-            let result = MatchResult {
-                returns: f.summary.returns,
-                versions,
-                length: f.summary.length,
-            };
-            if let Some(r) = rule.observe(&result) {
-                learner.replace(r.winner.index(), r.loser.index())?;
-                versions[r.loser.index()] = versions[r.winner.index()];
-                report.replacements.push((report.episodes.len(), r));
-            }
-        }
-        obs.copy_from_slice(&buf.obs);
-        extract(&buf.state, &mut extra);
+        extract(&sp.spec, &sp.state, &mut sp.extra);
+        Ok(sp)
     }
-    Ok(report)
+
+    /// Environment steps played so far.
+    pub fn env_steps(&self) -> u64 {
+        self.report.env_steps
+    }
+
+    /// What the loop did so far.
+    pub fn report(&self) -> &SelfPlayReport {
+        &self.report
+    }
+
+    /// The report, consuming the loop.
+    pub fn into_report(self) -> SelfPlayReport {
+        self.report
+    }
+
+    /// Plays until `until` environment steps in all (whole vector steps: it may overshoot by
+    /// up to `envs - 1`). `on_episode` sees every episode finished meanwhile.
+    pub fn advance(
+        &mut self,
+        learner: &mut dyn SelfPlayLearner,
+        until: u64,
+        mut on_episode: impl FnMut(&EpisodeSummary),
+    ) -> Result<()> {
+        if learner.spec() != &self.spec {
+            return Err(ModelError::Config(format!(
+                "the learner was built for {}, not {}",
+                learner.spec().name,
+                self.spec.name
+            )));
+        }
+        let n = self.vg.len() as u64;
+        while self.report.env_steps < until {
+            learner.act(&self.obs, true, &mut self.actions)?;
+            self.vg.step(&self.actions, self.buf.view())?;
+            // next_obs / next_extra: the final observation where an episode ended.
+            self.buf.next_into(&mut self.next_obs, &mut self.next_state);
+            extract(&self.spec, &self.next_state, &mut self.next_extra);
+            let exp = Experience {
+                obs: &self.obs,
+                extra: &self.extra,
+                actions: &self.actions,
+                rewards: &self.buf.rewards,
+                next_obs: &self.next_obs,
+                next_extra: &self.next_extra,
+                terminated: &self.buf.terminated,
+                truncated: &self.buf.truncated,
+            };
+            if let Some(s) = learner.record(&exp)? {
+                self.report.updates += s.updates;
+            }
+            self.report.env_steps += n;
+            for f in self.vg.finished() {
+                self.report.episodes.push(f.summary);
+                on_episode(&f.summary);
+                let result = MatchResult {
+                    returns: f.summary.returns,
+                    versions: self.versions,
+                    length: f.summary.length,
+                };
+                if let Some(r) = self.rule.observe(&result) {
+                    learner.replace(r.winner.index(), r.loser.index())?;
+                    self.versions[r.loser.index()] = self.versions[r.winner.index()];
+                    self.report
+                        .replacements
+                        .push((self.report.episodes.len(), r));
+                }
+            }
+            self.obs.copy_from_slice(&self.buf.obs);
+            extract(&self.spec, &self.buf.state, &mut self.extra);
+        }
+        Ok(())
+    }
+}
+
+/// Each side's extra state columns (the tail of its state row).
+fn extract(spec: &GameSpec, state: &[f32], out: &mut [f32]) {
+    let (sd, e) = (spec.state_dim(), spec.extra_state_dim);
+    if e == 0 {
+        return;
+    }
+    for (row, o) in state.chunks_exact(sd).zip(out.chunks_exact_mut(e)) {
+        o.copy_from_slice(&row[sd - e..]);
+    }
 }
 
 #[cfg(test)]
@@ -263,6 +339,40 @@ mod tests {
             .sum::<f32>()
             / late.len() as f32;
         assert!(mean.abs() < 10.0, "{mean}");
+    }
+
+    #[test]
+    fn a_run_in_stages_is_the_same_run() {
+        let mock = || Mock {
+            spec: GameKind::Push.spec(),
+            smart: [true, false],
+            replaced: vec![],
+            recorded: 0,
+        };
+        let cfg = SelfPlayConfig {
+            envs: 3,
+            env_steps: 3 * 25 * 12,
+            replacement: ReplacementConfig {
+                window: 5,
+                margin: 10.0,
+                enabled: true,
+            },
+            seed: 5,
+        };
+        let whole = run(GameKind::Push, &mut mock(), &cfg, |_| {}).unwrap();
+        let mut m = mock();
+        let mut sp = SelfPlay::new(GameKind::Push, &m.spec.clone(), &cfg).unwrap();
+        let mut seen = 0;
+        for until in [100, 101, 500, cfg.env_steps] {
+            sp.advance(&mut m, until, |_| seen += 1).unwrap();
+            assert!(sp.env_steps() >= until && sp.env_steps() < until + 3);
+        }
+        let staged = sp.into_report();
+        assert_eq!(seen, staged.episodes.len());
+        assert_eq!(staged.episodes, whole.episodes);
+        assert!(!staged.replacements.is_empty());
+        assert_eq!(staged.replacements, whole.replacements);
+        assert_eq!(m.recorded, whole.env_steps);
     }
 
     #[test]

@@ -37,6 +37,9 @@ pub enum Command {
     Render(RenderArgs),
     /// Draw learning curves of run directories (their metrics.csv) as PNG and SVG.
     Plot(crate::plot_cli::PlotArgs),
+    /// Reproduce one of the paper's figures: train every arm for every seed, evaluate at
+    /// checkpoints, write CSV, a summary and the figure (resumable).
+    Experiment(crate::experiment::ExperimentArgs),
     /// List the games with their observation, state and action sizes.
     Games,
     /// Print machine-readable throughput figures.
@@ -303,6 +306,17 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let (png, svg) = crate::plot_cli::plot(&a)?;
             println!("wrote {}", png.display());
             println!("wrote {}", svg.display());
+        }
+        Command::Experiment(a) => {
+            let o = crate::experiment::run(&a)?;
+            print!("{}", o.summary);
+            println!(
+                "{}: {} training runs and {} evaluations done now; wrote results.csv, figure.csv, \
+                 summary.md, figure.png and figure.svg",
+                o.dir.display(),
+                o.runs_trained,
+                o.evaluations_done
+            );
         }
         Command::Games => {
             println!("game       players obs state action max_steps dt");

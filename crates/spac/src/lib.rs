@@ -14,12 +14,14 @@
 //! - [`league_cli`]: `spac league standings|watch|history|runs`;
 //! - [`plot`]: figures of means with 95% bands, drawn as PNG and SVG;
 //! - [`plot_cli`]: `spac plot`, learning curves of run directories;
-//! - [`tensorboard`]: TensorBoard event files.
+//! - [`tensorboard`]: TensorBoard event files;
+//! - [`experiment`]: `spac experiment`, the paper's figures (training, evaluation, CSV, plots).
 
 pub mod bench;
 pub mod bench_e2e;
 pub mod cli;
 pub mod eval;
+pub mod experiment;
 pub mod league_cli;
 pub mod plot;
 pub mod plot_cli;

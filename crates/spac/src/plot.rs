@@ -202,7 +202,11 @@ where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE)?;
-    let body = root.titled(&fig.title, (FONT, 22))?;
+    // Shrink a long title to the figure's width (DejaVu Sans averages ~0.55 em per glyph).
+    let width = f64::from(root.dim_in_pixel().0);
+    let chars = fig.title.chars().count().max(1) as f64;
+    let size = (width * 0.95 / (0.55 * chars)).clamp(10.0, 22.0);
+    let body = root.titled(&fig.title, (FONT, size))?;
     let areas = body.split_evenly((1, fig.panels.len().max(1)));
     for (area, panel) in areas.iter().zip(&fig.panels) {
         draw_panel(area, panel)?;

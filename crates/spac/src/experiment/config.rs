@@ -1,0 +1,430 @@
+//! [`ExperimentConfig`]: one paper figure as a TOML file, and the presets compiled into the
+//! binary (`deploy/configs/paper/fig*.toml`).
+
+use std::collections::BTreeSet;
+
+use anyhow::Context;
+use spac_core::ReplacementConfig;
+use spac_env::GameKind;
+use spac_model::{Algo, AlgoConfig};
+
+/// One figure: arms (training configurations) run for every seed, and panels of series
+/// evaluated at evenly spaced checkpoints of those runs.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Short name (`fig3-push`): the default output directory's name.
+    pub name: String,
+    /// Figure title.
+    pub title: String,
+    /// The paper's claim this figure tests, for the summary.
+    pub claim: String,
+    /// Game every arm plays unless it names its own.
+    pub game: String,
+    /// Independent seeds (`0..seeds`), each training every arm once.
+    pub seeds: u64,
+    /// Environment steps of every training run.
+    pub env_steps: u64,
+    /// Game instances stepped together by a training run.
+    pub envs: usize,
+    /// Evaluations per run, evenly spaced (the last at the end of training).
+    pub checkpoints: usize,
+    /// Episodes of every PK evaluation (each policy on each side half the time).
+    pub episodes: usize,
+    /// Returns within this of each other count as a draw.
+    pub draw_margin: f64,
+    /// The replacement rule of every arm (an arm may override it).
+    pub replacement: ReplacementConfig,
+    /// Hyper-parameters of every arm (the critic input comes from the arm's algorithm).
+    pub model: AlgoConfig,
+    /// Smaller settings for `--quick` (a few minutes on 2 cores).
+    pub quick: Quick,
+    /// The training configurations compared.
+    pub arms: Vec<Arm>,
+    /// The figure's panels, drawn side by side.
+    pub panels: Vec<PanelSpec>,
+}
+
+impl Default for ExperimentConfig {
+    fn default() -> Self {
+        ExperimentConfig {
+            name: "experiment".into(),
+            title: String::new(),
+            claim: String::new(),
+            game: "push".into(),
+            seeds: 5,
+            env_steps: 100_000,
+            envs: 8,
+            checkpoints: 10,
+            episodes: 50,
+            draw_margin: 0.0,
+            replacement: ReplacementConfig::default(),
+            model: AlgoConfig::default(),
+            quick: Quick::default(),
+            arms: Vec::new(),
+            panels: Vec::new(),
+        }
+    }
+}
+
+/// What `--quick` changes.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Quick {
+    /// Seeds.
+    pub seeds: u64,
+    /// Environment steps per run.
+    pub env_steps: u64,
+    /// Checkpoints per run.
+    pub checkpoints: usize,
+    /// PK episodes per evaluation.
+    pub episodes: usize,
+}
+
+impl Default for Quick {
+    fn default() -> Self {
+        Quick {
+            seeds: 2,
+            env_steps: 20_000,
+            checkpoints: 3,
+            episodes: 10,
+        }
+    }
+}
+
+/// One training configuration.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Arm {
+    /// Name in legends, tables and paths.
+    pub name: String,
+    /// Algorithm.
+    pub algo: Algo,
+    /// Game (empty: the experiment's).
+    pub game: String,
+    /// Replacement rule (absent: the experiment's).
+    pub replacement: Option<ReplacementConfig>,
+}
+
+impl Default for Arm {
+    fn default() -> Self {
+        Arm {
+            name: String::new(),
+            algo: Algo::SpacDdpg,
+            game: String::new(),
+            replacement: None,
+        }
+    }
+}
+
+/// One panel of the figure.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PanelSpec {
+    /// Panel title.
+    pub title: String,
+    /// The y axis' label (default: by the series' kind).
+    pub y_label: String,
+    /// What is drawn.
+    pub series: Vec<SeriesSpec>,
+}
+
+/// What a series measures.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SeriesKind {
+    /// PK: the arm's policy at each checkpoint against `vs`; both sides' mean returns are drawn.
+    #[default]
+    Pk,
+    /// Paddle bounces per training episode (the paper's Fig. 5), between checkpoints.
+    Bounces,
+    /// Mean training return of side 0 per episode, between checkpoints.
+    TrainingReturn,
+}
+
+/// One series (a PK series draws two lines: the arm and its opponent).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SeriesSpec {
+    /// What is measured.
+    pub kind: SeriesKind,
+    /// The arm evaluated.
+    pub arm: String,
+    /// PK opponent: `arm:NAME` (that arm's policy of the same seed at the same checkpoint),
+    /// `final:NAME` (that arm's final policy of the same seed), `random` or `scripted`.
+    pub vs: String,
+}
+
+/// A PK opponent.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Opponent {
+    /// Another arm at the same checkpoint.
+    Arm(String),
+    /// Another arm's final policy.
+    Final(String),
+    /// Uniform random actions.
+    Random,
+    /// The game's scripted player.
+    Scripted,
+}
+
+impl Opponent {
+    /// Parses `vs`.
+    pub fn parse(vs: &str) -> anyhow::Result<Opponent> {
+        Ok(match vs {
+            "random" => Opponent::Random,
+            "scripted" => Opponent::Scripted,
+            _ => {
+                if let Some(a) = vs.strip_prefix("arm:") {
+                    Opponent::Arm(a.to_string())
+                } else if let Some(a) = vs.strip_prefix("final:") {
+                    Opponent::Final(a.to_string())
+                } else {
+                    anyhow::bail!(
+                        "`vs = \"{vs}\"` is not `arm:NAME`, `final:NAME`, `random` or `scripted`"
+                    )
+                }
+            }
+        })
+    }
+
+    /// The opponent's line name.
+    pub fn label(&self) -> String {
+        match self {
+            Opponent::Arm(a) => a.clone(),
+            Opponent::Final(a) => format!("final {a}"),
+            Opponent::Random => "random".into(),
+            Opponent::Scripted => "scripted".into(),
+        }
+    }
+}
+
+/// Experiment presets compiled into the binary: `(name, TOML)`.
+pub const EXPERIMENTS: &[(&str, &str)] = &[
+    (
+        "fig3-push",
+        include_str!("../../../../deploy/configs/paper/fig3-push.toml"),
+    ),
+    (
+        "fig3-pong",
+        include_str!("../../../../deploy/configs/paper/fig3-pong.toml"),
+    ),
+    (
+        "fig3-tennis",
+        include_str!("../../../../deploy/configs/paper/fig3-tennis.toml"),
+    ),
+    (
+        "fig3-soccer",
+        include_str!("../../../../deploy/configs/paper/fig3-soccer.toml"),
+    ),
+    (
+        "fig4-tennis",
+        include_str!("../../../../deploy/configs/paper/fig4-tennis.toml"),
+    ),
+    (
+        "fig4-soccer",
+        include_str!("../../../../deploy/configs/paper/fig4-soccer.toml"),
+    ),
+    (
+        "fig5-pong",
+        include_str!("../../../../deploy/configs/paper/fig5-pong.toml"),
+    ),
+    (
+        "fig6-soccer",
+        include_str!("../../../../deploy/configs/paper/fig6-soccer.toml"),
+    ),
+];
+
+impl ExperimentConfig {
+    /// A preset by name, or a TOML file by path; checked.
+    pub fn load(what: &str) -> anyhow::Result<ExperimentConfig> {
+        let text = match EXPERIMENTS.iter().find(|(n, _)| *n == what) {
+            Some((_, t)) => (*t).to_string(),
+            None => std::fs::read_to_string(what).map_err(|e| {
+                let names: Vec<_> = EXPERIMENTS.iter().map(|(n, _)| *n).collect();
+                anyhow::anyhow!(
+                    "`{what}` is neither an experiment preset ({}) nor a readable file: {e}",
+                    names.join(", ")
+                )
+            })?,
+        };
+        let c: ExperimentConfig =
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("bad experiment `{what}`: {e}"))?;
+        c.check()
+            .with_context(|| format!("bad experiment `{what}`"))?;
+        Ok(c)
+    }
+
+    /// The `--quick` variant.
+    pub fn quick(mut self) -> ExperimentConfig {
+        self.seeds = self.quick.seeds;
+        self.env_steps = self.quick.env_steps;
+        self.checkpoints = self.quick.checkpoints;
+        self.episodes = self.quick.episodes;
+        self
+    }
+
+    /// The arm named `name`.
+    pub fn arm(&self, name: &str) -> anyhow::Result<&Arm> {
+        self.arms
+            .iter()
+            .find(|a| a.name == name)
+            .with_context(|| format!("no arm named `{name}`"))
+    }
+
+    /// The game an arm plays.
+    pub fn game_of(&self, arm: &Arm) -> anyhow::Result<GameKind> {
+        let g = if arm.game.is_empty() {
+            &self.game
+        } else {
+            &arm.game
+        };
+        g.parse()
+            .map_err(|e: spac_env::GameError| anyhow::anyhow!("arm `{}`: {e}", arm.name))
+    }
+
+    /// The environment steps of checkpoint `k` (1-based): evenly spaced, the last at the end,
+    /// rounded up to whole vector steps (`envs` at a time).
+    pub fn checkpoint_steps(&self, k: usize) -> u64 {
+        let n = self.envs.max(1) as u64;
+        (self.env_steps * k as u64 / self.checkpoints.max(1) as u64).div_ceil(n) * n
+    }
+
+    /// Rejects what cannot run, with the reason.
+    pub fn check(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(self.seeds >= 1, "seeds must be at least 1");
+        anyhow::ensure!(self.checkpoints >= 1, "checkpoints must be at least 1");
+        anyhow::ensure!(self.envs >= 1, "envs must be at least 1");
+        anyhow::ensure!(self.episodes >= 2, "episodes must be at least 2");
+        anyhow::ensure!(
+            self.env_steps >= self.checkpoints as u64 * self.envs as u64,
+            "env_steps ({}) must cover every checkpoint ({} x {} envs)",
+            self.env_steps,
+            self.checkpoints,
+            self.envs
+        );
+        anyhow::ensure!(
+            !self.arms.is_empty(),
+            "an experiment needs at least one arm"
+        );
+        let mut names = BTreeSet::new();
+        for a in &self.arms {
+            anyhow::ensure!(
+                !a.name.is_empty()
+                    && a.name
+                        .chars()
+                        .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)),
+                "arm name `{}` must be non-empty ASCII letters, digits, `-`, `_` or `.`",
+                a.name
+            );
+            anyhow::ensure!(names.insert(&a.name), "two arms are named `{}`", a.name);
+            self.game_of(a)?;
+        }
+        anyhow::ensure!(
+            !self.panels.is_empty(),
+            "an experiment needs at least one panel"
+        );
+        for p in &self.panels {
+            anyhow::ensure!(!p.series.is_empty(), "panel `{}` has no series", p.title);
+            for s in &p.series {
+                let arm = self.arm(&s.arm)?;
+                match s.kind {
+                    SeriesKind::Pk => {
+                        let game = self.game_of(arm)?;
+                        match Opponent::parse(&s.vs)? {
+                            Opponent::Arm(o) | Opponent::Final(o) => {
+                                let other = self.arm(&o)?;
+                                anyhow::ensure!(
+                                    self.game_of(other)? == game,
+                                    "`{}` and `{o}` play different games",
+                                    s.arm
+                                );
+                            }
+                            Opponent::Random | Opponent::Scripted => {}
+                        }
+                    }
+                    SeriesKind::Bounces | SeriesKind::TrainingReturn => anyhow::ensure!(
+                        s.vs.is_empty(),
+                        "a `{:?}` series has no opponent (`vs`)",
+                        s.kind
+                    ),
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_experiment_preset_parses_checks_and_has_a_quick_variant() {
+        for (name, _) in EXPERIMENTS {
+            let c = ExperimentConfig::load(name).unwrap();
+            assert_eq!(&c.name, name);
+            assert_eq!(c.seeds, 5, "{name}: the paper's five seeds");
+            assert_eq!(c.episodes, 50, "{name}: the paper's 50 PK episodes");
+            let q = c.clone().quick();
+            q.check().unwrap();
+            assert!(q.env_steps < c.env_steps && q.seeds <= c.seeds, "{name}");
+        }
+    }
+
+    #[test]
+    fn bad_experiments_are_refused_with_the_reason() {
+        let base = r#"
+            name = "x"
+            [[arms]]
+            name = "a"
+            algo = "ddpg"
+            [[panels]]
+            title = "p"
+            [[panels.series]]
+            arm = "a"
+            vs = "random"
+        "#;
+        let ok: ExperimentConfig = toml::from_str(base).unwrap();
+        ok.check().unwrap();
+        for (bad, why) in [
+            (
+                base.replace("vs = \"random\"", "vs = \"arm:b\""),
+                "no arm named `b`",
+            ),
+            (
+                base.replace("vs = \"random\"", "vs = \"best\""),
+                "is not `arm:NAME`",
+            ),
+            (
+                base.replace("name = \"a\"", "name = \"a b\""),
+                "must be non-empty",
+            ),
+            (
+                base.replace("algo = \"ddpg\"", "algo = \"ddpg\"\ngame = \"chess\""),
+                "chess",
+            ),
+        ] {
+            let c: ExperimentConfig = toml::from_str(&bad).unwrap();
+            let e = format!("{:#}", c.check().unwrap_err());
+            assert!(e.contains(why), "{e}");
+        }
+        assert!(toml::from_str::<ExperimentConfig>("seedz = 3").is_err());
+        assert!(ExperimentConfig::load("fig9-nothing").is_err());
+    }
+
+    #[test]
+    fn checkpoints_are_evenly_spaced_and_end_at_the_budget() {
+        let c = ExperimentConfig {
+            env_steps: 1000,
+            checkpoints: 4,
+            envs: 10,
+            ..Default::default()
+        };
+        let s: Vec<_> = (1..=4).map(|k| c.checkpoint_steps(k)).collect();
+        assert_eq!(s, [250, 500, 750, 1000]);
+        let c = ExperimentConfig { envs: 8, ..c };
+        let s: Vec<_> = (1..=4).map(|k| c.checkpoint_steps(k)).collect();
+        assert_eq!(s, [256, 504, 752, 1000]);
+    }
+}
