@@ -4,6 +4,7 @@
 mod cli;
 mod e2e;
 mod eval;
+mod experiment;
 mod outside;
 mod plot;
 mod util;

@@ -131,14 +131,16 @@ impl Adam {
         with_values(&self.m[k], |mv| {
             with_values(&self.v[k], |vv| {
                 with_values(var.as_tensor(), |pv| {
+                    // Zipped slices of one length: no bounds checks, so the loop vectorizes.
                     let (mv, vv, pv) = (&mv[..n], &vv[..n], &pv[..n]);
-                    for i in 0..n {
-                        let g = g[i];
-                        let m1 = b1 * mv[i] + nb1 * g;
-                        let v1 = b2 * vv[i] + nb2 * (g * g);
-                        m[i] = m1;
-                        v[i] = v1;
-                        p[i] = pv[i] - (lrc1 * m1) / ((v1 * c2).sqrt() + eps);
+                    let outs = m.iter_mut().zip(v.iter_mut()).zip(p.iter_mut());
+                    let ins = g.iter().zip(mv).zip(vv).zip(pv);
+                    for (((m, v), p), (((&g, &mv), &vv), &pv)) in outs.zip(ins) {
+                        let m1 = b1 * mv + nb1 * g;
+                        let v1 = b2 * vv + nb2 * (g * g);
+                        *m = m1;
+                        *v = v1;
+                        *p = pv - (lrc1 * m1) / ((v1 * c2).sqrt() + eps);
                     }
                 })
             })

@@ -134,6 +134,20 @@ struct RunDone {
     leaders: Vec<usize>,
 }
 
+/// Everything that determines a training run (`run.json`): two experiments whose runs have
+/// equal keys share them instead of training twice (Fig. 3 and Fig. 4 train the same arms).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct RunKey {
+    game: String,
+    algo: spac_model::Algo,
+    model: spac_model::AlgoConfig,
+    replacement: spac_core::ReplacementConfig,
+    envs: usize,
+    env_steps: u64,
+    checkpoints: usize,
+    seed: u64,
+}
+
 /// One evaluation: a series, a seed and a checkpoint.
 #[derive(Debug, Clone)]
 struct EvalJob {
@@ -189,6 +203,13 @@ impl Experiment {
             Ok(old) => {
                 let old: ExperimentConfig = toml::from_str(&old)
                     .with_context(|| format!("{} is not an experiment config", path.display()))?;
+                // Texts and the `--quick` settings don't change what is on disk.
+                let old = ExperimentConfig {
+                    title: cfg.title.clone(),
+                    claim: cfg.claim.clone(),
+                    quick: cfg.quick.clone(),
+                    ..old
+                };
                 anyhow::ensure!(
                     old == cfg,
                     "{} holds a different experiment (another preset, `--quick` or overrides); \
@@ -211,6 +232,72 @@ impl Experiment {
 
     fn run_dir(&self, arm: &str, seed: u64) -> PathBuf {
         self.dir.join("runs").join(arm).join(format!("seed-{seed}"))
+    }
+
+    fn run_key(&self, job: &RunJob) -> RunKey {
+        let mut model = self.cfg.model.clone();
+        // Threads change speed, not results (the two-thread update is bit-identical).
+        model.ddpg.update_threads = 1;
+        RunKey {
+            game: job.game.name().to_string(),
+            algo: job.arm.algo,
+            model,
+            replacement: self.replacement_of(&job.arm),
+            envs: self.cfg.envs,
+            env_steps: self.cfg.env_steps,
+            checkpoints: self.cfg.checkpoints,
+            seed: job.seed,
+        }
+    }
+
+    fn replacement_of(&self, arm: &Arm) -> spac_core::ReplacementConfig {
+        arm.replacement
+            .clone()
+            .unwrap_or_else(|| self.cfg.replacement.clone())
+    }
+
+    /// Copies a finished run with the same key from a sibling experiment directory
+    /// (`<out>/../*/runs/*/seed-<s>/`); true if one was found.
+    fn reuse(&self, job: &RunJob, key: &str) -> anyhow::Result<bool> {
+        let Some(parent) = self.dir.parent() else {
+            return Ok(false);
+        };
+        let Ok(siblings) = std::fs::read_dir(parent) else {
+            return Ok(false);
+        };
+        let me = std::fs::canonicalize(&self.dir).ok();
+        for sib in siblings.flatten() {
+            let runs = sib.path().join("runs");
+            if std::fs::canonicalize(sib.path()).ok() == me || !runs.is_dir() {
+                continue;
+            }
+            let Ok(arms) = std::fs::read_dir(&runs) else {
+                continue;
+            };
+            for arm in arms.flatten() {
+                let src = arm.path().join(format!("seed-{}", job.seed));
+                let same = std::fs::read_to_string(src.join("run.json")).is_ok_and(|k| k == key);
+                if !same || !src.join("done.json").is_file() {
+                    continue;
+                }
+                let dst = self.run_dir(&job.arm.name, job.seed);
+                std::fs::create_dir_all(&dst)
+                    .with_context(|| format!("cannot create {}", dst.display()))?;
+                let mut names = vec!["run.json".to_string(), "episodes.csv".to_string()];
+                names.extend((1..=self.cfg.checkpoints).map(|k| format!("ckpt-{k}.safetensors")));
+                for n in &names {
+                    let bytes = std::fs::read(src.join(n))
+                        .with_context(|| format!("cannot read {}", src.join(n).display()))?;
+                    write_atomic(&dst.join(n), &bytes)?;
+                }
+                // done.json last: the copy counts only once complete.
+                let done = std::fs::read(src.join("done.json"))?;
+                write_atomic(&dst.join("done.json"), &done)?;
+                tracing::info!(arm = %job.arm.name, seed = job.seed, from = %src.display(), "reused an identical training run");
+                return Ok(true);
+            }
+        }
+        Ok(false)
     }
 
     /// Trains, evaluates, aggregates and draws.
@@ -267,6 +354,14 @@ impl Experiment {
                 }
             }
         }
+        let mut fresh = Vec::new();
+        for job in todo {
+            let key = serde_json::to_string_pretty(&self.run_key(&job))?;
+            if !self.reuse(&job, &key)? {
+                fresh.push(job);
+            }
+        }
+        let todo = fresh;
         if todo.is_empty() {
             return Ok(0);
         }
@@ -289,11 +384,9 @@ impl Experiment {
         model.ddpg.update_threads = update_threads;
         let mut trainer = spac_model::new_trainer(job.arm.algo, &spec, &model, job.seed)
             .with_context(|| format!("arm `{}`", job.arm.name))?;
-        let replacement = job
-            .arm
-            .replacement
-            .clone()
-            .unwrap_or_else(|| cfg.replacement.clone());
+        let key = serde_json::to_string_pretty(&self.run_key(job))?;
+        write_atomic(&dir.join("run.json"), key.as_bytes())?;
+        let replacement = self.replacement_of(&job.arm);
         let recent_n = replacement.window.max(20);
         let sp_cfg = SelfPlayConfig {
             envs: cfg.envs,
@@ -349,8 +442,8 @@ impl Experiment {
 
     /// Every evaluation not yet in `results.csv`; returns how many were done.
     fn evaluate_all(&self) -> anyhow::Result<usize> {
-        let have: BTreeSet<(usize, usize, u64, usize)> = self
-            .read_results()?
+        let rows = self.read_results()?;
+        let have: BTreeSet<(usize, usize, u64, usize)> = rows
             .iter()
             .map(|r| (r.panel, r.series, r.seed, r.checkpoint))
             .collect();
@@ -374,17 +467,15 @@ impl Experiment {
         if todo.is_empty() {
             return Ok(0);
         }
+        // Rewritten first without what could not be read (a torn last line), then appended to
+        // as evaluations finish.
         let path = self.dir.join("results.csv");
-        let fresh = !path.is_file();
+        self.write_results(rows)?;
         let file = std::fs::OpenOptions::new()
-            .create(true)
             .append(true)
             .open(&path)
             .with_context(|| format!("cannot open {}", path.display()))?;
         let out = Mutex::new(file);
-        if fresh {
-            append_line(&out, RESULTS_HEADER, &path)?;
-        }
         let bar = self.bar(todo.len() as u64, "evaluating");
         parallel(&todo, self.jobs, |job| {
             let row = self.evaluate(job)?;
@@ -394,7 +485,11 @@ impl Experiment {
         })?;
         bar.finish_and_clear();
         // Sorted, so the file doesn't depend on which job finished first.
-        let mut rows = self.read_results()?;
+        self.write_results(self.read_results()?)?;
+        Ok(todo.len())
+    }
+
+    fn write_results(&self, mut rows: Vec<Row>) -> anyhow::Result<()> {
         rows.sort_by_key(|r| (r.panel, r.series, r.seed, r.checkpoint));
         let mut text = String::from(RESULTS_HEADER);
         text.push('\n');
@@ -402,8 +497,10 @@ impl Experiment {
             text += &self.row_line(r);
             text.push('\n');
         }
-        write_atomic(&path, text.as_bytes())?;
-        Ok(todo.len())
+        Ok(write_atomic(
+            &self.dir.join("results.csv"),
+            text.as_bytes(),
+        )?)
     }
 
     fn evaluate(&self, job: &EvalJob) -> anyhow::Result<Row> {

@@ -1,0 +1,205 @@
+//! `spac experiment`: one figure end to end on a tiny budget, resumed, reproduced, and refused
+//! where its directory holds another experiment.
+
+use std::path::Path;
+
+use crate::util::run;
+
+fn experiment(out: &Path, extra: &[&str]) -> std::process::Output {
+    let out = out.to_str().unwrap();
+    let mut args = vec![
+        "experiment",
+        "fig3-push",
+        "--quick",
+        "--env-steps",
+        "4000",
+        "--no-progress",
+        "--jobs",
+        "2",
+        "--out",
+        out,
+    ];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
+fn ok(o: &std::process::Output) -> String {
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "spac experiment failed: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+#[test]
+fn a_quick_figure_runs_end_to_end_resumes_and_reproduces() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Separate parents: a sibling experiment's identical runs would be reused, not retrained.
+    let a = tmp.path().join("a/fig3-push");
+    let stdout = ok(&experiment(&a, &[]));
+    assert!(
+        stdout.contains("4 training runs and 6 evaluations done now"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("| push: PK | SPAC-DDPG vs arm:DDPG |"),
+        "{stdout}"
+    );
+
+    // Raw results: 2 seeds x 3 checkpoints, both sides' means and a 50/50 side split.
+    let results = std::fs::read_to_string(a.join("results.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = results
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), 6, "{results}");
+    for r in &rows {
+        assert_eq!((r[2], r[3], r[4]), ("pk", "SPAC-DDPG", "arm:DDPG"));
+        assert_eq!(r[8], "20", "20 PK episodes per evaluation");
+        let (wins, draws, losses): (usize, usize, usize) = (
+            r[15].parse().unwrap(),
+            r[16].parse().unwrap(),
+            r[17].parse().unwrap(),
+        );
+        assert_eq!(wins + draws + losses, 20);
+        let (arm, vs, margin): (f64, f64, f64) = (
+            r[9].parse().unwrap(),
+            r[11].parse().unwrap(),
+            r[13].parse().unwrap(),
+        );
+        assert!(
+            (arm - vs - margin).abs() < 1e-6,
+            "margin is arm - opponent: {r:?}"
+        );
+    }
+    let steps: Vec<&str> = rows.iter().take(3).map(|r| r[7]).collect();
+    assert_eq!(
+        steps,
+        ["1336", "2672", "4000"],
+        "evenly spaced, whole vector steps"
+    );
+
+    // Aggregates: every line at every checkpoint over both seeds, band around the mean.
+    let fig = std::fs::read_to_string(a.join("figure.csv")).unwrap();
+    let lines: Vec<&str> = fig.lines().skip(1).collect();
+    assert_eq!(lines.len(), 2 * 3, "{fig}");
+    for l in &lines {
+        let f: Vec<&str> = l.split(',').collect();
+        let (mean, lo, hi): (f64, f64, f64) = (
+            f[3].parse().unwrap(),
+            f[4].parse().unwrap(),
+            f[5].parse().unwrap(),
+        );
+        assert!(lo <= mean && mean <= hi, "{l}");
+        assert_eq!(f[6], "2", "two seeds: {l}");
+    }
+    let png = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(a.join("figure.png")).unwrap(),
+    ))
+    .read_info()
+    .unwrap()
+    .info()
+    .clone();
+    assert!(png.width >= 400 && png.height >= 300);
+    let svg = std::fs::read_to_string(a.join("figure.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("SPAC-DDPG (vs DDPG)"));
+    assert!(
+        std::fs::read_to_string(a.join("summary.md"))
+            .unwrap()
+            .contains("push: PK")
+    );
+
+    // Resumed with everything on disk: nothing is redone, nothing changes.
+    let again = ok(&experiment(&a, &[]));
+    assert!(
+        again.contains("0 training runs and 0 evaluations done now"),
+        "{again}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(a.join("results.csv")).unwrap(),
+        results
+    );
+
+    // An interrupted experiment: one run unfinished and its last evaluations lost. The resume
+    // retrains exactly that run and gets bit-identical results (same seed, same run).
+    std::fs::remove_file(a.join("runs/DDPG/seed-1/done.json")).unwrap();
+    let kept: Vec<&str> = results
+        .lines()
+        .filter(|l| !l.contains(",1,3,4000,"))
+        .collect();
+    std::fs::write(a.join("results.csv"), kept.join("\n") + "\n,torn").unwrap();
+    let resumed = ok(&experiment(&a, &[]));
+    assert!(
+        resumed.contains("1 training runs and 1 evaluations done now"),
+        "{resumed}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(a.join("results.csv")).unwrap(),
+        results
+    );
+
+    // Another directory, another process: the same numbers.
+    let b = tmp.path().join("b/fig3-push");
+    ok(&experiment(&b, &[]));
+    assert_eq!(
+        std::fs::read_to_string(b.join("results.csv")).unwrap(),
+        results
+    );
+
+    // A sibling experiment training the same runs copies them instead.
+    let c = tmp.path().join("b/fig3-push-copy");
+    let copied = ok(&experiment(&c, &[]));
+    assert!(
+        copied.contains("0 training runs and 6 evaluations done now"),
+        "{copied}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(c.join("results.csv")).unwrap(),
+        results
+    );
+
+    // The directory holds this experiment: other settings are refused, not mixed in.
+    let o = experiment(&a, &["--seeds", "3"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && stderr.contains("different experiment"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"));
+}
+
+#[test]
+fn unknown_and_broken_experiments_are_clear_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let o = run(&[
+        "experiment",
+        "fig9-nothing",
+        "--out",
+        tmp.path().to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        stderr.contains("fig3-push") && stderr.contains("fig6-soccer"),
+        "{stderr}"
+    );
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        "name = \"x\"\n[[arms]]\nname = \"a\"\nalgo = \"ddpg\"\n[[panels]]\ntitle = \"p\"\n\
+         [[panels.series]]\narm = \"b\"\nvs = \"random\"\n",
+    )
+    .unwrap();
+    let o = run(&[
+        "experiment",
+        bad.to_str().unwrap(),
+        "--out",
+        tmp.path().join("o").to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && stderr.contains("no arm named `b`"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"));
+}
