@@ -97,6 +97,24 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
     let (_, _, frames, _) = crate::util::decode_gif(&gif);
     assert_eq!(frames, 26, "push: the reset frame and 25 steps");
 
+    // `RUN:champion` reads the run's own league database (no league running): the champion
+    // is a trained snapshot, so it beats random too.
+    let champ = format!("{policy}:champion");
+    let r = json(&run(&[
+        "pk",
+        &champ,
+        "random",
+        "--episodes",
+        "20",
+        "--json",
+    ]));
+    assert_eq!(r["a"]["policy"], champ.as_str());
+    assert!(r["margin"].as_f64().unwrap() > 0.0, "{r}");
+    let out = run(&["pk", &format!("{policy}:v999999"), "random"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("v999999"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+
     // The run's league database, served again: its champion and latest snapshots by reference.
     let league = crate::util::Proc::start(
         &[

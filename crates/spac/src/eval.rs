@@ -4,7 +4,9 @@
 //! A policy is named by a [`PolicyRef`]: `random`, `scripted`, a policy snapshot file
 //! (`*.safetensors`), or a run directory (`runs/<id>`, its final `policies/side0.safetensors`;
 //! `runs/<id>:1` for side 1), or a snapshot stored in a league:
-//! `league://HOST:PORT/RUN/champion`, `.../RUN/side0` (latest of a side) or `.../RUN/v12`.
+//! `league://HOST:PORT/RUN/champion`, `.../RUN/side0` (latest of a side) or `.../RUN/v12`, or
+//! one stored in a run directory's own league database: `RUN:champion`, `RUN:side1`, `RUN:v12`
+//! (RUN a run directory or a run id under `runs/`).
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -41,11 +43,21 @@ impl FromStr for PolicyRef {
                 .with_context(|| format!("cannot fetch the policy `{s}` from its league"))?;
             return Ok(PolicyRef::Stored(Box::new(snap), s.to_string()));
         }
+        if let Some((run, which)) = s.rsplit_once(':')
+            && is_league_which(which)
+        {
+            let dir = run_dir(run).with_context(|| {
+                format!("`{s}`: `{run}` is not a run directory or a run id under runs/")
+            })?;
+            let snap = fetch_from_run_league(&dir, which)
+                .with_context(|| format!("cannot read the policy `{s}` from {}", dir.display()))?;
+            return Ok(PolicyRef::Stored(Box::new(snap), s.to_string()));
+        }
         let (path, side) = match s.rsplit_once(':') {
             Some((p, side @ ("0" | "1"))) => (p, side),
             _ => (s, "0"),
         };
-        let p = Path::new(path);
+        let p = &run_dir(path).unwrap_or_else(|| PathBuf::from(path));
         if p.is_dir() {
             let f = p.join(format!("policies/side{side}.safetensors"));
             anyhow::ensure!(
@@ -124,6 +136,64 @@ impl PolicyRef {
             PolicyRef::Stored(_, name) => name.clone(),
         }
     }
+}
+
+/// `champion`, `side0`, `side1` or `v<N>`: which of a run's stored snapshots.
+fn is_league_which(w: &str) -> bool {
+    matches!(w, "champion" | "side0" | "side1")
+        || w.strip_prefix('v')
+            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// A run directory: `s` itself, or `runs/<s>` (a run id of `spac train`'s default runs dir).
+fn run_dir(s: &str) -> Option<PathBuf> {
+    let p = Path::new(s);
+    if p.is_dir() {
+        return Some(p.to_path_buf());
+    }
+    let under = Path::new("runs").join(s);
+    (p.components().count() == 1 && under.is_dir()).then_some(under)
+}
+
+/// A snapshot from a finished (or running) run's own league database: a league is served on
+/// it for the lookup, on a loopback port of this process.
+fn fetch_from_run_league(dir: &Path, which: &str) -> anyhow::Result<PolicySnapshot> {
+    let db = dir.join("league.db");
+    anyhow::ensure!(
+        db.is_file(),
+        "{} has no league.db (is it a spac train run directory?)",
+        dir.display()
+    );
+    let run_id = dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .context("the run directory has no name")?
+        .to_string();
+    let cfg = spac_league::LeagueConfig {
+        db,
+        ..Default::default()
+    };
+    let rt = crate::roles::runtime(1)?;
+    let (addr, stop, server) = rt.block_on(async {
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let addr = l.local_addr()?;
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(spac_league::serve(l, cfg, async {
+            let _ = rx.await;
+        }));
+        anyhow::Ok((addr, tx, server))
+    })?;
+    // The server runs on `rt`'s worker; the lookup brings its own client runtime.
+    let got = fetch_from_league(&format!("{addr}/{run_id}/{which}"));
+    let _ = stop.send(());
+    rt.block_on(async {
+        match server.await {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(e)) => Err(anyhow::anyhow!("the run's league failed: {e}")),
+            Err(e) => Err(anyhow::anyhow!("the run's league panicked: {e}")),
+        }
+    })
+    .and(got)
 }
 
 /// `HOST:PORT/RUN/WHICH` → the league's stored snapshot (hash and shapes checked).
