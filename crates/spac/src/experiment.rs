@@ -678,10 +678,12 @@ impl Experiment {
                             name: format!("{} (vs {})", s.arm, opp.label()),
                             points: line(&|r| r.arm_mean),
                         });
-                        series.push(Series {
-                            name: format!("{} (vs {})", opp.label(), s.arm),
-                            points: line(&|r| r.vs_mean),
-                        });
+                        if s.opponent_line {
+                            series.push(Series {
+                                name: format!("{} (vs {})", opp.label(), s.arm),
+                                points: line(&|r| r.vs_mean),
+                            });
+                        }
                     }
                     SeriesKind::Bounces | SeriesKind::TrainingReturn => series.push(Series {
                         name: s.arm.clone(),

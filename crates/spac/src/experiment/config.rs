@@ -142,8 +142,9 @@ pub enum SeriesKind {
     TrainingReturn,
 }
 
-/// One series (a PK series draws two lines: the arm and its opponent).
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+/// One series (a PK series draws two lines: the arm and its opponent, unless
+/// `opponent_line = false`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SeriesSpec {
     /// What is measured.
@@ -153,6 +154,19 @@ pub struct SeriesSpec {
     /// PK opponent: `arm:NAME` (that arm's policy of the same seed at the same checkpoint),
     /// `final:NAME` (that arm's final policy of the same seed), `random` or `scripted`.
     pub vs: String,
+    /// PK series: also draw the opponent's mean return.
+    pub opponent_line: bool,
+}
+
+impl Default for SeriesSpec {
+    fn default() -> Self {
+        SeriesSpec {
+            kind: SeriesKind::Pk,
+            arm: String::new(),
+            vs: String::new(),
+            opponent_line: true,
+        }
+    }
 }
 
 /// A PK opponent.
