@@ -4,7 +4,9 @@
 //! over a window of episodes, per run), keeps every snapshot a learner publishes with its
 //! monotonic version and content hash, rates versions with Elo (as ML-Agents' ghost trainer
 //! does) and broadcasts every replacement to every subscriber. One league serves many runs; every
-//! call names its run. It only coordinates and rates: it never runs a model.
+//! call names its run. It only coordinates and rates: it never runs a model. Games played outside
+//! self-play (a tournament among stored snapshots) can be rated too (`ReportRatings`): they move
+//! ratings only, never the replacement rule's window, the episode count or a replacement.
 //!
 //! State lives in one SQLite file (WAL, `synchronous=FULL`): a result, a replacement or a
 //! snapshot is acknowledged only after its transaction is on disk, so after a crash every

@@ -1,4 +1,4 @@
-//! Read-only questions to the store: replacement events, standings, snapshots, runs.
+//! Read-only questions to the store: replacement events, standings, ratings, snapshots, runs.
 
 use rusqlite::{Connection, OptionalExtension, Row, params};
 use spac_core::Side;
@@ -47,6 +47,26 @@ const RATING_QUERY: &str = "SELECT r.side, r.version, r.elo, r.games, r.wins, r.
     FROM ratings r LEFT JOIN snapshots s
       ON s.run_id = r.run_id AND s.version = r.version AND s.side = r.side
     WHERE r.run_id = ?1 ORDER BY r.elo DESC, r.version DESC";
+
+/// The rating of (side, version) of a run, if rated.
+pub(crate) fn rating(
+    conn: &Connection,
+    run_id: &str,
+    side: Side,
+    version: i64,
+) -> Result<Option<v1::Rating>, LeagueError> {
+    Ok(conn
+        .query_row(
+            "SELECT r.side, r.version, r.elo, r.games, r.wins, r.draws, r.losses,
+               COALESCE(s.hash, '')
+             FROM ratings r LEFT JOIN snapshots s
+               ON s.run_id = r.run_id AND s.version = r.version AND s.side = r.side
+             WHERE r.run_id = ?1 AND r.side = ?2 AND r.version = ?3",
+            params![run_id, side_sql(side), version],
+            rating_row,
+        )
+        .optional()?)
+}
 
 fn rating_row(r: &Row<'_>) -> rusqlite::Result<v1::Rating> {
     Ok(v1::Rating {

@@ -110,3 +110,18 @@ pub(crate) struct NewSnapshot {
     /// Hash the league computed.
     pub(crate) hash: String,
 }
+
+/// One validated `ReportRatings` request: games between two stored versions, outside self-play.
+#[derive(Debug, Clone)]
+pub(crate) struct RatingsReport {
+    /// Run.
+    pub(crate) run_id: String,
+    /// Who played the games.
+    pub(crate) evaluator_id: String,
+    /// Per-evaluator id.
+    pub(crate) report_id: u64,
+    /// Versions A and B (different).
+    pub(crate) versions: [u64; 2],
+    /// A's score per game, in order: each exactly 0, 0.5 or 1.
+    pub(crate) scores_a: Vec<f32>,
+}

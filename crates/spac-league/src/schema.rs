@@ -67,4 +67,15 @@ CREATE TABLE IF NOT EXISTS ratings (
   losses INTEGER NOT NULL,
   PRIMARY KEY (run_id, side, version)
 ) STRICT;
+CREATE TABLE IF NOT EXISTS rating_reports (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  evaluator_id TEXT NOT NULL,
+  report_id INTEGER NOT NULL,
+  version_a INTEGER NOT NULL,
+  version_b INTEGER NOT NULL,
+  games INTEGER NOT NULL,
+  score_a REAL NOT NULL,
+  unix_ms INTEGER NOT NULL,
+  PRIMARY KEY (run_id, evaluator_id, report_id)
+) STRICT;
 ";

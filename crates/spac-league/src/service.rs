@@ -13,7 +13,7 @@ use tokio::sync::{broadcast, mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
-use crate::run::{NewSnapshot, Report};
+use crate::run::{NewSnapshot, RatingsReport, Report};
 use crate::store::Store;
 use crate::{LeagueConfig, LeagueError};
 
@@ -23,6 +23,8 @@ const BROADCAST_CAPACITY: usize = 256;
 const STREAM_BUFFER: usize = 64;
 /// Longest run id accepted.
 const MAX_ID_LEN: usize = 256;
+/// Most games one `ReportRatings` may rate.
+pub const MAX_RATED_GAMES: usize = 10_000;
 
 /// The league service: cheap to clone, every clone shares one store.
 #[derive(Clone)]
@@ -50,6 +52,40 @@ fn check_id(field: &str, id: &str) -> Result<(), LeagueError> {
         )));
     }
     Ok(())
+}
+
+/// The checks of a `ReportRatings` request that need no database.
+fn ratings_report(m: v1::ReportRatingsRequest) -> Result<RatingsReport, LeagueError> {
+    check_id("evaluator_id", &m.evaluator_id)?;
+    if m.version_a == m.version_b {
+        return Err(LeagueError::InvalidArgument(format!(
+            "version_a and version_b are both {}: a version cannot be rated against itself",
+            m.version_a
+        )));
+    }
+    if m.scores_a.is_empty() || m.scores_a.len() > MAX_RATED_GAMES {
+        return Err(LeagueError::InvalidArgument(format!(
+            "scores_a must hold 1 to {MAX_RATED_GAMES} games, has {}",
+            m.scores_a.len()
+        )));
+    }
+    if let Some((i, s)) = m
+        .scores_a
+        .iter()
+        .enumerate()
+        .find(|(_, s)| !(**s == 0.0 || **s == 0.5 || **s == 1.0))
+    {
+        return Err(LeagueError::InvalidArgument(format!(
+            "scores_a[{i}] is {s}; a score is 1 (win), 0.5 (draw) or 0 (loss)"
+        )));
+    }
+    Ok(RatingsReport {
+        run_id: m.run_id,
+        evaluator_id: m.evaluator_id,
+        report_id: m.report_id,
+        versions: [m.version_a, m.version_b],
+        scores_a: m.scores_a,
+    })
 }
 
 impl LeagueService {
@@ -223,6 +259,16 @@ impl League for LeagueService {
         Ok(Response::new(
             self.with_store(move |s| s.policy(&m.run_id, m.which.as_ref()))
                 .await?,
+        ))
+    }
+
+    async fn report_ratings(
+        &self,
+        request: Request<v1::ReportRatingsRequest>,
+    ) -> Result<Response<v1::ReportRatingsResponse>, Status> {
+        let report = ratings_report(request.into_inner())?;
+        Ok(Response::new(
+            self.with_store(move |s| s.report_ratings(report)).await?,
         ))
     }
 

@@ -1,7 +1,7 @@
 //! The league's durable state: one SQLite file in WAL mode with `synchronous=FULL`, so a commit
 //! has reached the disk before the league acknowledges it.
 //!
-//! Each report is applied in one transaction (result row, both rating rows, the replacement row
+//! Each result report is applied in one transaction (result row, both rating rows, the replacement row
 //! if it triggered one); the in-memory state of its run (replacement window, counters) is
 //! updated only after that commit, and the replacement is broadcast only after it too. On open,
 //! each run's window is rebuilt from its stored results after its last replacement, so a
@@ -12,6 +12,14 @@
 //! current policy's rating over), or [`INITIAL_ELO`]; the first new version of a side after that
 //! side lost a replacement starts at the winner's rating instead (the replacement stores it in
 //! `runs.seed_elo<side>` and the first new version consumes it).
+//!
+//! Rated games outside self-play (`ReportRatings`, e.g. `spac league tournament`) are applied
+//! game by game with the same K in one transaction with their idempotence row in
+//! `rating_reports`; they change only the two rating rows, never `results`, the replacement
+//! window, episode counts or replacements. Each version is rated as the side its snapshot was
+//! published for. A version without a rating row starts as a self-play result would start it,
+//! except that it consumes a pending replacement seed only when it is newer than every rated
+//! version of its side (an old snapshot is not the loser's copy of the winner).
 //!
 //! # Schema
 //! ```sql
@@ -26,6 +34,9 @@
 //! snapshots(run_id, version, side, hash, bytes BLOB, learner_updates, env_steps, unix_ms,
 //!           PK(run_id, version))
 //! ratings(run_id, side, version, elo, games, wins, draws, losses, PK(run_id, side, version))
+//! rating_reports(run_id, evaluator_id, report_id, version_a, version_b, games,
+//!                score_a REAL /* A's total score */, unix_ms,
+//!                PK(run_id, evaluator_id, report_id))
 //! ```
 
 use std::collections::HashMap;
@@ -40,7 +51,7 @@ use tokio::sync::broadcast;
 
 use crate::LeagueError;
 use crate::rating::{self, INITIAL_ELO};
-use crate::run::{NewSnapshot, Report, RunState};
+use crate::run::{NewSnapshot, RatingsReport, Report, RunState};
 use crate::schema::SCHEMA;
 
 /// Result outcome codes of `results.outcome`.
@@ -367,6 +378,86 @@ impl Store {
         })
     }
 
+    /// Applies one `ReportRatings` in one transaction: both rating rows and its idempotence
+    /// row. Touches neither results nor the run's in-memory state (no episode, no replacement).
+    pub(crate) fn report_ratings(
+        &mut self,
+        rep: RatingsReport,
+    ) -> Result<v1::ReportRatingsResponse, LeagueError> {
+        self.run(&rep.run_id)?;
+        let run_id = rep.run_id.as_str();
+        let versions = [
+            sql_u64("version_a", rep.versions[0])?,
+            sql_u64("version_b", rep.versions[1])?,
+        ];
+        let report_id = rep.report_id as i64; // only compared, so the bit pattern is enough
+        let tx = self.conn.transaction()?;
+        let earlier: Option<(i64, i64)> = tx
+            .query_row(
+                "SELECT version_a, version_b FROM rating_reports
+                 WHERE run_id = ?1 AND evaluator_id = ?2 AND report_id = ?3",
+                params![run_id, rep.evaluator_id, report_id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()?;
+        if let Some((a, b)) = earlier {
+            return Ok(v1::ReportRatingsResponse {
+                duplicate: true,
+                a: Some(rated(&tx, run_id, snapshot_side(&tx, run_id, a)?, a)?),
+                b: Some(rated(&tx, run_id, snapshot_side(&tx, run_id, b)?, b)?),
+            });
+        }
+        let sides = [
+            snapshot_side(&tx, run_id, versions[0])?,
+            snapshot_side(&tx, run_id, versions[1])?,
+        ];
+        let mut a = rating_outside_self_play(&tx, run_id, sides[0], versions[0])?;
+        let mut b = rating_outside_self_play(&tx, run_id, sides[1], versions[1])?;
+        let mut total = 0.0;
+        for &score in &rep.scores_a {
+            let score = f64::from(score);
+            total += score;
+            (a.elo, b.elo) = rating::update(a.elo, b.elo, score, self.elo_k);
+            a.games += 1;
+            b.games += 1;
+            if score > 0.75 {
+                a.wins += 1;
+                b.losses += 1;
+            } else if score < 0.25 {
+                a.losses += 1;
+                b.wins += 1;
+            } else {
+                a.draws += 1;
+                b.draws += 1;
+            }
+        }
+        save_rating(&tx, run_id, &a)?;
+        save_rating(&tx, run_id, &b)?;
+        tx.execute(
+            "INSERT INTO rating_reports (run_id, evaluator_id, report_id, version_a, version_b,
+               games, score_a, unix_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+            params![
+                run_id,
+                rep.evaluator_id,
+                report_id,
+                versions[0],
+                versions[1],
+                rep.scores_a.len() as i64,
+                total,
+                now_ms()
+            ],
+        )?;
+        let reply = v1::ReportRatingsResponse {
+            duplicate: false,
+            a: Some(rated(&tx, run_id, sides[0], versions[0])?),
+            b: Some(rated(&tx, run_id, sides[1], versions[1])?),
+        };
+        tx.commit()?;
+        tracing::debug!(%run_id, evaluator = %rep.evaluator_id, games = rep.scores_a.len(),
+            a = versions[0], b = versions[1], "ratings reported");
+        Ok(reply)
+    }
+
     /// Stores a checked snapshot.
     pub(crate) fn publish(
         &mut self,
@@ -425,14 +516,14 @@ impl Store {
     }
 }
 
-/// The rating row of (side, version), or a fresh one seeded as the module doc says.
-fn rating_or_seed(
+/// The stored rating row of (side, version), if any.
+fn stored_rating(
     tx: &Transaction<'_>,
     run_id: &str,
     side: Side,
     version: i64,
-) -> Result<RatingRow, LeagueError> {
-    let row = tx
+) -> Result<Option<RatingRow>, LeagueError> {
+    Ok(tx
         .query_row(
             "SELECT elo, games, wins, draws, losses FROM ratings
              WHERE run_id = ?1 AND side = ?2 AND version = ?3",
@@ -449,39 +540,52 @@ fn rating_or_seed(
                 })
             },
         )
-        .optional()?;
-    if let Some(row) = row {
+        .optional()?)
+}
+
+/// The rating row of (side, version), or a fresh one seeded as the module doc says.
+fn rating_or_seed(
+    tx: &Transaction<'_>,
+    run_id: &str,
+    side: Side,
+    version: i64,
+) -> Result<RatingRow, LeagueError> {
+    match stored_rating(tx, run_id, side, version)? {
+        Some(row) => Ok(row),
+        None => Ok(fresh_rating(
+            side,
+            version,
+            start_elo(tx, run_id, side, true)?,
+        )),
+    }
+}
+
+/// The rating row of (side, version) for games outside self-play: a fresh one consumes a
+/// pending replacement seed only if it is newer than every rated version of its side.
+fn rating_outside_self_play(
+    tx: &Transaction<'_>,
+    run_id: &str,
+    side: Side,
+    version: i64,
+) -> Result<RatingRow, LeagueError> {
+    if let Some(row) = stored_rating(tx, run_id, side, version)? {
         return Ok(row);
     }
-    let seed_col = if side == Side::Zero {
-        "seed_elo0"
-    } else {
-        "seed_elo1"
-    };
-    let seed: Option<f64> = tx.query_row(
-        &format!("SELECT {seed_col} FROM runs WHERE run_id = ?1"),
-        params![run_id],
+    let newest: Option<i64> = tx.query_row(
+        "SELECT MAX(version) FROM ratings WHERE run_id = ?1 AND side = ?2",
+        params![run_id, side_sql(side)],
         |r| r.get(0),
     )?;
-    let elo = match seed {
-        Some(e) => {
-            tx.execute(
-                &format!("UPDATE runs SET {seed_col} = NULL WHERE run_id = ?1"),
-                params![run_id],
-            )?;
-            e
-        }
-        None => tx
-            .query_row(
-                "SELECT elo FROM ratings WHERE run_id = ?1 AND side = ?2
-                 ORDER BY version DESC LIMIT 1",
-                params![run_id, side_sql(side)],
-                |r| r.get(0),
-            )
-            .optional()?
-            .unwrap_or(INITIAL_ELO),
-    };
-    Ok(RatingRow {
+    let may_seed = newest.is_none_or(|n| version > n);
+    Ok(fresh_rating(
+        side,
+        version,
+        start_elo(tx, run_id, side, may_seed)?,
+    ))
+}
+
+fn fresh_rating(side: Side, version: i64, elo: f64) -> RatingRow {
+    RatingRow {
         side,
         version: version as u64,
         elo,
@@ -489,6 +593,75 @@ fn rating_or_seed(
         wins: 0,
         draws: 0,
         losses: 0,
+    }
+}
+
+/// Where a new version of `side` starts: the pending replacement seed (consumed) if `may_seed`
+/// and there is one, else the rating of the side's highest rated version, else [`INITIAL_ELO`].
+fn start_elo(
+    tx: &Transaction<'_>,
+    run_id: &str,
+    side: Side,
+    may_seed: bool,
+) -> Result<f64, LeagueError> {
+    let seed_col = if side == Side::Zero {
+        "seed_elo0"
+    } else {
+        "seed_elo1"
+    };
+    if may_seed {
+        let seed: Option<f64> = tx.query_row(
+            &format!("SELECT {seed_col} FROM runs WHERE run_id = ?1"),
+            params![run_id],
+            |r| r.get(0),
+        )?;
+        if let Some(e) = seed {
+            tx.execute(
+                &format!("UPDATE runs SET {seed_col} = NULL WHERE run_id = ?1"),
+                params![run_id],
+            )?;
+            return Ok(e);
+        }
+    }
+    Ok(tx
+        .query_row(
+            "SELECT elo FROM ratings WHERE run_id = ?1 AND side = ?2
+             ORDER BY version DESC LIMIT 1",
+            params![run_id, side_sql(side)],
+            |r| r.get(0),
+        )
+        .optional()?
+        .unwrap_or(INITIAL_ELO))
+}
+
+/// The side a stored snapshot of the run was published for; NotFound without one.
+fn snapshot_side(tx: &Transaction<'_>, run_id: &str, version: i64) -> Result<Side, LeagueError> {
+    let side: Option<i64> = tx
+        .query_row(
+            "SELECT side FROM snapshots WHERE run_id = ?1 AND version = ?2",
+            params![run_id, version],
+            |r| r.get(0),
+        )
+        .optional()?;
+    side.map(side_of).ok_or_else(|| {
+        LeagueError::NotFound(format!(
+            "run `{run_id}` has no stored snapshot of version {version} (only stored snapshots \
+             can be rated)"
+        ))
+    })
+}
+
+/// The stored rating of (side, version) as its message (with its snapshot's hash).
+fn rated(
+    tx: &Transaction<'_>,
+    run_id: &str,
+    side: Side,
+    version: i64,
+) -> Result<v1::Rating, LeagueError> {
+    crate::query::rating(tx, run_id, side, version)?.ok_or_else(|| {
+        LeagueError::Internal(format!(
+            "run `{run_id}`: version {version} has a rating report but no rating"
+        ))
     })
 }
 

@@ -323,6 +323,13 @@ impl League for FakeLeague {
     ) -> Result<Response<v1::ListRunsResponse>, Status> {
         Err(Status::unimplemented("fake"))
     }
+
+    async fn report_ratings(
+        &self,
+        _r: Request<v1::ReportRatingsRequest>,
+    ) -> Result<Response<v1::ReportRatingsResponse>, Status> {
+        Err(Status::unimplemented("fake"))
+    }
 }
 
 /// A served fake; dropping it stops the server.
