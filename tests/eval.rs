@@ -154,38 +154,117 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("nope"), "{err}");
-    // A round-robin among the best stored snapshots.
-    let out = run(&[
-        "league",
-        "tournament",
-        "--addr",
-        &league.addr,
-        "--run",
-        "pk",
-        "--top",
-        "3",
-        "--episodes",
-        "4",
-    ]);
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{text}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(text.contains("3 snapshots, 4 episodes per pair"), "{text}");
-    // Each entrant plays 2 opponents x 4 episodes.
-    let rows: Vec<&str> = text.lines().skip(2).collect();
-    assert_eq!(rows.len(), 3, "{text}");
-    for r in &rows {
-        let f: Vec<u32> = r
-            .split_whitespace()
-            .skip(5)
-            .take(3)
-            .map(|x| x.parse().unwrap())
+    // A round-robin among the best stored snapshots, first as a dry run (nothing reported),
+    // then for real: the league rates the games (ratings and games of the entrants change) but
+    // records no episode and replaces nobody.
+    let standings = || {
+        crate::util::rt()
+            .block_on(spac_league::client::standings(
+                &league.addr,
+                "pk",
+                &Default::default(),
+            ))
+            .unwrap()
+    };
+    let tournament = |extra: &[&str]| {
+        let mut args = vec![
+            "league",
+            "tournament",
+            "--addr",
+            &league.addr,
+            "--run",
+            "pk",
+            "--top",
+            "3",
+            "--episodes",
+            "4",
+        ];
+        args.extend_from_slice(extra);
+        let out = run(&args);
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "{text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(text.contains("3 snapshots, 4 episodes per pair"), "{text}");
+        text
+    };
+    // Each entrant plays 2 opponents x 4 episodes: wins, draws and losses (from column
+    // `record_at`) sum to 8.
+    let rows = |text: &str, record_at: usize| -> Vec<Vec<String>> {
+        let rows: Vec<Vec<String>> = text
+            .lines()
+            .skip(3)
+            .map(|r| r.split_whitespace().map(str::to_string).collect())
             .collect();
-        assert_eq!(f.iter().sum::<u32>(), 8, "{r}");
+        assert_eq!(rows.len(), 3, "{text}");
+        for r in &rows {
+            let f: u32 = r[record_at..record_at + 3]
+                .iter()
+                .map(|x| x.parse::<u32>().unwrap())
+                .sum();
+            assert_eq!(f, 8, "{r:?}");
+        }
+        rows
+    };
+    let before = standings();
+    let text = tournament(&["--dry-run"]);
+    assert!(text.contains("dry run: nothing reported"), "{text}");
+    rows(&text, 5);
+    assert_eq!(
+        standings().ratings,
+        before.ratings,
+        "a dry run reports nothing"
+    );
+
+    let text = tournament(&[]);
+    assert!(text.contains("reported 12 games in 3 reports"), "{text}");
+    let printed = rows(&text, 6);
+    let after = standings();
+    assert_eq!(
+        after.episodes, before.episodes,
+        "tournament games are no episodes"
+    );
+    assert_eq!(after.history, before.history, "nor replacements");
+    assert_eq!(after.side_wins, before.side_wins);
+    let mut moved = 0.0;
+    for r in &printed {
+        let version: u64 = r[1].parse().unwrap();
+        let was = before
+            .ratings
+            .iter()
+            .find(|x| x.version == version)
+            .unwrap();
+        let now = after.ratings.iter().find(|x| x.version == version).unwrap();
+        assert!(!now.content_hash.is_empty(), "{now:?}");
+        assert_eq!(now.games, was.games + 8, "{was:?} -> {now:?}");
+        assert_eq!(
+            (now.wins + now.draws + now.losses) - (was.wins + was.draws + was.losses),
+            8
+        );
+        // The table shows the league's rating before and after.
+        assert_eq!(r[3], format!("{:.1}", was.elo), "{r:?}");
+        assert_eq!(r[4], format!("{:.1}", now.elo), "{r:?}");
+        moved += (now.elo - was.elo).abs();
     }
+    let all_drawn = printed.iter().all(|r| r[6] == "0" && r[8] == "0");
+    assert!(moved > 1e-6 || all_drawn, "ratings did not move:\n{text}");
+    let runs = crate::util::rt().block_on(async {
+        let ch = spac_rpc::connect(&league.addr, &Default::default())
+            .await
+            .unwrap();
+        spac_proto::v1::league_client::LeagueClient::new(ch)
+            .list_runs(spac_proto::v1::ListRunsRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+    });
+    let pk = runs.runs.iter().find(|r| r.run_id == "pk").unwrap();
+    assert_eq!(
+        (pk.episodes, pk.replacements),
+        (before.episodes, before.history.len() as u64)
+    );
     drop(league);
 
     // A push policy cannot play pong; a missing file is named.

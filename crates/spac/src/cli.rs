@@ -84,8 +84,10 @@ pub enum LeagueQuery {
         #[arg(long, default_value = "127.0.0.1:50050")]
         addr: String,
     },
-    /// Round-robin PK among a run's best-rated stored snapshots, rated by Elo (printed, not
-    /// stored in the league).
+    /// Round-robin PK among a run's best-rated stored snapshots: every pair's games are
+    /// reported to the league (ReportRatings), which updates those snapshots' ratings (never the
+    /// episodes or replacements); prints the league's updated ratings next to a tournament-only
+    /// Elo.
     Tournament {
         /// Which league and run.
         #[command(flatten)]
@@ -99,6 +101,9 @@ pub enum LeagueQuery {
         /// Episode seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Play and print only: report nothing to the league.
+        #[arg(long)]
+        dry_run: bool,
     },
 }
 

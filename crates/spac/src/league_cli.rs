@@ -1,4 +1,4 @@
-//! `spac league standings|watch|history|runs`: a client of a running league.
+//! `spac league standings|watch|history|runs|tournament`: a client of a running league.
 
 use spac_proto::v1;
 use spac_rpc::NetConfig;
@@ -23,19 +23,113 @@ fn describe(e: &v1::ReplacementEvent) -> String {
 struct Entrant {
     version: u64,
     side: i32,
+    /// The league's rating before the tournament, and after its report.
     league_elo: f64,
+    league_now: Option<f64>,
     snap: spac_core::PolicySnapshot,
     elo: f64,
     record: [u32; 3],
 }
 
-/// Fetches the entrants, then plays every pair (on this thread, outside the runtime).
-fn tournament(addr: &str, run: &str, top: usize, episodes: usize, seed: u64) -> anyhow::Result<()> {
+/// The games of one pair: entrants `a` and `b`, A's score per game in the order played.
+struct PairGames {
+    a: usize,
+    b: usize,
+    scores_a: Vec<f32>,
+}
+
+/// `tournament-<host>-<pid>`: who reports a tournament's games to the league.
+fn evaluator_id() -> String {
+    let host = std::env::var("HOSTNAME")
+        .ok()
+        .or_else(|| std::fs::read_to_string("/etc/hostname").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "localhost".into());
+    format!("tournament-{host}-{}", std::process::id())
+}
+
+/// Reports every pair's games with ReportRatings (in chunks of at most
+/// [`spac_league::service::MAX_RATED_GAMES`]); report ids are this invocation's unix ms times
+/// 10^6 plus a counter, so a retry is recognised and another invocation does not collide.
+/// Returns (evaluator id, games, reports).
+async fn report_pairs(
+    c: &mut v1::league_client::LeagueClient<tonic::transport::Channel>,
+    run: &str,
+    entrants: &[Entrant],
+    pairs: &[PairGames],
+    net: &NetConfig,
+) -> anyhow::Result<(String, usize, u64)> {
+    let evaluator = evaluator_id();
+    let ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0);
+    let base = ms.saturating_mul(1_000_000);
+    let (mut games, mut reports) = (0, 0u64);
+    for p in pairs {
+        for chunk in p.scores_a.chunks(spac_league::service::MAX_RATED_GAMES) {
+            anyhow::ensure!(reports < 1_000_000, "too many reports for one tournament");
+            let msg = v1::ReportRatingsRequest {
+                run_id: run.to_string(),
+                evaluator_id: evaluator.clone(),
+                report_id: base.wrapping_add(reports),
+                version_a: entrants[p.a].version,
+                version_b: entrants[p.b].version,
+                scores_a: chunk.to_vec(),
+            };
+            let mut backoff = spac_rpc::Backoff::default();
+            let mut attempt = 0;
+            loop {
+                let mut req = tonic::Request::new(msg.clone());
+                req.set_timeout(net.call_timeout());
+                match c.report_ratings(req).await {
+                    Ok(_) => break,
+                    // The report is idempotent: retrying a lost call or answer is safe.
+                    Err(s)
+                        if attempt < 3
+                            && matches!(
+                                s.code(),
+                                tonic::Code::Unavailable | tonic::Code::DeadlineExceeded
+                            ) =>
+                    {
+                        attempt += 1;
+                        backoff.wait().await;
+                    }
+                    Err(s) => {
+                        return Err(anyhow::anyhow!(
+                            "the league refused the ratings of v{} against v{}: {}: {}",
+                            msg.version_a,
+                            msg.version_b,
+                            s.code(),
+                            s.message()
+                        ));
+                    }
+                }
+            }
+            games += chunk.len();
+            reports += 1;
+        }
+    }
+    Ok((evaluator, games, reports))
+}
+
+/// Fetches the entrants, plays every pair (on this thread, outside the runtime), reports the
+/// games to the league unless `dry_run`, and prints the result.
+fn tournament(
+    addr: &str,
+    run: &str,
+    top: usize,
+    episodes: usize,
+    seed: u64,
+    dry_run: bool,
+) -> anyhow::Result<()> {
     use spac_proto::v1::get_policy_request::Which;
     anyhow::ensure!(top >= 2, "--top must be at least 2");
     anyhow::ensure!(episodes >= 2, "--episodes must be at least 2");
     let net = NetConfig::default();
-    let mut entrants = crate::roles::runtime(1)?.block_on(async {
+    let rt = crate::roles::runtime(1)?;
+    let (mut c, mut entrants) = rt.block_on(async {
         let s = spac_league::client::standings(addr, run, &net).await?;
         let mut c = v1::league_client::LeagueClient::new(spac_rpc::connect(addr, &net).await?)
             .max_decoding_message_size(net.max_message_bytes);
@@ -58,12 +152,13 @@ fn tournament(addr: &str, run: &str, top: usize, episodes: usize, seed: u64) -> 
                 version: r.version,
                 side: r.side,
                 league_elo: r.elo,
+                league_now: None,
                 snap,
                 elo: spac_league::rating::INITIAL_ELO,
                 record: [0; 3],
             });
         }
-        anyhow::Ok(out)
+        anyhow::Ok((c, out))
     })?;
     anyhow::ensure!(
         entrants.len() >= 2,
@@ -76,12 +171,14 @@ fn tournament(addr: &str, run: &str, top: usize, episodes: usize, seed: u64) -> 
         .parse()
         .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
     let mut g = game.make();
+    let mut pairs = Vec::new();
     for i in 0..entrants.len() {
         for j in i + 1..entrants.len() {
             let mut a = spac_model::inference::FastActor::from_snapshot(&entrants[i].snap)?;
             let mut b = spac_model::inference::FastActor::from_snapshot(&entrants[j].snap)?;
             let pair_seed = spac_env::derive_seed(seed, i as u64, j as u64);
             let m = spac_env::head_to_head(&mut *g, &mut a, &mut b, episodes, pair_seed)?;
+            let mut scores_a = Vec::with_capacity(episodes);
             for (ra, rb) in m.a_returns.iter().zip(&m.b_returns) {
                 let score = if ra > rb {
                     1.0
@@ -90,6 +187,7 @@ fn tournament(addr: &str, run: &str, top: usize, episodes: usize, seed: u64) -> 
                 } else {
                     0.5
                 };
+                scores_a.push(score as f32);
                 let (x, y) =
                     spac_league::rating::update(entrants[i].elo, entrants[j].elo, score, 16.0);
                 entrants[i].elo = x;
@@ -102,30 +200,102 @@ fn tournament(addr: &str, run: &str, top: usize, episodes: usize, seed: u64) -> 
                 entrants[i].record[wi] += 1;
                 entrants[j].record[wj] += 1;
             }
+            pairs.push(PairGames {
+                a: i,
+                b: j,
+                scores_a,
+            });
         }
     }
+    let reported = if dry_run {
+        None
+    } else {
+        let (evaluator, games, reports, now) = rt.block_on(async {
+            let (evaluator, games, reports) =
+                report_pairs(&mut c, run, &entrants, &pairs, &net).await?;
+            let now = spac_league::client::standings(addr, run, &net).await?;
+            anyhow::Ok((evaluator, games, reports, now))
+        })?;
+        for e in &mut entrants {
+            e.league_now = now
+                .ratings
+                .iter()
+                .find(|r| r.version == e.version && r.side == e.side)
+                .map(|r| r.elo);
+        }
+        Some((evaluator, games, reports))
+    };
     entrants.sort_by(|a, b| b.elo.total_cmp(&a.elo));
     println!(
         "tournament of run {run} ({game}): {} snapshots, {episodes} episodes per pair",
         entrants.len()
     );
-    println!(
-        "{:>4} {:>7} {:>5} {:>11} {:>15} {:>5} {:>5} {:>6}  hash",
-        "rank", "version", "side", "league elo", "tournament elo", "wins", "draws", "losses"
-    );
-    for (k, e) in entrants.iter().enumerate() {
-        println!(
-            "{:>4} {:>7} {:>5} {:>11.1} {:>15.1} {:>5} {:>5} {:>6}  {}",
-            k + 1,
-            e.version,
-            e.side,
-            e.league_elo,
-            e.elo,
-            e.record[0],
-            e.record[1],
-            e.record[2],
-            e.snap.content_hash().get(..12).unwrap_or("")
-        );
+    let hash = |e: &Entrant| e.snap.content_hash().get(..12).unwrap_or("").to_string();
+    match reported {
+        None => {
+            println!("dry run: nothing reported to the league");
+            println!(
+                "{:>4} {:>7} {:>5} {:>11} {:>15} {:>5} {:>5} {:>6}  hash",
+                "rank",
+                "version",
+                "side",
+                "league elo",
+                "tournament elo",
+                "wins",
+                "draws",
+                "losses"
+            );
+            for (k, e) in entrants.iter().enumerate() {
+                println!(
+                    "{:>4} {:>7} {:>5} {:>11.1} {:>15.1} {:>5} {:>5} {:>6}  {}",
+                    k + 1,
+                    e.version,
+                    e.side,
+                    e.league_elo,
+                    e.elo,
+                    e.record[0],
+                    e.record[1],
+                    e.record[2],
+                    hash(e)
+                );
+            }
+        }
+        Some((evaluator, games, reports)) => {
+            println!(
+                "reported {games} games in {reports} reports to the league as {evaluator}; \
+                 league elo: before and after the report"
+            );
+            println!(
+                "{:>4} {:>7} {:>5} {:>11} {:>11} {:>15} {:>5} {:>5} {:>6}  hash",
+                "rank",
+                "version",
+                "side",
+                "elo before",
+                "league elo",
+                "tournament elo",
+                "wins",
+                "draws",
+                "losses"
+            );
+            for (k, e) in entrants.iter().enumerate() {
+                let now = e
+                    .league_now
+                    .map_or_else(|| "-".to_string(), |x| format!("{x:.1}"));
+                println!(
+                    "{:>4} {:>7} {:>5} {:>11.1} {:>11} {:>15.1} {:>5} {:>5} {:>6}  {}",
+                    k + 1,
+                    e.version,
+                    e.side,
+                    e.league_elo,
+                    now,
+                    e.elo,
+                    e.record[0],
+                    e.record[1],
+                    e.record[2],
+                    hash(e)
+                );
+            }
+        }
     }
     Ok(())
 }
@@ -137,9 +307,10 @@ pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
         top,
         episodes,
         seed,
+        dry_run,
     } = &q
     {
-        return tournament(&q.addr, &q.run, *top, *episodes, *seed);
+        return tournament(&q.addr, &q.run, *top, *episodes, *seed, *dry_run);
     }
     let net = NetConfig::default();
     crate::roles::runtime(1)?.block_on(async move {
