@@ -1,6 +1,7 @@
 //! The one integration-test binary (ripgrep style): every test runs the real `spac` program.
 #![allow(clippy::unwrap_used)]
 
+mod auth;
 mod cli;
 mod e2e;
 mod eval;

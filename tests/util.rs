@@ -7,6 +7,9 @@ use std::process::{Command, Output};
 pub(crate) fn spac() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_spac"));
     c.env("SPAC_LOG", "warn");
+    // Hermetic: a token in the developer's environment would switch auth on in every role.
+    c.env_remove("SPAC_WORKER_TOKEN")
+        .env_remove("SPAC_ADMIN_TOKEN");
     c
 }
 

@@ -13,8 +13,12 @@
 //! acknowledged write is there, nothing is applied twice (reports are idempotent by
 //! `(run_id, worker_id, report_id)`), and subscribers resume by sequence number without a gap.
 //!
+//! With tokens configured (`net.auth`), the league's writes that decide which policy plays
+//! ([`ADMIN_METHODS`]: registering runs, publishing policies, reporting ratings) need the admin
+//! token; workers' calls (results, replacements, standings, snapshots) accept the worker token.
+//!
 //! # Layout
-//! - [`LeagueConfig`], [`LeagueError`], [`serve`]: this file;
+//! - [`LeagueConfig`], [`LeagueError`], [`serve`], [`ADMIN_METHODS`]: this file;
 //! - [`rating`]: Elo as pure functions;
 //! - `schema`: the SQLite tables; `store`: opening the database (WAL, `synchronous=FULL`),
 //!   rebuilding each run's replacement window, one transaction per report; `query`: read-only
@@ -38,6 +42,14 @@ use spac_rpc::{NetConfig, ServingStatus};
 use tokio::net::TcpListener;
 
 pub use service::LeagueService;
+
+/// Methods that need the admin token when tokens are configured; the others accept the worker
+/// token too.
+pub const ADMIN_METHODS: &[&str] = &[
+    "/spac.v1.League/RegisterRun",
+    "/spac.v1.League/PublishPolicy",
+    "/spac.v1.League/ReportRatings",
+];
 
 /// Configuration of a league server.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -150,7 +162,9 @@ where
     let svc = tokio::task::spawn_blocking(move || LeagueService::open(&open_cfg))
         .await
         .map_err(|e| LeagueError::Internal(format!("opening the store panicked: {e}")))??;
-    let mut builder = spac_rpc::server(&cfg.net);
+    let access = spac_rpc::Access::with_admin_methods(ADMIN_METHODS);
+    let refusals = access.refusals.clone();
+    let mut builder = spac_rpc::secure_server(&cfg.net, access)?;
     let (reporter, router) = spac_rpc::standard_router(&mut builder, "spac.v1.League")?;
     let router = router.add_service(
         LeagueServer::new(svc.clone())
@@ -158,14 +172,19 @@ where
             .max_encoding_message_size(cfg.net.max_message_bytes),
     );
     spac_rpc::set_status(&reporter, SERVICE_NAME, ServingStatus::Serving).await;
+    let status = reporter.clone();
     let signal = async move {
         shutdown.await;
         tracing::info!("league shutting down");
-        spac_rpc::set_status(&reporter, SERVICE_NAME, ServingStatus::NotServing).await;
+        spac_rpc::set_status(&status, SERVICE_NAME, ServingStatus::NotServing).await;
         svc.close_streams();
     };
-    router
-        .serve_with_incoming_shutdown(spac_rpc::incoming(listener, &cfg.net), signal)
-        .await?;
+    spac_rpc::serve(router, listener, &cfg.net, &reporter, signal).await?;
+    if refusals.total() > 0 {
+        tracing::warn!(
+            refused = refusals.total(),
+            "calls refused for want of a valid token"
+        );
+    }
     Ok(())
 }

@@ -14,8 +14,8 @@ use std::time::Duration;
 use spac_league::{LeagueConfig, client};
 use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
+use spac_rpc::Channel;
 use tokio::net::TcpListener;
-use tonic::transport::Channel;
 
 const WAIT: Duration = Duration::from_secs(10);
 const REPORTS: u64 = 120;

@@ -9,8 +9,8 @@ use common::*;
 use spac_core::Side;
 use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
+use spac_rpc::Channel;
 use tonic::Code;
-use tonic::transport::Channel;
 
 fn ratings(run: &str, id: u64, a: u64, b: u64, scores: &[f32]) -> v1::ReportRatingsRequest {
     v1::ReportRatingsRequest {

@@ -6,9 +6,9 @@ use std::time::Duration;
 
 use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
+use spac_rpc::Channel;
 use spac_rpc::{Backoff, NetConfig};
 use tokio::sync::{mpsc, watch};
-use tonic::transport::Channel;
 
 use crate::LearnerConfig;
 use crate::train::Work;

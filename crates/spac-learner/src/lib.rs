@@ -180,7 +180,12 @@ pub async fn serve_with(
 
     let cfg = Arc::new(cfg);
     let svc = service::LearnerService::new(shared.clone(), cfg.clone(), work_tx.clone(), closing);
-    let mut builder = spac_rpc::server(&cfg.net);
+    // The learner has no admin-only method: any valid token may stream, watch and read.
+    let access = spac_rpc::Access {
+        admin_methods: &[],
+        refusals: shared.counters.auth_refused.clone(),
+    };
+    let mut builder = spac_rpc::secure_server(&cfg.net, access)?;
     let (reporter, router) = spac_rpc::standard_router(&mut builder, "spac.v1.Learner")?;
     spac_rpc::set_status(
         &reporter,
@@ -194,14 +199,14 @@ pub async fn serve_with(
             .max_encoding_message_size(cfg.net.max_message_bytes),
     );
     on_start(shared.clone());
-    let incoming = spac_rpc::incoming(listener, &cfg.net);
+    let status = reporter.clone();
     let stop = async move {
         tokio::select! {
             _ = shutdown => {}
             _ = ended_rx => tracing::error!("the training thread ended; shutting down"),
         }
         spac_rpc::set_status(
-            &reporter,
+            &status,
             "spac.v1.Learner",
             spac_rpc::ServingStatus::NotServing,
         )
@@ -209,7 +214,7 @@ pub async fn serve_with(
         // tonic waits for open streams: end ours.
         let _ = closing_tx.send(true);
     };
-    let served = router.serve_with_incoming_shutdown(incoming, stop).await;
+    let served = spac_rpc::serve(router, listener, &cfg.net, &reporter, stop).await;
     for t in league_tasks {
         t.abort();
     }

@@ -349,6 +349,7 @@ impl Learner for LearnerService {
             segment_steps: self.shared.segment_steps.unwrap_or(0) as u32,
             max_version_lag: self.cfg.max_version_lag,
             stochastic: self.shared.algo.is_ppo(),
+            auth_refused: c.auth_refused.total(),
         }))
     }
 }

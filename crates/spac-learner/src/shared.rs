@@ -32,6 +32,8 @@ pub struct Counters {
     pub queue_depth: AtomicU64,
     /// Open transition streams.
     pub connected_workers: AtomicU64,
+    /// Calls refused for want of a valid token (shared with the server's auth layer).
+    pub auth_refused: Arc<spac_rpc::Refusals>,
 }
 
 /// The current policy of each side.

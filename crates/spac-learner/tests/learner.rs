@@ -10,11 +10,11 @@ use spac_model::Algo;
 use spac_proto::v1::league_client::LeagueClient;
 use spac_proto::v1::learner_client::LearnerClient;
 use spac_proto::{BatchShape, Transitions, v1};
+use spac_rpc::Channel;
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 use tokio_stream::StreamExt;
 use tonic::Code;
-use tonic::transport::Channel;
 
 struct Running {
     client: LearnerClient<Channel>,

@@ -10,22 +10,47 @@
 //! Each server also answers the standard gRPC health protocol and server reflection (v1 and
 //! v1alpha, for grpcurl 1.8): [`standard_router`] registers those services.
 //!
+//! Security, all optional and off by default: bearer tokens ([`auth`]: a worker token and an
+//! admin token, checked by a tower layer that knows which methods need the admin token), TLS
+//! with rustls ([`tls`]), and the health service on a separate plaintext port without a token
+//! ([`NetConfig::health_addr`], for Kubernetes' gRPC probes). [`connect`] sends the configured
+//! token on every call and speaks TLS when a CA is configured.
+//!
 //! # Layout
-//! - [`NetConfig`]: message-size, window, keepalive and timeout settings (serde, `Default`);
-//! - [`incoming`], [`server`]: the listener and server builder;
-//! - [`standard_router`]: health reporter plus health and reflection services;
-//! - [`connect`], [`Backoff`]: clients.
+//! - [`NetConfig`]: message-size, window, keepalive and timeout settings, auth and TLS (serde,
+//!   `Default`);
+//! - [`incoming`], [`server`], [`secure_server`]: the listener and server builders;
+//! - [`standard_router`], [`serve`]: health and reflection services, serving with the health port;
+//! - [`auth`]: tokens, the server layer, the client interceptor; [`tls`]: certificates;
+//! - [`connect`], [`Backoff`]: clients ([`Channel`]: a channel that sends the token).
 
+pub mod auth;
+pub mod tls;
+
+use std::future::Future;
 use std::net::SocketAddr;
 use std::time::Duration;
 
 use rand::Rng;
 use tokio::net::TcpListener;
-use tonic::transport::server::TcpIncoming;
-use tonic::transport::{Channel, Endpoint, Server};
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::server::{Router, TcpIncoming};
+use tonic::transport::{Endpoint, Server};
+use tower_layer::{Identity, Stack};
 
+pub use auth::{
+    ADMIN_TOKEN_ENV, Access, AuthConfig, AuthLayer, BearerToken, Refusals, Tokens, WORKER_TOKEN_ENV,
+};
+pub use tls::TlsConfig;
 pub use tonic_health::ServingStatus;
 pub use tonic_health::server::HealthReporter;
+
+/// The channel spac's clients use: a tonic channel whose calls carry the configured bearer token.
+pub type Channel = InterceptedService<tonic::transport::Channel, BearerToken>;
+/// A server builder with the auth layer ([`secure_server`]).
+pub type SecureServer = Server<Stack<AuthLayer, Identity>>;
+/// A router of a [`SecureServer`].
+pub type SecureRouter = Router<Stack<AuthLayer, Identity>>;
 
 /// Network settings shared by servers and clients.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -47,6 +72,14 @@ pub struct NetConfig {
     pub call_timeout_ms: u64,
     /// Concurrent requests served per connection (load is shed above it).
     pub concurrency_per_connection: usize,
+    /// Servers: also answer `grpc.health.v1.Health` here, in plaintext and without a token
+    /// (for Kubernetes' gRPC probes, which speak neither TLS nor tokens). `None`: only on the
+    /// main port (where health needs no token either, but does need TLS if TLS is on).
+    pub health_addr: Option<SocketAddr>,
+    /// Bearer tokens (off when none is configured).
+    pub auth: AuthConfig,
+    /// TLS (off when no file is configured).
+    pub tls: TlsConfig,
 }
 
 impl Default for NetConfig {
@@ -60,6 +93,9 @@ impl Default for NetConfig {
             connect_timeout_ms: 2_000,
             call_timeout_ms: 10_000,
             concurrency_per_connection: 64,
+            health_addr: None,
+            auth: AuthConfig::default(),
+            tls: TlsConfig::default(),
         }
     }
 }
@@ -89,6 +125,29 @@ pub fn server(cfg: &NetConfig) -> Server {
         .load_shed(true)
 }
 
+/// [`server`] with TLS when `cfg.tls` has a certificate and the [`AuthLayer`] checking the
+/// tokens of `cfg.auth` (read now) against `access`.
+pub fn secure_server(cfg: &NetConfig, access: Access) -> Result<SecureServer, RpcError> {
+    let tokens = cfg.auth.tokens()?;
+    let mut builder = server(cfg);
+    let tls = cfg.tls.server()?;
+    if let Some(tls) = tls.clone() {
+        builder = builder
+            .tls_config(tls)
+            .map_err(|e| RpcError::Tls(format!("bad server certificate or key: {e}")))?;
+    }
+    tracing::info!(
+        tls = tls.is_some(),
+        worker_token = tokens.worker.is_some(),
+        admin_token = tokens.admin.is_some(),
+        "server security"
+    );
+    if tokens.enabled() && tokens.admin.is_none() && !access.admin_methods.is_empty() {
+        tracing::warn!("only a worker token is configured: nobody can make admin calls");
+    }
+    Ok(builder.layer(AuthLayer::new(tokens, access)))
+}
+
 /// Errors of the plumbing.
 #[derive(Debug, thiserror::Error)]
 pub enum RpcError {
@@ -103,6 +162,23 @@ pub enum RpcError {
         /// What was wrong.
         why: String,
     },
+    /// A token could not be read or is malformed.
+    #[error("auth: {0}")]
+    Auth(String),
+    /// A TLS file could not be read or is malformed.
+    #[error("tls: {0}")]
+    Tls(String),
+    /// The health port could not be bound.
+    #[error("cannot listen on {addr} (health): {source}")]
+    Bind {
+        /// The address.
+        addr: SocketAddr,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Serving failed.
+    #[error("transport: {0}")]
+    Transport(#[from] tonic::transport::Error),
     /// The connection failed.
     #[error("cannot connect to {addr}: {source}")]
     Connect {
@@ -117,9 +193,9 @@ pub enum RpcError {
 /// server reflection v1 and v1alpha (grpcurl 1.8 speaks only v1alpha) over spac's descriptor
 /// set, listing `service` (e.g. `spac.v1.League`). Add the server's own service to it; the reporter sets what health checks answer.
 pub fn standard_router(
-    builder: &mut Server,
+    builder: &mut SecureServer,
     service: &str,
-) -> Result<(HealthReporter, tonic::transport::server::Router), RpcError> {
+) -> Result<(HealthReporter, SecureRouter), RpcError> {
     let (reporter, health) = tonic_health::server::health_reporter();
     // Every spac service is in one descriptor set: list only what this server serves.
     let reflection = || {
@@ -140,6 +216,53 @@ pub fn standard_router(
     Ok((reporter, router))
 }
 
+/// Serves `router` on `listener` until `signal` resolves and in-flight calls are done, and
+/// meanwhile, if `cfg.health_addr` is set, the health statuses of `reporter` on that address
+/// (plaintext, no token; it stops after the main server, so probes see `NOT_SERVING` while
+/// draining).
+pub async fn serve<F>(
+    router: SecureRouter,
+    listener: TcpListener,
+    cfg: &NetConfig,
+    reporter: &HealthReporter,
+    signal: F,
+) -> Result<(), RpcError>
+where
+    F: Future<Output = ()> + Send,
+{
+    let mut health = None;
+    if let Some(addr) = cfg.health_addr {
+        let l = TcpListener::bind(addr)
+            .await
+            .map_err(|source| RpcError::Bind { addr, source })?;
+        tracing::info!(addr = ?l.local_addr().ok(), "health on its own port");
+        let svc = tonic_health::pb::health_server::HealthServer::new(
+            tonic_health::server::HealthService::from_health_reporter(reporter.clone()),
+        );
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(
+            Server::builder()
+                .add_service(svc)
+                .serve_with_incoming_shutdown(incoming(l, cfg), async {
+                    let _ = stopped.await;
+                }),
+        );
+        health = Some((stop, task));
+    }
+    let served = router
+        .serve_with_incoming_shutdown(incoming(listener, cfg), signal)
+        .await;
+    if let Some((stop, task)) = health {
+        let _ = stop.send(());
+        match task.await {
+            Ok(Err(e)) => tracing::warn!(error = %e, "the health server failed"),
+            Err(e) => tracing::warn!(error = %e, "the health server panicked"),
+            Ok(Ok(())) => {}
+        }
+    }
+    Ok(served?)
+}
+
 /// Marks `service` (a fully qualified name such as `spac.v1.League`) and the server as a whole
 /// (`""`) with `status`.
 pub async fn set_status(reporter: &HealthReporter, service: &str, status: ServingStatus) {
@@ -153,14 +276,27 @@ pub fn url(addr: SocketAddr) -> String {
 }
 
 /// A channel to `addr` (`host:port` or `http://host:port`) with spac's windows, nodelay,
-/// keepalive and connect deadline. Fails at once if the server is not reachable.
+/// keepalive and connect deadline. Fails at once if the server is not reachable. Every call
+/// carries the token of `cfg.auth` ([`Tokens::client_token`]: admin if configured, else worker);
+/// with `cfg.tls.ca` set the connection is TLS (`https://`), verified against that CA.
 pub async fn connect(addr: &str, cfg: &NetConfig) -> Result<Channel, RpcError> {
-    let uri = if addr.starts_with("http://") || addr.starts_with("https://") {
-        addr.to_string()
-    } else {
-        format!("http://{addr}")
+    let token = BearerToken::new(cfg.auth.tokens()?.client_token())?;
+    let tls = cfg.tls.client()?;
+    let rest = addr
+        .strip_prefix("http://")
+        .or_else(|| addr.strip_prefix("https://"))
+        .unwrap_or(addr);
+    let uri = match (&tls, addr.starts_with("https://")) {
+        (Some(_), _) => format!("https://{rest}"),
+        (None, true) => {
+            return Err(RpcError::Address {
+                addr: addr.to_string(),
+                why: "https:// needs a CA (tls.ca)".into(),
+            });
+        }
+        (None, false) => format!("http://{rest}"),
     };
-    let ep = Endpoint::from_shared(uri.clone())
+    let mut ep = Endpoint::from_shared(uri.clone())
         .map_err(|e| RpcError::Address {
             addr: addr.to_string(),
             why: e.to_string(),
@@ -172,9 +308,16 @@ pub async fn connect(addr: &str, cfg: &NetConfig) -> Result<Channel, RpcError> {
         .http2_keep_alive_interval(Duration::from_millis(cfg.keepalive_ms))
         .keep_alive_timeout(Duration::from_millis(cfg.keepalive_timeout_ms))
         .keep_alive_while_idle(true);
-    ep.connect()
+    if let Some(tls) = tls {
+        ep = ep
+            .tls_config(tls)
+            .map_err(|e| RpcError::Tls(format!("bad client TLS settings: {e}")))?;
+    }
+    let channel = ep
+        .connect()
         .await
-        .map_err(|source| RpcError::Connect { addr: uri, source })
+        .map_err(|source| RpcError::Connect { addr: uri, source })?;
+    Ok(InterceptedService::new(channel, token))
 }
 
 /// Exponential backoff with full jitter: attempt `n` waits a random time in
@@ -236,6 +379,10 @@ pub async fn connect_with_backoff(
     loop {
         match connect(addr, cfg).await {
             Ok(c) => return Ok(c),
+            // Bad token or TLS files do not get better by waiting.
+            Err(e @ (RpcError::Auth(_) | RpcError::Tls(_) | RpcError::Address { .. })) => {
+                return Err(e);
+            }
             Err(e) if tokio::time::Instant::now() >= deadline => return Err(e),
             Err(e) => {
                 tracing::debug!(%addr, error = %e, "connect failed; retrying");

@@ -46,7 +46,7 @@ use spac_core::{PolicySnapshot, Side};
 use spac_model::Behavior;
 use spac_proto::v1::{self, learner_client::LearnerClient};
 use spac_proto::{side_to_wire, snapshot_from_wire};
-use tonic::transport::Channel;
+use spac_rpc::Channel;
 
 pub use config::WorkerConfig;
 pub use error::WorkerError;

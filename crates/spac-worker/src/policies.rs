@@ -7,7 +7,7 @@ use std::sync::mpsc::Sender;
 use spac_proto::snapshot_from_wire;
 use spac_proto::v1::{self, learner_client::LearnerClient};
 use spac_rpc::Backoff;
-use tonic::transport::Channel;
+use spac_rpc::Channel;
 
 use crate::WorkerStats;
 use crate::stepper::PolicyUpdate;

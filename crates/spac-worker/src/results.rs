@@ -15,10 +15,10 @@ use std::time::Duration;
 
 use spac_env::Events;
 use spac_proto::v1::{self, league_client::LeagueClient};
+use spac_rpc::Channel;
 use spac_rpc::{Backoff, NetConfig};
 use tokio::sync::Notify;
 use tonic::Code;
-use tonic::transport::Channel;
 
 use crate::WorkerStats;
 

@@ -17,10 +17,10 @@ use std::time::Duration;
 
 use spac_proto::v1::{BatchAck, TransitionBatch, learner_client::LearnerClient};
 use spac_rpc::Backoff;
+use spac_rpc::Channel;
 use tokio::sync::mpsc;
 use tokio::time::Instant;
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::transport::Channel;
 
 use crate::error::retryable;
 use crate::{WorkerError, WorkerStats};

@@ -54,7 +54,7 @@ fn evaluator_id() -> String {
 /// 10^6 plus a counter, so a retry is recognised and another invocation does not collide.
 /// Returns (evaluator id, games, reports).
 async fn report_pairs(
-    c: &mut v1::league_client::LeagueClient<tonic::transport::Channel>,
+    c: &mut v1::league_client::LeagueClient<spac_rpc::Channel>,
     run: &str,
     entrants: &[Entrant],
     pairs: &[PairGames],

@@ -6,6 +6,10 @@
 //! `listening on <addr>` on stdout (and writes the address to `--addr-file` if given), and runs
 //! until Ctrl-C, SIGTERM or, with `--exit-on-stdin-eof`, until its standard input closes (how
 //! `spac train` stops its children, and why they never outlive it).
+//!
+//! Security flags ([`SecurityArgs`]) override the role's `net.auth` and `net.tls` fields; token
+//! values themselves come only from files or the `SPAC_WORKER_TOKEN` / `SPAC_ADMIN_TOKEN`
+//! environment variables, never from the command line (visible in `ps`) or the logged config.
 
 use std::future::Future;
 use std::io::Write;
@@ -15,6 +19,48 @@ use std::pin::Pin;
 
 use anyhow::Context;
 use serde::de::DeserializeOwned;
+
+/// Token and TLS files (every role; each overrides the config's `net.auth` / `net.tls` field).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct SecurityArgs {
+    /// File holding the worker token (default: the SPAC_WORKER_TOKEN environment variable).
+    #[arg(long)]
+    pub worker_token_file: Option<PathBuf>,
+    /// File holding the admin token (default: the SPAC_ADMIN_TOKEN environment variable).
+    #[arg(long)]
+    pub admin_token_file: Option<PathBuf>,
+    /// Servers: TLS certificate chain (PEM); needs --tls-key.
+    #[arg(long)]
+    pub tls_cert: Option<PathBuf>,
+    /// Servers: TLS private key (PEM).
+    #[arg(long)]
+    pub tls_key: Option<PathBuf>,
+    /// Clients: CA certificate (PEM) servers are verified against; connections then use TLS.
+    #[arg(long)]
+    pub tls_ca: Option<PathBuf>,
+    /// Clients: name the server certificates must carry (default: the host of the address).
+    #[arg(long)]
+    pub tls_domain: Option<String>,
+}
+
+impl SecurityArgs {
+    /// Applies the flags given to `net`.
+    pub fn apply(&self, net: &mut spac_rpc::NetConfig) {
+        let set = |dst: &mut Option<PathBuf>, src: &Option<PathBuf>| {
+            if src.is_some() {
+                dst.clone_from(src);
+            }
+        };
+        set(&mut net.auth.worker_token_file, &self.worker_token_file);
+        set(&mut net.auth.admin_token_file, &self.admin_token_file);
+        set(&mut net.tls.cert, &self.tls_cert);
+        set(&mut net.tls.key, &self.tls_key);
+        set(&mut net.tls.ca, &self.tls_ca);
+        if self.tls_domain.is_some() {
+            net.tls.domain.clone_from(&self.tls_domain);
+        }
+    }
+}
 
 /// Arguments every serving role takes.
 #[derive(Debug, Clone, clap::Args)]
@@ -31,6 +77,22 @@ pub struct ServeArgs {
     /// Shut down gracefully when standard input closes.
     #[arg(long, hide = true)]
     pub exit_on_stdin_eof: bool,
+    /// Also serve gRPC health here, plaintext and without a token (Kubernetes probes).
+    #[arg(long)]
+    pub health_addr: Option<SocketAddr>,
+    /// Tokens and TLS.
+    #[command(flatten)]
+    pub security: SecurityArgs,
+}
+
+impl ServeArgs {
+    /// Applies the health address and security flags to `net`.
+    pub fn apply(&self, net: &mut spac_rpc::NetConfig) {
+        if self.health_addr.is_some() {
+            net.health_addr = self.health_addr;
+        }
+        self.security.apply(net);
+    }
 }
 
 /// Reads a TOML config, or the default when there is no file.
@@ -130,6 +192,7 @@ pub fn league(a: LeagueArgs) -> anyhow::Result<()> {
     if let Some(db) = a.db {
         cfg.db = db;
     }
+    a.serve.apply(&mut cfg.net);
     log_config("league", &cfg);
     let addr = a
         .serve
@@ -193,6 +256,7 @@ pub fn learner(a: LearnerArgs) -> anyhow::Result<()> {
     if let Some(v) = a.seed {
         cfg.seed = v;
     }
+    a.serve.apply(&mut cfg.net);
     log_config("learner", &cfg);
     let addr = a
         .serve
@@ -245,6 +309,9 @@ pub struct WorkerArgs {
     /// Shut down gracefully when standard input closes.
     #[arg(long, hide = true)]
     pub exit_on_stdin_eof: bool,
+    /// Tokens and TLS (a worker sends the worker token; it needs no admin token).
+    #[command(flatten)]
+    pub security: SecurityArgs,
 }
 
 /// Runs a rollout worker until its budget is played or it is shut down.
@@ -274,6 +341,7 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     if let Some(v) = a.worker_id {
         cfg.worker_id = v;
     }
+    a.security.apply(&mut cfg.net);
     log_config("worker", &cfg);
     runtime(1)?.block_on(async move {
         let r = spac_worker::run(cfg, shutdown_signal(a.exit_on_stdin_eof)).await?;

@@ -9,9 +9,9 @@ use spac_core::{PolicyKind, PolicySnapshot, PolicyVersion, Side};
 use spac_league::{LeagueConfig, LeagueError};
 use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
+use spac_rpc::Channel;
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
-use tonic::transport::Channel;
 
 pub const WAIT: Duration = Duration::from_secs(5);
 
