@@ -469,10 +469,9 @@ fn tls_with_the_right_ca_connects_and_with_a_wrong_ca_fails_the_handshake() {
             n
         };
         // The wrong CA: the handshake fails, so does the connection.
-        let err = spac_rpc::connect(&league.addr, &net(&other_ca))
-            .await
-            .err()
-            .expect("a wrong CA must not connect");
+        let Err(err) = spac_rpc::connect(&league.addr, &net(&other_ca)).await else {
+            panic!("a wrong CA must not connect");
+        };
         let msg = chain(&err);
         assert!(
             msg.contains("invalid peer certificate: UnknownIssuer"),

@@ -136,4 +136,16 @@ mod tests {
         );
         assert_eq!(c.worker.max_unacked, 8);
     }
+
+    #[test]
+    fn the_readme_security_example_parses_as_a_learner_config() {
+        let readme = include_str!("../../../../README.md");
+        let section = readme.find("### Security").unwrap();
+        let start = section + readme[section..].find("```toml\n").unwrap() + "```toml\n".len();
+        let len = readme[start..].find("```").unwrap();
+        let c: spac_learner::LearnerConfig = toml::from_str(&readme[start..start + len]).unwrap();
+        assert_eq!(c.net.health_addr, Some("0.0.0.0:8081".parse().unwrap()));
+        assert!(c.net.auth.worker_token_file.is_some() && c.net.auth.admin_token_file.is_some());
+        assert!(c.net.tls.cert.is_some() && c.net.tls.key.is_some() && c.net.tls.ca.is_some());
+    }
 }
