@@ -16,6 +16,11 @@
 //! uses the recorded log-probabilities, so that is a valid, slightly off-policy sample) and
 //! rejected as stale otherwise. The learner publishes after every PPO update.
 //!
+//! With bearer tokens configured (`net.auth`, see `spac_rpc::auth`) every learner call accepts
+//! the worker or the admin token (the learner has no admin-only method); refusals are counted in
+//! `Status.auth_refused`. Its league client sends the admin token (it registers the run and
+//! publishes policies).
+//!
 //! # Layout
 //! - [`config`]: the role's configuration, [`LearnerConfig`];
 //! - [`service`]: the gRPC handlers; [`shared`]: counters and the current policies;
