@@ -3,7 +3,7 @@
 //! snapshots are built on it; it needs no tensor library.
 
 use std::collections::BTreeMap;
-use std::io::Write;
+use std::io::{Read, Write};
 use std::path::Path;
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -97,6 +97,9 @@ impl TensorFile {
     /// Parses safetensors bytes; every tensor must be F32 with finite values. `path` names the
     /// source in errors.
     pub fn from_bytes(bytes: &[u8], path: &str) -> Result<TensorFile, TensorFileError> {
+        if bytes.len() as u64 > MAX_FILE_BYTES {
+            return Err(too_big(path, bytes.len() as u64));
+        }
         let st = SafeTensors::deserialize(bytes).map_err(|e| TensorFileError::Format {
             path: path.into(),
             reason: e.to_string(),
@@ -145,21 +148,34 @@ impl TensorFile {
         write_atomic(path, &bytes)
     }
 
-    /// Reads and parses a file (at most [`MAX_FILE_BYTES`]).
+    /// Reads and parses a file (at most [`MAX_FILE_BYTES`]). Only regular files are read, and
+    /// never more than the cap, even if the file grows or its size was misreported (a FIFO or
+    /// a device such as `/dev/zero` reports 0 bytes and never ends).
     pub fn load(path: &Path) -> Result<TensorFile, TensorFileError> {
         let p = path.display().to_string();
         let io = |source| TensorFileError::Io {
             path: p.clone(),
             source,
         };
-        let len = std::fs::metadata(path).map_err(io)?.len();
-        if len > MAX_FILE_BYTES {
+        let f = std::fs::File::open(path).map_err(io)?;
+        let meta = f.metadata().map_err(io)?;
+        if !meta.is_file() {
             return Err(TensorFileError::Content {
                 path: p,
-                reason: format!("file is {len} bytes, more than the {MAX_FILE_BYTES} accepted"),
+                reason: "not a regular file".into(),
             });
         }
-        let bytes = std::fs::read(path).map_err(io)?;
+        let len = meta.len();
+        if len > MAX_FILE_BYTES {
+            return Err(too_big(&p, len));
+        }
+        let mut bytes = Vec::with_capacity(usize::try_from(len).unwrap_or(0));
+        f.take(MAX_FILE_BYTES + 1)
+            .read_to_end(&mut bytes)
+            .map_err(io)?;
+        if bytes.len() as u64 > MAX_FILE_BYTES {
+            return Err(too_big(&p, bytes.len() as u64));
+        }
         TensorFile::from_bytes(&bytes, &p)
     }
 
@@ -201,6 +217,13 @@ impl TensorFile {
     }
 }
 
+fn too_big(path: &str, len: u64) -> TensorFileError {
+    TensorFileError::Content {
+        path: path.into(),
+        reason: format!("file is {len} bytes or more, more than the {MAX_FILE_BYTES} accepted"),
+    }
+}
+
 /// Writes `bytes` to `path` atomically (temp file, fsync, rename, fsync directory).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TensorFileError> {
     let p = path.display().to_string();
@@ -217,11 +240,17 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TensorFileError> {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp).map_err(io)?;
-    f.write_all(bytes).map_err(io)?;
-    f.sync_all().map_err(io)?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(io)?;
+    let written = std::fs::File::create(&tmp)
+        .and_then(|mut f| {
+            f.write_all(bytes)?;
+            f.sync_all()
+        })
+        .and_then(|()| std::fs::rename(&tmp, path));
+    if let Err(e) = written {
+        // Best effort: leave no temporary file behind.
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e));
+    }
     if let Ok(d) = std::fs::File::open(dir) {
         d.sync_all().map_err(io)?;
     }
