@@ -86,12 +86,16 @@ impl TensorFile {
             .map(|(n, b, s)| TensorView::new(Dtype::F32, s.clone(), b).map(|v| (n.clone(), v)))
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| fmt(e.to_string()))?;
-        let meta = self
-            .metadata
-            .iter()
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect();
-        safetensors::serialize(views, Some(meta)).map_err(|e| fmt(e.to_string()))
+        // No metadata is written as none: safetensors 0.8 declares a JSON map of
+        // `tensors + metadata entries` keys, so an empty map with no tensors came out as the
+        // invalid header `{},"__metadata__":{}}` (found by the property tests).
+        let meta = (!self.metadata.is_empty()).then(|| {
+            self.metadata
+                .iter()
+                .map(|(k, v)| (k.clone(), v.clone()))
+                .collect()
+        });
+        safetensors::serialize(views, meta).map_err(|e| fmt(e.to_string()))
     }
 
     /// Parses safetensors bytes; every tensor must be F32 with finite values. `path` names the
@@ -280,6 +284,13 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names.len(), 1, "no temporary file left behind: {names:?}");
+    }
+
+    #[test]
+    fn an_empty_file_round_trips() {
+        let empty = TensorFile::default();
+        let back = TensorFile::from_bytes(&empty.to_bytes().unwrap(), "t").unwrap();
+        assert_eq!(back, empty);
     }
 
     #[test]
