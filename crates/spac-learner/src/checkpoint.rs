@@ -2,10 +2,19 @@
 //! into place, so a crash leaves either the old set or the new one.
 //!
 //! A checkpoint is a directory `ckpt-<env steps>-<updates>` holding the trainer's files
-//! ([`spac_model::Trainer::save`]), `learner.json` ([`LearnerState`]) and `manifest.json`
-//! (size and sha256 of every other file). It is written as `.tmp-<name>` (each file fsynced),
-//! then renamed and the parent directory fsynced. Resuming takes the newest checkpoint whose
-//! manifest verifies and whose files load; a torn or corrupt one is skipped with a warning.
+//! ([`spac_model::Trainer::save`], each written to a temporary file, fsynced and renamed),
+//! `learner.json` ([`LearnerState`]) and `manifest.json` (size and sha256 of every other file).
+//! It is written as `.tmp-<name>` (each file fsynced, then the directory), renamed into place
+//! and the parent directory fsynced. Old checkpoints are pruned by renaming them to
+//! `.del-<name>` before deleting them, so a crash mid-delete never leaves a torn `ckpt-*`
+//! directory; a checkpoint re-written under the same name is first moved to `.old-<name>` and
+//! restored from there by the next [`resume`] or [`save`] if the crash came before the new one
+//! was in place. Resuming takes the newest checkpoint whose manifest verifies and whose files
+//! load; a torn or corrupt one is skipped with a warning.
+//!
+//! Crash injection: with the `failpoints` feature, `SPAC_FAILPOINT=checkpoint:<stage>` aborts
+//! the process at that stage of [`save`] (see [`STAGES`]); without the feature the hook is an
+//! empty inline function.
 
 use std::fs;
 use std::io::Write;
@@ -15,6 +24,11 @@ use sha2::{Digest, Sha256};
 use spac_model::Trainer;
 
 use crate::LearnerError;
+
+/// The manifest's file name.
+const MANIFEST: &str = "manifest.json";
+/// The learner state's file name.
+const STATE: &str = "learner.json";
 
 /// The learner's own counters, saved with the networks.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -67,6 +81,81 @@ fn sync_dir(dir: &Path) -> Result<(), LearnerError> {
         .map_err(|e| io(dir, e))
 }
 
+/// The stages of [`save`] where `SPAC_FAILPOINT=checkpoint:<stage>` aborts the process (with
+/// the `failpoints` feature), in the order they are reached.
+pub const STAGES: &[&str] = &[
+    // The trainer's files are in the temporary directory.
+    "after-trainer-files",
+    // `learner.json` too.
+    "after-state-file",
+    // `manifest.json` written in the temporary directory, which is not yet fsynced.
+    "after-manifest-temp",
+    // The temporary directory is complete and fsynced.
+    "before-rename",
+    // Same name only: the previous checkpoint of that name moved to `.old-<name>`.
+    "after-old-moved",
+    // The new checkpoint is in place; the parent directory is not yet fsynced.
+    "after-rename",
+    // The parent directory is fsynced; old checkpoints not yet pruned.
+    "before-prune",
+    // The first old checkpoint moved to `.del-<name>`, not yet deleted.
+    "mid-prune",
+];
+
+/// Aborts the process if `SPAC_FAILPOINT` is `checkpoint:<stage>` (crash-injection tests).
+#[cfg(feature = "failpoints")]
+fn failpoint(stage: &str) {
+    if std::env::var("SPAC_FAILPOINT").is_ok_and(|v| v.strip_prefix("checkpoint:") == Some(stage)) {
+        eprintln!("failpoint checkpoint:{stage}: aborting");
+        std::process::abort();
+    }
+}
+
+#[cfg(not(feature = "failpoints"))]
+#[inline(always)]
+fn failpoint(_stage: &str) {}
+
+fn dir_name(dir: &Path) -> String {
+    dir.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// Finishes or undoes what a crashed [`save`] left under `root`: a `.old-<name>` whose
+/// replacement never arrived is put back, and temporary, half-deleted and replaced directories
+/// are removed. Problems are logged, not returned: recovery must not stop a resume.
+fn recover(root: &Path) {
+    let Ok(entries) = fs::read_dir(root) else {
+        return;
+    };
+    let mut changed = false;
+    for e in entries.filter_map(|e| e.ok()) {
+        let path = e.path();
+        let name = dir_name(&path);
+        let result = if let Some(orig) = name.strip_prefix(".old-") {
+            let target = root.join(orig);
+            if target.exists() {
+                fs::remove_dir_all(&path)
+            } else {
+                tracing::warn!(path = %path.display(), "restoring a checkpoint a crash left aside");
+                fs::rename(&path, &target)
+            }
+        } else if name.starts_with(".tmp-ckpt-") || name.starts_with(".del-") {
+            tracing::info!(path = %path.display(), "removing what a crashed checkpoint left");
+            fs::remove_dir_all(&path)
+        } else {
+            continue;
+        };
+        changed = true;
+        if let Err(err) = result {
+            tracing::warn!(path = %path.display(), error = %err, "cannot clean up");
+        }
+    }
+    if changed && let Err(e) = sync_dir(root) {
+        tracing::warn!(error = %e, "cannot sync the checkpoint directory");
+    }
+}
+
 /// Writes a checkpoint of `trainer` and `state` into `root`; returns its directory name.
 /// Keeps the newest `keep` checkpoints.
 pub fn save(
@@ -76,6 +165,7 @@ pub fn save(
     keep: usize,
 ) -> Result<String, LearnerError> {
     fs::create_dir_all(root).map_err(|e| io(root, e))?;
+    recover(root);
     let name = format!(
         "ckpt-{:014}-{:010}",
         state.env_steps,
@@ -83,14 +173,13 @@ pub fn save(
     );
     let tmp = root.join(format!(".tmp-{name}"));
     let fin = root.join(&name);
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).map_err(|e| io(&tmp, e))?;
-    }
     fs::create_dir(&tmp).map_err(|e| io(&tmp, e))?;
     trainer.save(&tmp)?;
+    failpoint("after-trainer-files");
     let json =
         serde_json::to_vec_pretty(state).map_err(|e| LearnerError::Checkpoint(e.to_string()))?;
-    write_synced(&tmp.join("learner.json"), &json)?;
+    write_synced(&tmp.join(STATE), &json)?;
+    failpoint("after-state-file");
     let mut entries = Vec::new();
     let mut names: Vec<_> = fs::read_dir(&tmp)
         .map_err(|e| io(&tmp, e))?
@@ -108,13 +197,24 @@ pub fn save(
     }
     let manifest =
         serde_json::to_vec_pretty(&entries).map_err(|e| LearnerError::Checkpoint(e.to_string()))?;
-    write_synced(&tmp.join("manifest.json"), &manifest)?;
+    write_synced(&tmp.join(MANIFEST), &manifest)?;
+    failpoint("after-manifest-temp");
     sync_dir(&tmp)?;
+    failpoint("before-rename");
+    let old = root.join(format!(".old-{name}"));
     if fin.exists() {
-        fs::remove_dir_all(&fin).map_err(|e| io(&fin, e))?;
+        // Rewritten under the same name (no training since): the previous one steps aside
+        // until the new one is in place ([`recover`] puts it back after a crash here).
+        fs::rename(&fin, &old).map_err(|e| io(&fin, e))?;
+        failpoint("after-old-moved");
     }
     fs::rename(&tmp, &fin).map_err(|e| io(&fin, e))?;
+    failpoint("after-rename");
     sync_dir(root)?;
+    failpoint("before-prune");
+    if old.exists() {
+        fs::remove_dir_all(&old).map_err(|e| io(&old, e))?;
+    }
     prune(root, keep);
     Ok(name)
 }
@@ -139,16 +239,29 @@ pub fn list(root: &Path) -> Vec<PathBuf> {
 }
 
 fn prune(root: &Path, keep: usize) {
+    let mut pruned = false;
     for old in list(root).into_iter().skip(keep.max(1)) {
-        if let Err(e) = fs::remove_dir_all(&old) {
+        // Renamed first (atomic), so a crash mid-delete leaves no torn `ckpt-*` directory.
+        let doomed = root.join(format!(".del-{}", dir_name(&old)));
+        let result = fs::rename(&old, &doomed).and_then(|()| {
+            if !pruned {
+                failpoint("mid-prune");
+            }
+            fs::remove_dir_all(&doomed)
+        });
+        pruned = true;
+        if let Err(e) = result {
             tracing::warn!(path = %old.display(), error = %e, "cannot delete an old checkpoint");
         }
+    }
+    if pruned && let Err(e) = sync_dir(root) {
+        tracing::warn!(error = %e, "cannot sync the checkpoint directory");
     }
 }
 
 /// Checks every file of checkpoint `dir` against its manifest.
 pub fn verify(dir: &Path) -> Result<(), LearnerError> {
-    let mpath = dir.join("manifest.json");
+    let mpath = dir.join(MANIFEST);
     let raw = fs::read(&mpath).map_err(|e| io(&mpath, e))?;
     let entries: Vec<Entry> = serde_json::from_slice(&raw)
         .map_err(|e| LearnerError::Checkpoint(format!("{}: {e}", mpath.display())))?;
@@ -158,7 +271,21 @@ pub fn verify(dir: &Path) -> Result<(), LearnerError> {
             mpath.display()
         )));
     }
+    if !entries.iter().any(|e| e.name == STATE) {
+        return Err(LearnerError::Checkpoint(format!(
+            "{}: the manifest does not list {STATE}",
+            mpath.display()
+        )));
+    }
+    let mut seen = std::collections::BTreeSet::new();
     for e in &entries {
+        if !seen.insert(e.name.as_str()) || e.name == MANIFEST {
+            return Err(LearnerError::Checkpoint(format!(
+                "{}: {:?} listed twice",
+                mpath.display(),
+                e.name
+            )));
+        }
         if e.name.contains('/') || e.name.contains("..") {
             return Err(LearnerError::Checkpoint(format!(
                 "bad file name {:?}",
@@ -183,10 +310,11 @@ pub fn resume(
     root: &Path,
     trainer: &mut dyn Trainer,
 ) -> Result<Option<(String, LearnerState)>, LearnerError> {
+    recover(root);
     for dir in list(root) {
         let attempt = (|| {
             verify(&dir)?;
-            let sp = dir.join("learner.json");
+            let sp = dir.join(STATE);
             let raw = fs::read(&sp).map_err(|e| io(&sp, e))?;
             let state: LearnerState = serde_json::from_slice(&raw)
                 .map_err(|e| LearnerError::Checkpoint(format!("{}: {e}", sp.display())))?;

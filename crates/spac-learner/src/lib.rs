@@ -24,7 +24,8 @@
 //! # Layout
 //! - [`config`]: the role's configuration, [`LearnerConfig`];
 //! - [`service`]: the gRPC handlers; [`shared`]: counters and the current policies;
-//! - `train`: the training thread; [`checkpoint`]: atomic, verified checkpoint directories;
+//! - `train`: the training thread; [`checkpoint`]: atomic, verified checkpoint directories
+//!   (crash-tested at every stage through the test-only `failpoints` feature);
 //! - `league`: registering the run, publishing snapshots, following replacements.
 
 pub mod checkpoint;
