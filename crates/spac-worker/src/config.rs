@@ -17,8 +17,9 @@ pub struct WorkerConfig {
     /// Run the worker plays for (must match the learner's).
     pub run_id: String,
     /// Stable id of this worker; empty: generated as `host-pid-unixms` at start. The learner
-    /// deduplicates batches by (worker id, sequence) and sequences restart at 1 with every
-    /// process, so an explicit id must not be reused by a restarted worker of the same run.
+    /// deduplicates batches by (worker id, sequence); every process numbers its batches from
+    /// the wall clock in microseconds at its start, so a worker restarted with the same id
+    /// continues above its predecessor's numbers and none of its batches is taken for a retry.
     pub worker_id: String,
     /// Game to play (must be the learner's).
     pub game: GameKind,

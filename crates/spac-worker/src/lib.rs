@@ -10,8 +10,9 @@
 //! PPO-family learner's `segment_steps` sets the batch length), fetch and verify both sides'
 //! policies. Then four pieces run until shutdown or the env-step limit:
 //! - the **stepping thread** (a dedicated OS thread): a `VecGame` with one batched inference
-//!   call per step, cut into batches tagged with run, worker, sequence 1, 2, 3, ... and the
-//!   policy versions that played them; new policies are applied only between batches;
+//!   call per step, cut into batches tagged with run, worker, consecutive sequence numbers
+//!   (starting at the wall clock in microseconds, so a restarted worker with the same id
+//!   continues above its predecessor's) and the policy versions that played them; new policies are applied only between batches;
 //! - the **transport**: the `StreamTransitions` stream, at most `max_unacked` batches in flight
 //!   (backpressure reaches the thread), reconnecting and resending unacked batches with their
 //!   original sequence numbers;

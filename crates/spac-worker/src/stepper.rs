@@ -21,6 +21,21 @@ use tokio::sync::mpsc;
 use crate::results::{EpisodeResult, ResultQueue};
 use crate::{WorkerError, WorkerStats};
 
+/// The sequence number of a process's first batch: the wall clock in microseconds (at least 1).
+///
+/// The learner deduplicates by (worker id, sequence). A worker restarted with the same explicit
+/// id therefore must not start at 1 again, or its first batches would be acknowledged as
+/// duplicates of its predecessor's and never trained on. No worker sends a batch per
+/// microsecond, so a later process always starts above everything an earlier one sent; the
+/// numbers of one process stay consecutive.
+pub(crate) fn first_sequence() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX / 2))
+        .unwrap_or(0)
+        .max(1)
+}
+
 /// A verified snapshot for the stepping thread.
 #[derive(Debug)]
 pub(crate) struct PolicyUpdate {
@@ -175,7 +190,7 @@ impl Stepper {
         let mut state = vec![0.0; self.next_state.len()];
         self.vg.observe(&mut self.obs, &mut state)?;
         extract(&self.spec, &state, &mut self.extra);
-        let mut sequence = 0u64;
+        let mut sequence = first_sequence().saturating_sub(1);
         let steps = self.batch.shape.steps;
         let per_batch = (steps * self.batch.shape.envs) as u64;
         loop {

@@ -32,7 +32,7 @@ fn config(learner: std::net::SocketAddr) -> WorkerConfig {
     }
 }
 
-/// Every batch has the game's shape and `steps` steps, sequences are 1..n, and consecutive
+/// Every batch has the game's shape and `steps` steps, sequences are consecutive, and consecutive
 /// steps (across batch boundaries too) chain: where an env's episode did not end, `next_obs`
 /// and `next_extra` of step t are `obs` and `extra` of step t+1. Push episodes are truncated
 /// after exactly 25 steps.
@@ -46,8 +46,10 @@ fn check_batches(batches: &[Transitions], spec: &GameSpec, steps: usize) {
         action_dim: spec.action_dim,
         extra_dim: spec.extra_state_dim,
     };
+    let first = batches[0].sequence;
+    assert!(first > 1, "sequences start at the clock, not at 1");
     for (i, b) in batches.iter().enumerate() {
-        assert_eq!(b.sequence, i as u64 + 1, "sequence numbers have a gap");
+        assert_eq!(b.sequence, first + i as u64, "sequence numbers have a gap");
         assert_eq!(b.shape, shape);
         assert_eq!((b.run_id.as_str(), b.worker_id.as_str()), (RUN, "w1"));
         assert!(b.rewards.iter().all(|r| r.is_finite()));
@@ -303,4 +305,31 @@ async fn ppo_batches_are_whole_segments_with_log_probs() {
         }
         assert_ne!(b.actions, b.means, "actions were not sampled");
     }
+}
+
+/// A worker restarted with the same explicit id numbers its batches above its predecessor's, so
+/// the learner's deduplication by (worker id, sequence) takes none of them for a retry.
+#[tokio::test]
+async fn a_restarted_worker_with_the_same_id_continues_above_the_old_sequences() {
+    let fake = FakeLearner::new(initial(Algo::SpacDdpg));
+    let learner = serve_learner(fake.clone()).await;
+    let cfg = WorkerConfig {
+        env_steps: (ENVS * 16 * 3) as u64,
+        ..config(learner.addr)
+    };
+    for _ in 0..2 {
+        let r = tokio::time::timeout(LIMIT, spac_worker::run(cfg.clone(), std::future::pending()))
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!((r.batches_acked, r.duplicates), (3, 0));
+    }
+    let b = fake.batches();
+    assert_eq!(
+        b.len(),
+        6,
+        "the second process's batches were taken for retries"
+    );
+    assert!(b[2].sequence < b[3].sequence);
+    assert!(b.iter().all(|t| t.worker_id == "w1"));
 }
