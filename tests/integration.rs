@@ -6,6 +6,7 @@ mod cli;
 mod e2e;
 mod eval;
 mod experiment;
+mod faults;
 mod outside;
 mod plot;
 mod util;

@@ -35,6 +35,8 @@ pub struct LearnerService {
 }
 
 enum Verdict {
+    /// The stream failed (e.g. a message over the size limit): end it with this status.
+    Fail(Status),
     Now(v1::BatchAck),
     Later(u64, oneshot::Receiver<Result<Ingested, LearnerError>>),
 }
@@ -183,6 +185,14 @@ impl LearnerService {
 
     async fn resolve(&self, v: Verdict) -> v1::BatchAck {
         match v {
+            Verdict::Fail(s) => v1::BatchAck {
+                sequence: 0,
+                accepted: false,
+                code: s.code() as i32,
+                message: s.message().to_string(),
+                duplicate: false,
+                policy_versions: self.versions(),
+            },
             Verdict::Now(a) => a,
             Verdict::Later(seq, rx) => match rx.await {
                 Ok(Ok(ing)) => v1::BatchAck {
@@ -236,6 +246,17 @@ impl Learner for LearnerService {
                     Ok(None) => break,
                     Err(status) => {
                         tracing::debug!(%status, "transition stream ended with an error");
+                        // A message over the decoding limit: counted, and the client is told
+                        // why (otherwise it sees a clean end and resends the same batch).
+                        if status.code() == tonic::Code::OutOfRange {
+                            reader
+                                .shared
+                                .counters
+                                .rejected_invalid
+                                .fetch_add(1, Relaxed);
+                            tracing::warn!(%status, "batch over the message size limit refused");
+                            let _ = verdict_tx.send(Verdict::Fail(status)).await;
+                        }
                         break;
                     }
                 }
@@ -250,6 +271,10 @@ impl Learner for LearnerService {
         let mut closing = self.closing.clone();
         tokio::spawn(async move {
             while let Some(v) = verdict_rx.recv().await {
+                if let Verdict::Fail(status) = v {
+                    let _ = ack_tx.send(Err(status)).await;
+                    break;
+                }
                 let ack = tokio::select! {
                     a = writer.resolve(v) => a,
                     // Ending the stream lets the server shut down; unacked batches are resent.

@@ -80,6 +80,9 @@ pub struct NetConfig {
     pub auth: AuthConfig,
     /// TLS (off when no file is configured).
     pub tls: TlsConfig,
+    /// After shutdown begins, how long a server waits for open streams (a client's health
+    /// `Watch`, a peer that stopped reading) before closing their connections, milliseconds.
+    pub shutdown_grace_ms: u64,
 }
 
 impl Default for NetConfig {
@@ -96,6 +99,7 @@ impl Default for NetConfig {
             health_addr: None,
             auth: AuthConfig::default(),
             tls: TlsConfig::default(),
+            shutdown_grace_ms: 5_000,
         }
     }
 }
@@ -104,6 +108,11 @@ impl NetConfig {
     /// The unary call deadline.
     pub fn call_timeout(&self) -> Duration {
         Duration::from_millis(self.call_timeout_ms)
+    }
+
+    /// The shutdown grace period.
+    pub fn shutdown_grace(&self) -> Duration {
+        Duration::from_millis(self.shutdown_grace_ms)
     }
 }
 
@@ -146,6 +155,42 @@ pub fn secure_server(cfg: &NetConfig, access: Access) -> Result<SecureServer, Rp
         tracing::warn!("only a worker token is configured: nobody can make admin calls");
     }
     Ok(builder.layer(AuthLayer::new(tokens, access)))
+}
+
+/// Runs `serve(signal)` (a server with graceful shutdown on `signal`, which resolves when
+/// `stop` does), but waits at most `grace` after that for the open connections to finish, then
+/// drops them: a client's health `Watch` never ends by itself, nor does a stream whose peer
+/// stopped reading, and either would otherwise keep the process alive.
+pub async fn serve_with_grace<S, F, Fut>(
+    serve: F,
+    stop: S,
+    grace: Duration,
+) -> Result<(), tonic::transport::Error>
+where
+    S: std::future::Future<Output = ()> + Send + 'static,
+    F: FnOnce(std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send>>) -> Fut,
+    Fut: std::future::Future<Output = Result<(), tonic::transport::Error>>,
+{
+    let (stopped_tx, stopped_rx) = tokio::sync::oneshot::channel::<()>();
+    let signal = Box::pin(async move {
+        stop.await;
+        let _ = stopped_tx.send(());
+    });
+    let serving = serve(signal);
+    tokio::pin!(serving);
+    let overdue = async move {
+        if stopped_rx.await.is_err() {
+            std::future::pending::<()>().await;
+        }
+        tokio::time::sleep(grace).await;
+    };
+    tokio::select! {
+        r = &mut serving => r,
+        () = overdue => {
+            tracing::warn!(?grace, "connections still open after the grace period; closing them");
+            Ok(())
+        }
+    }
 }
 
 /// Errors of the plumbing.
@@ -228,7 +273,7 @@ pub async fn serve<F>(
     signal: F,
 ) -> Result<(), RpcError>
 where
-    F: Future<Output = ()> + Send,
+    F: Future<Output = ()> + Send + 'static,
 {
     let mut health = None;
     if let Some(addr) = cfg.health_addr {
@@ -249,9 +294,13 @@ where
         );
         health = Some((stop, task));
     }
-    let served = router
-        .serve_with_incoming_shutdown(incoming(listener, cfg), signal)
-        .await;
+    let main = incoming(listener, cfg);
+    let served = serve_with_grace(
+        |stop| router.serve_with_incoming_shutdown(main, stop),
+        signal,
+        cfg.shutdown_grace(),
+    )
+    .await;
     if let Some((stop, task)) = health {
         let _ = stop.send(());
         match task.await {

@@ -243,6 +243,14 @@ impl Transport {
         }
         let s = &self.stats;
         if a.accepted {
+            if s.batches_acked.load(Ordering::Relaxed) == 0 {
+                tracing::info!(
+                    sequence = a.sequence,
+                    duplicate = a.duplicate,
+                    versions = ?a.policy_versions,
+                    "first batch accepted by the learner"
+                );
+            }
             WorkerStats::add(&s.batches_acked, 1);
             if a.duplicate {
                 WorkerStats::add(&s.duplicates, 1);
