@@ -14,7 +14,7 @@ use spac_learner::LearnerState;
 use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
 use spac_proto::v1::learner_client::LearnerClient;
-use tonic::transport::Channel;
+use spac_rpc::Channel;
 
 use crate::util::{Proc, rt};
 
