@@ -873,7 +873,7 @@ fn a_batch_over_the_size_limit_is_refused_counted_and_the_learner_stays_healthy(
         tx.send(batch(run, "w", 2, 25_000)).await.unwrap();
         let e = acks.message().await.unwrap_err();
         assert_eq!(e.code(), tonic::Code::OutOfRange, "{e:?}");
-        // Unary: refused by tonic before the handler (not counted there), same code.
+        // Unary: refused by tonic before the handler, same code, counted by the wrapper.
         let e = c
             .push_transitions(batch(run, "w", 3, 25_000))
             .await
@@ -899,7 +899,7 @@ fn a_batch_over_the_size_limit_is_refused_counted_and_the_learner_stays_healthy(
         let st = status(&mut c, run).await;
         assert_eq!(
             (st.batches_accepted, st.rejected_invalid, st.env_steps),
-            (2, 1, 8),
+            (2, 2, 8),
             "{st:?}"
         );
         assert!(st.critic_loss.is_finite() && st.actor_loss.is_finite());

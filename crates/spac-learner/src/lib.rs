@@ -32,6 +32,7 @@ pub mod checkpoint;
 pub mod config;
 mod error;
 mod league;
+mod oversized;
 pub mod service;
 pub mod shared;
 mod train;
@@ -199,11 +200,12 @@ pub async fn serve_with(
         spac_rpc::ServingStatus::Serving,
     )
     .await;
-    let router = router.add_service(
-        LearnerServer::new(svc)
+    let router = router.add_service(oversized::CountOversized {
+        inner: LearnerServer::new(svc)
             .max_decoding_message_size(cfg.net.max_message_bytes)
             .max_encoding_message_size(cfg.net.max_message_bytes),
-    );
+        shared: shared.clone(),
+    });
     on_start(shared.clone());
     let status = reporter.clone();
     let stop = async move {
