@@ -407,9 +407,11 @@ fn bad_input_over_the_wire_is_rejected_with_codes_and_counted() {
             .await
             .unwrap()
             .into_inner();
+        // Invalid: the bad batch and the oversized one (refused by tonic, counted by the
+        // learner's wrapper service).
         assert_eq!(
             (st.rejected_invalid, st.rejected_stale, st.batches_accepted),
-            (2, 1, 1)
+            (3, 1, 1)
         );
         assert_eq!(st.env_steps, 8);
     });

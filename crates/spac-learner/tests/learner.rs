@@ -255,8 +255,9 @@ async fn bad_batches_get_the_right_status_codes_and_are_counted() {
     let ok = push(next()).await.unwrap().into_inner();
     assert!(ok.accepted && !ok.duplicate);
     let s = status(&mut l.client).await;
-    // Malformed and misaddressed batches; the oversized message never reached the handler.
-    assert_eq!(s.rejected_invalid, 5, "{s:?}");
+    // Malformed and misaddressed batches, and the oversized message (refused by tonic before
+    // the handler, counted by the learner's wrapper service).
+    assert_eq!(s.rejected_invalid, 6, "{s:?}");
     assert_eq!(s.rejected_stale, 1);
     assert_eq!(s.batches_accepted, 1);
     assert_eq!(s.env_steps, 8);
