@@ -24,6 +24,7 @@ pub mod config;
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::Relaxed};
 use std::time::Instant;
@@ -112,7 +113,12 @@ pub struct Experiment {
     dir: PathBuf,
     jobs: usize,
     progress: bool,
+    /// Training episodes per run, read once for all the checkpoints that bin them.
+    episodes: Mutex<BTreeMap<PathBuf, Arc<Episodes>>>,
 }
+
+/// `(env_steps, return of side 0, paddle bounces)` of a run's training episodes.
+type Episodes = Vec<(u64, f64, f64)>;
 
 /// One training run: an arm and a seed.
 #[derive(Debug, Clone)]
@@ -227,6 +233,7 @@ impl Experiment {
             dir,
             jobs,
             progress,
+            episodes: Mutex::default(),
         })
     }
 
@@ -569,7 +576,7 @@ impl Experiment {
                 } else {
                     cfg.checkpoint_steps(job.checkpoint - 1)
                 };
-                let eps = read_episodes(&self.run_dir(&arm.name, job.seed).join("episodes.csv"))?;
+                let eps = self.episodes_of(&arm.name, job.seed)?;
                 let (bounces, returns): (Vec<f64>, Vec<f64>) = eps
                     .iter()
                     .filter(|e| e.0 > lo && e.0 <= env_steps)
@@ -586,6 +593,21 @@ impl Experiment {
             }
         }
         Ok(row)
+    }
+
+    /// A run's training episodes (`episodes.csv`), read on first use.
+    fn episodes_of(&self, arm: &str, seed: u64) -> anyhow::Result<Arc<Episodes>> {
+        let path = self.run_dir(arm, seed).join("episodes.csv");
+        let mut cache = self
+            .episodes
+            .lock()
+            .map_err(|_| anyhow::anyhow!("episode cache poisoned"))?;
+        if let Some(e) = cache.get(&path) {
+            return Ok(e.clone());
+        }
+        let eps = Arc::new(read_episodes(&path)?);
+        cache.insert(path, eps.clone());
+        Ok(eps)
     }
 
     fn row_line(&self, r: &Row) -> String {
@@ -886,7 +908,7 @@ fn episode_line(env_steps: u64, e: &EpisodeSummary) -> String {
 }
 
 /// `(env_steps, return of side 0, paddle bounces)` of every training episode.
-fn read_episodes(path: &Path) -> anyhow::Result<Vec<(u64, f64, f64)>> {
+fn read_episodes(path: &Path) -> anyhow::Result<Episodes> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut out = Vec::new();
@@ -960,19 +982,6 @@ fn csv_field(s: &str) -> String {
     } else {
         s.to_string()
     }
-}
-
-/// The seeds' per-checkpoint values of one line, for tests and tools.
-pub fn line_values(figure_csv: &str, line: &str) -> BTreeMap<u64, f64> {
-    figure_csv
-        .lines()
-        .skip(1)
-        .filter_map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (f.len() == 7 && f[1] == line)
-                .then(|| Some((f[2].parse::<f64>().ok()? as u64, f[3].parse().ok()?)))?
-        })
-        .collect()
 }
 
 #[cfg(test)]
