@@ -27,6 +27,7 @@
 //! - [`client`]: standings and a reconnecting replacement watcher, for the CLI.
 
 pub mod client;
+mod metrics;
 mod query;
 pub mod rating;
 mod run;
@@ -128,6 +129,14 @@ pub enum LeagueError {
 
 impl From<LeagueError> for tonic::Status {
     fn from(e: LeagueError) -> Self {
+        let status = status_of(e);
+        metrics::error(status.code());
+        status
+    }
+}
+
+fn status_of(e: LeagueError) -> tonic::Status {
+    {
         use tonic::Status;
         let msg = e.to_string();
         match e {
@@ -164,6 +173,13 @@ where
         .map_err(|e| LeagueError::Internal(format!("opening the store panicked: {e}")))??;
     let access = spac_rpc::Access::with_admin_methods(ADMIN_METHODS);
     let refusals = access.refusals.clone();
+    metrics::describe();
+    let _metrics_hook = spac_rpc::metrics::on_scrape({
+        let r = refusals.clone();
+        move || {
+            ::metrics::counter!("spac_auth_refused_total", "role" => "league").absolute(r.total())
+        }
+    });
     let mut builder = spac_rpc::secure_server(&cfg.net, access)?;
     let (reporter, router) = spac_rpc::standard_router(&mut builder, "spac.v1.League")?;
     let router = router.add_service(

@@ -203,6 +203,7 @@ impl League for LeagueService {
             last: m.after_sequence,
             tx,
             closing: self.inner.closing.subscribe(),
+            _open: crate::metrics::WatcherGauge::open(),
         };
         tokio::spawn(watcher.run(stored, live));
         Ok(Response::new(ReceiverStream::new(rx)))
@@ -289,6 +290,8 @@ struct Watcher {
     last: u64,
     tx: mpsc::Sender<Result<v1::ReplacementEvent, Status>>,
     closing: watch::Receiver<bool>,
+    /// `spac_league_watchers` counts this stream while it is open.
+    _open: crate::metrics::WatcherGauge,
 }
 
 impl Watcher {

@@ -186,6 +186,7 @@ impl Store {
                 }
             }
             tracing::info!(%run_id, episodes, last_sequence, window = recent.len(), "run restored");
+            crate::metrics::run_state(&run_id, &state);
             self.runs.insert(run_id, state);
         }
         Ok(())
@@ -230,6 +231,7 @@ impl Store {
                 now_ms()
             ],
         )?;
+        crate::metrics::run_state(run_id, &state);
         self.runs.insert(run_id.to_string(), state);
         Ok((true, 0))
     }
@@ -251,6 +253,7 @@ impl Store {
             )
             .optional()?;
         if let Some(seq) = earlier {
+            crate::metrics::duplicate(&rep.run_id);
             let replacement = match seq {
                 Some(s) => crate::query::event(&tx, &rep.run_id, s)?,
                 None => None,
@@ -364,6 +367,7 @@ impl Store {
         tx.commit()?;
         state.episodes = episode;
         let run_id = rep.run_id;
+        crate::metrics::run_state(&run_id, &state);
         self.runs.insert(run_id, state);
         if let Some(ev) = &event {
             tracing::info!(run_id = %ev.run_id, sequence = ev.sequence, winner = ev.winner,
@@ -509,6 +513,7 @@ impl Store {
                 now_ms()
             ],
         )?;
+        crate::metrics::snapshot_published(&run_id);
         Ok(v1::PublishPolicyResponse {
             content_hash: snap.hash,
             duplicate: false,

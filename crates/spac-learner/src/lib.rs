@@ -32,6 +32,7 @@ pub mod checkpoint;
 pub mod config;
 mod error;
 mod league;
+mod metrics;
 mod oversized;
 pub mod service;
 pub mod shared;
@@ -165,6 +166,11 @@ pub async fn serve_with(
         state.updates[0] + state.updates[1],
         std::sync::atomic::Ordering::Relaxed,
     );
+    crate::metrics::describe();
+    let _metrics_hook = spac_rpc::metrics::on_scrape({
+        let s = shared.clone();
+        move || crate::metrics::export(&s)
+    });
     let mut train = TrainLoop::new(trainer, shared.clone(), cfg.clone(), state, to_league);
     train.publish(true)?;
     if let Some(client) = &initial_client {

@@ -68,6 +68,8 @@ pub(crate) struct TrainLoop {
     pending: Vec<Pending>,
     /// When the first of them arrived.
     pending_since: std::time::Instant,
+    /// `spac_learner_policy_version_lag` of side 0 and side 1.
+    lag_metric: [metrics::Histogram; 2],
 }
 
 type Pending = (
@@ -127,6 +129,7 @@ impl TrainLoop {
     ) -> TrainLoop {
         let steps_offset = state.env_steps;
         let updates = trainer.updates(0);
+        let lag_metric = crate::metrics::lag_histograms(&shared.run_id);
         TrainLoop {
             trainer,
             shared,
@@ -143,6 +146,7 @@ impl TrainLoop {
             truncated: Vec::new(),
             pending: Vec::new(),
             pending_since: std::time::Instant::now(),
+            lag_metric,
         }
     }
 
@@ -367,6 +371,11 @@ impl TrainLoop {
         if let Err(e) = self.check_versions(b) {
             self.shared.counters.rejected_stale.fetch_add(1, Relaxed);
             return Err(e);
+        }
+        for (side, &v) in b.policy_versions.iter().enumerate() {
+            if let Some(lag) = self.lag(side, v) {
+                self.lag_metric[side].record(lag as f64);
+            }
         }
         self.terminated.clear();
         self.truncated.clear();

@@ -21,10 +21,13 @@
 //!   `Default`);
 //! - [`incoming`], [`server`], [`secure_server`]: the listener and server builders;
 //! - [`standard_router`], [`serve`]: health and reflection services, serving with the health port;
+//! - [`HealthServer`]: health alone on a port (the worker's probes);
+//! - [`metrics`]: the Prometheus recorder, scrape hooks and the `/metrics` endpoint;
 //! - [`auth`]: tokens, the server layer, the client interceptor; [`tls`]: certificates;
 //! - [`connect`], [`Backoff`]: clients ([`Channel`]: a channel that sends the token).
 
 pub mod auth;
+pub mod metrics;
 pub mod tls;
 
 use std::future::Future;
@@ -76,6 +79,9 @@ pub struct NetConfig {
     /// (for Kubernetes' gRPC probes, which speak neither TLS nor tokens). `None`: only on the
     /// main port (where health needs no token either, but does need TLS if TLS is on).
     pub health_addr: Option<SocketAddr>,
+    /// Every role: serve Prometheus metrics over HTTP here (`GET /metrics`, plaintext, no token);
+    /// `None`: no metrics endpoint. Set by `--metrics-addr` / `SPAC_METRICS_ADDR` too.
+    pub metrics_addr: Option<SocketAddr>,
     /// Bearer tokens (off when none is configured).
     pub auth: AuthConfig,
     /// TLS (off when no file is configured).
@@ -97,6 +103,7 @@ impl Default for NetConfig {
             call_timeout_ms: 10_000,
             concurrency_per_connection: 64,
             health_addr: None,
+            metrics_addr: None,
             auth: AuthConfig::default(),
             tls: TlsConfig::default(),
             shutdown_grace_ms: 5_000,
@@ -213,14 +220,19 @@ pub enum RpcError {
     /// A TLS file could not be read or is malformed.
     #[error("tls: {0}")]
     Tls(String),
-    /// The health port could not be bound.
-    #[error("cannot listen on {addr} (health): {source}")]
+    /// A health or metrics port could not be bound.
+    #[error("cannot listen on {addr} ({what}): {source}")]
     Bind {
+        /// Which port ("health", "metrics").
+        what: &'static str,
         /// The address.
         addr: SocketAddr,
         /// Why.
         source: std::io::Error,
     },
+    /// The metrics recorder could not be installed.
+    #[error("metrics: {0}")]
+    Metrics(String),
     /// Serving failed.
     #[error("transport: {0}")]
     Transport(#[from] tonic::transport::Error),
@@ -275,12 +287,53 @@ pub async fn serve<F>(
 where
     F: Future<Output = ()> + Send + 'static,
 {
-    let mut health = None;
-    if let Some(addr) = cfg.health_addr {
+    let health = match cfg.health_addr {
+        Some(addr) => Some(HealthServer::start(addr, cfg, reporter).await?),
+        None => None,
+    };
+    let main = incoming(listener, cfg);
+    let served = serve_with_grace(
+        |stop| router.serve_with_incoming_shutdown(main, stop),
+        signal,
+        cfg.shutdown_grace(),
+    )
+    .await;
+    if let Some(h) = health {
+        h.stop().await;
+    }
+    Ok(served?)
+}
+
+/// `grpc.health.v1.Health` alone on its own port, plaintext and without a token: what
+/// [`serve`] runs on `cfg.health_addr`, and what a role without a gRPC server of its own (the
+/// rollout worker) runs for Kubernetes' probes.
+#[derive(Debug)]
+pub struct HealthServer {
+    addr: SocketAddr,
+    stop: tokio::sync::oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+}
+
+impl HealthServer {
+    /// Binds `addr` and answers with the statuses `reporter` sets.
+    pub async fn start(
+        addr: SocketAddr,
+        cfg: &NetConfig,
+        reporter: &HealthReporter,
+    ) -> Result<HealthServer, RpcError> {
         let l = TcpListener::bind(addr)
             .await
-            .map_err(|source| RpcError::Bind { addr, source })?;
-        tracing::info!(addr = ?l.local_addr().ok(), "health on its own port");
+            .map_err(|source| RpcError::Bind {
+                what: "health",
+                addr,
+                source,
+            })?;
+        let bound = l.local_addr().map_err(|source| RpcError::Bind {
+            what: "health",
+            addr,
+            source,
+        })?;
+        tracing::info!(addr = %bound, "health on its own port");
         let svc = tonic_health::pb::health_server::HealthServer::new(
             tonic_health::server::HealthService::from_health_reporter(reporter.clone()),
         );
@@ -292,24 +345,32 @@ where
                     let _ = stopped.await;
                 }),
         );
-        health = Some((stop, task));
+        Ok(HealthServer {
+            addr: bound,
+            stop,
+            task,
+        })
     }
-    let main = incoming(listener, cfg);
-    let served = serve_with_grace(
-        |stop| router.serve_with_incoming_shutdown(main, stop),
-        signal,
-        cfg.shutdown_grace(),
-    )
-    .await;
-    if let Some((stop, task)) = health {
-        let _ = stop.send(());
-        match task.await {
+
+    /// The bound address.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Stops serving and waits until it has.
+    pub async fn stop(self) {
+        let _ = self.stop.send(());
+        match self.task.await {
             Ok(Err(e)) => tracing::warn!(error = %e, "the health server failed"),
             Err(e) => tracing::warn!(error = %e, "the health server panicked"),
             Ok(Ok(())) => {}
         }
     }
-    Ok(served?)
+}
+
+/// A health reporter (and the statuses it sets) for [`HealthServer`], without a router.
+pub fn health_reporter() -> HealthReporter {
+    tonic_health::server::health_reporter().0
 }
 
 /// Marks `service` (a fully qualified name such as `spac.v1.League`) and the server as a whole

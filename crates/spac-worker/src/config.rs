@@ -33,6 +33,10 @@ pub struct WorkerConfig {
     pub batch_steps: usize,
     /// Seed of the environments and of the exploration noise.
     pub seed: u64,
+    /// Mix the worker id into `seed` ([`WorkerConfig::resolved_seed`]), so that the replicas
+    /// of one deployment, which share a config, play different games. Off by default: a single
+    /// worker's run then depends on `seed` alone.
+    pub seed_per_worker: bool,
     /// Environment steps (summed over instances) after which the worker stops; 0: run until
     /// shutdown. Batches are never cut short, so the last batch may go past the limit.
     pub env_steps: u64,
@@ -64,6 +68,7 @@ impl Default for WorkerConfig {
             envs: 8,
             batch_steps: 16,
             seed: 0,
+            seed_per_worker: false,
             env_steps: 0,
             noise: NoiseConfig::default(),
             max_unacked: 8,
@@ -115,6 +120,24 @@ impl WorkerConfig {
     }
 }
 
+impl WorkerConfig {
+    /// The seed this worker plays with: `seed`, or with `seed_per_worker` a mix of `seed` and
+    /// `worker_id` (FNV-1a of the id, then SplitMix64), stable for a given id.
+    pub fn resolved_seed(&self, worker_id: &str) -> u64 {
+        if !self.seed_per_worker {
+            return self.seed;
+        }
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in worker_id.bytes() {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+        let mut z = (self.seed ^ h).wrapping_add(0x9e37_79b9_7f4a_7c15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+}
+
 /// `host-pid-unixms`, with `-n` appended for the n-th further worker of this process.
 fn generated_worker_id() -> String {
     static STARTED: AtomicU64 = AtomicU64::new(0);
@@ -152,6 +175,29 @@ mod tests {
             ..WorkerConfig::default()
         };
         assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn seed_per_worker_gives_each_id_its_own_stable_seed() {
+        let plain = WorkerConfig {
+            seed: 7,
+            ..WorkerConfig::default()
+        };
+        assert_eq!(plain.resolved_seed("a"), 7);
+        assert_eq!(plain.resolved_seed("b"), 7);
+        let mixed = WorkerConfig {
+            seed_per_worker: true,
+            ..plain.clone()
+        };
+        let (a, b) = (
+            mixed.resolved_seed("spac-worker-0"),
+            mixed.resolved_seed("spac-worker-1"),
+        );
+        assert_ne!(a, b);
+        assert_ne!(a, 7);
+        assert_eq!(a, mixed.resolved_seed("spac-worker-0"));
+        let other_base = WorkerConfig { seed: 8, ..mixed };
+        assert_ne!(other_base.resolved_seed("spac-worker-0"), a);
     }
 
     #[test]

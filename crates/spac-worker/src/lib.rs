@@ -33,6 +33,7 @@
 
 pub mod config;
 pub mod error;
+mod metrics;
 mod policies;
 mod results;
 pub mod stats;
@@ -74,7 +75,13 @@ pub async fn run_with_stats(
 ) -> Result<WorkerReport, WorkerError> {
     cfg.validate()?;
     let worker_id = cfg.resolved_worker_id();
-    tracing::info!(%worker_id, config = ?cfg, "rollout worker starting");
+    let seed = cfg.resolved_seed(&worker_id);
+    tracing::info!(%worker_id, seed, config = ?cfg, "rollout worker starting");
+    metrics::describe();
+    let _metrics_hook = spac_rpc::metrics::on_scrape({
+        let (stats, run_id) = (stats.clone(), cfg.run_id.clone());
+        move || metrics::export(&stats, &run_id)
+    });
     let mut shutdown = std::pin::pin!(shutdown);
     let started = tokio::select! {
         s = start(&cfg) => s?,
@@ -120,7 +127,7 @@ pub async fn run_with_stats(
             worker_id: worker_id.clone(),
             envs: cfg.envs,
             batch_steps,
-            seed: cfg.seed,
+            seed,
             limit: cfg.env_steps,
             anneal_base: learner_steps,
             on_policy_wait: (status.segment_steps > 0)

@@ -18,6 +18,7 @@ use spac_proto::v1::TransitionBatch;
 use spac_proto::{BatchShape, DONE_TERMINATED, DONE_TRUNCATED, Transitions};
 use tokio::sync::mpsc;
 
+use crate::metrics::EpisodeMetrics;
 use crate::results::{EpisodeResult, ResultQueue};
 use crate::{WorkerError, WorkerStats};
 
@@ -87,6 +88,8 @@ pub(crate) struct Stepper {
     anneal_own: u64,
     /// See [`StepperParams::on_policy_wait`].
     on_policy_wait: Option<std::time::Duration>,
+    /// Returns and lengths of finished episodes (Prometheus).
+    episode_metrics: EpisodeMetrics,
 }
 
 /// What the stepper needs from the config and the learner.
@@ -125,6 +128,7 @@ impl Stepper {
             extra_dim: spec.extra_state_dim,
         };
         let stochastic = behavior.is_stochastic();
+        let episode_metrics = EpisodeMetrics::new(&p.run_id);
         let cap = |len: usize| Vec::with_capacity(len);
         let batch = Transitions {
             run_id: p.run_id,
@@ -172,6 +176,7 @@ impl Stepper {
             anneal_base: p.anneal_base,
             anneal_own: 0,
             on_policy_wait: p.on_policy_wait,
+            episode_metrics,
         }
     }
 
@@ -332,6 +337,8 @@ impl Stepper {
         for f in self.vg.finished() {
             self.behavior.episode_ended(f.env);
             WorkerStats::add(&links.stats.episodes, 1);
+            self.episode_metrics
+                .record(f.summary.returns, f.summary.length);
             if let Some(q) = &links.results {
                 q.push(
                     EpisodeResult {

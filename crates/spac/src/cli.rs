@@ -12,9 +12,38 @@ use crate::eval::PolicyRef;
 #[derive(Debug, Parser)]
 #[command(name = "spac", version, about, long_about = None)]
 pub struct Cli {
+    /// Log lines as text or as one JSON object per line (level filter: SPAC_LOG, default info).
+    #[arg(
+        long,
+        global = true,
+        value_enum,
+        env = "SPAC_LOG_FORMAT",
+        default_value_t
+    )]
+    pub log_format: crate::logging::LogFormat,
     /// What to do.
     #[command(subcommand)]
     pub command: Command,
+}
+
+impl Command {
+    /// The role name log lines carry.
+    pub fn role(&self) -> &'static str {
+        match self {
+            Command::Train(_) => "train",
+            Command::League(l) if l.query.is_none() => "league",
+            Command::League(_) => "league-client",
+            Command::Learner(_) => "learner",
+            Command::Worker(_) => "worker",
+            Command::Pk(_) => "pk",
+            Command::Eval(_) => "eval",
+            Command::Render(_) => "render",
+            Command::Plot(_) => "plot",
+            Command::Experiment(_) => "experiment",
+            Command::Games => "games",
+            Command::Bench { .. } => "bench",
+        }
+    }
 }
 
 /// The subcommands.

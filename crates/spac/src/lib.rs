@@ -12,6 +12,7 @@
 //! - [`roles`]: `spac league|learner|worker`, each role alone;
 //! - [`train`]: `spac train`, the whole system on one machine with a run directory;
 //! - [`league_cli`]: `spac league standings|watch|history|runs`;
+//! - [`logging`]: text or JSON log lines carrying role, run and worker;
 //! - [`plot`]: figures of means with 95% bands, drawn as PNG and SVG;
 //! - [`plot_cli`]: `spac plot`, learning curves of run directories;
 //! - [`tensorboard`]: TensorBoard event files;
@@ -23,6 +24,7 @@ pub mod cli;
 pub mod eval;
 pub mod experiment;
 pub mod league_cli;
+pub mod logging;
 pub mod plot;
 pub mod plot_cli;
 pub mod render;

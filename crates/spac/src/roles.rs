@@ -20,6 +20,23 @@ use std::pin::Pin;
 use anyhow::Context;
 use serde::de::DeserializeOwned;
 
+/// Environment variables the role subcommands read in place of flags (besides
+/// `SPAC_WORKER_TOKEN`/`SPAC_ADMIN_TOKEN` for tokens and `SPAC_LOG`/`SPAC_LOG_FORMAT` for logs).
+pub const ROLE_ENV: [&str; 12] = [
+    "SPAC_CONFIG",
+    "SPAC_ADDR",
+    "SPAC_HEALTH_ADDR",
+    "SPAC_METRICS_ADDR",
+    "SPAC_DB",
+    "SPAC_RUN_ID",
+    "SPAC_LEARNER",
+    "SPAC_LEAGUE",
+    "SPAC_CHECKPOINT_DIR",
+    "SPAC_SEED",
+    "SPAC_WORKER_ID",
+    "SPAC_SEED_PER_WORKER",
+];
+
 /// Token and TLS files (every role; each overrides the config's `net.auth` / `net.tls` field).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct SecurityArgs {
@@ -62,14 +79,48 @@ impl SecurityArgs {
     }
 }
 
+/// Prometheus metrics flags (every role; they override the config's `net.metrics_addr`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct MetricsArgs {
+    /// Serve Prometheus metrics over HTTP here (`GET /metrics`; port 0: any free port).
+    #[arg(long, env = "SPAC_METRICS_ADDR")]
+    pub metrics_addr: Option<SocketAddr>,
+    /// Write the bound metrics address to this file.
+    #[arg(long)]
+    pub metrics_addr_file: Option<PathBuf>,
+}
+
+impl MetricsArgs {
+    /// Applies the flag to `net`.
+    pub fn apply(&self, net: &mut spac_rpc::NetConfig) {
+        if self.metrics_addr.is_some() {
+            net.metrics_addr = self.metrics_addr;
+        }
+    }
+
+    /// Starts the metrics endpoint of `role` if `net.metrics_addr` is set (on the current
+    /// runtime) and writes its address to `--metrics-addr-file`.
+    pub async fn start(&self, net: &spac_rpc::NetConfig, role: &str) -> anyhow::Result<()> {
+        let Some(addr) = net.metrics_addr else {
+            return Ok(());
+        };
+        let bound = spac_rpc::metrics::start(addr, role).await?;
+        if let Some(f) = &self.metrics_addr_file {
+            spac_core::tensor_file::write_atomic(f, bound.to_string().as_bytes())
+                .with_context(|| format!("cannot write {}", f.display()))?;
+        }
+        Ok(())
+    }
+}
+
 /// Arguments every serving role takes.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ServeArgs {
     /// TOML configuration file (every field optional; see the README).
-    #[arg(long)]
+    #[arg(long, env = "SPAC_CONFIG")]
     pub config: Option<PathBuf>,
     /// Address to listen on (port 0: any free port, printed on stdout).
-    #[arg(long)]
+    #[arg(long, env = "SPAC_ADDR")]
     pub addr: Option<SocketAddr>,
     /// Write the bound address to this file.
     #[arg(long)]
@@ -78,19 +129,23 @@ pub struct ServeArgs {
     #[arg(long, hide = true)]
     pub exit_on_stdin_eof: bool,
     /// Also serve gRPC health here, plaintext and without a token (Kubernetes probes).
-    #[arg(long)]
+    #[arg(long, env = "SPAC_HEALTH_ADDR")]
     pub health_addr: Option<SocketAddr>,
+    /// Prometheus metrics.
+    #[command(flatten)]
+    pub metrics: MetricsArgs,
     /// Tokens and TLS.
     #[command(flatten)]
     pub security: SecurityArgs,
 }
 
 impl ServeArgs {
-    /// Applies the health address and security flags to `net`.
+    /// Applies the health and metrics addresses and the security flags to `net`.
     pub fn apply(&self, net: &mut spac_rpc::NetConfig) {
         if self.health_addr.is_some() {
             net.health_addr = self.health_addr;
         }
+        self.metrics.apply(net);
         self.security.apply(net);
     }
 }
@@ -182,7 +237,7 @@ pub struct LeagueArgs {
     #[command(flatten)]
     pub serve: ServeArgs,
     /// SQLite database file.
-    #[arg(long)]
+    #[arg(long, env = "SPAC_DB")]
     pub db: Option<PathBuf>,
 }
 
@@ -199,6 +254,7 @@ pub fn league(a: LeagueArgs) -> anyhow::Result<()> {
         .addr
         .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50050)));
     runtime(2)?.block_on(async move {
+        a.serve.metrics.start(&cfg.net, "league").await?;
         let l = bind(addr, &a.serve).await?;
         spac_league::serve(l, cfg, shutdown_signal(a.serve.exit_on_stdin_eof)).await?;
         Ok(())
@@ -212,7 +268,7 @@ pub struct LearnerArgs {
     #[command(flatten)]
     pub serve: ServeArgs,
     /// Run id.
-    #[arg(long)]
+    #[arg(long, env = "SPAC_RUN_ID")]
     pub run_id: Option<String>,
     /// Game.
     #[arg(long)]
@@ -221,16 +277,16 @@ pub struct LearnerArgs {
     #[arg(long)]
     pub algo: Option<spac_model::Algo>,
     /// League address.
-    #[arg(long)]
+    #[arg(long, env = "SPAC_LEAGUE")]
     pub league: Option<String>,
     /// Checkpoint directory.
-    #[arg(long)]
+    #[arg(long, env = "SPAC_CHECKPOINT_DIR")]
     pub checkpoint_dir: Option<PathBuf>,
     /// Continue from the latest valid checkpoint.
     #[arg(long)]
     pub resume: bool,
     /// Seed.
-    #[arg(long)]
+    #[arg(long, env = "SPAC_SEED")]
     pub seed: Option<u64>,
 }
 
@@ -257,12 +313,14 @@ pub fn learner(a: LearnerArgs) -> anyhow::Result<()> {
         cfg.seed = v;
     }
     a.serve.apply(&mut cfg.net);
+    crate::logging::set_context("", &cfg.run_id, "");
     log_config("learner", &cfg);
     let addr = a
         .serve
         .addr
         .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50051)));
     runtime(2)?.block_on(async move {
+        a.serve.metrics.start(&cfg.net, "learner").await?;
         let l = bind(addr, &a.serve).await?;
         let r = spac_learner::serve(l, cfg, shutdown_signal(a.serve.exit_on_stdin_eof)).await?;
         tracing::info!(
@@ -280,16 +338,16 @@ pub fn learner(a: LearnerArgs) -> anyhow::Result<()> {
 #[derive(Debug, Clone, clap::Args)]
 pub struct WorkerArgs {
     /// TOML configuration file.
-    #[arg(long)]
+    #[arg(long, env = "SPAC_CONFIG")]
     pub config: Option<PathBuf>,
     /// Learner address.
-    #[arg(long)]
+    #[arg(long, env = "SPAC_LEARNER")]
     pub learner: Option<String>,
     /// League address.
-    #[arg(long)]
+    #[arg(long, env = "SPAC_LEAGUE")]
     pub league: Option<String>,
     /// Run id.
-    #[arg(long)]
+    #[arg(long, env = "SPAC_RUN_ID")]
     pub run_id: Option<String>,
     /// Game.
     #[arg(long, value_parser = crate::cli::parse_game)]
@@ -301,18 +359,31 @@ pub struct WorkerArgs {
     #[arg(long)]
     pub env_steps: Option<u64>,
     /// Seed.
-    #[arg(long)]
+    #[arg(long, env = "SPAC_SEED")]
     pub seed: Option<u64>,
-    /// Worker id (default: generated, unique per process).
-    #[arg(long)]
+    /// Mix the worker id into the seed (replicas sharing a config then play different games).
+    #[arg(long, env = "SPAC_SEED_PER_WORKER")]
+    pub seed_per_worker: bool,
+    /// Worker id (default: generated, unique per process; on Kubernetes, the pod name).
+    #[arg(long, env = "SPAC_WORKER_ID")]
     pub worker_id: Option<String>,
     /// Shut down gracefully when standard input closes.
     #[arg(long, hide = true)]
     pub exit_on_stdin_eof: bool,
+    /// Serve gRPC health here, plaintext and without a token (`SERVING` while the worker runs,
+    /// for Kubernetes' probes).
+    #[arg(long, env = "SPAC_HEALTH_ADDR")]
+    pub health_addr: Option<SocketAddr>,
+    /// Prometheus metrics.
+    #[command(flatten)]
+    pub metrics: MetricsArgs,
     /// Tokens and TLS (a worker sends the worker token; it needs no admin token).
     #[command(flatten)]
     pub security: SecurityArgs,
 }
+
+/// The name the worker's health service reports under (besides the server-wide `""`).
+pub const WORKER_HEALTH: &str = "spac.worker";
 
 /// Runs a rollout worker until its budget is played or it is shut down.
 pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
@@ -341,10 +412,39 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     if let Some(v) = a.worker_id {
         cfg.worker_id = v;
     }
+    cfg.seed_per_worker |= a.seed_per_worker;
+    if a.health_addr.is_some() {
+        cfg.net.health_addr = a.health_addr;
+    }
+    a.metrics.apply(&mut cfg.net);
     a.security.apply(&mut cfg.net);
+    // Resolved here, so that every log line (and the learner) sees the same id.
+    cfg.worker_id = cfg.resolved_worker_id();
+    crate::logging::set_context("", &cfg.run_id, &cfg.worker_id);
     log_config("worker", &cfg);
     runtime(1)?.block_on(async move {
-        let r = spac_worker::run(cfg, shutdown_signal(a.exit_on_stdin_eof)).await?;
+        a.metrics.start(&cfg.net, "worker").await?;
+        let health = match cfg.net.health_addr {
+            Some(addr) => {
+                let reporter = spac_rpc::health_reporter();
+                spac_rpc::set_status(&reporter, WORKER_HEALTH, spac_rpc::ServingStatus::Serving)
+                    .await;
+                let server = spac_rpc::HealthServer::start(addr, &cfg.net, &reporter).await?;
+                Some((reporter, server))
+            }
+            None => None,
+        };
+        let r = spac_worker::run(cfg, shutdown_signal(a.exit_on_stdin_eof)).await;
+        if let Some((reporter, server)) = health {
+            spac_rpc::set_status(
+                &reporter,
+                WORKER_HEALTH,
+                spac_rpc::ServingStatus::NotServing,
+            )
+            .await;
+            server.stop().await;
+        }
+        let r = r?;
         tracing::info!(
             worker = %r.worker_id,
             env_steps = r.env_steps,

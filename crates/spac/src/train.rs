@@ -173,7 +173,14 @@ impl Role {
             .append(true)
             .open(logs.join(format!("{name}.log")))
             .with_context(|| format!("cannot create the {name} log"))?;
-        let mut child = Command::new(exe)
+        let mut cmd = Command::new(exe);
+        // Children get their settings from their arguments and config files only: role
+        // variables meant for this process (SPAC_ADDR, SPAC_CONFIG, ...) must not reach them.
+        for var in crate::roles::ROLE_ENV {
+            cmd.env_remove(var);
+        }
+        let mut child = cmd
+            .env("SPAC_LOG_FORMAT", crate::logging::format().as_str())
             .args(args)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())

@@ -1,0 +1,89 @@
+//! The league's Prometheus metrics (see `spac_rpc::metrics`), recorded as things happen: per
+//! run the recorded results, replacements and the rule's windowed mean returns (set from the
+//! run's state, so they continue across league restarts), plus duplicates, published
+//! snapshots, open watch streams and errors answered.
+
+use metrics::{describe_counter, describe_gauge};
+
+use crate::run::RunState;
+
+/// Help texts (the `# HELP` lines).
+pub(crate) fn describe() {
+    describe_counter!(
+        "spac_league_results_total",
+        "Match results recorded (episodes), per run, over the run's life"
+    );
+    describe_counter!(
+        "spac_league_results_duplicate_total",
+        "Match results reported again (retries), answered without recording"
+    );
+    describe_counter!(
+        "spac_league_replacements_total",
+        "Replacements decided (loser replaced by a copy of the winner), per run"
+    );
+    describe_gauge!(
+        "spac_league_window_mean_return",
+        "Mean return of each side over the replacement rule's current window"
+    );
+    describe_counter!(
+        "spac_league_snapshots_published_total",
+        "Policy snapshots stored (not counting re-publications)"
+    );
+    describe_gauge!("spac_league_watchers", "Open WatchReplacements streams");
+    describe_counter!(
+        "spac_league_errors_total",
+        "Requests answered with an error, by gRPC code"
+    );
+    describe_counter!(
+        "spac_auth_refused_total",
+        "Calls refused for want of a valid token"
+    );
+}
+
+/// Sets the per-run series from `state`.
+pub(crate) fn run_state(run_id: &str, state: &RunState) {
+    let run = || ("run", run_id.to_string());
+    metrics::counter!("spac_league_results_total", &[run()]).absolute(state.episodes);
+    metrics::counter!("spac_league_replacements_total", &[run()]).absolute(state.last_sequence);
+    for (side, m) in state.window_means().into_iter().enumerate() {
+        metrics::gauge!(
+            "spac_league_window_mean_return",
+            &[run(), ("side", side.to_string())]
+        )
+        .set(m);
+    }
+}
+
+/// A result reported again.
+pub(crate) fn duplicate(run_id: &str) {
+    metrics::counter!("spac_league_results_duplicate_total", "run" => run_id.to_string())
+        .increment(1);
+}
+
+/// A new snapshot stored.
+pub(crate) fn snapshot_published(run_id: &str) {
+    metrics::counter!("spac_league_snapshots_published_total", "run" => run_id.to_string())
+        .increment(1);
+}
+
+/// A request answered with `code`.
+pub(crate) fn error(code: tonic::Code) {
+    metrics::counter!("spac_league_errors_total", "code" => format!("{code:?}")).increment(1);
+}
+
+/// Counts an open watch stream while alive.
+#[derive(Debug)]
+pub(crate) struct WatcherGauge;
+
+impl WatcherGauge {
+    pub(crate) fn open() -> WatcherGauge {
+        metrics::gauge!("spac_league_watchers").increment(1.0);
+        WatcherGauge
+    }
+}
+
+impl Drop for WatcherGauge {
+    fn drop(&mut self) {
+        metrics::gauge!("spac_league_watchers").decrement(1.0);
+    }
+}
