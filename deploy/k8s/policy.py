@@ -38,11 +38,21 @@ def probe_ports_numeric(probe):
     return "exec" in probe
 
 
-def check_workload(obj):
+HEALTH_PORT, METRICS_PORT = 8081, 9090
+SCRAPE = {"prometheus.io/scrape": "true", "prometheus.io/port": str(METRICS_PORT), "prometheus.io/path": "/metrics"}
+
+
+def env_of(c):
+    return {e["name"]: e for e in c.get("env", [])}
+
+
+def check_workload(obj, overlay):
     kind, name = obj["kind"], obj["metadata"]["name"]
     pod = obj["spec"]["template"]["spec"]
     psc = pod.get("securityContext", {})
-    comp = obj["spec"]["template"]["metadata"].get("labels", {}).get("app.kubernetes.io/component")
+    ann = obj["spec"]["template"]["metadata"].get("annotations", {})
+    check(all(ann.get(k) == v for k, v in SCRAPE.items()),
+          f"{kind}/{name}: pod template annotations " + ", ".join(f"{k}: {v}" for k, v in SCRAPE.items()))
     check(psc.get("seccompProfile", {}).get("type") == "RuntimeDefault"
           or all(c.get("securityContext", {}).get("seccompProfile", {}).get("type") == "RuntimeDefault"
                  for _, c in containers(pod)),
@@ -69,13 +79,21 @@ def check_workload(obj):
             check(probe_ports_numeric(spec), f"{cid}: {p} uses a numeric port")
         if init:
             continue
-        if comp == "worker" and not c.get("ports"):
-            # Workers serve nothing (no health endpoint exists): exiting is their failure signal.
-            check(not probes, f"{cid}: worker serves no port; exempt from probes (restarts on exit)")
-            continue
+        ports = {p.get("name"): p.get("containerPort") for p in c.get("ports", [])}
+        args, env = c.get("args", []), env_of(c)
         check("livenessProbe" in probes, f"{cid}: livenessProbe")
         check("readinessProbe" in probes or "startupProbe" in probes, f"{cid}: readiness or startup probe")
-        check(all("grpc" in s for s in probes.values()), f"{cid}: probes are gRPC health probes")
+        check(all("grpc" in s and s["grpc"].get("port") == HEALTH_PORT for s in probes.values()),
+              f"{cid}: probes are gRPC health probes on {HEALTH_PORT}")
+        check(ports.get("health") == HEALTH_PORT and f"--health-addr=0.0.0.0:{HEALTH_PORT}" in args,
+              f"{cid}: serves health on {HEALTH_PORT} (--health-addr, port named health)")
+        check(ports.get("metrics") == METRICS_PORT
+              and (f"--metrics-addr=0.0.0.0:{METRICS_PORT}" in args
+                   or env.get("SPAC_METRICS_ADDR", {}).get("value") == f"0.0.0.0:{METRICS_PORT}"),
+              f"{cid}: serves metrics on {METRICS_PORT} (--metrics-addr, port named metrics)")
+        fmt = env.get("SPAC_LOG_FORMAT", {}).get("value")
+        allowed = ("json",) if overlay == "prod" else ("json", "text")
+        check(fmt in allowed, f"{cid}: SPAC_LOG_FORMAT={fmt} ({' or '.join(allowed)} in {overlay})")
 
 
 def mounts_of(c):
@@ -91,6 +109,24 @@ def secret_items(pod, container):
     return keys
 
 
+def rule_ports(rule):
+    return {p.get("port") for p in rule.get("ports", [])}
+
+
+def check_networkpolicy(role, np):
+    rules = np["spec"].get("ingress", [])
+    check("Ingress" in np["spec"].get("policyTypes", []), f"{role}: NetworkPolicy restricts ingress")
+    check(all(rule.get("ports") for rule in rules), f"{role}: every ingress rule names its ports")
+    mon = [r for r in rules if METRICS_PORT in rule_ports(r)]
+    check(len(mon) == 1 and rule_ports(mon[0]) == {METRICS_PORT} and mon[0].get("from") == [
+        {"namespaceSelector": {"matchLabels": {"kubernetes.io/metadata.name": "monitoring"}}}],
+        f"{role}: metrics port {METRICS_PORT} open only to namespace monitoring")
+    if role == "worker":
+        opened = set().union(*map(rule_ports, rules)) if rules else set()
+        check(opened == {HEALTH_PORT, METRICS_PORT},
+              f"worker: ingress only to health {HEALTH_PORT} and metrics {METRICS_PORT} ({sorted(opened)})")
+
+
 def check_manifests(path, overlay):
     import yaml
 
@@ -100,7 +136,7 @@ def check_manifests(path, overlay):
 
     for _, obj in sorted(by.items()):
         if obj["kind"] in ("StatefulSet", "Deployment", "DaemonSet", "Job"):
-            check_workload(obj)
+            check_workload(obj, overlay)
 
     for role, db_flag in (("league", "--db=/data/league.db"), ("learner", "--resume")):
         sts = by.get(("StatefulSet", f"spac-{role}"))
@@ -143,6 +179,11 @@ def check_manifests(path, overlay):
         check(secret_items(pod, pod["containers"][0]) == {"worker-token"}, "worker: mounts only the worker token")
         check(not any(a.startswith("--admin-token-file") for a in pod["containers"][0]["args"]),
               "worker: no admin token flag")
+        wid = env_of(pod["containers"][0]).get("SPAC_WORKER_ID", {})
+        check(wid.get("valueFrom", {}).get("fieldRef", {}).get("fieldPath") == "metadata.name",
+              "worker: SPAC_WORKER_ID from the pod name (downward API)")
+        check(not any(a.startswith(("--worker-id", "--seed")) for a in pod["containers"][0]["args"]),
+              "worker: no --worker-id/--seed flag (one value would be shared by every replica)")
         want = 2 if overlay == "dev" else None
         n = wk["spec"].get("replicas")
         check(n == want if want else n > 2, f"worker: {n} replicas")
@@ -151,7 +192,9 @@ def check_manifests(path, overlay):
           and hpa["spec"]["scaleTargetRef"]["name"] == "spac-worker", "worker: autoscaling/v2 HPA")
 
     for role in ("league", "learner", "worker"):
-        check(("NetworkPolicy", f"spac-{role}") in by, f"{role}: NetworkPolicy")
+        np = by.get(("NetworkPolicy", f"spac-{role}"))
+        if check(np is not None, f"{role}: NetworkPolicy"):
+            check_networkpolicy(role, np)
     secrets = [k[1] for k in by if k[0] == "Secret"]
     if overlay == "prod":
         check(not secrets, f"prod: no Secret in the manifests (pre-created): {secrets}")
@@ -212,6 +255,8 @@ def check_configs(root):
         check_table(root, parsed[role], struct, role)
     for k in ("run_id", "game"):
         check(parsed["learner"].get(k) == parsed["worker"].get(k), f"learner and worker agree on {k}")
+    check(parsed["worker"].get("seed_per_worker") is True,
+          "worker: seed_per_worker = true (replicas of one Deployment share worker.toml's seed)")
 
 
 if __name__ == "__main__":

@@ -37,6 +37,12 @@ spec:
       app.kubernetes.io/component: league
   template:
     metadata:
+      # Prometheus' conventional pod annotations (honoured by the common `kubernetes-pods` scrape
+      # job, not by Prometheus itself): GET http://<pod-ip>:9090/metrics.
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9090"
+        prometheus.io/path: /metrics
       labels:
         app.kubernetes.io/name: spac
         app.kubernetes.io/component: league
@@ -61,18 +67,25 @@ spec:
             - --config=/etc/spac/league.toml
             - --addr=0.0.0.0:50050
             - --health-addr=0.0.0.0:8081
+            - --metrics-addr=0.0.0.0:9090
             - --db=/data/league.db
             - --worker-token-file=/var/run/spac/tokens/worker-token
             - --admin-token-file=/var/run/spac/tokens/admin-token
           env:
             - name: SPAC_LOG
               value: info
+            # One JSON object per line, with role, run and worker fields.
+            - name: SPAC_LOG_FORMAT
+              value: json
           ports:
             - name: grpc
               containerPort: 50050
               protocol: TCP
             - name: health
               containerPort: 8081
+              protocol: TCP
+            - name: metrics
+              containerPort: 9090
               protocol: TCP
           startupProbe:
             grpc:

@@ -39,6 +39,12 @@ spec:
       app.kubernetes.io/component: learner
   template:
     metadata:
+      # Prometheus' conventional pod annotations (honoured by the common `kubernetes-pods` scrape
+      # job, not by Prometheus itself): GET http://<pod-ip>:9090/metrics.
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9090"
+        prometheus.io/path: /metrics
       labels:
         app.kubernetes.io/name: spac
         app.kubernetes.io/component: learner
@@ -64,6 +70,7 @@ spec:
             - --config=/etc/spac/learner.toml
             - --addr=0.0.0.0:50051
             - --health-addr=0.0.0.0:8081
+            - --metrics-addr=0.0.0.0:9090
             - --league=spac-league:50050
             - --checkpoint-dir=/data/checkpoints
             - --resume
@@ -72,12 +79,18 @@ spec:
           env:
             - name: SPAC_LOG
               value: info
+            # One JSON object per line, with role, run and worker fields.
+            - name: SPAC_LOG_FORMAT
+              value: json
           ports:
             - name: grpc
               containerPort: 50051
               protocol: TCP
             - name: health
               containerPort: 8081
+              protocol: TCP
+            - name: metrics
+              containerPort: 9090
               protocol: TCP
           # Loading the newest checkpoint (and reaching the league) may take minutes:
           # 5 s x 72 = 360 s before the kubelet gives up; liveness starts only afterwards.

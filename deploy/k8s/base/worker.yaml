@@ -1,9 +1,11 @@
 # Rollout workers: stateless clients of the learner (transitions) and the league (match results),
 # holding only the worker token. Scale freely (kubectl scale, or the HPA below).
 #
-# Workers serve no port, so there is no gRPC probe to point at: a worker that cannot reach the
-# learner for give_up_ms (worker.toml) exits non-zero and the kubelet restarts it, which is the
-# liveness signal. policy.py accepts this one exception (component=worker, no ports).
+# Workers serve plaintext gRPC health on 8081 (SERVING while the worker runs) and Prometheus
+# metrics on 9090; nothing else. A worker that cannot
+# reach the learner for give_up_ms (worker.toml) still exits non-zero and is restarted.
+# SPAC_WORKER_ID is the pod name: distinct per pod and kept across container restarts, and
+# worker.toml's seed_per_worker mixes it into the seed, so replicas play different games.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -25,6 +27,12 @@ spec:
       app.kubernetes.io/component: worker
   template:
     metadata:
+      # Prometheus' conventional pod annotations (honoured by the common `kubernetes-pods` scrape
+      # job, not by Prometheus itself): GET http://<pod-ip>:9090/metrics.
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9090"
+        prometheus.io/path: /metrics
       labels:
         app.kubernetes.io/name: spac
         app.kubernetes.io/component: worker
@@ -48,10 +56,39 @@ spec:
             - --config=/etc/spac/worker.toml
             - --learner=spac-learner:50051
             - --league=spac-league:50050
+            - --health-addr=0.0.0.0:8081
+            - --metrics-addr=0.0.0.0:9090
             - --worker-token-file=/var/run/spac/tokens/worker-token
           env:
+            - name: SPAC_WORKER_ID
+              valueFrom:
+                fieldRef:
+                  fieldPath: metadata.name
             - name: SPAC_LOG
               value: info
+            # One JSON object per line, with role, run and worker fields.
+            - name: SPAC_LOG_FORMAT
+              value: json
+          ports:
+            - name: health
+              containerPort: 8081
+              protocol: TCP
+            - name: metrics
+              containerPort: 9090
+              protocol: TCP
+          readinessProbe:
+            grpc:
+              port: 8081
+            periodSeconds: 5
+            timeoutSeconds: 2
+            failureThreshold: 2
+          livenessProbe:
+            grpc:
+              port: 8081
+            initialDelaySeconds: 5
+            periodSeconds: 10
+            timeoutSeconds: 3
+            failureThreshold: 6
           resources:
             requests:
               cpu: 500m
