@@ -3,6 +3,7 @@
 
   policy.py manifests RENDERED.yaml --overlay dev|prod
   policy.py configs REPO_ROOT
+  policy.py dashboard REPO_ROOT     (deploy/grafana/spac.json, deploy/prometheus/prometheus.yml)
 
 Prints every check; exits 1 if any fails. Needs PyYAML (manifests) and Python >= 3.11 (configs).
 """
@@ -259,12 +260,87 @@ def check_configs(root):
           "worker: seed_per_worker = true (replicas of one Deployment share worker.toml's seed)")
 
 
+# ---------------------------------------------------------------------------------------------
+# dashboard: Grafana JSON and Prometheus config reference only metrics spac exports
+
+
+def known_metrics(root):
+    names = set()
+    for line in (root / "deploy/grafana/metrics.txt").read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, typ = line.split()[:2]
+            names.add(name)
+            if typ == "summary":
+                names |= {name + "_sum", name + "_count"}
+    return names
+
+
+def walk_panels(panels):
+    for p in panels:
+        yield p
+        yield from walk_panels(p.get("panels", []))
+
+
+def check_dashboard(root):
+    import json
+    import yaml
+
+    root = Path(root)
+    known = known_metrics(root)
+    path = root / "deploy/grafana/spac.json"
+    print(f"policy: dashboard {path} ({len(known)} known metric names)")
+    try:
+        d = json.loads(path.read_text())
+    except ValueError as e:
+        check(False, f"dashboard: valid JSON ({e})")
+        return
+    check(True, "dashboard: valid JSON")
+    check(d.get("schemaVersion", 0) >= 39, f"dashboard: schemaVersion {d.get('schemaVersion')} >= 39")
+    check(d.get("uid") == "spac" and d.get("id") is None, "dashboard: uid spac, no id (provisionable)")
+    var = {v["name"]: v for v in d.get("templating", {}).get("list", [])}
+    ds = var.get("datasource", {})
+    check(ds.get("type") == "datasource" and ds.get("query") == "prometheus",
+          "dashboard: ${datasource} Prometheus data source variable")
+    q = var.get("run", {}).get("query")
+    q = q.get("query") if isinstance(q, dict) else q
+    check(q == "label_values(spac_learner_updates_total, run)", f"dashboard: run variable from {q}")
+    panels = [p for p in walk_panels(d.get("panels", [])) if p.get("type") != "row"]
+    ids = [p.get("id") for p in walk_panels(d.get("panels", []))]
+    check(len(ids) == len(set(ids)), "dashboard: panel ids unique")
+    exprs = 0
+    for p in panels:
+        where = f"dashboard panel {p.get('title')!r}"
+        dss = [p.get("datasource")] + [t.get("datasource") for t in p.get("targets", [])]
+        check(all(x == {"type": "prometheus", "uid": "${datasource}"} for x in dss), f"{where}: uses ${{datasource}}")
+        check(bool(p.get("targets")), f"{where}: has queries")
+        for t in p.get("targets", []):
+            exprs += 1
+            used = set(re.findall(r"\bspac_\w+", t.get("expr", "")))
+            check(bool(used) and used <= known,
+                  f"{where} {t.get('refId')}: metrics known ({', '.join(sorted(used - known)) or 'ok'})")
+    check(exprs > 0, f"dashboard: {exprs} queries")
+
+    prom = root / "deploy/prometheus/prometheus.yml"
+    compose = yaml.safe_load((root / "deploy/compose.yaml").read_text())
+    services = compose.get("services", {})
+    serving = {n for n, s in services.items()
+               if f"--metrics-addr=0.0.0.0:{METRICS_PORT}" in (s.get("command") or [])}
+    cfg = yaml.safe_load(prom.read_text())
+    targets = {t for j in cfg.get("scrape_configs", []) for sc in j.get("static_configs", [])
+               for t in sc.get("targets", [])}
+    spac_targets = {t for t in targets if t.split(":")[0] in services}
+    check(bool(serving) and {f"{n}:{METRICS_PORT}" for n in serving} == spac_targets,
+          f"prometheus.yml scrapes every compose service serving metrics ({', '.join(sorted(spac_targets))})")
+
+
 if __name__ == "__main__":
     if len(sys.argv) >= 3 and sys.argv[1] == "manifests":
         overlay = sys.argv[sys.argv.index("--overlay") + 1] if "--overlay" in sys.argv else "dev"
         check_manifests(sys.argv[2], overlay)
     elif len(sys.argv) == 3 and sys.argv[1] == "configs":
         check_configs(sys.argv[2])
+    elif len(sys.argv) == 3 and sys.argv[1] == "dashboard":
+        check_dashboard(sys.argv[2])
     else:
         raise SystemExit(__doc__)
     if failures:
