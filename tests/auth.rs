@@ -14,11 +14,9 @@ use spac_rpc::auth::Secret;
 use spac_rpc::{BearerToken, NetConfig};
 use tonic::service::interceptor::InterceptedService;
 use tonic::{Code, Status};
-use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
-use tonic_health::pb::health_client::HealthClient;
 
-use crate::util::{Proc, rt};
+use crate::util::{Proc, free_addr, health, rt};
 
 const WORKER: &str = "worker-token-0123456789abcdef";
 const ADMIN: &str = "admin-token-fedcba9876543210";
@@ -30,12 +28,6 @@ fn token_files(dir: &Path) -> (PathBuf, PathBuf) {
     std::fs::write(&w, format!("{WORKER}\n")).unwrap();
     std::fs::write(&a, format!("{ADMIN}\n")).unwrap();
     (w, a)
-}
-
-/// A free loopback port (for the health address, which is not printed).
-fn free_addr() -> String {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    l.local_addr().unwrap().to_string()
 }
 
 /// A plaintext channel sending `token` (or nothing).
@@ -132,33 +124,6 @@ fn no_auth_error(codes: &[(&str, Code)]) {
             !matches!(got, Code::Unauthenticated | Code::PermissionDenied),
             "{rpc} refused: {codes:?}"
         );
-    }
-}
-
-/// Health of `service` at `addr` (plaintext, no token), retried while the port comes up.
-async fn health(addr: &str, service: &str) -> i32 {
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let r = async {
-            let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
-                .map_err(|e| e.to_string())?
-                .connect()
-                .await
-                .map_err(|e| e.to_string())?;
-            HealthClient::new(ch)
-                .check(HealthCheckRequest {
-                    service: service.into(),
-                })
-                .await
-                .map(|r| r.into_inner().status)
-                .map_err(|e| e.to_string())
-        }
-        .await;
-        match r {
-            Ok(s) => return s,
-            Err(e) => assert!(Instant::now() < deadline, "no health at {addr}: {e}"),
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 

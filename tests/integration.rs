@@ -3,10 +3,12 @@
 
 mod auth;
 mod cli;
+mod deploy;
 mod e2e;
 mod eval;
 mod experiment;
 mod faults;
+mod observe;
 mod outside;
 mod plot;
 mod util;

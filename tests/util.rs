@@ -1,6 +1,7 @@
 //! Running the `spac` binary built by cargo for this test run.
 
 use std::path::Path;
+use std::time::{Duration, Instant};
 use std::process::{Command, Output};
 
 /// A `spac` command with logging kept quiet.
@@ -148,5 +149,56 @@ impl Drop for Proc {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
+    }
+}
+
+/// A free loopback port (for addresses a role does not print, such as its health port).
+pub(crate) fn free_addr() -> String {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    l.local_addr().unwrap().to_string()
+}
+
+/// Health of `service` at `addr` (plaintext, no token), retried while the port comes up.
+pub(crate) async fn health(addr: &str, service: &str) -> i32 {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let r = async {
+            let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+                .map_err(|e| e.to_string())?
+                .connect()
+                .await
+                .map_err(|e| e.to_string())?;
+            tonic_health::pb::health_client::HealthClient::new(ch)
+                .check(tonic_health::pb::HealthCheckRequest {
+                    service: service.into(),
+                })
+                .await
+                .map(|r| r.into_inner().status)
+                .map_err(|e| e.to_string())
+        }
+        .await;
+        match r {
+            Ok(s) => return s,
+            Err(e) => assert!(Instant::now() < deadline, "no health at {addr}: {e}"),
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Waits (up to 30 s) for a role to write its `--*-addr-file`, and returns the address.
+pub(crate) fn read_addr_file(path: &Path) -> String {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    loop {
+        if let Ok(s) = std::fs::read_to_string(path)
+            && !s.trim().is_empty()
+        {
+            return s.trim().to_string();
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{} was not written",
+            path.display()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }

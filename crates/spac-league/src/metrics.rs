@@ -44,6 +44,9 @@ pub(crate) fn describe() {
 pub(crate) fn run_state(run_id: &str, state: &RunState) {
     let run = || ("run", run_id.to_string());
     metrics::counter!("spac_league_results_total", &[run()]).absolute(state.episodes);
+    // Exported from the start (at 0), so dashboards and alerts see the series before any event.
+    metrics::counter!("spac_league_results_duplicate_total", &[run()]).increment(0);
+    metrics::counter!("spac_league_snapshots_published_total", &[run()]).increment(0);
     metrics::counter!("spac_league_replacements_total", &[run()]).absolute(state.last_sequence);
     for (side, m) in state.window_means().into_iter().enumerate() {
         metrics::gauge!(

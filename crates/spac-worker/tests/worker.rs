@@ -125,7 +125,10 @@ async fn batches_flow_and_episodes_are_reported() {
     assert_eq!(results.len(), 8);
     let mut ids: Vec<_> = results.iter().map(|r| r.report_id).collect();
     ids.sort_unstable();
-    assert_eq!(ids, (1..=8).collect::<Vec<_>>());
+    // Consecutive from the wall clock in µs at the worker's start (not from 1: a restarted
+    // worker with the same id must not repeat its predecessor's ids).
+    assert!(ids[0] > 1_700_000_000_000_000, "{ids:?}");
+    assert_eq!(ids, (ids[0]..ids[0] + 8).collect::<Vec<_>>());
     for r in &results {
         assert_eq!((r.run_id.as_str(), r.worker_id.as_str()), (RUN, "w1"));
         assert_eq!((r.length, r.versions.as_slice()), (25, &[1u64, 2][..]));
