@@ -16,7 +16,7 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::{Code, Status};
 use tonic_health::pb::health_check_response::ServingStatus;
 
-use crate::util::{Proc, free_addr, health, rt};
+use crate::util::{Proc, health, read_addr_file, rt};
 
 const WORKER: &str = "worker-token-0123456789abcdef";
 const ADMIN: &str = "admin-token-fedcba9876543210";
@@ -132,7 +132,10 @@ fn tokens_guard_every_rpc_but_health_and_a_worker_with_its_token_trains() {
     let dir = tempfile::tempdir().unwrap();
     let (wfile, afile) = token_files(dir.path());
     let (w, a) = (wfile.to_str().unwrap(), afile.to_str().unwrap());
-    let (league_health, learner_health) = (free_addr(), free_addr());
+    let (league_hf, learner_hf) = (
+        dir.path().join("league.health"),
+        dir.path().join("learner.health"),
+    );
     let db = dir.path().join("league.db");
     let league = Proc::start_logged(
         &[
@@ -146,7 +149,9 @@ fn tokens_guard_every_rpc_but_health_and_a_worker_with_its_token_trains() {
             "--admin-token-file",
             a,
             "--health-addr",
-            &league_health,
+            "127.0.0.1:0",
+            "--health-addr-file",
+            league_hf.to_str().unwrap(),
         ],
         "info",
         &dir.path().join("league.log"),
@@ -168,11 +173,14 @@ fn tokens_guard_every_rpc_but_health_and_a_worker_with_its_token_trains() {
             "--admin-token-file",
             a,
             "--health-addr",
-            &learner_health,
+            "127.0.0.1:0",
+            "--health-addr-file",
+            learner_hf.to_str().unwrap(),
         ],
         "info",
         &dir.path().join("learner.log"),
     );
+    let (league_health, learner_health) = (read_addr_file(&league_hf), read_addr_file(&learner_hf));
     rt().block_on(async {
         for (name, codes) in [
             (
@@ -381,7 +389,7 @@ fn tls_with_the_right_ca_connects_and_with_a_wrong_ca_fails_the_handshake() {
         file("server.key", &key),
         file("other-ca.pem", &other_ca),
     );
-    let health_addr = free_addr();
+    let health_file = dir.path().join("league.health");
     let db = dir.path().join("league.db");
     let league = Proc::start_logged(
         &[
@@ -399,11 +407,14 @@ fn tls_with_the_right_ca_connects_and_with_a_wrong_ca_fails_the_handshake() {
             "--admin-token-file",
             a,
             "--health-addr",
-            &health_addr,
+            "127.0.0.1:0",
+            "--health-addr-file",
+            health_file.to_str().unwrap(),
         ],
         "info",
         &dir.path().join("league.log"),
     );
+    let health_addr = read_addr_file(&health_file);
     // A learner (plaintext itself) registering its run over TLS, checking the name `localhost`.
     let _learner = Proc::start_logged(
         &[
@@ -483,6 +494,21 @@ fn tls_with_the_right_ca_connects_and_with_a_wrong_ca_fails_the_handshake() {
             ServingStatus::Serving as i32
         );
     });
+    // The league subcommands speak TLS when SPAC_TLS_CA names the CA (tokens from the env).
+    let runs = |ca: &Path| {
+        crate::util::spac()
+            .args(["league", "runs", "--addr", &league.addr])
+            .env("SPAC_TLS_CA", ca)
+            .env("SPAC_TLS_DOMAIN", "localhost")
+            .env(spac_rpc::WORKER_TOKEN_ENV, WORKER)
+            .output()
+            .unwrap()
+    };
+    let ok = runs(&ca);
+    let out = String::from_utf8_lossy(&ok.stdout);
+    assert!(ok.status.success() && out.contains("tls"), "{ok:?}");
+    let bad = runs(&other_ca);
+    assert!(!bad.status.success(), "a wrong CA must fail: {bad:?}");
 }
 
 async fn channel_or_err(addr: &str) -> Result<tonic::transport::Channel, String> {

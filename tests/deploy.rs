@@ -52,7 +52,10 @@ fn the_manifests_validate_offline_and_broken_ones_are_refused() {
     let ok = validate(repo);
     let out = text(&ok);
     assert!(ok.status.success(), "deploy/validate.sh failed:\n{out}");
-    assert!(out.contains("all checks passed (dev prod; Kubernetes 1.25.0 1.37.0)"), "{out}");
+    assert!(
+        out.contains("all checks passed (dev prod; Kubernetes 1.25.0 1.37.0)"),
+        "{out}"
+    );
 
     // Each break on a fresh copy of deploy/ (and the crates, whose config fields it checks).
     let breaks: [(&str, &str, &str, &str); 3] = [

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
 
-use crate::util::{Proc, free_addr, health, read_addr_file, rt};
+use crate::util::{Proc, health, read_addr_file, rt};
 
 const RUN: &str = "observe";
 const WORKER: &str = "observe-w0";
@@ -157,7 +157,11 @@ fn dashboard_metrics() -> BTreeSet<String> {
         }
     }
     walk(&json, &mut exprs);
-    assert!(exprs.len() >= 15, "only {} queries in the dashboard", exprs.len());
+    assert!(
+        exprs.len() >= 15,
+        "only {} queries in the dashboard",
+        exprs.len()
+    );
     let mut names = BTreeSet::new();
     for e in &exprs {
         let mut rest = e.as_str();
@@ -229,7 +233,7 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
         &dir.path().join("learner.log"),
     );
     let worker_metrics = p("worker.metrics");
-    let worker_health = free_addr();
+    let worker_health_file = p("worker.health");
     let mut worker = Proc::start_logged(
         &[
             &json[..],
@@ -248,7 +252,9 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
                 "--worker-id",
                 WORKER,
                 "--health-addr",
-                &worker_health,
+                "127.0.0.1:0",
+                "--health-addr-file",
+                &worker_health_file,
             ],
             &metrics(&worker_metrics),
         ]
@@ -261,6 +267,7 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
         read_addr_file(Path::new(&learner_metrics)),
         read_addr_file(Path::new(&worker_metrics)),
     );
+    let worker_health = read_addr_file(Path::new(&worker_health_file));
     let run = [("run", RUN)];
 
     // First scrapes, once training is under way (a worker has finished an episode).
@@ -310,29 +317,46 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
         "spac_learner_transitions_received_total",
         "spac_learner_updates_total",
     ] {
-        assert!(n2.must(name, &run) > n1.must(name, &run), "{name} did not move");
+        assert!(
+            n2.must(name, &run) > n1.must(name, &run),
+            "{name} did not move"
+        );
     }
     for name in [
         "spac_worker_env_steps_total",
         "spac_worker_batches_sent_total",
         "spac_worker_batches_acked_total",
     ] {
-        assert!(w2.must(name, &run) > w1.must(name, &run), "{name} did not move");
+        assert!(
+            w2.must(name, &run) > w1.must(name, &run),
+            "{name} did not move"
+        );
     }
     // Counts agree across roles: the learner acknowledges a batch once it has ingested it.
     let (acked, accepted) = (
         w1.must("spac_worker_batches_acked_total", &run),
         n2.must("spac_learner_batches_accepted_total", &run),
     );
-    assert!(accepted >= acked, "learner accepted {accepted}, worker saw {acked} acked");
+    assert!(
+        accepted >= acked,
+        "learner accepted {accepted}, worker saw {acked} acked"
+    );
     assert!(
         n2.must("spac_learner_transitions_received_total", &run) >= acked * 4.0 * 16.0,
         "4 envs x 16 steps per batch"
     );
     assert_eq!(n2.must("spac_learner_connected_workers", &run), 1.0);
-    assert!(n2.must("spac_learner_policy_version", &[("run", RUN), ("side", "1")]) > 0.0);
     assert!(
-        n2.must("spac_learner_policy_version_lag_count", &[("run", RUN), ("side", "0")]) > 0.0
+        n2.must(
+            "spac_learner_policy_version",
+            &[("run", RUN), ("side", "1")]
+        ) > 0.0
+    );
+    assert!(
+        n2.must(
+            "spac_learner_policy_version_lag_count",
+            &[("run", RUN), ("side", "0")]
+        ) > 0.0
     );
     let critic = n2.must("spac_learner_critic_loss", &run);
     assert!(critic.is_finite() && critic > 0.0, "critic loss {critic}");
@@ -348,11 +372,17 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
     assert!(eps > 0.0);
     for side in ["0", "1"] {
         assert_eq!(
-            w2.must("spac_worker_episode_return_count", &[("run", RUN), ("side", side)]),
+            w2.must(
+                "spac_worker_episode_return_count",
+                &[("run", RUN), ("side", side)]
+            ),
             eps
         );
     }
-    assert!(l2.must("spac_league_watchers", &[]) >= 1.0, "the learner watches");
+    assert!(
+        l2.must("spac_league_watchers", &[]) >= 1.0,
+        "the learner watches"
+    );
     assert!(l2.must("spac_league_errors_total", &[("code", "NotFound")]) >= 1.0);
     assert!(l2.must("spac_league_snapshots_published_total", &run) >= 2.0);
     for (s, role) in [(&l2, "league"), (&n2, "learner"), (&w2, "worker")] {

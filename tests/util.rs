@@ -1,8 +1,8 @@
 //! Running the `spac` binary built by cargo for this test run.
 
 use std::path::Path;
-use std::time::{Duration, Instant};
 use std::process::{Command, Output};
+use std::time::{Duration, Instant};
 
 /// A `spac` command with logging kept quiet.
 pub(crate) fn spac() -> Command {
@@ -11,6 +11,14 @@ pub(crate) fn spac() -> Command {
     // Hermetic: a token in the developer's environment would switch auth on in every role.
     c.env_remove("SPAC_WORKER_TOKEN")
         .env_remove("SPAC_ADMIN_TOKEN");
+    // So would role settings (SPAC_ADDR, SPAC_CONFIG, ...), a log format or a client CA.
+    for var in
+        spac::roles::ROLE_ENV
+            .iter()
+            .chain(&["SPAC_LOG_FORMAT", "SPAC_TLS_CA", "SPAC_TLS_DOMAIN"])
+    {
+        c.env_remove(var);
+    }
     c
 }
 
@@ -150,12 +158,6 @@ impl Drop for Proc {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
-}
-
-/// A free loopback port (for addresses a role does not print, such as its health port).
-pub(crate) fn free_addr() -> String {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    l.local_addr().unwrap().to_string()
 }
 
 /// Health of `service` at `addr` (plaintext, no token), retried while the port comes up.

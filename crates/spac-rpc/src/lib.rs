@@ -79,6 +79,9 @@ pub struct NetConfig {
     /// (for Kubernetes' gRPC probes, which speak neither TLS nor tokens). `None`: only on the
     /// main port (where health needs no token either, but does need TLS if TLS is on).
     pub health_addr: Option<SocketAddr>,
+    /// Write the bound health address here (`--health-addr-file`; command line only).
+    #[serde(skip)]
+    pub health_addr_file: Option<std::path::PathBuf>,
     /// Every role: serve Prometheus metrics over HTTP here (`GET /metrics`, plaintext, no token);
     /// `None`: no metrics endpoint. Set by `--metrics-addr` / `SPAC_METRICS_ADDR` too.
     pub metrics_addr: Option<SocketAddr>,
@@ -103,6 +106,7 @@ impl Default for NetConfig {
             call_timeout_ms: 10_000,
             concurrency_per_connection: 64,
             health_addr: None,
+            health_addr_file: None,
             metrics_addr: None,
             auth: AuthConfig::default(),
             tls: TlsConfig::default(),
@@ -334,6 +338,13 @@ impl HealthServer {
             source,
         })?;
         tracing::info!(addr = %bound, "health on its own port");
+        if let Some(f) = &cfg.health_addr_file {
+            write_addr_file(f, bound).map_err(|source| RpcError::Bind {
+                what: "health address file",
+                addr,
+                source,
+            })?;
+        }
         let svc = tonic_health::pb::health_server::HealthServer::new(
             tonic_health::server::HealthService::from_health_reporter(reporter.clone()),
         );
@@ -378,6 +389,15 @@ pub fn health_reporter() -> HealthReporter {
 pub async fn set_status(reporter: &HealthReporter, service: &str, status: ServingStatus) {
     reporter.set_service_status(service, status).await;
     reporter.set_service_status("", status).await;
+}
+
+/// Writes `addr` to `path` atomically (a temporary file renamed over it), so a reader polling
+/// for the file never sees it half written.
+pub fn write_addr_file(path: &std::path::Path, addr: SocketAddr) -> std::io::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    std::fs::write(&tmp, addr.to_string())?;
+    std::fs::rename(&tmp, path)
 }
 
 /// `http://host:port` for a socket address.

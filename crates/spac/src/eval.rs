@@ -214,7 +214,7 @@ fn fetch_from_league(rest: &str) -> anyhow::Result<PolicySnapshot> {
                 .with_context(|| format!("`{v}` is not champion, side0, side1 or v<N>"))?,
         ),
     };
-    let net = spac_rpc::NetConfig::default();
+    let net = crate::roles::client_net();
     crate::roles::runtime(1)?.block_on(async {
         let ch = spac_rpc::connect(addr, &net).await?;
         let mut c = spac_proto::v1::league_client::LeagueClient::new(ch)

@@ -127,7 +127,7 @@ fn tournament(
     use spac_proto::v1::get_policy_request::Which;
     anyhow::ensure!(top >= 2, "--top must be at least 2");
     anyhow::ensure!(episodes >= 2, "--episodes must be at least 2");
-    let net = NetConfig::default();
+    let net = crate::roles::client_net();
     let rt = crate::roles::runtime(1)?;
     let (mut c, mut entrants) = rt.block_on(async {
         let s = spac_league::client::standings(addr, run, &net).await?;
@@ -312,7 +312,7 @@ pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
     {
         return tournament(&q.addr, &q.run, *top, *episodes, *seed, *dry_run);
     }
-    let net = NetConfig::default();
+    let net = crate::roles::client_net();
     crate::roles::runtime(1)?.block_on(async move {
         match q {
             LeagueQuery::Standings(a) => {

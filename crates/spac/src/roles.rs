@@ -37,6 +37,21 @@ pub const ROLE_ENV: [&str; 12] = [
     "SPAC_SEED_PER_WORKER",
 ];
 
+/// The network settings of the client commands (`spac league standings|watch|history|runs|
+/// tournament`, `league://` policies): defaults, tokens from `SPAC_WORKER_TOKEN` /
+/// `SPAC_ADMIN_TOKEN`, and TLS when `SPAC_TLS_CA` names a CA file (`SPAC_TLS_DOMAIN`: the name
+/// the server certificate must carry, default the address's host).
+pub fn client_net() -> spac_rpc::NetConfig {
+    let mut net = spac_rpc::NetConfig::default();
+    net.tls.ca = std::env::var_os("SPAC_TLS_CA")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from);
+    net.tls.domain = std::env::var("SPAC_TLS_DOMAIN")
+        .ok()
+        .filter(|v| !v.is_empty());
+    net
+}
+
 /// Token and TLS files (every role; each overrides the config's `net.auth` / `net.tls` field).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct SecurityArgs {
@@ -106,7 +121,7 @@ impl MetricsArgs {
         };
         let bound = spac_rpc::metrics::start(addr, role).await?;
         if let Some(f) = &self.metrics_addr_file {
-            spac_core::tensor_file::write_atomic(f, bound.to_string().as_bytes())
+            spac_rpc::write_addr_file(f, bound)
                 .with_context(|| format!("cannot write {}", f.display()))?;
         }
         Ok(())
@@ -131,6 +146,9 @@ pub struct ServeArgs {
     /// Also serve gRPC health here, plaintext and without a token (Kubernetes probes).
     #[arg(long, env = "SPAC_HEALTH_ADDR")]
     pub health_addr: Option<SocketAddr>,
+    /// Write the bound health address to this file.
+    #[arg(long)]
+    pub health_addr_file: Option<PathBuf>,
     /// Prometheus metrics.
     #[command(flatten)]
     pub metrics: MetricsArgs,
@@ -144,6 +162,9 @@ impl ServeArgs {
     pub fn apply(&self, net: &mut spac_rpc::NetConfig) {
         if self.health_addr.is_some() {
             net.health_addr = self.health_addr;
+        }
+        if self.health_addr_file.is_some() {
+            net.health_addr_file.clone_from(&self.health_addr_file);
         }
         self.metrics.apply(net);
         self.security.apply(net);
@@ -374,6 +395,9 @@ pub struct WorkerArgs {
     /// for Kubernetes' probes).
     #[arg(long, env = "SPAC_HEALTH_ADDR")]
     pub health_addr: Option<SocketAddr>,
+    /// Write the bound health address to this file.
+    #[arg(long)]
+    pub health_addr_file: Option<PathBuf>,
     /// Prometheus metrics.
     #[command(flatten)]
     pub metrics: MetricsArgs,
@@ -415,6 +439,9 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     cfg.seed_per_worker |= a.seed_per_worker;
     if a.health_addr.is_some() {
         cfg.net.health_addr = a.health_addr;
+    }
+    if a.health_addr_file.is_some() {
+        cfg.net.health_addr_file.clone_from(&a.health_addr_file);
     }
     a.metrics.apply(&mut cfg.net);
     a.security.apply(&mut cfg.net);
