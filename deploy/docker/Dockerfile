@@ -40,7 +40,8 @@ COPY --from=build --chown=65532:65532 /out/data /data
 USER 65532:65532
 WORKDIR /data
 ENV SPAC_LOG=info
-# league 50050, learner 50051, plaintext gRPC health 8081 (with --health-addr 0.0.0.0:8081).
-EXPOSE 50050 50051 8081
+# league 50050, learner 50051, plaintext gRPC health 8081 (with --health-addr 0.0.0.0:8081),
+# Prometheus metrics 9090 (with --metrics-addr 0.0.0.0:9090).
+EXPOSE 50050 50051 8081 9090
 ENTRYPOINT ["spac"]
 CMD ["--help"]

@@ -352,6 +352,16 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         let share =
             remaining / cfg.workers as u64 + u64::from((i as u64) < remaining % cfg.workers as u64);
         w.env_steps = share.max(1);
+        // One fixed health or metrics port in the run file would clash between workers: worker
+        // i gets port + i (port 0 stays 0: any free port).
+        for addr in [&mut w.net.health_addr, &mut w.net.metrics_addr]
+            .into_iter()
+            .flatten()
+        {
+            if addr.port() != 0 {
+                addr.set_port(addr.port().saturating_add(i as u16));
+            }
+        }
         let name = format!("worker-{i}");
         write_toml(&dir.join(format!("{name}.toml")), &w)?;
         let (role, _) = Role::spawn(
