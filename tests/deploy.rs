@@ -92,3 +92,71 @@ fn the_manifests_validate_offline_and_broken_ones_are_refused() {
         );
     }
 }
+
+/// Whether `path` (relative, `/`-separated) is excluded by one `.dockerignore` pattern, for the
+/// forms spac's file uses: `**/NAME` (a component anywhere), `*.EXT` (a file at the root) and
+/// `[/]PATH` (that path and everything under it).
+fn ignored(pattern: &str, path: &str) -> bool {
+    if let Some(name) = pattern.strip_prefix("**/") {
+        return path.split('/').any(|c| c == name);
+    }
+    if let Some(ext) = pattern.strip_prefix("*.") {
+        return !path.contains('/') && path.ends_with(&format!(".{ext}"));
+    }
+    let p = pattern.trim_start_matches('/');
+    path == p || path.starts_with(&format!("{p}/"))
+}
+
+/// The image builds from what `deploy/docker/Dockerfile.dockerignore` leaves in the context:
+/// `cargo check --locked --offline --bin spac` on a copy of the tracked files minus the ignored
+/// ones (no Docker engine needed). It shares this build's target directory, where `.ci/run`'s
+/// clippy has already checked every dependency (~15 s; after a bare `cargo test` on a fresh
+/// machine the dependencies are checked first, ~5 min on 2 cores).
+#[test]
+fn the_docker_build_context_has_everything_the_build_reads() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let patterns: Vec<String> =
+        std::fs::read_to_string(repo.join("deploy/docker/Dockerfile.dockerignore"))
+            .unwrap()
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty() && !l.starts_with('#'))
+            .map(str::to_string)
+            .collect();
+    assert!(patterns.iter().any(|p| p == ".git"), "{patterns:?}");
+    let files = Command::new("git")
+        .args(["ls-files", "-z"])
+        .current_dir(repo)
+        .output()
+        .expect("git runs");
+    assert!(files.status.success(), "git ls-files failed");
+    let tmp = tempfile::tempdir().unwrap();
+    let mut kept = 0;
+    for f in String::from_utf8(files.stdout).unwrap().split('\0') {
+        if f.is_empty() || patterns.iter().any(|p| ignored(p, f)) || !repo.join(f).is_file() {
+            continue;
+        }
+        let dst = tmp.path().join(f);
+        std::fs::create_dir_all(dst.parent().unwrap()).unwrap();
+        std::fs::copy(repo.join(f), dst).unwrap();
+        kept += 1;
+    }
+    assert!(!tmp.path().join("docs").exists() && tmp.path().join("proto").exists());
+    // target/<profile>/spac -> target: the dependencies are checked already (a separate
+    // directory would re-check them all: ~5 min on 2 cores).
+    let target = Path::new(env!("CARGO_BIN_EXE_spac"))
+        .parent()
+        .and_then(Path::parent)
+        .unwrap();
+    let out = Command::new(env!("CARGO"))
+        .args(["check", "--locked", "--offline", "--quiet", "--bin", "spac"])
+        .current_dir(tmp.path())
+        .env("CARGO_TARGET_DIR", target)
+        .output()
+        .expect("cargo runs");
+    assert!(
+        out.status.success(),
+        "the pruned context ({kept} files) does not build:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
