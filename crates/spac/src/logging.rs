@@ -153,3 +153,74 @@ where
         writer.write_str(body)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::io::Write;
+    use std::sync::{Arc, Mutex};
+
+    use super::*;
+
+    #[derive(Clone, Default)]
+    struct Buf(Arc<Mutex<Vec<u8>>>);
+
+    impl Write for Buf {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            self.0.lock().unwrap().extend_from_slice(b);
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    fn capture(json: bool) -> String {
+        let buf = Buf::default();
+        let writer = buf.clone();
+        let builder = tracing_subscriber::fmt()
+            .with_writer(move || writer.clone())
+            .with_ansi(false);
+        let emit = || tracing::info!(answer = 42, "hello \"quoted\"");
+        if json {
+            let sub = builder
+                .fmt_fields(format::JsonFields::new())
+                .event_format(WithContext {
+                    inner: format::Format::default().json(),
+                    json: true,
+                })
+                .finish();
+            tracing::subscriber::with_default(sub, emit);
+        } else {
+            let sub = builder
+                .event_format(WithContext {
+                    inner: format::Format::default().with_ansi(false),
+                    json: false,
+                })
+                .finish();
+            tracing::subscriber::with_default(sub, emit);
+        }
+        String::from_utf8(buf.0.lock().unwrap().clone()).unwrap()
+    }
+
+    #[test]
+    fn every_line_carries_the_context_in_both_formats() {
+        set_context("worker", "run \"1\"", "w-0");
+        let line = capture(true);
+        let v: serde_json::Value = serde_json::from_str(line.trim()).expect(&line);
+        assert_eq!(v["role"], "worker");
+        assert_eq!(v["run"], "run \"1\"");
+        assert_eq!(v["worker"], "w-0");
+        assert_eq!(v["fields"]["message"], "hello \"quoted\"");
+        assert_eq!(v["fields"]["answer"], 42);
+        assert_eq!(v["level"], "INFO");
+        let text = capture(false);
+        assert!(
+            text.starts_with("[worker run=run \"1\" worker=w-0] "),
+            "{text}"
+        );
+        assert!(
+            text.contains("hello") && text.contains("answer=42"),
+            "{text}"
+        );
+    }
+}

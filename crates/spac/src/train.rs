@@ -249,6 +249,7 @@ fn vs_random(game: &str, path: &Path, seed: u64) -> anyhow::Result<(f32, f32)> {
 /// Runs `spac train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     let (mut cfg, resume) = resolve(&a)?;
+    crate::logging::set_context("", &cfg.run_id, "");
     let dir = cfg.runs_dir.join(&cfg.run_id);
     std::fs::create_dir_all(dir.join("logs"))
         .with_context(|| format!("cannot create {}", dir.display()))?;
