@@ -173,3 +173,42 @@ fn bench_model_prints_machine_readable_lines() {
     let o = run(&["bench", "model", "--batch", "0"]);
     assert!(!o.status.success());
 }
+
+#[test]
+fn bench_e2e_with_scrapes_reports_both_modes_and_the_scrapes() {
+    let o = run(&[
+        "bench",
+        "e2e",
+        "--env-steps",
+        "3000",
+        "--workers",
+        "1",
+        "--envs",
+        "2",
+        "--scrape-ms",
+        "20",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = String::from_utf8_lossy(&o.stdout);
+    for mode in ["local", "grpc"] {
+        assert!(
+            s.lines()
+                .any(|l| l.starts_with(&format!("bench e2e mode={mode} env_steps_per_s="))),
+            "{s}"
+        );
+    }
+    let m = s
+        .lines()
+        .find(|l| l.starts_with("bench e2e metrics scrapes="))
+        .unwrap_or_else(|| panic!("no metrics line: {s}"));
+    let scrapes: usize = m["bench e2e metrics scrapes=".len()..]
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(scrapes >= 1, "{m}");
+    // A scrape of the in-process roles holds the learner's series (not an empty page).
+    let bytes: usize = m.rsplit("bytes=").next().unwrap().parse().unwrap();
+    assert!(bytes > 2_000, "{m}");
+}

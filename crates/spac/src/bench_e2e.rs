@@ -47,6 +47,8 @@ pub struct E2eParams {
     pub envs: usize,
     /// Seed of the networks and environments.
     pub seed: u64,
+    /// gRPC run: serve `/metrics` and scrape it every this many ms (0: no metrics).
+    pub scrape_ms: u64,
 }
 
 /// One `bench e2e mode=...` line.
@@ -197,11 +199,74 @@ pub fn grpc(p: &E2eParams) -> anyhow::Result<E2eFigures> {
         .enable_all()
         .build()
         .context("cannot start the league's runtime")?;
-    let out =
-        crate::roles::runtime(2)?.block_on(grpc_run(p, cfg, game, ddpg, &dir, league_rt.handle()));
+    let rt = crate::roles::runtime(2)?;
+    let scraper = match p.scrape_ms {
+        0 => None,
+        ms => {
+            let addr = rt.block_on(spac_rpc::metrics::start(
+                std::net::SocketAddr::from(([127, 0, 0, 1], 0)),
+                "bench",
+            ))?;
+            Some(Scraper::start(addr, std::time::Duration::from_millis(ms)))
+        }
+    };
+    let out = rt.block_on(grpc_run(p, cfg, game, ddpg, &dir, league_rt.handle()));
+    if let Some(s) = scraper {
+        println!("{}", s.finish());
+    }
     drop(league_rt);
     let _ = std::fs::remove_dir_all(&dir);
     out
+}
+
+/// A thread scraping `/metrics` at a fixed interval, as Prometheus would (only faster).
+struct Scraper {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<(Vec<f64>, usize)>,
+}
+
+impl Scraper {
+    fn start(addr: std::net::SocketAddr, every: std::time::Duration) -> Scraper {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            use std::io::{Read, Write};
+            let (mut ms, mut bytes) = (Vec::new(), 0);
+            while !flag.load(Ordering::Relaxed) {
+                let t0 = Instant::now();
+                let mut body = Vec::new();
+                let got = std::net::TcpStream::connect(addr).and_then(|mut s| {
+                    s.write_all(b"GET /metrics HTTP/1.1\r\nhost: x\r\nconnection: close\r\n\r\n")?;
+                    s.read_to_end(&mut body)
+                });
+                if got.is_ok() {
+                    ms.push(t0.elapsed().as_secs_f64() * 1e3);
+                    bytes = body.len();
+                }
+                std::thread::sleep(every.saturating_sub(t0.elapsed()));
+            }
+            (ms, bytes)
+        });
+        Scraper { stop, thread }
+    }
+
+    /// The `bench e2e metrics ...` line.
+    fn finish(self) -> String {
+        self.stop.store(true, Ordering::Relaxed);
+        let (mut ms, bytes) = self.thread.join().unwrap_or_default();
+        ms.sort_by(f64::total_cmp);
+        let q = |f: f64| {
+            ms.get(((ms.len() as f64 - 1.0) * f).round() as usize)
+                .copied()
+        };
+        let fmt = |v: Option<f64>| v.map_or_else(|| "na".into(), |x| format!("{x:.2}"));
+        format!(
+            "bench e2e metrics scrapes={} scrape_ms_p50={} scrape_ms_p99={} bytes={bytes}",
+            ms.len(),
+            fmt(q(0.5)),
+            fmt(q(0.99))
+        )
+    }
 }
 
 async fn grpc_run(

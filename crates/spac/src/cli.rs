@@ -279,6 +279,10 @@ pub enum BenchWhat {
         /// Seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// gRPC run: serve Prometheus metrics and scrape them every this many ms (0: no
+        /// metrics), to measure what observability costs.
+        #[arg(long, default_value_t = 0)]
+        scrape_ms: u64,
     },
     /// Transitions per second through one StreamTransitions stream to a decode-and-ack server.
     Transport {
@@ -414,11 +418,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 workers,
                 envs,
                 seed,
+                scrape_ms,
             } => crate::bench_e2e::e2e_command(&crate::bench_e2e::E2eParams {
                 env_steps,
                 workers,
                 envs,
                 seed,
+                scrape_ms,
             })?,
             BenchWhat::Transport {
                 batch_transitions,
