@@ -312,23 +312,16 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
     let l2 = scrape_until(&lm, "more league results", |s| {
         s.must("spac_league_results_total", &run) > l1.must("spac_league_results_total", &run)
     });
-    for name in [
-        "spac_learner_batches_accepted_total",
-        "spac_learner_transitions_received_total",
-        "spac_learner_updates_total",
+    for (before, after, name) in [
+        (&n1, &n2, "spac_learner_batches_accepted_total"),
+        (&n1, &n2, "spac_learner_transitions_received_total"),
+        (&n1, &n2, "spac_learner_updates_total"),
+        (&w1, &w2, "spac_worker_env_steps_total"),
+        (&w1, &w2, "spac_worker_batches_sent_total"),
+        (&w1, &w2, "spac_worker_batches_acked_total"),
     ] {
         assert!(
-            n2.must(name, &run) > n1.must(name, &run),
-            "{name} did not move"
-        );
-    }
-    for name in [
-        "spac_worker_env_steps_total",
-        "spac_worker_batches_sent_total",
-        "spac_worker_batches_acked_total",
-    ] {
-        assert!(
-            w2.must(name, &run) > w1.must(name, &run),
+            after.must(name, &run) > before.must(name, &run),
             "{name} did not move"
         );
     }

@@ -234,6 +234,14 @@ pub enum RpcError {
         /// Why.
         source: std::io::Error,
     },
+    /// A bound address could not be written to its file.
+    #[error("cannot write {}: {source}", path.display())]
+    AddrFile {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
     /// The metrics recorder could not be installed.
     #[error("metrics: {0}")]
     Metrics(String),
@@ -314,6 +322,7 @@ where
 #[derive(Debug)]
 pub struct HealthServer {
     addr: SocketAddr,
+    grace: Duration,
     stop: tokio::sync::oneshot::Sender<()>,
     task: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
 }
@@ -339,9 +348,8 @@ impl HealthServer {
         })?;
         tracing::info!(addr = %bound, "health on its own port");
         if let Some(f) = &cfg.health_addr_file {
-            write_addr_file(f, bound).map_err(|source| RpcError::Bind {
-                what: "health address file",
-                addr,
+            write_addr_file(f, bound).map_err(|source| RpcError::AddrFile {
+                path: f.clone(),
                 source,
             })?;
         }
@@ -358,6 +366,7 @@ impl HealthServer {
         );
         Ok(HealthServer {
             addr: bound,
+            grace: cfg.shutdown_grace(),
             stop,
             task,
         })
@@ -369,12 +378,19 @@ impl HealthServer {
     }
 
     /// Stops serving and waits until it has.
+    /// Stops serving and waits until it has, or at most the shutdown grace period: a client's
+    /// health `Watch` never ends by itself, and is then cut.
     pub async fn stop(self) {
         let _ = self.stop.send(());
-        match self.task.await {
-            Ok(Err(e)) => tracing::warn!(error = %e, "the health server failed"),
-            Err(e) => tracing::warn!(error = %e, "the health server panicked"),
-            Ok(Ok(())) => {}
+        let mut task = self.task;
+        match tokio::time::timeout(self.grace, &mut task).await {
+            Ok(Ok(Err(e))) => tracing::warn!(error = %e, "the health server failed"),
+            Ok(Err(e)) => tracing::warn!(error = %e, "the health server panicked"),
+            Ok(Ok(Ok(()))) => {}
+            Err(_) => {
+                tracing::warn!(grace = ?self.grace, "health streams still open; closing them");
+                task.abort();
+            }
         }
     }
 }

@@ -94,7 +94,36 @@ impl SecurityArgs {
     }
 }
 
-/// Prometheus metrics flags (every role; they override the config's `net.metrics_addr`).
+/// Health and metrics ports (every role; they override the config's `net.health_addr` and
+/// `net.metrics_addr`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct OpsArgs {
+    /// Also serve gRPC health here, plaintext and without a token (Kubernetes probes; a worker
+    /// reports `SERVING` while it runs).
+    #[arg(long, env = "SPAC_HEALTH_ADDR")]
+    pub health_addr: Option<SocketAddr>,
+    /// Write the bound health address to this file.
+    #[arg(long)]
+    pub health_addr_file: Option<PathBuf>,
+    /// Prometheus metrics.
+    #[command(flatten)]
+    pub metrics: MetricsArgs,
+}
+
+impl OpsArgs {
+    /// Applies the health and metrics flags to `net`.
+    pub fn apply(&self, net: &mut spac_rpc::NetConfig) {
+        if self.health_addr.is_some() {
+            net.health_addr = self.health_addr;
+        }
+        if self.health_addr_file.is_some() {
+            net.health_addr_file.clone_from(&self.health_addr_file);
+        }
+        self.metrics.apply(net);
+    }
+}
+
+/// Prometheus metrics flags.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct MetricsArgs {
     /// Serve Prometheus metrics over HTTP here (`GET /metrics`; port 0: any free port).
@@ -143,15 +172,9 @@ pub struct ServeArgs {
     /// Shut down gracefully when standard input closes.
     #[arg(long, hide = true)]
     pub exit_on_stdin_eof: bool,
-    /// Also serve gRPC health here, plaintext and without a token (Kubernetes probes).
-    #[arg(long, env = "SPAC_HEALTH_ADDR")]
-    pub health_addr: Option<SocketAddr>,
-    /// Write the bound health address to this file.
-    #[arg(long)]
-    pub health_addr_file: Option<PathBuf>,
-    /// Prometheus metrics.
+    /// Health and metrics ports.
     #[command(flatten)]
-    pub metrics: MetricsArgs,
+    pub ops: OpsArgs,
     /// Tokens and TLS.
     #[command(flatten)]
     pub security: SecurityArgs,
@@ -160,13 +183,7 @@ pub struct ServeArgs {
 impl ServeArgs {
     /// Applies the health and metrics addresses and the security flags to `net`.
     pub fn apply(&self, net: &mut spac_rpc::NetConfig) {
-        if self.health_addr.is_some() {
-            net.health_addr = self.health_addr;
-        }
-        if self.health_addr_file.is_some() {
-            net.health_addr_file.clone_from(&self.health_addr_file);
-        }
-        self.metrics.apply(net);
+        self.ops.apply(net);
         self.security.apply(net);
     }
 }
@@ -275,7 +292,7 @@ pub fn league(a: LeagueArgs) -> anyhow::Result<()> {
         .addr
         .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50050)));
     runtime(2)?.block_on(async move {
-        a.serve.metrics.start(&cfg.net, "league").await?;
+        a.serve.ops.metrics.start(&cfg.net, "league").await?;
         let l = bind(addr, &a.serve).await?;
         spac_league::serve(l, cfg, shutdown_signal(a.serve.exit_on_stdin_eof)).await?;
         Ok(())
@@ -341,7 +358,7 @@ pub fn learner(a: LearnerArgs) -> anyhow::Result<()> {
         .addr
         .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50051)));
     runtime(2)?.block_on(async move {
-        a.serve.metrics.start(&cfg.net, "learner").await?;
+        a.serve.ops.metrics.start(&cfg.net, "learner").await?;
         let l = bind(addr, &a.serve).await?;
         let r = spac_learner::serve(l, cfg, shutdown_signal(a.serve.exit_on_stdin_eof)).await?;
         tracing::info!(
@@ -391,16 +408,9 @@ pub struct WorkerArgs {
     /// Shut down gracefully when standard input closes.
     #[arg(long, hide = true)]
     pub exit_on_stdin_eof: bool,
-    /// Serve gRPC health here, plaintext and without a token (`SERVING` while the worker runs,
-    /// for Kubernetes' probes).
-    #[arg(long, env = "SPAC_HEALTH_ADDR")]
-    pub health_addr: Option<SocketAddr>,
-    /// Write the bound health address to this file.
-    #[arg(long)]
-    pub health_addr_file: Option<PathBuf>,
-    /// Prometheus metrics.
+    /// Health and metrics ports.
     #[command(flatten)]
-    pub metrics: MetricsArgs,
+    pub ops: OpsArgs,
     /// Tokens and TLS (a worker sends the worker token; it needs no admin token).
     #[command(flatten)]
     pub security: SecurityArgs,
@@ -437,20 +447,14 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
         cfg.worker_id = v;
     }
     cfg.seed_per_worker |= a.seed_per_worker;
-    if a.health_addr.is_some() {
-        cfg.net.health_addr = a.health_addr;
-    }
-    if a.health_addr_file.is_some() {
-        cfg.net.health_addr_file.clone_from(&a.health_addr_file);
-    }
-    a.metrics.apply(&mut cfg.net);
+    a.ops.apply(&mut cfg.net);
     a.security.apply(&mut cfg.net);
     // Resolved here, so that every log line (and the learner) sees the same id.
     cfg.worker_id = cfg.resolved_worker_id();
     crate::logging::set_context("", &cfg.run_id, &cfg.worker_id);
     log_config("worker", &cfg);
     runtime(1)?.block_on(async move {
-        a.metrics.start(&cfg.net, "worker").await?;
+        a.ops.metrics.start(&cfg.net, "worker").await?;
         let health = match cfg.net.health_addr {
             Some(addr) => {
                 let reporter = spac_rpc::health_reporter();
