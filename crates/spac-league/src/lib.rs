@@ -24,7 +24,8 @@
 //!   rebuilding each run's replacement window, one transaction per report; `query`: read-only
 //!   questions (standings, snapshots, events); `run`: a run's in-memory state;
 //! - [`service`]: [`LeagueService`], the `spac.v1.League` implementation (streams included);
-//! - [`client`]: standings and a reconnecting replacement watcher, for the CLI.
+//! - [`client`]: standings and a reconnecting replacement watcher, for the CLI;
+//! - `metrics`: Prometheus series per run (results, replacements, window means) and errors.
 
 pub mod client;
 mod metrics;

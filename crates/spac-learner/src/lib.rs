@@ -26,7 +26,8 @@
 //! - [`service`]: the gRPC handlers; [`shared`]: counters and the current policies;
 //! - `train`: the training thread; [`checkpoint`]: atomic, verified checkpoint directories
 //!   (crash-tested at every stage through the test-only `failpoints` feature);
-//! - `league`: registering the run, publishing snapshots, following replacements.
+//! - `league`: registering the run, publishing snapshots, following replacements;
+//! - `metrics`: the counters copied into Prometheus at each scrape, the version-lag summary.
 
 pub mod checkpoint;
 pub mod config;

@@ -27,7 +27,8 @@
 //! - `stepper` — the stepping thread;
 //! - `transport` — the transition stream with acks, resends and reconnects;
 //! - `policies` — the policy watch;
-//! - `results` — the drop-oldest result queue and the league task.
+//! - `results` — the drop-oldest result queue and the league task;
+//! - `metrics` — [`WorkerStats`] copied into Prometheus at each scrape, episode summaries.
 
 #![forbid(unsafe_code)]
 
