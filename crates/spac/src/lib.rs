@@ -7,7 +7,7 @@
 //! - [`cli`]: argument definitions and dispatch;
 //! - [`render`]: `spac render`, an episode as an animated GIF;
 //! - [`eval`]: `spac pk` and `spac eval`, head-to-head series with confidence intervals;
-//! - [`bench`]: `spac bench`, machine-readable throughput lines;
+//! - [`bench`](mod@bench): `spac bench`, machine-readable throughput lines;
 //! - [`bench_e2e`]: `spac bench e2e|transport`, local loop vs loopback gRPC, and one stream;
 //! - [`roles`]: `spac league|learner|worker`, each role alone;
 //! - [`train`]: `spac train`, the whole system on one machine with a run directory;
