@@ -1,7 +1,8 @@
 //! `deploy/` checked offline, the way CI has it (no cluster, no Docker engine):
 //! `deploy/validate.sh` renders both overlays with `kubectl kustomize`, validates them with
 //! `kubernetes-validate --strict` against the oldest and the newest Kubernetes versions it
-//! ships, lints everything with yamllint, and runs `deploy/k8s/policy.py` (single-replica
+//! ships, checks `compose.yaml` against the Compose Specification schema, lints everything with
+//! yamllint, and runs `deploy/k8s/policy.py` (single-replica
 //! learner and league with PVCs, probes on every container, security context, NetworkPolicy,
 //! config field names, dashboard metric names). A copy with a broken rule must be refused.
 //!
@@ -58,7 +59,7 @@ fn the_manifests_validate_offline_and_broken_ones_are_refused() {
     );
 
     // Each break on a fresh copy of deploy/ (and the crates, whose config fields it checks).
-    let breaks: [(&str, &str, &str, &str); 3] = [
+    let breaks: [(&str, &str, &str, &str); 4] = [
         (
             "deploy/k8s/base/learner.yaml",
             "  replicas: 1",
@@ -70,6 +71,12 @@ fn the_manifests_validate_offline_and_broken_ones_are_refused() {
             "seed_per_worker = true",
             "seed_per_worker = false",
             "seed_per_worker",
+        ),
+        (
+            "deploy/compose.yaml",
+            "    image: ",
+            "    imagez: ",
+            "imagez",
         ),
         (
             "deploy/grafana/spac.json",
