@@ -4,6 +4,7 @@
 //! exported with the type and labels it states (and nothing unlisted), every metric the Grafana
 //! dashboard queries must be among them, the worker's health port must answer SERVING, and
 //! every log line must be JSON carrying the role, the run and (for the worker) the worker id.
+//! A metrics or health port that is taken is a clear error, not a panic.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::{Read, Write};
@@ -446,4 +447,21 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
         }
     }
     drop((league, learner));
+}
+
+#[test]
+fn a_taken_metrics_or_health_port_is_a_clear_error() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    for flag in ["--metrics-addr", "--health-addr"] {
+        let o = crate::util::run(&["worker", "--learner", "127.0.0.1:1", flag, &addr]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{flag}: {err}");
+        let what = flag.trim_start_matches("--").trim_end_matches("-addr");
+        assert!(
+            err.contains(&format!("cannot listen on {addr} ({what})")),
+            "{flag}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
 }
