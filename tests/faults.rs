@@ -836,7 +836,8 @@ fn sigterm_flips_health_ends_streams_writes_a_final_checkpoint_and_exits() {
                 .collect::<Vec<_>>()
                 .join(" ")
         );
-        assert!(took < Duration::from_secs(15), "{took:?}");
+        // Under the 5 s grace period: the open health Watch no longer holds the shutdown.
+        assert!(took < Duration::from_secs(4), "{took:?}");
         assert!(last.env_steps >= before.env_steps, "{last:?} vs {before:?}");
         assert!(!learner.running());
         drop(tx);

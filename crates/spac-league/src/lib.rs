@@ -193,7 +193,7 @@ where
     let signal = async move {
         shutdown.await;
         tracing::info!("league shutting down");
-        spac_rpc::set_status(&status, SERVICE_NAME, ServingStatus::NotServing).await;
+        spac_rpc::stop_serving(&status, SERVICE_NAME).await;
         svc.close_streams();
     };
     spac_rpc::serve(router, listener, &cfg.net, &reporter, signal).await?;

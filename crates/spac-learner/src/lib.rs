@@ -220,13 +220,8 @@ pub async fn serve_with(
             _ = shutdown => {}
             _ = ended_rx => tracing::error!("the training thread ended; shutting down"),
         }
-        spac_rpc::set_status(
-            &status,
-            "spac.v1.Learner",
-            spac_rpc::ServingStatus::NotServing,
-        )
-        .await;
-        // tonic waits for open streams: end ours.
+        // tonic waits for open streams: end the health watches, then ours.
+        spac_rpc::stop_serving(&status, "spac.v1.Learner").await;
         let _ = closing_tx.send(true);
     };
     let served = spac_rpc::serve(router, listener, &cfg.net, &reporter, stop).await;

@@ -416,6 +416,21 @@ pub fn write_addr_file(path: &std::path::Path, addr: SocketAddr) -> std::io::Res
     std::fs::rename(&tmp, path)
 }
 
+/// How long [`stop_serving`] leaves `NOT_SERVING` up before ending the health streams.
+pub const HEALTH_NOTICE: Duration = Duration::from_millis(250);
+
+/// Marks `service` and the server `NOT_SERVING`, waits [`HEALTH_NOTICE`] for open health
+/// `Watch` streams to pass that on, then removes both statuses, which ends those streams: they
+/// never end by themselves, and graceful shutdown would otherwise wait the whole grace period
+/// for them. From then on a `Check` answers `NOT_FOUND` (a failed probe, like `NOT_SERVING`).
+pub async fn stop_serving(reporter: &HealthReporter, service: &str) {
+    set_status(reporter, service, ServingStatus::NotServing).await;
+    tokio::time::sleep(HEALTH_NOTICE).await;
+    let mut r = reporter.clone();
+    r.clear_service_status(service).await;
+    r.clear_service_status("").await;
+}
+
 /// `http://host:port` for a socket address.
 pub fn url(addr: SocketAddr) -> String {
     format!("http://{addr}")

@@ -467,12 +467,7 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
         };
         let r = spac_worker::run(cfg, shutdown_signal(a.exit_on_stdin_eof)).await;
         if let Some((reporter, server)) = health {
-            spac_rpc::set_status(
-                &reporter,
-                WORKER_HEALTH,
-                spac_rpc::ServingStatus::NotServing,
-            )
-            .await;
+            spac_rpc::stop_serving(&reporter, WORKER_HEALTH).await;
             server.stop().await;
         }
         let r = r?;
