@@ -4,7 +4,8 @@
 //! exported with the type and labels it states (and nothing unlisted), every metric the Grafana
 //! dashboard queries must be among them, the worker's health port must answer SERVING, and
 //! every log line must be JSON carrying the role, the run and (for the worker) the worker id.
-//! A metrics or health port that is taken is a clear error, not a panic.
+//! A metrics or health port that is taken is a clear error, not a panic; a worker that cannot
+//! reach its learner is alive but not ready.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::{Read, Write};
@@ -294,10 +295,14 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
             })
             .await;
         assert_eq!(r.unwrap_err().code(), tonic::Code::NotFound);
-        assert_eq!(
-            health(&worker_health, "spac.worker").await,
-            tonic_health::pb::health_check_response::ServingStatus::Serving as i32
-        );
+        // Alive ("") and ready ("spac.worker": streaming to the learner).
+        for service in ["", "spac.worker"] {
+            assert_eq!(
+                health(&worker_health, service).await,
+                tonic_health::pb::health_check_response::ServingStatus::Serving as i32,
+                "{service:?}"
+            );
+        }
     });
 
     // Second scrapes: every counter has moved.
@@ -360,6 +365,7 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
         "nothing was rejected"
     );
     assert!(w2.must("spac_worker_policy_updates_total", &run) > 0.0);
+    assert_eq!(w2.must("spac_worker_connected", &run), 1.0);
     assert!(w2.must("spac_worker_results_reported_total", &run) > 0.0);
     // Each finished episode: one return per side and a length.
     let eps = w2.must("spac_worker_episode_length_count", &run);
@@ -464,4 +470,42 @@ fn a_taken_metrics_or_health_port_is_a_clear_error() {
         );
         assert!(!err.contains("panicked"), "{err}");
     }
+}
+
+#[test]
+fn a_worker_that_cannot_reach_its_learner_is_alive_but_not_ready() {
+    let dir = tempfile::tempdir().unwrap();
+    let health_file = dir.path().join("worker.health");
+    let metrics_file = dir.path().join("worker.metrics");
+    // Nothing listens on port 1: the worker keeps retrying (give_up_ms, 30 s by default).
+    let _worker = Proc::start_logged(
+        &[
+            "worker",
+            "--learner",
+            "127.0.0.1:1",
+            "--run-id",
+            RUN,
+            "--health-addr",
+            "127.0.0.1:0",
+            "--health-addr-file",
+            health_file.to_str().unwrap(),
+            "--metrics-addr",
+            "127.0.0.1:0",
+            "--metrics-addr-file",
+            metrics_file.to_str().unwrap(),
+        ],
+        "info",
+        &dir.path().join("worker.log"),
+    );
+    let addr = read_addr_file(&health_file);
+    use tonic_health::pb::health_check_response::ServingStatus;
+    rt().block_on(async {
+        assert_eq!(health(&addr, "").await, ServingStatus::Serving as i32);
+        assert_eq!(
+            health(&addr, "spac.worker").await,
+            ServingStatus::NotServing as i32
+        );
+    });
+    let s = Scrape::get(&read_addr_file(&metrics_file));
+    assert_eq!(s.must("spac_worker_connected", &[("run", RUN)]), 0.0);
 }

@@ -51,6 +51,10 @@ pub(crate) fn describe() {
         describe_counter!(name, help);
     }
     describe_gauge!(
+        "spac_worker_connected",
+        "1 while a transition stream to the learner is open"
+    );
+    describe_gauge!(
         "spac_worker_unacked_batches",
         "Batches sent and not yet answered by the learner"
     );
@@ -89,6 +93,7 @@ pub(crate) fn export(s: &WorkerStats, run_id: &str) {
     let unacked =
         get(&s.batches_sent).saturating_sub(get(&s.batches_acked) + get(&s.batches_rejected));
     metrics::gauge!("spac_worker_unacked_batches", &[run()]).set(unacked as f64);
+    metrics::gauge!("spac_worker_connected", &[run()]).set(get(&s.connected) as f64);
     for (side, v) in s.versions.iter().enumerate() {
         metrics::gauge!(
             "spac_worker_policy_version",

@@ -30,9 +30,16 @@ pub struct WorkerStats {
     pub results_dropped: AtomicU64,
     /// Policy version each side is acting with.
     pub versions: [AtomicU64; 2],
+    /// 1 while a transition stream to the learner is open, else 0.
+    pub connected: AtomicU64,
 }
 
 impl WorkerStats {
+    /// Whether a transition stream to the learner is open now.
+    pub fn is_connected(&self) -> bool {
+        self.connected.load(Ordering::Relaxed) == 1
+    }
+
     /// Adds `n` to `counter`.
     pub(crate) fn add(counter: &AtomicU64, n: u64) {
         counter.fetch_add(n, Ordering::Relaxed);

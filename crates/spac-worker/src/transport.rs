@@ -171,6 +171,7 @@ impl Transport {
             Ok(Err(s)) => return Err(WorkerError::learner("StreamTransitions", s)),
             Ok(Ok(r)) => r.into_inner(),
         };
+        let _open = StreamOpen::new(&self.stats);
         let mut progressed = false;
         loop {
             if self.input_done && self.pending.is_empty() {
@@ -278,6 +279,22 @@ impl Transport {
 }
 
 /// Sleeps until `deadline` (forever when `None`).
+/// `WorkerStats::connected` is 1 while this lives.
+struct StreamOpen(Arc<WorkerStats>);
+
+impl StreamOpen {
+    fn new(stats: &Arc<WorkerStats>) -> StreamOpen {
+        stats.connected.store(1, Ordering::Relaxed);
+        StreamOpen(stats.clone())
+    }
+}
+
+impl Drop for StreamOpen {
+    fn drop(&mut self) {
+        self.0.connected.store(0, Ordering::Relaxed);
+    }
+}
+
 async fn sleep_until(deadline: Option<Instant>) {
     match deadline {
         Some(d) => tokio::time::sleep_until(d).await,

@@ -99,7 +99,7 @@ impl SecurityArgs {
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct OpsArgs {
     /// Also serve gRPC health here, plaintext and without a token (Kubernetes probes; a worker
-    /// reports `SERVING` while it runs).
+    /// is `SERVING` while it runs, and its service `spac.worker` while it streams to the learner).
     #[arg(long, env = "SPAC_HEALTH_ADDR")]
     pub health_addr: Option<SocketAddr>,
     /// Write the bound health address to this file.
@@ -416,8 +416,31 @@ pub struct WorkerArgs {
     pub security: SecurityArgs,
 }
 
-/// The name the worker's health service reports under (besides the server-wide `""`).
+/// The worker's readiness, as a health service name: `SERVING` while a transition stream to
+/// the learner is open, `NOT_SERVING` otherwise. The server-wide `""` is its liveness:
+/// `SERVING` while the process runs.
 pub const WORKER_HEALTH: &str = "spac.worker";
+
+/// Keeps [`WORKER_HEALTH`] in step with the worker's connection (checked every 200 ms).
+async fn follow_connection(
+    reporter: spac_rpc::HealthReporter,
+    stats: std::sync::Arc<spac_worker::WorkerStats>,
+) {
+    let mut last = None;
+    loop {
+        let now = stats.is_connected();
+        if last != Some(now) {
+            let status = if now {
+                spac_rpc::ServingStatus::Serving
+            } else {
+                spac_rpc::ServingStatus::NotServing
+            };
+            reporter.set_service_status(WORKER_HEALTH, status).await;
+            last = Some(now);
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    }
+}
 
 /// Runs a rollout worker until its budget is played or it is shut down.
 pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
@@ -455,18 +478,27 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     log_config("worker", &cfg);
     runtime(1)?.block_on(async move {
         a.ops.metrics.start(&cfg.net, "worker").await?;
+        let stats = std::sync::Arc::new(spac_worker::WorkerStats::default());
         let health = match cfg.net.health_addr {
             Some(addr) => {
                 let reporter = spac_rpc::health_reporter();
-                spac_rpc::set_status(&reporter, WORKER_HEALTH, spac_rpc::ServingStatus::Serving)
+                // "" (liveness): the process runs. WORKER_HEALTH (readiness): a transition
+                // stream to the learner is open.
+                reporter
+                    .set_service_status("", spac_rpc::ServingStatus::Serving)
+                    .await;
+                reporter
+                    .set_service_status(WORKER_HEALTH, spac_rpc::ServingStatus::NotServing)
                     .await;
                 let server = spac_rpc::HealthServer::start(addr, &cfg.net, &reporter).await?;
-                Some((reporter, server))
+                let follow = tokio::spawn(follow_connection(reporter.clone(), stats.clone()));
+                Some((reporter, server, follow))
             }
             None => None,
         };
-        let r = spac_worker::run(cfg, shutdown_signal(a.exit_on_stdin_eof)).await;
-        if let Some((reporter, server)) = health {
+        let r = spac_worker::run_with_stats(cfg, stats, shutdown_signal(a.exit_on_stdin_eof)).await;
+        if let Some((reporter, server, follow)) = health {
+            follow.abort();
             spac_rpc::stop_serving(&reporter, WORKER_HEALTH).await;
             server.stop().await;
         }

@@ -1,7 +1,8 @@
 # Rollout workers: stateless clients of the learner (transitions) and the league (match results),
 # holding only the worker token. Scale freely (kubectl scale, or the HPA below).
 #
-# Workers serve plaintext gRPC health on 8081 (SERVING while the worker runs) and Prometheus
+# Workers serve plaintext gRPC health on 8081 (liveness "": SERVING while the worker runs;
+# readiness "spac.worker": SERVING while it streams to the learner) and Prometheus
 # metrics on 9090; nothing else. A worker that cannot
 # reach the learner for give_up_ms (worker.toml) still exits non-zero and is restarted.
 # SPAC_WORKER_ID is the pod name: distinct per pod and kept across container restarts, and
@@ -76,9 +77,12 @@ spec:
             - name: metrics
               containerPort: 9090
               protocol: TCP
+          # Ready while a transition stream to the learner is open (health service spac.worker);
+          # alive while the process runs (the server-wide status).
           readinessProbe:
             grpc:
               port: 8081
+              service: spac.worker
             periodSeconds: 5
             timeoutSeconds: 2
             failureThreshold: 2
