@@ -334,18 +334,7 @@ impl HealthServer {
         cfg: &NetConfig,
         reporter: &HealthReporter,
     ) -> Result<HealthServer, RpcError> {
-        let l = TcpListener::bind(addr)
-            .await
-            .map_err(|source| RpcError::Bind {
-                what: "health",
-                addr,
-                source,
-            })?;
-        let bound = l.local_addr().map_err(|source| RpcError::Bind {
-            what: "health",
-            addr,
-            source,
-        })?;
+        let (l, bound) = bind_port("health", addr).await?;
         tracing::info!(addr = %bound, "health on its own port");
         if let Some(f) = &cfg.health_addr_file {
             write_addr_file(f, bound).map_err(|source| RpcError::AddrFile {
@@ -393,6 +382,17 @@ impl HealthServer {
             }
         }
     }
+}
+
+/// Binds the `what` port (health, metrics) at `addr`: the listener and its bound address.
+pub async fn bind_port(
+    what: &'static str,
+    addr: SocketAddr,
+) -> Result<(TcpListener, SocketAddr), RpcError> {
+    let bind_err = |source| RpcError::Bind { what, addr, source };
+    let l = TcpListener::bind(addr).await.map_err(bind_err)?;
+    let bound = l.local_addr().map_err(bind_err)?;
+    Ok((l, bound))
 }
 
 /// A health reporter (and the statuses it sets) for [`HealthServer`], without a router.

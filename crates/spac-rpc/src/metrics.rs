@@ -136,18 +136,7 @@ pub async fn serve(
 /// current runtime for as long as that runtime lives. Returns the bound address.
 pub async fn start(addr: SocketAddr, role: &str) -> Result<SocketAddr, RpcError> {
     install(role)?;
-    let l = TcpListener::bind(addr)
-        .await
-        .map_err(|source| RpcError::Bind {
-            what: "metrics",
-            addr,
-            source,
-        })?;
-    let bound = l.local_addr().map_err(|source| RpcError::Bind {
-        what: "metrics",
-        addr,
-        source,
-    })?;
+    let (l, bound) = crate::bind_port("metrics", addr).await?;
     tokio::spawn(async move {
         if let Err(e) = serve(l, std::future::pending()).await {
             tracing::warn!(error = %e, "the metrics endpoint failed");
