@@ -320,7 +320,6 @@ fn a_replacement_reaches_the_learner_both_workers_and_a_late_subscriber() {
 
 #[test]
 fn bad_input_over_the_wire_is_rejected_with_codes_and_counted() {
-    use spac_proto::{BatchShape, Transitions};
     let learner = Proc::start(
         &[
             "learner",
@@ -337,33 +336,7 @@ fn bad_input_over_the_wire_is_rejected_with_codes_and_counted() {
         let net = spac_rpc::NetConfig::default();
         let mut c = LearnerClient::new(spac_rpc::connect(&learner.addr, &net).await.unwrap())
             .max_encoding_message_size(64 << 20);
-        let spec = GameKind::Push.spec();
-        let mk = |seq: u64, steps: usize| {
-            let shape = BatchShape {
-                steps,
-                envs: 4,
-                players: spec.players,
-                obs_dim: spec.obs_dim,
-                action_dim: spec.action_dim,
-                extra_dim: spec.extra_state_dim,
-            };
-            Transitions {
-                run_id: "bad".into(),
-                worker_id: "w".into(),
-                sequence: seq,
-                policy_versions: [1, 2],
-                shape,
-                obs: vec![0.1; shape.obs_len()],
-                extra: vec![0.0; shape.extra_len()],
-                actions: vec![0.2; shape.action_len()],
-                rewards: vec![-1.0; shape.player_len()],
-                next_obs: vec![0.1; shape.obs_len()],
-                next_extra: vec![0.0; shape.extra_len()],
-                done: vec![0; shape.rows()],
-                log_probs: vec![],
-                means: vec![],
-            }
-        };
+        let mk = |seq: u64, steps: usize| crate::util::push_transitions("bad", "w", seq, steps);
         let mut nan = mk(1, 2);
         nan.actions[0] = f32::NAN;
         let e = c.push_transitions(nan.encode()).await.unwrap_err();

@@ -510,32 +510,7 @@ fn kill_9_of_the_league_mid_reports_keeps_every_ack_once_and_watchers_resume_wit
 
 /// A small valid push batch (`steps` x 4 envs) for `run`, played by versions [1, 2].
 fn batch(run: &str, worker: &str, sequence: u64, steps: usize) -> v1::TransitionBatch {
-    let spec = spac_env::GameKind::Push.spec();
-    let shape = spac_proto::BatchShape {
-        steps,
-        envs: 4,
-        players: spec.players,
-        obs_dim: spec.obs_dim,
-        action_dim: spec.action_dim,
-        extra_dim: spec.extra_state_dim,
-    };
-    spac_proto::Transitions {
-        run_id: run.into(),
-        worker_id: worker.into(),
-        sequence,
-        policy_versions: [1, 2],
-        shape,
-        obs: vec![0.1; shape.obs_len()],
-        extra: vec![0.0; shape.extra_len()],
-        actions: vec![0.2; shape.action_len()],
-        rewards: vec![-1.0; shape.player_len()],
-        next_obs: vec![0.1; shape.obs_len()],
-        next_extra: vec![0.0; shape.extra_len()],
-        done: vec![0; shape.rows()],
-        log_probs: vec![],
-        means: vec![],
-    }
-    .encode()
+    crate::util::push_transitions(run, worker, sequence, steps).encode()
 }
 
 /// (VmRSS in MB, open file descriptors) of a process.

@@ -204,3 +204,38 @@ pub(crate) fn read_addr_file(path: &Path) -> String {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }
+
+/// A small valid push batch (`steps` x 4 envs, constant values) for `run` from `worker`, played
+/// by policy versions [1, 2].
+pub(crate) fn push_transitions(
+    run: &str,
+    worker: &str,
+    sequence: u64,
+    steps: usize,
+) -> spac_proto::Transitions {
+    let spec = spac_env::GameKind::Push.spec();
+    let shape = spac_proto::BatchShape {
+        steps,
+        envs: 4,
+        players: spec.players,
+        obs_dim: spec.obs_dim,
+        action_dim: spec.action_dim,
+        extra_dim: spec.extra_state_dim,
+    };
+    spac_proto::Transitions {
+        run_id: run.into(),
+        worker_id: worker.into(),
+        sequence,
+        policy_versions: [1, 2],
+        shape,
+        obs: vec![0.1; shape.obs_len()],
+        extra: vec![0.0; shape.extra_len()],
+        actions: vec![0.2; shape.action_len()],
+        rewards: vec![-1.0; shape.player_len()],
+        next_obs: vec![0.1; shape.obs_len()],
+        next_extra: vec![0.0; shape.extra_len()],
+        done: vec![0; shape.rows()],
+        log_probs: vec![],
+        means: vec![],
+    }
+}

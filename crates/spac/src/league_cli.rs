@@ -231,71 +231,51 @@ fn tournament(
         entrants.len()
     );
     let hash = |e: &Entrant| e.snap.content_hash().get(..12).unwrap_or("").to_string();
+    // With a report, the league's rating before it and after it; a dry run has only the first.
+    let after = reported.is_some();
     match reported {
-        None => {
-            println!("dry run: nothing reported to the league");
-            println!(
-                "{:>4} {:>7} {:>5} {:>11} {:>15} {:>5} {:>5} {:>6}  hash",
-                "rank",
-                "version",
-                "side",
-                "league elo",
-                "tournament elo",
-                "wins",
-                "draws",
-                "losses"
-            );
-            for (k, e) in entrants.iter().enumerate() {
-                println!(
-                    "{:>4} {:>7} {:>5} {:>11.1} {:>15.1} {:>5} {:>5} {:>6}  {}",
-                    k + 1,
-                    e.version,
-                    e.side,
-                    e.league_elo,
-                    e.elo,
-                    e.record[0],
-                    e.record[1],
-                    e.record[2],
-                    hash(e)
-                );
-            }
+        None => println!("dry run: nothing reported to the league"),
+        Some((evaluator, games, reports)) => println!(
+            "reported {games} games in {reports} reports to the league as {evaluator}; \
+             league elo: before and after the report"
+        ),
+    }
+    let mut head = format!(
+        "{:>4} {:>7} {:>5} {:>11}",
+        "rank",
+        "version",
+        "side",
+        if after { "elo before" } else { "league elo" }
+    );
+    if after {
+        head.push_str(&format!(" {:>11}", "league elo"));
+    }
+    println!(
+        "{head} {:>15} {:>5} {:>5} {:>6}  hash",
+        "tournament elo", "wins", "draws", "losses"
+    );
+    for (k, e) in entrants.iter().enumerate() {
+        let mut row = format!(
+            "{:>4} {:>7} {:>5} {:>11.1}",
+            k + 1,
+            e.version,
+            e.side,
+            e.league_elo
+        );
+        if after {
+            let now = e
+                .league_now
+                .map_or_else(|| "-".to_string(), |x| format!("{x:.1}"));
+            row.push_str(&format!(" {now:>11}"));
         }
-        Some((evaluator, games, reports)) => {
-            println!(
-                "reported {games} games in {reports} reports to the league as {evaluator}; \
-                 league elo: before and after the report"
-            );
-            println!(
-                "{:>4} {:>7} {:>5} {:>11} {:>11} {:>15} {:>5} {:>5} {:>6}  hash",
-                "rank",
-                "version",
-                "side",
-                "elo before",
-                "league elo",
-                "tournament elo",
-                "wins",
-                "draws",
-                "losses"
-            );
-            for (k, e) in entrants.iter().enumerate() {
-                let now = e
-                    .league_now
-                    .map_or_else(|| "-".to_string(), |x| format!("{x:.1}"));
-                println!(
-                    "{:>4} {:>7} {:>5} {:>11.1} {:>11} {:>15.1} {:>5} {:>5} {:>6}  {}",
-                    k + 1,
-                    e.version,
-                    e.side,
-                    e.league_elo,
-                    now,
-                    e.elo,
-                    e.record[0],
-                    e.record[1],
-                    e.record[2],
-                    hash(e)
-                );
-            }
-        }
+        println!(
+            "{row} {:>15.1} {:>5} {:>5} {:>6}  {}",
+            e.elo,
+            e.record[0],
+            e.record[1],
+            e.record[2],
+            hash(e)
+        );
     }
     Ok(())
 }
