@@ -147,6 +147,48 @@ fn bench_games_prints_machine_readable_lines() {
 }
 
 #[test]
+fn bench_train_prints_one_line_per_game_at_its_preset() {
+    let o = run(&[
+        "bench",
+        "train",
+        "--game",
+        "push",
+        "--game",
+        "pong",
+        "--seconds",
+        "0.2",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<&str> = s
+        .lines()
+        .filter(|l| l.starts_with("bench train "))
+        .collect();
+    assert_eq!(lines.len(), 2, "{s}");
+    for (line, (game, algo)) in lines
+        .iter()
+        .zip([("push", "spac-ddpg"), ("pong", "spac-ppo")])
+    {
+        assert!(
+            line.contains(&format!("game={game} algo={algo} ")),
+            "{line}"
+        );
+        let field = |k: &str| -> f64 {
+            line.split(' ')
+                .find_map(|f| f.strip_prefix(k))
+                .unwrap()
+                .parse()
+                .unwrap()
+        };
+        assert!(field("env_steps_per_s=") > 0.0, "{line}");
+        assert!(field("updates_per_s=") > 0.0, "training happened: {line}");
+    }
+    let o = run(&["bench", "train", "--seconds", "0"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--seconds must be a positive number"));
+}
+
+#[test]
 fn bench_model_prints_machine_readable_lines() {
     let o = run(&[
         "bench",

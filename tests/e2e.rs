@@ -48,6 +48,7 @@ fn train_runs_league_learner_and_two_workers_and_the_policy_beats_random() {
     b.learner.model.ddpg.critic_adam.lr = 0.0;
     std::fs::write(&broken, toml::to_string(&b).unwrap()).unwrap();
     let mut margins = Vec::new();
+    let mut final_evals = Vec::new();
     for (id, config) in [("trained", "push"), ("broken", broken.to_str().unwrap())] {
         let t0 = Instant::now();
         let out = run_env(
@@ -105,6 +106,35 @@ fn train_runs_league_learner_and_two_workers_and_the_policy_beats_random() {
         assert!(csv.lines().count() >= 3, "{csv}");
         let tb: Vec<_> = std::fs::read_dir(run_dir.join("tb")).unwrap().collect();
         assert_eq!(tb.len(), 1);
+        // Evaluation during training: several evaluations of the champion against random and
+        // scripted players in metrics.csv, in TensorBoard, and the final one in the summary.
+        let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let (at, vs_random) = (col("eval_env_steps"), col("vs_random_margin"));
+        let evals: std::collections::BTreeMap<u64, f64> = csv
+            .lines()
+            .skip(1)
+            .filter_map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                Some((f[at].parse().ok()?, f[vs_random].parse().ok()?))
+            })
+            .collect();
+        assert!(evals.len() >= 3, "{id}: evaluations at {:?}", evals.keys());
+        assert!(
+            stdout.contains("champion (side") && stdout.contains("vs scripted: margin"),
+            "{stdout}"
+        );
+        let tags: Vec<String> = spac::tensorboard::read_events(&tb[0].as_ref().unwrap().path())
+            .unwrap()
+            .into_iter()
+            .filter_map(|e| e.summary)
+            .flat_map(|s| s.value.into_iter().map(|v| v.tag))
+            .collect();
+        assert!(
+            tags.iter().any(|t| t == "eval/vs_scripted_margin"),
+            "{tags:?}"
+        );
+        final_evals.push(*evals.values().last().unwrap());
         let m = margin_vs_random(&run_dir);
         eprintln!(
             "{id}: margin over random {m:.2} in {:.1} s",
@@ -124,6 +154,13 @@ fn train_runs_league_learner_and_two_workers_and_the_policy_beats_random() {
         "trained {:.2} vs broken (lr 0) {:.2}",
         margins[0],
         margins[1]
+    );
+    // The evaluation during training sees the same difference.
+    assert!(
+        final_evals[0] >= final_evals[1] + 10.0,
+        "evaluated vs random: trained {:.2}, broken {:.2}",
+        final_evals[0],
+        final_evals[1]
     );
 }
 

@@ -203,3 +203,50 @@ fn unknown_and_broken_experiments_are_clear_errors() {
     );
     assert!(!stderr.contains("panicked"));
 }
+
+#[test]
+fn first_seed_moves_every_run_to_other_seeds_and_the_summary_tests_the_pairs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = tmp.path().join("fig3-push-1000");
+    let stdout = ok(&experiment(&a, &["--first-seed", "1000"]));
+    assert!(
+        stdout.contains("Seeds 1000..1002 (tuning seeds, not the evaluation seeds)"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("Wilcoxon p | sign p"), "{stdout}");
+    let results = std::fs::read_to_string(a.join("results.csv")).unwrap();
+    let seeds: std::collections::BTreeSet<&str> = results
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(5).unwrap())
+        .collect();
+    assert_eq!(seeds.into_iter().collect::<Vec<_>>(), ["1000", "1001"]);
+    for s in ["seed-1000", "seed-1001"] {
+        assert!(a.join("runs/SPAC-DDPG").join(s).join("done.json").is_file());
+    }
+    // Two seeds, one per sign pattern at best: the exact paired p-values are at least 0.5.
+    let row = stdout
+        .lines()
+        .find(|l| l.starts_with("| push: PK | SPAC-DDPG vs arm:DDPG |"))
+        .unwrap();
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    let (w, s): (f64, f64) = (cells[7].parse().unwrap(), cells[8].parse().unwrap());
+    assert!(
+        (0.5..=1.0).contains(&w) && (0.5..=1.0).contains(&s),
+        "{row}"
+    );
+
+    // The declared evaluation seeds are disjoint from the tuning seeds; `--evaluation` runs on
+    // them (two of them here, to keep the test short).
+    let e = tmp.path().join("fig3-push-eval");
+    let stdout = ok(&experiment(&e, &["--evaluation", "--seeds", "2"]));
+    assert!(
+        stdout.contains("Seeds 100..102 (evaluation seeds)"),
+        "{stdout}"
+    );
+    let o = experiment(&e, &["--evaluation", "--first-seed", "5"]);
+    assert!(
+        !o.status.success(),
+        "--evaluation and --first-seed conflict"
+    );
+}

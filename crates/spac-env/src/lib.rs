@@ -47,7 +47,7 @@ pub mod vec_game;
 pub use error::GameError;
 pub use events::Events;
 pub use game::{Game, GameSpec, MAX_JOINT_ACTION, SIDES, Status, Step, StepInfo};
-pub use pk::{PkReport, PkSide, pk_report};
+pub use pk::{Paired, PkReport, PkSide, pk_report};
 pub use play::{EpisodeSummary, Matchup, head_to_head, play_episode};
 pub use policy::{Policy, RandomPolicy, derive_seed, mix64};
 pub use registry::GameKind;

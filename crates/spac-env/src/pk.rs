@@ -84,6 +84,108 @@ pub fn mean_ci95(x: &[f64]) -> (f64, f64) {
     (mean, t975(n - 1) * (var / n as f64).sqrt())
 }
 
+/// Paired comparison of two arms over seeds: the per-seed differences `d`, their mean with a
+/// Student-t 95% interval, and two distribution-free two-sided p-values.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Paired {
+    /// Seeds compared.
+    pub n: usize,
+    /// Mean difference.
+    pub mean: f64,
+    /// Half-width of its 95% interval (Student t; infinite below two seeds).
+    pub ci95: f64,
+    /// Seeds with a positive difference.
+    pub ahead: usize,
+    /// Exact two-sided p-value of Wilcoxon's signed-rank test (zeros dropped, ties averaged).
+    pub wilcoxon_p: f64,
+    /// Exact two-sided p-value of the sign test (zeros dropped).
+    pub sign_p: f64,
+}
+
+impl Paired {
+    /// Compares per-seed differences `d` (e.g. arm A's PK margin over arm B, one per seed).
+    pub fn of(d: &[f64]) -> Paired {
+        let (mean, ci95) = mean_ci95(d);
+        Paired {
+            n: d.len(),
+            mean,
+            ci95,
+            ahead: d.iter().filter(|v| **v > 0.0).count(),
+            wilcoxon_p: wilcoxon_signed_rank_p(d),
+            sign_p: sign_test_p(d),
+        }
+    }
+
+    /// Whether the 95% interval excludes zero on the positive side (A better than B).
+    pub fn significantly_positive(&self) -> bool {
+        self.mean - self.ci95 > 0.0
+    }
+}
+
+/// Exact two-sided p-value of Wilcoxon's signed-rank test that the differences `d` are
+/// symmetric about zero. Zero differences are dropped (Wilcoxon's convention); tied magnitudes
+/// get their average rank. The null distribution of `W+` is enumerated exactly (every sign
+/// pattern equally likely), so the value is right for the handful of seeds experiments use.
+pub fn wilcoxon_signed_rank_p(d: &[f64]) -> f64 {
+    let mut v: Vec<f64> = d
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite() && *x != 0.0)
+        .collect();
+    let n = v.len();
+    if n == 0 {
+        return 1.0;
+    }
+    v.sort_by(|a, b| a.abs().total_cmp(&b.abs()));
+    // Doubled ranks stay integers with ties averaged: ranks i+1..=j share (i+1+j)/2.
+    let mut rank2 = vec![0usize; n];
+    let mut i = 0;
+    while i < n {
+        let mut j = i + 1;
+        while j < n && v[j].abs() == v[i].abs() {
+            j += 1;
+        }
+        for r in &mut rank2[i..j] {
+            *r = i + 1 + j;
+        }
+        i = j;
+    }
+    let w: usize = (0..n).filter(|&k| v[k] > 0.0).map(|k| rank2[k]).sum();
+    let total: usize = rank2.iter().sum();
+    // counts[s]: sign patterns whose positive doubled ranks sum to s.
+    let mut counts = vec![0f64; total + 1];
+    counts[0] = 1.0;
+    for &r in &rank2 {
+        for s in (r..=total).rev() {
+            counts[s] += counts[s - r];
+        }
+    }
+    let all = 2f64.powi(n as i32);
+    let lower: f64 = counts[..=w].iter().sum::<f64>() / all;
+    let upper: f64 = counts[w..].iter().sum::<f64>() / all;
+    (2.0 * lower.min(upper)).min(1.0)
+}
+
+/// Exact two-sided p-value of the sign test on the differences `d` (zeros dropped): the
+/// binomial(n, 1/2) probability of a split at least as uneven as the one seen.
+pub fn sign_test_p(d: &[f64]) -> f64 {
+    let pos = d.iter().filter(|x| **x > 0.0).count();
+    let n = pos + d.iter().filter(|x| **x < 0.0).count();
+    if n == 0 {
+        return 1.0;
+    }
+    let k = pos.min(n - pos);
+    // P(X <= k) for X ~ Binomial(n, 1/2), by the running binomial coefficient.
+    let (mut c, mut tail) = (1f64, 0f64);
+    for i in 0..=k {
+        if i > 0 {
+            c *= (n - i + 1) as f64 / i as f64;
+        }
+        tail += c;
+    }
+    (2.0 * tail / 2f64.powi(n as i32)).min(1.0)
+}
+
 /// The PK report of a series; `draw_margin` is the return difference at or below which an
 /// episode is a draw.
 pub fn pk_report(m: &Matchup, draw_margin: f64) -> PkReport {
@@ -148,6 +250,35 @@ mod tests {
         assert!((t975(49) - 2.0096).abs() < 2e-3, "{}", t975(49));
         assert!((t975(10_000) - 1.96).abs() < 1e-3);
         assert!(t975(31) < t975(30) && t975(31) > t975(1000));
+    }
+
+    #[test]
+    fn paired_tests_by_hand() {
+        // Five positive differences: W+ = 15 is the largest of 32 equally likely sign patterns,
+        // p = 2/32; the sign test's 5-0 split has the same probability.
+        let all_up = [0.5, 1.0, 1.5, 2.0, 2.5];
+        assert!((wilcoxon_signed_rank_p(&all_up) - 2.0 / 32.0).abs() < 1e-12);
+        assert!((sign_test_p(&all_up) - 2.0 / 32.0).abs() < 1e-12);
+        // Ranks 1..5 with rank 2 negative: W+ = 13; W+ >= 13 iff the negative ranks sum to at
+        // most 2: {}, {1}, {2}, so p = 2 * 3/32.
+        let one_down = [1.0, -2.0, 3.0, 4.0, 5.0];
+        assert!((wilcoxon_signed_rank_p(&one_down) - 6.0 / 32.0).abs() < 1e-12);
+        // Sign test 4-1: P(X <= 1) = 6/32, p = 12/32.
+        assert!((sign_test_p(&one_down) - 12.0 / 32.0).abs() < 1e-12);
+        // Ten seeds all ahead: 2/1024 for both.
+        let ten = [1.0; 10].map(|v| v * 0.3);
+        assert!((sign_test_p(&ten) - 2.0 / 1024.0).abs() < 1e-12);
+        // Ties (all magnitudes equal: doubled rank 11 each) still give the extreme pattern.
+        assert!((wilcoxon_signed_rank_p(&ten) - 2.0 / 1024.0).abs() < 1e-12);
+        // Zeros are dropped; nothing left means no evidence.
+        assert_eq!(wilcoxon_signed_rank_p(&[0.0, 0.0]), 1.0);
+        assert_eq!(sign_test_p(&[]), 1.0);
+        // Symmetric evidence: p = 1.
+        assert!((wilcoxon_signed_rank_p(&[1.0, -1.0]) - 1.0).abs() < 1e-12);
+        let p = Paired::of(&one_down);
+        assert_eq!((p.n, p.ahead), (5, 4));
+        assert!((p.mean - 2.2).abs() < 1e-12 && !p.significantly_positive());
+        assert!(Paired::of(&all_up).significantly_positive());
     }
 
     #[test]

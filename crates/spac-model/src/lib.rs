@@ -15,6 +15,8 @@
 //! - [`ddpg`]: self-play DDPG and SPAC-DDPG ([`ddpg::learner::DdpgLearner`] adds replay and noise);
 //! - [`checkpoint`]: policy snapshots and complete training states in safetensors;
 //! - [`inference`]: [`inference::FastActor`], candle-free batch-1 inference of a snapshot;
+//! - [`evaluator`]: evaluation during training, PK against random and scripted players on a
+//!   thread of its own ([`Evaluator`]);
 //! - [`ppo`]: self-play PPO and SPAC-PPO, Gaussian actors and value critics ([`ppo::PpoLearner`]);
 //! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop;
 //! - [`distributed`]: the same split for the service: [`Algo`], [`Trainer`] (fed worker
@@ -26,6 +28,7 @@ pub mod critic;
 pub mod ddpg;
 pub mod distributed;
 pub mod error;
+pub mod evaluator;
 pub mod inference;
 pub mod nets;
 pub mod noise;
@@ -37,6 +40,7 @@ pub use critic::CriticInput;
 pub use ddpg::{Ddpg, DdpgConfig, UpdateStats};
 pub use distributed::{Algo, AlgoConfig, Behavior, Segment, Trainer, new_trainer};
 pub use error::{ModelError, Result};
+pub use evaluator::{EvalConfig, EvalRequest, Evaluation, Evaluator};
 pub use ppo::{Objective, PpoConfig, PpoLearner};
 pub use replay::{ReplayBuffer, Transition};
 pub use selfplay::{

@@ -40,6 +40,9 @@ pub struct LearnStats {
     pub critic_loss: f32,
     /// Mean actor / policy loss.
     pub actor_loss: f32,
+    /// Mean critic estimate Q(S, a) of the sampled transitions (DDPG family; 0 where a learner
+    /// does not report it).
+    pub q_mean: f32,
 }
 
 /// A two-sided learner the self-play loop can drive.
@@ -99,6 +102,11 @@ pub struct SelfPlayReport {
     pub updates: u64,
     /// Environment steps played.
     pub env_steps: u64,
+    /// Sums of the losses and Q means reported by every training call (divide by
+    /// `learn_calls`; differences between two reports give the means in between).
+    pub learn_sums: [f64; 3],
+    /// Training calls that reported statistics.
+    pub learn_calls: u64,
 }
 
 /// Plays `cfg.env_steps` steps of `game` with `learner`'s exploring policies, feeding it every
@@ -223,6 +231,11 @@ impl SelfPlay {
             };
             if let Some(s) = learner.record(&exp)? {
                 self.report.updates += s.updates;
+                let sums = &mut self.report.learn_sums;
+                sums[0] += f64::from(s.critic_loss);
+                sums[1] += f64::from(s.actor_loss);
+                sums[2] += f64::from(s.q_mean);
+                self.report.learn_calls += 1;
             }
             self.report.env_steps += n;
             for f in self.vg.finished() {

@@ -249,3 +249,70 @@ pub fn ppo_update(minibatch: usize, rollout: usize, repeats: usize) -> anyhow::R
     }
     Ok(percentiles(times).0)
 }
+
+/// One line of `spac bench train`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainThroughput {
+    /// Which game.
+    pub game: GameKind,
+    /// The preset's algorithm.
+    pub algo: spac_model::Algo,
+    /// Environment steps per second of the whole loop (acting, stepping, storing, training).
+    pub env_steps_per_s: f64,
+    /// Gradient steps (both sides) per second.
+    pub updates_per_s: f64,
+    /// Environment steps measured.
+    pub env_steps: u64,
+}
+
+impl TrainThroughput {
+    /// `bench train game=<g> algo=<a> env_steps_per_s=<N> updates_per_s=<N>`.
+    pub fn line(&self) -> String {
+        format!(
+            "bench train game={} algo={} env_steps_per_s={:.0} updates_per_s={:.0} env_steps={}",
+            self.game, self.algo, self.env_steps_per_s, self.updates_per_s, self.env_steps
+        )
+    }
+}
+
+/// The local self-play training loop of `game` at its committed `spac train` preset (algorithm,
+/// model, update ratio, batch, environments, replacement rule), on the calling thread with one
+/// update thread. The warm-up (the steps before the first update, then as many again) is not
+/// timed; then at least `min_time` of training is.
+pub fn train(game: GameKind, min_time: Duration, seed: u64) -> anyhow::Result<TrainThroughput> {
+    use spac_model::{SelfPlay, SelfPlayConfig};
+    let cfg = crate::train::TrainConfig::for_game(game.name())?;
+    let spec = game.spec();
+    let mut model = cfg.learner.model.clone();
+    model.ddpg.update_threads = 1;
+    let mut trainer = spac_model::new_trainer(cfg.algo, &spec, &model, seed)?;
+    let sp_cfg = SelfPlayConfig {
+        envs: cfg.worker.envs,
+        env_steps: u64::MAX,
+        replacement: cfg.learner.replacement.clone(),
+        seed,
+    };
+    let mut sp = SelfPlay::new(game, &spec, &sp_cfg)?;
+    let stage = (512 * sp_cfg.envs as u64).max(4096);
+    let warmup = if cfg.algo.is_ppo() {
+        4 * (model.ppo.rollout * sp_cfg.envs) as u64
+    } else {
+        2 * model.ddpg.warmup_steps.max(1000)
+    };
+    sp.advance(trainer.learner(), warmup, |_| {})?;
+    let (steps0, updates0) = (sp.env_steps(), sp.report().updates);
+    let t0 = Instant::now();
+    while t0.elapsed() < min_time {
+        let target = sp.env_steps() + stage;
+        sp.advance(trainer.learner(), target, |_| {})?;
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let (steps, updates) = (sp.env_steps() - steps0, sp.report().updates - updates0);
+    Ok(TrainThroughput {
+        game,
+        algo: cfg.algo,
+        env_steps_per_s: steps as f64 / secs,
+        updates_per_s: updates as f64 / secs,
+        env_steps: steps,
+    })
+}

@@ -264,6 +264,19 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 500)]
         updates: usize,
     },
+    /// The local training loop on one core at each game's committed `spac train` preset:
+    /// env-steps/s and updates/s, one line per game.
+    Train {
+        /// Games to measure (default: all).
+        #[arg(long = "game", value_parser = parse_game)]
+        games: Vec<GameKind>,
+        /// Seconds of timed training per game (after the warm-up).
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// The push preset trained by the local loop and by league + learner + workers over
     /// loopback gRPC: env-steps/s, updates/s, and how long the learner waited for data.
     E2e {
@@ -391,6 +404,25 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 };
                 for g in games {
                     let r = crate::bench::games(g, envs, Duration::from_secs_f64(seconds), seed)?;
+                    println!("{}", r.line());
+                }
+            }
+            BenchWhat::Train {
+                games,
+                seconds,
+                seed,
+            } => {
+                anyhow::ensure!(
+                    seconds.is_finite() && seconds > 0.0,
+                    "--seconds must be a positive number"
+                );
+                let games = if games.is_empty() {
+                    GameKind::ALL.to_vec()
+                } else {
+                    games
+                };
+                for g in games {
+                    let r = crate::bench::train(g, Duration::from_secs_f64(seconds), seed)?;
                     println!("{}", r.line());
                 }
             }

@@ -10,7 +10,7 @@
 //! Output directory (`experiments/<name>/`, `-quick` appended under `--quick`):
 //! ```text
 //! experiment.toml            the resolved configuration (a resume must match it)
-//! runs/<arm>/seed-<s>/       ckpt-<k>.safetensors, episodes.csv, done.json
+//! runs/<arm>/seed-<s>/       ckpt-<k>.safetensors, episodes.csv, learning.csv, done.json
 //! results.csv                one row per (series, seed, checkpoint): the raw evaluations
 //! figure.csv                 one row per (line, checkpoint): mean, 95% band, seeds
 //! summary.md                 the final-checkpoint table and the wall-clock time
@@ -58,6 +58,14 @@ pub struct ExperimentArgs {
     /// Override the number of seeds.
     #[arg(long)]
     pub seeds: Option<u64>,
+    /// Run seeds `S..S+seeds` instead of the preset's tuning seeds (default directory
+    /// `experiments/<name>-seed<S>`).
+    #[arg(long, value_name = "S", conflicts_with = "evaluation")]
+    pub first_seed: Option<u64>,
+    /// Run on the preset's declared evaluation seeds (`[evaluation]`, disjoint from the tuning
+    /// seeds; default directory `experiments/<name>-eval`).
+    #[arg(long)]
+    pub evaluation: bool,
     /// Override the environment steps of every training run.
     #[arg(long)]
     pub env_steps: Option<u64>,
@@ -86,6 +94,15 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<Outcome> {
     if quick {
         cfg = cfg.quick();
     }
+    let mut suffix = String::new();
+    if args.evaluation {
+        cfg = cfg.on_evaluation_seeds()?;
+        suffix += "-eval";
+    }
+    if let Some(s) = args.first_seed {
+        cfg.first_seed = s;
+        suffix += &format!("-seed{s}");
+    }
     if let Some(s) = args.seeds {
         cfg.seeds = s;
     }
@@ -93,13 +110,13 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<Outcome> {
         cfg.env_steps = n;
     }
     cfg.check()?;
-    let dir = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from("experiments").join(if quick {
-            format!("{}-quick", cfg.name)
-        } else {
-            cfg.name.clone()
-        })
-    });
+    if quick {
+        suffix += "-quick";
+    }
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("experiments").join(format!("{}{suffix}", cfg.name)));
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
@@ -187,6 +204,9 @@ struct Row {
 
 const RESULTS_HEADER: &str = "panel,series,kind,arm,vs,seed,checkpoint,env_steps,episodes,\
 arm_mean,arm_ci95,vs_mean,vs_ci95,margin,margin_ci95,wins,draws,losses,paddle_bounces";
+
+/// `learning.csv`: per stage of a run, the means of what the learner reported.
+const LEARNING_HEADER: &str = "env_steps,updates,replacements,critic_loss,actor_loss,q_mean";
 
 const EPISODES_HEADER: &str =
     "env_steps,length,return0,return1,hits0,hits1,scores0,scores1,paddle_bounces";
@@ -350,7 +370,7 @@ impl Experiment {
     /// Every (arm, seed) run not yet done; returns how many were trained.
     fn train_all(&self) -> anyhow::Result<usize> {
         let mut todo = Vec::new();
-        for seed in 0..self.cfg.seeds {
+        for seed in self.cfg.seed_range() {
             for arm in &self.cfg.arms {
                 if !self.run_dir(&arm.name, seed).join("done.json").is_file() {
                     todo.push(RunJob {
@@ -404,6 +424,9 @@ impl Experiment {
         let mut sp = SelfPlay::new(job.game, &spec, &sp_cfg)?;
         let mut episodes = String::from(EPISODES_HEADER);
         episodes.push('\n');
+        let mut learning = String::from(LEARNING_HEADER);
+        learning.push('\n');
+        let (mut last_sums, mut last_calls) = ([0.0f64; 3], 0u64);
         let mut recent: std::collections::VecDeque<[f32; 2]> = Default::default();
         let mut leaders = Vec::with_capacity(cfg.checkpoints);
         // Small stages keep the progress bar moving; stages don't change the run. Episodes are
@@ -422,6 +445,21 @@ impl Experiment {
                         recent.pop_front();
                     }
                 }
+                let r = sp.report();
+                let calls = r.learn_calls - last_calls;
+                if calls > 0 {
+                    let m = |i: usize| (r.learn_sums[i] - last_sums[i]) / calls as f64;
+                    let _ = writeln!(
+                        learning,
+                        "{now},{},{},{},{},{}",
+                        r.updates,
+                        r.replacements.len(),
+                        m(0),
+                        m(1),
+                        m(2)
+                    );
+                    (last_sums, last_calls) = (r.learn_sums, r.learn_calls);
+                }
                 bar.inc(now.min(cfg.env_steps) - before.min(cfg.env_steps));
             }
             // The side ahead over the recent training episodes represents the arm (after a
@@ -433,6 +471,7 @@ impl Experiment {
             snap.save(&dir.join(format!("ckpt-{k}.safetensors")))?;
         }
         write_atomic(&dir.join("episodes.csv"), episodes.as_bytes())?;
+        write_atomic(&dir.join("learning.csv"), learning.as_bytes())?;
         let r = sp.report();
         let done = RunDone {
             env_steps: r.env_steps,
@@ -457,7 +496,7 @@ impl Experiment {
         let mut todo = Vec::new();
         for (p, panel) in self.cfg.panels.iter().enumerate() {
             for s in 0..panel.series.len() {
-                for seed in 0..self.cfg.seeds {
+                for seed in self.cfg.seed_range() {
                     for k in 1..=self.cfg.checkpoints {
                         if !have.contains(&(p, s, seed, k)) {
                             todo.push(EvalJob {
@@ -661,7 +700,7 @@ impl Experiment {
                 .panels
                 .get(r.panel)
                 .is_some_and(|p| r.series < p.series.len())
-                && r.seed < self.cfg.seeds
+                && self.cfg.seed_range().contains(&r.seed)
                 && (1..=self.cfg.checkpoints).contains(&r.checkpoint);
             if known && seen.insert((r.panel, r.series, r.seed, r.checkpoint)) {
                 rows.push(r);
@@ -732,13 +771,14 @@ impl Experiment {
         }
         Ok(Figure {
             title: format!(
-                "{} ({} seeds, mean and 95% band)",
+                "{} (seeds {}..{}, mean and 95% band)",
                 if self.cfg.title.is_empty() {
                     &self.cfg.name
                 } else {
                     &self.cfg.title
                 },
-                self.cfg.seeds
+                self.cfg.seed_range().start,
+                self.cfg.seed_range().end
             ),
             panels,
         })
@@ -760,12 +800,23 @@ impl Experiment {
         if !cfg.claim.is_empty() {
             out += &format!("Paper's claim: {}\n\n", cfg.claim);
         }
+        let seeds = cfg.seed_range();
+        let eval = cfg.evaluation.range();
+        let which = if !seeds.is_empty() && eval.start <= seeds.start && seeds.end <= eval.end {
+            "evaluation seeds"
+        } else if cfg.tuning().overlaps(&cfg.evaluation) {
+            "**partly the evaluation seeds**"
+        } else {
+            "tuning seeds, not the evaluation seeds"
+        };
         out += &format!(
-            "{} seeds x {} env steps per run, {} checkpoints, {} PK episodes each. Final \
-             checkpoint, mean ± 95% CI across seeds:\n\n",
-            cfg.seeds, cfg.env_steps, cfg.checkpoints, cfg.episodes
+            "Seeds {}..{} ({which}) x {} env steps per run, {} checkpoints, {} PK episodes each. \
+             Final checkpoint, mean ± 95% CI across seeds; for a PK series the arm − opponent \
+             margins are paired by seed, with exact two-sided p-values of Wilcoxon's signed-rank \
+             test and the sign test:\n\n",
+            seeds.start, seeds.end, cfg.env_steps, cfg.checkpoints, cfg.episodes
         );
-        out += "| panel | series | arm | opponent | arm − opponent | seeds arm ahead | mean over checkpoints |\n|---|---|---|---|---|---|---|\n";
+        out += "| panel | series | arm | opponent | arm − opponent | seeds arm ahead | Wilcoxon p | sign p | mean over checkpoints |\n|---|---|---|---|---|---|---|---|---|\n";
         let pm = |v: &[f64]| {
             let (m, ci) = spac_env::pk::mean_ci95(v);
             if v.len() > 1 {
@@ -785,7 +836,7 @@ impl Experiment {
                 let arm: Vec<f64> = fin.iter().map(|r| r.arm_mean).collect();
                 // Per seed, the mean over all checkpoints (the area under the curve).
                 let per_seed = |f: &dyn Fn(&Row) -> f64| -> Vec<f64> {
-                    (0..cfg.seeds)
+                    cfg.seed_range()
                         .filter_map(|seed| {
                             let v: Vec<f64> = rows
                                 .iter()
@@ -800,22 +851,32 @@ impl Experiment {
                     SeriesKind::Pk => {
                         let vs: Vec<f64> = fin.iter().map(|r| r.vs_mean).collect();
                         let margin: Vec<f64> = fin.iter().map(|r| r.margin).collect();
-                        let ahead = margin.iter().filter(|m| **m > 0.0).count();
+                        let paired = spac_env::Paired::of(&margin);
                         out += &format!(
-                            "| {} | {} vs {} | {} | {} | {} | {ahead}/{} | {} |\n",
+                            "| {} | {} vs {} | {} | {} | {}{} | {}/{} | {:.3} | {:.3} | {} |\n",
                             spec.title,
                             s.arm,
                             s.vs,
                             pm(&arm),
                             pm(&vs),
                             pm(&margin),
-                            margin.len(),
+                            if paired.significantly_positive() {
+                                " (CI > 0)"
+                            } else if paired.mean + paired.ci95 < 0.0 {
+                                " (CI < 0)"
+                            } else {
+                                ""
+                            },
+                            paired.ahead,
+                            paired.n,
+                            paired.wilcoxon_p,
+                            paired.sign_p,
                             pm(&per_seed(&|r| r.margin))
                         );
                     }
                     SeriesKind::Bounces | SeriesKind::TrainingReturn => {
                         out += &format!(
-                            "| {} | {} ({}) | {} | | | | {} |\n",
+                            "| {} | {} ({}) | {} | | | | | | {} |\n",
                             spec.title,
                             s.arm,
                             if s.kind == SeriesKind::Bounces {
@@ -832,7 +893,7 @@ impl Experiment {
         }
         // Training time: every run's own wall clock (summed), whenever it ran.
         let mut train_s = 0.0;
-        for seed in 0..cfg.seeds {
+        for seed in cfg.seed_range() {
             for arm in &cfg.arms {
                 let p = self.run_dir(&arm.name, seed).join("done.json");
                 if let Ok(text) = std::fs::read_to_string(&p)

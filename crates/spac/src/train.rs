@@ -80,6 +80,8 @@ pub struct TrainSummary {
     pub episodes: u64,
     /// Replacements.
     pub replacements: u64,
+    /// The final evaluation of the champion against random and scripted opponents.
+    pub evaluation: Option<spac_model::Evaluation>,
 }
 
 fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
@@ -234,18 +236,6 @@ impl Role {
 }
 
 /// Mean returns of the policy in `path` and of a random policy over 50 episodes of `game`.
-fn vs_random(game: &str, path: &Path, seed: u64) -> anyhow::Result<(f32, f32)> {
-    let kind: spac_env::GameKind = game
-        .parse()
-        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
-    let snap = spac_core::PolicySnapshot::load(path)?;
-    let mut actor = spac_model::inference::FastActor::from_snapshot(&snap)?;
-    let mut random = spac_env::RandomPolicy::new(seed);
-    let mut g = kind.make();
-    let m = spac_env::head_to_head(&mut *g, &mut actor, &mut random, 50, seed ^ 0x5eed)?;
-    Ok((m.mean_a(), m.mean_b()))
-}
-
 /// Runs `spac train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     let (mut cfg, resume) = resolve(&a)?;
@@ -281,15 +271,35 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     cfg.worker.noise = cfg.learner.model.ddpg.noise.clone();
     write_toml(&dir.join("config.toml"), &cfg)?;
     crate::roles::log_config("train", &cfg);
-    let (game, seed) = (cfg.game.clone(), cfg.seed);
+    cfg.eval.validate()?;
     let summary = crate::roles::runtime(2)?.block_on(run(cfg, dir, a.no_progress))?;
-    // Episodes are CPU work: played here, not on the runtime.
-    match vs_random(&game, &summary.dir.join("policies/side0.safetensors"), seed) {
-        Ok((a, b)) => println!(
-            "side 0's final policy vs a random policy, 50 episodes (sides alternate): {a:+.3} vs {b:+.3} (margin {:+.3})",
-            a - b
-        ),
-        Err(e) => tracing::warn!(error = %e, "cannot evaluate the final policy"),
+    match &summary.evaluation {
+        Some(e) => {
+            let line = |name: &str, r: &spac_env::PkReport| {
+                format!(
+                    "  vs {name}: margin {:+.3} ± {:.3} ({} won, {} drawn, {} lost){}",
+                    r.margin,
+                    r.margin_ci95,
+                    r.a.wins,
+                    r.a.draws,
+                    r.a.losses,
+                    if r.a_significantly_better() {
+                        ", significantly better"
+                    } else {
+                        ""
+                    }
+                )
+            };
+            println!(
+                "champion (side {}, v{}), {} episodes per opponent, sides alternating:\n{}\n{}",
+                e.side,
+                e.version,
+                e.vs_random.a.episodes,
+                line("random", &e.vs_random),
+                line("scripted", &e.vs_scripted)
+            );
+        }
+        None => tracing::warn!("the final policy could not be evaluated"),
     }
     Ok(summary)
 }
@@ -381,6 +391,14 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     let mut league_client =
         v1::league_client::LeagueClient::new(spac_rpc::connect(&league_addr, &net).await?);
     let mut metrics = Metrics::create(&dir, cfg.env_steps, start_steps, no_progress)?;
+    let game: spac_env::GameKind = cfg
+        .game
+        .parse()
+        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+    let mut evaluator =
+        spac_model::Evaluator::spawn(game, spac_env::derive_seed(cfg.seed, 0xe7a1, 0))?;
+    let every = cfg.eval.interval(cfg.env_steps);
+    let mut next_eval = (start_steps / every + 1) * every;
     let started = Instant::now();
     let mut interrupted = false;
     let mut last_row = Instant::now() - Duration::from_secs(3600);
@@ -407,6 +425,31 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
             .await
             .ok()
             .map(|r| r.into_inner());
+        if let Some(r) = evaluator.poll() {
+            match r {
+                Ok(e) => metrics.evaluation(e)?,
+                Err(e) => tracing::warn!(error = %e, "evaluation failed"),
+            }
+        }
+        if let Some(st) = &st
+            && cfg.eval.enabled
+            && st.env_steps >= next_eval
+            && !evaluator.is_busy()
+        {
+            next_eval = (st.env_steps / every + 1) * every;
+            let side = leader(standings.as_ref());
+            match fetch_policy(&mut lc, &cfg.run_id, side).await {
+                Ok(snapshot) => {
+                    evaluator.submit(spac_model::EvalRequest {
+                        env_steps: st.env_steps,
+                        side,
+                        snapshot,
+                        episodes: cfg.eval.episodes,
+                    });
+                }
+                Err(e) => tracing::warn!(error = %e, "cannot fetch the policy to evaluate"),
+            }
+        }
         let row_due = last_row.elapsed().as_secs_f64() >= cfg.metrics_every_s;
         metrics.update(st.as_ref(), standings.as_ref(), started.elapsed(), row_due)?;
         if row_due {
@@ -426,19 +469,14 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     // Final policies, before the learner goes.
     let pol = dir.join("policies");
     std::fs::create_dir_all(&pol)?;
-    for side in 0..2 {
-        match lc
-            .get_policy(v1::LearnerPolicyRequest {
-                run_id: cfg.run_id.clone(),
-                side,
-            })
-            .await
-        {
-            Ok(p) => {
-                let (_, snap) = spac_proto::snapshot_from_wire(&p.into_inner())?;
+    let mut finals = [None, None];
+    for (side, slot) in finals.iter_mut().enumerate() {
+        match fetch_policy(&mut lc, &cfg.run_id, side).await {
+            Ok(snap) => {
                 snap.save(&pol.join(format!("side{side}.safetensors")))?;
+                *slot = Some(snap);
             }
-            Err(e) => tracing::warn!(side, status = %e, "cannot fetch the final policy"),
+            Err(e) => tracing::warn!(side, error = %e, "cannot fetch the final policy"),
         }
     }
     let st = lc
@@ -447,6 +485,33 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         })
         .await?
         .into_inner();
+    // The final evaluation of the leading side, on the evaluation thread (CPU work stays off
+    // the runtime): first the periodic one still running, if any.
+    let final_standings = league_client
+        .standings(v1::StandingsRequest {
+            run_id: cfg.run_id.clone(),
+        })
+        .await
+        .ok()
+        .map(|r| r.into_inner());
+    let side = leader(final_standings.as_ref());
+    let mut evaluation = None;
+    if let Some(e) = wait_for(&mut evaluator).await {
+        metrics.evaluation(e)?;
+    }
+    if let Some(snapshot) = finals[side].take()
+        && evaluator.submit(spac_model::EvalRequest {
+            env_steps: st.env_steps,
+            side,
+            snapshot,
+            episodes: cfg.eval.final_episodes,
+        })
+    {
+        evaluation = wait_for(&mut evaluator).await;
+        if let Some(e) = &evaluation {
+            metrics.evaluation(e.clone())?;
+        }
+    }
     learner.stop(Duration::from_secs(120)).await;
     let standings = league_client
         .standings(v1::StandingsRequest {
@@ -490,5 +555,50 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         updates: st.updates,
         episodes: standings.episodes,
         replacements: standings.history.len() as u64,
+        evaluation,
     })
+}
+
+/// The side ahead over the league's window (side 0 on a tie or without standings): the one
+/// whose policy represents the run.
+fn leader(standings: Option<&v1::StandingsResponse>) -> usize {
+    let m = |i: usize| {
+        standings
+            .and_then(|s| s.window_means.get(i).copied())
+            .filter(|v| v.is_finite())
+            .unwrap_or(0.0)
+    };
+    usize::from(m(1) > m(0))
+}
+
+/// The learner's current policy of `side`.
+async fn fetch_policy(
+    lc: &mut v1::learner_client::LearnerClient<spac_rpc::Channel>,
+    run_id: &str,
+    side: usize,
+) -> anyhow::Result<spac_core::PolicySnapshot> {
+    let p = lc
+        .get_policy(v1::LearnerPolicyRequest {
+            run_id: run_id.to_string(),
+            side: side as i32,
+        })
+        .await?
+        .into_inner();
+    Ok(spac_proto::snapshot_from_wire(&p)?.1)
+}
+
+/// The running evaluation's result (`None` if none runs or it failed), polled without blocking
+/// the runtime.
+async fn wait_for(evaluator: &mut spac_model::Evaluator) -> Option<spac_model::Evaluation> {
+    while evaluator.is_busy() {
+        match evaluator.poll() {
+            Some(Ok(e)) => return Some(e),
+            Some(Err(e)) => {
+                tracing::warn!(error = %e, "evaluation failed");
+                return None;
+            }
+            None => tokio::time::sleep(Duration::from_millis(20)).await,
+        }
+    }
+    None
 }

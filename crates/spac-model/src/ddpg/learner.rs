@@ -138,6 +138,7 @@ impl SelfPlayLearner for DdpgLearner {
                 stats.updates += 1;
                 stats.critic_loss += s.critic_loss;
                 stats.actor_loss += s.actor_loss;
+                stats.q_mean += s.q_mean;
             }
         }
         if stats.updates == 0 {
@@ -145,6 +146,7 @@ impl SelfPlayLearner for DdpgLearner {
         }
         stats.critic_loss /= stats.updates as f32;
         stats.actor_loss /= stats.updates as f32;
+        stats.q_mean /= stats.updates as f32;
         Ok(Some(stats))
     }
 

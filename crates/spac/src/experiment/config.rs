@@ -21,8 +21,15 @@ pub struct ExperimentConfig {
     pub claim: String,
     /// Game every arm plays unless it names its own.
     pub game: String,
-    /// Independent seeds (`0..seeds`), each training every arm once.
+    /// Independent seeds (`first_seed..first_seed + seeds`), each training every arm once:
+    /// the *tuning* seeds, on which the preset's hyper-parameters were chosen.
     pub seeds: u64,
+    /// First tuning seed.
+    pub first_seed: u64,
+    /// The *evaluation* seeds, fixed before any result was looked at and disjoint from the
+    /// tuning seeds: `spac experiment NAME --evaluation` runs on them, and the README's claims
+    /// are read from those runs.
+    pub evaluation: SeedRange,
     /// Environment steps of every training run.
     pub env_steps: u64,
     /// Game instances stepped together by a training run.
@@ -53,6 +60,8 @@ impl Default for ExperimentConfig {
             claim: String::new(),
             game: "push".into(),
             seeds: 5,
+            first_seed: 0,
+            evaluation: SeedRange::default(),
             env_steps: 100_000,
             envs: 8,
             checkpoints: 10,
@@ -64,6 +73,29 @@ impl Default for ExperimentConfig {
             arms: Vec::new(),
             panels: Vec::new(),
         }
+    }
+}
+
+/// A range of seeds, `first..first + seeds`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SeedRange {
+    /// First seed.
+    pub first_seed: u64,
+    /// How many (0: none declared).
+    pub seeds: u64,
+}
+
+impl SeedRange {
+    /// The seeds.
+    pub fn range(&self) -> std::ops::Range<u64> {
+        self.first_seed..self.first_seed.saturating_add(self.seeds)
+    }
+
+    /// Whether the two ranges share a seed.
+    pub fn overlaps(&self, other: &SeedRange) -> bool {
+        let (a, b) = (self.range(), other.range());
+        !a.is_empty() && !b.is_empty() && a.start < b.end && b.start < a.end
     }
 }
 
@@ -266,7 +298,22 @@ impl ExperimentConfig {
             toml::from_str(&text).map_err(|e| anyhow::anyhow!("bad experiment `{what}`: {e}"))?;
         c.check()
             .with_context(|| format!("bad experiment `{what}`"))?;
+        // As written (before any `--first-seed`), evaluation seeds never reuse a tuning seed.
+        anyhow::ensure!(
+            !c.tuning().overlaps(&c.evaluation) && !c.quick_tuning().overlaps(&c.evaluation),
+            "bad experiment `{what}`: the evaluation seeds {:?} overlap the tuning seeds {:?}",
+            c.evaluation.range(),
+            c.seed_range()
+        );
         Ok(c)
+    }
+
+    /// The seeds of the `--quick` variant.
+    fn quick_tuning(&self) -> SeedRange {
+        SeedRange {
+            first_seed: self.first_seed,
+            seeds: self.quick.seeds,
+        }
     }
 
     /// The `--quick` variant.
@@ -276,6 +323,31 @@ impl ExperimentConfig {
         self.checkpoints = self.quick.checkpoints;
         self.episodes = self.quick.episodes;
         self
+    }
+
+    /// The seeds every arm is trained on (`first_seed..first_seed + seeds`).
+    pub fn seed_range(&self) -> std::ops::Range<u64> {
+        self.tuning().range()
+    }
+
+    /// The seeds this configuration runs, as a range.
+    pub fn tuning(&self) -> SeedRange {
+        SeedRange {
+            first_seed: self.first_seed,
+            seeds: self.seeds,
+        }
+    }
+
+    /// The variant that runs on the declared evaluation seeds.
+    pub fn on_evaluation_seeds(mut self) -> anyhow::Result<ExperimentConfig> {
+        anyhow::ensure!(
+            self.evaluation.seeds > 0,
+            "experiment `{}` declares no evaluation seeds (`[evaluation] first_seed, seeds`)",
+            self.name
+        );
+        self.first_seed = self.evaluation.first_seed;
+        self.seeds = self.evaluation.seeds;
+        Ok(self)
     }
 
     /// The arm named `name`.
@@ -307,6 +379,15 @@ impl ExperimentConfig {
     /// Rejects what cannot run, with the reason.
     pub fn check(&self) -> anyhow::Result<()> {
         anyhow::ensure!(self.seeds >= 1, "seeds must be at least 1");
+        anyhow::ensure!(
+            self.first_seed.checked_add(self.seeds).is_some()
+                && self
+                    .evaluation
+                    .first_seed
+                    .checked_add(self.evaluation.seeds)
+                    .is_some(),
+            "seed ranges must end below 2^64"
+        );
         anyhow::ensure!(self.checkpoints >= 1, "checkpoints must be at least 1");
         anyhow::ensure!(self.envs >= 1, "envs must be at least 1");
         anyhow::ensure!(self.episodes >= 2, "episodes must be at least 2");
@@ -380,6 +461,10 @@ mod tests {
             assert_eq!(&c.name, name);
             assert_eq!(c.seeds, 5, "{name}: the paper's five seeds");
             assert_eq!(c.episodes, 50, "{name}: the paper's 50 PK episodes");
+            assert!(
+                c.evaluation.seeds >= 10 && !c.tuning().overlaps(&c.evaluation),
+                "{name}: at least 10 evaluation seeds, disjoint from the tuning seeds"
+            );
             let q = c.clone().quick();
             q.check().unwrap();
             assert!(q.env_steps < c.env_steps && q.seeds <= c.seeds, "{name}");
@@ -424,7 +509,44 @@ mod tests {
             assert!(e.contains(why), "{e}");
         }
         assert!(toml::from_str::<ExperimentConfig>("seedz = 3").is_err());
+        // Evaluation seeds that reuse a tuning seed are refused when the preset is loaded.
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("overlap.toml");
+        std::fs::write(
+            &f,
+            format!("seeds = 5\n{base}\n[evaluation]\nfirst_seed = 4\nseeds = 10\n"),
+        )
+        .unwrap();
+        let e = format!(
+            "{:#}",
+            ExperimentConfig::load(f.to_str().unwrap()).unwrap_err()
+        );
+        assert!(e.contains("overlap the tuning seeds"), "{e}");
+        let c: ExperimentConfig = toml::from_str(base).unwrap();
+        assert!(c.on_evaluation_seeds().is_err(), "none declared");
         assert!(ExperimentConfig::load("fig9-nothing").is_err());
+    }
+
+    #[test]
+    fn seed_ranges() {
+        let c = ExperimentConfig {
+            seeds: 3,
+            first_seed: 7,
+            evaluation: SeedRange {
+                first_seed: 100,
+                seeds: 10,
+            },
+            ..Default::default()
+        };
+        assert_eq!(c.seed_range(), 7..10);
+        let e = c.clone().on_evaluation_seeds().unwrap();
+        assert_eq!(e.seed_range(), 100..110);
+        let r = |first_seed, seeds| SeedRange { first_seed, seeds };
+        assert!(r(0, 5).overlaps(&r(4, 1)) && !r(0, 5).overlaps(&r(5, 10)));
+        assert!(
+            !r(0, 0).overlaps(&r(0, 5)),
+            "an empty range overlaps nothing"
+        );
     }
 
     #[test]

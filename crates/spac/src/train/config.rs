@@ -27,6 +27,9 @@ pub struct TrainConfig {
     pub runs_dir: PathBuf,
     /// Seconds between metric rows (CSV and TensorBoard).
     pub metrics_every_s: f64,
+    /// Evaluation of the champion against random and scripted opponents during the run, on a
+    /// thread of this process (metrics.csv, TensorBoard `eval/*`, the progress bar).
+    pub eval: spac_model::EvalConfig,
     /// The learner (its `run_id`, `game`, `algo`, `seed`, `league` and `checkpoint_dir` are set
     /// from the run).
     pub learner: spac_learner::LearnerConfig,
@@ -48,6 +51,7 @@ impl Default for TrainConfig {
             env_steps: 100_000,
             runs_dir: PathBuf::from("runs"),
             metrics_every_s: 1.0,
+            eval: spac_model::EvalConfig::default(),
             learner: spac_learner::LearnerConfig::default(),
             worker: spac_worker::WorkerConfig::default(),
             league: spac_league::LeagueConfig::default(),

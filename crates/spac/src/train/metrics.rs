@@ -6,6 +6,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use spac_model::Evaluation;
 use spac_proto::v1;
 
 use crate::tensorboard::EventWriter;
@@ -13,7 +14,8 @@ use crate::tensorboard::EventWriter;
 /// Columns of `metrics.csv`.
 pub(crate) const CSV_HEADER: &str = "wall_s,env_steps,updates,episodes,mean_return_side0,\
 mean_return_side1,critic_loss,actor_loss,replacements,version_side0,version_side1,\
-batches_accepted,batches_rejected,champion_version,champion_elo";
+batches_accepted,batches_rejected,champion_version,champion_elo,eval_env_steps,eval_side,\
+vs_random_margin,vs_random_ci95,vs_scripted_margin,vs_scripted_ci95";
 
 pub(crate) struct Metrics {
     csv: BufWriter<File>,
@@ -21,6 +23,8 @@ pub(crate) struct Metrics {
     bar: ProgressBar,
     quiet: bool,
     next_print: f64,
+    /// The latest evaluation against random and scripted opponents.
+    eval: Option<Evaluation>,
 }
 
 impl Metrics {
@@ -31,6 +35,14 @@ impl Metrics {
         no_progress: bool,
     ) -> anyhow::Result<Metrics> {
         let path = dir.join("metrics.csv");
+        // A file from an older version has other columns: keep it aside, start a new one.
+        if let Ok(text) = std::fs::read_to_string(&path)
+            && text.lines().next().is_some_and(|h| h != CSV_HEADER)
+        {
+            let aside = dir.join("metrics-old-columns.csv");
+            tracing::warn!(to = %aside.display(), "metrics.csv has other columns; moved aside");
+            std::fs::rename(&path, &aside)?;
+        }
         let exists = path.exists();
         let mut csv = BufWriter::new(
             std::fs::OpenOptions::new()
@@ -61,7 +73,33 @@ impl Metrics {
             quiet: bar.is_hidden(),
             bar,
             next_print: 0.0,
+            eval: None,
         })
+    }
+
+    /// Records an evaluation: TensorBoard at its step now, the CSV and the bar from now on.
+    pub(crate) fn evaluation(&mut self, e: Evaluation) -> anyhow::Result<()> {
+        self.tb.scalars(
+            e.env_steps,
+            &[
+                ("eval/vs_random_margin", e.vs_random.margin),
+                ("eval/vs_scripted_margin", e.vs_scripted.margin),
+                ("eval/vs_random_return", e.vs_random.a.mean),
+                ("eval/vs_scripted_return", e.vs_scripted.a.mean),
+            ],
+        )?;
+        self.tb.flush()?;
+        if self.quiet {
+            eprintln!(
+                "{} env steps: champion side {} (v{}) {}",
+                e.env_steps,
+                e.side,
+                e.version,
+                e.brief()
+            );
+        }
+        self.eval = Some(e);
+        Ok(())
     }
 
     pub(crate) fn update(
@@ -87,7 +125,7 @@ impl Metrics {
         let v = |i: usize| st.policy_versions.get(i).copied().unwrap_or(0);
         self.bar.set_position(st.env_steps);
         let eps = episodes as f64 / wall.as_secs_f64().max(1e-3);
-        let msg = format!(
+        let mut msg = format!(
             "| ret {:+.2}/{:+.2} | ep {} ({eps:.0}/s) | upd {} | repl {} | champ v{} ({:.0})",
             mean(0),
             mean(1),
@@ -97,6 +135,9 @@ impl Metrics {
             cv,
             ce
         );
+        if let Some(e) = &self.eval {
+            msg += &format!(" | {}", e.brief());
+        }
         self.bar.set_message(msg.clone());
         if self.quiet && wall.as_secs_f64() >= self.next_print {
             eprintln!("{} env steps {msg}", st.env_steps);
@@ -106,7 +147,7 @@ impl Metrics {
             let rejected = st.rejected_invalid + st.rejected_stale + st.rejected_dropped;
             writeln!(
                 self.csv,
-                "{:.2},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                "{:.2},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 wall.as_secs_f64(),
                 st.env_steps,
                 st.updates,
@@ -121,7 +162,8 @@ impl Metrics {
                 st.batches_accepted,
                 rejected,
                 cv,
-                ce
+                ce,
+                self.eval_columns()
             )?;
             self.csv.flush()?;
             self.tb.scalars(
@@ -141,6 +183,22 @@ impl Metrics {
             self.tb.flush()?;
         }
         Ok(())
+    }
+
+    /// The evaluation columns of a CSV row (empty before the first evaluation).
+    fn eval_columns(&self) -> String {
+        match &self.eval {
+            Some(e) => format!(
+                "{},{},{},{},{},{}",
+                e.env_steps,
+                e.side,
+                e.vs_random.margin,
+                e.vs_random.margin_ci95,
+                e.vs_scripted.margin,
+                e.vs_scripted.margin_ci95
+            ),
+            None => ",,,,,".into(),
+        }
     }
 
     pub(crate) fn finish(&self) {
