@@ -20,7 +20,8 @@
 //! seeded), with a small random horizontal speed. The point ends (terminated) when the ball
 //! touches the ground: the side on whose half it lands loses (it failed to return it); or when
 //! it goes out (`|x| > L + out_margin` or `y > ceiling`): the last hitter loses, or the server if
-//! nobody has hit it. Winner `+1`, loser `-1`; a hitter whose hit sends the ball over the net
+//! nobody has hit it; or when a side hits the ball more than `max_hits_per_side` times (1)
+//! before it has been in the other half (a double hit: that side loses). Winner `+1`, loser `-1`; a hitter whose hit sends the ball over the net
 //! also gets `over_net_reward` (once per hit), as ML-Agents' `+0.1`. Net bounces are counted as
 //! `wall_bounces`. Truncated at `max_steps` with no winner.
 //!
@@ -34,7 +35,9 @@
 //! scene's units; the racket angle range is wider (±1.2 rad against 55°) so that a racket on
 //! the ground can return a vertically falling ball over the net; a racket landing from a jump
 //! stops dead instead of bouncing; the point's winner is paid `+1` (ML-Agents only punishes
-//! the loser), which makes the game zero-sum apart from the over-net shaping.
+//! the loser), which makes the game zero-sum apart from the over-net shaping; the double-hit
+//! rule (ML-Agents has none: there juggling earns nothing, here it was a safe way never to lose a
+//! point, and self-play found it, see `docs/diagnosis.md`).
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -92,6 +95,10 @@ pub struct TennisConfig {
     pub racket_start: [f32; 2],
     /// Shaping paid to a hitter whose hit sends the ball over the net (once per hit).
     pub over_net_reward: f32,
+    /// Hits a side may make before the ball goes over to the other half; one more loses the
+    /// point (a double hit, as in real tennis). 0: no limit (the game before 2026-12-17, where
+    /// juggling the ball on one's own half until the time limit was a safe way not to lose).
+    pub max_hits_per_side: u32,
     /// Solver iterations per step.
     pub solver_iterations: usize,
 }
@@ -121,6 +128,7 @@ impl Default for TennisConfig {
             serve_speed: 0.3,
             racket_start: [0.6, 1.4],
             over_net_reward: 0.1,
+            max_hits_per_side: 1,
             solver_iterations: 1,
         }
     }
@@ -176,6 +184,8 @@ pub struct Tennis {
     rackets: [Racket; 2],
     /// Whether the ball touched each racket (and the net) after the previous step.
     touching: [bool; 2],
+    /// Hits by each side since the ball was last in the other half.
+    hits_on_side: [u32; 2],
     touching_net: bool,
     last_hitter: Option<usize>,
     server: usize,
@@ -245,6 +255,7 @@ impl Tennis {
             colliders,
             rackets: [Racket::default(); 2],
             touching: [false; 2],
+            hits_on_side: [0; 2],
             touching_net: false,
             last_hitter: None,
             server: 0,
@@ -362,6 +373,7 @@ impl Game for Tennis {
         self.set_ball(Vector::new(bx, by), Vector::new(bvx, 0.0));
         self.server = server;
         self.touching = [false; 2];
+        self.hits_on_side = [0; 2];
         self.touching_net = false;
         self.last_hitter = None;
         self.bonus_pending = None;
@@ -378,8 +390,13 @@ impl Game for Tennis {
         rewards.fill(0.0);
         let mut events = Events::default();
         let (p, _) = self.ball();
-        // A hit is the start of a ball-racket contact.
+        // A hit is the start of a ball-racket contact; a side's count restarts whenever the
+        // ball is in the other half.
+        let mut double_hit = None;
         for side in 0..2 {
+            if sign(side) * p.x > 0.0 {
+                self.hits_on_side[side] = 0;
+            }
             let now = self
                 .world
                 .touching(self.ball_collider, self.colliders[side]);
@@ -387,6 +404,11 @@ impl Game for Tennis {
                 events.hits[side] += 1;
                 self.last_hitter = Some(side);
                 self.bonus_pending = Some(side);
+                self.hits_on_side[side] += 1;
+                let max = self.cfg.max_hits_per_side;
+                if max > 0 && self.hits_on_side[side] > max {
+                    double_hit = Some(side);
+                }
             }
             self.touching[side] = now;
         }
@@ -405,8 +427,9 @@ impl Game for Tennis {
         }
         self.prev_ball_x = p.x;
         let c = &self.cfg;
-        let loser = if p.x.abs() > c.half_length + c.out_margin || p.y > c.ceiling || !p.is_finite()
-        {
+        let loser = if double_hit.is_some() {
+            double_hit
+        } else if p.x.abs() > c.half_length + c.out_margin || p.y > c.ceiling || !p.is_finite() {
             Some(self.last_hitter.unwrap_or(self.server))
         } else if p.y <= c.ball_radius {
             Some(if p.x < 0.0 { 0 } else { 1 })
@@ -468,6 +491,7 @@ impl Game for Tennis {
         self.prev_ball_x = prev;
         let swap = |s: Option<usize>| s.map(|k| 1 - k);
         self.touching.swap(0, 1);
+        self.hits_on_side.swap(0, 1);
         self.last_hitter = swap(self.last_hitter);
         self.bonus_pending = swap(self.bonus_pending);
         self.winner = swap(self.winner);

@@ -185,6 +185,68 @@ fn a_racket_hit_reverses_the_ball_and_counts_once() {
     assert_eq!((events.misses, events.scores), ([1, 0], [0, 1]));
 }
 
+/// Fires the ball into racket 0's face (parked at x = -1) and steps until the contact starts.
+fn hit_racket_0(g: &mut Tennis) -> (Events, Status) {
+    // First one step with the ball clear of the racket (on the same half), so a contact ends.
+    g.set_ball(Vector::new(-0.4, 1.5), Vector::ZERO);
+    g.step(&[0.0; 6]).unwrap();
+    g.set_ball(Vector::new(-0.6, 0.3), Vector::new(-3.0, 0.0));
+    let mut events = Events::default();
+    for _ in 0..30 {
+        let s = g.step(&[0.0; 6]).unwrap();
+        events += s.events;
+        if s.events.hits[0] > 0 || s.terminated {
+            return (
+                events,
+                Status {
+                    terminated: s.terminated,
+                    truncated: s.truncated,
+                },
+            );
+        }
+    }
+    panic!("the ball never reached racket 0");
+}
+
+#[test]
+fn a_second_hit_before_the_ball_crosses_loses_the_point() {
+    // Regression: self-play agents learnt to juggle the ball on their own half until the time
+    // limit (never losing a point); a double hit now loses it, as in real tennis.
+    for (limit, faults) in [(1, true), (0, false)] {
+        let mut g = Tennis::new(TennisConfig {
+            over_net_reward: 0.0,
+            max_hits_per_side: limit,
+            ..TennisConfig::default()
+        });
+        park(&mut g);
+        g.set_racket(0, Vector::new(-1.0, 0.2), Vector::ZERO, 0.0);
+        g.server = 1;
+        let (e1, s1) = hit_racket_0(&mut g);
+        assert_eq!(e1.hits, [1, 0]);
+        assert!(!s1.terminated, "one hit is allowed");
+        let (e2, s2) = hit_racket_0(&mut g);
+        assert_eq!(e2.hits, [1, 0], "the second contact is a hit");
+        assert_eq!(s2.terminated, faults, "limit {limit}");
+        if faults {
+            assert_eq!((e2.misses, e2.scores), ([1, 0], [0, 1]), "side 0 loses");
+        }
+    }
+    // A visit to the other half restarts the count.
+    let mut g = Tennis::new(TennisConfig {
+        over_net_reward: 0.0,
+        ..TennisConfig::default()
+    });
+    park(&mut g);
+    g.set_racket(0, Vector::new(-1.0, 0.2), Vector::ZERO, 0.0);
+    g.server = 1;
+    hit_racket_0(&mut g);
+    g.set_ball(Vector::new(0.8, 1.5), Vector::ZERO);
+    g.step(&[0.0; 6]).unwrap();
+    let (e, s) = hit_racket_0(&mut g);
+    assert_eq!(e.hits, [1, 0]);
+    assert!(!s.terminated, "a new hit after the ball was over: {e:?}");
+}
+
 #[test]
 fn ball_landing_on_a_half_loses_that_side() {
     for side in 0..2 {
