@@ -66,6 +66,11 @@ impl Adam {
         &self.cfg
     }
 
+    /// Sets the learning rate of the next steps (a schedule); the moments are kept.
+    pub fn set_lr(&mut self, lr: f64) {
+        self.cfg.lr = lr;
+    }
+
     /// Steps taken.
     pub fn steps(&self) -> u64 {
         self.t

@@ -47,6 +47,8 @@ pub struct DdpgConfig {
     pub updates_per_step: f64,
     /// Exploration noise added to the actors' actions while collecting.
     pub noise: NoiseConfig,
+    /// Learning-rate schedule of both optimizers (default: constant).
+    pub lr_schedule: LrSchedule,
     /// Threads one update may use, 1 or 2: with 2, batches of at least [`PARALLEL_ROWS`] rows
     /// compute the actor's step on a second thread while the critic's runs (same results).
     pub update_threads: usize,
@@ -67,8 +69,46 @@ impl Default for DdpgConfig {
             warmup_steps: 1_000,
             updates_per_step: 0.25,
             noise: NoiseConfig::default(),
+            lr_schedule: LrSchedule::default(),
             update_threads: 2,
         }
+    }
+}
+
+/// A linear learning-rate decay over environment steps: the configured rates times a factor
+/// going from 1 to `end_factor` over `steps` (then staying there). A standard stabiliser of
+/// DDPG's late training (deviation from the paper, which states one constant rate).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LrSchedule {
+    /// Factor reached at the end of the decay (1: constant rates).
+    pub end_factor: f64,
+    /// Environment steps over which the factor decays (0: constant rates).
+    pub steps: u64,
+}
+
+impl Default for LrSchedule {
+    fn default() -> Self {
+        LrSchedule {
+            end_factor: 1.0,
+            steps: 0,
+        }
+    }
+}
+
+impl LrSchedule {
+    /// The factor after `step` environment steps.
+    pub fn factor(&self, step: u64) -> f64 {
+        if self.steps == 0 {
+            return 1.0;
+        }
+        let f = (step as f64 / self.steps as f64).min(1.0);
+        1.0 + (self.end_factor - 1.0) * f
+    }
+
+    /// Whether the rates change at all.
+    pub fn is_constant(&self) -> bool {
+        self.steps == 0 || self.end_factor == 1.0
     }
 }
 
@@ -99,6 +139,12 @@ impl DdpgConfig {
         }
         if self.batch_size == 0 {
             return bad("batch_size must be at least 1".into());
+        }
+        let f = self.lr_schedule.end_factor;
+        if !(f.is_finite() && f >= 0.0) {
+            return bad(format!(
+                "lr_schedule.end_factor must be a finite number >= 0, got {f}"
+            ));
         }
         for (n, a) in [
             ("actor_adam", &self.actor_adam),
@@ -331,6 +377,27 @@ mod tests {
     use super::*;
     use crate::replay::Transition;
     use spac_env::GameKind;
+
+    #[test]
+    fn lr_schedule_by_hand() {
+        let s = LrSchedule {
+            end_factor: 0.1,
+            steps: 1000,
+        };
+        // Linear from 1 to 0.1: halfway 0.55, then constant.
+        assert!((s.factor(0) - 1.0).abs() < 1e-12);
+        assert!((s.factor(500) - 0.55).abs() < 1e-12);
+        assert!((s.factor(1000) - 0.1).abs() < 1e-12 && (s.factor(5000) - 0.1).abs() < 1e-12);
+        assert!(LrSchedule::default().is_constant() && LrSchedule::default().factor(7) == 1.0);
+        let bad = DdpgConfig {
+            lr_schedule: LrSchedule {
+                end_factor: f64::NAN,
+                steps: 10,
+            },
+            ..DdpgConfig::default()
+        };
+        assert!(bad.validate().is_err());
+    }
 
     #[test]
     fn td_target_by_hand() {

@@ -393,18 +393,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
             } => {
                 anyhow::ensure!(envs > 0, "--envs must be at least 1");
-                anyhow::ensure!(
-                    seconds.is_finite() && seconds > 0.0,
-                    "--seconds must be a positive number"
-                );
-                let games = if games.is_empty() {
-                    GameKind::ALL.to_vec()
-                } else {
-                    games
-                };
+                let (games, time) = bench_games(games, seconds)?;
                 for g in games {
-                    let r = crate::bench::games(g, envs, Duration::from_secs_f64(seconds), seed)?;
-                    println!("{}", r.line());
+                    println!("{}", crate::bench::games(g, envs, time, seed)?.line());
                 }
             }
             BenchWhat::Train {
@@ -412,18 +403,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 seconds,
                 seed,
             } => {
-                anyhow::ensure!(
-                    seconds.is_finite() && seconds > 0.0,
-                    "--seconds must be a positive number"
-                );
-                let games = if games.is_empty() {
-                    GameKind::ALL.to_vec()
-                } else {
-                    games
-                };
+                let (games, time) = bench_games(games, seconds)?;
                 for g in games {
-                    let r = crate::bench::train(g, Duration::from_secs_f64(seconds), seed)?;
-                    println!("{}", r.line());
+                    println!("{}", crate::bench::train(g, time, seed)?.line());
                 }
             }
             BenchWhat::Model { batches, updates } => {
@@ -468,4 +450,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         },
     }
     Ok(())
+}
+
+/// The games a `spac bench` command measures (all when none is named) and its checked time.
+fn bench_games(games: Vec<GameKind>, seconds: f64) -> anyhow::Result<(Vec<GameKind>, Duration)> {
+    anyhow::ensure!(
+        seconds.is_finite() && seconds > 0.0,
+        "--seconds must be a positive number"
+    );
+    let games = if games.is_empty() {
+        GameKind::ALL.to_vec()
+    } else {
+        games
+    };
+    Ok((games, Duration::from_secs_f64(seconds)))
 }

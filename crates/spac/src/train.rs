@@ -17,6 +17,7 @@
 //! the terminal's process group and they stop the same way, keeping the checkpoints.
 
 pub mod config;
+mod evaluate;
 mod metrics;
 
 use std::path::{Path, PathBuf};
@@ -29,6 +30,7 @@ use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
 
 pub use config::TrainConfig;
+use evaluate::{fetch_policy, leader, wait_for};
 use metrics::Metrics;
 
 /// Arguments of `spac train`.
@@ -557,48 +559,4 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         replacements: standings.history.len() as u64,
         evaluation,
     })
-}
-
-/// The side ahead over the league's window (side 0 on a tie or without standings): the one
-/// whose policy represents the run.
-fn leader(standings: Option<&v1::StandingsResponse>) -> usize {
-    let m = |i: usize| {
-        standings
-            .and_then(|s| s.window_means.get(i).copied())
-            .filter(|v| v.is_finite())
-            .unwrap_or(0.0)
-    };
-    usize::from(m(1) > m(0))
-}
-
-/// The learner's current policy of `side`.
-async fn fetch_policy(
-    lc: &mut v1::learner_client::LearnerClient<spac_rpc::Channel>,
-    run_id: &str,
-    side: usize,
-) -> anyhow::Result<spac_core::PolicySnapshot> {
-    let p = lc
-        .get_policy(v1::LearnerPolicyRequest {
-            run_id: run_id.to_string(),
-            side: side as i32,
-        })
-        .await?
-        .into_inner();
-    Ok(spac_proto::snapshot_from_wire(&p)?.1)
-}
-
-/// The running evaluation's result (`None` if none runs or it failed), polled without blocking
-/// the runtime.
-async fn wait_for(evaluator: &mut spac_model::Evaluator) -> Option<spac_model::Evaluation> {
-    while evaluator.is_busy() {
-        match evaluator.poll() {
-            Some(Ok(e)) => return Some(e),
-            Some(Err(e)) => {
-                tracing::warn!(error = %e, "evaluation failed");
-                return None;
-            }
-            None => tokio::time::sleep(Duration::from_millis(20)).await,
-        }
-    }
-    None
 }

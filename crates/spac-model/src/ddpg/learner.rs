@@ -130,6 +130,15 @@ impl SelfPlayLearner for DdpgLearner {
             return Ok(None);
         }
         self.update_credit += cfg.updates_per_step * envs as f64;
+        if !cfg.lr_schedule.is_constant() {
+            let f = cfg.lr_schedule.factor(self.steps);
+            let (a, c) = (cfg.actor_adam.lr * f, cfg.critic_adam.lr * f);
+            for side in 0..SIDES {
+                let s = self.ddpg.side_mut(side);
+                s.actor_opt.set_lr(a);
+                s.critic_opt.set_lr(c);
+            }
+        }
         let mut stats = LearnStats::default();
         while self.update_credit >= 1.0 {
             self.update_credit -= 1.0;
