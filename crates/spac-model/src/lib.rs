@@ -37,7 +37,7 @@ pub mod replay;
 pub mod selfplay;
 
 pub use critic::CriticInput;
-pub use ddpg::{Ddpg, DdpgConfig, UpdateStats};
+pub use ddpg::{Ddpg, DdpgConfig, LrSchedule, UpdateStats};
 pub use distributed::{Algo, AlgoConfig, Behavior, Segment, Trainer, new_trainer};
 pub use error::{ModelError, Result};
 pub use evaluator::{EvalConfig, EvalRequest, Evaluation, Evaluator};

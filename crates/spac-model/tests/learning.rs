@@ -68,3 +68,54 @@ fn spac_ddpg_learns_push_and_a_broken_learner_does_not() {
         "a learner with zero learning rates must not reach the bar, got {broken:.2}"
     );
 }
+
+#[test]
+fn the_learning_rate_schedule_reaches_both_sides_optimizers() {
+    // Decay to a tenth over 4,000 steps: after 2,000 steps the rates are 0.55 of the configured
+    // ones, after 6,000 a tenth; a constant schedule leaves them alone.
+    let spec = GameKind::Push.spec();
+    let cfg = DdpgConfig {
+        warmup_steps: 100,
+        lr_schedule: spac_model::LrSchedule {
+            end_factor: 0.1,
+            steps: 4_000,
+        },
+        ..DdpgConfig::default()
+    };
+    let (a0, c0) = (cfg.actor_adam.lr, cfg.critic_adam.lr);
+    let mut learner = DdpgLearner::new(&spec, cfg.clone(), 3).unwrap();
+    let mut sp = selfplay::SelfPlay::new(
+        GameKind::Push,
+        &spec,
+        &SelfPlayConfig {
+            envs: 8,
+            env_steps: 6_000,
+            replacement: ReplacementConfig::default(),
+            seed: 3,
+        },
+    )
+    .unwrap();
+    let rates = |l: &DdpgLearner| -> Vec<(f64, f64)> {
+        (0..2)
+            .map(|s| {
+                let side = l.ddpg().side(s);
+                (side.actor_opt.config().lr, side.critic_opt.config().lr)
+            })
+            .collect()
+    };
+    for (until, f) in [(2_000u64, 0.55), (6_000, 0.1)] {
+        sp.advance(&mut learner, until, |_| {}).unwrap();
+        // The factor at the last recorded step (the loop stops at a whole vector step).
+        let want = cfg.lr_schedule.factor(learner.steps());
+        assert!((want - f).abs() < 0.01, "{want} vs {f}");
+        for (a, c) in rates(&learner) {
+            assert!(
+                (a - a0 * want).abs() < 1e-12 && (c - c0 * want).abs() < 1e-12,
+                "{a} {c}"
+            );
+        }
+    }
+    let mut constant = DdpgLearner::new(&spec, DdpgConfig::default(), 3).unwrap();
+    sp.advance(&mut constant, 7_000, |_| {}).unwrap();
+    assert!(rates(&constant).iter().all(|&(a, c)| a == a0 && c == c0));
+}
