@@ -108,9 +108,31 @@ fn games_lists_every_game_with_sizes() {
     }
 }
 
+/// Runs `spac bench ...` and returns its lines starting with `prefix`, checking there are `n`.
+fn bench_lines(args: &[&str], prefix: &str, n: usize) -> Vec<String> {
+    let o = run(args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<String> = s
+        .lines()
+        .filter(|l| l.starts_with(prefix))
+        .map(str::to_string)
+        .collect();
+    assert_eq!(lines.len(), n, "{s}");
+    lines
+}
+
+/// The number after `key` (e.g. `env_steps_per_s=`) in a `spac bench` line.
+fn field(line: &str, key: &str) -> f64 {
+    line.split_whitespace()
+        .find_map(|kv| kv.strip_prefix(key))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no {key} in {line}"))
+}
+
 #[test]
 fn bench_games_prints_machine_readable_lines() {
-    let o = run(&[
+    let args = [
         "bench",
         "games",
         "--game",
@@ -121,25 +143,14 @@ fn bench_games_prints_machine_readable_lines() {
         "4",
         "--seconds",
         "0.2",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let s = String::from_utf8_lossy(&o.stdout);
-    let lines: Vec<&str> = s
-        .lines()
-        .filter(|l| l.starts_with("bench games "))
-        .collect();
-    assert_eq!(lines.len(), 2, "{s}");
+    ];
+    let lines = bench_lines(&args, "bench games ", 2);
     for (line, game) in lines.iter().zip(["push", "soccer"]) {
         assert!(
             line.starts_with(&format!("bench games game={game} env_steps_per_s=")),
             "{line}"
         );
-        let rate: f64 = line
-            .split_whitespace()
-            .find_map(|kv| kv.strip_prefix("env_steps_per_s="))
-            .and_then(|v| v.parse().ok())
-            .unwrap_or_else(|| panic!("no rate in {line}"));
-        assert!(rate > 100.0, "{line}");
+        assert!(field(line, "env_steps_per_s=") > 100.0, "{line}");
     }
     let o = run(&["bench", "games", "--envs", "0"]);
     assert!(!o.status.success());
@@ -148,7 +159,7 @@ fn bench_games_prints_machine_readable_lines() {
 
 #[test]
 fn bench_train_prints_one_line_per_game_at_its_preset() {
-    let o = run(&[
+    let args = [
         "bench",
         "train",
         "--game",
@@ -157,14 +168,8 @@ fn bench_train_prints_one_line_per_game_at_its_preset() {
         "pong",
         "--seconds",
         "0.2",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let s = String::from_utf8_lossy(&o.stdout);
-    let lines: Vec<&str> = s
-        .lines()
-        .filter(|l| l.starts_with("bench train "))
-        .collect();
-    assert_eq!(lines.len(), 2, "{s}");
+    ];
+    let lines = bench_lines(&args, "bench train ", 2);
     for (line, (game, algo)) in lines
         .iter()
         .zip([("push", "spac-ddpg"), ("pong", "spac-ppo")])
@@ -173,15 +178,11 @@ fn bench_train_prints_one_line_per_game_at_its_preset() {
             line.contains(&format!("game={game} algo={algo} ")),
             "{line}"
         );
-        let field = |k: &str| -> f64 {
-            line.split(' ')
-                .find_map(|f| f.strip_prefix(k))
-                .unwrap()
-                .parse()
-                .unwrap()
-        };
-        assert!(field("env_steps_per_s=") > 0.0, "{line}");
-        assert!(field("updates_per_s=") > 0.0, "training happened: {line}");
+        assert!(field(line, "env_steps_per_s=") > 0.0, "{line}");
+        assert!(
+            field(line, "updates_per_s=") > 0.0,
+            "training happened: {line}"
+        );
     }
     let o = run(&["bench", "train", "--seconds", "0"]);
     assert!(!o.status.success());
