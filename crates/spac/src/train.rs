@@ -237,10 +237,10 @@ impl Role {
     }
 }
 
-/// Mean returns of the policy in `path` and of a random policy over 50 episodes of `game`.
 /// Runs `spac train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     let (mut cfg, resume) = resolve(&a)?;
+    cfg.eval.validate()?;
     crate::logging::set_context("", &cfg.run_id, "");
     let dir = cfg.runs_dir.join(&cfg.run_id);
     std::fs::create_dir_all(dir.join("logs"))
@@ -273,7 +273,6 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     cfg.worker.noise = cfg.learner.model.ddpg.noise.clone();
     write_toml(&dir.join("config.toml"), &cfg)?;
     crate::roles::log_config("train", &cfg);
-    cfg.eval.validate()?;
     let summary = crate::roles::runtime(2)?.block_on(run(cfg, dir, a.no_progress))?;
     match &summary.evaluation {
         Some(e) => {
@@ -487,20 +486,21 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         })
         .await?
         .into_inner();
-    // The final evaluation of the leading side, on the evaluation thread (CPU work stays off
-    // the runtime): first the periodic one still running, if any.
-    let final_standings = league_client
+    learner.stop(Duration::from_secs(120)).await;
+    let standings = league_client
         .standings(v1::StandingsRequest {
             run_id: cfg.run_id.clone(),
         })
-        .await
-        .ok()
-        .map(|r| r.into_inner());
-    let side = leader(final_standings.as_ref());
-    let mut evaluation = None;
+        .await?
+        .into_inner();
+    league.stop(Duration::from_secs(30)).await;
+    // The final evaluation of the leading side, from the snapshot fetched above, on the
+    // evaluation thread (CPU work stays off the runtime); first the periodic one still running.
     if let Some(e) = wait_for(&mut evaluator).await {
         metrics.evaluation(e)?;
     }
+    let side = leader(Some(&standings));
+    let mut evaluation = None;
     if let Some(snapshot) = finals[side].take()
         && evaluator.submit(spac_model::EvalRequest {
             env_steps: st.env_steps,
@@ -514,14 +514,6 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
             metrics.evaluation(e.clone())?;
         }
     }
-    learner.stop(Duration::from_secs(120)).await;
-    let standings = league_client
-        .standings(v1::StandingsRequest {
-            run_id: cfg.run_id.clone(),
-        })
-        .await?
-        .into_inner();
-    league.stop(Duration::from_secs(30)).await;
     metrics.update(Some(&st), Some(&standings), started.elapsed(), true)?;
     metrics.finish();
     let elapsed = started.elapsed().as_secs_f64();
