@@ -49,6 +49,11 @@ pub struct DdpgConfig {
     pub noise: NoiseConfig,
     /// Learning-rate schedule of both optimizers (default: constant).
     pub lr_schedule: LrSchedule,
+    /// Steps of the TD targets (1: the paper's one-step targets). With `n > 1` the critic
+    /// regresses `Σ_{k<n} γ^k r_{t+k} + γ^n Q'(S_{t+n}, a'_{t+n})` ([`crate::nstep`]): a
+    /// documented deviation, applied to every arm alike, that carries a sparse end-of-point
+    /// reward back `n` steps per backup instead of one.
+    pub n_step: usize,
     /// Threads one update may use, 1 or 2: with 2, batches of at least [`PARALLEL_ROWS`] rows
     /// compute the actor's step on a second thread while the critic's runs (same results).
     pub update_threads: usize,
@@ -70,6 +75,7 @@ impl Default for DdpgConfig {
             updates_per_step: 0.25,
             noise: NoiseConfig::default(),
             lr_schedule: LrSchedule::default(),
+            n_step: 1,
             update_threads: 2,
         }
     }
@@ -139,6 +145,9 @@ impl DdpgConfig {
         }
         if self.batch_size == 0 {
             return bad("batch_size must be at least 1".into());
+        }
+        if !(1..=64).contains(&self.n_step) {
+            return bad(format!("n_step must be in 1..=64, got {}", self.n_step));
         }
         let f = self.lr_schedule.end_factor;
         if !(f.is_finite() && f >= 0.0) {
@@ -234,6 +243,8 @@ pub struct Ddpg {
     idx: Vec<usize>,
     batch: Batch,
     helper: helper::Helper,
+    /// `γ^k` for `k < n_step`: an `h`-step transition's `not_done` factor is `γ^(h-1)`.
+    gamma_pow: Vec<f32>,
 }
 
 fn new_side(
@@ -271,7 +282,11 @@ impl Ddpg {
             new_side(spec, &cfg, &mut rng, &device)?,
             new_side(spec, &cfg, &mut rng, &device)?,
         ];
+        let gamma_pow = (0..cfg.n_step)
+            .map(|k| (cfg.gamma as f32).powi(k as i32))
+            .collect();
         Ok(Ddpg {
+            gamma_pow,
             spec: spec.clone(),
             cfg,
             sides,
@@ -584,6 +599,38 @@ mod tests {
         let (one, two) = (run(1), run(2));
         assert!(two.0.iter().all(|s| s.critic_loss.is_finite()));
         assert_eq!(one, two);
+    }
+
+    #[test]
+    fn an_h_step_transition_bootstraps_with_gamma_to_the_h() {
+        // The same transitions stored with horizon 1 and 3: with γ = 1 the targets agree, with
+        // γ = 0.5 they must not (γ^3 Q' instead of γ Q'), so the horizon reaches the target.
+        let spec = GameKind::Push.spec();
+        let one = filled_replay(&spec, 32);
+        let mut three = ReplayBuffer::new(&spec, 32).unwrap();
+        for i in 0..one.len() {
+            three.push_n(&one.get(i), 3).unwrap();
+        }
+        let loss = |rb: &ReplayBuffer, gamma: f64| {
+            let cfg = DdpgConfig {
+                gamma,
+                n_step: 3,
+                batch_size: 32,
+                ..DdpgConfig::default()
+            };
+            Ddpg::new(&spec, cfg, 5)
+                .unwrap()
+                .update(0, rb)
+                .unwrap()
+                .critic_loss
+        };
+        assert_eq!(loss(&one, 1.0), loss(&three, 1.0));
+        assert_ne!(loss(&one, 0.5), loss(&three, 0.5));
+        let bad = DdpgConfig {
+            n_step: 0,
+            ..DdpgConfig::default()
+        };
+        assert!(bad.validate().is_err());
     }
 
     #[test]

@@ -288,17 +288,37 @@ impl Trainer for DdpgTrainer {
 
     fn ingest(&mut self, seg: &Segment<'_>) -> Result<Option<LearnStats>> {
         seg.check(self.inner.spec(), false)?;
-        // Off-policy: the whole segment is one batch of independent transitions.
-        self.inner.record(&Experience {
-            obs: seg.obs,
-            extra: seg.extra,
-            actions: seg.actions,
-            rewards: seg.rewards,
-            next_obs: seg.next_obs,
-            next_extra: seg.next_extra,
-            terminated: seg.terminated,
-            truncated: seg.truncated,
-        })
+        // Off-policy: the segment's steps go to the replay buffer, each environment one n-step
+        // stream; the streams end with the segment (the next segment may come from another
+        // worker), so what waits for its n-step return is flushed with a shorter horizon.
+        let spec = self.inner.spec();
+        let (od, ed, ad, np) = (
+            spec.players * spec.obs_dim,
+            SIDES * spec.extra_state_dim,
+            spec.joint_action_dim(),
+            spec.players,
+        );
+        let e = seg.envs;
+        for s in 0..seg.steps {
+            let rows = s * e..(s + 1) * e;
+            let exp = Experience {
+                obs: &seg.obs[rows.start * od..rows.end * od],
+                extra: &seg.extra[rows.start * ed..rows.end * ed],
+                actions: &seg.actions[rows.start * ad..rows.end * ad],
+                rewards: &seg.rewards[rows.start * np..rows.end * np],
+                next_obs: &seg.next_obs[rows.start * od..rows.end * od],
+                next_extra: &seg.next_extra[rows.start * ed..rows.end * ed],
+                terminated: &seg.terminated[rows.clone()],
+                truncated: &seg.truncated[rows],
+            };
+            if let Err(err) = self.inner.store(&exp, 0) {
+                // Keep what was good; nothing of this segment may wait into the next one.
+                self.inner.flush()?;
+                return Err(err);
+            }
+        }
+        self.inner.flush()?;
+        self.inner.train(seg.steps * e)
     }
 
     fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {

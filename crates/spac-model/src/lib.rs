@@ -32,6 +32,7 @@ pub mod evaluator;
 pub mod inference;
 pub mod nets;
 pub mod noise;
+pub mod nstep;
 pub mod ppo;
 pub mod replay;
 pub mod selfplay;

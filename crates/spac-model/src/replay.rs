@@ -45,6 +45,7 @@ pub struct ReplayBuffer {
     next_obs: Vec<f32>,
     next_extra: Vec<f32>,
     terminated: Vec<f32>,
+    horizon: Vec<u32>,
 }
 
 /// Column widths of one entry.
@@ -76,6 +77,7 @@ impl ReplayBuffer {
             next_obs: Vec::new(),
             next_extra: Vec::new(),
             terminated: Vec::new(),
+            horizon: Vec::new(),
         })
     }
 
@@ -104,9 +106,14 @@ impl ReplayBuffer {
         self.capacity
     }
 
-    /// Adds a transition (overwriting the oldest when full). Wrong lengths or non-finite values
-    /// are rejected and nothing is stored.
+    /// Adds a one-step transition (overwriting the oldest when full). Wrong lengths or
+    /// non-finite values are rejected and nothing is stored.
     pub fn push(&mut self, t: &Transition<'_>) -> Result<()> {
+        self.push_n(t, 1)
+    }
+
+    /// Checks a transition's lengths and values as [`ReplayBuffer::push`] does, storing nothing.
+    pub fn check(&self, t: &Transition<'_>) -> Result<()> {
         let w = self.widths();
         check_len("transition obs", t.obs.len(), w.obs)?;
         check_len("transition next_obs", t.next_obs.len(), w.obs)?;
@@ -127,6 +134,20 @@ impl ReplayBuffer {
                 "transition holds NaN or infinity; it was not stored".into(),
             ));
         }
+        Ok(())
+    }
+
+    /// Adds an `horizon`-step transition (see [`crate::nstep`]): its rewards are the discounted
+    /// sum over `horizon` steps and its next state is `horizon` steps later, so a learner
+    /// bootstraps with `γ^horizon`. Rejected like [`ReplayBuffer::push`].
+    pub fn push_n(&mut self, t: &Transition<'_>, horizon: u32) -> Result<()> {
+        self.check(t)?;
+        if horizon == 0 {
+            return Err(crate::ModelError::Config(
+                "a transition's horizon must be at least 1 step".into(),
+            ));
+        }
+        let w = self.widths();
         let term = if t.terminated { 1.0 } else { 0.0 };
         if self.len < self.capacity {
             self.obs.extend_from_slice(t.obs);
@@ -136,6 +157,7 @@ impl ReplayBuffer {
             self.next_obs.extend_from_slice(t.next_obs);
             self.next_extra.extend_from_slice(t.next_extra);
             self.terminated.push(term);
+            self.horizon.push(horizon);
             self.len += 1;
         } else {
             let i = self.next;
@@ -146,6 +168,7 @@ impl ReplayBuffer {
             self.next_obs[i * w.obs..(i + 1) * w.obs].copy_from_slice(t.next_obs);
             self.next_extra[i * w.extra..(i + 1) * w.extra].copy_from_slice(t.next_extra);
             self.terminated[i] = term;
+            self.horizon[i] = horizon;
         }
         self.next = (self.next + 1) % self.capacity;
         Ok(())
@@ -158,6 +181,11 @@ impl ReplayBuffer {
             return;
         }
         out.extend((0..n).map(|_| rng.random_range(0..self.len)));
+    }
+
+    /// Steps spanned by entry `i` (1 unless it came from [`crate::nstep::NStep`]).
+    pub fn horizon(&self, i: usize) -> u32 {
+        self.horizon[i]
     }
 
     /// Entry `i` as a borrowed transition.

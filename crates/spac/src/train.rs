@@ -30,7 +30,8 @@ use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
 
 pub use config::TrainConfig;
-use evaluate::{fetch_policy, leader, wait_for};
+pub use evaluate::BestRecord;
+use evaluate::{Best, fetch_policy, leader, wait_for};
 use metrics::Metrics;
 
 /// Arguments of `spac train`.
@@ -84,6 +85,9 @@ pub struct TrainSummary {
     pub replacements: u64,
     /// The final evaluation of the champion against random and scripted opponents.
     pub evaluation: Option<spac_model::Evaluation>,
+    /// The best policy of the periodic evaluations against the scripted player
+    /// (`policies/best.safetensors`) and its re-check on fresh episodes.
+    pub best: Option<(BestRecord, Option<spac_model::Evaluation>)>,
 }
 
 fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
@@ -302,6 +306,39 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
         }
         None => tracing::warn!("the final policy could not be evaluated"),
     }
+    if let Some((rec, recheck)) = &summary.best {
+        println!(
+            "best policy of the evaluations: side {}, v{} at {} env steps, vs scripted {:+.3} ± {:.3} \
+             on the {} episodes that selected it\n  saved as {}",
+            rec.side,
+            rec.version,
+            rec.env_steps,
+            rec.vs_scripted_margin,
+            rec.vs_scripted_ci95,
+            rec.episodes,
+            summary.dir.join("policies/best.safetensors").display()
+        );
+        if let Some(e) = recheck {
+            let r = &e.vs_scripted;
+            println!(
+                "  re-checked on {} fresh episodes: vs scripted {:+.3} ± {:.3} ({} won, {} drawn, {} lost){}, \
+                 vs random {:+.3} ± {:.3}",
+                r.a.episodes,
+                r.margin,
+                r.margin_ci95,
+                r.a.wins,
+                r.a.draws,
+                r.a.losses,
+                if r.a_significantly_better() {
+                    ", significantly better"
+                } else {
+                    ""
+                },
+                e.vs_random.margin,
+                e.vs_random.margin_ci95
+            );
+        }
+    }
     Ok(summary)
 }
 
@@ -398,6 +435,7 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
     let mut evaluator =
         spac_model::Evaluator::spawn(game, spac_env::derive_seed(cfg.seed, 0xe7a1, 0))?;
+    let mut best = Best::open(&dir.join("policies"))?;
     let every = cfg.eval.interval(cfg.env_steps);
     let mut next_eval = (start_steps / every + 1) * every;
     let started = Instant::now();
@@ -428,7 +466,18 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
             .map(|r| r.into_inner());
         if let Some(r) = evaluator.poll() {
             match r {
-                Ok(e) => metrics.evaluation(e)?,
+                Ok(e) => {
+                    if best.observe(&e)? {
+                        tracing::info!(
+                            env_steps = e.env_steps,
+                            side = e.side,
+                            version = e.version,
+                            vs_scripted = e.vs_scripted.margin,
+                            "new best policy against scripted"
+                        );
+                    }
+                    metrics.evaluation(e)?
+                }
                 Err(e) => tracing::warn!(error = %e, "evaluation failed"),
             }
         }
@@ -441,6 +490,7 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
             let side = leader(standings.as_ref());
             match fetch_policy(&mut lc, &cfg.run_id, side).await {
                 Ok(snapshot) => {
+                    best.submitted(snapshot.clone());
                     evaluator.submit(spac_model::EvalRequest {
                         env_steps: st.env_steps,
                         side,
@@ -497,11 +547,16 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     // The final evaluation of the leading side, from the snapshot fetched above, on the
     // evaluation thread (CPU work stays off the runtime); first the periodic one still running.
     if let Some(e) = wait_for(&mut evaluator).await {
+        best.observe(&e)?;
         metrics.evaluation(e)?;
     }
     let side = leader(Some(&standings));
     let mut evaluation = None;
     if let Some(snapshot) = finals[side].take()
+        && {
+            best.submitted(snapshot.clone());
+            true
+        }
         && evaluator.submit(spac_model::EvalRequest {
             env_steps: st.env_steps,
             side,
@@ -511,8 +566,27 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     {
         evaluation = wait_for(&mut evaluator).await;
         if let Some(e) = &evaluation {
+            best.observe(e)?;
             metrics.evaluation(e.clone())?;
         }
+    }
+    // The best policy's margin on the episodes that selected it is biased upwards: re-check it
+    // on episodes no selection has seen (another evaluation seed).
+    let mut best_summary = None;
+    if let (Some(rec), Some(snapshot)) = (best.record.clone(), best.snapshot.clone()) {
+        let mut fresh =
+            spac_model::Evaluator::spawn(game, spac_env::derive_seed(cfg.seed, 0xbe57, 1))?;
+        let recheck = if fresh.submit(spac_model::EvalRequest {
+            env_steps: rec.env_steps,
+            side: rec.side,
+            snapshot,
+            episodes: cfg.eval.final_episodes,
+        }) {
+            wait_for(&mut fresh).await
+        } else {
+            None
+        };
+        best_summary = Some((rec, recheck));
     }
     metrics.update(Some(&st), Some(&standings), started.elapsed(), true)?;
     metrics.finish();
@@ -550,5 +624,6 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         episodes: standings.episodes,
         replacements: standings.history.len() as u64,
         evaluation,
+        best: best_summary,
     })
 }

@@ -67,8 +67,10 @@ impl Ddpg {
         }
         let e = spec.extra_state_dim;
         let mut r = 0;
+        let gamma_pow = &self.gamma_pow;
         for &i in &self.idx {
             let t = replay.get(i);
+            let h = (replay.horizon(i) as usize).min(gamma_pow.len());
             for q in 0..2 {
                 for p in spec.players_of(q) {
                     b.next_obs[q].extend_from_slice(&t.next_obs[p * od..(p + 1) * od]);
@@ -91,7 +93,9 @@ impl Ddpg {
                 );
                 b.own_obs.extend_from_slice(&t.obs[p * od..(p + 1) * od]);
                 b.rewards.push(t.rewards[p]);
-                b.not_done.push(if t.terminated { 0.0 } else { 1.0 });
+                // y = r + γ · not_done · Q': an h-step transition bootstraps with γ^h.
+                b.not_done
+                    .push(if t.terminated { 0.0 } else { gamma_pow[h - 1] });
                 r += 1;
             }
         }

@@ -10,6 +10,7 @@ use crate::checkpoint::deterministic_snapshot;
 use crate::ddpg::{Ddpg, DdpgConfig};
 use crate::inference::FastActor;
 use crate::noise::Noise;
+use crate::nstep::NStep;
 use crate::replay::{ReplayBuffer, Transition};
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
 use spac_core::PolicyVersion;
@@ -19,6 +20,7 @@ use spac_core::PolicyVersion;
 pub struct DdpgLearner {
     ddpg: Ddpg,
     replay: ReplayBuffer,
+    nstep: NStep,
     noise: Option<Noise>,
     rng: Pcg64Mcg,
     steps: u64,
@@ -31,7 +33,9 @@ impl DdpgLearner {
     /// A learner for `spec`, networks and noise seeded from `seed`.
     pub fn new(spec: &GameSpec, cfg: DdpgConfig, seed: u64) -> Result<DdpgLearner> {
         let replay = ReplayBuffer::new(spec, cfg.replay_capacity)?;
+        let nstep = NStep::new(cfg.n_step, cfg.gamma, &replay);
         Ok(DdpgLearner {
+            nstep,
             ddpg: Ddpg::new(spec, cfg, derive_seed(seed, 0xdd9, 0))?,
             replay,
             noise: None,
@@ -61,6 +65,80 @@ impl DdpgLearner {
     /// Environment steps recorded.
     pub fn steps(&self) -> u64 {
         self.steps
+    }
+
+    /// Stores one step of `exp.terminated.len()` environments, environment `i` being n-step
+    /// stream `first_stream + i`, and resets the exploration noise where an episode ended.
+    pub(crate) fn store(&mut self, exp: &Experience<'_>, first_stream: usize) -> Result<()> {
+        let spec = self.ddpg.spec();
+        let envs = exp.terminated.len();
+        let (od, ed, ad, np) = (
+            spec.players * spec.obs_dim,
+            SIDES * spec.extra_state_dim,
+            spec.joint_action_dim(),
+            spec.players,
+        );
+        for i in 0..envs {
+            let ended = exp.terminated[i] || exp.truncated[i];
+            let t = Transition {
+                obs: &exp.obs[i * od..(i + 1) * od],
+                extra: &exp.extra[i * ed..(i + 1) * ed],
+                actions: &exp.actions[i * ad..(i + 1) * ad],
+                rewards: &exp.rewards[i * np..(i + 1) * np],
+                next_obs: &exp.next_obs[i * od..(i + 1) * od],
+                next_extra: &exp.next_extra[i * ed..(i + 1) * ed],
+                terminated: exp.terminated[i],
+            };
+            self.nstep
+                .push(first_stream + i, &t, ended, &mut self.replay)?;
+            if ended && let Some(n) = &mut self.noise {
+                n.reset(i * ad..(i + 1) * ad);
+            }
+        }
+        Ok(())
+    }
+
+    /// Moves every transition still waiting for its n-step return into the replay buffer (the
+    /// streams are cut there: their next steps will not follow).
+    pub(crate) fn flush(&mut self) -> Result<()> {
+        self.nstep.flush_all(&mut self.replay)
+    }
+
+    /// Counts `envs` new environment steps and runs the updates they are due.
+    pub(crate) fn train(&mut self, envs: usize) -> Result<Option<LearnStats>> {
+        self.steps += envs as u64;
+        let cfg = self.ddpg.config();
+        if self.steps < cfg.warmup_steps || self.replay.is_empty() {
+            return Ok(None);
+        }
+        self.update_credit += cfg.updates_per_step * envs as f64;
+        if !cfg.lr_schedule.is_constant() {
+            let f = cfg.lr_schedule.factor(self.steps);
+            let (a, c) = (cfg.actor_adam.lr * f, cfg.critic_adam.lr * f);
+            for side in 0..SIDES {
+                let s = self.ddpg.side_mut(side);
+                s.actor_opt.set_lr(a);
+                s.critic_opt.set_lr(c);
+            }
+        }
+        let mut stats = LearnStats::default();
+        while self.update_credit >= 1.0 {
+            self.update_credit -= 1.0;
+            for side in 0..SIDES {
+                let s = self.ddpg.update(side, &self.replay)?;
+                stats.updates += 1;
+                stats.critic_loss += s.critic_loss;
+                stats.actor_loss += s.actor_loss;
+                stats.q_mean += s.q_mean;
+            }
+        }
+        if stats.updates == 0 {
+            return Ok(None);
+        }
+        stats.critic_loss /= stats.updates as f32;
+        stats.actor_loss /= stats.updates as f32;
+        stats.q_mean /= stats.updates as f32;
+        Ok(Some(stats))
     }
 }
 
@@ -100,63 +178,8 @@ impl SelfPlayLearner for DdpgLearner {
     }
 
     fn record(&mut self, exp: &Experience<'_>) -> Result<Option<LearnStats>> {
-        let spec = self.ddpg.spec().clone();
-        let envs = exp.terminated.len();
-        let (od, ed, ad, np) = (
-            spec.players * spec.obs_dim,
-            SIDES * spec.extra_state_dim,
-            spec.joint_action_dim(),
-            spec.players,
-        );
-        for i in 0..envs {
-            self.replay.push(&Transition {
-                obs: &exp.obs[i * od..(i + 1) * od],
-                extra: &exp.extra[i * ed..(i + 1) * ed],
-                actions: &exp.actions[i * ad..(i + 1) * ad],
-                rewards: &exp.rewards[i * np..(i + 1) * np],
-                next_obs: &exp.next_obs[i * od..(i + 1) * od],
-                next_extra: &exp.next_extra[i * ed..(i + 1) * ed],
-                terminated: exp.terminated[i],
-            })?;
-            if (exp.terminated[i] || exp.truncated[i])
-                && let Some(n) = &mut self.noise
-            {
-                n.reset(i * ad..(i + 1) * ad);
-            }
-        }
-        self.steps += envs as u64;
-        let cfg = self.ddpg.config();
-        if self.steps < cfg.warmup_steps {
-            return Ok(None);
-        }
-        self.update_credit += cfg.updates_per_step * envs as f64;
-        if !cfg.lr_schedule.is_constant() {
-            let f = cfg.lr_schedule.factor(self.steps);
-            let (a, c) = (cfg.actor_adam.lr * f, cfg.critic_adam.lr * f);
-            for side in 0..SIDES {
-                let s = self.ddpg.side_mut(side);
-                s.actor_opt.set_lr(a);
-                s.critic_opt.set_lr(c);
-            }
-        }
-        let mut stats = LearnStats::default();
-        while self.update_credit >= 1.0 {
-            self.update_credit -= 1.0;
-            for side in 0..SIDES {
-                let s = self.ddpg.update(side, &self.replay)?;
-                stats.updates += 1;
-                stats.critic_loss += s.critic_loss;
-                stats.actor_loss += s.actor_loss;
-                stats.q_mean += s.q_mean;
-            }
-        }
-        if stats.updates == 0 {
-            return Ok(None);
-        }
-        stats.critic_loss /= stats.updates as f32;
-        stats.actor_loss /= stats.updates as f32;
-        stats.q_mean /= stats.updates as f32;
-        Ok(Some(stats))
+        self.store(exp, 0)?;
+        self.train(exp.terminated.len())
     }
 
     fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {

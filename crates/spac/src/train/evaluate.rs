@@ -51,3 +51,167 @@ pub(crate) async fn wait_for(
     }
     None
 }
+
+/// What `policies/best.json` records about `policies/best.safetensors`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BestRecord {
+    /// Training env steps when the policy was taken.
+    pub env_steps: u64,
+    /// Its side.
+    pub side: usize,
+    /// Its policy version.
+    pub version: u64,
+    /// Its margin against the scripted player on the episodes that selected it.
+    pub vs_scripted_margin: f64,
+    /// The 95% half-width of that margin.
+    pub vs_scripted_ci95: f64,
+    /// Selection episodes against the scripted player.
+    pub episodes: usize,
+}
+
+/// The best policy seen by the periodic evaluations: the one with the highest margin against
+/// the scripted player (model selection as in Stable-Baselines3's `EvalCallback`). Its margin
+/// on the episodes that selected it is biased upwards (the maximum of several noisy
+/// estimates), so the run re-checks it on fresh episodes at the end.
+pub(crate) struct Best {
+    dir: std::path::PathBuf,
+    submitted: Option<spac_core::PolicySnapshot>,
+    pub(crate) record: Option<BestRecord>,
+    pub(crate) snapshot: Option<spac_core::PolicySnapshot>,
+}
+
+impl Best {
+    /// Tracks the best policy in `policies_dir`, continuing from a `best.json` left there by an
+    /// earlier part of the run (a resumed run keeps its best).
+    pub(crate) fn open(policies_dir: &std::path::Path) -> anyhow::Result<Best> {
+        std::fs::create_dir_all(policies_dir)?;
+        let (json, file) = (
+            policies_dir.join("best.json"),
+            policies_dir.join("best.safetensors"),
+        );
+        let mut best = Best {
+            dir: policies_dir.to_path_buf(),
+            submitted: None,
+            record: None,
+            snapshot: None,
+        };
+        if json.exists() && file.exists() {
+            match std::fs::read_to_string(&json)
+                .map_err(anyhow::Error::from)
+                .and_then(|t| Ok(serde_json::from_str::<BestRecord>(&t)?))
+                .and_then(|r| Ok((r, spac_core::PolicySnapshot::load(&file)?)))
+            {
+                Ok((r, s)) => {
+                    best.record = Some(r);
+                    best.snapshot = Some(s);
+                }
+                Err(e) => tracing::warn!(
+                    error = %e,
+                    "ignoring an unreadable best policy in {}; a new one will be chosen",
+                    policies_dir.display()
+                ),
+            }
+        }
+        Ok(best)
+    }
+
+    /// The snapshot just submitted for evaluation.
+    pub(crate) fn submitted(&mut self, snap: spac_core::PolicySnapshot) {
+        self.submitted = Some(snap);
+    }
+
+    /// Keeps the evaluated snapshot if it beats the best so far against the scripted player;
+    /// returns whether it did (then `best.safetensors` and `best.json` were rewritten).
+    pub(crate) fn observe(&mut self, e: &spac_model::Evaluation) -> anyhow::Result<bool> {
+        let Some(snap) = self.submitted.take() else {
+            return Ok(false);
+        };
+        if snap.version.0 != e.version
+            || self
+                .record
+                .as_ref()
+                .is_some_and(|r| r.vs_scripted_margin >= e.vs_scripted.margin)
+        {
+            return Ok(false);
+        }
+        let rec = BestRecord {
+            env_steps: e.env_steps,
+            side: e.side,
+            version: e.version,
+            vs_scripted_margin: e.vs_scripted.margin,
+            vs_scripted_ci95: e.vs_scripted.margin_ci95,
+            episodes: e.vs_scripted.a.episodes,
+        };
+        snap.save(&self.dir.join("best.safetensors"))?;
+        let tmp = self.dir.join("best.json.tmp");
+        std::fs::write(&tmp, serde_json::to_string_pretty(&rec)?)?;
+        std::fs::rename(&tmp, self.dir.join("best.json"))?;
+        self.record = Some(rec);
+        self.snapshot = Some(snap);
+        Ok(true)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn eval(version: u64, margin: f64) -> spac_model::Evaluation {
+        let side = spac_env::PkSide::default();
+        let report = spac_env::PkReport {
+            a: spac_env::PkSide {
+                episodes: 20,
+                ..side.clone()
+            },
+            b: side,
+            margin,
+            margin_ci95: 0.5,
+            paddle_bounces: 0.0,
+        };
+        spac_model::Evaluation {
+            env_steps: version * 10,
+            side: 0,
+            version,
+            vs_random: report.clone(),
+            vs_scripted: report,
+            wall_s: 0.0,
+        }
+    }
+
+    fn snap(version: u64) -> spac_core::PolicySnapshot {
+        spac_core::PolicySnapshot {
+            game: "tennis".into(),
+            kind: spac_core::PolicyKind::Deterministic,
+            activation: "relu".into(),
+            sizes: vec![9, 3],
+            layers: vec![(vec![0.01 * version as f32; 27], vec![0.0; 3])],
+            log_std: None,
+            version: spac_core::PolicyVersion(version),
+        }
+    }
+
+    #[test]
+    fn keeps_the_highest_margin_against_scripted_and_survives_a_restart() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut b = Best::open(dir.path()).unwrap();
+        b.submitted(snap(1));
+        assert!(b.observe(&eval(1, -1.0)).unwrap());
+        b.submitted(snap(2));
+        assert!(b.observe(&eval(2, 0.5)).unwrap());
+        b.submitted(snap(3));
+        assert!(
+            !b.observe(&eval(3, 0.2)).unwrap(),
+            "a worse policy replaced the best"
+        );
+        // An evaluation of another snapshot than the one submitted is not taken.
+        b.submitted(snap(4));
+        assert!(!b.observe(&eval(5, 2.0)).unwrap());
+        assert_eq!(b.record.as_ref().unwrap().version, 2);
+        let again = Best::open(dir.path()).unwrap();
+        assert_eq!(again.record, b.record);
+        assert_eq!(again.snapshot.unwrap().version.0, 2);
+        // A corrupt record is ignored with a warning, not an error.
+        std::fs::write(dir.path().join("best.json"), "{not json").unwrap();
+        assert!(Best::open(dir.path()).unwrap().record.is_none());
+    }
+}
