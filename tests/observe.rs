@@ -214,6 +214,14 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
         &dir.path().join("league.log"),
     );
     let learner_metrics = p("learner.metrics");
+    // Evaluations every 2,000 env steps (4 episodes per opponent), so that one finishes while
+    // the test runs and its gauges and log line can be checked.
+    let learner_toml = p("learner.toml");
+    std::fs::write(
+        &learner_toml,
+        "[eval]\nevery_env_steps = 2000\nepisodes = 4\n",
+    )
+    .unwrap();
     let learner = Proc::start_logged(
         &[
             &json[..],
@@ -227,6 +235,8 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
                 RUN,
                 "--game",
                 "push",
+                "--config",
+                &learner_toml,
             ],
             &metrics(&learner_metrics),
         ]
@@ -306,11 +316,21 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
     });
 
     // Second scrapes: every counter has moved.
-    let n2 = scrape_until(&nm, "more learner updates", |s| {
+    let n2 = scrape_until(&nm, "more learner updates and an evaluation", |s| {
         s.must("spac_learner_updates_total", &run) > n1.must("spac_learner_updates_total", &run)
             && s.must("spac_learner_transitions_received_total", &run)
                 > n1.must("spac_learner_transitions_received_total", &run)
+            && s.value("spac_learner_eval_env_steps", &run).unwrap_or(0.0) >= 2000.0
     });
+    // The evaluated policy plays the yardsticks: margins are real numbers within the game's
+    // range (push: a few hundred at most per episode), not placeholders.
+    for m in [
+        "spac_learner_eval_vs_random_margin",
+        "spac_learner_eval_vs_scripted_margin",
+    ] {
+        let v = n2.must(m, &run);
+        assert!(v.is_finite() && v != 0.0 && v.abs() < 1000.0, "{m} = {v}");
+    }
     let w2 = scrape_until(&wm, "more worker steps", |s| {
         s.must("spac_worker_batches_acked_total", &run)
             > w1.must("spac_worker_batches_acked_total", &run)
@@ -452,6 +472,17 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
             }
         }
     }
+    // The learner logged its evaluation with the margins as fields.
+    let evals: Vec<_> = json_lines(&dir.path().join("learner.log"))
+        .into_iter()
+        .filter(|l| {
+            l["fields"]["message"]
+                .as_str()
+                .is_some_and(|m| m.starts_with("evaluation: vs random"))
+        })
+        .collect();
+    assert!(!evals.is_empty(), "no evaluation line in the learner's log");
+    assert!(evals[0]["fields"]["vs_scripted"].is_number(), "{}", evals[0]);
     drop((league, learner));
 }
 

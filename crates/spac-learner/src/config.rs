@@ -52,7 +52,17 @@ pub struct LearnerConfig {
     pub replacement: ReplacementConfig,
     /// Network settings.
     pub net: NetConfig,
+    /// Evaluation of the leading side against random and scripted opponents on a thread of
+    /// its own (`every_env_steps = 0`: every [`DEFAULT_EVAL_EVERY`] env steps; `episodes` per
+    /// opponent; `final_episodes` is not used by the learner). Results go to the log and the
+    /// `spac_learner_eval_*` gauges. `spac train` turns it off in its learner and evaluates
+    /// itself.
+    pub eval: spac_model::EvalConfig,
 }
+
+/// Env steps between the learner's evaluations when `eval.every_env_steps` is 0 (the learner
+/// has no budget to divide).
+pub const DEFAULT_EVAL_EVERY: u64 = 200_000;
 
 impl Default for LearnerConfig {
     fn default() -> Self {
@@ -75,6 +85,7 @@ impl Default for LearnerConfig {
             league: None,
             replacement: ReplacementConfig::default(),
             net: NetConfig::default(),
+            eval: spac_model::EvalConfig::default(),
         }
     }
 }

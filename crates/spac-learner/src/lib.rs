@@ -97,6 +97,9 @@ pub async fn serve_with(
     cfg.replacement
         .validate()
         .map_err(|e| LearnerError::Config(e.to_string()))?;
+    cfg.eval
+        .validate()
+        .map_err(|e| LearnerError::Config(e.to_string()))?;
     let spec = game.spec();
     let mut trainer = spac_model::new_trainer(cfg.algo, &spec, &cfg.model, cfg.seed)?;
     let mut state = LearnerState {

@@ -54,6 +54,18 @@ pub(crate) fn describe() {
         "spac_learner_policy_version",
         "Version of each side's current policy"
     );
+    describe_gauge!(
+        "spac_learner_eval_vs_random_margin",
+        "Latest evaluation of the leading side: mean margin over a random policy"
+    );
+    describe_gauge!(
+        "spac_learner_eval_vs_scripted_margin",
+        "Latest evaluation of the leading side: mean margin over the game's scripted player"
+    );
+    describe_gauge!(
+        "spac_learner_eval_env_steps",
+        "Env steps of training when the latest evaluated policy was taken"
+    );
     describe_histogram!(
         "spac_learner_policy_version_lag",
         "Per ingested batch: publications between the policy that played it and the current one"
@@ -107,6 +119,11 @@ pub(crate) fn export(s: &Shared) {
     let (critic, actor) = s.losses();
     gauge("spac_learner_critic_loss", f64::from(critic));
     gauge("spac_learner_actor_loss", f64::from(actor));
+    if let Some(e) = s.last_evaluation() {
+        gauge("spac_learner_eval_vs_random_margin", e.vs_random.margin);
+        gauge("spac_learner_eval_vs_scripted_margin", e.vs_scripted.margin);
+        gauge("spac_learner_eval_env_steps", e.env_steps as f64);
+    }
     let board = s.board();
     for (side, v) in board.versions.iter().enumerate() {
         metrics::gauge!(

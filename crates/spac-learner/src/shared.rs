@@ -61,6 +61,7 @@ pub struct Shared {
     board: watch::Sender<Arc<Board>>,
     losses: Mutex<(f32, f32)>,
     last_checkpoint: Mutex<String>,
+    evaluation: Mutex<Option<spac_model::Evaluation>>,
 }
 
 impl Shared {
@@ -75,6 +76,7 @@ impl Shared {
             board: watch::Sender::new(Arc::new(Board::default())),
             losses: Mutex::new((0.0, 0.0)),
             last_checkpoint: Mutex::new(String::new()),
+            evaluation: Mutex::new(None),
         }
     }
 
@@ -109,6 +111,17 @@ impl Shared {
             .lock()
             .map(|l| l.clone())
             .unwrap_or_default()
+    }
+
+    /// The learner's latest evaluation of its leading side, if any finished.
+    pub fn last_evaluation(&self) -> Option<spac_model::Evaluation> {
+        self.evaluation.lock().ok().and_then(|e| e.clone())
+    }
+
+    pub(crate) fn set_evaluation(&self, e: spac_model::Evaluation) {
+        if let Ok(mut l) = self.evaluation.lock() {
+            *l = Some(e);
+        }
     }
 
     pub(crate) fn set_last_checkpoint(&self, name: &str) {

@@ -70,6 +70,12 @@ pub(crate) struct TrainLoop {
     pending_since: std::time::Instant,
     /// `spac_learner_policy_version_lag` of side 0 and side 1.
     lag_metric: [metrics::Histogram; 2],
+    /// The evaluation thread (`None` when `eval.enabled` is off or it could not start).
+    evaluator: Option<spac_model::Evaluator>,
+    /// Env steps at which the next evaluation is due.
+    next_eval: u64,
+    /// The side that won the latest replacement (side 0 before any): the one evaluated.
+    leader: usize,
 }
 
 type Pending = (
@@ -130,7 +136,30 @@ impl TrainLoop {
         let steps_offset = state.env_steps;
         let updates = trainer.updates(0);
         let lag_metric = crate::metrics::lag_histograms(&shared.run_id);
+        let evaluator = if cfg.eval.enabled {
+            let spawned = shared
+                .spec
+                .name
+                .parse::<spac_env::GameKind>()
+                .map_err(|e| spac_model::ModelError::Config(e.to_string()))
+                .and_then(|game| {
+                    spac_model::Evaluator::spawn(game, spac_env::derive_seed(cfg.seed, 0xe7a1, 0))
+                });
+            match spawned {
+                Ok(e) => Some(e),
+                Err(e) => {
+                    tracing::warn!(error = %e, "cannot start the evaluation thread; not evaluating");
+                    None
+                }
+            }
+        } else {
+            None
+        };
+        let next_eval = (state.env_steps / eval_every(&cfg) + 1) * eval_every(&cfg);
         TrainLoop {
+            evaluator,
+            next_eval,
+            leader: 0,
             trainer,
             shared,
             cfg,
@@ -207,6 +236,54 @@ impl TrainLoop {
 
     fn env_steps(&self) -> u64 {
         self.steps_offset + self.trainer.env_steps()
+    }
+
+    /// Takes a finished evaluation and starts the next one when it is due (never waits: an
+    /// evaluation still running only makes them sparser).
+    fn evaluate(&mut self) {
+        let steps = self.env_steps();
+        let Some(ev) = self.evaluator.as_mut() else {
+            return;
+        };
+        match ev.poll() {
+            Some(Ok(e)) => {
+                tracing::info!(
+                    env_steps = e.env_steps,
+                    side = e.side,
+                    version = e.version,
+                    vs_random = e.vs_random.margin,
+                    vs_random_ci95 = e.vs_random.margin_ci95,
+                    vs_scripted = e.vs_scripted.margin,
+                    vs_scripted_ci95 = e.vs_scripted.margin_ci95,
+                    "evaluation: {}",
+                    e.brief()
+                );
+                self.shared.set_evaluation(e);
+            }
+            Some(Err(e)) => tracing::warn!(error = %e, "evaluation failed"),
+            None => {}
+        }
+        if steps < self.next_eval || ev.is_busy() {
+            return;
+        }
+        let every = eval_every(&self.cfg);
+        self.next_eval = (steps / every + 1) * every;
+        let side = self.leader;
+        let version = self.shared.board().versions[side];
+        match self
+            .trainer
+            .snapshot(side, spac_core::PolicyVersion(version))
+        {
+            Ok(snapshot) => {
+                ev.submit(spac_model::EvalRequest {
+                    env_steps: steps,
+                    side,
+                    snapshot,
+                    episodes: self.cfg.eval.episodes,
+                });
+            }
+            Err(e) => tracing::warn!(error = %e, "cannot snapshot the policy to evaluate"),
+        }
     }
 
     /// Versions are run-global and increase by one per snapshot; both sides are published
@@ -432,6 +509,7 @@ impl TrainLoop {
                 }
             }
         }
+        self.evaluate();
         Ok(Ingested::New)
     }
 
@@ -445,6 +523,7 @@ impl TrainLoop {
             return Err(LearnerError::Invalid("a side cannot replace itself".into()));
         }
         self.trainer.replace(winner.index(), loser.index())?;
+        self.leader = winner.index();
         self.state.applied_replacement = ev.sequence;
         tracing::info!(
             sequence = ev.sequence,
@@ -475,5 +554,13 @@ impl TrainLoop {
         self.last_checkpoint = self.trainer.updates(0);
         self.shared.set_last_checkpoint(&name);
         Ok(name)
+    }
+}
+
+/// Env steps between evaluations.
+fn eval_every(cfg: &LearnerConfig) -> u64 {
+    match cfg.eval.every_env_steps {
+        0 => crate::config::DEFAULT_EVAL_EVERY,
+        n => n,
     }
 }

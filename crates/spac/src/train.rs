@@ -275,6 +275,8 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
         .parse()
         .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
     cfg.worker.noise = cfg.learner.model.ddpg.noise.clone();
+    // spac train evaluates the leading side itself (it knows the league's standings).
+    cfg.learner.eval.enabled = false;
     write_toml(&dir.join("config.toml"), &cfg)?;
     crate::roles::log_config("train", &cfg);
     let summary = crate::roles::runtime(2)?.block_on(run(cfg, dir, a.no_progress))?;
