@@ -134,6 +134,29 @@ fn train_runs_league_learner_and_two_workers_and_the_policy_beats_random() {
             tags.iter().any(|t| t == "eval/vs_scripted_margin"),
             "{tags:?}"
         );
+        // The best evaluated policy is kept, recorded, and re-checked on fresh episodes.
+        let best: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(run_dir.join("policies/best.json")).unwrap(),
+        )
+        .unwrap();
+        let best_margin = best["vs_scripted_margin"].as_f64().unwrap();
+        let vs_scripted = col("vs_scripted_margin");
+        let evaluated: Vec<f64> = csv
+            .lines()
+            .skip(1)
+            .filter_map(|l| l.split(',').nth(vs_scripted)?.parse().ok())
+            .collect();
+        assert!(
+            evaluated.iter().all(|m| *m <= best_margin + 1e-3)
+                && evaluated.iter().any(|m| (m - best_margin).abs() < 1e-3),
+            "{id}: best {best_margin} is not the maximum of {evaluated:?}"
+        );
+        spac_core::PolicySnapshot::load(&run_dir.join("policies/best.safetensors")).unwrap();
+        assert!(
+            stdout.contains("best policy of the evaluations")
+                && stdout.contains("re-checked on 50 fresh episodes"),
+            "{stdout}"
+        );
         final_evals.push(*evals.values().last().unwrap());
         let m = margin_vs_random(&run_dir);
         eprintln!(

@@ -551,6 +551,8 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     if let Some(e) = wait_for(&mut evaluator).await {
         best.observe(&e)?;
         metrics.evaluation(e)?;
+        // Its row, before the final evaluation replaces it.
+        metrics.update(Some(&st), Some(&standings), started.elapsed(), false)?;
     }
     let side = leader(Some(&standings));
     let mut evaluation = None;

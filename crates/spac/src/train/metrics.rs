@@ -25,6 +25,9 @@ pub(crate) struct Metrics {
     next_print: f64,
     /// The latest evaluation against random and scripted opponents.
     eval: Option<Evaluation>,
+    /// An evaluation arrived that no CSV row carries yet: the next update writes one, so that
+    /// every evaluation reaches metrics.csv.
+    eval_unwritten: bool,
 }
 
 impl Metrics {
@@ -74,6 +77,7 @@ impl Metrics {
             bar,
             next_print: 0.0,
             eval: None,
+            eval_unwritten: false,
         })
     }
 
@@ -99,6 +103,7 @@ impl Metrics {
             );
         }
         self.eval = Some(e);
+        self.eval_unwritten = true;
         Ok(())
     }
 
@@ -110,6 +115,7 @@ impl Metrics {
         row: bool,
     ) -> anyhow::Result<()> {
         let Some(st) = st else { return Ok(()) };
+        let row = row || std::mem::take(&mut self.eval_unwritten);
         let mean = |i: usize| {
             sd.and_then(|s| s.window_means.get(i).copied())
                 .unwrap_or(f64::NAN)
