@@ -482,7 +482,11 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
         })
         .collect();
     assert!(!evals.is_empty(), "no evaluation line in the learner's log");
-    assert!(evals[0]["fields"]["vs_scripted"].is_number(), "{}", evals[0]);
+    assert!(
+        evals[0]["fields"]["vs_scripted"].is_number(),
+        "{}",
+        evals[0]
+    );
     drop((league, learner));
 }
 
