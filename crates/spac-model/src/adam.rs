@@ -8,7 +8,7 @@ use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 
 use crate::Result;
-use crate::nets::{set_values, to_vec, with_values};
+use crate::nets::{to_vec, with_values_mut};
 
 /// Adam hyper-parameters.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -48,13 +48,15 @@ pub struct Adam {
 impl Adam {
     /// An optimizer with zero moments.
     pub fn new(vars: Vec<Var>, cfg: AdamConfig) -> Result<Adam> {
-        let m = vars
-            .iter()
-            .map(|v| v.as_tensor().zeros_like())
-            .collect::<candle_core::Result<Vec<_>>>()?;
+        // Separate storages for m and v: both are updated in place.
+        let zeros = || {
+            vars.iter()
+                .map(|v| v.as_tensor().zeros_like())
+                .collect::<candle_core::Result<Vec<_>>>()
+        };
         Ok(Adam {
-            v: m.clone(),
-            m,
+            m: zeros()?,
+            v: zeros()?,
             vars,
             t: 0,
             cfg,
@@ -130,31 +132,27 @@ impl Adam {
             (1.0 - beta2) as f32,
         );
         let (lrc1, c2, eps) = ((lr * c1) as f32, c2 as f32, eps as f32);
-        let var = &self.vars[k];
         let n = g.len();
-        let (mut m, mut v, mut p) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
-        with_values(&self.m[k], |mv| {
-            with_values(&self.v[k], |vv| {
-                with_values(var.as_tensor(), |pv| {
+        for t in [&self.m[k], &self.v[k], self.vars[k].as_tensor()] {
+            crate::error::check_len("optimizer state", t.elem_count(), n)?;
+        }
+        // In place: m, v and the parameter are three distinct storages (see `new`, `reset`,
+        // `restore`), each write-locked once per parameter.
+        with_values_mut(&self.m[k], |mv| {
+            with_values_mut(&self.v[k], |vv| {
+                with_values_mut(self.vars[k].as_tensor(), |pv| {
                     // Zipped slices of one length: no bounds checks, so the loop vectorizes.
-                    let (mv, vv, pv) = (&mv[..n], &vv[..n], &pv[..n]);
-                    let outs = m.iter_mut().zip(v.iter_mut()).zip(p.iter_mut());
-                    let ins = g.iter().zip(mv).zip(vv).zip(pv);
-                    for (((m, v), p), (((&g, &mv), &vv), &pv)) in outs.zip(ins) {
-                        let m1 = b1 * mv + nb1 * g;
-                        let v1 = b2 * vv + nb2 * (g * g);
+                    let (mv, vv, pv) = (&mut mv[..n], &mut vv[..n], &mut pv[..n]);
+                    for (((m, v), p), &g) in mv.iter_mut().zip(vv.iter_mut()).zip(pv).zip(g) {
+                        let m1 = b1 * *m + nb1 * g;
+                        let v1 = b2 * *v + nb2 * (g * g);
                         *m = m1;
                         *v = v1;
-                        *p = pv - (lrc1 * m1) / ((v1 * c2).sqrt() + eps);
+                        *p -= (lrc1 * m1) / ((v1 * c2).sqrt() + eps);
                     }
                 })
             })
         })???;
-        crate::error::check_len("optimizer state", p.len(), n)?;
-        let shape = var.shape().clone();
-        self.m[k] = Tensor::from_vec(m, &shape, var.device())?;
-        self.v[k] = Tensor::from_vec(v, &shape, var.device())?;
-        set_values(var, p)?;
         Ok(())
     }
 
@@ -191,8 +189,15 @@ impl Adam {
                 });
             }
         }
-        self.m = m;
-        self.v = v;
+        // Own copies: the moments are updated in place and must not alias each other, the
+        // parameters or the caller's tensors.
+        let own = |ts: Vec<Tensor>| {
+            ts.iter()
+                .map(Tensor::copy)
+                .collect::<candle_core::Result<Vec<_>>>()
+        };
+        self.m = own(m)?;
+        self.v = own(v)?;
         self.t = t;
         Ok(())
     }

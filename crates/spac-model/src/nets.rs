@@ -211,17 +211,25 @@ impl Mlp {
     /// each parameter's values).
     pub fn soft_update_from(&self, src: &Mlp, tau: f64) -> Result<()> {
         let (keep, take) = ((1.0 - tau) as f32, tau as f32);
-        for (d, s) in self.vars().iter().zip(src.vars()) {
-            let next = with_values(d.as_tensor(), |dv| {
-                with_values(s.as_tensor(), |sv| {
-                    dv.iter()
-                        .zip(sv)
-                        .map(|(d, s)| keep * d + take * s)
-                        .collect::<Vec<f32>>()
-                })
-            })??;
-            crate::error::check_len("soft update", next.len(), d.elem_count())?;
-            set_values(d, next)?;
+        for (dl, sl) in self.layers.iter().zip(&src.layers) {
+            for (d, s) in [(&dl.w, &sl.w), (&dl.b, &sl.b)] {
+                crate::error::check_len("soft update", s.elem_count(), d.elem_count())?;
+                if shares_storage(d.as_tensor(), s.as_tensor()) {
+                    // θ_src is θ (one lock: the nested read below would wait for itself).
+                    with_values_mut(d.as_tensor(), |dv| {
+                        dv.iter_mut().for_each(|d| *d = keep * *d + take * *d)
+                    })?;
+                    continue;
+                }
+                // In place, one vectorized pass (no allocation, no copy back).
+                with_values_mut(d.as_tensor(), |dv| {
+                    with_values(s.as_tensor(), |sv| {
+                        for (d, s) in dv.iter_mut().zip(sv) {
+                            *d = keep * *d + take * s;
+                        }
+                    })
+                })??;
+            }
         }
         Ok(())
     }
@@ -260,11 +268,52 @@ pub(crate) fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<
     Ok(f(&to_vec(t)?))
 }
 
-/// Overwrites a variable with `values` (same element count, row-major).
-pub(crate) fn set_values(var: &Var, values: Vec<f32>) -> Result<()> {
-    let t = Tensor::from_vec(values, var.shape(), var.device())?;
-    var.set(&t)?;
-    Ok(())
+/// Calls `f` with a tensor's values as a mutable row-major f32 slice, in place (no copy, no
+/// allocation). The tensor must be a contiguous f32 CPU tensor; its storage is write-locked
+/// during `f`, so `f` must not touch the same storage through another handle.
+pub(crate) fn with_values_mut<R>(t: &Tensor, f: impl FnOnce(&mut [f32]) -> R) -> Result<R> {
+    struct Op<F, R> {
+        f: std::cell::Cell<Option<F>>,
+        out: std::cell::Cell<Option<R>>,
+        n: usize,
+    }
+    impl<F: FnOnce(&mut [f32]) -> R, R> candle_core::InplaceOp1 for Op<F, R> {
+        fn name(&self) -> &'static str {
+            "spac-values-mut"
+        }
+        fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> candle_core::Result<()> {
+            let (CpuStorage::F32(v), true) = (s, l.is_contiguous()) else {
+                candle_core::bail!("in-place update needs a contiguous f32 tensor")
+            };
+            let o = l.start_offset();
+            if let Some(f) = self.f.take() {
+                self.out.set(Some(f(&mut v[o..o + self.n])));
+            }
+            Ok(())
+        }
+    }
+    let op = Op {
+        f: std::cell::Cell::new(Some(f)),
+        out: std::cell::Cell::new(None),
+        n: t.elem_count(),
+    };
+    t.inplace_op1(&op)?;
+    op.out
+        .into_inner()
+        .ok_or_else(|| crate::ModelError::Config("the in-place update needs CPU tensors".into()))
+}
+
+/// Whether two CPU tensors are views of one storage (then one cannot be read while the other
+/// is written in place).
+fn shares_storage(a: &Tensor, b: &Tensor) -> bool {
+    let (sa, _) = a.storage_and_layout();
+    let (sb, _) = b.storage_and_layout();
+    match (&*sa, &*sb) {
+        (Storage::Cpu(CpuStorage::F32(x)), Storage::Cpu(CpuStorage::F32(y))) => {
+            std::ptr::eq(x.as_ptr(), y.as_ptr())
+        }
+        _ => false,
+    }
 }
 
 fn cpu_of<'a>(s: &'a StorageRef<'_>) -> Result<&'a CpuStorage> {
@@ -353,6 +402,15 @@ fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     t
 }
 
+/// `z[r] <- f(z[r] + b)` for every row `r` of `z` (rows as long as `b`).
+fn add_rows(z: &mut [f32], b: &[f32], f: impl Fn(f32) -> f32) {
+    for row in z.chunks_exact_mut(b.len()) {
+        for (z, b) in row.iter_mut().zip(b) {
+            *z = f(*z + b);
+        }
+    }
+}
+
 /// Forward activations kept for [`MlpView::backward`].
 #[derive(Debug)]
 pub(crate) struct Trace {
@@ -386,6 +444,11 @@ impl MlpView<'_> {
 
     /// `x W_l + b_l` for a `(rows, sizes[l])` input.
     pub(crate) fn linear(&self, l: usize, x: &CpuStorage, rows: usize) -> Result<Vec<f32>> {
+        self.layer(l, x, rows, false)
+    }
+
+    /// `x W_l + b_l`, with the hidden activation applied in the same pass if `act`.
+    fn layer(&self, l: usize, x: &CpuStorage, rows: usize, act: bool) -> Result<Vec<f32>> {
         let (i, o) = (self.sizes[l], self.sizes[l + 1]);
         let (ws, wo) = &self.w[l];
         let mut z = if o <= THIN {
@@ -407,10 +470,10 @@ impl MlpView<'_> {
             )?
         };
         let b = self.bias(l)?;
-        for row in z.chunks_exact_mut(o) {
-            for (z, b) in row.iter_mut().zip(b) {
-                *z += b;
-            }
+        match (act, self.activation) {
+            (false, _) => add_rows(&mut z, b, |v| v),
+            (true, Activation::Relu) => add_rows(&mut z, b, |v| v.max(0.0)),
+            (true, Activation::Tanh) => add_rows(&mut z, b, f32::tanh),
         }
         Ok(z)
     }
@@ -420,13 +483,16 @@ impl MlpView<'_> {
         let n = self.sizes.len() - 1;
         let mut hidden = Vec::with_capacity(n - 1);
         let mut z = z1;
-        for l in 1..n {
+        if n > 1 {
             match self.activation {
                 Activation::Relu => z.iter_mut().for_each(|v| *v = v.max(0.0)),
                 Activation::Tanh => z.iter_mut().for_each(|v| *v = v.tanh()),
             }
+        }
+        for l in 1..n {
             hidden.push(CpuStorage::F32(z));
-            z = self.linear(l, &hidden[l - 1], rows)?;
+            // Bias and activation of the hidden layers in one pass.
+            z = self.layer(l, &hidden[l - 1], rows, l + 1 < n)?;
         }
         Ok(Trace { hidden, out: z })
     }

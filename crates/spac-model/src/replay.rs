@@ -183,6 +183,33 @@ impl ReplayBuffer {
         out.extend((0..n).map(|_| rng.random_range(0..self.len)));
     }
 
+    /// Reads one value of every cache line of the entries `idx` and returns a checksum of
+    /// them (pass it to [`std::hint::black_box`]). A sampled batch is scattered over a buffer
+    /// far larger than the caches: these independent loads have their misses served in
+    /// parallel, so that the batch assembly that follows copies from cache.
+    pub(crate) fn touch(&self, idx: &[usize]) -> u32 {
+        /// f32 values per 64-byte cache line.
+        const LINE: usize = 16;
+        let w = self.widths();
+        let touch = |col: &[f32], width: usize, i: usize| {
+            let row = &col[i * width..(i + 1) * width];
+            row.iter()
+                .step_by(LINE)
+                .chain(row.last())
+                .fold(0u32, |s, v| s ^ v.to_bits())
+        };
+        idx.iter().fold(0u32, |sum, &i| {
+            sum ^ touch(&self.obs, w.obs, i)
+                ^ touch(&self.next_obs, w.obs, i)
+                ^ touch(&self.extra, w.extra, i)
+                ^ touch(&self.next_extra, w.extra, i)
+                ^ touch(&self.actions, w.actions, i)
+                ^ touch(&self.rewards, w.rewards, i)
+                ^ touch(&self.terminated, 1, i)
+                ^ self.horizon[i]
+        })
+    }
+
     /// Steps spanned by entry `i` (1 unless it came from [`crate::nstep::NStep`]).
     pub fn horizon(&self, i: usize) -> u32 {
         self.horizon[i]

@@ -807,7 +807,7 @@ impl Experiment {
         } else if cfg.tuning().overlaps(&cfg.evaluation) {
             "**partly the evaluation seeds**"
         } else {
-            "tuning seeds, not the evaluation seeds"
+            "not the preset's evaluation seeds: a tuning or exploratory result"
         };
         out += &format!(
             "Seeds {}..{} ({which}) x {} env steps per run, {} checkpoints, {} PK episodes each. \

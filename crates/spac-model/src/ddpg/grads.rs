@@ -55,10 +55,14 @@ impl Ddpg {
         let (xd, od, ad) = (input.observation_dim(spec), spec.obs_dim, spec.action_dim);
         let qd = input.q_input_dim(spec);
         let rows = self.idx.len() * spec.players_per_side;
+        // Every value of both is overwritten below (and in `target_actions`): no zeroing.
         for v in [&mut b.xin, &mut b.xin_next] {
-            v.clear();
-            v.resize(rows * qd, 0.0);
+            if v.len() != rows * qd {
+                v.clear();
+                v.resize(rows * qd, 0.0);
+            }
         }
+        std::hint::black_box(replay.touch(&self.idx));
         b.own_obs.clear();
         b.rewards.clear();
         b.not_done.clear();
