@@ -210,7 +210,9 @@ fn first_seed_moves_every_run_to_other_seeds_and_the_summary_tests_the_pairs() {
     let a = tmp.path().join("fig3-push-1000");
     let stdout = ok(&experiment(&a, &["--first-seed", "1000"]));
     assert!(
-        stdout.contains("Seeds 1000..1002 (not the preset's evaluation seeds: a tuning or exploratory result)"),
+        stdout.contains(
+            "Seeds 1000..1002 (not the preset's evaluation seeds: a tuning or exploratory result)"
+        ),
         "{stdout}"
     );
     assert!(stdout.contains("Wilcoxon p | sign p"), "{stdout}");
