@@ -100,6 +100,8 @@ pub struct PpoLearner {
     rng: Pcg64Mcg,
     pending: Option<Pending>,
     rollout: Rollout,
+    /// Minibatch buffers reused by every update.
+    buffers: update::UpdateBuffers,
     steps: u64,
 }
 
@@ -127,6 +129,7 @@ impl PpoLearner {
             rng: Pcg64Mcg::seed_from_u64(derive_seed(seed, 0x990, 1)),
             pending: None,
             rollout: Rollout::default(),
+            buffers: update::UpdateBuffers::default(),
             steps: 0,
         })
     }

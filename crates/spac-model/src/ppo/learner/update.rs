@@ -1,14 +1,16 @@
 //! The update of [`PpoLearner`]: GAE over the rollout with each side's critic, then `epochs`
 //! passes of minibatch steps of the KL-penalty (or clipped) actor loss and the value loss.
+//! Forward passes and gradients are computed by hand on CPU buffers ([`super::super::grads`]),
+//! without a candle graph, and applied with [`crate::adam::Adam::step_values`].
 
-use candle_core::Tensor;
 use rand::seq::SliceRandom;
 use spac_env::SIDES;
 
+use super::super::grads::{ActorBatch, ActorLoss, Scratch, actor_gradients, critic_gradients};
 use super::super::rollout::SideRollout;
-use super::super::{entropy_t, gae, kl_t, log_prob_t, normalise, surrogate_loss};
+use super::super::{gae, normalise};
 use super::PpoLearner;
-use crate::nets::{matrix, to_vec};
+use crate::nets::{storage, take_values, to_vec, with_values};
 use crate::selfplay::LearnStats;
 use crate::{ModelError, Result};
 
@@ -37,22 +39,30 @@ impl PpoLearner {
             spec,
             cfg,
             sides,
-            device: dev,
             rng,
             rollout,
+            buffers,
             ..
         } = self;
         let (od, ad) = (spec.obs_dim, spec.action_dim);
         let vd = cfg.critic_input.v_input_dim(spec);
-        let sr = &rollout.sides[side];
+        let sr = &mut rollout.sides[side];
         let s = &mut sides[side];
         let rows = rollout.envs * spec.players_per_side;
         let n = sr.rewards.len();
         if n == 0 {
             return Ok((0, 0.0, 0.0));
         }
-        let values = to_vec(&s.critic.forward(&matrix(&sr.x, vd, dev)?)?)?;
-        let boot = to_vec(&s.critic.forward(&matrix(&sr.x_boot, vd, dev)?)?)?;
+        let (values, boot) = {
+            let cv = s.critic.view();
+            let pass = |x: &mut Vec<f32>| -> Result<Vec<f32>> {
+                let st = storage(std::mem::take(x));
+                let out = cv.forward(&st, n);
+                *x = take_values(st);
+                Ok(out?.out)
+            };
+            (pass(&mut sr.x)?, pass(&mut sr.x_boot)?)
+        };
         let (mut adv, mut ret) = (Vec::new(), Vec::new());
         let (gamma, lambda) = (cfg.gamma as f32, cfg.gae_lambda as f32);
         gae(
@@ -68,44 +78,47 @@ impl PpoLearner {
             &mut ret,
         )?;
         normalise(&mut adv);
-        let old_log_std = s.log_std.as_tensor().copy()?;
+        let old_log_std = to_vec(s.log_std.as_tensor())?;
         let mut idx: Vec<usize> = (0..n).collect();
         let (mut steps, mut closs, mut aloss) = (0u64, 0.0f64, 0.0f64);
-        let mut mb = Minibatch::default();
+        let (mb, scratch) = (&mut buffers.minibatch, &mut buffers.scratch);
+        let loss = ActorLoss {
+            objective: cfg.objective,
+            entropy_coef: cfg.entropy_coef as f32,
+            old_log_std: &old_log_std,
+        };
         for _ in 0..cfg.epochs {
             idx.shuffle(rng);
             for chunk in idx.chunks(cfg.minibatch) {
                 mb.gather(sr, chunk, &adv, &ret, od, ad, vd);
-                let m = chunk.len();
-                let o = matrix(&mb.obs, od, dev)?;
-                let a = matrix(&mb.actions, ad, dev)?;
-                let mu_old = matrix(&mb.mu, ad, dev)?;
-                let logp_old = Tensor::from_slice(&mb.logp, m, dev)?;
-                let adv_t = Tensor::from_slice(&mb.adv, m, dev)?;
-                let ls = s.log_std.as_tensor();
-                let mu = s.actor.forward(&o)?.tanh()?;
-                let logp = log_prob_t(&a, &mu, ls)?;
-                let kl = kl_t(&mu_old, &old_log_std, &mu, ls)?;
-                let surrogate = surrogate_loss(cfg.objective, &logp, &logp_old, &adv_t, &kl)?;
-                let actor_loss = (surrogate - (entropy_t(ls)? * cfg.entropy_coef)?)?;
-                // Adam detaches the gradients from the backward graph (see `Adam::step`).
-                s.actor_opt.step(&actor_loss.backward()?)?;
-
-                let x = matrix(&mb.x, vd, dev)?;
-                let target = Tensor::from_slice(&mb.ret, (m, 1), dev)?;
-                let v = s.critic.forward(&x)?;
-                let critic_loss = ((v - target)?.sqr()?.mean_all()? * cfg.value_coef)?;
-                s.critic_opt.step(&critic_loss.backward()?)?;
-
-                let (c, a) = (
-                    critic_loss.to_scalar::<f32>()?,
-                    actor_loss.to_scalar::<f32>()?,
+                mb.log_std.clear();
+                with_values(s.log_std.as_tensor(), |v| mb.log_std.extend_from_slice(v))?;
+                let obs = storage(std::mem::take(&mut mb.obs));
+                let actor = actor_gradients(
+                    &s.actor,
+                    &mb.log_std,
+                    loss,
+                    ActorBatch {
+                        obs: &obs,
+                        actions: &mb.actions,
+                        mu_old: &mb.mu,
+                        logp_old: &mb.logp,
+                        adv: &mb.adv,
+                    },
+                    scratch,
                 );
+                mb.obs = take_values(obs);
+                let x = storage(std::mem::take(&mut mb.x));
+                let critic = critic_gradients(&s.critic, &x, &mb.ret, cfg.value_coef as f32);
+                mb.x = take_values(x);
+                let ((ag, a), (cg, c)) = (actor?, critic?);
                 if !(c.is_finite() && a.is_finite()) {
                     return Err(ModelError::Config(format!(
                         "side {side}: losses became non-finite (critic {c}, actor {a}); lower the learning rates"
                     )));
                 }
+                s.actor_opt.step_values(&ag)?;
+                s.critic_opt.step_values(&cg)?;
                 closs += c as f64;
                 aloss += a as f64;
                 steps += 1;
@@ -116,7 +129,14 @@ impl PpoLearner {
     }
 }
 
-/// CPU-side columns of one minibatch.
+/// Buffers of the minibatch steps, kept by the learner from one update to the next.
+#[derive(Debug, Default)]
+pub(super) struct UpdateBuffers {
+    minibatch: Minibatch,
+    scratch: Scratch,
+}
+
+/// CPU-side columns of one minibatch, and the log-std it is evaluated at.
 #[derive(Debug, Default)]
 struct Minibatch {
     obs: Vec<f32>,
@@ -126,6 +146,7 @@ struct Minibatch {
     adv: Vec<f32>,
     ret: Vec<f32>,
     x: Vec<f32>,
+    log_std: Vec<f32>,
 }
 
 impl Minibatch {
