@@ -292,12 +292,7 @@ impl Trainer for DdpgTrainer {
         // stream; the streams end with the segment (the next segment may come from another
         // worker), so what waits for its n-step return is flushed with a shorter horizon.
         let spec = self.inner.spec();
-        let (od, ed, ad, np) = (
-            spec.players * spec.obs_dim,
-            SIDES * spec.extra_state_dim,
-            spec.joint_action_dim(),
-            spec.players,
-        );
+        let (od, ed, ad, np) = Experience::widths(spec);
         let e = seg.envs;
         for s in 0..seg.steps {
             let rows = s * e..(s + 1) * e;

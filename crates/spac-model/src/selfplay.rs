@@ -31,6 +31,19 @@ pub struct Experience<'a> {
     pub truncated: &'a [bool],
 }
 
+impl Experience<'_> {
+    /// Values per environment of the `(obs, extra, actions, rewards)` columns (`next_obs` and
+    /// `next_extra` are as wide as `obs` and `extra`).
+    pub(crate) fn widths(spec: &GameSpec) -> (usize, usize, usize, usize) {
+        (
+            spec.players * spec.obs_dim,
+            SIDES * spec.extra_state_dim,
+            spec.joint_action_dim(),
+            spec.players,
+        )
+    }
+}
+
 /// What a learner reports when it trained.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LearnStats {

@@ -283,19 +283,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     match &summary.evaluation {
         Some(e) => {
             let line = |name: &str, r: &spac_env::PkReport| {
-                format!(
-                    "  vs {name}: margin {:+.3} ± {:.3} ({} won, {} drawn, {} lost){}",
-                    r.margin,
-                    r.margin_ci95,
-                    r.a.wins,
-                    r.a.draws,
-                    r.a.losses,
-                    if r.a_significantly_better() {
-                        ", significantly better"
-                    } else {
-                        ""
-                    }
-                )
+                format!("  vs {name}: margin {}", pk_result(r))
             };
             println!(
                 "champion (side {}, v{}), {} episodes per opponent, sides alternating:\n{}\n{}",
@@ -321,27 +309,33 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
             summary.dir.join("policies/best.safetensors").display()
         );
         if let Some(e) = recheck {
-            let r = &e.vs_scripted;
             println!(
-                "  re-checked on {} fresh episodes: vs scripted {:+.3} ± {:.3} ({} won, {} drawn, {} lost){}, \
-                 vs random {:+.3} ± {:.3}",
-                r.a.episodes,
-                r.margin,
-                r.margin_ci95,
-                r.a.wins,
-                r.a.draws,
-                r.a.losses,
-                if r.a_significantly_better() {
-                    ", significantly better"
-                } else {
-                    ""
-                },
+                "  re-checked on {} fresh episodes: vs scripted {}, vs random {:+.3} ± {:.3}",
+                e.vs_scripted.a.episodes,
+                pk_result(&e.vs_scripted),
                 e.vs_random.margin,
                 e.vs_random.margin_ci95
             );
         }
     }
     Ok(summary)
+}
+
+/// `+1.234 ± 0.567 (9 won, 0 drawn, 1 lost), significantly better`.
+fn pk_result(r: &spac_env::PkReport) -> String {
+    format!(
+        "{:+.3} ± {:.3} ({} won, {} drawn, {} lost){}",
+        r.margin,
+        r.margin_ci95,
+        r.a.wins,
+        r.a.draws,
+        r.a.losses,
+        if r.a_significantly_better() {
+            ", significantly better"
+        } else {
+            ""
+        }
+    )
 }
 
 async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Result<TrainSummary> {

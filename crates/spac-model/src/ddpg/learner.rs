@@ -72,12 +72,7 @@ impl DdpgLearner {
     pub(crate) fn store(&mut self, exp: &Experience<'_>, first_stream: usize) -> Result<()> {
         let spec = self.ddpg.spec();
         let envs = exp.terminated.len();
-        let (od, ed, ad, np) = (
-            spec.players * spec.obs_dim,
-            SIDES * spec.extra_state_dim,
-            spec.joint_action_dim(),
-            spec.players,
-        );
+        let (od, ed, ad, np) = Experience::widths(spec);
         for i in 0..envs {
             let ended = exp.terminated[i] || exp.truncated[i];
             let t = Transition {
