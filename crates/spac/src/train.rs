@@ -486,13 +486,15 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
             let side = leader(standings.as_ref());
             match fetch_policy(&mut lc, &cfg.run_id, side).await {
                 Ok(snapshot) => {
-                    best.submitted(snapshot.clone());
-                    evaluator.submit(spac_model::EvalRequest {
-                        env_steps: st.env_steps,
-                        side,
-                        snapshot,
-                        episodes: cfg.eval.episodes,
-                    });
+                    best.submit(
+                        &mut evaluator,
+                        spac_model::EvalRequest {
+                            env_steps: st.env_steps,
+                            side,
+                            snapshot,
+                            episodes: cfg.eval.episodes,
+                        },
+                    );
                 }
                 Err(e) => tracing::warn!(error = %e, "cannot fetch the policy to evaluate"),
             }
@@ -551,16 +553,15 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     let side = leader(Some(&standings));
     let mut evaluation = None;
     if let Some(snapshot) = finals[side].take()
-        && {
-            best.submitted(snapshot.clone());
-            true
-        }
-        && evaluator.submit(spac_model::EvalRequest {
-            env_steps: st.env_steps,
-            side,
-            snapshot,
-            episodes: cfg.eval.final_episodes,
-        })
+        && best.submit(
+            &mut evaluator,
+            spac_model::EvalRequest {
+                env_steps: st.env_steps,
+                side,
+                snapshot,
+                episodes: cfg.eval.final_episodes,
+            },
+        )
     {
         evaluation = wait_for(&mut evaluator).await;
         if let Some(e) = &evaluation {

@@ -115,9 +115,19 @@ impl Best {
         Ok(best)
     }
 
-    /// The snapshot just submitted for evaluation.
-    pub(crate) fn submitted(&mut self, snap: spac_core::PolicySnapshot) {
-        self.submitted = Some(snap);
+    /// Submits `req` to `evaluator`, remembering its snapshot for [`Best::observe`]; false
+    /// (and nothing remembered) while another evaluation runs.
+    pub(crate) fn submit(
+        &mut self,
+        evaluator: &mut spac_model::Evaluator,
+        req: spac_model::EvalRequest,
+    ) -> bool {
+        let snap = req.snapshot.clone();
+        let sent = evaluator.submit(req);
+        if sent {
+            self.submitted = Some(snap);
+        }
+        sent
     }
 
     /// Keeps the evaluated snapshot if it beats the best so far against the scripted player;
@@ -194,17 +204,17 @@ mod tests {
     fn keeps_the_highest_margin_against_scripted_and_survives_a_restart() {
         let dir = tempfile::tempdir().unwrap();
         let mut b = Best::open(dir.path()).unwrap();
-        b.submitted(snap(1));
+        b.submitted = Some(snap(1));
         assert!(b.observe(&eval(1, -1.0)).unwrap());
-        b.submitted(snap(2));
+        b.submitted = Some(snap(2));
         assert!(b.observe(&eval(2, 0.5)).unwrap());
-        b.submitted(snap(3));
+        b.submitted = Some(snap(3));
         assert!(
             !b.observe(&eval(3, 0.2)).unwrap(),
             "a worse policy replaced the best"
         );
         // An evaluation of another snapshot than the one submitted is not taken.
-        b.submitted(snap(4));
+        b.submitted = Some(snap(4));
         assert!(!b.observe(&eval(5, 2.0)).unwrap());
         assert_eq!(b.record.as_ref().unwrap().version, 2);
         let again = Best::open(dir.path()).unwrap();
