@@ -149,6 +149,13 @@ pub trait Game: Send {
     /// Appends the drawable shapes of the current frame to `scene`.
     fn draw(&self, scene: &mut Scene);
 
+    /// `player`'s shaping potential `Φ` in the current state, for training-time
+    /// potential-based reward shaping ([`crate::VecGame::with_shaping`]); never part of the
+    /// game's own rewards. Default 0: the game has no shaping.
+    fn potential(&self, _player: usize) -> f32 {
+        0.0
+    }
+
     /// Validates `actions` (length, finiteness), clips them to [-1, 1] and advances one step.
     ///
     /// On error nothing is changed.
@@ -237,5 +244,8 @@ impl<G: Game + ?Sized> Game for Box<G> {
     }
     fn draw(&self, scene: &mut Scene) {
         (**self).draw(scene)
+    }
+    fn potential(&self, player: usize) -> f32 {
+        (**self).potential(player)
     }
 }

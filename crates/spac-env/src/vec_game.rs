@@ -130,6 +130,10 @@ pub struct VecGame {
     returns: Vec<f32>,
     episode_events: Vec<Events>,
     finished: Vec<FinishedEpisode>,
+    /// Coefficient of potential-based reward shaping (0: none).
+    shaping: f32,
+    /// `shaping * Φ` of every player in the current state, `[envs, players]`.
+    potentials: Vec<f32>,
 }
 
 impl std::fmt::Debug for VecGame {
@@ -159,6 +163,46 @@ impl VecGame {
             episodes: vec![0; envs],
             episode_events: vec![Events::default(); envs],
             finished: Vec::with_capacity(envs),
+            shaping: 0.0,
+            potentials: Vec::new(),
+        }
+    }
+
+    /// Adds potential-based reward shaping (Ng, Harada and Russell, 1999) to the rewards that
+    /// [`VecGame::step`] writes: player `p` gets `c (Φ_p(s') - Φ_p(s))` on top of the game's
+    /// reward, with `Φ` the game's [`Game::potential`], `c = coef`, and `Φ(s') = 0` when the
+    /// episode terminates. Over an episode the shaping sums to `-c Φ_p(s_0)` (plus `c Φ_p(s_T)`
+    /// when truncated), so it adds intermediate signal without changing which policies are
+    /// optimal (exactly so for γ = 1). Episode summaries ([`VecGame::finished`]), and with them
+    /// match results and the league, keep the game's own rewards. `coef` 0 turns it off; a
+    /// negative or non-finite `coef` is refused.
+    pub fn with_shaping(mut self, coef: f32) -> Result<Self, GameError> {
+        if !(coef.is_finite() && coef >= 0.0) {
+            return Err(GameError::Config {
+                game: self.spec.name,
+                message: format!("shaping must be a finite number >= 0, got {coef}"),
+            });
+        }
+        self.shaping = coef;
+        self.potentials = vec![0.0; self.len() * self.spec.players];
+        if coef > 0.0 {
+            for i in 0..self.len() {
+                self.reset_potentials(i);
+            }
+        }
+        Ok(self)
+    }
+
+    /// The shaping coefficient (0: none).
+    pub fn shaping(&self) -> f32 {
+        self.shaping
+    }
+
+    fn reset_potentials(&mut self, i: usize) {
+        let np = self.spec.players;
+        let g = &self.envs[i];
+        for (p, phi) in self.potentials[i * np..(i + 1) * np].iter_mut().enumerate() {
+            *phi = self.shaping * g.potential(p);
         }
     }
 
@@ -238,6 +282,18 @@ impl VecGame {
             {
                 *ret += r;
             }
+            if self.shaping > 0.0 {
+                let phis = &mut self.potentials[i * np..(i + 1) * np];
+                for (p, (r, phi)) in rewards.iter_mut().zip(phis.iter_mut()).enumerate() {
+                    let next = if info.status.terminated {
+                        0.0
+                    } else {
+                        self.shaping * g.potential(p)
+                    };
+                    *r += next - *phi;
+                    *phi = next;
+                }
+            }
             self.episode_events[i] += info.events;
             out.events[i] = info.events;
             out.terminated[i] = info.status.terminated;
@@ -272,6 +328,12 @@ impl VecGame {
                 });
                 self.episodes[i] += 1;
                 g.reset(derive_seed(self.seed, i as u64, self.episodes[i]));
+                if self.shaping > 0.0 {
+                    let phis = &mut self.potentials[i * np..(i + 1) * np];
+                    for (p, phi) in phis.iter_mut().enumerate() {
+                        *phi = self.shaping * g.potential(p);
+                    }
+                }
             }
             write_obs(&**g, spec, obs, state);
         }
@@ -496,5 +558,91 @@ mod tests {
         };
         assert_eq!(run(5), run(5));
         assert_ne!(run(5), run(6));
+    }
+
+    /// Soccer, side 0 scripted and side 1 still, so that episodes end both ways (goals and
+    /// truncation): every shaped reward is the game's plus `c (Φ(s') - Φ(s))` with `Φ = 0`
+    /// after a goal, the summaries keep the game's returns, and over an episode the shaping
+    /// telescopes.
+    #[test]
+    fn shaping_adds_potential_differences_and_leaves_summaries_alone() {
+        let (c, seed) = (0.3f32, 4);
+        let mut vg = VecGame::new(1, seed, || GameKind::Soccer.make())
+            .with_shaping(c)
+            .unwrap();
+        let spec = vg.spec().clone();
+        let (np, od, ad) = (spec.players, spec.obs_dim, spec.action_dim);
+        let mut buf = VecBuffers::new(&spec, 1);
+        let mut single = GameKind::Soccer.make();
+        single.reset(derive_seed(seed, 0, 0));
+        let mut scripted = GameKind::Soccer.scripted();
+        let mut obs = vec![0.0; np * od];
+        let (mut shaped_sum, mut plain_sum) = (vec![0.0f32; np], vec![0.0f32; np]);
+        let mut phi0: Vec<f32> = (0..np).map(|p| single.potential(p)).collect();
+        let (mut episodes, mut goals, mut truncations) = (0u64, 0, 0);
+        while episodes < 6 {
+            single.observe_all(&mut obs);
+            let mut a = vec![0.0; np * ad];
+            for p in 0..2 {
+                scripted.act(&obs[p * od..(p + 1) * od], &mut a[p * ad..(p + 1) * ad]);
+            }
+            let before: Vec<f32> = (0..np).map(|p| single.potential(p)).collect();
+            vg.step(&a, buf.view()).unwrap();
+            let s = single.step(&a).unwrap();
+            for p in 0..np {
+                let after = if s.terminated {
+                    0.0
+                } else {
+                    single.potential(p)
+                };
+                let want = s.rewards[p] + c * (after - before[p]);
+                assert!(
+                    (buf.rewards[p] - want).abs() < 1e-5,
+                    "player {p}: {} vs {want}",
+                    buf.rewards[p]
+                );
+                shaped_sum[p] += buf.rewards[p];
+                plain_sum[p] += s.rewards[p];
+            }
+            if s.terminated || s.truncated {
+                let done = vg.finished()[0];
+                for side in 0..SIDES {
+                    let ps = spec.players_of(side);
+                    let plain = plain_sum[ps.clone()].iter().sum::<f32>() / ps.len() as f32;
+                    assert!((done.summary.returns[side] - plain).abs() < 1e-5);
+                }
+                for p in 0..np {
+                    let end = if s.terminated {
+                        0.0
+                    } else {
+                        single.potential(p)
+                    };
+                    let telescoped = plain_sum[p] + c * (end - phi0[p]);
+                    assert!((shaped_sum[p] - telescoped).abs() < 1e-3, "player {p}");
+                }
+                goals += usize::from(s.terminated);
+                truncations += usize::from(s.truncated);
+                episodes += 1;
+                single.reset(derive_seed(seed, 0, episodes));
+                phi0 = (0..np).map(|p| single.potential(p)).collect();
+                shaped_sum.fill(0.0);
+                plain_sum.fill(0.0);
+            }
+        }
+        assert!(
+            goals > 0 && truncations > 0,
+            "{goals} goals, {truncations} truncations"
+        );
+        // Off by default, and refused when negative or not finite.
+        assert_eq!(
+            VecGame::new(1, 0, || GameKind::Soccer.make()).shaping(),
+            0.0
+        );
+        for bad in [-0.1, f32::NAN, f32::INFINITY] {
+            let err = VecGame::new(1, 0, || GameKind::Soccer.make())
+                .with_shaping(bad)
+                .unwrap_err();
+            assert!(err.to_string().contains("shaping"), "{err}");
+        }
     }
 }

@@ -91,6 +91,9 @@ pub struct SelfPlayConfig {
     pub replacement: ReplacementConfig,
     /// Run seed (environments).
     pub seed: u64,
+    /// Coefficient of potential-based reward shaping of the rewards the learner sees
+    /// ([`VecGame::with_shaping`]; 0: none). Episode summaries keep the game's rewards.
+    pub shaping: f32,
 }
 
 impl Default for SelfPlayConfig {
@@ -100,6 +103,7 @@ impl Default for SelfPlayConfig {
             env_steps: 100_000,
             replacement: ReplacementConfig::default(),
             seed: 0,
+            shaping: 0.0,
         }
     }
 }
@@ -162,7 +166,9 @@ impl SelfPlay {
         }
         let rule = ReplacementRule::new(cfg.replacement.clone())
             .map_err(|e| ModelError::Config(e.to_string()))?;
-        let vg = VecGame::new(cfg.envs, cfg.seed, || game.make());
+        let vg = VecGame::new(cfg.envs, cfg.seed, || game.make())
+            .with_shaping(cfg.shaping)
+            .map_err(|e| ModelError::Config(e.to_string()))?;
         let spec = vg.spec().clone();
         if &spec != learner_spec {
             return Err(ModelError::Config(format!(

@@ -42,6 +42,10 @@ pub struct WorkerConfig {
     pub env_steps: u64,
     /// Exploration noise of deterministic (DDPG-family) policies.
     pub noise: NoiseConfig,
+    /// Coefficient of potential-based reward shaping added to the rewards sent to the learner
+    /// (`spac_env::VecGame::with_shaping`; 0: none, the default). Match results sent to the
+    /// league keep the game's own rewards.
+    pub shaping: f32,
     /// Batches sent but not yet acknowledged before the worker stops stepping (backpressure).
     pub max_unacked: usize,
     /// How long to keep retrying to reach the learner (at start and after each failure), ms.
@@ -71,6 +75,7 @@ impl Default for WorkerConfig {
             seed_per_worker: false,
             env_steps: 0,
             noise: NoiseConfig::default(),
+            shaping: 0.0,
             max_unacked: 8,
             give_up_ms: 30_000,
             on_policy_wait_ms: 5_000,
@@ -97,6 +102,12 @@ impl WorkerConfig {
         }
         if self.run_id.is_empty() {
             return Err(WorkerError::Config("`run_id` must not be empty".into()));
+        }
+        if !(self.shaping.is_finite() && self.shaping >= 0.0) {
+            return Err(WorkerError::Config(format!(
+                "`shaping` must be a finite number >= 0, got {}",
+                self.shaping
+            )));
         }
         Ok(())
     }
@@ -175,6 +186,16 @@ mod tests {
             ..WorkerConfig::default()
         };
         assert!(bad.validate().is_err());
+        for shaping in [-0.5, f32::NAN, f32::INFINITY] {
+            let bad = WorkerConfig {
+                shaping,
+                ..WorkerConfig::default()
+            };
+            let err = bad.validate().unwrap_err().to_string();
+            assert!(err.contains("shaping"), "{err}");
+        }
+        let c: WorkerConfig = toml::from_str("shaping = 0.5").unwrap();
+        assert!(c.validate().is_ok() && c.shaping == 0.5);
     }
 
     #[test]

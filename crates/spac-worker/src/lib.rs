@@ -130,11 +130,12 @@ pub async fn run_with_stats(
             batch_steps,
             seed,
             limit: cfg.env_steps,
+            shaping: cfg.shaping,
             anneal_base: learner_steps,
             on_policy_wait: (status.segment_steps > 0)
                 .then(|| std::time::Duration::from_millis(cfg.on_policy_wait_ms)),
         },
-    );
+    )?;
     let thread = stepper
         .spawn(Links {
             batches: batch_tx,

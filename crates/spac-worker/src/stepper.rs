@@ -106,6 +106,8 @@ pub(crate) struct StepperParams {
     pub(crate) seed: u64,
     /// Env-step limit (0: none).
     pub(crate) limit: u64,
+    /// Reward shaping coefficient (validated by the config).
+    pub(crate) shaping: f32,
     /// Learner env steps of the initial snapshots.
     pub(crate) anneal_base: u64,
     /// On-policy learners: after each batch, wait up to this long for a newer policy before
@@ -115,8 +117,14 @@ pub(crate) struct StepperParams {
 
 impl Stepper {
     /// A stepper playing `game` with `behavior`.
-    pub(crate) fn new(game: spac_env::GameKind, behavior: Behavior, p: StepperParams) -> Stepper {
-        let vg = VecGame::new(p.envs, p.seed, || game.make());
+    pub(crate) fn new(
+        game: spac_env::GameKind,
+        behavior: Behavior,
+        p: StepperParams,
+    ) -> Result<Stepper, WorkerError> {
+        let vg = VecGame::new(p.envs, p.seed, || game.make())
+            .with_shaping(p.shaping)
+            .map_err(|e| WorkerError::Config(e.to_string()))?;
         let spec = vg.spec().clone();
         let n = p.envs;
         let shape = BatchShape {
@@ -157,7 +165,7 @@ impl Stepper {
         let obs_len = n * spec.players * spec.obs_dim;
         let state_len = n * SIDES * spec.state_dim();
         let extra_len = n * SIDES * spec.extra_state_dim;
-        Stepper {
+        Ok(Stepper {
             buf: VecBuffers::new(&spec, n),
             obs: vec![0.0; obs_len],
             extra: vec![0.0; extra_len],
@@ -177,7 +185,7 @@ impl Stepper {
             anneal_own: 0,
             on_policy_wait: p.on_policy_wait,
             episode_metrics,
-        }
+        })
     }
 
     /// Starts the loop on its own OS thread.

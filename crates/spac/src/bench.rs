@@ -291,6 +291,7 @@ pub fn train(game: GameKind, min_time: Duration, seed: u64) -> anyhow::Result<Tr
         env_steps: u64::MAX,
         replacement: cfg.learner.replacement.clone(),
         seed,
+        shaping: cfg.worker.shaping,
     };
     let mut sp = SelfPlay::new(game, &spec, &sp_cfg)?;
     let stage = (512 * sp_cfg.envs as u64).max(4096);

@@ -161,6 +161,7 @@ pub fn local(p: &E2eParams) -> anyhow::Result<E2eFigures> {
         env_steps: p.env_steps,
         replacement: cfg.learner.replacement.clone(),
         seed: p.seed,
+        shaping: cfg.worker.shaping,
     };
     let me = SchedStat::of_this_thread();
     let t0 = Instant::now();

@@ -169,6 +169,13 @@ struct RunKey {
     env_steps: u64,
     checkpoints: usize,
     seed: u64,
+    /// Left out when 0, so that the keys of runs made before shaping existed still match.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    shaping: f32,
+}
+
+fn is_zero(x: &f32) -> bool {
+    *x == 0.0
 }
 
 /// One evaluation: a series, a seed and a checkpoint.
@@ -274,6 +281,7 @@ impl Experiment {
             env_steps: self.cfg.env_steps,
             checkpoints: self.cfg.checkpoints,
             seed: job.seed,
+            shaping: self.cfg.shaping,
         }
     }
 
@@ -420,6 +428,7 @@ impl Experiment {
             env_steps: cfg.env_steps,
             replacement,
             seed: derive_seed(job.seed, 0xe4a, 0),
+            shaping: self.cfg.shaping,
         };
         let mut sp = SelfPlay::new(job.game, &spec, &sp_cfg)?;
         let mut episodes = String::from(EPISODES_HEADER);

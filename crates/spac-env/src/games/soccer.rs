@@ -26,6 +26,13 @@
 //! starts touching the ball, `wall_bounces` when the ball starts touching a wall, `collisions`
 //! in steps where players of opposite sides touch.
 //!
+//! Shaping potential ([`Game::potential`], used only when training asks for it with
+//! [`crate::VecGame::with_shaping`]; the game's rewards above never include it): player `p`'s
+//! `Φ = x_ball / L - 0.5 |p - ball| / L` with `x_ball` in its side's frame, i.e. how far the ball
+//! has moved toward the goal its side attacks (zero-sum between the sides) minus how far the
+//! player is from the ball. Two random teams score about one goal in a hundred 500-step
+//! episodes, so the goal reward alone is seen too rarely to learn from; see `docs/diagnosis.md`.
+//!
 //! Mirroring: side 1's frame is the field rotated by 180 degrees (`(x, y) -> (-x, -y)`, heading
 //! `+ pi`, velocities negated), a rotation, so body-frame actions (and the turn direction) need
 //! no change. Every vector a player observes is in its side's frame: both sides attack `+x`.
@@ -137,6 +144,9 @@ const RUN: f32 = 2.0;
 const STRAFE: f32 = 1.5;
 /// Wall thickness: thick enough that the fastest ball cannot cross one in a step.
 const WALL: f32 = 0.5;
+
+/// Weight of the distance to the ball in [`Game::potential`].
+const SHAPING_REACH_WEIGHT: f32 = 0.5;
 
 /// Observation length (see the module docs).
 pub const OBS_DIM: usize = 20;
@@ -506,6 +516,17 @@ impl Game for Soccer {
 
     fn elapsed(&self) -> u32 {
         self.t
+    }
+
+    /// `x_ball / L - 0.5 |player - ball| / L`, the ball's x in `player`'s side frame: the
+    /// ball's progress toward the goal that side attacks (shared by teammates, opposite for the
+    /// opponents) minus the player's distance to the ball. See the module docs.
+    fn potential(&self, player: usize) -> f32 {
+        let l = self.cfg.half_length;
+        let ball = self.ball_position();
+        let progress = sign(player / 2) * ball.x / l;
+        let reach = (self.player_position(player) - ball).length() / l;
+        progress - SHAPING_REACH_WEIGHT * reach
     }
 
     fn draw(&self, scene: &mut Scene) {

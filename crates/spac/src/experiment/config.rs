@@ -42,6 +42,9 @@ pub struct ExperimentConfig {
     pub draw_margin: f64,
     /// The replacement rule of every arm (an arm may override it).
     pub replacement: ReplacementConfig,
+    /// Potential-based reward shaping of every arm's training rewards
+    /// (`spac_env::VecGame::with_shaping`; 0: none). Evaluations always use the game's rewards.
+    pub shaping: f32,
     /// Hyper-parameters of every arm (the critic input comes from the arm's algorithm).
     pub model: AlgoConfig,
     /// Smaller settings for `--quick` (a few minutes on 2 cores).
@@ -68,6 +71,7 @@ impl Default for ExperimentConfig {
             episodes: 50,
             draw_margin: 0.0,
             replacement: ReplacementConfig::default(),
+            shaping: 0.0,
             model: AlgoConfig::default(),
             quick: Quick::default(),
             arms: Vec::new(),

@@ -607,3 +607,66 @@ fn draw_shows_table_paddles_ball_and_score() {
     g.draw(&mut scene);
     assert_eq!(scene.score, [1, 0], "mirroring swaps the points");
 }
+
+/// The yardstick's strength, characterised: shots from anywhere on the opponent's half, at the
+/// legal speeds and angles, against the scripted paddle waiting in the middle or at either end
+/// of its reach. `docs/diagnosis.md` derives the outcome from the speeds: the fastest ball needs
+/// about 0.39 s to cross the table, the paddle at most 0.25 s to reach any crossing point from
+/// the middle, so a policy cannot make it miss and can beat it only on the hit bonus.
+#[test]
+fn scripted_returns_every_legal_shot() {
+    let cfg = PongConfig::default();
+    let max_y = cfg.paddle_max_y();
+    let (mut shots, mut missed) = (0, Vec::new());
+    for x in [0.18f32, 0.5, 1.0, 1.5] {
+        for speed in [cfg.ball_speed, 3.0, cfg.max_ball_speed] {
+            for frac in [MIN_VX_FRACTION, 0.45, 0.7, 0.9, 1.0] {
+                for vy_sign in [-1.0f32, 1.0] {
+                    for y in [-0.9f32, -0.45, 0.0, 0.45, 0.9] {
+                        for py in [-max_y, 0.0, max_y] {
+                            let vx = -frac * speed;
+                            let vy = vy_sign * (speed * speed - vx * vx).max(0.0).sqrt();
+                            let mut g = game();
+                            g.set_state(
+                                [v(-1.45, py), v(PADDLE_MAX_X, 0.0)],
+                                [v(0.0, 0.0); 2],
+                                v(x, y),
+                                v(vx, vy),
+                            );
+                            shots += 1;
+                            let mut a = [0.0f32; 4];
+                            for _ in 0..200 {
+                                let o = obs(&g, 0);
+                                Scripted.act(&o, &mut a[..2]);
+                                let s = g.step(&a).expect("valid");
+                                if s.events.hits[0] > 0 {
+                                    break;
+                                }
+                                if s.events.misses[0] > 0 {
+                                    missed.push((x, speed, frac, vy, y, py));
+                                    break;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // The only misses: a straight ball at the top speed, struck at the net along one wall, while
+    // the paddle waits at the other end of its reach. In play the paddle is never there at that
+    // moment: it returns to the middle while the ball travels away (at least 0.39 s; it needs at
+    // most 0.25 s), and from the middle it returns everything.
+    assert_eq!(shots, 1800);
+    assert_eq!(missed.len(), 4, "{missed:?}");
+    for &(x, speed, frac, _, y, py) in &missed {
+        assert!(
+            x < 0.2 && speed == cfg.max_ball_speed && frac == 1.0,
+            "{missed:?}"
+        );
+        assert!(
+            y.abs() == 0.9 && py.abs() == max_y && y * py < 0.0,
+            "{missed:?}"
+        );
+    }
+}
