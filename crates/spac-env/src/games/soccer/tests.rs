@@ -271,3 +271,35 @@ fn draw_covers_field_and_goals() {
         .count();
     assert_eq!(discs, 5);
 }
+
+#[test]
+fn potential_is_the_balls_progress_minus_the_distance_to_it() {
+    let mut g = game();
+    for p in 0..4 {
+        let x = if p < 2 { -1.0 } else { 1.0 };
+        g.set_player(p, v(x, 0.5 - (p % 2) as f32), v(0.0, 0.0), 0.0);
+    }
+    g.set_ball(v(0.0, 0.0), v(0.0, 0.0));
+    let at_centre: Vec<f32> = (0..4).map(|p| g.potential(p)).collect();
+    // Mirror-symmetric placement: every player is as far from the ball, nobody is ahead.
+    for p in 1..4 {
+        assert!((at_centre[p] - at_centre[0]).abs() < 1e-5, "{at_centre:?}");
+    }
+    // The ball 1.5 m toward side 1's goal: side 0 gains what side 1 loses (the progress term),
+    // and teammates share it.
+    g.set_ball(v(1.5, 0.0), v(0.0, 0.0));
+    let l = g.config().half_length;
+    let progress = |g: &Soccer, p: usize| {
+        let d = (g.player_position(p) - g.ball_position()).length() / l;
+        g.potential(p) + 0.5 * d
+    };
+    assert!((progress(&g, 0) - 0.5).abs() < 1e-5 && (progress(&g, 1) - 0.5).abs() < 1e-5);
+    assert!((progress(&g, 2) + 0.5).abs() < 1e-5 && (progress(&g, 3) + 0.5).abs() < 1e-5);
+    // Running to the ball raises one's own potential only.
+    let before = (g.potential(0), g.potential(1));
+    g.set_player(0, v(1.2, 0.0), v(0.0, 0.0), 0.0);
+    assert!(g.potential(0) > before.0 + 0.3);
+    assert!((g.potential(1) - before.1).abs() < 1e-6);
+    // Other games have no potential.
+    assert_eq!(crate::GameKind::Tennis.make().potential(0), 0.0);
+}
