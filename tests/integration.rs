@@ -11,4 +11,5 @@ mod faults;
 mod observe;
 mod outside;
 mod plot;
+mod runs;
 mod util;

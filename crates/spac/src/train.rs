@@ -62,9 +62,14 @@ pub struct TrainArgs {
     /// Directory of run directories.
     #[arg(long)]
     pub runs_dir: Option<PathBuf>,
-    /// Continue the run with this id (its config, checkpoints and league database).
+    /// Continue the run with this id or directory (its config, checkpoints and league
+    /// database); `--env-steps` raises its budget.
     #[arg(long)]
     pub resume: Option<String>,
+    /// Start over even if the run id exists: the old run directory is moved aside to
+    /// `<id>.old-<unix seconds>`, never deleted.
+    #[arg(long, conflicts_with = "resume")]
+    pub force: bool,
     /// No progress bar (periodic log lines instead).
     #[arg(long)]
     pub no_progress: bool,
@@ -90,20 +95,117 @@ pub struct TrainSummary {
     pub best: Option<(BestRecord, Option<spac_model::Evaluation>)>,
 }
 
+/// Where `--resume RUN` points: `RUN` under the runs directory, or `RUN` itself when it is a
+/// run directory (`runs/narrow80`).
+fn resume_target(run: &str, runs_dir: Option<&Path>) -> (PathBuf, String) {
+    let runs = runs_dir.map_or_else(|| PathBuf::from("runs"), Path::to_path_buf);
+    let as_path = Path::new(run);
+    if runs_dir.is_none() && as_path.join("config.toml").is_file() {
+        if let Some(id) = as_path.file_name().and_then(|n| n.to_str()) {
+            let parent = as_path.parent().unwrap_or(Path::new("."));
+            let parent = if parent.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                parent
+            };
+            return (parent.to_path_buf(), id.to_string());
+        }
+    }
+    (runs, run.to_string())
+}
+
+/// Env steps of a run's newest checkpoint (`ckpt-<env steps>-<updates>`), 0 without one.
+fn checkpointed_env_steps(run_dir: &Path) -> u64 {
+    spac_learner::checkpoint::list(&run_dir.join("checkpoints"))
+        .first()
+        .and_then(|p| p.file_name()?.to_str()?.split('-').nth(1)?.parse().ok())
+        .unwrap_or(0)
+}
+
+/// A new run may not reuse the directory of an existing one: that would overwrite its policies,
+/// config and checkpoints and mix its metrics and league. With `force` the old directory is
+/// moved aside (never deleted).
+fn claim_run_dir(dir: &Path, id: &str, force: bool) -> anyhow::Result<()> {
+    let occupied = std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_some());
+    if !occupied {
+        return Ok(());
+    }
+    anyhow::ensure!(
+        force,
+        "run `{id}` already exists in {}: continue it with `--resume {id}`, or pass `--force` to \
+         move it aside and start again",
+        dir.display()
+    );
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let mut aside = dir.with_file_name(format!("{id}.old-{t}"));
+    let mut n = 1;
+    while aside.exists() {
+        aside = dir.with_file_name(format!("{id}.old-{t}-{n}"));
+        n += 1;
+    }
+    std::fs::rename(dir, &aside).with_context(|| {
+        format!(
+            "cannot move the existing run {} aside to {}",
+            dir.display(),
+            aside.display()
+        )
+    })?;
+    eprintln!(
+        "moved the existing run `{id}` aside to {} (--force)",
+        aside.display()
+    );
+    Ok(())
+}
+
 fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
     if let Some(run) = &a.resume {
-        let runs = a.runs_dir.clone().unwrap_or_else(|| PathBuf::from("runs"));
-        let path = runs.join(run).join("config.toml");
+        let (runs, id) = resume_target(run, a.runs_dir.as_deref());
+        let path = runs.join(&id).join("config.toml");
         let text = std::fs::read_to_string(&path)
             .with_context(|| format!("cannot resume `{run}`: no {}", path.display()))?;
         let mut cfg: TrainConfig =
             toml::from_str(&text).with_context(|| format!("bad run config {}", path.display()))?;
+        // A resumed run keeps its saved config: a flag that would change it is refused, not
+        // silently ignored.
+        let mut clashes = Vec::new();
+        if let Some(c) = &a.config {
+            clashes.push(format!("--config {c}"));
+        }
+        if let Some(g) = a.game.as_ref().filter(|g| **g != cfg.game) {
+            clashes.push(format!("--game {g} (the run plays {})", cfg.game));
+        }
+        if let Some(v) = a.algo.filter(|v| *v != cfg.algo) {
+            clashes.push(format!("--algo {v} (the run trains {})", cfg.algo));
+        }
+        if let Some(v) = a.seed.filter(|v| *v != cfg.seed) {
+            clashes.push(format!("--seed {v} (the run's seed is {})", cfg.seed));
+        }
+        if let Some(v) = a.run_id.as_ref().filter(|v| **v != cfg.run_id) {
+            clashes.push(format!("--run-id {v} (the run's id is {})", cfg.run_id));
+        }
+        anyhow::ensure!(
+            clashes.is_empty(),
+            "cannot resume `{run}` with {}: a resumed run keeps the config saved in {} \
+             (only --env-steps and --workers may change); start a new run with another --run-id instead",
+            clashes.join(", "),
+            path.display()
+        );
         if let Some(n) = a.env_steps {
             cfg.env_steps = n;
         }
         if let Some(n) = a.workers {
             cfg.workers = n;
         }
+        let done = checkpointed_env_steps(&runs.join(&id));
+        anyhow::ensure!(
+            done < cfg.env_steps,
+            "run `{id}` already finished: its last checkpoint is at {done} env steps of a budget of \
+             {}; pass a larger --env-steps to continue it",
+            cfg.env_steps
+        );
         cfg.runs_dir = runs;
         return Ok((cfg, true));
     }
@@ -247,6 +349,9 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     cfg.eval.validate()?;
     crate::logging::set_context("", &cfg.run_id, "");
     let dir = cfg.runs_dir.join(&cfg.run_id);
+    if !resume {
+        claim_run_dir(&dir, &cfg.run_id, a.force)?;
+    }
     std::fs::create_dir_all(dir.join("logs"))
         .with_context(|| format!("cannot create {}", dir.display()))?;
     let dir = dir.canonicalize()?;

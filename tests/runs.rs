@@ -1,0 +1,142 @@
+//! Run directories under `spac train`: an existing run id is never overwritten, `--force` moves
+//! the old run aside, and `--resume` keeps the saved config, accepts a path and refuses to
+//! "continue" a finished run.
+
+use std::path::Path;
+
+use crate::util::run;
+
+fn read(p: &Path) -> Vec<u8> {
+    std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+fn train(args: &[&str]) -> (bool, String, String) {
+    let mut all = vec!["train", "--no-progress", "--workers", "1"];
+    all.extend_from_slice(args);
+    let o = run(&all);
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().to_str().unwrap();
+    let run_dir = dir.path().join("r1");
+    let (ok, out, err) = train(&["--env-steps", "2000", "--run-id", "r1", "--runs-dir", runs]);
+    assert!(ok, "{out}\n{err}");
+    let policy = read(&run_dir.join("policies/side0.safetensors"));
+    let metrics = read(&run_dir.join("metrics.csv"));
+    let config = read(&run_dir.join("config.toml"));
+
+    // The same id again: refused, naming both ways out, and nothing in the run changed.
+    let (ok, out, err) = train(&["--env-steps", "1000", "--run-id", "r1", "--runs-dir", runs]);
+    assert!(!ok, "{out}");
+    assert!(
+        err.contains("already exists") && err.contains("--resume r1") && err.contains("--force"),
+        "{err}"
+    );
+    assert!(
+        read(&run_dir.join("policies/side0.safetensors")) == policy,
+        "policy changed"
+    );
+    assert!(
+        read(&run_dir.join("metrics.csv")) == metrics,
+        "metrics changed"
+    );
+    assert!(
+        read(&run_dir.join("config.toml")) == config,
+        "config changed"
+    );
+
+    // Resuming with flags that contradict the saved config: refused, each one named.
+    let (ok, _, err) = train(&[
+        "--resume",
+        "r1",
+        "--runs-dir",
+        runs,
+        "--game",
+        "tennis",
+        "--algo",
+        "ppo",
+    ]);
+    assert!(!ok);
+    assert!(
+        err.contains("--game tennis")
+            && err.contains("--algo ppo")
+            && err.contains("keeps the config"),
+        "{err}"
+    );
+    assert!(
+        read(&run_dir.join("policies/side0.safetensors")) == policy,
+        "policy changed"
+    );
+
+    // A finished run, named by its path: "already finished", and how to continue it.
+    let path = run_dir.to_str().unwrap();
+    let (ok, _, err) = train(&["--resume", path]);
+    assert!(!ok);
+    assert!(
+        err.contains("already finished") && err.contains("--env-steps"),
+        "{err}"
+    );
+    // ... which continues it to the new budget.
+    let (ok, out, err) = train(&["--resume", path, "--env-steps", "4000"]);
+    assert!(ok, "{out}\n{err}");
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("finished run r1"))
+        .unwrap_or_else(|| panic!("{out}"));
+    let steps: u64 = line.split_whitespace().nth(5).unwrap().parse().unwrap();
+    assert!((4000..6000).contains(&steps), "{line}");
+
+    // --force: the old run is moved aside intact and a new one starts.
+    let resumed_policy = read(&run_dir.join("policies/side0.safetensors"));
+    let resumed_config = read(&run_dir.join("config.toml"));
+    let (ok, out, err) = train(&[
+        "--env-steps",
+        "1000",
+        "--run-id",
+        "r1",
+        "--runs-dir",
+        runs,
+        "--force",
+    ]);
+    assert!(ok, "{out}\n{err}");
+    assert!(err.contains("moved the existing run `r1` aside"), "{err}");
+    let aside: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_str()
+                .unwrap()
+                .starts_with("r1.old-")
+        })
+        .collect();
+    assert_eq!(aside.len(), 1, "{aside:?}");
+    assert!(
+        read(&aside[0].join("policies/side0.safetensors")) == resumed_policy,
+        "the run moved aside is not the old run"
+    );
+    assert!(read(&aside[0].join("config.toml")) == resumed_config);
+    let fresh = String::from_utf8(read(&run_dir.join("metrics.csv"))).unwrap();
+    let last_steps: u64 = fresh
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        last_steps < 3000,
+        "the new run's metrics continue the old one's: {last_steps}"
+    );
+}
