@@ -255,3 +255,46 @@ fn bench_e2e_with_scrapes_reports_both_modes_and_the_scrapes() {
     let bytes: usize = m.rsplit("bytes=").next().unwrap().parse().unwrap();
     assert!(bytes > 2_000, "{m}");
 }
+
+/// Runs `spac args` with a stdout whose reader is already gone, so its first write fails.
+fn with_closed_stdout(args: &[&str]) -> std::process::Output {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    crate::util::spac()
+        .args(args)
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_closed_stdout_ends_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    // A short-lived command dies of SIGPIPE, like `ls | head`, without a panic message.
+    let o = with_closed_stdout(&["games"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.signal(), Some(13), "{:?} {err}", o.status);
+    assert!(err.is_empty(), "{err}");
+    // `spac train` loses its output but finishes the run and stops its children in order.
+    let dir = tempfile::tempdir().unwrap();
+    let o = with_closed_stdout(&[
+        "train",
+        "--env-steps",
+        "1000",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--runs-dir",
+        dir.path().to_str().unwrap(),
+        "--run-id",
+        "piped",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{:?} {err}", o.status);
+    assert!(
+        !err.contains("panicked") && !err.contains("Broken pipe"),
+        "{err}"
+    );
+    assert!(dir.path().join("piped/policies/side0.safetensors").exists());
+}

@@ -27,6 +27,20 @@ pub struct Cli {
 }
 
 impl Command {
+    /// Whether the command serves or supervises processes for longer than one answer: a server
+    /// role, `train` (league, learner and workers as children) or `experiment`. Such commands
+    /// must not die of a closed stdout.
+    pub fn manages_processes(&self) -> bool {
+        match self {
+            Command::Train(_)
+            | Command::Learner(_)
+            | Command::Worker(_)
+            | Command::Experiment(_) => true,
+            Command::League(l) => l.query.is_none(),
+            _ => false,
+        }
+    }
+
     /// The role name log lines carry.
     pub fn role(&self) -> &'static str {
         match self {

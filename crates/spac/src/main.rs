@@ -9,6 +9,9 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 fn main() -> std::process::ExitCode {
     pin_compute_threads();
     let cli = spac::cli::Cli::parse();
+    if !cli.command.manages_processes() {
+        default_sigpipe();
+    }
     spac::logging::init(cli.log_format, cli.command.role());
     match spac::cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -30,5 +33,20 @@ fn pin_compute_threads() {
         unsafe {
             std::env::set_var("RAYON_NUM_THREADS", "1");
         }
+    }
+}
+
+/// Rust ignores SIGPIPE, so a write to a closed pipe (`spac league history | head -5`) is an
+/// error, and `println!` panics on it. Short-lived commands take the default action instead and
+/// end quietly when the reader goes away, as other Unix tools do. Servers and `spac train` /
+/// `spac experiment`, which must stop their children and keep their results, keep SIGPIPE
+/// ignored and treat a closed stdout as lost output.
+fn default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: `signal` with `SIG_DFL` only changes this process's disposition of SIGPIPE; it is
+    // called first thing in `main`, before any other thread exists.
+    #[allow(unsafe_code)]
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }

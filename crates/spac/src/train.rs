@@ -75,6 +75,15 @@ pub struct TrainArgs {
     pub no_progress: bool,
 }
 
+/// `println!` that ignores write errors: a closed stdout (`spac train | head -1`) loses the
+/// output but must not crash the run or orphan its children; the run directory keeps the results.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
 /// What a finished run reports.
 #[derive(Debug, Clone)]
 pub struct TrainSummary {
@@ -390,7 +399,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
             let line = |name: &str, r: &spac_env::PkReport| {
                 format!("  vs {name}: margin {}", pk_result(r))
             };
-            println!(
+            say!(
                 "champion (side {}, v{}), {} episodes per opponent, sides alternating:\n{}\n{}",
                 e.side,
                 e.version,
@@ -402,7 +411,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
         None => tracing::warn!("the final policy could not be evaluated"),
     }
     if let Some((rec, recheck)) = &summary.best {
-        println!(
+        say!(
             "best policy of the evaluations: side {}, v{} at {} env steps, vs scripted {:+.3} ± {:.3} \
              on the {} episodes that selected it\n  saved as {}",
             rec.side,
@@ -414,7 +423,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
             summary.dir.join("policies/best.safetensors").display()
         );
         if let Some(e) = recheck {
-            println!(
+            say!(
                 "  re-checked on {} fresh episodes: vs scripted {}, vs random {:+.3} ± {:.3}",
                 e.vs_scripted.a.episodes,
                 pk_result(&e.vs_scripted),
@@ -695,7 +704,7 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     metrics.update(Some(&st), Some(&standings), started.elapsed(), true)?;
     metrics.finish();
     let elapsed = started.elapsed().as_secs_f64();
-    println!(
+    say!(
         "{} run {} ({} {}): {} env steps, {} updates, {} episodes, {} replacements in {:.1} s ({:.0} env steps/s)",
         if interrupted { "stopped" } else { "finished" },
         cfg.run_id,
@@ -708,8 +717,8 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         elapsed,
         (st.env_steps - start_steps) as f64 / elapsed.max(1e-9)
     );
-    println!("{}", spac_league::client::format_standings(&standings));
-    println!(
+    say!("{}", spac_league::client::format_standings(&standings));
+    say!(
         "run directory: {}\n  policies: {}\n  checkpoints: {} (last: {})\n  metrics: {}",
         dir.display(),
         pol.display(),
