@@ -28,6 +28,13 @@ fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
     let run_dir = dir.path().join("r1");
     let (ok, out, err) = train(&["--env-steps", "2000", "--run-id", "r1", "--runs-dir", runs]);
     assert!(ok, "{out}\n{err}");
+    // The summary names the newest checkpoint, the one the learner wrote as it stopped.
+    let newest = spac_learner::checkpoint::list(&run_dir.join("checkpoints"));
+    let newest = newest[0].file_name().unwrap().to_str().unwrap();
+    assert!(
+        out.contains(&format!("(last: {newest})")),
+        "{newest}: {out}"
+    );
     let policy = read(&run_dir.join("policies/side0.safetensors"));
     let metrics = read(&run_dir.join("metrics.csv"));
     let config = read(&run_dir.join("config.toml"));

@@ -723,11 +723,12 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         dir.display(),
         pol.display(),
         dir.join("checkpoints").display(),
-        if st.last_checkpoint.is_empty() {
-            "-"
-        } else {
-            &st.last_checkpoint
-        },
+        // Read after the learner stopped: its final checkpoint is written at shutdown, after
+        // the last status.
+        spac_learner::checkpoint::list(&dir.join("checkpoints"))
+            .first()
+            .and_then(|p| p.file_name())
+            .map_or_else(|| "-".to_string(), |n| n.to_string_lossy().into_owned()),
         dir.join("metrics.csv").display()
     );
     Ok(TrainSummary {
