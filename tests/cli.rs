@@ -298,3 +298,21 @@ fn a_closed_stdout_ends_quietly() {
     );
     assert!(dir.path().join("piped/policies/side0.safetensors").exists());
 }
+
+#[test]
+fn bad_counts_and_missing_policy_files_get_one_clear_line() {
+    let o = run(&["train", "--env-steps", "-5", "--no-progress"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("`-5` is negative"), "{err}");
+    let o = run(&["train", "--env-steps", "six", "--no-progress"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("60_000"), "{err}");
+    let o = run(&["pk", "missing.safetensors", "random", "--game", "push"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("policy file missing.safetensors not found"),
+        "{err}"
+    );
+}

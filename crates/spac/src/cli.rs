@@ -479,3 +479,63 @@ fn bench_games(games: Vec<GameKind>, seconds: f64) -> anyhow::Result<(Vec<GameKi
     };
     Ok((games, Duration::from_secs_f64(seconds)))
 }
+
+/// Parses a count of steps or episodes as people and presets write it: `60000`, `60_000`,
+/// `60k`, `2M`, `1G` (decimal). A negative or zero count, or anything else, gets a message
+/// saying what is accepted.
+pub fn parse_count(s: &str) -> Result<u64, String> {
+    let t = s.trim().replace('_', "");
+    let what = || format!("`{s}` is not a count of steps: write e.g. 60000, 60_000, 60k or 2M");
+    if t.starts_with('-') {
+        return Err(format!(
+            "`{s}` is negative: a count of steps must be at least 1"
+        ));
+    }
+    let (digits, scale) = match t.char_indices().last() {
+        Some((i, 'k' | 'K')) => (&t[..i], 1_000),
+        Some((i, 'm' | 'M')) => (&t[..i], 1_000_000),
+        Some((i, 'g' | 'G')) => (&t[..i], 1_000_000_000),
+        _ => (t.as_str(), 1),
+    };
+    let n = if let Ok(n) = digits.parse::<u64>() {
+        n.checked_mul(scale).ok_or_else(what)?
+    } else {
+        // `1.5M`
+        let x: f64 = digits.parse().map_err(|_| what())?;
+        let v = x * scale as f64;
+        if !(v.is_finite() && v >= 0.0 && v <= u64::MAX as f64 && v.fract() == 0.0) {
+            return Err(what());
+        }
+        v as u64
+    };
+    if n == 0 {
+        return Err(format!(
+            "`{s}` is zero: a count of steps must be at least 1"
+        ));
+    }
+    Ok(n)
+}
+
+#[cfg(test)]
+mod count_tests {
+    use super::parse_count;
+
+    #[test]
+    fn counts_are_read_as_presets_write_them() {
+        for (s, n) in [
+            ("60000", 60_000),
+            ("60_000", 60_000),
+            ("60k", 60_000),
+            ("2M", 2_000_000),
+            ("1.5M", 1_500_000),
+            ("1G", 1_000_000_000),
+        ] {
+            assert_eq!(parse_count(s), Ok(n), "{s}");
+        }
+        assert!(parse_count("-5").unwrap_err().contains("negative"));
+        assert!(parse_count("0").unwrap_err().contains("zero"));
+        for bad in ["ten", "1.5", "5x", "", "99999999999999999999k"] {
+            assert!(parse_count(bad).unwrap_err().contains("60_000"), "{bad}");
+        }
+    }
+}

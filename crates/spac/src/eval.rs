@@ -68,9 +68,17 @@ impl FromStr for PolicyRef {
             );
             return Ok(PolicyRef::File(f));
         }
+        if !p.exists() && (s.ends_with(".safetensors") || s.contains('/')) {
+            anyhow::bail!(
+                "policy file {} not found (a policy is `random`, `scripted`, a .safetensors file \
+                 or a run directory `runs/<id>[:side]`)",
+                p.display()
+            );
+        }
         anyhow::ensure!(
             p.is_file(),
-            "`{s}` is not `random`, `scripted`, a policy file or a run directory"
+            "`{s}` is not `random`, `scripted`, a policy file or a run directory (no such file \
+             or run under runs/)"
         );
         Ok(PolicyRef::File(p.to_path_buf()))
     }

@@ -67,7 +67,7 @@ pub struct ExperimentArgs {
     #[arg(long)]
     pub evaluation: bool,
     /// Override the environment steps of every training run.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::parse_count, allow_negative_numbers = true)]
     pub env_steps: Option<u64>,
     /// No progress bars.
     #[arg(long)]

@@ -394,7 +394,7 @@ pub struct WorkerArgs {
     #[arg(long)]
     pub envs: Option<usize>,
     /// Environment steps to play (0: until stopped).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::parse_count, allow_negative_numbers = true)]
     pub env_steps: Option<u64>,
     /// Seed.
     #[arg(long, env = "SPAC_SEED")]

@@ -50,8 +50,8 @@ pub struct TrainArgs {
     /// Worker processes.
     #[arg(long)]
     pub workers: Option<usize>,
-    /// Environment steps over all workers.
-    #[arg(long)]
+    /// Environment steps over all workers (`60000`, `60_000`, `60k`, `2M`).
+    #[arg(long, value_parser = crate::cli::parse_count, allow_negative_numbers = true)]
     pub env_steps: Option<u64>,
     /// Run seed.
     #[arg(long)]
