@@ -68,7 +68,8 @@ fn train_runs_league_learner_and_two_workers_and_the_policy_beats_random() {
                 id,
                 "--no-progress",
             ],
-            "info",
+            // New policies are logged per version at debug level.
+            "info,spac_worker=debug",
         );
         let stdout = String::from_utf8_lossy(&out.stdout);
         assert!(
@@ -251,7 +252,7 @@ fn a_replacement_reaches_the_learner_both_workers_and_a_late_subscriber() {
                     "--seed",
                     &i.to_string(),
                 ],
-                "info",
+                "info,spac_worker=debug",
                 &dir.path().join(format!("worker-{i}.log")),
             )
         })

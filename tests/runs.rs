@@ -4,16 +4,20 @@
 
 use std::path::Path;
 
-use crate::util::run;
+use crate::util::run_env;
 
 fn read(p: &Path) -> Vec<u8> {
     std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
 fn train(args: &[&str]) -> (bool, String, String) {
+    train_at("warn", args)
+}
+
+fn train_at(level: &str, args: &[&str]) -> (bool, String, String) {
     let mut all = vec!["train", "--no-progress", "--workers", "1"];
     all.extend_from_slice(args);
-    let o = run(&all);
+    let o = run_env(&all, level);
     (
         o.status.success(),
         String::from_utf8_lossy(&o.stdout).into_owned(),
@@ -26,8 +30,25 @@ fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
     let dir = tempfile::tempdir().unwrap();
     let runs = dir.path().to_str().unwrap();
     let run_dir = dir.path().join("r1");
-    let (ok, out, err) = train(&["--env-steps", "2000", "--run-id", "r1", "--runs-dir", runs]);
+    let (ok, out, err) = train_at(
+        "info",
+        &["--env-steps", "2000", "--run-id", "r1", "--runs-dir", runs],
+    );
     assert!(ok, "{out}\n{err}");
+    // At the default level the logs say that the config was resolved, not all of it, and
+    // per-version events stay at debug level.
+    for role in ["learner", "league", "worker-0"] {
+        let log = String::from_utf8(read(&run_dir.join(format!("logs/{role}.log")))).unwrap();
+        assert!(log.contains("config resolved"), "{role}: {log}");
+        assert!(
+            !log.contains("resolved config:"),
+            "{role} dumps its config at info"
+        );
+        assert!(
+            !log.contains("acting with a new policy"),
+            "{role} logs every version"
+        );
+    }
     // The summary names the newest checkpoint, the one the learner wrote as it stopped.
     let newest = spac_learner::checkpoint::list(&run_dir.join("checkpoints"));
     let newest = newest[0].file_name().unwrap().to_str().unwrap();

@@ -282,7 +282,7 @@ impl Stepper {
                     self.anneal_base = u.env_steps;
                     self.anneal_own = 0;
                 }
-                tracing::info!(side, version = u.snap.version.0, "acting with a new policy");
+                tracing::debug!(side, version = u.snap.version.0, "acting with a new policy");
             }
             Err(e) => {
                 WorkerStats::add(&links.stats.policies_rejected, 1);

@@ -260,10 +260,12 @@ pub async fn bind(addr: SocketAddr, args: &ServeArgs) -> anyhow::Result<tokio::n
     Ok(l)
 }
 
-/// Logs a resolved config as TOML.
+/// Logs a resolved config: one line at INFO, the full TOML at DEBUG (`SPAC_LOG=debug`); under
+/// `spac train` every role's file is also saved in the run directory.
 pub fn log_config<T: serde::Serialize>(role: &str, cfg: &T) {
+    tracing::info!(role, "config resolved (SPAC_LOG=debug prints it in full)");
     match toml::to_string(cfg) {
-        Ok(t) => tracing::info!(role, "resolved config:\n{t}"),
+        Ok(t) => tracing::debug!(role, "resolved config:\n{t}"),
         Err(e) => tracing::warn!(role, error = %e, "cannot print the config"),
     }
 }
