@@ -316,3 +316,24 @@ fn bad_counts_and_missing_policy_files_get_one_clear_line() {
         "{err}"
     );
 }
+
+#[test]
+fn pk_names_each_games_touch_count() {
+    for (game, want) in [
+        ("pong", Some("paddle bounces per episode")),
+        ("tennis", Some("racket hits per episode")),
+        ("soccer", Some("ball touches per episode")),
+        ("push", None),
+    ] {
+        let o = run(&["pk", "scripted", "random", "--game", game, "--episodes", "2"]);
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{game}: {out}");
+        match want {
+            Some(w) => assert!(out.contains(w), "{game}: {out}"),
+            None => assert!(!out.contains("per episode:"), "{game}: {out}"),
+        }
+        if game != "pong" {
+            assert!(!out.contains("paddle"), "{game}: {out}");
+        }
+    }
+}

@@ -286,8 +286,14 @@ pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> Str
     );
     out += &side(&a.label(), &r.a);
     out += &side(&b.label(), &r.b);
+    let touches = match game {
+        GameKind::Pong | GameKind::PongCoop => Some("paddle bounces"),
+        GameKind::Tennis => Some("racket hits"),
+        GameKind::Soccer => Some("ball touches"),
+        GameKind::Push => None,
+    };
     out += &format!(
-        "margin A - B: {:+.3} ± {:.3} ({}); paddle bounces per episode: {:.2}\n",
+        "margin A - B: {:+.3} ± {:.3} ({}){}\n",
         r.margin,
         r.margin_ci95,
         if r.a_significantly_better() {
@@ -297,7 +303,10 @@ pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> Str
         } else {
             "not significant"
         },
-        r.paddle_bounces
+        touches.map_or_else(String::new, |t| format!(
+            "; {t} per episode: {:.2}",
+            r.paddle_bounces
+        ))
     );
     out
 }

@@ -64,8 +64,17 @@ impl Metrics {
         bar.set_style(
             ProgressStyle::with_template(
                 "{spinner} [{elapsed_precise}] {bar:30.cyan/blue} {human_pos}/{human_len} steps \
-                 ({per_sec}) {msg}",
+                 ({rate}) {msg}",
             )
+            .map(|st| {
+                // indicatif's `{per_sec}` prints `11,995.4637/s`.
+                st.with_key(
+                    "rate",
+                    |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                        let _ = w.write_str(&rate(s.per_sec()));
+                    },
+                )
+            })
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
         bar.set_position(start);
@@ -131,15 +140,14 @@ impl Metrics {
         let v = |i: usize| st.policy_versions.get(i).copied().unwrap_or(0);
         self.bar.set_position(st.env_steps);
         let eps = episodes as f64 / wall.as_secs_f64().max(1e-3);
+        let champ = champion(cv, ce);
         let mut msg = format!(
-            "| ret {:+.2}/{:+.2} | ep {} ({eps:.0}/s) | upd {} | repl {} | champ v{} ({:.0})",
+            "| ret {:+.2}/{:+.2} | ep {} ({eps:.0}/s) | upd {} | repl {} | {champ}",
             mean(0),
             mean(1),
             episodes,
             st.updates,
             replacements,
-            cv,
-            ce
         );
         if let Some(e) = &self.eval {
             msg += &format!(" | {}", e.brief());
@@ -209,5 +217,36 @@ impl Metrics {
 
     pub(crate) fn finish(&self) {
         self.bar.finish_and_clear();
+    }
+}
+
+/// The bar's rate: whole steps per second (indicatif's `{per_sec}` prints `11,995.4637/s`).
+fn rate(per_sec: f64) -> String {
+    if per_sec.is_finite() {
+        format!("{per_sec:.0} steps/s")
+    } else {
+        "- steps/s".to_string()
+    }
+}
+
+/// The bar's champion: version and Elo, or `-` before the league has rated anyone.
+fn champion(version: u64, elo: f64) -> String {
+    if elo.is_finite() {
+        format!("champ v{version} (Elo {elo:.0})")
+    } else {
+        "champ -".to_string()
+    }
+}
+
+#[cfg(test)]
+mod bar_tests {
+    use super::{champion, rate};
+
+    #[test]
+    fn the_bar_shows_whole_rates_and_no_nan_champion() {
+        assert_eq!(rate(11_995.4637), "11995 steps/s");
+        assert_eq!(rate(f64::NAN), "- steps/s");
+        assert_eq!(champion(0, f64::NAN), "champ -");
+        assert_eq!(champion(1280, 1325.4), "champ v1280 (Elo 1325)");
     }
 }
