@@ -8,6 +8,7 @@ mod e2e;
 mod eval;
 mod experiment;
 mod faults;
+mod interrupt;
 mod observe;
 mod outside;
 mod plot;

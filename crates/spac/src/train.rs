@@ -293,6 +293,10 @@ impl Role {
             .open(logs.join(format!("{name}.log")))
             .with_context(|| format!("cannot create the {name} log"))?;
         let mut cmd = Command::new(exe);
+        // Its own process group: a terminal's Ctrl-C (SIGINT to the foreground group) reaches
+        // only this process, which stops the children in order after collecting their state.
+        #[cfg(unix)]
+        cmd.process_group(0);
         // Children get their settings from their arguments and config files only: role
         // variables meant for this process (SPAC_ADDR, SPAC_CONFIG, ...) must not reach them.
         for var in crate::roles::ROLE_ENV {
@@ -335,6 +339,11 @@ impl Role {
             },
             addr,
         ))
+    }
+
+    /// The child's exit status if it has exited.
+    fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().ok().flatten()
     }
 
     /// Closes stdin (the child shuts down gracefully) and waits up to `grace`.
@@ -435,6 +444,20 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     Ok(summary)
 }
 
+/// Why a run stopped early because one of its processes died: which role, how it exited, and
+/// the last lines of its log.
+fn crash_report(logs: &Path, role: &str, status: std::process::ExitStatus) -> anyhow::Error {
+    let log = logs.join(format!("{role}.log"));
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    let tail = lines[lines.len().saturating_sub(10)..].join("\n    ");
+    anyhow::anyhow!(
+        "the {role} exited unexpectedly ({status}); the other processes were stopped, the \
+         checkpoints written so far are kept (`--resume` continues). Last lines of {}:\n    {tail}",
+        log.display()
+    )
+}
+
 /// `+1.234 ± 0.567 (9 won, 0 drawn, 1 lost), significantly better`.
 fn pk_result(r: &spac_env::PkReport) -> String {
     format!(
@@ -456,7 +479,7 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     let logs = dir.join("logs");
     let s = |p: PathBuf| p.display().to_string();
     write_toml(&dir.join("league.toml"), &cfg.league)?;
-    let (league, league_addr) = Role::spawn(
+    let (mut league, league_addr) = Role::spawn(
         "league",
         &[
             "league".into(),
@@ -473,7 +496,7 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     let mut lcfg = cfg.learner.clone();
     lcfg.league = Some(league_addr.clone());
     write_toml(&dir.join("learner.toml"), &lcfg)?;
-    let (learner, learner_addr) = Role::spawn(
+    let (mut learner, learner_addr) = Role::spawn(
         "learner",
         &[
             "learner".into(),
@@ -553,27 +576,53 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     let mut last_row = Instant::now() - Duration::from_secs(3600);
     let ctrl_c = tokio::signal::ctrl_c();
     tokio::pin!(ctrl_c);
+    let rpc_wait = Duration::from_secs(5);
     loop {
-        let mut running = 0;
-        for w in &mut workers {
-            if matches!(w.child.try_wait(), Ok(None)) {
-                running += 1;
+        // A process that died is noticed at once: the others are stopped in order and the
+        // user is told which one, how, and what its log said last.
+        let mut crashed = None;
+        for role in [&mut league, &mut learner] {
+            if let Some(status) = role.exited() {
+                crashed = Some((role.name.clone(), status));
             }
         }
-        let st = lc
-            .status(v1::LearnerStatusRequest {
+        let mut running = 0;
+        for w in &mut workers {
+            match w.exited() {
+                None => running += 1,
+                Some(status) if !status.success() => crashed = Some((w.name.clone(), status)),
+                Some(_) => {}
+            }
+        }
+        if let Some((role, status)) = crashed {
+            metrics.finish();
+            for w in workers {
+                w.stop(Duration::from_secs(5)).await;
+            }
+            learner.stop(Duration::from_secs(30)).await;
+            league.stop(Duration::from_secs(10)).await;
+            return Err(crash_report(&logs, &role, status));
+        }
+        let st = tokio::time::timeout(
+            rpc_wait,
+            lc.status(v1::LearnerStatusRequest {
                 run_id: cfg.run_id.clone(),
-            })
-            .await
-            .ok()
-            .map(|r| r.into_inner());
-        let standings = league_client
-            .standings(v1::StandingsRequest {
+            }),
+        )
+        .await
+        .ok()
+        .and_then(|r| r.ok())
+        .map(|r| r.into_inner());
+        let standings = tokio::time::timeout(
+            rpc_wait,
+            league_client.standings(v1::StandingsRequest {
                 run_id: cfg.run_id.clone(),
-            })
-            .await
-            .ok()
-            .map(|r| r.into_inner());
+            }),
+        )
+        .await
+        .ok()
+        .and_then(|r| r.ok())
+        .map(|r| r.into_inner());
         if let Some(r) = evaluator.poll() {
             match r {
                 Ok(e) => {
@@ -623,7 +672,22 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         }
         tokio::select! {
             _ = tokio::time::sleep(Duration::from_millis(250)) => {}
-            _ = &mut ctrl_c => { interrupted = true; }
+            _ = &mut ctrl_c => {
+                interrupted = true;
+                metrics.note(
+                    "Ctrl-C: stopping in order (final policies, evaluation, summary); \
+                     Ctrl-C again stops at once",
+                );
+                tokio::spawn(async {
+                    if tokio::signal::ctrl_c().await.is_ok() {
+                        eprintln!(
+                            "second Ctrl-C: stopped at once; the children stop as their input \
+                             closes, the checkpoints written so far are kept"
+                        );
+                        std::process::exit(130);
+                    }
+                });
+            }
         }
     }
     for w in workers {

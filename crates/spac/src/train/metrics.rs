@@ -215,6 +215,15 @@ impl Metrics {
         }
     }
 
+    /// A line for the person watching, above the bar (or on stderr without one).
+    pub(crate) fn note(&self, line: &str) {
+        if self.quiet {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+
     pub(crate) fn finish(&self) {
         self.bar.finish_and_clear();
     }

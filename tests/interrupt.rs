@@ -1,0 +1,178 @@
+//! `spac train` under a terminal's Ctrl-C (SIGINT to the whole foreground process group), a
+//! second Ctrl-C, and a child killed mid-run.
+
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::Path;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use crate::util::spac;
+
+/// `spac train` (push, a budget far beyond the test) as the leader of its own process group,
+/// the way a shell starts a foreground job.
+fn start_train(runs: &Path, id: &str) -> Child {
+    spac()
+        .env("SPAC_LOG", "info")
+        .args([
+            "train",
+            "--env-steps",
+            "50M",
+            "--workers",
+            "1",
+            "--no-progress",
+            "--runs-dir",
+            runs.to_str().unwrap(),
+            "--run-id",
+            id,
+        ])
+        .process_group(0)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits until the run has trained for a while (metrics rows with env steps > 0).
+fn wait_for_progress(child: &mut Child, run: &Path) {
+    let t0 = Instant::now();
+    loop {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "spac train exited early"
+        );
+        let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap_or_default();
+        let steps = csv
+            .lines()
+            .last()
+            .and_then(|l| l.split(',').nth(1)?.parse::<u64>().ok())
+            .unwrap_or(0);
+        if steps > 2000 {
+            return;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(90), "no progress: {csv}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn kill(signal: &str, target: &str) {
+    let ok = Command::new("kill")
+        .args([signal, "--", target])
+        .status()
+        .unwrap();
+    assert!(ok.success(), "kill {signal} {target}");
+}
+
+fn wait_exit(child: Child, limit: Duration) -> (ExitStatus, String, String, Duration) {
+    let t0 = Instant::now();
+    let mut child = child;
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            let o = child.wait_with_output().unwrap();
+            return (
+                o.status,
+                String::from_utf8_lossy(&o.stdout).into_owned(),
+                String::from_utf8_lossy(&o.stderr).into_owned(),
+                t0.elapsed(),
+            );
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            let o = child.wait_with_output().unwrap();
+            panic!(
+                "still running after {limit:?}\n{}\n{}",
+                String::from_utf8_lossy(&o.stdout),
+                String::from_utf8_lossy(&o.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Pids of the processes whose command line mentions `needle`.
+fn pids_with(needle: &str) -> Vec<u32> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .map(|c| String::from_utf8_lossy(&c).contains(needle))
+                .unwrap_or(false)
+        })
+        .collect()
+}
+
+#[test]
+fn ctrl_c_to_the_process_group_stops_in_order_with_a_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("ctrlc");
+    let mut child = start_train(dir.path(), "ctrlc");
+    wait_for_progress(&mut child, &run);
+    // What a terminal does on Ctrl-C: SIGINT to every process of the foreground group.
+    kill("-INT", &format!("-{}", child.id()));
+    let (status, out, err, took) = wait_exit(child, Duration::from_secs(120));
+    assert!(status.success(), "{status:?}\n{out}\n{err}");
+    assert!(out.contains("stopped run ctrlc"), "{out}\n{err}");
+    assert!(out.contains("champion (side"), "{out}");
+    assert!(err.contains("Ctrl-C: stopping in order"), "{err}");
+    assert!(run.join("policies/side0.safetensors").exists());
+    assert!(
+        pids_with(run.to_str().unwrap()).is_empty(),
+        "children left running"
+    );
+    eprintln!("stopped in {took:?}");
+}
+
+#[test]
+fn a_second_ctrl_c_stops_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("twice");
+    let mut child = start_train(dir.path(), "twice");
+    wait_for_progress(&mut child, &run);
+    let group = format!("-{}", child.id());
+    kill("-INT", &group);
+    std::thread::sleep(Duration::from_millis(300));
+    kill("-INT", &group);
+    let (status, _, err, _) = wait_exit(child, Duration::from_secs(30));
+    assert_eq!(status.code(), Some(130), "{status:?}\n{err}");
+    assert!(err.contains("second Ctrl-C: stopped at once"), "{err}");
+    // The children follow as their standard input closes.
+    let t0 = Instant::now();
+    while !pids_with(run.to_str().unwrap()).is_empty() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "children left running"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+#[test]
+fn a_killed_learner_is_reported_at_once_with_its_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("crash");
+    let mut child = start_train(dir.path(), "crash");
+    wait_for_progress(&mut child, &run);
+    let learner = pids_with(run.join("learner.toml").to_str().unwrap());
+    assert_eq!(learner.len(), 1, "{learner:?}");
+    kill("-9", &learner[0].to_string());
+    let (status, out, err, took) = wait_exit(child, Duration::from_secs(60));
+    assert!(!status.success() && status.signal().is_none(), "{status:?}");
+    assert!(
+        err.contains("the learner exited unexpectedly") && err.contains("signal: 9"),
+        "{err}"
+    );
+    assert!(
+        err.contains("Last lines of") && err.contains("learner.log"),
+        "{err}"
+    );
+    assert!(!err.contains("Connection refused"), "{err}");
+    assert!(
+        took < Duration::from_secs(30),
+        "noticed after {took:?}\n{out}"
+    );
+    assert!(
+        pids_with(run.to_str().unwrap()).is_empty(),
+        "children left running"
+    );
+}
