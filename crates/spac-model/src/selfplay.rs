@@ -355,6 +355,7 @@ mod tests {
                 enabled: true,
             },
             seed: 3,
+            shaping: 0.0,
         };
         let report = run(GameKind::Push, &mut m, &cfg, |_| {}).unwrap();
         assert_eq!(m.recorded, 1500);
@@ -390,6 +391,7 @@ mod tests {
                 enabled: true,
             },
             seed: 5,
+            shaping: 0.0,
         };
         let whole = run(GameKind::Push, &mut mock(), &cfg, |_| {}).unwrap();
         let mut m = mock();

@@ -31,6 +31,7 @@ fn push_margin(input: CriticInput, lr: f64, seed: u64) -> f32 {
             enabled: true,
         },
         seed,
+        shaping: 0.0,
     };
     let report = selfplay::run(GameKind::Push, &mut learner, &sp, |_| {}).unwrap();
     assert!(report.updates > 0);
@@ -92,6 +93,7 @@ fn the_learning_rate_schedule_reaches_both_sides_optimizers() {
             env_steps: 6_000,
             replacement: ReplacementConfig::default(),
             seed: 3,
+            shaping: 0.0,
         },
     )
     .unwrap();

@@ -458,6 +458,7 @@ fn trained_bounces(lr: f64, seed: u64) -> u32 {
             ..ReplacementConfig::default()
         },
         seed,
+        shaping: 0.0,
     };
     selfplay::run(game, &mut l, &sp, |_| {}).unwrap();
     let (mut a, mut b) = (l.policy(0).unwrap(), l.policy(1).unwrap());
