@@ -325,7 +325,15 @@ fn pk_names_each_games_touch_count() {
         ("soccer", Some("ball touches per episode")),
         ("push", None),
     ] {
-        let o = run(&["pk", "scripted", "random", "--game", game, "--episodes", "2"]);
+        let o = run(&[
+            "pk",
+            "scripted",
+            "random",
+            "--game",
+            game,
+            "--episodes",
+            "2",
+        ]);
         let out = String::from_utf8_lossy(&o.stdout);
         assert!(o.status.success(), "{game}: {out}");
         match want {

@@ -6,7 +6,8 @@ use crate::util::run;
 
 const HEADER: &str = "wall_s,env_steps,updates,episodes,mean_return_side0,mean_return_side1,\
 critic_loss,actor_loss,replacements,version_side0,version_side1,batches_accepted,\
-batches_rejected,champion_version,champion_elo";
+batches_rejected,champion_version,champion_elo,eval_env_steps,eval_side,vs_random_margin,\
+vs_random_ci95,vs_scripted_margin,vs_scripted_ci95";
 
 /// Writes `dir/metrics.csv` with `rows` synthetic rows (`slope` sets the return's trend).
 fn write_run(dir: &Path, rows: u32, slope: f64) {
@@ -20,8 +21,19 @@ fn write_run(dir: &Path, rows: u32, slope: f64) {
         } else {
             format!("{}", slope * f / 10.0)
         };
+        // Evaluations every fifth row; the cells in between are empty.
+        let eval = if i % 5 == 4 {
+            format!(
+                "{},0,{},0.5,{},0.3",
+                i * 1000,
+                2.0 * slope * f,
+                slope * f / 10.0
+            )
+        } else {
+            ",,,,,".to_string()
+        };
         text.push_str(&format!(
-            "{:.2},{},{},{},{ret},{ret},{},{},{},1,1,{i},0,1,NaN\n",
+            "{:.2},{},{},{},{ret},{ret},{},{},{},1,1,{i},0,1,NaN,{eval}\n",
             f * 0.5,
             i * 1000,
             i * 10,
@@ -71,14 +83,23 @@ fn plot_draws_two_runs_as_png_and_svg() {
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains(out.to_str().unwrap()), "{stdout}");
     assert!(stdout.contains(svg.to_str().unwrap()), "{stdout}");
-    // Four default panels side by side.
+    // Four default panels side by side: the evaluations, the critic loss, the replacements
+    // (not the zero-sum self-play return).
     let (w, h) = png_size(&out);
     assert!(w >= 4 * 400 && (300..=600).contains(&h), "{w}x{h}");
     let text = std::fs::read_to_string(&svg).unwrap();
     assert!(text.contains("<svg"));
-    for name in ["alpha-run", "beta-run", "critic_loss", "replacements"] {
+    for name in [
+        "alpha-run",
+        "beta-run",
+        "vs_scripted_margin",
+        "vs_random_margin",
+        "critic_loss",
+        "replacements",
+    ] {
         assert!(text.contains(name), "{name} missing from the SVG");
     }
+    assert!(!text.contains("mean_return_side0"));
 
     // --metric replaces the default panels.
     let one = dir.path().join("one.png");

@@ -235,6 +235,11 @@ fn range(values: impl Iterator<Item = f64>) -> anyhow::Result<(f64, f64)> {
     Ok((lo - span * 0.05, hi + span * 0.05))
 }
 
+/// A tick at round-off distance from zero (`-2.8e-17` on an axis spanning 0.5) is zero.
+fn snap(v: f64, span: f64) -> f64 {
+    if v.abs() <= span.abs() * 1e-9 { 0.0 } else { v }
+}
+
 /// A compact tick label: SI suffix for large numbers, trailing zeros trimmed.
 fn tick(v: f64) -> String {
     let a = v.abs();
@@ -303,8 +308,8 @@ where
         .y_desc(&p.y_label)
         .x_labels(6)
         .y_labels(6)
-        .x_label_formatter(&|v| tick(*v))
-        .y_label_formatter(&|v| tick(*v))
+        .x_label_formatter(&|v| tick(snap(*v, x1 - x0)))
+        .y_label_formatter(&|v| tick(snap(*v, y1 - y0)))
         .label_style((FONT, 12))
         .axis_desc_style((FONT, 13))
         .light_line_style(RGBColor(235, 235, 235))
@@ -433,6 +438,8 @@ mod tests {
         assert_eq!(tick(200_000.0), "200k");
         assert_eq!(tick(1_500_000.0), "1.5M");
         assert_eq!(tick(0.001), "1.0e-3");
+        assert_eq!(tick(snap(-2.8e-17, 0.5)), "0");
+        assert_eq!(tick(snap(0.001, 0.5)), "1.0e-3");
     }
 
     fn series(name: &str, f: impl Fn(f64) -> f64) -> Series {

@@ -8,13 +8,32 @@ use anyhow::Context;
 
 use crate::plot::{Band, Figure, Panel, Series};
 
-/// Metrics drawn when no `--metric` is given.
+/// Metrics drawn when no `--metric` is given: what shows learning. The self-play returns
+/// (`mean_return_side0`) are zero-sum and reset at every replacement, so they are not among them.
 pub const DEFAULT_METRICS: [&str; 4] = [
-    "mean_return_side0",
+    "vs_scripted_margin",
+    "vs_random_margin",
     "critic_loss",
-    "actor_loss",
     "replacements",
 ];
+
+/// The default panels that every table has; runs from before the evaluation columns existed get
+/// their self-play return instead.
+fn default_metrics<'a>(tables: impl Iterator<Item = &'a Table> + Clone) -> Vec<String> {
+    let everywhere = |c: &str| tables.clone().all(|t| t.column(c).is_ok());
+    let mut m: Vec<String> = DEFAULT_METRICS
+        .iter()
+        .filter(|c| everywhere(c))
+        .map(|c| c.to_string())
+        .collect();
+    if !everywhere("vs_scripted_margin") && everywhere("mean_return_side0") {
+        m.insert(0, "mean_return_side0".to_string());
+    }
+    m
+}
+
+/// Loss columns: a row without training since the learner (re)started reports 0, not a loss.
+const LOSSES: [&str; 2] = ["critic_loss", "actor_loss"];
 
 /// Arguments of `spac plot`.
 #[derive(Debug, clap::Args)]
@@ -25,8 +44,8 @@ pub struct PlotArgs {
     /// Output PNG file; the SVG is written next to it (same name, `.svg`).
     #[arg(long, default_value = "plot.png")]
     pub out: PathBuf,
-    /// A `metrics.csv` column to draw, one panel each (repeatable; default: mean_return_side0,
-    /// critic_loss, actor_loss, replacements).
+    /// A `metrics.csv` column to draw, one panel each (repeatable; default: vs_scripted_margin,
+    /// vs_random_margin, critic_loss, replacements).
     #[arg(long = "metric", value_name = "COL")]
     pub metrics: Vec<String>,
     /// Trailing moving average over this many rows.
@@ -178,11 +197,26 @@ pub fn figure(runs: &[(String, Table)], metrics: &[String], smooth_n: usize) -> 
                     let (xi, yi) = (t.column("env_steps"), t.column(m));
                     let points = match (xi, yi) {
                         (Ok(xi), Ok(yi)) => {
-                            let ys: Vec<f64> = t.rows.iter().map(|r| r[yi]).collect();
-                            t.rows
+                            // Real samples only, in env-step order: no empty cells (evaluation
+                            // columns between evaluations), no loss of 0 from a row without
+                            // training, no placeholder row before the first step.
+                            let loss = LOSSES.contains(&m.as_str());
+                            let mut rows: Vec<(f64, f64)> = t
+                                .rows
                                 .iter()
+                                .map(|r| (r[xi], r[yi]))
+                                .filter(|&(x, y)| {
+                                    x.is_finite() && y.is_finite() && !(loss && y == 0.0)
+                                })
+                                .collect();
+                            if m != "env_steps" && rows.len() > 1 {
+                                rows.retain(|&(x, _)| x > 0.0);
+                            }
+                            rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+                            let ys: Vec<f64> = rows.iter().map(|r| r.1).collect();
+                            rows.iter()
                                 .zip(smooth(&ys, smooth_n))
-                                .map(|(r, y)| Band::of(r[xi], &[y]))
+                                .map(|(r, y)| Band::of(r.0, &[y]))
                                 .collect()
                         }
                         _ => Vec::new(),
@@ -193,7 +227,7 @@ pub fn figure(runs: &[(String, Table)], metrics: &[String], smooth_n: usize) -> 
                     }
                 })
                 .collect(),
-            hline: m.starts_with("mean_return").then_some(0.0),
+            hline: (m.starts_with("mean_return") || m.ends_with("_margin")).then_some(0.0),
         })
         .collect();
     let names: Vec<&str> = runs.iter().map(|(n, _)| n.as_str()).collect();
@@ -215,11 +249,6 @@ pub fn plot(a: &PlotArgs) -> anyhow::Result<(PathBuf, PathBuf)> {
         png.display()
     );
     let svg = png.with_extension("svg");
-    let metrics: Vec<String> = if a.metrics.is_empty() {
-        DEFAULT_METRICS.iter().map(|m| m.to_string()).collect()
-    } else {
-        a.metrics.clone()
-    };
     let mut runs = Vec::with_capacity(a.runs.len());
     for run in &a.runs {
         let dir = resolve_run(run, &a.runs_dir)?;
@@ -230,13 +259,24 @@ pub fn plot(a: &PlotArgs) -> anyhow::Result<(PathBuf, PathBuf)> {
             path.display()
         );
         let table = Table::read(&path)?;
-        for col in std::iter::once("env_steps").chain(metrics.iter().map(String::as_str)) {
+        table
+            .column("env_steps")
+            .with_context(|| path.display().to_string())?;
+        runs.push((run_name(&dir), table, path));
+    }
+    let metrics: Vec<String> = if a.metrics.is_empty() {
+        default_metrics(runs.iter().map(|(_, t, _)| t))
+    } else {
+        a.metrics.clone()
+    };
+    for (_, table, path) in &runs {
+        for col in &metrics {
             table
                 .column(col)
                 .with_context(|| path.display().to_string())?;
         }
-        runs.push((run_name(&dir), table));
     }
+    let runs: Vec<(String, Table)> = runs.into_iter().map(|(n, t, _)| (n, t)).collect();
     let fig = figure(&runs, &metrics, a.smooth);
     crate::plot::draw(&fig, &png, &svg)?;
     Ok((png, svg))
@@ -293,5 +333,48 @@ mod tests {
     fn run_names_are_the_last_component() {
         assert_eq!(run_name(Path::new("runs/abc/")), "abc");
         assert_eq!(run_name(Path::new("/tmp/x")), "x");
+    }
+
+    #[test]
+    fn only_real_samples_are_drawn_in_env_step_order() {
+        // A placeholder row at 0 steps, a resumed run's rows with loss 0, rows out of order,
+        // and evaluation cells that are empty between evaluations.
+        let t = Table::parse(
+            "env_steps,critic_loss,vs_scripted_margin,replacements\n\
+             0,0,,0\n\
+             3000,0.5,0.2,1\n\
+             1000,0.9,,0\n\
+             2000,0,,1\n\
+             4000,0.4,,1\n",
+        )
+        .unwrap();
+        let runs = vec![("r".to_string(), t.clone())];
+        let metrics: Vec<String> = ["critic_loss", "vs_scripted_margin", "replacements"]
+            .map(String::from)
+            .to_vec();
+        let fig = figure(&runs, &metrics, 1);
+        let xy = |p: usize| -> Vec<(f64, f64)> {
+            fig.panels[p].series[0]
+                .points
+                .iter()
+                .map(|b| (b.x, b.mean))
+                .collect()
+        };
+        assert_eq!(xy(0), vec![(1000.0, 0.9), (3000.0, 0.5), (4000.0, 0.4)]);
+        assert_eq!(xy(1), vec![(3000.0, 0.2)]);
+        assert_eq!(
+            xy(2),
+            vec![(1000.0, 0.0), (2000.0, 1.0), (3000.0, 1.0), (4000.0, 1.0)]
+        );
+        // The default panels show learning where the columns exist, the return otherwise.
+        assert_eq!(
+            default_metrics(std::iter::once(&t)),
+            vec!["vs_scripted_margin", "critic_loss", "replacements"]
+        );
+        let old = Table::parse("env_steps,mean_return_side0,critic_loss\n1,0,0.5\n").unwrap();
+        assert_eq!(
+            default_metrics(std::iter::once(&old)),
+            vec!["mean_return_side0", "critic_loss"]
+        );
     }
 }

@@ -109,16 +109,17 @@ pub struct TrainSummary {
 fn resume_target(run: &str, runs_dir: Option<&Path>) -> (PathBuf, String) {
     let runs = runs_dir.map_or_else(|| PathBuf::from("runs"), Path::to_path_buf);
     let as_path = Path::new(run);
-    if runs_dir.is_none() && as_path.join("config.toml").is_file() {
-        if let Some(id) = as_path.file_name().and_then(|n| n.to_str()) {
-            let parent = as_path.parent().unwrap_or(Path::new("."));
-            let parent = if parent.as_os_str().is_empty() {
-                Path::new(".")
-            } else {
-                parent
-            };
-            return (parent.to_path_buf(), id.to_string());
-        }
+    if runs_dir.is_none()
+        && as_path.join("config.toml").is_file()
+        && let Some(id) = as_path.file_name().and_then(|n| n.to_str())
+    {
+        let parent = as_path.parent().unwrap_or(Path::new("."));
+        let parent = if parent.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            parent
+        };
+        return (parent.to_path_buf(), id.to_string());
     }
     (runs, run.to_string())
 }

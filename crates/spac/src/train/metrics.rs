@@ -253,7 +253,7 @@ mod bar_tests {
 
     #[test]
     fn the_bar_shows_whole_rates_and_no_nan_champion() {
-        assert_eq!(rate(11_995.4637), "11995 steps/s");
+        assert_eq!(rate(11_995.463_7), "11995 steps/s");
         assert_eq!(rate(f64::NAN), "- steps/s");
         assert_eq!(champion(0, f64::NAN), "champ -");
         assert_eq!(champion(1280, 1325.4), "champ v1280 (Elo 1325)");
