@@ -8,7 +8,7 @@ use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 
 use crate::Result;
-use crate::nets::{to_vec, with_values_mut};
+use crate::nets::{Mlp, shares_storage, to_vec, with_values_mut};
 
 /// Adam hyper-parameters.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -91,7 +91,7 @@ impl Adam {
         self.t += 1;
         for (k, g) in gs.iter().enumerate() {
             if let Some(g) = g {
-                self.apply(k, g)?;
+                self.apply(k, g, None)?;
             }
         }
         Ok(())
@@ -107,7 +107,41 @@ impl Adam {
         }
         self.t += 1;
         for (k, g) in grads.iter().enumerate() {
-            self.apply(k, g)?;
+            self.apply(k, g, None)?;
+        }
+        Ok(())
+    }
+
+    /// [`Adam::step_values`] of `source` (the network this optimizer was built for), then
+    /// `target.soft_update_from(source, tau)` (its target network), in one pass over each
+    /// parameter: exactly the same values as the two calls one after the other.
+    pub fn step_values_and_track(
+        &mut self,
+        grads: &[Vec<f32>],
+        source: &Mlp,
+        target: &Mlp,
+        tau: f64,
+    ) -> Result<()> {
+        let (sv, tv) = (source.vars(), target.vars());
+        let fusable = sv.len() == self.vars.len()
+            && tv.len() == self.vars.len()
+            && self.vars.iter().zip(&sv).zip(&tv).all(|((p, s), t)| {
+                p.as_tensor().id() == s.as_tensor().id()
+                    && t.elem_count() == p.elem_count()
+                    && t.as_tensor().is_contiguous()
+                    && !shares_storage(t.as_tensor(), p.as_tensor())
+            });
+        if !fusable {
+            self.step_values(grads)?;
+            return target.soft_update_from(source, tau);
+        }
+        crate::error::check_len("gradients", grads.len(), self.vars.len())?;
+        for (g, var) in grads.iter().zip(&self.vars) {
+            crate::error::check_len("gradient", g.len(), var.elem_count())?;
+        }
+        self.t += 1;
+        for (k, g) in grads.iter().enumerate() {
+            self.apply(k, g, Some((&tv[k], tau)))?;
         }
         Ok(())
     }
@@ -115,7 +149,8 @@ impl Adam {
     /// The fused Adam update of parameter `k` at step `self.t`:
     /// `m <- b1 m + (1 - b1) g`, `v <- b2 v + (1 - b2) g^2`,
     /// `p <- p - lr c1 m / (sqrt(c2 v) + eps)` with `c1 = 1 / (1 - b1^t)`, `c2 = 1 / (1 - b2^t)`.
-    fn apply(&mut self, k: usize, g: &[f32]) -> Result<()> {
+    /// With `track = Some((target, τ))`, also `target <- (1 - τ) target + τ p` with the new `p`.
+    fn apply(&mut self, k: usize, g: &[f32], track: Option<(&Var, f64)>) -> Result<()> {
         let AdamConfig {
             lr,
             beta1,
@@ -137,22 +172,50 @@ impl Adam {
             crate::error::check_len("optimizer state", t.elem_count(), n)?;
         }
         // In place: m, v and the parameter are three distinct storages (see `new`, `reset`,
-        // `restore`), each write-locked once per parameter.
+        // `restore`), each write-locked once per parameter; a tracking target is a fourth.
+        let step = |mv: &mut [f32], vv: &mut [f32], pv: &mut [f32], g: &[f32]| {
+            // Zipped slices: no bounds checks, so the loop vectorizes.
+            for (((m, v), p), &g) in mv.iter_mut().zip(vv.iter_mut()).zip(pv).zip(g) {
+                let m1 = b1 * *m + nb1 * g;
+                let v1 = b2 * *v + nb2 * (g * g);
+                *m = m1;
+                *v = v1;
+                *p -= (lrc1 * m1) / ((v1 * c2).sqrt() + eps);
+            }
+        };
+        let Some((target, tau)) = track else {
+            with_values_mut(&self.m[k], |mv| {
+                with_values_mut(&self.v[k], |vv| {
+                    with_values_mut(self.vars[k].as_tensor(), |pv| {
+                        step(&mut mv[..n], &mut vv[..n], &mut pv[..n], g)
+                    })
+                })
+            })???;
+            return Ok(());
+        };
+        // The soft update `t <- keep t + take p` of each chunk right after its step, while the
+        // chunk is still in L1 (the same values as a separate pass afterwards).
+        const CHUNK: usize = 1024;
+        let (keep, take) = ((1.0 - tau) as f32, tau as f32);
         with_values_mut(&self.m[k], |mv| {
             with_values_mut(&self.v[k], |vv| {
                 with_values_mut(self.vars[k].as_tensor(), |pv| {
-                    // Zipped slices of one length: no bounds checks, so the loop vectorizes.
-                    let (mv, vv, pv) = (&mut mv[..n], &mut vv[..n], &mut pv[..n]);
-                    for (((m, v), p), &g) in mv.iter_mut().zip(vv.iter_mut()).zip(pv).zip(g) {
-                        let m1 = b1 * *m + nb1 * g;
-                        let v1 = b2 * *v + nb2 * (g * g);
-                        *m = m1;
-                        *v = v1;
-                        *p -= (lrc1 * m1) / ((v1 * c2).sqrt() + eps);
-                    }
+                    with_values_mut(target.as_tensor(), |tv| {
+                        let chunks = mv[..n]
+                            .chunks_mut(CHUNK)
+                            .zip(vv[..n].chunks_mut(CHUNK))
+                            .zip(pv[..n].chunks_mut(CHUNK).zip(tv[..n].chunks_mut(CHUNK)))
+                            .zip(g.chunks(CHUNK));
+                        for (((mc, vc), (pc, tc)), gc) in chunks {
+                            step(mc, vc, pc, gc);
+                            for (t, p) in tc.iter_mut().zip(pc.iter()) {
+                                *t = keep * *t + take * p;
+                            }
+                        }
+                    })
                 })
             })
-        })???;
+        })????;
         Ok(())
     }
 
@@ -314,5 +377,54 @@ mod tests {
         }
         let v = x.as_tensor().to_vec1::<f32>().unwrap()[0];
         assert!((v - 2.0).abs() < 0.05, "{v}");
+    }
+
+    #[test]
+    fn tracking_step_equals_a_step_then_a_soft_update() {
+        use crate::nets::{Activation, Mlp};
+        use rand::SeedableRng;
+        let dev = Device::Cpu;
+        let net = |seed| {
+            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+            // 2100 weights: more than one chunk of the fused pass.
+            Mlp::new(&[30, 70, 3], Activation::Relu, 0.1, &mut rng, &dev).unwrap()
+        };
+        let (a, ta, b, tb) = (net(1), net(2), net(1), net(2));
+        let cfg = AdamConfig {
+            lr: 0.01,
+            ..AdamConfig::default()
+        };
+        let (mut oa, mut ob) = (
+            Adam::new(a.vars(), cfg).unwrap(),
+            Adam::new(b.vars(), cfg).unwrap(),
+        );
+        for t in 0..5 {
+            let g: Vec<Vec<f32>> = a
+                .vars()
+                .iter()
+                .map(|v| {
+                    (0..v.elem_count())
+                        .map(|i| ((i * 7 + t) as f32 * 0.37).sin())
+                        .collect()
+                })
+                .collect();
+            oa.step_values(&g).unwrap();
+            ta.soft_update_from(&a, 0.05).unwrap();
+            ob.step_values_and_track(&g, &b, &tb, 0.05).unwrap();
+        }
+        let vals = |m: &Mlp| m.to_layers().unwrap();
+        assert_eq!(vals(&a), vals(&b));
+        assert_eq!(
+            vals(&ta),
+            vals(&tb),
+            "the target must move exactly as before"
+        );
+        assert_eq!(oa.steps(), ob.steps());
+        // A target that is the network itself falls back to the two separate steps.
+        let g: Vec<Vec<f32>> = b.vars().iter().map(|v| vec![0.5; v.elem_count()]).collect();
+        oa.step_values(&g).unwrap();
+        a.soft_update_from(&a, 0.05).unwrap();
+        ob.step_values_and_track(&g, &b, &b, 0.05).unwrap();
+        assert_eq!(vals(&a), vals(&b));
     }
 }

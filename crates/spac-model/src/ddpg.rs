@@ -14,7 +14,7 @@ use spac_env::GameSpec;
 
 use crate::adam::{Adam, AdamConfig};
 use crate::critic::CriticInput;
-use crate::nets::{Activation, Mlp, matrix, to_vec};
+use crate::nets::{self, Activation, Mlp};
 use crate::noise::NoiseConfig;
 use crate::replay::ReplayBuffer;
 use crate::{ModelError, Result};
@@ -238,7 +238,6 @@ pub struct Ddpg {
     spec: GameSpec,
     cfg: DdpgConfig,
     sides: [DdpgSide; 2],
-    device: Device,
     rng: Pcg64Mcg,
     idx: Vec<usize>,
     batch: Batch,
@@ -290,7 +289,6 @@ impl Ddpg {
             spec: spec.clone(),
             cfg,
             sides,
-            device,
             rng,
             idx: Vec::new(),
             batch: Batch::default(),
@@ -319,11 +317,12 @@ impl Ddpg {
         let rows = obs.len() / self.spec.obs_dim;
         crate::error::check_len("observations", obs.len(), rows * self.spec.obs_dim)?;
         crate::error::check_len("actions", out.len(), rows * self.spec.action_dim)?;
-        let a = self.sides[side]
-            .actor
-            .forward(&matrix(obs, self.spec.obs_dim, &self.device)?)?
-            .tanh()?;
-        out.copy_from_slice(&to_vec(&a)?);
+        // The manual forward pass of the update path (no tensor graph, no per-op overhead).
+        let x = nets::storage(obs.to_vec());
+        let a = self.sides[side].actor.view().forward(&x, rows)?;
+        for (o, a) in out.iter_mut().zip(&a.out) {
+            *o = a.tanh();
+        }
         Ok(())
     }
 
@@ -338,10 +337,11 @@ impl Ddpg {
         let (critic_grads, actor_grads, stats) = self.gradients(side, replay)?;
         let tau = self.cfg.tau;
         let s = &mut self.sides[side];
-        s.critic_opt.step_values(&critic_grads)?;
-        s.actor_opt.step_values(&actor_grads)?;
-        s.target_critic.soft_update_from(&s.critic, tau)?;
-        s.target_actor.soft_update_from(&s.actor, tau)?;
+        // Each optimizer step also moves its target network (one pass over the parameters).
+        s.critic_opt
+            .step_values_and_track(&critic_grads, &s.critic, &s.target_critic, tau)?;
+        s.actor_opt
+            .step_values_and_track(&actor_grads, &s.actor, &s.target_actor, tau)?;
         s.updates += 1;
         let UpdateStats {
             critic_loss,
@@ -390,6 +390,7 @@ pub use grads::PARALLEL_ROWS;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nets::{matrix, to_vec};
     use crate::replay::Transition;
     use spac_env::GameKind;
 

@@ -305,7 +305,7 @@ pub(crate) fn with_values_mut<R>(t: &Tensor, f: impl FnOnce(&mut [f32]) -> R) ->
 
 /// Whether two CPU tensors are views of one storage (then one cannot be read while the other
 /// is written in place).
-fn shares_storage(a: &Tensor, b: &Tensor) -> bool {
+pub(crate) fn shares_storage(a: &Tensor, b: &Tensor) -> bool {
     let (sa, _) = a.storage_and_layout();
     let (sb, _) = b.storage_and_layout();
     match (&*sa, &*sb) {

@@ -31,13 +31,24 @@ pub struct Transition<'a> {
     pub terminated: bool,
 }
 
-/// A ring buffer of transitions in flat columns.
+/// A ring buffer of transitions in flat columns, stored in blocks of [`BLOCK`] entries: a full
+/// block is never moved, so filling the buffer costs no reallocation copies (each value is
+/// written once and its memory faulted in once).
 #[derive(Debug, Clone)]
 pub struct ReplayBuffer {
     spec: GameSpec,
     capacity: usize,
     len: usize,
     next: usize,
+    blocks: Vec<Block>,
+}
+
+/// Entries per block (a power of two: entry `i` is entry `i % BLOCK` of block `i / BLOCK`).
+const BLOCK: usize = 1 << 14;
+
+/// The columns of up to [`BLOCK`] consecutive entries.
+#[derive(Debug, Clone, Default)]
+struct Block {
     obs: Vec<f32>,
     extra: Vec<f32>,
     actions: Vec<f32>,
@@ -46,6 +57,22 @@ pub struct ReplayBuffer {
     next_extra: Vec<f32>,
     terminated: Vec<f32>,
     horizon: Vec<u32>,
+}
+
+impl Block {
+    /// An empty block with room for `n` entries.
+    fn with_capacity(n: usize, w: Widths) -> Block {
+        Block {
+            obs: Vec::with_capacity(n * w.obs),
+            extra: Vec::with_capacity(n * w.extra),
+            actions: Vec::with_capacity(n * w.actions),
+            rewards: Vec::with_capacity(n * w.rewards),
+            next_obs: Vec::with_capacity(n * w.obs),
+            next_extra: Vec::with_capacity(n * w.extra),
+            terminated: Vec::with_capacity(n),
+            horizon: Vec::with_capacity(n),
+        }
+    }
 }
 
 /// Column widths of one entry.
@@ -70,14 +97,7 @@ impl ReplayBuffer {
             capacity,
             len: 0,
             next: 0,
-            obs: Vec::new(),
-            extra: Vec::new(),
-            actions: Vec::new(),
-            rewards: Vec::new(),
-            next_obs: Vec::new(),
-            next_extra: Vec::new(),
-            terminated: Vec::new(),
-            horizon: Vec::new(),
+            blocks: Vec::new(),
         })
     }
 
@@ -150,25 +170,30 @@ impl ReplayBuffer {
         let w = self.widths();
         let term = if t.terminated { 1.0 } else { 0.0 };
         if self.len < self.capacity {
-            self.obs.extend_from_slice(t.obs);
-            self.extra.extend_from_slice(t.extra);
-            self.actions.extend_from_slice(t.actions);
-            self.rewards.extend_from_slice(t.rewards);
-            self.next_obs.extend_from_slice(t.next_obs);
-            self.next_extra.extend_from_slice(t.next_extra);
-            self.terminated.push(term);
-            self.horizon.push(horizon);
+            if self.len.is_multiple_of(BLOCK) {
+                let n = BLOCK.min(self.capacity - self.len);
+                self.blocks.push(Block::with_capacity(n, w));
+            }
+            let b = self.blocks.last_mut().expect("a block was just added");
+            b.obs.extend_from_slice(t.obs);
+            b.extra.extend_from_slice(t.extra);
+            b.actions.extend_from_slice(t.actions);
+            b.rewards.extend_from_slice(t.rewards);
+            b.next_obs.extend_from_slice(t.next_obs);
+            b.next_extra.extend_from_slice(t.next_extra);
+            b.terminated.push(term);
+            b.horizon.push(horizon);
             self.len += 1;
         } else {
-            let i = self.next;
-            self.obs[i * w.obs..(i + 1) * w.obs].copy_from_slice(t.obs);
-            self.extra[i * w.extra..(i + 1) * w.extra].copy_from_slice(t.extra);
-            self.actions[i * w.actions..(i + 1) * w.actions].copy_from_slice(t.actions);
-            self.rewards[i * w.rewards..(i + 1) * w.rewards].copy_from_slice(t.rewards);
-            self.next_obs[i * w.obs..(i + 1) * w.obs].copy_from_slice(t.next_obs);
-            self.next_extra[i * w.extra..(i + 1) * w.extra].copy_from_slice(t.next_extra);
-            self.terminated[i] = term;
-            self.horizon[i] = horizon;
+            let (b, i) = (&mut self.blocks[self.next / BLOCK], self.next % BLOCK);
+            b.obs[i * w.obs..(i + 1) * w.obs].copy_from_slice(t.obs);
+            b.extra[i * w.extra..(i + 1) * w.extra].copy_from_slice(t.extra);
+            b.actions[i * w.actions..(i + 1) * w.actions].copy_from_slice(t.actions);
+            b.rewards[i * w.rewards..(i + 1) * w.rewards].copy_from_slice(t.rewards);
+            b.next_obs[i * w.obs..(i + 1) * w.obs].copy_from_slice(t.next_obs);
+            b.next_extra[i * w.extra..(i + 1) * w.extra].copy_from_slice(t.next_extra);
+            b.terminated[i] = term;
+            b.horizon[i] = horizon;
         }
         self.next = (self.next + 1) % self.capacity;
         Ok(())
@@ -199,33 +224,35 @@ impl ReplayBuffer {
                 .fold(0u32, |s, v| s ^ v.to_bits())
         };
         idx.iter().fold(0u32, |sum, &i| {
-            sum ^ touch(&self.obs, w.obs, i)
-                ^ touch(&self.next_obs, w.obs, i)
-                ^ touch(&self.extra, w.extra, i)
-                ^ touch(&self.next_extra, w.extra, i)
-                ^ touch(&self.actions, w.actions, i)
-                ^ touch(&self.rewards, w.rewards, i)
-                ^ touch(&self.terminated, 1, i)
-                ^ self.horizon[i]
+            let (b, i) = (&self.blocks[i / BLOCK], i % BLOCK);
+            sum ^ touch(&b.obs, w.obs, i)
+                ^ touch(&b.next_obs, w.obs, i)
+                ^ touch(&b.extra, w.extra, i)
+                ^ touch(&b.next_extra, w.extra, i)
+                ^ touch(&b.actions, w.actions, i)
+                ^ touch(&b.rewards, w.rewards, i)
+                ^ touch(&b.terminated, 1, i)
+                ^ b.horizon[i]
         })
     }
 
     /// Steps spanned by entry `i` (1 unless it came from [`crate::nstep::NStep`]).
     pub fn horizon(&self, i: usize) -> u32 {
-        self.horizon[i]
+        self.blocks[i / BLOCK].horizon[i % BLOCK]
     }
 
     /// Entry `i` as a borrowed transition.
     pub fn get(&self, i: usize) -> Transition<'_> {
         let w = self.widths();
+        let (b, i) = (&self.blocks[i / BLOCK], i % BLOCK);
         Transition {
-            obs: &self.obs[i * w.obs..(i + 1) * w.obs],
-            extra: &self.extra[i * w.extra..(i + 1) * w.extra],
-            actions: &self.actions[i * w.actions..(i + 1) * w.actions],
-            rewards: &self.rewards[i * w.rewards..(i + 1) * w.rewards],
-            next_obs: &self.next_obs[i * w.obs..(i + 1) * w.obs],
-            next_extra: &self.next_extra[i * w.extra..(i + 1) * w.extra],
-            terminated: self.terminated[i] != 0.0,
+            obs: &b.obs[i * w.obs..(i + 1) * w.obs],
+            extra: &b.extra[i * w.extra..(i + 1) * w.extra],
+            actions: &b.actions[i * w.actions..(i + 1) * w.actions],
+            rewards: &b.rewards[i * w.rewards..(i + 1) * w.rewards],
+            next_obs: &b.next_obs[i * w.obs..(i + 1) * w.obs],
+            next_extra: &b.next_extra[i * w.extra..(i + 1) * w.extra],
+            terminated: b.terminated[i] != 0.0,
         }
     }
 }
@@ -305,5 +332,43 @@ mod tests {
         rb.sample_into(&mut Pcg64Mcg::seed_from_u64(1), 50, &mut idx);
         assert_eq!(idx.len(), 50);
         assert!(idx.iter().all(|&i| i < 3));
+    }
+
+    #[test]
+    fn entries_across_blocks_are_stored_and_overwritten_in_ring_order() {
+        let spec = GameKind::Push.spec();
+        let cap = BLOCK + 3;
+        let mut rb = ReplayBuffer::new(&spec, cap).unwrap();
+        let mut obs = Vec::new();
+        for k in 0..cap + 5 {
+            let (e, a, r, n) = t(k as f32, &spec, &mut obs);
+            rb.push_n(
+                &Transition {
+                    obs: &obs,
+                    extra: &e,
+                    actions: &a,
+                    rewards: &r,
+                    next_obs: &n,
+                    next_extra: &e,
+                    terminated: k % 3 == 0,
+                },
+                1 + (k % 4) as u32,
+            )
+            .unwrap();
+        }
+        assert_eq!(rb.len(), cap);
+        // Entries 0..5 were overwritten by cap..cap + 5; the rest hold their own index.
+        for i in [0, 4, 5, BLOCK - 1, BLOCK, BLOCK + 2] {
+            let k = if i < 5 { cap + i } else { i };
+            let e = rb.get(i);
+            assert_eq!(
+                (e.obs[0], e.next_obs[0]),
+                (k as f32, k as f32 + 0.5),
+                "entry {i}"
+            );
+            assert_eq!(e.terminated, k % 3 == 0);
+            assert_eq!(rb.horizon(i), 1 + (k % 4) as u32);
+        }
+        std::hint::black_box(rb.touch(&[0, BLOCK, BLOCK + 2]));
     }
 }
