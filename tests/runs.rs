@@ -49,6 +49,40 @@ fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
             "{role} logs every version"
         );
     }
+    // A finished run's league, read from its database without a server, quietly.
+    for what in ["standings", "history"] {
+        let o = crate::util::spac()
+            .env_remove("SPAC_LOG")
+            .args(["league", what, "--db"])
+            .arg(run_dir.join("league.db"))
+            .output()
+            .unwrap();
+        let (so, se) = (
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr),
+        );
+        assert!(o.status.success(), "{what}: {so}\n{se}");
+        assert!(se.is_empty(), "{what} logs by default: {se}");
+        if what == "standings" {
+            assert!(so.contains("run r1 (push / spac-ddpg)"), "{so}");
+        }
+    }
+    let o = run_env(
+        &[
+            "league",
+            "standings",
+            "--db",
+            "no/such/league.db",
+            "--run",
+            "x",
+        ],
+        "warn",
+    );
+    let se = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && se.contains("no/such/league.db not found"),
+        "{se}"
+    );
     // The summary names the newest checkpoint, the one the learner wrote as it stopped.
     let newest = spac_learner::checkpoint::list(&run_dir.join("checkpoints"));
     let newest = newest[0].file_name().unwrap().to_str().unwrap();

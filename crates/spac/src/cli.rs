@@ -156,9 +156,27 @@ pub struct QueryArgs {
     /// League address.
     #[arg(long, default_value = "127.0.0.1:50050")]
     pub addr: String,
-    /// Run id.
-    #[arg(long)]
-    pub run: String,
+    /// Run id (default with `--db`: the name of the directory holding the database).
+    #[arg(long, required_unless_present = "db")]
+    pub run: Option<String>,
+    /// Read a league database file directly (`runs/<id>/league.db`), without a league server
+    /// (standings and history).
+    #[arg(long, conflicts_with = "addr")]
+    pub db: Option<std::path::PathBuf>,
+}
+
+impl QueryArgs {
+    /// The run id: `--run`, or the directory name of `--db`.
+    pub fn run_id(&self) -> anyhow::Result<String> {
+        if let Some(r) = &self.run {
+            return Ok(r.clone());
+        }
+        self.db
+            .as_ref()
+            .and_then(|db| db.canonicalize().ok())
+            .and_then(|db| Some(db.parent()?.file_name()?.to_str()?.to_string()))
+            .ok_or_else(|| anyhow::anyhow!("name the run with --run"))
+    }
 }
 
 /// Options of a PK series.

@@ -281,6 +281,34 @@ fn tournament(
 }
 
 /// Runs a league client subcommand.
+/// The standings of a run from a running league (`--addr`), or straight from a database file
+/// (`--db`): a league served in this process on a loopback port for the one query.
+async fn standings_of(
+    a: &crate::cli::QueryArgs,
+    net: &spac_rpc::NetConfig,
+) -> anyhow::Result<v1::StandingsResponse> {
+    let run = a.run_id()?;
+    let Some(db) = &a.db else {
+        return Ok(spac_league::client::standings(&a.addr, &run, net).await?);
+    };
+    anyhow::ensure!(db.is_file(), "league database {} not found", db.display());
+    let cfg = spac_league::LeagueConfig {
+        db: db.clone(),
+        ..Default::default()
+    };
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let addr = l.local_addr()?.to_string();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(spac_league::serve(l, cfg, async {
+        let _ = rx.await;
+    }));
+    let s = spac_league::client::standings(&addr, &run, net).await;
+    let _ = tx.send(());
+    let _ = server.await;
+    s.map_err(|e| anyhow::anyhow!("reading run `{run}` from {}: {e}", db.display()))
+}
+
+/// `spac league <query>`: standings, history, watch, runs or a tournament.
 pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
     if let LeagueQuery::Tournament {
         q,
@@ -290,21 +318,26 @@ pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
         dry_run,
     } = &q
     {
-        return tournament(&q.addr, &q.run, *top, *episodes, *seed, *dry_run);
+        anyhow::ensure!(
+            q.db.is_none(),
+            "a tournament reports ratings to a running league: use --addr, not --db"
+        );
+        return tournament(&q.addr, &q.run_id()?, *top, *episodes, *seed, *dry_run);
     }
     let net = crate::roles::client_net();
     crate::roles::runtime(1)?.block_on(async move {
         match q {
             LeagueQuery::Standings(a) => {
-                let s = spac_league::client::standings(&a.addr, &a.run, &net).await?;
+                let s = standings_of(&a, &net).await?;
                 print!("{}", spac_league::client::format_standings(&s));
             }
             LeagueQuery::History(a) => {
-                let s = spac_league::client::standings(&a.addr, &a.run, &net).await?;
+                let s = standings_of(&a, &net).await?;
                 if s.history.is_empty() {
                     println!(
                         "run {}: no replacements yet ({} episodes)",
-                        a.run, s.episodes
+                        a.run_id()?,
+                        s.episodes
                     );
                 }
                 for e in &s.history {
@@ -312,11 +345,13 @@ pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
                 }
             }
             LeagueQuery::Watch { q, after } => {
-                println!(
-                    "watching replacements of run {} after #{after} (Ctrl-C to stop)",
-                    q.run
+                anyhow::ensure!(
+                    q.db.is_none(),
+                    "watch follows a running league: use --addr, not --db"
                 );
-                let watch = spac_league::client::watch(&q.addr, &q.run, after, &net, |e| {
+                let run = q.run_id()?;
+                println!("watching replacements of run {run} after #{after} (Ctrl-C to stop)");
+                let watch = spac_league::client::watch(&q.addr, &run, after, &net, |e| {
                     println!("{}", describe(e))
                 });
                 tokio::select! {

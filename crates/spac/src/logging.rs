@@ -81,8 +81,14 @@ pub fn init(format: LogFormat, role: &str) {
     if let Ok(mut f) = FORMAT.write() {
         *f = format;
     }
+    // Client commands answer on stdout and log only warnings unless asked (`SPAC_LOG=info`);
+    // servers, `train` and `experiment` log progress at info.
+    let default = match role {
+        "pk" | "eval" | "league-client" | "render" | "plot" | "games" => "warn",
+        _ => "info",
+    };
     let filter =
-        tracing_subscriber::EnvFilter::try_from_env("SPAC_LOG").unwrap_or_else(|_| "info".into());
+        tracing_subscriber::EnvFilter::try_from_env("SPAC_LOG").unwrap_or_else(|_| default.into());
     let ansi = format == LogFormat::Text && std::io::IsTerminal::is_terminal(&std::io::stderr());
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
