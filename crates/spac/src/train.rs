@@ -31,7 +31,7 @@ use tokio::process::{Child, Command};
 
 pub use config::TrainConfig;
 pub use evaluate::BestRecord;
-use evaluate::{Best, fetch_policy, leader, wait_for};
+use evaluate::{Best, champion_side, fetch_policy, leader, wait_for};
 use metrics::Metrics;
 
 /// Arguments of `spac train`.
@@ -729,7 +729,7 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         // Its row, before the final evaluation replaces it.
         metrics.update(Some(&st), Some(&standings), started.elapsed(), false)?;
     }
-    let side = leader(Some(&standings));
+    let side = champion_side(Some(&standings));
     let mut evaluation = None;
     if let Some(snapshot) = finals[side].take()
         && best.submit(

@@ -6,8 +6,17 @@ use std::time::Duration;
 
 use spac_proto::v1;
 
+/// The side whose policy represents the run at its end: the league champion's side (the
+/// best-rated version, as the standings print it), else the [`leader`].
+pub(crate) fn champion_side(standings: Option<&v1::StandingsResponse>) -> usize {
+    match standings.and_then(|s| s.champion.as_ref()) {
+        Some(c) => usize::from(c.side == v1::Side::One as i32),
+        None => leader(standings),
+    }
+}
+
 /// The side ahead over the league's window (side 0 on a tie or without standings): the one
-/// whose policy represents the run.
+/// evaluated during the run (the current leader, while the champion's rating may be old).
 pub(crate) fn leader(standings: Option<&v1::StandingsResponse>) -> usize {
     let m = |i: usize| {
         standings
@@ -165,6 +174,29 @@ impl Best {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_run_is_represented_by_the_champions_side() {
+        let mut s = v1::StandingsResponse {
+            window_means: vec![0.5, -0.5],
+            ..Default::default()
+        };
+        assert_eq!(champion_side(Some(&s)), 0);
+        assert_eq!(champion_side(None), 0);
+        s.champion = Some(v1::Rating {
+            side: v1::Side::One as i32,
+            ..Default::default()
+        });
+        assert_eq!(
+            champion_side(Some(&s)),
+            1,
+            "the champion's side, not the window's leader"
+        );
+        assert_eq!(leader(Some(&s)), 0);
+        s.champion = None;
+        s.window_means = vec![-0.1, 0.2];
+        assert_eq!(champion_side(Some(&s)), 1);
+    }
 
     fn eval(version: u64, margin: f64) -> spac_model::Evaluation {
         let side = spac_env::PkSide::default();
