@@ -345,3 +345,26 @@ fn pk_names_each_games_touch_count() {
         }
     }
 }
+
+#[test]
+fn league_watch_says_when_the_league_is_unreachable_and_gives_up() {
+    let t0 = std::time::Instant::now();
+    let o = run(&[
+        "league",
+        "watch",
+        "--addr",
+        "127.0.0.1:1",
+        "--run",
+        "x",
+        "--give-up",
+        "1",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("the league at 127.0.0.1:1 does not answer") && err.contains("gave up"),
+        "{err}"
+    );
+    assert_eq!(err.matches("does not answer").count(), 1, "{err}");
+    assert!(t0.elapsed() < std::time::Duration::from_secs(10));
+}

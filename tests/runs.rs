@@ -83,6 +83,29 @@ fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
         !o.status.success() && se.contains("no/such/league.db not found"),
         "{se}"
     );
+    // An unknown run: one line, no internal RPC names.
+    let db = run_dir.join("league.db");
+    let o = run_env(
+        &[
+            "league",
+            "standings",
+            "--db",
+            db.to_str().unwrap(),
+            "--run",
+            "nosuch",
+        ],
+        "warn",
+    );
+    let se = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{se}");
+    assert_eq!(
+        se.trim(),
+        format!(
+            "error: the league at {} has no run `nosuch` (`spac league runs` lists the runs a \
+             league knows)",
+            db.display()
+        )
+    );
     // The summary names the newest checkpoint, the one the learner wrote as it stopped.
     let newest = spac_learner::checkpoint::list(&run_dir.join("checkpoints"));
     let newest = newest[0].file_name().unwrap().to_str().unwrap();

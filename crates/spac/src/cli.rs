@@ -118,6 +118,12 @@ pub enum LeagueQuery {
         /// Start after this replacement sequence number.
         #[arg(long, default_value_t = 0)]
         after: u64,
+        /// Keep retrying an unreachable league for ever.
+        #[arg(long)]
+        follow: bool,
+        /// Without `--follow`: seconds to keep retrying an unreachable league before giving up.
+        #[arg(long, default_value_t = 30)]
+        give_up: u64,
     },
     /// Every replacement of a run, in order.
     History(QueryArgs),

@@ -289,7 +289,9 @@ async fn standings_of(
 ) -> anyhow::Result<v1::StandingsResponse> {
     let run = a.run_id()?;
     let Some(db) = &a.db else {
-        return Ok(spac_league::client::standings(&a.addr, &run, net).await?);
+        return spac_league::client::standings(&a.addr, &run, net)
+            .await
+            .map_err(|e| explain(e, &a.addr, &run));
     };
     anyhow::ensure!(db.is_file(), "league database {} not found", db.display());
     let cfg = spac_league::LeagueConfig {
@@ -305,7 +307,25 @@ async fn standings_of(
     let s = spac_league::client::standings(&addr, &run, net).await;
     let _ = tx.send(());
     let _ = server.await;
-    s.map_err(|e| anyhow::anyhow!("reading run `{run}` from {}: {e}", db.display()))
+    s.map_err(|e| explain(e, &db.display().to_string(), &run))
+}
+
+/// One line a person can act on for a failed league query: which league or file, which run,
+/// what to do.
+fn explain(e: spac_league::LeagueError, place: &str, run: &str) -> anyhow::Error {
+    match &e {
+        spac_league::LeagueError::Status(s) if s.code() == tonic::Code::NotFound => {
+            anyhow::anyhow!(
+                "the league at {place} has no run `{run}` (`spac league runs` lists the runs a \
+                 league knows)"
+            )
+        }
+        spac_league::LeagueError::Transport(_) => anyhow::anyhow!(
+            "cannot reach the league at {place}: {e} (is it running? `--addr HOST:PORT`, or \
+             `--db runs/<id>/league.db` for a finished run)"
+        ),
+        _ => anyhow::anyhow!("reading run `{run}` from the league at {place}: {e}"),
+    }
 }
 
 /// `spac league <query>`: standings, history, watch, runs or a tournament.
@@ -344,12 +364,44 @@ pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
                     println!("{}", describe(e));
                 }
             }
-            LeagueQuery::Watch { q, after } => {
+            LeagueQuery::Watch {
+                q,
+                after,
+                follow,
+                give_up,
+            } => {
                 anyhow::ensure!(
                     q.db.is_none(),
                     "watch follows a running league: use --addr, not --db"
                 );
                 let run = q.run_id()?;
+                // An unreachable league is said at once; without --follow the command gives up
+                // after --give-up seconds instead of retrying silently for ever.
+                let limit = std::time::Duration::from_secs(give_up);
+                let t0 = std::time::Instant::now();
+                let mut wait = std::time::Duration::from_millis(250);
+                let mut said = false;
+                while let Err(e) = spac_rpc::connect(&q.addr, &net).await {
+                    if !said {
+                        said = true;
+                        let how = if follow {
+                            " for ever (--follow)".to_string()
+                        } else {
+                            format!(", giving up after {give_up} s (--follow retries for ever)")
+                        };
+                        eprintln!(
+                            "the league at {} does not answer ({e}); retrying with backoff{how}",
+                            q.addr
+                        );
+                    }
+                    anyhow::ensure!(
+                        follow || t0.elapsed() < limit,
+                        "gave up: the league at {} did not answer for {give_up} s",
+                        q.addr
+                    );
+                    tokio::time::sleep(wait).await;
+                    wait = (wait * 2).min(std::time::Duration::from_secs(4));
+                }
                 println!("watching replacements of run {run} after #{after} (Ctrl-C to stop)");
                 let watch = spac_league::client::watch(&q.addr, &run, after, &net, |e| {
                     println!("{}", describe(e))
