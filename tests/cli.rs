@@ -368,3 +368,55 @@ fn league_watch_says_when_the_league_is_unreachable_and_gives_up() {
     assert_eq!(err.matches("does not answer").count(), 1, "{err}");
     assert!(t0.elapsed() < std::time::Duration::from_secs(10));
 }
+
+/// The debug log of a role started without a config file, read until it holds every one of
+/// `wants` (or 20 s pass).
+fn log_until(args: &[&str], wants: &[&str]) -> String {
+    use std::io::Read;
+    let mut child = crate::util::spac()
+        .env("SPAC_LOG", "debug")
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let mut log = String::new();
+    let mut buf = [0u8; 4096];
+    let t0 = std::time::Instant::now();
+    while !wants.iter().all(|w| log.contains(w))
+        && t0.elapsed() < std::time::Duration::from_secs(20)
+    {
+        let n = err.read(&mut buf).unwrap_or(0);
+        if n == 0 {
+            break;
+        }
+        log.push_str(&String::from_utf8_lossy(&buf[..n]));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    log
+}
+
+#[test]
+fn roles_without_a_config_use_their_games_train_preset() {
+    // The tennis preset: lr 1e-3, 5-step targets, replacement window 50 and margin 0.5.
+    let wants = ["n_step = 5", "window = 50", "margin = 0.5", "lr = 0.001"];
+    let log = log_until(
+        &["learner", "--game", "tennis", "--addr", "127.0.0.1:0"],
+        &wants,
+    );
+    for want in wants {
+        assert!(
+            log.contains(want),
+            "learner --game tennis lacks `{want}`:\n{log}"
+        );
+    }
+    // The soccer preset's worker shapes its rewards.
+    let log = log_until(
+        &["worker", "--game", "soccer", "--learner", "127.0.0.1:1"],
+        &["shaping = 0.5"],
+    );
+    assert!(log.contains("shaping = 0.5"), "{log}");
+}

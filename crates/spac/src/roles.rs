@@ -198,6 +198,21 @@ pub fn load_config<T: DeserializeOwned + Default>(path: Option<&Path>) -> anyhow
     toml::from_str(&text).with_context(|| format!("bad config file {}", path.display()))
 }
 
+/// Without a config file a role starts from its game's `spac train` preset (the same
+/// hyper-parameters `spac train --game G` uses: one source of per-game defaults), with the
+/// preset's game and algorithm filled in; `push` when no game is named.
+fn preset_of(game: Option<&str>) -> anyhow::Result<crate::train::TrainConfig> {
+    let game = game.unwrap_or("push");
+    let mut p = crate::train::TrainConfig::for_game(game)?;
+    p.learner.game = p.game.clone();
+    p.learner.algo = p.algo;
+    p.worker.game = p
+        .game
+        .parse()
+        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+    Ok(p)
+}
+
 /// A multi-threaded runtime with `threads` workers (CPU-heavy work has its own threads).
 pub fn runtime(threads: usize) -> anyhow::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
@@ -332,7 +347,10 @@ pub struct LearnerArgs {
 
 /// Runs the learner until shut down.
 pub fn learner(a: LearnerArgs) -> anyhow::Result<()> {
-    let mut cfg: spac_learner::LearnerConfig = load_config(a.serve.config.as_deref())?;
+    let mut cfg: spac_learner::LearnerConfig = match a.serve.config.as_deref() {
+        Some(path) => load_config(Some(path))?,
+        None => preset_of(a.game.as_deref())?.learner,
+    };
     if let Some(v) = a.run_id {
         cfg.run_id = v;
     }
@@ -446,7 +464,10 @@ async fn follow_connection(
 
 /// Runs a rollout worker until its budget is played or it is shut down.
 pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
-    let mut cfg: spac_worker::WorkerConfig = load_config(a.config.as_deref())?;
+    let mut cfg: spac_worker::WorkerConfig = match a.config.as_deref() {
+        Some(path) => load_config(Some(path))?,
+        None => preset_of(a.game.map(spac_env::GameKind::name))?.worker,
+    };
     if let Some(v) = a.learner {
         cfg.learner = v;
     }
