@@ -106,6 +106,17 @@ fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
             db.display()
         )
     );
+    // A version without a stored snapshot: which versions there are.
+    let missing = format!("{}:v999999", run_dir.display());
+    let o = run_env(&["pk", &missing, "random", "--episodes", "2"], "warn");
+    let se = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{se}");
+    assert!(
+        se.contains("no snapshot for version 999999")
+            && se.contains("the nearest: v")
+            && !se.contains("code:"),
+        "{se}"
+    );
     // The summary names the newest checkpoint, the one the learner wrote as it stopped.
     let newest = spac_learner::checkpoint::list(&run_dir.join("checkpoints"));
     let newest = newest[0].file_name().unwrap().to_str().unwrap();

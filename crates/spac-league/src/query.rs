@@ -198,7 +198,8 @@ impl Store {
                 ("version = ?2", version, "the champion".to_string())
             }
         };
-        self.conn
+        let found = self
+            .conn
             .query_row(
                 &format!(
                     "SELECT side, version, hash, bytes, learner_updates, env_steps FROM snapshots
@@ -217,10 +218,51 @@ impl Store {
                     })
                 },
             )
-            .optional()?
-            .ok_or_else(|| {
-                LeagueError::NotFound(format!("run `{run_id}` has no snapshot for {what}"))
+            .optional()?;
+        match found {
+            Some(snap) => Ok(snap),
+            None => {
+                let hint = match which {
+                    Some(Which::Version(_)) => self.stored_versions_hint(run_id, arg),
+                    _ => String::new(),
+                };
+                Err(LeagueError::NotFound(format!(
+                    "run `{run_id}` has no snapshot for {what}{hint}"
+                )))
+            }
+        }
+    }
+
+    /// `; it stores N snapshots, versions A..B, nearest to V: v.., v..` (empty without any).
+    fn stored_versions_hint(&self, run_id: &str, near: i64) -> String {
+        let range: Option<(i64, i64, i64)> = self
+            .conn
+            .query_row(
+                "SELECT COUNT(*), MIN(version), MAX(version) FROM snapshots WHERE run_id = ?1",
+                params![run_id],
+                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
+            )
+            .ok();
+        let Some((n, lo, hi)) = range.filter(|r| r.0 > 0) else {
+            return "; it stores no snapshots yet".to_string();
+        };
+        let nearest: Vec<String> = self
+            .conn
+            .prepare(
+                "SELECT version FROM snapshots WHERE run_id = ?1
+                 ORDER BY ABS(version - ?2), version LIMIT 4",
+            )
+            .and_then(|mut st| {
+                st.query_map(params![run_id, near], |r| r.get::<_, i64>(0))?
+                    .collect::<Result<Vec<_>, _>>()
             })
+            .map(|v| v.into_iter().map(|v| format!("v{v}")).collect())
+            .unwrap_or_default();
+        format!(
+            "; it stores {n} snapshots (not every published version), versions {lo}..{hi}, the \
+             nearest: {}",
+            nearest.join(", ")
+        )
     }
 
     /// Every run, by id.

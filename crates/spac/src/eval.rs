@@ -232,7 +232,12 @@ fn fetch_from_league(rest: &str) -> anyhow::Result<PolicySnapshot> {
             which: Some(which),
         });
         req.set_timeout(net.call_timeout());
-        let m = c.get_policy(req).await?.into_inner();
+        // The league's message says what is wrong; the status code adds nothing for a person.
+        let m = c
+            .get_policy(req)
+            .await
+            .map_err(|s| anyhow::anyhow!("{}", s.message().trim_start_matches("not found: ")))?
+            .into_inner();
         let (_, snap) = spac_proto::snapshot_from_wire(&m)?;
         Ok(snap)
     })
