@@ -420,3 +420,29 @@ fn roles_without_a_config_use_their_games_train_preset() {
     );
     assert!(log.contains("shaping = 0.5"), "{log}");
 }
+
+#[test]
+fn render_reports_events_in_words_and_refuses_blue_with_a_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("t.gif");
+    let o = run(&["render", "--game", "tennis", "--out", out.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}");
+    assert!(
+        text.contains("score ") && text.contains("(blue/red)") && !text.contains("Events {"),
+        "{text}"
+    );
+    // --blue only applies without a POLICY: said, not silently ignored.
+    let o = run(&[
+        "render",
+        "scripted",
+        "--blue",
+        "random",
+        "--game",
+        "pong",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--blue"), "{err}");
+}

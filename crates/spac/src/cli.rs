@@ -258,11 +258,11 @@ pub struct RenderArgs {
     /// Policy on side 1 (red) when POLICY is given (default: random).
     #[arg(long)]
     pub vs: Option<String>,
-    /// Player on side 0 (blue) when no POLICY is given.
-    #[arg(long, default_value = "scripted")]
+    /// Player on side 0 (blue) when no POLICY is given (with a POLICY: use `--vs` for red).
+    #[arg(long, default_value = "scripted", conflicts_with = "policy")]
     pub blue: String,
     /// Player on side 1 (red) when no POLICY is given.
-    #[arg(long, default_value = "random")]
+    #[arg(long, default_value = "random", conflicts_with = "policy")]
     pub red: String,
     /// Episode seed.
     #[arg(long, default_value_t = 0)]
@@ -381,14 +381,21 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             };
             let s =
                 crate::render::render(game, [&blue, &red], a.seed, &a.out, (a.width, a.height))?;
+            let e = &s.events;
             println!(
-                "rendered {} ({} steps) to {}: blue {:.3}, red {:.3}, events {:?}",
+                "rendered {} ({} steps) to {}: returns blue {:.3}, red {:.3}; score {}-{}, \
+                 ball touches {}/{}, misses {}/{} (blue/red)",
                 game,
                 s.length,
                 a.out.display(),
                 s.returns[0],
                 s.returns[1],
-                s.events
+                e.scores[0],
+                e.scores[1],
+                e.hits[0],
+                e.hits[1],
+                e.misses[0],
+                e.misses[1]
             );
         }
         Command::Plot(a) => {
