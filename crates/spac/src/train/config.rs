@@ -96,7 +96,21 @@ impl TrainConfig {
                 )
             })?,
         };
-        toml::from_str(&text).map_err(|e| anyhow::anyhow!("bad config `{what}`: {e}"))
+        toml::from_str(&text).map_err(|e| {
+            // `worker = 2` for `workers = 2` is the typo a person makes: `[worker]` is the
+            // workers' table, so TOML reports a type error or a duplicate key.
+            let top_level_worker = text
+                .lines()
+                .take_while(|l| !l.trim_start().starts_with('['))
+                .any(|l| l.split('=').next().is_some_and(|k| k.trim() == "worker"));
+            let hint = if top_level_worker {
+                "\nhint: the number of worker processes is `workers = N`; `[worker]` is the table \
+                 of the workers' settings"
+            } else {
+                ""
+            };
+            anyhow::anyhow!("bad config `{what}`: {e}{hint}")
+        })
     }
 
     /// The preset for a game (its paper configuration), or the defaults.
@@ -125,6 +139,15 @@ mod tests {
             assert!(c.env_steps > 0 && c.workers > 0);
         }
         assert!(TrainConfig::load("no-such-preset").is_err());
+        let dir = tempfile::tempdir().unwrap();
+        for text in ["worker = 2\n", "worker = 2\n[worker]\nenvs = 2\n"] {
+            let f = dir.path().join("w.toml");
+            std::fs::write(&f, text).unwrap();
+            let err = TrainConfig::load(f.to_str().unwrap())
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("`workers = N`"), "{err}");
+        }
         assert!(toml::from_str::<TrainConfig>("gmae = \"push\"").is_err());
     }
 
