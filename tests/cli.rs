@@ -446,3 +446,38 @@ fn render_reports_events_in_words_and_refuses_blue_with_a_policy() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("--blue"), "{err}");
 }
+
+#[test]
+fn pk_columns_line_up_with_long_policy_paths() {
+    let dir = tempfile::tempdir().unwrap();
+    // A policy file under a long path: a random-initialised snapshot is enough.
+    let deep = dir
+        .path()
+        .join("a-rather-long-directory-name-for-runs/and-another-level-below-it");
+    std::fs::create_dir_all(&deep).unwrap();
+    let spec = spac_env::GameKind::Push.spec();
+    let trainer = spac_model::new_trainer(
+        spac_model::Algo::SpacDdpg,
+        &spec,
+        &spac_model::AlgoConfig::default(),
+        0,
+    )
+    .unwrap();
+    let snap = trainer.snapshot(0, spac_core::PolicyVersion(1)).unwrap();
+    let file = deep.join("policy.safetensors");
+    snap.save(&file).unwrap();
+    let o = run(&["pk", file.to_str().unwrap(), "random", "--episodes", "2"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}");
+    let lines: Vec<&str> = out.lines().skip(1).take(3).collect();
+    let col = |l: &str, what: &str| l.find(what).unwrap_or_else(|| panic!("{what} in {l}"));
+    // The sign of each mean sits under the header's "mean".
+    let at = col(lines[0], "mean return");
+    for l in &lines[1..] {
+        let c = l[at..].chars().find(|c| !c.is_whitespace()).unwrap();
+        assert!(
+            c == '+' || c == '-' || c.is_ascii_digit(),
+            "misaligned:\n{out}"
+        );
+    }
+}

@@ -279,14 +279,21 @@ pub fn pk(
 
 /// The report as text.
 pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> String {
+    // The name column fits the longest label, so long paths do not push the numbers about.
+    let w = a
+        .label()
+        .chars()
+        .count()
+        .max(b.label().chars().count())
+        .max(6);
     let side = |name: &str, s: &spac_env::PkSide| {
         format!(
-            "{name:<40} {:+9.3} ± {:<7.3} {:>4} {:>5} {:>6} {:>7.2} {:>7.2}\n",
+            "{name:<w$} {:+9.3} ± {:<7.3} {:>4} {:>5} {:>6} {:>7.2} {:>7.2}\n",
             s.mean, s.ci95, s.wins, s.draws, s.losses, s.hits, s.scores
         )
     };
     let mut out = format!(
-        "{game}: {} episodes, each policy on each side half the time\n{:<40} {:>21} {:>4} {:>5} {:>6} {:>7} {:>7}\n",
+        "{game}: {} episodes, each policy on each side half the time\n{:<w$} {:>21} {:>4} {:>5} {:>6} {:>7} {:>7}\n",
         r.a.episodes, "policy", "mean return ± 95% CI", "wins", "draws", "losses", "hits", "scores"
     );
     out += &side(&a.label(), &r.a);
