@@ -481,3 +481,23 @@ fn pk_columns_line_up_with_long_policy_paths() {
         );
     }
 }
+
+#[test]
+fn a_learner_says_at_once_that_its_league_does_not_answer() {
+    let t0 = std::time::Instant::now();
+    let want = "the league does not answer";
+    let log = log_until(
+        &[
+            "learner",
+            "--addr",
+            "127.0.0.1:0",
+            "--league",
+            "127.0.0.1:1",
+            "--run-id",
+            "x",
+        ],
+        &[want],
+    );
+    assert!(log.contains(want) && log.contains("127.0.0.1:1"), "{log}");
+    assert!(t0.elapsed() < std::time::Duration::from_secs(10), "{log}");
+}

@@ -27,7 +27,27 @@ pub(crate) async fn register(
     addr: &str,
     give_up: Duration,
 ) -> Result<(LeagueClient<Channel>, u64), crate::LearnerError> {
-    let ch = spac_rpc::connect_with_backoff(addr, &cfg.net, give_up).await?;
+    // Said at once: a learner that waits silently for a league looks hung.
+    let ch = match spac_rpc::connect(addr, &cfg.net).await {
+        Ok(ch) => ch,
+        Err(e) => {
+            tracing::warn!(
+                league = addr,
+                error = %e,
+                "the league does not answer; retrying for up to {} s",
+                give_up.as_secs()
+            );
+            spac_rpc::connect_with_backoff(addr, &cfg.net, give_up)
+                .await
+                .map_err(|e| {
+                    crate::LearnerError::Config(format!(
+                        "cannot reach the league at {addr} within {} s: {e} (start the league \
+                         first, or fix `league` / --league)",
+                        give_up.as_secs()
+                    ))
+                })?
+        }
+    };
     let mut client = LeagueClient::new(ch).max_decoding_message_size(cfg.net.max_message_bytes);
     let rule = v1::ReplacementRule {
         window: cfg.replacement.window as u32,
