@@ -100,12 +100,18 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
     if s.ratings.len() > TOP_RATINGS {
         let _ = writeln!(out, "  ... {} more", s.ratings.len() - TOP_RATINGS);
     }
+    if s.ratings.iter().any(|r| r.content_hash.is_empty()) {
+        out.push_str(
+            "hash `-`: a version whose weights were not stored (the league keeps only some of \
+             the published versions); the champion is the best-rated version that has them\n",
+        );
+    }
     if s.history.is_empty() {
         out.push_str("\nno replacements yet\n");
     } else {
         let _ = writeln!(
             out,
-            "\n{:>4} {:>9} {:>6} {:>5} {:>9} {:>8}  winner hash",
+            "\n{:>4} {:>9} {:>6} {:>5} {:>9} {:>8}  winner's last stored snapshot (hash)",
             "seq", "at_ep", "winner", "loser", "margin", "win_ver"
         );
         for e in &s.history {
@@ -190,5 +196,43 @@ pub async fn watch(
             }
         }
         backoff.wait().await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn standings_explain_unstored_versions_and_the_replacement_hash() {
+        let rating = |version: u64, elo: f64, hash: &str| v1::Rating {
+            version,
+            elo,
+            content_hash: hash.into(),
+            ..Default::default()
+        };
+        let mut s = v1::StandingsResponse {
+            run_id: "r".into(),
+            ratings: vec![
+                rating(26, 1300.0, ""),
+                rating(20, 1290.0, "abcdef0123456789"),
+            ],
+            champion: Some(rating(20, 1290.0, "abcdef0123456789")),
+            history: vec![v1::ReplacementEvent {
+                sequence: 1,
+                winner_version: 26,
+                winner_hash: "abcdef0123456789".into(),
+                ..Default::default()
+            }],
+            ..Default::default()
+        };
+        let text = format_standings(&s);
+        assert!(
+            text.contains("hash `-`: a version whose weights were not stored"),
+            "{text}"
+        );
+        assert!(text.contains("winner's last stored snapshot"), "{text}");
+        s.ratings.remove(0);
+        assert!(!format_standings(&s).contains("hash `-`"));
     }
 }
