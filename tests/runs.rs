@@ -236,3 +236,24 @@ fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
         "the new run's metrics continue the old one's: {last_steps}"
     );
 }
+
+#[test]
+fn a_cooperative_run_reports_its_pairs_rally() {
+    let dir = tempfile::tempdir().unwrap();
+    let (ok, out, err) = train(&[
+        "--game",
+        "pong-coop",
+        "--env-steps",
+        "10k",
+        "--run-id",
+        "coop",
+        "--runs-dir",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(ok, "{out}\n{err}");
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("pair (side 0 with side 1)"))
+        .unwrap_or_else(|| panic!("no pair line in:\n{out}"));
+    assert!(line.contains("bounces per rally"), "{line}");
+}

@@ -102,6 +102,8 @@ pub struct TrainSummary {
     /// The best policy of the periodic evaluations against the scripted player
     /// (`policies/best.safetensors`) and its re-check on fresh episodes.
     pub best: Option<(BestRecord, Option<spac_model::Evaluation>)>,
+    /// Cooperative games: how the two final policies play together (bounces, misses, rally).
+    pub pair: Option<String>,
 }
 
 /// Where `--resume RUN` points: `RUN` under the runs directory, or `RUN` itself when it is a
@@ -442,6 +444,9 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
             );
         }
     }
+    if let Some(p) = &summary.pair {
+        say!("{p}");
+    }
     Ok(summary)
 }
 
@@ -457,6 +462,39 @@ fn crash_report(logs: &Path, role: &str, status: std::process::ExitStatus) -> an
          checkpoints written so far are kept (`--resume` continues). Last lines of {}:\n    {tail}",
         log.display()
     )
+}
+
+/// The two final policies of a cooperative run playing together: bounces and misses per
+/// episode, and bounces per rally (a rally runs from a serve to a miss or the episode's end).
+fn pair_rally(
+    a: &spac_core::PolicySnapshot,
+    b: &spac_core::PolicySnapshot,
+    episodes: usize,
+    seed: u64,
+) -> anyhow::Result<String> {
+    let mut pa = spac_model::inference::FastActor::from_snapshot(a)?;
+    let mut pb = spac_model::inference::FastActor::from_snapshot(b)?;
+    let mut g = spac_env::GameKind::PongCoop.make();
+    let m = spac_env::head_to_head(&mut *g, &mut pa, &mut pb, episodes, seed)?;
+    let n = m.events.len().max(1) as f64;
+    let bounces = m
+        .events
+        .iter()
+        .map(|e| f64::from(e.paddle_bounces()))
+        .sum::<f64>()
+        / n;
+    let misses = m
+        .events
+        .iter()
+        .map(|e| f64::from(e.misses[0] + e.misses[1]))
+        .sum::<f64>()
+        / n;
+    Ok(format!(
+        "pair (side 0 with side 1), {episodes} episodes: {bounces:.2} bounces and {misses:.2} \
+         misses per episode, {:.2} bounces per rally (the scripted pair: about 6.4 and no \
+         misses; a random pair: about 0.4 per rally)",
+        bounces / (misses + 1.0)
+    ))
 }
 
 /// `+1.234 ± 0.567 (9 won, 0 drawn, 1 lost), significantly better`.
@@ -729,6 +767,22 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         // Its row, before the final evaluation replaces it.
         metrics.update(Some(&st), Some(&standings), started.elapsed(), false)?;
     }
+    // Cooperative pong: the pair's rally is what the game is about (a margin between the two
+    // partners, or against random, says nothing there).
+    let pair = match (&finals[0], &finals[1]) {
+        (Some(a), Some(b)) if game == spac_env::GameKind::PongCoop => {
+            let (a, b) = (a.clone(), b.clone());
+            let (episodes, seed) = (
+                cfg.eval.final_episodes,
+                spac_env::derive_seed(cfg.seed, 0xc00b, 0),
+            );
+            tokio::task::spawn_blocking(move || pair_rally(&a, &b, episodes, seed))
+                .await
+                .ok()
+                .and_then(|r| r.ok())
+        }
+        _ => None,
+    };
     let side = champion_side(Some(&standings));
     let mut evaluation = None;
     if let Some(snapshot) = finals[side].take()
@@ -804,5 +858,6 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
         replacements: standings.history.len() as u64,
         evaluation,
         best: best_summary,
+        pair,
     })
 }
