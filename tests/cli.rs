@@ -501,3 +501,37 @@ fn a_learner_says_at_once_that_its_league_does_not_answer() {
     assert!(log.contains(want) && log.contains("127.0.0.1:1"), "{log}");
     assert!(t0.elapsed() < std::time::Duration::from_secs(10), "{log}");
 }
+
+#[test]
+fn pk_of_cooperative_pong_reports_the_pairs_rally() {
+    let o = run(&[
+        "pk",
+        "scripted",
+        "scripted",
+        "--game",
+        "pong-coop",
+        "--episodes",
+        "4",
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}");
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("cooperative:"))
+        .unwrap_or_else(|| panic!("{out}"));
+    // The scripted pair never misses: its rally is the whole episode.
+    assert!(
+        line.contains("0.00 misses per episode") && line.contains("bounces per rally"),
+        "{line}"
+    );
+    let o = run(&[
+        "pk",
+        "scripted",
+        "random",
+        "--game",
+        "pong",
+        "--episodes",
+        "2",
+    ]);
+    assert!(!String::from_utf8_lossy(&o.stdout).contains("cooperative:"));
+}

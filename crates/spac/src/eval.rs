@@ -320,6 +320,16 @@ pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> Str
             r.paddle_bounces
         ))
     );
+    if game == GameKind::PongCoop {
+        // Partners: each side's `scores` are the other's misses.
+        let misses = r.a.scores + r.b.scores;
+        out += &format!(
+            "cooperative: the two play as partners, so the margin between them says little; the \
+             pair: {:.2} bounces and {misses:.2} misses per episode, {:.2} bounces per rally\n",
+            r.paddle_bounces,
+            r.paddle_bounces / (misses + 1.0)
+        );
+    }
     out
 }
 
