@@ -185,10 +185,9 @@ impl VecGame {
         }
         self.shaping = coef;
         self.potentials = vec![0.0; self.len() * self.spec.players];
-        if coef > 0.0 {
-            for i in 0..self.len() {
-                self.reset_potentials(i);
-            }
+        let np = self.spec.players;
+        for (g, phis) in self.envs.iter().zip(self.potentials.chunks_exact_mut(np)) {
+            scaled_potentials(&**g, coef, phis);
         }
         Ok(self)
     }
@@ -196,14 +195,6 @@ impl VecGame {
     /// The shaping coefficient (0: none).
     pub fn shaping(&self) -> f32 {
         self.shaping
-    }
-
-    fn reset_potentials(&mut self, i: usize) {
-        let np = self.spec.players;
-        let g = &self.envs[i];
-        for (p, phi) in self.potentials[i * np..(i + 1) * np].iter_mut().enumerate() {
-            *phi = self.shaping * g.potential(p);
-        }
     }
 
     /// The game's spec.
@@ -329,10 +320,11 @@ impl VecGame {
                 self.episodes[i] += 1;
                 g.reset(derive_seed(self.seed, i as u64, self.episodes[i]));
                 if self.shaping > 0.0 {
-                    let phis = &mut self.potentials[i * np..(i + 1) * np];
-                    for (p, phi) in phis.iter_mut().enumerate() {
-                        *phi = self.shaping * g.potential(p);
-                    }
+                    scaled_potentials(
+                        &**g,
+                        self.shaping,
+                        &mut self.potentials[i * np..(i + 1) * np],
+                    );
                 }
             }
             write_obs(&**g, spec, obs, state);
@@ -346,6 +338,13 @@ impl VecGame {
 
     fn state_row(&self) -> usize {
         SIDES * self.spec.state_dim()
+    }
+}
+
+/// `coef * Φ_p` of every player `p` of `g` into `out`.
+fn scaled_potentials(g: &dyn Game, coef: f32, out: &mut [f32]) {
+    for (p, phi) in out.iter_mut().enumerate() {
+        *phi = coef * g.potential(p);
     }
 }
 

@@ -177,20 +177,8 @@ fn fetch_from_run_league(dir: &Path, which: &str) -> anyhow::Result<PolicySnapsh
         .and_then(|n| n.to_str())
         .context("the run directory has no name")?
         .to_string();
-    let cfg = spac_league::LeagueConfig {
-        db,
-        ..Default::default()
-    };
     let rt = crate::roles::runtime(1)?;
-    let (addr, stop, server) = rt.block_on(async {
-        let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-        let addr = l.local_addr()?;
-        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(spac_league::serve(l, cfg, async {
-            let _ = rx.await;
-        }));
-        anyhow::Ok((addr, tx, server))
-    })?;
+    let (addr, stop, server) = rt.block_on(local_league(db))?;
     // The server runs on `rt`'s worker; the lookup brings its own client runtime.
     let got = fetch_from_league(&format!("{addr}/{run_id}/{which}"));
     let _ = stop.send(());
@@ -202,6 +190,28 @@ fn fetch_from_run_league(dir: &Path, which: &str) -> anyhow::Result<PolicySnapsh
         }
     })
     .and(got)
+}
+
+/// A league serving the database file `db` on a loopback port, for a query or two: its address,
+/// the sender that stops it, and its task (spawned on the current runtime).
+pub(crate) async fn local_league(
+    db: PathBuf,
+) -> anyhow::Result<(
+    std::net::SocketAddr,
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<Result<(), spac_league::LeagueError>>,
+)> {
+    let cfg = spac_league::LeagueConfig {
+        db,
+        ..Default::default()
+    };
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let addr = l.local_addr()?;
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(spac_league::serve(l, cfg, async {
+        let _ = rx.await;
+    }));
+    Ok((addr, tx, server))
 }
 
 /// `HOST:PORT/RUN/WHICH` → the league's stored snapshot (hash and shapes checked).

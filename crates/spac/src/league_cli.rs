@@ -294,17 +294,8 @@ async fn standings_of(
             .map_err(|e| explain(e, &a.addr, &run));
     };
     anyhow::ensure!(db.is_file(), "league database {} not found", db.display());
-    let cfg = spac_league::LeagueConfig {
-        db: db.clone(),
-        ..Default::default()
-    };
-    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-    let addr = l.local_addr()?.to_string();
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(spac_league::serve(l, cfg, async {
-        let _ = rx.await;
-    }));
-    let s = spac_league::client::standings(&addr, &run, net).await;
+    let (addr, tx, server) = crate::eval::local_league(db.clone()).await?;
+    let s = spac_league::client::standings(&addr.to_string(), &run, net).await;
     let _ = tx.send(());
     let _ = server.await;
     s.map_err(|e| explain(e, &db.display().to_string(), &run))
