@@ -8,7 +8,7 @@ use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 
 use crate::Result;
-use crate::nets::{Mlp, shares_storage, to_vec, with_values_mut};
+use crate::nets::{Mlp, avx2, shares_storage, to_vec, with_values_mut};
 
 /// Adam hyper-parameters.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -171,47 +171,39 @@ impl Adam {
         for t in [&self.m[k], &self.v[k], self.vars[k].as_tensor()] {
             crate::error::check_len("optimizer state", t.elem_count(), n)?;
         }
+        let k_ = AdamStep {
+            b1,
+            b2,
+            nb1,
+            nb2,
+            lrc1,
+            c2,
+            eps,
+        };
         // In place: m, v and the parameter are three distinct storages (see `new`, `reset`,
         // `restore`), each write-locked once per parameter; a tracking target is a fourth.
-        let step = |mv: &mut [f32], vv: &mut [f32], pv: &mut [f32], g: &[f32]| {
-            // Zipped slices: no bounds checks, so the loop vectorizes.
-            for (((m, v), p), &g) in mv.iter_mut().zip(vv.iter_mut()).zip(pv).zip(g) {
-                let m1 = b1 * *m + nb1 * g;
-                let v1 = b2 * *v + nb2 * (g * g);
-                *m = m1;
-                *v = v1;
-                *p -= (lrc1 * m1) / ((v1 * c2).sqrt() + eps);
-            }
-        };
         let Some((target, tau)) = track else {
             with_values_mut(&self.m[k], |mv| {
                 with_values_mut(&self.v[k], |vv| {
                     with_values_mut(self.vars[k].as_tensor(), |pv| {
-                        step(&mut mv[..n], &mut vv[..n], &mut pv[..n], g)
+                        k_.run(&mut mv[..n], &mut vv[..n], &mut pv[..n], g, None)
                     })
                 })
             })???;
             return Ok(());
         };
-        // The soft update `t <- keep t + take p` of each chunk right after its step, while the
-        // chunk is still in L1 (the same values as a separate pass afterwards).
-        const CHUNK: usize = 1024;
         let (keep, take) = ((1.0 - tau) as f32, tau as f32);
         with_values_mut(&self.m[k], |mv| {
             with_values_mut(&self.v[k], |vv| {
                 with_values_mut(self.vars[k].as_tensor(), |pv| {
                     with_values_mut(target.as_tensor(), |tv| {
-                        let chunks = mv[..n]
-                            .chunks_mut(CHUNK)
-                            .zip(vv[..n].chunks_mut(CHUNK))
-                            .zip(pv[..n].chunks_mut(CHUNK).zip(tv[..n].chunks_mut(CHUNK)))
-                            .zip(g.chunks(CHUNK));
-                        for (((mc, vc), (pc, tc)), gc) in chunks {
-                            step(mc, vc, pc, gc);
-                            for (t, p) in tc.iter_mut().zip(pc.iter()) {
-                                *t = keep * *t + take * p;
-                            }
-                        }
+                        k_.run(
+                            &mut mv[..n],
+                            &mut vv[..n],
+                            &mut pv[..n],
+                            g,
+                            Some((&mut tv[..n], keep, take)),
+                        )
                     })
                 })
             })
@@ -270,6 +262,37 @@ impl Adam {
 mod tests {
     use super::*;
     use candle_core::Device;
+
+    #[test]
+    fn the_avx2_build_of_the_step_gives_the_portable_builds_bits() {
+        let k = AdamStep {
+            b1: 0.9,
+            b2: 0.999,
+            nb1: 0.1,
+            nb2: 0.001,
+            lrc1: 1e-3 / (1.0 - 0.9f32.powi(3)),
+            c2: 1.0 / (1.0 - 0.999f32.powi(3)),
+            eps: 1e-8,
+        };
+        // Not a multiple of the chunk or the vector width.
+        let n = 2_500;
+        let f = |i: usize, a: f32| ((i as f32 * a).sin() * 0.3).to_bits();
+        let start = |a: f32| (0..n).map(|i| f32::from_bits(f(i, a))).collect::<Vec<_>>();
+        let g = start(1.3);
+        let run = |avx: bool| {
+            let (mut m, mut v, mut p, mut t) = (start(0.7), start(0.2), start(1.1), start(0.5));
+            v.iter_mut().for_each(|x| *x = x.abs());
+            let track = Some((&mut t[..], 0.99f32, 0.01f32));
+            if avx {
+                k.run(&mut m, &mut v, &mut p, &g, track);
+            } else {
+                k.run_body(&mut m, &mut v, &mut p, &g, track);
+            }
+            [m, v, p, t].map(|x| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+        };
+        // `run` takes the AVX2 build on CPUs that have it.
+        assert_eq!(run(true), run(false));
+    }
 
     #[test]
     fn first_step_moves_each_parameter_by_lr_against_the_gradient_sign() {
@@ -426,5 +449,101 @@ mod tests {
         a.soft_update_from(&a, 0.05).unwrap();
         ob.step_values_and_track(&g, &b, &b, 0.05).unwrap();
         assert_eq!(vals(&a), vals(&b));
+    }
+}
+
+/// The constants of one Adam step (see [`Adam::apply`]), and the loop over a parameter.
+#[derive(Clone, Copy)]
+struct AdamStep {
+    b1: f32,
+    b2: f32,
+    nb1: f32,
+    nb2: f32,
+    lrc1: f32,
+    c2: f32,
+    eps: f32,
+}
+
+impl AdamStep {
+    /// Steps `p` (moments `m`, `v`) by the gradient `g`; with `track = Some((t, keep, take))`
+    /// also `t <- keep t + take p`, chunk by chunk right after each chunk's step, while it is
+    /// still in L1 (the same values as a separate pass afterwards). AVX2 where the CPU has it
+    /// ([`avx2`]): the same arithmetic, twice as wide.
+    fn run(
+        &self,
+        m: &mut [f32],
+        v: &mut [f32],
+        p: &mut [f32],
+        g: &[f32],
+        track: Option<(&mut [f32], f32, f32)>,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if avx2() {
+            // SAFETY: the CPU has AVX2 and FMA (checked by `avx2`). A measured hot path
+            // (STYLE: no unsafe code otherwise).
+            #[allow(unsafe_code)]
+            return unsafe { self.run_avx2(m, v, p, g, track) };
+        }
+        self.run_body(m, v, p, g, track)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn run_avx2(
+        &self,
+        m: &mut [f32],
+        v: &mut [f32],
+        p: &mut [f32],
+        g: &[f32],
+        track: Option<(&mut [f32], f32, f32)>,
+    ) {
+        self.run_body(m, v, p, g, track)
+    }
+
+    #[inline(always)]
+    fn run_body(
+        &self,
+        m: &mut [f32],
+        v: &mut [f32],
+        p: &mut [f32],
+        g: &[f32],
+        track: Option<(&mut [f32], f32, f32)>,
+    ) {
+        let Some((t, keep, take)) = track else {
+            return self.step(m, v, p, g);
+        };
+        const CHUNK: usize = 1024;
+        let chunks = m
+            .chunks_mut(CHUNK)
+            .zip(v.chunks_mut(CHUNK))
+            .zip(p.chunks_mut(CHUNK).zip(t.chunks_mut(CHUNK)))
+            .zip(g.chunks(CHUNK));
+        for (((mc, vc), (pc, tc)), gc) in chunks {
+            self.step(mc, vc, pc, gc);
+            for (t, p) in tc.iter_mut().zip(pc.iter()) {
+                *t = keep * *t + take * p;
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn step(&self, mv: &mut [f32], vv: &mut [f32], pv: &mut [f32], g: &[f32]) {
+        let AdamStep {
+            b1,
+            b2,
+            nb1,
+            nb2,
+            lrc1,
+            c2,
+            eps,
+        } = *self;
+        // Zipped slices: no bounds checks, so the loop vectorizes.
+        for (((m, v), p), &g) in mv.iter_mut().zip(vv.iter_mut()).zip(pv).zip(g) {
+            let m1 = b1 * *m + nb1 * g;
+            let v1 = b2 * *v + nb2 * (g * g);
+            *m = m1;
+            *v = v1;
+            *p -= (lrc1 * m1) / ((v1 * c2).sqrt() + eps);
+        }
     }
 }

@@ -321,7 +321,7 @@ impl Ddpg {
         let x = nets::storage(obs.to_vec());
         let a = self.sides[side].actor.view().forward(&x, rows)?;
         for (o, a) in out.iter_mut().zip(&a.out) {
-            *o = a.tanh();
+            *o = nets::tanh(*a);
         }
         Ok(())
     }

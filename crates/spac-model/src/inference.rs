@@ -8,6 +8,7 @@ use spac_core::{PolicyKind, PolicySnapshot};
 
 use spac_env::Policy;
 
+use crate::nets::tanh;
 use crate::{ModelError, Result};
 
 /// A snapshot's actor as plain `f32` arrays.
@@ -84,14 +85,14 @@ impl FastActor {
             }
             if k < last {
                 for y in out.iter_mut() {
-                    *y = if self.relu { y.max(0.0) } else { y.tanh() };
+                    *y = if self.relu { y.max(0.0) } else { tanh(*y) };
                 }
             }
             std::mem::swap(a, b);
         }
         // Both kinds squash with tanh: the deterministic action, or the Gaussian policy's mean.
         for (dst, y) in action.iter_mut().zip(&a[..ad]) {
-            *dst = y.tanh();
+            *dst = tanh(*y);
         }
     }
 }

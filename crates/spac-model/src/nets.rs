@@ -367,6 +367,7 @@ fn gemm(
 const THIN: usize = 4;
 
 /// `a · b` with eight independent partial sums (vectorizes; a plain fold does not).
+#[inline(always)]
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
     let tail: f32 = ca
@@ -384,7 +385,89 @@ pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
+/// Whether this CPU runs the AVX2/FMA builds of the hand-written update loops (`*_avx2`
+/// functions: the same code compiled with `#[target_feature]`). The portable build assumes only
+/// SSE2, which halves the width of the element-wise loops of an update (Adam, bias, activations,
+/// thin layers); `gemm` chooses its own kernels at run time the same way. Multiplies and adds
+/// are not fused, so both builds give bit-identical results. `SPAC_PORTABLE=1` forces the
+/// portable build (for comparisons).
+#[inline]
+pub(crate) fn avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| {
+            std::env::var_os("SPAC_PORTABLE").is_none_or(|v| v.is_empty() || v == "0")
+                && std::is_x86_feature_detected!("avx2")
+                && std::is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Defines `$name`, a method that runs `$body` (an `#[inline(always)]` method with the same
+/// arguments) compiled for AVX2/FMA when [`avx2`] says so, and as portable code otherwise.
+macro_rules! dispatch_method {
+    ($(#[$m:meta])* $vis:vis fn $name:ident / $avx:ident => $body:ident (&self $(, $a:ident : $t:ty)*) -> $r:ty) => {
+        $(#[$m])*
+        $vis fn $name(&self $(, $a: $t)*) -> $r {
+            #[cfg(target_arch = "x86_64")]
+            if avx2() {
+                // SAFETY: the CPU has AVX2 and FMA (checked by `avx2`). A measured hot path
+                // (STYLE: no unsafe code otherwise).
+                #[allow(unsafe_code)]
+                return unsafe { self.$avx($($a),*) };
+            }
+            self.$body($($a),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        fn $avx(&self $(, $a: $t)*) -> $r {
+            self.$body($($a),*)
+        }
+    };
+}
+
+/// tanh(x) by a rational approximation (Eigen's `generic_fast_tanh_float`, degree 13/6, within
+/// 5e-7 of the exact value over all of f32). Branch-free, so loops over it vectorize: libm's
+/// `tanhf` (through `expm1f`) took 4% of a soccer update.
+#[inline(always)]
+pub fn tanh(x: f32) -> f32 {
+    // Beyond this tanh(x) rounds to +-1 in f32; the clamp also maps +-inf to +-1.
+    const CLAMP: f32 = 7.905_311;
+    const A1: f32 = 4.893_524_6e-3;
+    const A3: f32 = 6.372_619_5e-4;
+    const A5: f32 = 1.485_722_35e-5;
+    const A7: f32 = 5.122_297_3e-8;
+    const A9: f32 = -8.604_672e-11;
+    const A11: f32 = 2.000_188e-13;
+    const A13: f32 = -2.760_768_4e-16;
+    const B0: f32 = 4.893_525e-3;
+    const B2: f32 = 2.268_434_7e-3;
+    const B4: f32 = 1.185_347_1e-4;
+    const B6: f32 = 1.198_258_4e-6;
+    // Plain multiply-adds: `mul_add` without the `fma` target feature is a libm call.
+    // NaN stays NaN (clamp propagates it).
+    let x = x.clamp(-CLAMP, CLAMP);
+    let x2 = x * x;
+    let p = x2 * A13 + A11;
+    let p = x2 * p + A9;
+    let p = x2 * p + A7;
+    let p = x2 * p + A5;
+    let p = x2 * p + A3;
+    let p = x2 * p + A1;
+    let q = x2 * B6 + B4;
+    let q = x2 * q + B2;
+    let q = x2 * q + B0;
+    x * p / q
+}
+
 /// `y += alpha * x`.
+#[inline(always)]
 pub(crate) fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
     for (y, x) in y.iter_mut().zip(x) {
         *y += alpha * x;
@@ -392,6 +475,7 @@ pub(crate) fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
 }
 
 /// The transpose of a row-major `(rows, cols)` matrix.
+#[inline(always)]
 fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     let mut t = vec![0.0f32; a.len()];
     for r in 0..rows {
@@ -403,6 +487,7 @@ fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 }
 
 /// `z[r] <- f(z[r] + b)` for every row `r` of `z` (rows as long as `b`).
+#[inline(always)]
 fn add_rows(z: &mut [f32], b: &[f32], f: impl Fn(f32) -> f32) {
     for row in z.chunks_exact_mut(b.len()) {
         for (z, b) in row.iter_mut().zip(b) {
@@ -447,8 +532,13 @@ impl MlpView<'_> {
         self.layer(l, x, rows, false)
     }
 
-    /// `x W_l + b_l`, with the hidden activation applied in the same pass if `act`.
-    fn layer(&self, l: usize, x: &CpuStorage, rows: usize, act: bool) -> Result<Vec<f32>> {
+    dispatch_method! {
+        /// `x W_l + b_l`, with the hidden activation applied in the same pass if `act`.
+        fn layer / layer_avx2 => layer_body(&self, l: usize, x: &CpuStorage, rows: usize, act: bool) -> Result<Vec<f32>>
+    }
+
+    #[inline(always)]
+    fn layer_body(&self, l: usize, x: &CpuStorage, rows: usize, act: bool) -> Result<Vec<f32>> {
         let (i, o) = (self.sizes[l], self.sizes[l + 1]);
         let (ws, wo) = &self.w[l];
         let mut z = if o <= THIN {
@@ -473,26 +563,31 @@ impl MlpView<'_> {
         match (act, self.activation) {
             (false, _) => add_rows(&mut z, b, |v| v),
             (true, Activation::Relu) => add_rows(&mut z, b, |v| v.max(0.0)),
-            (true, Activation::Tanh) => add_rows(&mut z, b, f32::tanh),
+            (true, Activation::Tanh) => add_rows(&mut z, b, tanh),
         }
         Ok(z)
     }
 
-    /// The rest of a forward pass from the first layer's pre-activation `z1`.
-    pub(crate) fn finish(&self, rows: usize, z1: Vec<f32>) -> Result<Trace> {
+    dispatch_method! {
+        /// The rest of a forward pass from the first layer's pre-activation `z1`.
+        pub(crate) fn finish / finish_avx2 => finish_body(&self, rows: usize, z1: Vec<f32>) -> Result<Trace>
+    }
+
+    #[inline(always)]
+    fn finish_body(&self, rows: usize, z1: Vec<f32>) -> Result<Trace> {
         let n = self.sizes.len() - 1;
         let mut hidden = Vec::with_capacity(n - 1);
         let mut z = z1;
         if n > 1 {
             match self.activation {
                 Activation::Relu => z.iter_mut().for_each(|v| *v = v.max(0.0)),
-                Activation::Tanh => z.iter_mut().for_each(|v| *v = v.tanh()),
+                Activation::Tanh => z.iter_mut().for_each(|v| *v = tanh(*v)),
             }
         }
         for l in 1..n {
             hidden.push(CpuStorage::F32(z));
             // Bias and activation of the hidden layers in one pass.
-            z = self.layer(l, &hidden[l - 1], rows, l + 1 < n)?;
+            z = self.layer_body(l, &hidden[l - 1], rows, l + 1 < n)?;
         }
         Ok(Trace { hidden, out: z })
     }
@@ -503,10 +598,15 @@ impl MlpView<'_> {
         self.finish(rows, z1)
     }
 
-    /// Back-propagates `dout` (the loss gradient of the linear output) through a forward pass.
-    /// With `x` (the forward's input), also returns the parameter gradients in [`Mlp::vars`]
-    /// order; always returns the gradient of the first layer's pre-activation.
-    pub(crate) fn backward(
+    dispatch_method! {
+        /// Back-propagates `dout` (the loss gradient of the linear output) through a forward
+        /// pass. With `x` (the forward's input), also returns the parameter gradients in
+        /// [`Mlp::vars`] order; always returns the gradient of the first layer's pre-activation.
+        pub(crate) fn backward / backward_avx2 => backward_body(&self, x: Option<&CpuStorage>, trace: &Trace, dout: Vec<f32>, rows: usize) -> Result<(Vec<Vec<f32>>, Vec<f32>)>
+    }
+
+    #[inline(always)]
+    fn backward_body(
         &self,
         x: Option<&CpuStorage>,
         trace: &Trace,
@@ -630,6 +730,79 @@ mod tests {
             &Device::Cpu,
         )
         .unwrap()
+    }
+
+    #[test]
+    fn the_avx2_build_of_the_update_loops_gives_the_portable_builds_bits() {
+        // Wide enough for the gemm and the thin paths, tanh hidden layers for the activation.
+        for activation in [Activation::Relu, Activation::Tanh] {
+            let net = Mlp::new(
+                &[37, 64, 48, 3],
+                activation,
+                1.0,
+                &mut Pcg64Mcg::seed_from_u64(7),
+                &Device::Cpu,
+            )
+            .unwrap();
+            let rows = 29;
+            let mut rng = Pcg64Mcg::seed_from_u64(8);
+            let x: Vec<f32> = (0..rows * 37)
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect();
+            let dout: Vec<f32> = (0..rows * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let (x, v) = (storage(x), net.view());
+            let bits = |t: &[f32]| t.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            // The dispatching methods take the AVX2 build on CPUs that have it.
+            let fast = v.forward(&x, rows).unwrap();
+            let z1 = v.layer_body(0, &x, rows, false).unwrap();
+            let portable = v.finish_body(rows, z1).unwrap();
+            assert_eq!(bits(&fast.out), bits(&portable.out));
+            let (g1, d1) = v.backward(Some(&x), &fast, dout.clone(), rows).unwrap();
+            let (g2, d2) = v.backward_body(Some(&x), &portable, dout, rows).unwrap();
+            assert_eq!(bits(&d1), bits(&d2));
+            assert_eq!(g1.len(), g2.len());
+            for (a, b) in g1.iter().zip(&g2) {
+                assert_eq!(bits(a), bits(b));
+            }
+        }
+    }
+
+    #[test]
+    fn fast_tanh_is_within_5e_7_of_the_exact_value() {
+        let mut worst = (0.0f64, 0.0f32);
+        // Every 1/4096 over [-12, 12], plus tiny magnitudes and the limits.
+        let grid = (-12 * 4096..=12 * 4096).map(|i| i as f32 / 4096.0);
+        let special = [0.0, -0.0, 1e-30, -1e-30, 1e-7, 3e-4, 7.9, 8.0, 1e6, -1e6];
+        for x in grid.chain(special) {
+            let exact = f64::from(x).tanh();
+            let err = (f64::from(tanh(x)) - exact).abs();
+            // Relative near zero (where tanh(x) ~ x), absolute elsewhere.
+            let rel = err / exact.abs().max(1e-3);
+            assert!(
+                rel <= 2e-6 * 1e-3f64.max(1.0),
+                "tanh({x}) = {} vs {exact}",
+                tanh(x)
+            );
+            if err > worst.0 {
+                worst = (err, x);
+            }
+            assert!(tanh(x).abs() <= 1.0);
+        }
+        assert!(worst.0 < 5e-7, "worst error {} at {}", worst.0, worst.1);
+        assert_eq!(tanh(f32::INFINITY), 1.0);
+        assert_eq!(tanh(f32::NEG_INFINITY), -1.0);
+        assert!(tanh(f32::NAN).is_nan());
+        // Odd, and monotone over the grid up to its error (0.99995506 then 0.9999548 at 5.349).
+        for i in 0..10_000 {
+            let x = i as f32 * 1e-3;
+            assert_eq!(tanh(-x), -tanh(x));
+            assert!(
+                tanh(x + 1e-3) >= tanh(x) - 5e-7,
+                "not monotone at {x}: {} {}",
+                tanh(x),
+                tanh(x + 1e-3)
+            );
+        }
     }
 
     #[test]

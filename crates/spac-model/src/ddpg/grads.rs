@@ -16,7 +16,7 @@ use spac_env::GameSpec;
 
 use super::{Batch, Ddpg, DdpgSide, Grads, UpdateStats, td_targets};
 use crate::critic::{CriticInput, observation_part, others, others_actions_part};
-use crate::nets::{Mlp, axpy, dot, storage, take_values, values};
+use crate::nets::{Mlp, axpy, dot, storage, take_values, tanh, values};
 use crate::replay::ReplayBuffer;
 use crate::{ModelError, Result};
 
@@ -208,7 +208,7 @@ fn target_actions(
         let a = sides[q].target_actor.view().forward(&obs, n);
         next_obs[q] = take_values(obs);
         let mut a = a?.out;
-        a.iter_mut().for_each(|v| *v = v.tanh());
+        a.iter_mut().for_each(|v| *v = tanh(*v));
         *out = a;
     }
     // Row of (transition t, player p) in next[side(p)] is t * k + (p - first player of that side).
@@ -290,7 +290,7 @@ fn actor_job(
     // The critic's first pre-activation at μ(o) differs from the one at the replayed actions
     // only in the own-action rows of W1: z1(μ) = z1(a) + (μ - a) W1[own action rows].
     let at = av.forward(obs, rows)?;
-    let mu: Vec<f32> = at.out.iter().map(|v| v.tanh()).collect();
+    let mu: Vec<f32> = at.out.iter().map(|&v| tanh(v)).collect();
     let w1 = cv.weights(0)?;
     let w_own = &w1[xd * hid..(xd + ad) * hid];
     let mut z1a = z1c.to_vec();

@@ -130,7 +130,7 @@ pub(crate) fn actor_gradients(
     // The linear output is not needed by the backward pass: μ = tanh(z) replaces it.
     let mu = &mut trace.out;
     crate::error::check_len("actor output", mu.len(), rows * ad)?;
-    mu.iter_mut().for_each(|v| *v = v.tanh());
+    mu.iter_mut().for_each(|v| *v = crate::nets::tanh(*v));
     let mut d = std::mem::take(dout);
     d.clear();
     d.resize(rows * ad, 0.0);
