@@ -673,11 +673,16 @@ impl MlpView<'_> {
             };
             let h = f32_of(&trace.hidden[l - 1]);
             match self.activation {
-                // Branch-free (the sign pattern is random: a branch mispredicts half the time).
-                Activation::Relu => dh
-                    .iter_mut()
-                    .zip(h)
-                    .for_each(|(d, h)| *d = if *h > 0.0 { *d } else { 0.0 }),
+                // Branch-free (the sign pattern is random: a branch mispredicts half the time),
+                // and into a new buffer: in place, LLVM turns the select into masked stores,
+                // which Zen microcodes (5% of a soccer update).
+                Activation::Relu => {
+                    dh = dh
+                        .iter()
+                        .zip(h)
+                        .map(|(d, h)| if *h > 0.0 { *d } else { 0.0 })
+                        .collect()
+                }
                 Activation::Tanh => dh.iter_mut().zip(h).for_each(|(d, h)| *d *= 1.0 - h * h),
             }
             dz = CpuStorage::F32(dh);
