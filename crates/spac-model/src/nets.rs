@@ -2,7 +2,6 @@
 //! them: hard copies (replacement), soft updates (target networks), named parameters
 //! (checkpoints).
 
-use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, DType, Device, Layout, Shape, Storage, StorageRef, Tensor, Var};
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
@@ -351,7 +350,9 @@ fn transposed(rows: usize, cols: usize, offset: usize) -> Layout {
     Layout::new(Shape::from((cols, rows)), vec![1, cols], offset)
 }
 
-/// `lhs (m, k) · rhs (k, n)` through candle's CPU gemm, into a new row-major vector.
+/// `lhs (m, k) · rhs (k, n)` into a new row-major vector, by the `gemm` crate's kernels (those
+/// candle's CPU matmul uses) called directly: candle's matmul first zeroes its output (a memset
+/// per product, 1.4% of a soccer update) and may hand these small products to rayon. One thread.
 fn gemm(
     lhs: &CpuStorage,
     ll: &Layout,
@@ -359,7 +360,55 @@ fn gemm(
     rl: &Layout,
     (m, n, k): (usize, usize, usize),
 ) -> Result<Vec<f32>> {
-    into_f32(lhs.matmul(rhs, (1, m, n, k), ll, rl)?)
+    let (a, b) = (f32_of(lhs), f32_of(rhs));
+    // Row and column strides, and a bounds check of the last element each operand reads.
+    let strides = |l: &Layout, len: usize, (r, c): (usize, usize)| -> Result<(isize, isize)> {
+        let (st, o) = (l.stride(), l.start_offset());
+        let fits = st.len() == 2
+            && l.dims() == [r, c]
+            && (r == 0 || c == 0 || o + (r - 1) * st[0] + (c - 1) * st[1] < len);
+        if !fits {
+            return Err(crate::ModelError::Config(format!(
+                "matrix product: a ({r}, {c}) operand does not fit its buffer"
+            )));
+        }
+        Ok((st[0] as isize, st[1] as isize))
+    };
+    let (a_rs, a_cs) = strides(ll, a.len(), (m, k))?;
+    let (b_rs, b_cs) = strides(rl, b.len(), (k, n))?;
+    let mut dst: Vec<f32> = Vec::with_capacity(m * n);
+    if m * n > 0 {
+        // SAFETY: both operands were bounds-checked above for their shapes and strides; `dst`
+        // has room for the (m, n) row-major result, which gemm writes in full without reading
+        // it (`read_dst = false`), before `set_len`. A measured hot path (STYLE: no unsafe
+        // code otherwise).
+        #[allow(unsafe_code)]
+        unsafe {
+            ::gemm::gemm(
+                m,
+                n,
+                k,
+                dst.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                a.as_ptr().add(ll.start_offset()),
+                a_cs,
+                a_rs,
+                b.as_ptr().add(rl.start_offset()),
+                b_cs,
+                b_rs,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                ::gemm::Parallelism::None,
+            );
+            dst.set_len(m * n);
+        }
+    }
+    Ok(dst)
 }
 
 /// Layers at most this wide (outputs of the actor and critic) are multiplied by hand: candle's
@@ -735,6 +784,60 @@ mod tests {
             &Device::Cpu,
         )
         .unwrap()
+    }
+
+    #[test]
+    fn gemm_multiplies_plain_transposed_and_offset_operands_and_refuses_short_buffers() {
+        let (m, n, k) = (7, 5, 9);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..3 + k * n).map(|i| (i as f32 * 0.11).cos()).collect();
+        let naive = |at: &dyn Fn(usize, usize) -> f32, bt: &dyn Fn(usize, usize) -> f32| {
+            let mut c = vec![0.0f32; m * n];
+            for i in 0..m {
+                for j in 0..n {
+                    c[i * n + j] = (0..k).map(|l| at(i, l) * bt(l, j)).sum();
+                }
+            }
+            c
+        };
+        let close = |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(x, y)| (x - y).abs() < 1e-5);
+        let (sa, sb) = (storage(a.clone()), storage(b.clone()));
+        // Row-major a, and b starting 3 values in.
+        let c = gemm(
+            &sa,
+            &dense(m, k),
+            &sb,
+            &Layout::contiguous_with_offset((k, n), 3),
+            (m, n, k),
+        )
+        .unwrap();
+        assert!(close(
+            &c,
+            &naive(&|i, l| a[i * k + l], &|l, j| b[3 + l * n + j])
+        ));
+        // a read as the transpose of a row-major (k, m) matrix.
+        let c = gemm(
+            &sa,
+            &transposed(k, m, 0),
+            &sb,
+            &Layout::contiguous_with_offset((k, n), 3),
+            (m, n, k),
+        )
+        .unwrap();
+        assert!(close(
+            &c,
+            &naive(&|i, l| a[l * m + i], &|l, j| b[3 + l * n + j])
+        ));
+        // An operand larger than its buffer is an error, not an out-of-bounds read.
+        let short = storage(b[..k * n].to_vec());
+        let e = gemm(
+            &sa,
+            &dense(m, k),
+            &short,
+            &Layout::contiguous_with_offset((k, n), 3),
+            (m, n, k),
+        );
+        assert!(e.is_err());
     }
 
     #[test]
