@@ -448,6 +448,59 @@ fn render_reports_events_in_words_and_refuses_blue_with_a_policy() {
 }
 
 #[test]
+fn render_plays_several_episodes_at_a_chosen_frame_rate() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("match.gif");
+    let o = run(&[
+        "render",
+        "--game",
+        "tennis",
+        "--episodes",
+        "4",
+        "--fps",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}");
+    assert!(
+        text.contains("4 episodes of tennis") && text.contains("at 10 fps"),
+        "{text}"
+    );
+    // "N frames": more than one episode's worth (a tennis point is ~25 frames in real time).
+    let frames: usize = text
+        .split(" frames")
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no frame count in {text}"));
+    assert!(frames >= 8, "{text}");
+    assert!(std::fs::metadata(&out).unwrap().len() > 0);
+    // Four points were played: the score adds up to four in tennis (one point per episode).
+    let score = text.split("score ").nth(1).unwrap();
+    let (b, r) = score.split_once('-').unwrap();
+    let r: u32 = r.split(',').next().unwrap().trim().parse().unwrap();
+    assert_eq!(b.trim().parse::<u32>().unwrap() + r, 4, "{text}");
+    for bad in ["0", "80", "fast"] {
+        let o = run(&[
+            "render",
+            "--game",
+            "tennis",
+            "--fps",
+            bad,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains("frames per second"),
+            "{bad}: {err}"
+        );
+    }
+}
+
+#[test]
 fn pk_columns_line_up_with_long_policy_paths() {
     let dir = tempfile::tempdir().unwrap();
     // A policy file under a long path: a random-initialised snapshot is enough.

@@ -133,24 +133,64 @@ impl Renderer {
         self.pixmap.data()
     }
 
-    /// Score pips: one small square per point, side 0 top-left, side 1 top-right.
+    /// The score in digits, side 0's (blue) top left, side 1's (red) top right.
     fn draw_score(&mut self, score: [u32; 2]) {
-        let w = self.pixmap.width() as f32;
+        let (w, h) = (self.pixmap.width() as f32, self.pixmap.height() as f32);
+        // Font cells of 2 px on small images, larger on large ones.
+        let cell = (h / 100.0).floor().clamp(2.0, 6.0);
+        let margin = 2.0 * cell;
         for (side, &points) in score.iter().enumerate() {
-            for k in 0..points.min(20) {
-                let x = if side == 0 {
-                    6.0 + 9.0 * k as f32
-                } else {
-                    w - 12.0 - 9.0 * k as f32
-                };
-                if let Some(r) = Rect::from_xywh(x, 6.0, 6.0, 6.0) {
-                    self.pixmap
-                        .fill_rect(r, &paint(Rgba::side(side)), Transform::identity(), None);
+            let text = points.to_string();
+            let width = text.len() as f32 * 4.0 * cell - cell;
+            let x = if side == 0 {
+                margin
+            } else {
+                w - margin - width
+            };
+            self.draw_digits(&text, x, margin, cell, Rgba::side(side));
+        }
+    }
+
+    /// Draws decimal digits in a 3x5 pixel font, `cell` pixels per font pixel.
+    fn draw_digits(&mut self, text: &str, x: f32, y: f32, cell: f32, color: Rgba) {
+        let paint = paint(color);
+        for (i, d) in text.bytes().enumerate() {
+            let Some(glyph) = d.checked_sub(b'0').and_then(|d| DIGITS.get(usize::from(d))) else {
+                continue;
+            };
+            let gx = x + i as f32 * 4.0 * cell;
+            for (row, bits) in glyph.iter().enumerate() {
+                for col in 0..3 {
+                    if bits & (0b100 >> col) != 0
+                        && let Some(r) = Rect::from_xywh(
+                            gx + col as f32 * cell,
+                            y + row as f32 * cell,
+                            cell,
+                            cell,
+                        )
+                    {
+                        self.pixmap
+                            .fill_rect(r, &paint, Transform::identity(), None);
+                    }
                 }
             }
         }
     }
 }
+
+/// Rows (top first, 3 bits each, high bit left) of the digits 0-9 in a 3x5 pixel font.
+const DIGITS: [[u8; 5]; 10] = [
+    [0b111, 0b101, 0b101, 0b101, 0b111],
+    [0b010, 0b110, 0b010, 0b010, 0b111],
+    [0b111, 0b001, 0b111, 0b100, 0b111],
+    [0b111, 0b001, 0b111, 0b001, 0b111],
+    [0b101, 0b101, 0b111, 0b001, 0b001],
+    [0b111, 0b100, 0b111, 0b001, 0b111],
+    [0b111, 0b100, 0b111, 0b101, 0b111],
+    [0b111, 0b001, 0b010, 0b010, 0b010],
+    [0b111, 0b101, 0b111, 0b101, 0b111],
+    [0b111, 0b101, 0b111, 0b001, 0b111],
+];
 
 /// Writes frames into an animated, looping GIF.
 pub struct GifRecorder<W: Write> {
@@ -159,6 +199,8 @@ pub struct GifRecorder<W: Write> {
     scene: Scene,
     delay_cs: u16,
     frames: usize,
+    /// Points of earlier episodes, added to the score drawn on each frame.
+    score_offset: [u32; 2],
 }
 
 impl<W: Write> std::fmt::Debug for GifRecorder<W> {
@@ -185,25 +227,50 @@ impl<W: Write> GifRecorder<W> {
             scene: Scene::default(),
             delay_cs: delay_cs.max(2),
             frames: 0,
+            score_offset: [0; 2],
         })
     }
 
-    /// Appends the game's current frame.
+    /// Appends the game's current frame, its score plus the points of earlier episodes
+    /// ([`GifRecorder::add_to_score`]).
     pub fn push_game(&mut self, game: &dyn Game) -> Result<(), RenderError> {
+        self.push_game_for(game, self.delay_cs)
+    }
+
+    /// Adds the points of a finished episode to the score drawn on later frames.
+    pub fn add_to_score(&mut self, points: [u32; 2]) {
+        for (o, p) in self.score_offset.iter_mut().zip(points) {
+            *o += p;
+        }
+    }
+
+    fn push_game_for(&mut self, game: &dyn Game, delay_cs: u16) -> Result<(), RenderError> {
         let mut scene = std::mem::take(&mut self.scene);
-        scene.clear();
-        game.draw(&mut scene);
-        let r = self.push_scene(&scene);
+        self.draw_into(game, &mut scene);
+        let r = self.push_scene_for(&scene, delay_cs);
         self.scene = scene;
         r
     }
 
+    /// The game's current frame with the running score.
+    fn draw_into(&self, game: &dyn Game, scene: &mut Scene) {
+        scene.clear();
+        game.draw(scene);
+        for (s, o) in scene.score.iter_mut().zip(self.score_offset) {
+            *s += o;
+        }
+    }
+
     /// Appends a frame.
     pub fn push_scene(&mut self, scene: &Scene) -> Result<(), RenderError> {
+        self.push_scene_for(scene, self.delay_cs)
+    }
+
+    fn push_scene_for(&mut self, scene: &Scene, delay_cs: u16) -> Result<(), RenderError> {
         let (w, h) = (self.renderer.width() as u16, self.renderer.height() as u16);
         let mut rgba = self.renderer.render(scene).to_vec();
         let mut frame = gif::Frame::from_rgba_speed(w, h, &mut rgba, 30);
-        frame.delay = self.delay_cs;
+        frame.delay = delay_cs.max(2);
         self.encoder.write_frame(&frame)?;
         self.frames += 1;
         Ok(())
@@ -220,8 +287,121 @@ impl<W: Write> GifRecorder<W> {
     }
 }
 
-/// Plays one episode and records every `every`-th step (and the first and last frame) as a
-/// GIF in real time.
+/// How [`record_episodes`] films a match.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Filming {
+    /// Image width and height in pixels.
+    pub size: (u32, u32),
+    /// Episodes played one after the other into the same GIF (seeds `seed`, `seed + 1`, ...).
+    pub episodes: usize,
+    /// Frames per second; `None` for real time (every step up to 50 frames per second).
+    /// Below real time a frame is drawn every few steps and the GIF plays at game speed.
+    pub fps: Option<f32>,
+}
+
+impl Filming {
+    /// One episode in real time at `size`.
+    pub fn one(size: (u32, u32)) -> Filming {
+        Filming {
+            size,
+            episodes: 1,
+            fps: None,
+        }
+    }
+}
+
+/// What [`record_episodes`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recording {
+    /// Each episode's summary, in order.
+    pub episodes: Vec<EpisodeSummary>,
+    /// Frames in the GIF.
+    pub frames: usize,
+    /// Playing time of the GIF in seconds (the last frame of each episode is held 0.5 s).
+    pub seconds: f32,
+    /// Frames per second while an episode plays.
+    pub fps: f32,
+}
+
+/// The last frame of an episode stays this long (centiseconds), so that the end is seen.
+const HOLD_CS: u16 = 50;
+
+/// Plays `filming.episodes` episodes and records them into one GIF: a frame every few steps
+/// (at `filming.fps`, or real time), the first and last frame of each episode, the running
+/// score (points summed over the episodes) drawn on every frame.
+pub fn record_episodes<W: Write>(
+    game: &mut dyn Game,
+    policies: [&mut dyn Policy; SIDES],
+    seed: u64,
+    out: W,
+    filming: Filming,
+) -> Result<(Recording, W), RenderError> {
+    let dt = game.spec().dt;
+    // GIF delays are whole centiseconds and viewers clamp delays under 2 cs.
+    let fps = filming
+        .fps
+        .filter(|f| f.is_finite() && *f > 0.0)
+        .unwrap_or(50.0)
+        .min(50.0);
+    let every = ((1.0 / (fps * dt)).round() as u32).max(1);
+    let delay = ((dt * every as f32) * 100.0).round() as u16;
+    let (width, height) = filming.size;
+    let mut rec = GifRecorder::new(out, width, height, delay)?;
+    let [p0, p1] = policies;
+    let mut cs = 0u64;
+    let mut episodes = Vec::with_capacity(filming.episodes);
+    for e in 0..filming.episodes.max(1) {
+        // Each due frame is drawn at once but written at the next one, so that the episode's
+        // last frame, once known, can be held longer (and is never written twice).
+        let (mut pending, mut spare) = (Scene::default(), Scene::default());
+        let (mut pending_at, mut err) = (None, None);
+        let mut t = 0u32;
+        let episode_seed = seed.wrapping_add(e as u64);
+        let summary = play_episode(game, [&mut *p0, &mut *p1], episode_seed, |g| {
+            if err.is_none() && t.is_multiple_of(every) {
+                if pending_at.is_some() {
+                    match rec.push_scene_for(&pending, delay) {
+                        Ok(()) => cs += u64::from(delay.max(2)),
+                        Err(e) => err = Some(e),
+                    }
+                }
+                rec.draw_into(g, &mut spare);
+                std::mem::swap(&mut pending, &mut spare);
+                pending_at = Some(t);
+            }
+            t += 1;
+        })?;
+        if let Some(e) = err {
+            return Err(e);
+        }
+        // The final state: the pending frame if it is that state, else drawn now (the game
+        // keeps it until the next reset).
+        if pending_at != Some(summary.length) {
+            if pending_at.is_some() {
+                rec.push_scene_for(&pending, delay)?;
+                cs += u64::from(delay.max(2));
+            }
+            rec.draw_into(&*game, &mut pending);
+        }
+        rec.push_scene_for(&pending, HOLD_CS)?;
+        cs += u64::from(HOLD_CS);
+        rec.add_to_score(summary.events.scores);
+        episodes.push(summary);
+    }
+    let frames = rec.frames();
+    Ok((
+        Recording {
+            episodes,
+            frames,
+            seconds: cs as f32 / 100.0,
+            fps: 100.0 / f32::from(delay.max(2)),
+        },
+        rec.finish()?,
+    ))
+}
+
+/// Plays one episode and records it as a GIF in real time: [`record_episodes`] with
+/// [`Filming::one`].
 pub fn record_episode<W: Write>(
     game: &mut dyn Game,
     policies: [&mut dyn Policy; SIDES],
@@ -229,28 +409,9 @@ pub fn record_episode<W: Write>(
     out: W,
     size: (u32, u32),
 ) -> Result<(EpisodeSummary, W), RenderError> {
-    let dt = game.spec().dt;
-    // GIF delays are whole centiseconds and viewers clamp delays under 2 cs.
-    let every = ((0.02 / dt).ceil() as u32).max(1);
-    let delay = ((dt * every as f32) * 100.0).round() as u16;
-    let mut rec = GifRecorder::new(out, size.0, size.1, delay)?;
-    let mut err = None;
-    let mut t = 0u32;
-    let max = game.spec().max_steps;
-    let summary = play_episode(game, policies, seed, |g| {
-        let last = g.elapsed() == max;
-        if err.is_none()
-            && (t.is_multiple_of(every) || last)
-            && let Err(e) = rec.push_game(g)
-        {
-            err = Some(e);
-        }
-        t += 1;
-    })?;
-    if let Some(e) = err {
-        return Err(e);
-    }
-    Ok((summary, rec.finish()?))
+    let (rec, w) = record_episodes(game, policies, seed, out, Filming::one(size))?;
+    let summary = rec.episodes.into_iter().next().unwrap_or_default();
+    Ok((summary, w))
 }
 
 #[cfg(test)]
@@ -284,12 +445,85 @@ mod tests {
         opts.set_color_output(gif::ColorOutput::RGBA);
         let mut dec = opts.read_info(&bytes[..]).unwrap();
         assert_eq!((dec.width(), dec.height()), (64, 48));
-        let mut frames = 0;
+        let mut delays = Vec::new();
         while let Some(f) = dec.read_next_frame().unwrap() {
-            assert_eq!(f.delay, 10, "push runs at dt 0.1 s = 10 cs per frame");
-            frames += 1;
+            delays.push(f.delay);
         }
-        assert_eq!(frames, 26, "the reset frame plus one per step");
+        assert_eq!(delays.len(), 26, "the reset frame plus one per step");
+        assert!(
+            delays[..25].iter().all(|&d| d == 10),
+            "push runs at dt 0.1 s = 10 cs per frame: {delays:?}"
+        );
+        assert_eq!(delays[25], HOLD_CS, "the last frame is held");
+    }
+
+    #[test]
+    fn the_score_is_drawn_in_digits_in_the_side_colours() {
+        let mut r = Renderer::new(200, 100).unwrap();
+        let s = Scene {
+            bounds: [-1.0, -1.0, 1.0, 1.0],
+            score: [10, 7],
+            ..Scene::default()
+        };
+        let px = r.render(&s).to_vec();
+        let at = |x: usize, y: usize| px[(y * 200 + x) * 4..(y * 200 + x) * 4 + 3].to_vec();
+        let (blue, red) = (Rgba::side(0), Rgba::side(1));
+        // 2-px cells, 4-px margin: "1" is 010/110/010/010/111, its top-middle cell at x 6..8.
+        assert_eq!(at(6, 4), vec![blue.0, blue.1, blue.2]);
+        assert_eq!(
+            at(4, 4),
+            vec![245, 245, 240],
+            "the 1's top-left cell is empty"
+        );
+        // "0" right after it (x 12..18): top row full, middle row hollow in the centre.
+        assert_eq!(at(12, 4), vec![blue.0, blue.1, blue.2]);
+        assert_eq!(at(14, 8), vec![245, 245, 240]);
+        // "7" right-aligned: x 190..196, top row full.
+        assert_eq!(at(190, 4), vec![red.0, red.1, red.2]);
+        assert_eq!(at(195, 4), vec![red.0, red.1, red.2]);
+    }
+
+    #[test]
+    fn several_episodes_make_one_gif_at_the_asked_frame_rate() {
+        let mut g = GameKind::Tennis.make();
+        let dt = g.spec().dt;
+        let (mut a, mut b) = (RandomPolicy::new(1), RandomPolicy::new(2));
+        let filming = Filming {
+            size: (64, 48),
+            episodes: 3,
+            fps: Some(10.0),
+        };
+        let (rec, bytes) =
+            record_episodes(&mut *g, [&mut a, &mut b], 5, Vec::new(), filming).unwrap();
+        assert_eq!(rec.episodes.len(), 3);
+        let every = (1.0 / (10.0 * dt)).round() as usize;
+        let mut opts = gif::DecodeOptions::new();
+        opts.set_color_output(gif::ColorOutput::RGBA);
+        let mut dec = opts.read_info(&bytes[..]).unwrap();
+        let (mut frames, mut cs) = (0, 0u32);
+        while let Some(f) = dec.read_next_frame().unwrap() {
+            frames += 1;
+            cs += u32::from(f.delay);
+        }
+        assert_eq!(frames, rec.frames);
+        assert!((cs as f32 / 100.0 - rec.seconds).abs() < 1e-3);
+        // Each episode: a frame every `every` steps from the reset, plus its held last frame.
+        let expected: usize = rec
+            .episodes
+            .iter()
+            .map(|e| (e.length as usize).div_ceil(every) + 1)
+            .sum();
+        assert_eq!(frames, expected);
+        // The GIF plays at game speed: the episodes' steps take about as long as the frames
+        // showing them.
+        let steps: u32 = rec.episodes.iter().map(|e| e.length).sum();
+        let played = rec.seconds - 3.0 * f32::from(HOLD_CS) / 100.0;
+        assert!(
+            (played - steps as f32 * dt).abs() < 3.0 * every as f32 * dt,
+            "{played} s for {steps} steps"
+        );
+        // The seeds differ per episode: not three copies of the same point.
+        assert!(rec.episodes.windows(2).any(|w| w[0].length != w[1].length));
     }
 
     #[test]

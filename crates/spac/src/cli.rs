@@ -273,6 +273,24 @@ pub struct RenderArgs {
     /// Image height in pixels.
     #[arg(long, default_value_t = 320)]
     pub height: u32,
+    /// Episodes played one after the other into the GIF (seeds SEED, SEED+1, ...); the score
+    /// drawn on the frames adds up their points. A tennis episode is one point.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub episodes: u32,
+    /// Frames per second (default: real time, at most 50). Fewer frames make a smaller file;
+    /// the GIF still plays at game speed.
+    #[arg(long, value_parser = parse_fps)]
+    pub fps: Option<f32>,
+}
+
+fn parse_fps(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(f) if f.is_finite() && (1.0..=50.0).contains(&f) => Ok(f),
+        Ok(_) => Err(format!(
+            "{s} frames per second: give 1 to 50 (GIF viewers cannot show more than 50)"
+        )),
+        Err(_) => Err(format!("{s:?} is not a number of frames per second")),
+    }
 }
 
 /// `spac bench` targets.
@@ -379,17 +397,35 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 None if !any_file => GameKind::Pong,
                 g => crate::eval::resolve_game(g, &[&blue, &red])?,
             };
-            let s =
-                crate::render::render(game, [&blue, &red], a.seed, &a.out, (a.width, a.height))?;
-            let e = &s.events;
+            let filming = spac_env::render::Filming {
+                size: (a.width, a.height),
+                episodes: a.episodes as usize,
+                fps: a.fps,
+            };
+            let r = crate::render::render(game, [&blue, &red], a.seed, &a.out, filming)?;
+            let mut total = spac_env::EpisodeSummary::default();
+            for s in &r.episodes {
+                total.length += s.length;
+                total.returns[0] += s.returns[0];
+                total.returns[1] += s.returns[1];
+                total.events += s.events;
+            }
+            let e = &total.events;
+            let n = r.episodes.len();
+            let what = if n == 1 {
+                format!("{game} ({} steps)", total.length)
+            } else {
+                format!("{n} episodes of {game} ({} steps)", total.length)
+            };
             println!(
-                "rendered {} ({} steps) to {}: returns blue {:.3}, red {:.3}; score {}-{}, \
-                 ball touches {}/{}, misses {}/{} (blue/red)",
-                game,
-                s.length,
+                "rendered {what} to {}: {} frames at {:.0} fps, {:.1} s; returns blue {:.3}, red {:.3}; \
+                 score {}-{}, ball touches {}/{}, misses {}/{} (blue/red)",
                 a.out.display(),
-                s.returns[0],
-                s.returns[1],
+                r.frames,
+                r.fps,
+                r.seconds,
+                total.returns[0],
+                total.returns[1],
                 e.scores[0],
                 e.scores[1],
                 e.hits[0],
