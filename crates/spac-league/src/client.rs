@@ -111,7 +111,7 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
     } else {
         let _ = writeln!(
             out,
-            "\n{:>4} {:>9} {:>6} {:>5} {:>9} {:>8}  winner's last stored snapshot (hash)",
+            "\n{:>4} {:>9} {:>6} {:>5} {:>9} {:>8}  winner's newest stored snapshot then",
             "seq", "at_ep", "winner", "loser", "margin", "win_ver"
         );
         for e in &s.history {
@@ -124,11 +124,28 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
                 side_label(e.loser),
                 e.margin,
                 e.winner_version,
-                short(&e.winner_hash)
+                stored_snapshot(e)
             );
         }
     }
     out
+}
+
+/// `v20 abcdef012345` (or `-`): which stored snapshot a replacement's hash is. Only some
+/// versions are stored, so it is often older than the version that won the window.
+pub fn stored_snapshot(e: &v1::ReplacementEvent) -> String {
+    if e.winner_hash.is_empty() {
+        return "-".into();
+    }
+    match e.winner_hash_version {
+        0 => short(&e.winner_hash).to_string(),
+        v if v == e.winner_version => format!("v{v} {}", short(&e.winner_hash)),
+        v => format!(
+            "v{v} {} (v{} was not stored)",
+            short(&e.winner_hash),
+            e.winner_version
+        ),
+    }
 }
 
 /// Whether retrying a failed watch can help (the league may come back).
@@ -222,6 +239,7 @@ mod tests {
                 sequence: 1,
                 winner_version: 26,
                 winner_hash: "abcdef0123456789".into(),
+                winner_hash_version: 20,
                 ..Default::default()
             }],
             ..Default::default()
@@ -231,7 +249,12 @@ mod tests {
             text.contains("hash `-`: a version whose weights were not stored"),
             "{text}"
         );
-        assert!(text.contains("winner's last stored snapshot"), "{text}");
+        assert!(text.contains("winner's newest stored snapshot"), "{text}");
+        // The hash is named with its own version, not left to look like v26's.
+        assert!(
+            text.contains("v20 abcdef012345 (v26 was not stored)"),
+            "{text}"
+        );
         s.ratings.remove(0);
         assert!(!format_standings(&s).contains("hash `-`"));
     }

@@ -7,8 +7,12 @@ use spac_proto::v1;
 use crate::LeagueError;
 use crate::store::{Store, side_sql, sql_u64};
 
+/// The last column is the version of the snapshot `winner_hash` names (its newest stored
+/// version with that hash on the winner's side; 0 without one).
 const EVENT_COLUMNS: &str = "run_id, sequence, winner, loser, margin, episodes, winner_version,
-    at_episode, winner_hash, unix_ms";
+    at_episode, winner_hash, unix_ms,
+    COALESCE((SELECT MAX(s.version) FROM snapshots s WHERE s.run_id = replacements.run_id
+      AND s.side = replacements.winner AND s.hash = replacements.winner_hash), 0)";
 
 fn event_row(r: &Row<'_>) -> rusqlite::Result<v1::ReplacementEvent> {
     Ok(v1::ReplacementEvent {
@@ -22,6 +26,7 @@ fn event_row(r: &Row<'_>) -> rusqlite::Result<v1::ReplacementEvent> {
         at_episode: r.get::<_, i64>(7)? as u64,
         winner_hash: r.get(8)?,
         unix_ms: r.get(9)?,
+        winner_hash_version: r.get::<_, i64>(10)? as u64,
     })
 }
 

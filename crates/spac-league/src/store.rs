@@ -292,12 +292,12 @@ impl Store {
         let mut event = None;
         if let Some(d) = state.observe(&rep.result) {
             let sequence = state.last_sequence + 1;
-            let winner_hash: String = tx
+            let (winner_hash, winner_hash_version): (String, i64) = tx
                 .query_row(
-                    "SELECT hash FROM snapshots WHERE run_id = ?1 AND side = ?2
+                    "SELECT hash, version FROM snapshots WHERE run_id = ?1 AND side = ?2
                      ORDER BY version DESC LIMIT 1",
                     params![rep.run_id, side_sql(d.winner)],
-                    |r| r.get(0),
+                    |r| Ok((r.get(0)?, r.get(1)?)),
                 )
                 .optional()?
                 .unwrap_or_default();
@@ -313,6 +313,7 @@ impl Store {
                 at_episode: episode,
                 winner_hash,
                 unix_ms: now_ms(),
+                winner_hash_version: winner_hash_version as u64,
             };
             tx.execute(
                 "INSERT INTO replacements (run_id, sequence, winner, loser, margin, episodes,

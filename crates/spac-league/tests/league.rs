@@ -324,3 +324,38 @@ async fn acknowledged_state_survives_a_restart_and_the_window_continues() {
     watcher.abort();
     server.stop().await;
 }
+
+#[tokio::test]
+async fn a_replacement_names_the_version_its_hash_belongs_to() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&dir.path().join("league.db")).await;
+    let mut c = connect(&server.addr).await;
+    register(&mut c, "r", 2, 1.0).await;
+    // Version 2 of side 0 is stored; the winning matches are played with version 6, which
+    // the learner published to the workers but not to the league.
+    let stored = publish(&mut c, snapshot("r", Side::Zero, 2, 0.1))
+        .await
+        .unwrap();
+    report(&mut c, result("r", 1, 2.0, 0.0, [6, 7])).await;
+    let ev = report(&mut c, result("r", 2, 2.0, 0.0, [6, 7]))
+        .await
+        .replacement
+        .unwrap();
+    assert_eq!(ev.winner_version, 6);
+    assert_eq!(ev.winner_hash, stored.content_hash);
+    assert_eq!(ev.winner_hash_version, 2, "the hash is v2's, not v6's");
+    // The same from the store (a late watcher, read back by the query).
+    let mut all = watch(&mut c, "r", 0).await;
+    assert_eq!(next(&mut all).await, ev);
+    let text = client::format_standings(
+        &c.standings(v1::StandingsRequest { run_id: "r".into() })
+            .await
+            .unwrap()
+            .into_inner(),
+    );
+    assert!(
+        text.contains("v2 ") && text.contains("(v6 was not stored)"),
+        "{text}"
+    );
+    server.stop().await;
+}

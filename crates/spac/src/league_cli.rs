@@ -7,12 +7,12 @@ use crate::cli::LeagueQuery;
 
 fn describe(e: &v1::ReplacementEvent) -> String {
     format!(
-        "#{:<4} episode {:>7}: side {} (v{}, hash {}) replaced side {} (margin {:+.3} over {} episodes)",
+        "#{:<4} episode {:>7}: side {} (v{}; newest stored snapshot {}) replaced side {} (margin {:+.3} over {} episodes)",
         e.sequence,
         e.at_episode,
         e.winner,
         e.winner_version,
-        e.winner_hash.get(..12).unwrap_or("-"),
+        spac_league::client::stored_snapshot(e),
         e.loser,
         e.margin,
         e.episodes
