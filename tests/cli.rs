@@ -556,27 +556,57 @@ fn a_learner_says_at_once_that_its_league_does_not_answer() {
 }
 
 #[test]
-fn pk_of_cooperative_pong_reports_the_pairs_rally() {
+fn pk_of_cooperative_pong_compares_pairs_not_opponents() {
     let o = run(&[
         "pk",
         "scripted",
-        "scripted",
+        "random",
         "--game",
         "pong-coop",
         "--episodes",
-        "4",
+        "6",
     ]);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{out}");
-    let line = out
-        .lines()
-        .find(|l| l.starts_with("cooperative:"))
-        .unwrap_or_else(|| panic!("{out}"));
-    // The scripted pair never misses: its rally is the whole episode.
-    assert!(
-        line.contains("0.00 misses per episode") && line.contains("bounces per rally"),
-        "{line}"
+    // No wins, no margin between partners.
+    assert!(!out.contains("wins") && !out.contains("margin"), "{out}");
+    let row = |pair: &str| -> Vec<f64> {
+        let line = out
+            .lines()
+            .find(|l| l.starts_with(pair))
+            .unwrap_or_else(|| panic!("no {pair} row in {out}"));
+        line[pair.len()..]
+            .split_whitespace()
+            .filter_map(|t| t.parse().ok())
+            .collect()
+    };
+    // rally, ci, bounces/episode, misses/episode.
+    let (ss, rr, sr) = (
+        row("scripted + scripted"),
+        row("random + random"),
+        row("scripted + random"),
     );
+    assert_eq!(ss[3], 0.0, "the scripted pair never misses: {out}");
+    assert!(ss[0] > 3.0 * rr[0], "{out}");
+    assert!(sr[3] > 0.0, "a random partner misses: {out}");
+    assert!(
+        out.contains("scripted + scripted - random + random: +")
+            && out.contains("the first pair rallies significantly longer"),
+        "{out}"
+    );
+    let o = run(&[
+        "pk",
+        "scripted",
+        "random",
+        "--game",
+        "pong-coop",
+        "--episodes",
+        "2",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["cooperative"], true);
+    assert_eq!(v["pairs"].as_array().unwrap().len(), 3);
     let o = run(&[
         "pk",
         "scripted",
@@ -586,5 +616,5 @@ fn pk_of_cooperative_pong_reports_the_pairs_rally() {
         "--episodes",
         "2",
     ]);
-    assert!(!String::from_utf8_lossy(&o.stdout).contains("cooperative:"));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("margin A - B"));
 }

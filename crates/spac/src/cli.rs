@@ -234,6 +234,19 @@ fn pk_command(a: &str, b: &str, o: &PkOpts) -> anyhow::Result<()> {
     let (a, b): (PolicyRef, PolicyRef) = (a.parse()?, b.parse()?);
     let game = crate::eval::resolve_game(o.game, &[&a, &b])?;
     anyhow::ensure!(o.draw_margin >= 0.0, "--draw-margin must be at least 0");
+    if game == GameKind::PongCoop {
+        // Partners, not opponents: compare the pairs each policy makes.
+        let r = crate::eval::pairs(game, &a, &b, o.episodes, o.seed)?;
+        if o.json {
+            println!(
+                "{}",
+                serde_json::json!({ "game": game.name(), "cooperative": true, "pairs": r })
+            );
+        } else {
+            print!("{}", crate::eval::format_pairs(game, &r));
+        }
+        return Ok(());
+    }
     let r = crate::eval::pk(game, &a, &b, o.episodes, o.seed, o.draw_margin)?;
     if o.json {
         println!("{}", crate::eval::json(game, &a, &b, &r));

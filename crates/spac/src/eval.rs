@@ -287,6 +287,117 @@ pub fn pk(
     Ok(pk_report(&m, draw_margin))
 }
 
+/// One pair of a cooperative game (both paddles on the same team): its rally.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PairStats {
+    /// `A + A`, `B + B` or `A + B`, with the policies' labels.
+    pub pair: String,
+    /// Episodes played.
+    pub episodes: usize,
+    /// Paddle bounces per episode.
+    pub bounces: f64,
+    /// Misses per episode (each ends a rally; the ball is served again).
+    pub misses: f64,
+    /// Bounces per rally: per episode bounces / (misses + 1) (a rally runs from a serve to a
+    /// miss or the episode's end), averaged over the episodes, with its 95% CI.
+    pub rally: f64,
+    /// Half-width of the 95% CI of `rally`.
+    pub rally_ci95: f64,
+}
+
+/// A cooperative game's evaluation: A with itself, B with itself, and A with B (A on each
+/// paddle half the time). Wins and margins mean nothing between partners; the rally does.
+pub fn pairs(
+    game: GameKind,
+    a: &PolicyRef,
+    b: &PolicyRef,
+    episodes: usize,
+    seed: u64,
+) -> anyhow::Result<Vec<PairStats>> {
+    anyhow::ensure!(episodes >= 2, "--episodes must be at least 2");
+    let mut out = Vec::with_capacity(3);
+    for (k, (x, y)) in [(a, a), (b, b), (a, b)].into_iter().enumerate() {
+        let k = k as u64;
+        let mut px = x.load(game, spac_env::derive_seed(seed, 0xa0 + k, 0))?;
+        let mut py = y.load(game, spac_env::derive_seed(seed, 0xb0 + k, 0))?;
+        let mut g = game.make();
+        // The same episode seeds for every pair: the pairs differ only in who plays.
+        let m = head_to_head(&mut *g, &mut *px, &mut *py, episodes, seed)?;
+        let n = m.events.len().max(1) as f64;
+        let per = |f: &dyn Fn(&spac_env::Events) -> f64| m.events.iter().map(f).sum::<f64>() / n;
+        let misses = |e: &spac_env::Events| f64::from(e.misses[0] + e.misses[1]);
+        let rallies: Vec<f64> = m
+            .events
+            .iter()
+            .map(|e| f64::from(e.paddle_bounces()) / (misses(e) + 1.0))
+            .collect();
+        let (rally, rally_ci95) = mean_ci95(&rallies);
+        let name = |p: &PolicyRef| p.label();
+        out.push(PairStats {
+            pair: format!("{} + {}", name(x), name(y)),
+            episodes: m.events.len(),
+            bounces: per(&|e| f64::from(e.paddle_bounces())),
+            misses: per(&misses),
+            rally,
+            rally_ci95,
+        });
+    }
+    Ok(out)
+}
+
+/// Mean and 95% CI half-width (normal approximation) of `xs`.
+fn mean_ci95(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    if xs.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = xs.iter().sum::<f64>() / n;
+    if xs.len() < 2 {
+        return (mean, f64::NAN);
+    }
+    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, 1.96 * (var / n).sqrt())
+}
+
+/// The pairs as text: one row per pair, then A's pair against B's.
+pub fn format_pairs(game: GameKind, r: &[PairStats]) -> String {
+    let w = r
+        .iter()
+        .map(|p| p.pair.chars().count())
+        .max()
+        .unwrap_or(4)
+        .max(4);
+    let episodes = r.first().map_or(0, |p| p.episodes);
+    let mut out = format!(
+        "{game}: cooperative, the two paddles are partners; {episodes} episodes per pair\n\
+         {:<w$} {:>20} {:>15} {:>14}\n",
+        "pair", "bounces per rally", "bounces/episode", "misses/episode"
+    );
+    for p in r {
+        out += &format!(
+            "{:<w$} {:>11.2} ± {:<6.2} {:>15.2} {:>14.2}\n",
+            p.pair, p.rally, p.rally_ci95, p.bounces, p.misses
+        );
+    }
+    if let [aa, bb, ..] = r {
+        let d = aa.rally - bb.rally;
+        let ci = (aa.rally_ci95.powi(2) + bb.rally_ci95.powi(2)).sqrt();
+        out += &format!(
+            "{} - {}: {d:+.2} ± {ci:.2} bounces per rally ({})\n",
+            aa.pair,
+            bb.pair,
+            if d - ci > 0.0 {
+                "the first pair rallies significantly longer"
+            } else if d + ci < 0.0 {
+                "the second pair rallies significantly longer"
+            } else {
+                "not significant"
+            }
+        );
+    }
+    out
+}
+
 /// The report as text.
 pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> String {
     // The name column fits the longest label, so long paths do not push the numbers about.
