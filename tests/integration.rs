@@ -13,4 +13,5 @@ mod observe;
 mod outside;
 mod plot;
 mod runs;
+mod trust;
 mod util;

@@ -226,6 +226,8 @@ pub(crate) fn push_transitions(
         run_id: run.into(),
         worker_id: worker.into(),
         sequence,
+        // One session per worker id: a test's resend of (worker, sequence) is a retry.
+        session: format!("session-of-{worker:0>8}"),
         policy_versions: [1, 2],
         shape,
         obs: vec![0.1; shape.obs_len()],

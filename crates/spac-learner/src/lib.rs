@@ -36,6 +36,7 @@ mod league;
 mod metrics;
 mod oversized;
 pub mod service;
+mod sessions;
 pub mod shared;
 mod train;
 

@@ -74,6 +74,15 @@ impl LearnerService {
                 "worker_id must be 1 to 256 bytes".into(),
             ));
         }
+        if !crate::sessions::SESSION_BYTES.contains(&m.session.len()) {
+            return Err(LearnerError::Invalid(format!(
+                "session must be {} to {} bytes (a random id the worker picks when it starts, \
+                 e.g. 32 hex digits), not {}",
+                crate::sessions::SESSION_BYTES.start(),
+                crate::sessions::SESSION_BYTES.end(),
+                m.session.len()
+            )));
+        }
         let t = Transitions::decode(m)?;
         let spec = &self.shared.spec;
         let s = &t.shape;

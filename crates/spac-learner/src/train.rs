@@ -2,7 +2,7 @@
 //! (batches, league replacements), trains, publishes policy versions and
 //! writes checkpoints. Candle runs here, never on the async runtime's threads.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
 
@@ -12,6 +12,7 @@ use spac_proto::{DONE_TERMINATED, DONE_TRUNCATED, Transitions, snapshot_to_wire,
 use tokio::sync::{mpsc, oneshot};
 
 use crate::checkpoint::{self, LearnerState};
+use crate::sessions::{Seen, Sessions};
 use crate::shared::{Board, Shared};
 use crate::{LearnerConfig, LearnerError};
 
@@ -56,7 +57,8 @@ pub(crate) struct TrainLoop {
     /// env steps of the trainer at resume (its own counter restarts at 0).
     pub(crate) steps_offset: u64,
     pub(crate) to_league: Option<mpsc::Sender<v1::PolicySnapshot>>,
-    pub(crate) seen: HashMap<String, u64>,
+    /// Last ingested sequence per worker session.
+    pub(crate) sessions: Sessions,
     pub(crate) published: VecDeque<[u64; 2]>,
     pub(crate) last_publish: u64,
     /// Publications so far (the league gets every `league_publish_every`-th).
@@ -98,6 +100,7 @@ fn merge<'a>(parts: impl Iterator<Item = &'a Transitions> + Clone) -> Transition
         run_id: first.run_id.clone(),
         worker_id: first.worker_id.clone(),
         sequence: first.sequence,
+        session: first.session.clone(),
         policy_versions: first.policy_versions,
         shape: spac_proto::BatchShape { envs, ..s },
         ..Transitions::default()
@@ -166,7 +169,7 @@ impl TrainLoop {
             state,
             steps_offset,
             to_league,
-            seen: HashMap::new(),
+            sessions: Sessions::default(),
             published: VecDeque::new(),
             last_publish: updates,
             publications: 0,
@@ -384,22 +387,23 @@ impl TrainLoop {
         batch: Box<Transitions>,
         reply: oneshot::Sender<Result<Ingested, LearnerError>>,
     ) {
-        if let Some(&last) = self.seen.get(&batch.worker_id)
-            && batch.sequence <= last
-        {
-            self.shared.counters.duplicate.fetch_add(1, Relaxed);
-            let _ = reply.send(Ok(Ingested::Duplicate));
-            return;
+        match self.seen(&batch) {
+            Ok(Ingested::New) => {}
+            Ok(i) => {
+                let _ = reply.send(Ok(i));
+                return;
+            }
+            Err(e) => {
+                let _ = reply.send(Err(e));
+                return;
+            }
         }
         if let Err(e) = self.check_versions(&batch) {
             self.shared.counters.rejected_stale.fetch_add(1, Relaxed);
             let _ = reply.send(Err(e));
             return;
         }
-        let again = self
-            .pending
-            .iter()
-            .any(|(b, _)| b.worker_id == batch.worker_id);
+        let again = self.pending.iter().any(|(b, _)| b.session == batch.session);
         if again {
             self.train_pending();
         }
@@ -425,7 +429,7 @@ impl TrainLoop {
             let c = &self.shared.counters;
             c.accepted.fetch_add(pending.len() as u64 - 1, Relaxed);
             for (b, _) in &pending {
-                self.seen.insert(b.worker_id.clone(), b.sequence);
+                self.sessions.record(&b.session, b.sequence);
             }
         }
         for (_, reply) in pending {
@@ -438,11 +442,29 @@ impl TrainLoop {
         }
     }
 
+    /// Whether `b` is new, a retry (counted) or too far ahead of its session (counted as
+    /// invalid).
+    fn seen(&self, b: &Transitions) -> Result<Ingested, LearnerError> {
+        match self.sessions.check(&b.session, b.sequence) {
+            Seen::New => Ok(Ingested::New),
+            Seen::Duplicate => {
+                self.shared.counters.duplicate.fetch_add(1, Relaxed);
+                Ok(Ingested::Duplicate)
+            }
+            Seen::TooFarAhead { last } => {
+                self.shared.counters.rejected_invalid.fetch_add(1, Relaxed);
+                Err(LearnerError::Invalid(format!(
+                    "sequence {} jumps {} ahead of this session's last batch {last} (at most {})",
+                    b.sequence,
+                    b.sequence - last,
+                    crate::sessions::MAX_AHEAD
+                )))
+            }
+        }
+    }
+
     fn ingest(&mut self, b: &Transitions) -> Result<Ingested, LearnerError> {
-        if let Some(&last) = self.seen.get(&b.worker_id)
-            && b.sequence <= last
-        {
-            self.shared.counters.duplicate.fetch_add(1, Relaxed);
+        if self.seen(b)? == Ingested::Duplicate {
             return Ok(Ingested::Duplicate);
         }
         if let Err(e) = self.check_versions(b) {
@@ -481,10 +503,7 @@ impl TrainLoop {
                 return Err(LearnerError::Invalid(e.to_string()));
             }
         };
-        if self.seen.len() > 100_000 {
-            self.seen.clear();
-        }
-        self.seen.insert(b.worker_id.clone(), b.sequence);
+        self.sessions.record(&b.session, b.sequence);
         let c = &self.shared.counters;
         c.accepted.fetch_add(1, Relaxed);
         c.env_steps.store(self.env_steps(), Relaxed);

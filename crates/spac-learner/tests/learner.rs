@@ -93,6 +93,7 @@ fn batch(
         run_id: "t".into(),
         worker_id: "w1".into(),
         sequence: seq,
+        session: "session-of-w1-0001".into(),
         policy_versions: versions,
         shape,
         obs: col(shape.obs_len(), 1),

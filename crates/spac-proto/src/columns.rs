@@ -95,8 +95,10 @@ pub struct Transitions {
     pub run_id: String,
     /// Sending worker.
     pub worker_id: String,
-    /// Per-worker sequence number.
+    /// Per-session sequence number.
     pub sequence: u64,
+    /// The sending process's random session id (see the proto).
+    pub session: String,
     /// Policy version each side acted with.
     pub policy_versions: [u64; 2],
     /// Shape.
@@ -169,6 +171,7 @@ impl Transitions {
             run_id: self.run_id.clone(),
             worker_id: self.worker_id.clone(),
             sequence: self.sequence,
+            session: self.session.clone(),
             policy_versions: self.policy_versions.to_vec(),
             envs: s.envs as u32,
             steps: s.steps as u32,
@@ -218,6 +221,7 @@ impl Transitions {
             run_id: m.run_id.clone(),
             worker_id: m.worker_id.clone(),
             sequence: m.sequence,
+            session: m.session.clone(),
             policy_versions,
             shape,
             ..Transitions::default()
@@ -287,6 +291,7 @@ mod tests {
             run_id: "r".into(),
             worker_id: "w".into(),
             sequence: 7,
+            session: "0123456789abcdef".into(),
             policy_versions: [3, 4],
             shape,
             obs: col(shape.obs_len(), 0.5),

@@ -266,6 +266,7 @@ fn valid_batch() -> impl Strategy<Value = Transitions> {
                 run_id,
                 worker_id,
                 sequence,
+                session: "fuzz-session-0001".into(),
                 policy_versions,
                 shape,
                 obs,

@@ -170,6 +170,7 @@ pub fn push_batch(rows: usize, seed: u64) -> anyhow::Result<TransitionBatch> {
         run_id: "bench-transport".into(),
         worker_id: "bench-transport-0".into(),
         sequence: 1,
+        session: "bench-transport-session-0".into(),
         policy_versions: [1, 2],
         shape,
         obs: col(shape.obs_len(), 1.0),

@@ -1,0 +1,173 @@
+//! Trust at the service boundary (issue 14): what a client holding a valid token still must
+//! not be able to do to other clients. Real processes on loopback; each test prints what it
+//! measured (`--nocapture`).
+
+use std::time::{Duration, Instant};
+
+use spac_proto::v1;
+use spac_proto::v1::learner_client::LearnerClient;
+use spac_rpc::Channel;
+
+use crate::util::{Proc, rt};
+
+const WAIT: Duration = Duration::from_secs(60);
+
+async fn learner_client(addr: &str) -> LearnerClient<Channel> {
+    let net = spac_rpc::NetConfig::default();
+    LearnerClient::new(
+        spac_rpc::connect_with_backoff(addr, &net, Duration::from_secs(30))
+            .await
+            .unwrap(),
+    )
+}
+
+async fn status(c: &mut LearnerClient<Channel>, run: &str) -> v1::LearnerStatus {
+    c.status(v1::LearnerStatusRequest { run_id: run.into() })
+        .await
+        .unwrap()
+        .into_inner()
+}
+
+async fn wait_for(
+    c: &mut LearnerClient<Channel>,
+    run: &str,
+    what: &str,
+    done: impl Fn(&v1::LearnerStatus) -> bool,
+) -> v1::LearnerStatus {
+    let deadline = Instant::now() + WAIT;
+    loop {
+        let st = status(c, run).await;
+        if done(&st) {
+            return st;
+        }
+        assert!(Instant::now() < deadline, "{what}: {st:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// A valid push batch claiming `worker`'s id, in `session`, acting with the learner's current
+/// versions (so that it is ingested, not refused as stale).
+fn forged(
+    run: &str,
+    worker: &str,
+    session: &str,
+    sequence: u64,
+    versions: &[u64],
+) -> v1::TransitionBatch {
+    let mut t = crate::util::push_transitions(run, worker, sequence, 4);
+    t.session = session.into();
+    t.policy_versions = [versions[0], versions[1]];
+    t.encode()
+}
+
+#[test]
+fn a_batch_claiming_another_workers_id_cannot_silence_it() {
+    let run = "silence";
+    let learner = Proc::start(
+        &[
+            "learner",
+            "--addr",
+            "127.0.0.1:0",
+            "--run-id",
+            run,
+            "--game",
+            "push",
+        ],
+        "warn",
+    );
+    let _victim = Proc::start(
+        &[
+            "worker",
+            "--learner",
+            &learner.addr,
+            "--run-id",
+            run,
+            "--game",
+            "push",
+            "--envs",
+            "4",
+            "--worker-id",
+            "victim",
+            "--seed",
+            "1",
+        ],
+        "warn",
+    );
+    rt().block_on(async {
+        let mut c = learner_client(&learner.addr).await;
+        let st = wait_for(&mut c, run, "the victim trains", |s| {
+            s.batches_accepted >= 10
+        })
+        .await;
+        // The attack of issue 14: the victim's worker id with the largest sequence.
+        let ack = c
+            .push_transitions(forged(
+                run,
+                "victim",
+                "attacker-session-0001",
+                u64::MAX,
+                &st.policy_versions,
+            ))
+            .await
+            .unwrap()
+            .into_inner();
+        eprintln!("attacker's batch: {ack:?}");
+        let at = status(&mut c, run).await;
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let after = status(&mut c, run).await;
+        let steps_per_s = (after.env_steps - at.env_steps) as f64 / 2.0;
+        eprintln!(
+            "victim after the attack: {steps_per_s:.0} env steps/s, duplicates {} -> {}",
+            at.batches_duplicate, after.batches_duplicate
+        );
+        assert!(
+            after.batches_accepted >= at.batches_accepted + 5,
+            "the victim's batches are still taken: {at:?} -> {after:?}"
+        );
+        assert_eq!(
+            after.batches_duplicate, at.batches_duplicate,
+            "none of the victim's batches became a 'duplicate'"
+        );
+
+        // Within its own session a client may not jump far ahead, and a retry is recognised.
+        let versions = after.policy_versions.clone();
+        let s = "attacker-session-0002";
+        let first = c
+            .push_transitions(forged(run, "x", s, 10, &versions))
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(first.accepted && !first.duplicate, "{first:?}");
+        let again = c
+            .push_transitions(forged(run, "x", s, 10, &versions))
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(again.accepted && again.duplicate, "a retry: {again:?}");
+        let jump = c
+            .push_transitions(forged(run, "x", s, 10 + (1 << 21), &versions))
+            .await;
+        let msg = match jump {
+            Err(e) => e.message().to_string(),
+            Ok(a) => {
+                let a = a.into_inner();
+                assert!(!a.accepted, "{a:?}");
+                a.message
+            }
+        };
+        assert!(msg.contains("jumps") && msg.contains("ahead"), "{msg}");
+        // No session: a clear error, not silent acceptance.
+        let none = c
+            .push_transitions(forged(run, "x", "", 11, &versions))
+            .await;
+        let msg = match none {
+            Err(e) => e.message().to_string(),
+            Ok(a) => {
+                let a = a.into_inner();
+                assert!(!a.accepted, "{a:?}");
+                a.message
+            }
+        };
+        assert!(msg.contains("session must be 16 to 64 bytes"), "{msg}");
+    });
+}
