@@ -171,3 +171,75 @@ fn a_batch_claiming_another_workers_id_cannot_silence_it() {
         assert!(msg.contains("session must be 16 to 64 bytes"), "{msg}");
     });
 }
+
+#[test]
+fn implausible_magnitudes_are_refused_before_they_reach_the_optimizer() {
+    let run = "magnitudes";
+    let learner = Proc::start(
+        &[
+            "learner",
+            "--addr",
+            "127.0.0.1:0",
+            "--run-id",
+            run,
+            "--game",
+            "push",
+            "--algo",
+            "spac-ppo",
+        ],
+        "warn",
+    );
+    rt().block_on(async {
+        let mut c = learner_client(&learner.addr).await;
+        let st = status(&mut c, run).await;
+        let steps = st.segment_steps as usize;
+        assert!(steps > 0, "{st:?}");
+        let segment = |seq: u64| {
+            let mut t = crate::util::push_transitions(run, "w", seq, steps);
+            t.session = "magnitude-session-01".into();
+            t.policy_versions = [st.policy_versions[0], st.policy_versions[1]];
+            t.log_probs = vec![-1.5; t.shape.player_len()];
+            t.means = vec![0.3; t.shape.action_len()];
+            t
+        };
+        let refused = |r: Result<tonic::Response<v1::BatchAck>, tonic::Status>| match r {
+            Err(e) => e.message().to_string(),
+            Ok(a) => {
+                let a = a.into_inner();
+                assert!(!a.accepted, "accepted: {a:?}");
+                a.message
+            }
+        };
+        // Finite, but the PPO ratio exp(new - old) of an old log-probability of -1e30 is not.
+        let mut t = segment(1);
+        t.log_probs[3] = -1e30;
+        let msg = refused(c.push_transitions(t.encode()).await);
+        assert!(
+            msg.contains("log_probs[3]") && msg.contains("outside"),
+            "{msg}"
+        );
+        let mut t = segment(2);
+        t.means[0] = 5.0;
+        let msg = refused(c.push_transitions(t.encode()).await);
+        assert!(msg.contains("means[0]"), "{msg}");
+        let mut t = segment(3);
+        t.obs[7] = 1e20;
+        let msg = refused(c.push_transitions(t.encode()).await);
+        assert!(msg.contains("obs[7]"), "{msg}");
+        let after = status(&mut c, run).await;
+        assert_eq!(after.rejected_invalid, st.rejected_invalid + 3, "{after:?}");
+        // A plausible segment still trains, and the weights stay finite.
+        let ack = c
+            .push_transitions(segment(4).encode())
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(ack.accepted, "{ack:?}");
+        let st = wait_for(&mut c, run, "an update", |s| s.updates > 0).await;
+        assert!(
+            st.critic_loss.is_finite() && st.actor_loss.is_finite(),
+            "{st:?}"
+        );
+        assert_eq!(st.updates_skipped_nonfinite, 0);
+    });
+}

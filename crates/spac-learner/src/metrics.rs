@@ -26,6 +26,10 @@ pub(crate) fn describe() {
         "Batches refused, by reason: invalid (malformed, oversized, NaN), stale (policy version), dropped (queue full)"
     );
     describe_counter!(
+        "spac_learner_updates_skipped_nonfinite_total",
+        "Updates skipped because a loss or gradient was not finite (weights untouched)"
+    );
+    describe_counter!(
         "spac_learner_updates_total",
         "Gradient steps, both sides together"
     );
@@ -101,6 +105,10 @@ pub(crate) fn export(s: &Shared) {
         .absolute(v.load(Relaxed));
     }
     counter("spac_learner_updates_total", c.updates.load(Relaxed));
+    counter(
+        "spac_learner_updates_skipped_nonfinite_total",
+        c.updates_skipped_nonfinite.load(Relaxed),
+    );
     counter(
         "spac_learner_replacements_total",
         c.replacements.load(Relaxed),

@@ -41,6 +41,42 @@ enum Verdict {
     Later(u64, oneshot::Receiver<Result<Ingested, LearnerError>>),
 }
 
+/// Bounds on the magnitude of every float column of a batch, beyond the finiteness the decoder
+/// checks: large finite values would reach the optimizer (a PPO ratio `exp(new - old)` of a
+/// log-probability of -1e30 is infinite). Generous for every game: observations and extra
+/// state are positions, velocities and flags of a few metres; actions are tanh outputs plus
+/// exploration noise; policy means are tanh outputs; a Gaussian log-density per action
+/// dimension is at most 19 (log std is at least -20) and, for any action a policy draws, far
+/// above -1e4.
+pub const MAX_ABS_OBSERVATION: f32 = 1e4;
+/// See [`MAX_ABS_OBSERVATION`].
+pub const MAX_ABS_ACTION: f32 = 100.0;
+/// See [`MAX_ABS_OBSERVATION`]; a tanh output, with rounding slack.
+pub const MAX_ABS_MEAN: f32 = 1.0 + 1e-3;
+/// See [`MAX_ABS_OBSERVATION`]: log-probabilities must lie in `[-1e4, 20 * action_dim]`.
+pub const MIN_LOG_PROB: f32 = -1e4;
+
+fn check_magnitudes(t: &Transitions) -> Result<(), LearnerError> {
+    let beyond = |name: &str, col: &[f32], lo: f32, hi: f32| -> Result<(), LearnerError> {
+        match col.iter().position(|v| !(lo..=hi).contains(v)) {
+            None => Ok(()),
+            Some(i) => Err(LearnerError::Invalid(format!(
+                "{name}[{i}] = {} is outside [{lo}, {hi}]",
+                col[i]
+            ))),
+        }
+    };
+    let o = MAX_ABS_OBSERVATION;
+    beyond("obs", &t.obs, -o, o)?;
+    beyond("next_obs", &t.next_obs, -o, o)?;
+    beyond("extra", &t.extra, -o, o)?;
+    beyond("next_extra", &t.next_extra, -o, o)?;
+    beyond("actions", &t.actions, -MAX_ABS_ACTION, MAX_ABS_ACTION)?;
+    beyond("means", &t.means, -MAX_ABS_MEAN, MAX_ABS_MEAN)?;
+    let max_lp = 20.0 * t.shape.action_dim as f32;
+    beyond("log_probs", &t.log_probs, MIN_LOG_PROB, max_lp)
+}
+
 impl LearnerService {
     pub(crate) fn new(
         shared: Arc<Shared>,
@@ -128,6 +164,7 @@ impl LearnerService {
                 "reward {r} is beyond the limit of {limit}"
             )));
         }
+        check_magnitudes(&t)?;
         Ok(t)
     }
 
@@ -368,6 +405,7 @@ impl Learner for LearnerService {
             algo: self.shared.algo.name().to_string(),
             env_steps: c.env_steps.load(Relaxed),
             updates: c.updates.load(Relaxed),
+            updates_skipped_nonfinite: c.updates_skipped_nonfinite.load(Relaxed),
             policy_versions: self.versions(),
             batches_accepted: c.accepted.load(Relaxed),
             batches_duplicate: c.duplicate.load(Relaxed),

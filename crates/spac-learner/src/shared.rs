@@ -16,6 +16,8 @@ pub struct Counters {
     pub env_steps: AtomicU64,
     /// Gradient steps over both sides.
     pub updates: AtomicU64,
+    /// Updates skipped because a loss or gradient was not finite (weights untouched).
+    pub updates_skipped_nonfinite: AtomicU64,
     /// Batches ingested.
     pub accepted: AtomicU64,
     /// Batches seen before (retries), acknowledged without ingesting.

@@ -509,10 +509,17 @@ impl TrainLoop {
         c.env_steps.store(self.env_steps(), Relaxed);
         if let Some(s) = stats {
             c.updates.fetch_add(s.updates, Relaxed);
-            if s.critic_loss.is_finite() && s.actor_loss.is_finite() {
+            if s.skipped_nonfinite > 0 {
+                c.updates_skipped_nonfinite
+                    .fetch_add(s.skipped_nonfinite, Relaxed);
+                tracing::warn!(
+                    skipped = s.skipped_nonfinite,
+                    sequence = b.sequence,
+                    "updates skipped: a loss or gradient was not finite (weights untouched)"
+                );
+            }
+            if s.updates > 0 && s.critic_loss.is_finite() && s.actor_loss.is_finite() {
                 self.shared.set_losses(s.critic_loss, s.actor_loss);
-            } else {
-                tracing::warn!("non-finite loss reported by the trainer");
             }
             let u = self.trainer.updates(0);
             let on_policy = self.trainer.segment_steps().is_some();

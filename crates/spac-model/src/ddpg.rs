@@ -195,6 +195,9 @@ pub struct UpdateStats {
     pub actor_loss: f32,
     /// Mean Q of the sampled actions.
     pub q_mean: f32,
+    /// A loss or a gradient was not finite: nothing was applied (weights, optimizer state and
+    /// targets untouched).
+    pub skipped: bool,
 }
 
 /// The TD targets `y = r + γ (1 - terminated) Q'(S', a')` (Eq. 5 / 7), elementwise.
@@ -334,7 +337,17 @@ impl Ddpg {
     /// gradient, and the actor step back-propagates through the critic to the action only.
     /// The actor step uses the critic's weights from before this update's critic step.
     pub fn update(&mut self, side: usize, replay: &ReplayBuffer) -> Result<UpdateStats> {
-        let (critic_grads, actor_grads, stats) = self.gradients(side, replay)?;
+        let (critic_grads, actor_grads, mut stats) = self.gradients(side, replay)?;
+        // Checked before any optimizer step: one bad batch must not make the weights
+        // non-finite (they could then never be checkpointed or recovered).
+        if !(stats.critic_loss.is_finite()
+            && stats.actor_loss.is_finite()
+            && nets::all_finite(&critic_grads)
+            && nets::all_finite(&actor_grads))
+        {
+            stats.skipped = true;
+            return Ok(stats);
+        }
         let tau = self.cfg.tau;
         let s = &mut self.sides[side];
         // Each optimizer step also moves its target network (one pass over the parameters).
@@ -343,16 +356,6 @@ impl Ddpg {
         s.actor_opt
             .step_values_and_track(&actor_grads, &s.actor, &s.target_actor, tau)?;
         s.updates += 1;
-        let UpdateStats {
-            critic_loss,
-            actor_loss,
-            ..
-        } = stats;
-        if !(critic_loss.is_finite() && actor_loss.is_finite()) {
-            return Err(ModelError::Config(format!(
-                "side {side}: losses became non-finite (critic {critic_loss}, actor {actor_loss}); lower the learning rates"
-            )));
-        }
         Ok(stats)
     }
 
@@ -480,6 +483,81 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_non_finite_loss_skips_the_update_and_leaves_every_weight_alone() {
+        let spec = GameKind::Push.spec();
+        // A reward of 3e38 is finite, but its squared TD error is not.
+        let mut rb = ReplayBuffer::new(&spec, 4).unwrap();
+        let (obs, extra) = (
+            vec![0.1; spec.players * spec.obs_dim],
+            vec![0.0; 2 * spec.extra_state_dim],
+        );
+        let acts = vec![0.2; spec.players * spec.action_dim];
+        let rew = vec![3e38; spec.players];
+        rb.push(&Transition {
+            obs: &obs,
+            extra: &extra,
+            actions: &acts,
+            rewards: &rew,
+            next_obs: &obs,
+            next_extra: &extra,
+            terminated: true,
+        })
+        .unwrap();
+        let cfg = DdpgConfig {
+            batch_size: 4,
+            ..DdpgConfig::default()
+        };
+        let mut d = Ddpg::new(&spec, cfg, 1).unwrap();
+        let params = |d: &Ddpg| -> Vec<Vec<u32>> {
+            d.sides
+                .iter()
+                .flat_map(|s| {
+                    [&s.actor, &s.critic, &s.target_actor, &s.target_critic]
+                        .into_iter()
+                        .flat_map(|m| m.vars())
+                })
+                .map(|v| {
+                    to_vec(v.as_tensor())
+                        .unwrap()
+                        .iter()
+                        .map(|x| x.to_bits())
+                        .collect()
+                })
+                .collect()
+        };
+        let before = params(&d);
+        let s = d.update(0, &rb).unwrap();
+        assert!(s.skipped && !s.critic_loss.is_finite(), "{s:?}");
+        assert_eq!(params(&d), before, "nothing was applied");
+        assert_eq!(d.side(0).updates, 0);
+        // The learner counts it instead of an update.
+        let mut l = super::learner::DdpgLearner::new(
+            &spec,
+            DdpgConfig {
+                batch_size: 4,
+                warmup_steps: 0,
+                updates_per_step: 1.0,
+                ..DdpgConfig::default()
+            },
+            1,
+        )
+        .unwrap();
+        let exp = crate::selfplay::Experience {
+            obs: &obs,
+            extra: &extra,
+            actions: &acts,
+            rewards: &rew,
+            next_obs: &obs,
+            next_extra: &extra,
+            terminated: &[true],
+            truncated: &[false],
+        };
+        use crate::selfplay::SelfPlayLearner;
+        let st = l.record(&exp).unwrap().unwrap();
+        assert_eq!((st.updates, st.skipped_nonfinite), (0, 2), "{st:?}");
     }
 
     /// Largest absolute difference, relative to the reference's largest magnitude.

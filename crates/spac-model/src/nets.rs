@@ -515,6 +515,11 @@ pub fn tanh(x: f32) -> f32 {
     x * p / q
 }
 
+/// Whether every value of every gradient is finite.
+pub(crate) fn all_finite(grads: &[Vec<f32>]) -> bool {
+    grads.iter().all(|g| g.iter().all(|v| v.is_finite()))
+}
+
 /// `y += alpha * x`.
 #[inline(always)]
 pub(crate) fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {

@@ -56,6 +56,9 @@ pub struct LearnStats {
     /// Mean critic estimate Q(S, a) of the sampled transitions (DDPG family; 0 where a learner
     /// does not report it).
     pub q_mean: f32,
+    /// Updates skipped because a loss or a gradient was not finite: the weights and the
+    /// optimizer state were left untouched (not counted in `updates`).
+    pub skipped_nonfinite: u64,
 }
 
 /// A two-sided learner the self-play loop can drive.

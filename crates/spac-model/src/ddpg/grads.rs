@@ -183,6 +183,7 @@ impl Ddpg {
                 critic_loss,
                 actor_loss,
                 q_mean,
+                skipped: false,
             },
         ))
     }

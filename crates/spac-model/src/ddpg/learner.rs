@@ -121,18 +121,24 @@ impl DdpgLearner {
             self.update_credit -= 1.0;
             for side in 0..SIDES {
                 let s = self.ddpg.update(side, &self.replay)?;
+                if s.skipped {
+                    stats.skipped_nonfinite += 1;
+                    continue;
+                }
                 stats.updates += 1;
                 stats.critic_loss += s.critic_loss;
                 stats.actor_loss += s.actor_loss;
                 stats.q_mean += s.q_mean;
             }
         }
-        if stats.updates == 0 {
+        if stats.updates == 0 && stats.skipped_nonfinite == 0 {
             return Ok(None);
         }
-        stats.critic_loss /= stats.updates as f32;
-        stats.actor_loss /= stats.updates as f32;
-        stats.q_mean /= stats.updates as f32;
+        if stats.updates > 0 {
+            stats.critic_loss /= stats.updates as f32;
+            stats.actor_loss /= stats.updates as f32;
+            stats.q_mean /= stats.updates as f32;
+        }
         Ok(Some(stats))
     }
 }

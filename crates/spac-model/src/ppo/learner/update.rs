@@ -10,9 +10,9 @@ use super::super::grads::{ActorBatch, ActorLoss, Scratch, actor_gradients, criti
 use super::super::rollout::SideRollout;
 use super::super::{gae, normalise};
 use super::PpoLearner;
-use crate::nets::{storage, take_values, to_vec, with_values};
+use crate::Result;
+use crate::nets::{all_finite, storage, take_values, to_vec, with_values};
 use crate::selfplay::LearnStats;
-use crate::{ModelError, Result};
 
 impl PpoLearner {
     /// Trains both sides on the full rollout.
@@ -20,8 +20,9 @@ impl PpoLearner {
         let mut stats = LearnStats::default();
         let (mut closs, mut aloss) = (0.0f64, 0.0f64);
         for side in 0..SIDES {
-            let (n, c, a) = self.update_side(side)?;
+            let (n, c, a, skipped) = self.update_side(side)?;
             stats.updates += n;
+            stats.skipped_nonfinite += skipped;
             closs += c;
             aloss += a;
         }
@@ -33,8 +34,9 @@ impl PpoLearner {
     }
 
     /// `epochs` passes of minibatch updates of `side`'s actor and critic; returns the gradient
-    /// steps taken and the summed critic and actor losses.
-    fn update_side(&mut self, side: usize) -> Result<(u64, f64, f64)> {
+    /// steps taken, the summed critic and actor losses, and the minibatch steps skipped for a
+    /// non-finite loss or gradient (nothing applied).
+    fn update_side(&mut self, side: usize) -> Result<(u64, f64, f64, u64)> {
         let PpoLearner {
             spec,
             cfg,
@@ -51,7 +53,7 @@ impl PpoLearner {
         let rows = rollout.envs * spec.players_per_side;
         let n = sr.rewards.len();
         if n == 0 {
-            return Ok((0, 0.0, 0.0));
+            return Ok((0, 0.0, 0.0, 0));
         }
         let (values, boot) = {
             let cv = s.critic.view();
@@ -80,7 +82,7 @@ impl PpoLearner {
         normalise(&mut adv);
         let old_log_std = to_vec(s.log_std.as_tensor())?;
         let mut idx: Vec<usize> = (0..n).collect();
-        let (mut steps, mut closs, mut aloss) = (0u64, 0.0f64, 0.0f64);
+        let (mut steps, mut closs, mut aloss, mut skipped) = (0u64, 0.0f64, 0.0f64, 0u64);
         let (mb, scratch) = (&mut buffers.minibatch, &mut buffers.scratch);
         let loss = ActorLoss {
             objective: cfg.objective,
@@ -112,10 +114,10 @@ impl PpoLearner {
                 let critic = critic_gradients(&s.critic, &x, &mb.ret, cfg.value_coef as f32);
                 mb.x = take_values(x);
                 let ((ag, a), (cg, c)) = (actor?, critic?);
-                if !(c.is_finite() && a.is_finite()) {
-                    return Err(ModelError::Config(format!(
-                        "side {side}: losses became non-finite (critic {c}, actor {a}); lower the learning rates"
-                    )));
+                // Checked before the optimizer steps: the weights stay finite.
+                if !(c.is_finite() && a.is_finite() && all_finite(&ag) && all_finite(&cg)) {
+                    skipped += 1;
+                    continue;
                 }
                 s.actor_opt.step_values(&ag)?;
                 s.critic_opt.step_values(&cg)?;
@@ -125,7 +127,7 @@ impl PpoLearner {
                 s.updates += 1;
             }
         }
-        Ok((steps, closs, aloss))
+        Ok((steps, closs, aloss, skipped))
     }
 }
 
