@@ -175,6 +175,10 @@ pub fn save(
     let fin = root.join(&name);
     fs::create_dir(&tmp).map_err(|e| io(&tmp, e))?;
     trainer.save(&tmp)?;
+    if let Err(e) = check_finite(&tmp) {
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
     failpoint("after-trainer-files");
     let json =
         serde_json::to_vec_pretty(state).map_err(|e| LearnerError::Checkpoint(e.to_string()))?;
@@ -215,13 +219,24 @@ pub fn save(
     if old.exists() {
         fs::remove_dir_all(&old).map_err(|e| io(&old, e))?;
     }
-    prune(root, keep);
+    prune(root, keep, &fin);
     Ok(name)
 }
 
-/// Checkpoint directories under `root`, newest first.
+/// How new a checkpoint is: env steps, updates of both sides, the manifest's write time.
+type Age = (u64, u64, std::time::SystemTime);
+
+/// The learner state a checkpoint directory records, if readable.
+fn state_of(dir: &Path) -> Option<LearnerState> {
+    serde_json::from_slice(&fs::read(dir.join(STATE)).ok()?).ok()
+}
+
+/// Checkpoint directories under `root`, newest first: by what their `learner.json` records
+/// (env steps, then updates) and the manifest's write time, not by directory name, so a
+/// leftover or hand-made `ckpt-99999999999999-...` cannot outrank the run's own. Directories
+/// without a readable state come last (newest name first).
 pub fn list(root: &Path) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = fs::read_dir(root)
+    let dirs = fs::read_dir(root)
         .into_iter()
         .flatten()
         .filter_map(|e| e.ok())
@@ -231,16 +246,38 @@ pub fn list(root: &Path) -> Vec<PathBuf> {
                 && p.file_name()
                     .and_then(|n| n.to_str())
                     .is_some_and(|n| n.starts_with("ckpt-"))
+        });
+    let mut keyed: Vec<(Option<Age>, PathBuf)> = dirs
+        .map(|d| {
+            let key = state_of(&d).map(|s| {
+                let written = fs::metadata(d.join(MANIFEST))
+                    .and_then(|m| m.modified())
+                    .unwrap_or(std::time::UNIX_EPOCH);
+                (s.env_steps, s.updates[0] + s.updates[1], written)
+            });
+            (key, d)
         })
         .collect();
-    v.sort();
-    v.reverse();
-    v
+    // `Some` sorts above `None`; newest first.
+    keyed.sort_by(|a, b| b.cmp(a));
+    keyed.into_iter().map(|(_, d)| d).collect()
 }
 
-fn prune(root: &Path, keep: usize) {
+/// Deletes all but the newest `keep` checkpoints, except `written` (the one just saved) and
+/// the newest one that verifies; directories without a readable state are not ours to delete
+/// and stay.
+fn prune(root: &Path, keep: usize, written: &Path) {
+    let all = list(root);
+    let newest_valid = all.iter().find(|d| verify(d).is_ok()).cloned();
     let mut pruned = false;
-    for old in list(root).into_iter().skip(keep.max(1)) {
+    for old in all.into_iter().skip(keep.max(1)) {
+        if old == written || Some(&old) == newest_valid.as_ref() {
+            continue;
+        }
+        if state_of(&old).is_none() {
+            tracing::warn!(path = %old.display(), "not a checkpoint of this learner (no readable learner.json); left alone");
+            continue;
+        }
         // Renamed first (atomic), so a crash mid-delete leaves no torn `ckpt-*` directory.
         let doomed = root.join(format!(".del-{}", dir_name(&old)));
         let result = fs::rename(&old, &doomed).and_then(|()| {
@@ -257,6 +294,43 @@ fn prune(root: &Path, keep: usize) {
     if pruned && let Err(e) = sync_dir(root) {
         tracing::warn!(error = %e, "cannot sync the checkpoint directory");
     }
+}
+
+/// Refuses trainer files holding a non-finite weight: such a checkpoint could never be resumed
+/// from, and keeping it would rotate a good one out.
+fn check_finite(dir: &Path) -> Result<(), LearnerError> {
+    for e in fs::read_dir(dir)
+        .map_err(|e| io(dir, e))?
+        .filter_map(|e| e.ok())
+    {
+        let path = e.path();
+        if path.extension().is_none_or(|x| x != "safetensors") {
+            continue;
+        }
+        let bytes = fs::read(&path).map_err(|e| io(&path, e))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| LearnerError::Checkpoint(format!("{}: {e}", path.display())))?;
+        for (name, t) in st.tensors() {
+            let bad = match t.dtype() {
+                safetensors::Dtype::F32 => t
+                    .data()
+                    .chunks_exact(4)
+                    .any(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite()),
+                safetensors::Dtype::F64 => t.data().chunks_exact(8).any(|c| {
+                    !f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])
+                        .is_finite()
+                }),
+                _ => false,
+            };
+            if bad {
+                return Err(LearnerError::Checkpoint(format!(
+                    "{}: tensor {name} holds a non-finite value; not written",
+                    path.display()
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Checks every file of checkpoint `dir` against its manifest.
@@ -311,7 +385,16 @@ pub fn resume(
     trainer: &mut dyn Trainer,
 ) -> Result<Option<(String, LearnerState)>, LearnerError> {
     recover(root);
-    for dir in list(root) {
+    let dirs = list(root);
+    // Ordered last (their age is unknown), so name them now: a resume never passes over a
+    // checkpoint silently.
+    for dir in dirs.iter().filter(|d| state_of(d).is_none()) {
+        tracing::warn!(path = %dir.display(), error = "no readable learner.json", "skipping checkpoint");
+    }
+    for dir in dirs {
+        if state_of(&dir).is_none() {
+            continue;
+        }
         let attempt = (|| {
             verify(&dir)?;
             let sp = dir.join(STATE);
@@ -343,4 +426,83 @@ pub fn resume(
         }
     }
     Ok(None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write_tensor(dir: &Path, name: &str, values: &[f32]) {
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let view = safetensors::tensor::TensorView::new(
+            safetensors::Dtype::F32,
+            vec![values.len()],
+            &bytes,
+        )
+        .unwrap();
+        let data = safetensors::serialize([("w", view)], None).unwrap();
+        fs::write(dir.join(name), data).unwrap();
+    }
+
+    #[test]
+    fn non_finite_weights_are_refused_and_finite_ones_pass() {
+        let dir = tempfile::tempdir().unwrap();
+        write_tensor(dir.path(), "actor.safetensors", &[0.5, -1.0, 3e38]);
+        fs::write(dir.path().join("notes.txt"), b"not a tensor file").unwrap();
+        check_finite(dir.path()).unwrap();
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            write_tensor(dir.path(), "critic.safetensors", &[0.1, bad]);
+            let e = check_finite(dir.path()).unwrap_err().to_string();
+            assert!(
+                e.contains("critic.safetensors") && e.contains("non-finite"),
+                "{e}"
+            );
+        }
+    }
+
+    fn state(env_steps: u64) -> LearnerState {
+        LearnerState {
+            run_id: "r".into(),
+            game: "push".into(),
+            algo: "spac-ddpg".into(),
+            env_steps,
+            next_version: 1,
+            applied_replacement: 0,
+            updates: [env_steps, env_steps],
+        }
+    }
+
+    /// A checkpoint-looking directory with `state` (and a manifest, so it has a write time).
+    fn fake(root: &Path, name: &str, state: Option<&LearnerState>) -> PathBuf {
+        let d = root.join(name);
+        fs::create_dir_all(&d).unwrap();
+        if let Some(s) = state {
+            fs::write(d.join(STATE), serde_json::to_vec(s).unwrap()).unwrap();
+        }
+        fs::write(d.join(MANIFEST), b"[]").unwrap();
+        d
+    }
+
+    #[test]
+    fn checkpoints_are_ordered_by_what_they_record_not_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        let leftover = fake(root, "ckpt-99999999999999-9999999999", None);
+        let renamed = fake(root, "ckpt-99999999999998-0000000001", Some(&state(10)));
+        let newer = fake(root, "ckpt-00000000000500-0000000500", Some(&state(500)));
+        let newest = fake(root, "ckpt-00000000000900-0000000900", Some(&state(900)));
+        assert_eq!(
+            list(root),
+            [
+                newest.clone(),
+                newer.clone(),
+                renamed.clone(),
+                leftover.clone()
+            ]
+        );
+        // Pruning to one keeps the newest and the one just written, deletes what it recognises
+        // and leaves the unreadable leftover alone.
+        prune(root, 1, &newer);
+        assert_eq!(list(root), [newest, newer, leftover]);
+    }
 }

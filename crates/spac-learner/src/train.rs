@@ -531,7 +531,12 @@ impl TrainLoop {
             {
                 match self.checkpoint() {
                     Ok(name) => tracing::info!(%name, "checkpoint written"),
-                    Err(e) => tracing::error!(error = %e, "checkpoint failed"),
+                    Err(e) => {
+                        // Tried again after another `checkpoint_every` updates, not on every
+                        // update (a full disk or non-finite weights do not heal at once).
+                        self.last_checkpoint = u;
+                        tracing::error!(error = %e, "checkpoint failed; next attempt in checkpoint_every updates");
+                    }
                 }
             }
         }
