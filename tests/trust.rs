@@ -243,3 +243,58 @@ fn implausible_magnitudes_are_refused_before_they_reach_the_optimizer() {
         assert_eq!(st.updates_skipped_nonfinite, 0);
     });
 }
+
+#[test]
+fn a_league_reference_gets_the_admin_token_only_when_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let token = dir.path().join("admin");
+    std::fs::write(&token, "home-only-token\n").unwrap();
+    let league = Proc::start(
+        &[
+            "league",
+            "--addr",
+            "127.0.0.1:0",
+            "--db",
+            dir.path().join("league.db").to_str().unwrap(),
+            "--admin-token-file",
+            token.to_str().unwrap(),
+        ],
+        "warn",
+    );
+    let reference = format!("league://{}/nosuchrun/champion", league.addr);
+    // The admin token in the environment is not sent to a host named on the command line.
+    let o = crate::util::spac()
+        .env("SPAC_ADMIN_TOKEN", "home-only-token")
+        .args([
+            "pk",
+            &reference,
+            "random",
+            "--game",
+            "push",
+            "--episodes",
+            "2",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("--league-token-file"), "{err}");
+    // Asked for explicitly, it is sent: the league now answers about the run, not the token.
+    let o = crate::util::spac()
+        .args([
+            "pk",
+            &reference,
+            "random",
+            "--game",
+            "push",
+            "--episodes",
+            "2",
+            "--league-token-file",
+            token.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("nosuchrun") && !err.contains("token"), "{err}");
+}

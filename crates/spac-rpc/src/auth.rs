@@ -42,6 +42,10 @@ pub struct AuthConfig {
     pub worker_token_file: Option<PathBuf>,
     /// File holding the admin token (default: the `SPAC_ADMIN_TOKEN` environment variable).
     pub admin_token_file: Option<PathBuf>,
+    /// Clients: send no token at all, whatever the files and environment hold (a `league://`
+    /// reference to a host named on the command line gets no token unless asked for).
+    #[serde(skip)]
+    pub send_none: bool,
 }
 
 /// A token value; `Debug` never shows it.
@@ -119,6 +123,9 @@ impl AuthConfig {
     /// variable (unset or empty: no token). A named file that is missing or empty is an error,
     /// never a silently open server.
     pub fn tokens(&self) -> Result<Tokens, RpcError> {
+        if self.send_none {
+            return Ok(Tokens::default());
+        }
         Ok(Tokens {
             worker: read_token(self.worker_token_file.as_deref(), WORKER_TOKEN_ENV)?,
             admin: read_token(self.admin_token_file.as_deref(), ADMIN_TOKEN_ENV)?,
@@ -427,12 +434,20 @@ mod tests {
         let cfg = AuthConfig {
             worker_token_file: Some(good),
             admin_token_file: None,
+            send_none: false,
         };
         let t = cfg.tokens().unwrap();
         assert_eq!(t.worker, Some(Secret::new("s3cret").unwrap()));
+        // A client told to send none sends none, whatever the files say.
+        let none = AuthConfig {
+            send_none: true,
+            ..cfg.clone()
+        };
+        assert!(none.tokens().unwrap().client_token().is_none());
         let cfg = AuthConfig {
             worker_token_file: Some(empty),
             admin_token_file: Some(dir.join("missing")),
+            send_none: false,
         };
         assert!(cfg.tokens().is_err());
         let _ = std::fs::remove_dir_all(&dir);

@@ -203,6 +203,10 @@ pub struct PkOpts {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Token file for `league://` policies (sent only there; without it, and without TLS, a
+    /// league:// reference sends no token).
+    #[arg(long, value_name = "FILE")]
+    pub league_token_file: Option<PathBuf>,
 }
 
 /// Arguments of `spac pk`.
@@ -231,6 +235,9 @@ pub struct EvalArgs {
 }
 
 fn pk_command(a: &str, b: &str, o: &PkOpts) -> anyhow::Result<()> {
+    if let Some(f) = &o.league_token_file {
+        let _ = crate::eval::LEAGUE_TOKEN_FILE.set(f.clone());
+    }
     let (a, b): (PolicyRef, PolicyRef) = (a.parse()?, b.parse()?);
     let game = crate::eval::resolve_game(o.game, &[&a, &b])?;
     anyhow::ensure!(o.draw_margin >= 0.0, "--draw-margin must be at least 0");
@@ -294,6 +301,10 @@ pub struct RenderArgs {
     /// the GIF still plays at game speed.
     #[arg(long, value_parser = parse_fps)]
     pub fps: Option<f32>,
+    /// Token file for `league://` policies (sent only there; without it, and without TLS, a
+    /// league:// reference sends no token).
+    #[arg(long, value_name = "FILE")]
+    pub league_token_file: Option<PathBuf>,
 }
 
 fn parse_fps(s: &str) -> Result<f32, String> {
@@ -399,6 +410,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Pk(a) => pk_command(&a.a, &a.b, &a.opts)?,
         Command::Eval(a) => pk_command(&a.policy, &a.vs, &a.opts)?,
         Command::Render(a) => {
+            if let Some(f) = &a.league_token_file {
+                let _ = crate::eval::LEAGUE_TOKEN_FILE.set(f.clone());
+            }
             let (blue, red): (PolicyRef, PolicyRef) = match &a.policy {
                 Some(p) => (p.parse()?, a.vs.as_deref().unwrap_or("random").parse()?),
                 None => (a.blue.parse()?, a.red.parse()?),

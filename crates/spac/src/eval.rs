@@ -214,6 +214,28 @@ pub(crate) async fn local_league(
     Ok((addr, tx, server))
 }
 
+/// The token file for `league://` references (`--league-token-file`), set once by the CLI.
+pub static LEAGUE_TOKEN_FILE: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+
+/// How a `league://` reference authenticates. A token goes only where it was asked to go: with
+/// `--league-token-file`, that file's token; over TLS (`SPAC_TLS_CA`, the server's certificate
+/// verified), the usual tokens; otherwise none, so a reference to some host never hands it the
+/// admin token from the environment in plaintext.
+fn league_ref_net() -> spac_rpc::NetConfig {
+    let mut net = crate::roles::client_net();
+    match LEAGUE_TOKEN_FILE.get() {
+        Some(f) => {
+            net.auth = spac_rpc::AuthConfig {
+                admin_token_file: Some(f.clone()),
+                ..Default::default()
+            }
+        }
+        None if net.tls.ca.is_some() => {}
+        None => net.auth.send_none = true,
+    }
+    net
+}
+
 /// `HOST:PORT/RUN/WHICH` → the league's stored snapshot (hash and shapes checked).
 fn fetch_from_league(rest: &str) -> anyhow::Result<PolicySnapshot> {
     use spac_proto::v1::get_policy_request::Which;
@@ -232,7 +254,7 @@ fn fetch_from_league(rest: &str) -> anyhow::Result<PolicySnapshot> {
                 .with_context(|| format!("`{v}` is not champion, side0, side1 or v<N>"))?,
         ),
     };
-    let net = crate::roles::client_net();
+    let net = league_ref_net();
     crate::roles::runtime(1)?.block_on(async {
         let ch = spac_rpc::connect(addr, &net).await?;
         let mut c = spac_proto::v1::league_client::LeagueClient::new(ch)
@@ -246,7 +268,18 @@ fn fetch_from_league(rest: &str) -> anyhow::Result<PolicySnapshot> {
         let m = c
             .get_policy(req)
             .await
-            .map_err(|s| anyhow::anyhow!("{}", s.message().trim_start_matches("not found: ")))?
+            .map_err(|s| {
+                if s.code() == tonic::Code::Unauthenticated && LEAGUE_TOKEN_FILE.get().is_none() {
+                    anyhow::anyhow!(
+                        "the league at {addr} wants a token, and a league:// reference sends \
+                         none unless asked (tokens never go to a host named on the command \
+                         line in plaintext): give --league-token-file FILE, or reach it over TLS \
+                         (SPAC_TLS_CA)"
+                    )
+                } else {
+                    anyhow::anyhow!("{}", s.message().trim_start_matches("not found: "))
+                }
+            })?
             .into_inner();
         let (_, snap) = spac_proto::snapshot_from_wire(&m)?;
         Ok(snap)
