@@ -298,3 +298,110 @@ fn a_league_reference_gets_the_admin_token_only_when_asked() {
     assert!(!o.status.success(), "{err}");
     assert!(err.contains("nosuchrun") && !err.contains("token"), "{err}");
 }
+
+#[test]
+fn idle_streams_are_not_workers_are_closed_and_are_capped() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = "idle";
+    let cfg = spac_learner::LearnerConfig {
+        run_id: run.into(),
+        game: "push".into(),
+        algo: spac_model::Algo::SpacPpo,
+        max_streams: 8,
+        stream_idle_ms: 1_500,
+        ..Default::default()
+    };
+    let path = dir.path().join("learner.toml");
+    std::fs::write(&path, toml::to_string(&cfg).unwrap()).unwrap();
+    let learner = Proc::start(
+        &[
+            "learner",
+            "--addr",
+            "127.0.0.1:0",
+            "--config",
+            path.to_str().unwrap(),
+        ],
+        "warn",
+    );
+    let _worker = Proc::start(
+        &[
+            "worker",
+            "--learner",
+            &learner.addr,
+            "--run-id",
+            run,
+            "--game",
+            "push",
+            "--envs",
+            "4",
+            "--worker-id",
+            "w",
+            "--seed",
+            "1",
+        ],
+        "warn",
+    );
+    rt().block_on(async {
+        let mut c = learner_client(&learner.addr).await;
+        wait_for(&mut c, run, "the worker trains", |s| s.updates > 0).await;
+        let rate = |c: &mut LearnerClient<Channel>| {
+            let mut c = c.clone();
+            async move {
+                let a = status(&mut c, run).await.updates;
+                tokio::time::sleep(Duration::from_millis(1000)).await;
+                (status(&mut c, run).await.updates - a) as f64
+            }
+        };
+        let before = rate(&mut c).await;
+        // Six streams that never send a batch.
+        let mut idle = Vec::new();
+        for _ in 0..6 {
+            let s = c
+                .stream_transitions(tokio_stream::pending::<v1::TransitionBatch>())
+                .await
+                .unwrap()
+                .into_inner();
+            idle.push(s);
+        }
+        let during = rate(&mut c).await;
+        let st = status(&mut c, run).await;
+        eprintln!("PPO updates/s: {before} alone, {during} with 6 idle streams; {st:?}");
+        assert_eq!(
+            st.connected_workers, 1,
+            "idle streams are not workers: {st:?}"
+        );
+        assert!(during >= 0.5 * before, "{before} -> {during}");
+        // Seven streams are open (the worker's and six idle ones): one more fits, then the
+        // limit refuses.
+        let eighth = c
+            .stream_transitions(tokio_stream::pending::<v1::TransitionBatch>())
+            .await
+            .unwrap();
+        let ninth = c
+            .stream_transitions(tokio_stream::pending::<v1::TransitionBatch>())
+            .await;
+        let code = match ninth {
+            Err(e) => e.code(),
+            Ok(r) => match r.into_inner().message().await {
+                Err(e) => e.code(),
+                Ok(m) => panic!("a ninth stream was served: {m:?}"),
+            },
+        };
+        assert_eq!(code, tonic::Code::ResourceExhausted);
+        drop(eighth);
+        // After the idle limit each idle stream is closed with a reason.
+        let t0 = Instant::now();
+        for s in &mut idle {
+            let e = s.message().await.unwrap_err();
+            assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
+            assert!(e.message().contains("no batch for 1500 ms"), "{e:?}");
+        }
+        eprintln!(
+            "idle streams closed after {:.1} s",
+            t0.elapsed().as_secs_f64()
+        );
+        // The worker's stream, which sends, is still there.
+        let st = status(&mut c, run).await;
+        assert_eq!(st.connected_workers, 1, "{st:?}");
+    });
+}

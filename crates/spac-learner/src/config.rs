@@ -25,6 +25,13 @@ pub struct LearnerConfig {
     pub queue_batches: usize,
     /// Reject (RESOURCE_EXHAUSTED, counted) instead of waiting when the queue is full.
     pub drop_when_full: bool,
+    /// Transition streams open at once, over all connections; one more is refused with
+    /// RESOURCE_EXHAUSTED.
+    pub max_streams: usize,
+    /// A transition stream with no batch for this long is closed (UNAVAILABLE, the worker
+    /// reconnects when it has data). A stream counts as a connected worker only from its first
+    /// batch, so idle streams never hold up the PPO family's wait for every worker's segment.
+    pub stream_idle_ms: u64,
     /// On-policy algorithms: accept batches whose policy versions are at most this many
     /// publications behind the current ones (PPO's ratio uses the recorded log-probabilities,
     /// so a slightly old batch is still a valid sample); older ones are rejected as stale.
@@ -74,6 +81,8 @@ impl Default for LearnerConfig {
             seed: 0,
             queue_batches: 16,
             drop_when_full: false,
+            max_streams: 1024,
+            stream_idle_ms: 60_000,
             max_version_lag: 1,
             publish_every: 20,
             league_publish_every: 10,

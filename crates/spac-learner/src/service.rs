@@ -265,25 +265,45 @@ impl Learner for LearnerService {
         &self,
         req: Request<Streaming<v1::TransitionBatch>>,
     ) -> Result<Response<Self::StreamTransitionsStream>, Status> {
+        let c = &self.shared.counters;
+        if c.open_streams.fetch_add(1, Relaxed) >= self.cfg.max_streams as u64 {
+            c.open_streams.fetch_sub(1, Relaxed);
+            return Err(Status::resource_exhausted(format!(
+                "the learner has {} transition streams open, its limit (max_streams)",
+                self.cfg.max_streams
+            )));
+        }
         let mut inbound = req.into_inner();
         let depth = self.cfg.queue_batches.max(1) * 2;
         let (verdict_tx, mut verdict_rx) = mpsc::channel::<Verdict>(depth);
         let (ack_tx, ack_rx) = mpsc::channel::<Result<v1::BatchAck, Status>>(depth);
         let reader = self.clone();
         let mut closing = self.closing.clone();
+        let idle = std::time::Duration::from_millis(self.cfg.stream_idle_ms.max(1));
         tokio::spawn(async move {
-            reader
-                .shared
-                .counters
-                .connected_workers
-                .fetch_add(1, Relaxed);
+            let counters = &reader.shared.counters;
+            // A connected worker from its first batch on, not from the open.
+            let mut counted = false;
             loop {
                 let msg = tokio::select! {
-                    m = inbound.message() => m,
+                    m = tokio::time::timeout(idle, inbound.message()) => m,
                     _ = closing.wait_for(|c| *c) => break,
+                };
+                let Ok(msg) = msg else {
+                    tracing::debug!("transition stream idle; closed");
+                    let why = Status::unavailable(format!(
+                        "no batch for {} ms: the stream is closed (reconnect when there is data)",
+                        idle.as_millis()
+                    ));
+                    let _ = verdict_tx.send(Verdict::Fail(why)).await;
+                    break;
                 };
                 match msg {
                     Ok(Some(m)) => {
+                        if !counted {
+                            counted = true;
+                            counters.connected_workers.fetch_add(1, Relaxed);
+                        }
                         let v = reader.submit(m).await;
                         if verdict_tx.send(v).await.is_err() {
                             break;
@@ -307,11 +327,10 @@ impl Learner for LearnerService {
                     }
                 }
             }
-            reader
-                .shared
-                .counters
-                .connected_workers
-                .fetch_sub(1, Relaxed);
+            if counted {
+                counters.connected_workers.fetch_sub(1, Relaxed);
+            }
+            counters.open_streams.fetch_sub(1, Relaxed);
         });
         let writer = self.clone();
         let mut closing = self.closing.clone();

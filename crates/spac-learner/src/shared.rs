@@ -32,8 +32,10 @@ pub struct Counters {
     pub replacements: AtomicU64,
     /// Work items waiting for the training thread.
     pub queue_depth: AtomicU64,
-    /// Open transition streams.
+    /// Transition streams that have sent a batch and are still open.
     pub connected_workers: AtomicU64,
+    /// Transition streams open, with or without a batch yet.
+    pub open_streams: AtomicU64,
     /// Calls refused for want of a valid token (shared with the server's auth layer).
     pub auth_refused: Arc<spac_rpc::Refusals>,
 }
