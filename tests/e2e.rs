@@ -268,6 +268,7 @@ fn a_replacement_reaches_the_learner_both_workers_and_a_late_subscriber() {
             let s = lc
                 .standings(v1::StandingsRequest {
                     run_id: "repl".into(),
+                    ..Default::default()
                 })
                 .await
                 .map(|r| r.into_inner());

@@ -159,9 +159,13 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
     // records no episode and replaces nobody.
     let standings = || {
         crate::util::rt()
-            .block_on(spac_league::client::standings(
+            .block_on(spac_league::client::standings_page(
                 &league.addr,
-                "pk",
+                spac_proto::v1::StandingsRequest {
+                    run_id: "pk".into(),
+                    max_ratings: 10_000,
+                    ..Default::default()
+                },
                 &Default::default(),
             ))
             .unwrap()

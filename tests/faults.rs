@@ -477,7 +477,12 @@ fn kill_9_of_the_league_mid_reports_keeps_every_ack_once_and_watchers_resume_wit
             }
             s
         };
-        let req = || v1::StandingsRequest { run_id: run.into() };
+        let req = || v1::StandingsRequest {
+            run_id: run.into(),
+            max_ratings: 10_000,
+            max_history: 10_000,
+            ..Default::default()
+        };
         let crashed = strip(c.standings(req()).await.unwrap().into_inner());
         let want = strip(r.standings(req()).await.unwrap().into_inner());
         assert_eq!(crashed, want, "the crash changed what the league decided");

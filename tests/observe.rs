@@ -302,6 +302,7 @@ fn every_role_exports_moving_metrics_the_dashboard_uses_and_logs_json_with_conte
         let r = LeagueClient::new(ch)
             .standings(v1::StandingsRequest {
                 run_id: "no-such-run".into(),
+                ..Default::default()
             })
             .await;
         assert_eq!(r.unwrap_err().code(), tonic::Code::NotFound);

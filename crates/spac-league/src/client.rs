@@ -13,17 +13,29 @@ use crate::LeagueError;
 /// Ratings shown by [`format_standings`].
 const TOP_RATINGS: usize = 10;
 
-/// The standings of `run_id` from the league at `addr` (`host:port` or a URL).
+/// The standings of `run_id` from the league at `addr` (`host:port` or a URL): the league's
+/// default page (the best 50 ratings, the last 20 replacements, the totals).
 pub async fn standings(
     addr: &str,
     run_id: &str,
     net: &NetConfig,
 ) -> Result<v1::StandingsResponse, LeagueError> {
+    let req = v1::StandingsRequest {
+        run_id: run_id.to_string(),
+        ..Default::default()
+    };
+    standings_page(addr, req, net).await
+}
+
+/// The standings page `req` asks for.
+pub async fn standings_page(
+    addr: &str,
+    req: v1::StandingsRequest,
+    net: &NetConfig,
+) -> Result<v1::StandingsResponse, LeagueError> {
     let mut client = LeagueClient::new(spac_rpc::connect(addr, net).await?)
         .max_decoding_message_size(net.max_message_bytes);
-    let mut req = tonic::Request::new(v1::StandingsRequest {
-        run_id: run_id.to_string(),
-    });
+    let mut req = tonic::Request::new(req);
     req.set_timeout(net.call_timeout());
     Ok(client.standings(req).await?.into_inner())
 }
@@ -97,8 +109,9 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
             short(&r.content_hash)
         );
     }
-    if s.ratings.len() > TOP_RATINGS {
-        let _ = writeln!(out, "  ... {} more", s.ratings.len() - TOP_RATINGS);
+    let total = (s.total_ratings as usize).max(s.ratings.len());
+    if total > TOP_RATINGS {
+        let _ = writeln!(out, "  ... {} more", total - TOP_RATINGS);
     }
     if s.ratings.iter().any(|r| r.content_hash.is_empty()) {
         out.push_str(
@@ -109,6 +122,13 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
     if s.history.is_empty() {
         out.push_str("\nno replacements yet\n");
     } else {
+        let earlier = (s.total_replacements as usize).saturating_sub(s.history.len());
+        if earlier > 0 {
+            let _ = writeln!(
+                out,
+                "\n{earlier} earlier replacements not shown (`spac league history` lists them all)"
+            );
+        }
         let _ = writeln!(
             out,
             "\n{:>4} {:>9} {:>6} {:>5} {:>9} {:>8}  winner's newest stored snapshot then",

@@ -51,7 +51,15 @@ const RATING_QUERY: &str = "SELECT r.side, r.version, r.elo, r.games, r.wins, r.
       COALESCE(s.hash, '')
     FROM ratings r LEFT JOIN snapshots s
       ON s.run_id = r.run_id AND s.version = r.version AND s.side = r.side
-    WHERE r.run_id = ?1 ORDER BY r.elo DESC, r.version DESC";
+    WHERE r.run_id = ?1 AND (?2 = 0 OR s.hash IS NOT NULL)
+    ORDER BY r.elo DESC, r.version DESC LIMIT ?3 OFFSET ?4";
+
+/// Ratings in a page at most, and replacements (defaults when a request says 0).
+pub(crate) const MAX_PAGE: u32 = 10_000;
+/// Ratings in a page when the request does not say.
+pub(crate) const DEFAULT_RATINGS: u32 = 50;
+/// Replacements in a page when the request does not say.
+pub(crate) const DEFAULT_HISTORY: u32 = 20;
 
 /// The rating of (side, version) of a run, if rated.
 pub(crate) fn rating(
@@ -86,14 +94,6 @@ fn rating_row(r: &Row<'_>) -> rusqlite::Result<v1::Rating> {
     })
 }
 
-/// The champion among ratings sorted best first: the best with a snapshot, else the best.
-fn champion(ratings: &[v1::Rating]) -> Option<&v1::Rating> {
-    ratings
-        .iter()
-        .find(|r| !r.content_hash.is_empty())
-        .or_else(|| ratings.first())
-}
-
 impl Store {
     /// Replacements of a run with a sequence above `after`, in order.
     pub(crate) fn events_after(
@@ -114,14 +114,59 @@ impl Store {
     }
 
     /// Everything a `StandingsResponse` holds.
-    pub(crate) fn standings(&self, run_id: &str) -> Result<v1::StandingsResponse, LeagueError> {
+    pub(crate) fn standings(
+        &self,
+        req: &v1::StandingsRequest,
+    ) -> Result<v1::StandingsResponse, LeagueError> {
+        let run_id = req.run_id.as_str();
         let run = self.run(run_id)?;
+        let page = |n: u32, default: u32| i64::from(if n == 0 { default } else { n.min(MAX_PAGE) });
+        let (limit, offset) = (
+            page(req.max_ratings, DEFAULT_RATINGS),
+            i64::from(req.ratings_offset),
+        );
+        let stored = i64::from(req.stored_only);
         let ratings = self
             .conn
             .prepare_cached(RATING_QUERY)?
-            .query_map(params![run_id], rating_row)?
+            .query_map(params![run_id, stored, limit, offset], rating_row)?
             .collect::<Result<Vec<_>, _>>()?;
-        let history = self.events_after(run_id, 0)?;
+        let total_ratings: i64 = self.conn.query_row(
+            "SELECT COUNT(*) FROM ratings r WHERE r.run_id = ?1 AND (?2 = 0 OR EXISTS (SELECT 1
+               FROM snapshots s WHERE s.run_id = r.run_id AND s.version = r.version
+               AND s.side = r.side))",
+            params![run_id, stored],
+            |r| r.get(0),
+        )?;
+        // The champion over every rating, not only this page's.
+        let best = self
+            .conn
+            .prepare_cached(RATING_QUERY)?
+            .query_map(params![run_id, 1, 1, 0], rating_row)?
+            .next()
+            .transpose()?;
+        let champion = match best {
+            Some(b) => Some(b),
+            None => self
+                .conn
+                .prepare_cached(RATING_QUERY)?
+                .query_map(params![run_id, 0, 1, 0], rating_row)?
+                .next()
+                .transpose()?,
+        };
+        let total_replacements: i64 = self.conn.query_row(
+            "SELECT COUNT(*) FROM replacements WHERE run_id = ?1",
+            params![run_id],
+            |r| r.get(0),
+        )?;
+        let keep = page(req.max_history, DEFAULT_HISTORY);
+        let history = self.events_after(run_id, (total_replacements - keep).max(0) as u64)?;
+        let shown = offset + ratings.len() as i64;
+        let next_ratings_offset = if shown < total_ratings {
+            u32::try_from(shown).unwrap_or(0)
+        } else {
+            0
+        };
         let mut side_wins = vec![0u64; 2];
         let mut draws = 0;
         let mut stmt = self.conn.prepare_cached(
@@ -148,12 +193,15 @@ impl Store {
             episodes: run.episodes,
             leader: spac_proto::side_to_wire(leader) as i32,
             leader_margin: lead.abs(),
-            champion: champion(&ratings).cloned(),
+            champion,
             ratings,
             history,
             side_wins,
             draws,
             window_means: means.to_vec(),
+            total_ratings: total_ratings as u64,
+            total_replacements: total_replacements as u64,
+            next_ratings_offset,
         })
     }
 

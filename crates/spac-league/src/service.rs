@@ -213,9 +213,9 @@ impl League for LeagueService {
         &self,
         request: Request<v1::StandingsRequest>,
     ) -> Result<Response<v1::StandingsResponse>, Status> {
-        let run_id = request.into_inner().run_id;
+        let req = request.into_inner();
         Ok(Response::new(
-            self.with_store(move |s| s.standings(&run_id)).await?,
+            self.with_store(move |s| s.standings(&req)).await?,
         ))
     }
 

@@ -89,7 +89,12 @@ async fn register(c: &mut LeagueClient<Channel>) {
 
 async fn standings(c: &mut LeagueClient<Channel>) -> v1::StandingsResponse {
     let mut s = c
-        .standings(v1::StandingsRequest { run_id: "r".into() })
+        .standings(v1::StandingsRequest {
+            run_id: "r".into(),
+            max_ratings: 10_000,
+            max_history: 10_000,
+            ..Default::default()
+        })
         .await
         .unwrap()
         .into_inner();

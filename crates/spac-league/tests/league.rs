@@ -110,7 +110,10 @@ async fn a_repeated_report_is_acknowledged_but_not_applied_twice() {
     assert!(retry.duplicate);
     assert_eq!(retry.replacement, Some(ev));
     let s = c
-        .standings(v1::StandingsRequest { run_id: "r".into() })
+        .standings(v1::StandingsRequest {
+            run_id: "r".into(),
+            ..Default::default()
+        })
         .await
         .unwrap()
         .into_inner();
@@ -137,7 +140,10 @@ async fn standings_ratings_and_policies() {
     // A draw (equal returns).
     report(&mut c, result("r", 2, 0.5, 0.5, [0, 1])).await;
     let s = c
-        .standings(v1::StandingsRequest { run_id: "r".into() })
+        .standings(v1::StandingsRequest {
+            run_id: "r".into(),
+            ..Default::default()
+        })
         .await
         .unwrap()
         .into_inner();
@@ -202,7 +208,10 @@ async fn standings_ratings_and_policies() {
     // Side 1 loses a replacement; its next version starts at the winner's rating.
     report(&mut c, result("r", 3, 3.0, 0.0, [0, 1])).await;
     let s = c
-        .standings(v1::StandingsRequest { run_id: "r".into() })
+        .standings(v1::StandingsRequest {
+            run_id: "r".into(),
+            ..Default::default()
+        })
         .await
         .unwrap()
         .into_inner();
@@ -210,7 +219,10 @@ async fn standings_ratings_and_policies() {
     let winner_elo = s.ratings.iter().find(|r| r.side == 0).unwrap().elo;
     report(&mut c, result("r", 4, 0.0, 0.0, [0, 2])).await;
     let s = c
-        .standings(v1::StandingsRequest { run_id: "r".into() })
+        .standings(v1::StandingsRequest {
+            run_id: "r".into(),
+            ..Default::default()
+        })
         .await
         .unwrap()
         .into_inner();
@@ -258,7 +270,10 @@ async fn acknowledged_state_survives_a_restart_and_the_window_continues() {
         .await
     });
     let before = c
-        .standings(v1::StandingsRequest { run_id: "r".into() })
+        .standings(v1::StandingsRequest {
+            run_id: "r".into(),
+            ..Default::default()
+        })
         .await
         .unwrap()
         .into_inner();
@@ -270,7 +285,10 @@ async fn acknowledged_state_survives_a_restart_and_the_window_continues() {
     let again = register(&mut c, "r", 4, 1.0).await;
     assert_eq!((again.created, again.last_sequence), (false, 1));
     let after = c
-        .standings(v1::StandingsRequest { run_id: "r".into() })
+        .standings(v1::StandingsRequest {
+            run_id: "r".into(),
+            ..Default::default()
+        })
         .await
         .unwrap()
         .into_inner();
@@ -348,14 +366,81 @@ async fn a_replacement_names_the_version_its_hash_belongs_to() {
     let mut all = watch(&mut c, "r", 0).await;
     assert_eq!(next(&mut all).await, ev);
     let text = client::format_standings(
-        &c.standings(v1::StandingsRequest { run_id: "r".into() })
-            .await
-            .unwrap()
-            .into_inner(),
+        &c.standings(v1::StandingsRequest {
+            run_id: "r".into(),
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner(),
     );
     assert!(
         text.contains("v2 ") && text.contains("(v6 was not stored)"),
         "{text}"
     );
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn standings_come_in_pages_with_totals_and_the_champion_over_all_of_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&dir.path().join("league.db")).await;
+    let mut c = connect(&server.addr).await;
+    register(&mut c, "r", 2, 1.0).await;
+    // 100 reports, each with fresh versions (200 rated versions); side 0 wins them all, so a
+    // replacement every two reports (50). Every 10th side-0 version is stored.
+    for id in 1..=100u64 {
+        let (v0, v1) = (2 * id, 2 * id + 1);
+        if id % 10 == 0 {
+            publish(&mut c, snapshot("r", Side::Zero, v0, id as f32))
+                .await
+                .unwrap();
+        }
+        report(&mut c, result("r", id, 2.0, 0.0, [v0, v1])).await;
+    }
+    let page = |max_ratings, ratings_offset, stored_only| v1::StandingsRequest {
+        run_id: "r".into(),
+        max_ratings,
+        ratings_offset,
+        stored_only,
+        ..Default::default()
+    };
+    let s = c.standings(page(0, 0, false)).await.unwrap().into_inner();
+    assert_eq!((s.ratings.len(), s.history.len()), (50, 20));
+    assert_eq!((s.total_ratings, s.total_replacements), (200, 50));
+    assert_eq!(s.next_ratings_offset, 50);
+    // The last 20 replacements, in order.
+    let seqs: Vec<u64> = s.history.iter().map(|e| e.sequence).collect();
+    assert_eq!(seqs, (31..=50).collect::<Vec<_>>());
+    // The champion is the best stored version over every rating, wherever it ranks.
+    let champ = s.champion.clone().unwrap();
+    assert!(!champ.content_hash.is_empty(), "{champ:?}");
+    let stored = c.standings(page(1000, 0, true)).await.unwrap().into_inner();
+    assert_eq!(stored.total_ratings, 10);
+    assert!(stored.ratings.iter().all(|r| !r.content_hash.is_empty()));
+    assert_eq!(stored.ratings[0], champ);
+    // Paging visits every rating once, best first.
+    let mut seen = Vec::new();
+    let mut offset = 0;
+    loop {
+        let p = c
+            .standings(page(64, offset, false))
+            .await
+            .unwrap()
+            .into_inner();
+        seen.extend(p.ratings.iter().map(|r| (r.side, r.version)));
+        if p.next_ratings_offset == 0 {
+            break;
+        }
+        offset = p.next_ratings_offset;
+    }
+    let mut unique = seen.clone();
+    unique.sort();
+    unique.dedup();
+    assert_eq!((seen.len(), unique.len()), (200, 200));
+    // The default page stays small however long the run.
+    let bytes = prost::Message::encoded_len(&s);
+    eprintln!("default standings page: {bytes} bytes for 200 ratings and 50 replacements");
+    assert!(bytes < 16_000, "{bytes}");
     server.stop().await;
 }

@@ -31,10 +31,13 @@ async fn rate(
 }
 
 async fn standings(c: &mut LeagueClient<Channel>, run: &str) -> v1::StandingsResponse {
-    c.standings(v1::StandingsRequest { run_id: run.into() })
-        .await
-        .unwrap()
-        .into_inner()
+    c.standings(v1::StandingsRequest {
+        run_id: run.into(),
+        ..Default::default()
+    })
+    .await
+    .unwrap()
+    .into_inner()
 }
 
 fn close(a: f64, b: f64) -> bool {

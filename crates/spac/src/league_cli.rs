@@ -130,7 +130,14 @@ fn tournament(
     let net = crate::roles::client_net();
     let rt = crate::roles::runtime(1)?;
     let (mut c, mut entrants) = rt.block_on(async {
-        let s = spac_league::client::standings(addr, run, &net).await?;
+        // The best versions whose weights are stored: the ones a tournament can load.
+        let stored = v1::StandingsRequest {
+            run_id: run.to_string(),
+            stored_only: true,
+            max_ratings: u32::try_from(top).unwrap_or(u32::MAX),
+            ..Default::default()
+        };
+        let s = spac_league::client::standings_page(addr, stored, &net).await?;
         let mut c = v1::league_client::LeagueClient::new(spac_rpc::connect(addr, &net).await?)
             .max_decoding_message_size(net.max_message_bytes);
         let mut out = Vec::new();
@@ -213,7 +220,13 @@ fn tournament(
         let (evaluator, games, reports, now) = rt.block_on(async {
             let (evaluator, games, reports) =
                 report_pairs(&mut c, run, &entrants, &pairs, &net).await?;
-            let now = spac_league::client::standings(addr, run, &net).await?;
+            let all_stored = v1::StandingsRequest {
+                run_id: run.to_string(),
+                stored_only: true,
+                max_ratings: u32::MAX,
+                ..Default::default()
+            };
+            let now = spac_league::client::standings_page(addr, all_stored, &net).await?;
             anyhow::Ok((evaluator, games, reports, now))
         })?;
         for e in &mut entrants {
@@ -286,16 +299,22 @@ fn tournament(
 async fn standings_of(
     a: &crate::cli::QueryArgs,
     net: &spac_rpc::NetConfig,
+    max_history: u32,
 ) -> anyhow::Result<v1::StandingsResponse> {
     let run = a.run_id()?;
+    let req = v1::StandingsRequest {
+        run_id: run.clone(),
+        max_history,
+        ..Default::default()
+    };
     let Some(db) = &a.db else {
-        return spac_league::client::standings(&a.addr, &run, net)
+        return spac_league::client::standings_page(&a.addr, req, net)
             .await
             .map_err(|e| explain(e, &a.addr, &run));
     };
     anyhow::ensure!(db.is_file(), "league database {} not found", db.display());
     let (addr, tx, server) = crate::eval::local_league(db.clone()).await?;
-    let s = spac_league::client::standings(&addr.to_string(), &run, net).await;
+    let s = spac_league::client::standings_page(&addr.to_string(), req, net).await;
     let _ = tx.send(());
     let _ = server.await;
     s.map_err(|e| explain(e, &db.display().to_string(), &run))
@@ -339,11 +358,12 @@ pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
     crate::roles::runtime(1)?.block_on(async move {
         match q {
             LeagueQuery::Standings(a) => {
-                let s = standings_of(&a, &net).await?;
+                let s = standings_of(&a, &net, 0).await?;
                 print!("{}", spac_league::client::format_standings(&s));
             }
             LeagueQuery::History(a) => {
-                let s = standings_of(&a, &net).await?;
+                // Every replacement (the league pages at 10,000).
+                let s = standings_of(&a, &net, u32::MAX).await?;
                 if s.history.is_empty() {
                     println!(
                         "run {}: no replacements yet ({} episodes)",

@@ -656,6 +656,7 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
             rpc_wait,
             league_client.standings(v1::StandingsRequest {
                 run_id: cfg.run_id.clone(),
+                ..Default::default()
             }),
         )
         .await
@@ -755,6 +756,7 @@ async fn run(cfg: TrainConfig, dir: PathBuf, no_progress: bool) -> anyhow::Resul
     let standings = league_client
         .standings(v1::StandingsRequest {
             run_id: cfg.run_id.clone(),
+            ..Default::default()
         })
         .await?
         .into_inner();
