@@ -405,3 +405,160 @@ fn idle_streams_are_not_workers_are_closed_and_are_capped() {
         assert_eq!(st.connected_workers, 1, "{st:?}");
     });
 }
+
+/// A size-limited tmpfs mounted for a test, unmounted when dropped.
+struct SmallDisk {
+    path: std::path::PathBuf,
+}
+
+impl SmallDisk {
+    /// `None` (with the reason printed) where the test cannot mount one (not root, no tmpfs).
+    fn mount(dir: &std::path::Path, size: &str) -> Option<SmallDisk> {
+        let path = dir.join("disk");
+        std::fs::create_dir_all(&path).unwrap();
+        let o = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&path)
+            .output();
+        match o {
+            Ok(o) if o.status.success() => Some(SmallDisk { path }),
+            Ok(o) => {
+                eprintln!(
+                    "SKIPPED: cannot mount a {size} tmpfs (needs root): {}",
+                    String::from_utf8_lossy(&o.stderr).trim()
+                );
+                None
+            }
+            Err(e) => {
+                eprintln!("SKIPPED: no mount command: {e}");
+                None
+            }
+        }
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount")
+            .arg(&self.path)
+            .status();
+    }
+}
+
+#[test]
+fn a_full_disk_makes_the_league_unavailable_not_broken_and_it_recovers() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(disk) = SmallDisk::mount(dir.path(), "2m") else {
+        return;
+    };
+    // Ballast that the test deletes to free the disk again.
+    let ballast = disk.path.join("ballast");
+    std::fs::write(&ballast, vec![7u8; 700 << 10]).unwrap();
+    let mut league = Proc::start(
+        &[
+            "league",
+            "--addr",
+            "127.0.0.1:0",
+            "--db",
+            disk.path.join("league.db").to_str().unwrap(),
+        ],
+        "warn",
+    );
+    let run = "full";
+    rt().block_on(async {
+        let net = spac_rpc::NetConfig::default();
+        let mut c = spac_proto::v1::league_client::LeagueClient::new(
+            spac_rpc::connect_with_backoff(&league.addr, &net, WAIT)
+                .await
+                .unwrap(),
+        );
+        c.register_run(v1::RegisterRunRequest {
+            run_id: run.into(),
+            game: "push".into(),
+            algo: "spac-ddpg".into(),
+            rule: Some(v1::ReplacementRule {
+                window: 10,
+                margin: 1.0,
+                enabled: true,
+            }),
+        })
+        .await
+        .unwrap();
+        let spec = spac_env::GameKind::Push.spec();
+        let trainer = spac_model::new_trainer(
+            spac_model::Algo::SpacDdpg,
+            &spec,
+            &spac_model::AlgoConfig::default(),
+            0,
+        )
+        .unwrap();
+        let publish = |v: u64| {
+            let snap = trainer.snapshot(0, spac_core::PolicyVersion(v)).unwrap();
+            v1::PublishPolicyRequest {
+                snapshot: Some(
+                    spac_proto::snapshot_to_wire(run, spac_core::Side::Zero, &snap, v, v).unwrap(),
+                ),
+            }
+        };
+        // Fill the disk.
+        let mut v = 0;
+        let failure = loop {
+            v += 1;
+            assert!(v < 5_000, "the disk never filled");
+            match c.publish_policy(publish(v)).await {
+                Ok(_) => {}
+                Err(e) => break e,
+            }
+        };
+        eprintln!(
+            "disk full after {v} snapshots: {:?} {}",
+            failure.code(),
+            failure.message()
+        );
+        assert_eq!(failure.code(), tonic::Code::Unavailable, "{failure:?}");
+        assert!(failure.message().contains("disk full"), "{failure:?}");
+        assert_eq!(
+            crate::util::health(&league.addr, "spac.v1.League").await,
+            2,
+            "NOT_SERVING while it cannot write"
+        );
+        // Reads still work.
+        c.standings(v1::StandingsRequest {
+            run_id: run.into(),
+            ..Default::default()
+        })
+        .await
+        .unwrap();
+        // Space again: the next write succeeds and health comes back.
+        std::fs::remove_file(&ballast).unwrap();
+        let t0 = Instant::now();
+        let mut retried = 0;
+        loop {
+            match c.publish_policy(publish(v)).await {
+                Ok(_) => break,
+                Err(e) => {
+                    assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
+                    assert!(t0.elapsed() < WAIT, "no recovery: {e:?}");
+                    retried += 1;
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+            }
+        }
+        assert_eq!(crate::util::health(&league.addr, "spac.v1.League").await, 1);
+        eprintln!(
+            "recovered {:.2} s after the disk freed ({retried} retries)",
+            t0.elapsed().as_secs_f64()
+        );
+        // Nothing acknowledged was lost.
+        let p = c
+            .get_policy(v1::GetPolicyRequest {
+                run_id: run.into(),
+                which: Some(v1::get_policy_request::Which::Version(1)),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(p.version, 1);
+    });
+    league.kill9();
+}

@@ -136,6 +136,18 @@ impl From<LeagueError> for tonic::Status {
     }
 }
 
+/// Whether a database error is the disk's (full, I/O, cannot open), which frees itself when
+/// space does, rather than the data's.
+pub(crate) fn storage_failure(e: &rusqlite::Error) -> bool {
+    use rusqlite::ErrorCode as C;
+    matches!(
+        e.sqlite_error_code(),
+        Some(
+            C::DiskFull | C::SystemIoFailure | C::CannotOpen | C::DatabaseBusy | C::DatabaseLocked
+        )
+    )
+}
+
 fn status_of(e: LeagueError) -> tonic::Status {
     {
         use tonic::Status;
@@ -148,6 +160,9 @@ fn status_of(e: LeagueError) -> tonic::Status {
             LeagueError::RunMismatch(_) => Status::failed_precondition(msg),
             LeagueError::SnapshotConflict(_) => Status::already_exists(msg),
             LeagueError::TooLarge { .. } => Status::resource_exhausted(msg),
+            LeagueError::Store(e) if storage_failure(&e) => Status::unavailable(format!(
+                "{msg} (the league cannot write: disk full or an I/O error; retry later)"
+            )),
             LeagueError::Store(_) | LeagueError::Internal(_) => Status::internal(msg),
             LeagueError::Rpc(_) | LeagueError::Transport(_) => Status::unavailable(msg),
             LeagueError::Status(s) => s,
@@ -189,6 +204,25 @@ where
             .max_encoding_message_size(cfg.net.max_message_bytes),
     );
     spac_rpc::set_status(&reporter, SERVICE_NAME, ServingStatus::Serving).await;
+    // NOT_SERVING while the database cannot be written (a full disk), SERVING once it can.
+    let mut writable = svc.writable();
+    let health = reporter.clone();
+    let mut closing = svc.closing();
+    tokio::spawn(async move {
+        loop {
+            tokio::select! {
+                r = writable.changed() => if r.is_err() { break },
+                _ = closing.wait_for(|c| *c) => break,
+            }
+            let ok = *writable.borrow_and_update();
+            let s = if ok {
+                ServingStatus::Serving
+            } else {
+                ServingStatus::NotServing
+            };
+            spac_rpc::set_status(&health, SERVICE_NAME, s).await;
+        }
+    });
     let status = reporter.clone();
     let signal = async move {
         shutdown.await;

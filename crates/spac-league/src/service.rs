@@ -37,6 +37,9 @@ struct Inner {
     events: broadcast::Sender<v1::ReplacementEvent>,
     closing: watch::Sender<bool>,
     max_snapshot_bytes: usize,
+    /// False from a write that failed for want of disk (or an I/O error) until one succeeds:
+    /// health is NOT_SERVING meanwhile.
+    writable: watch::Sender<bool>,
 }
 
 impl std::fmt::Debug for LeagueService {
@@ -107,12 +110,14 @@ impl LeagueService {
         let (events, _) = broadcast::channel(BROADCAST_CAPACITY);
         let store = Store::open(&cfg.db, cfg.elo_k, cfg.draw_margin, events.clone())?;
         let (closing, _) = watch::channel(false);
+        let (writable, _) = watch::channel(true);
         Ok(LeagueService {
             inner: Arc::new(Inner {
                 store: Arc::new(Mutex::new(store)),
                 events,
                 closing,
                 max_snapshot_bytes: cfg.max_snapshot_bytes,
+                writable,
             }),
         })
     }
@@ -121,6 +126,11 @@ impl LeagueService {
     /// waits for open streams, so the server calls this when it is asked to stop.
     pub fn close_streams(&self) {
         self.inner.closing.send_replace(true);
+    }
+
+    /// Follows whether the league is closing.
+    pub(crate) fn closing(&self) -> watch::Receiver<bool> {
+        self.inner.closing.subscribe()
     }
 
     async fn with_store<T, F>(&self, f: F) -> Result<T, LeagueError>
@@ -137,6 +147,37 @@ impl LeagueService {
         })
         .await
         .map_err(|e| LeagueError::Internal(format!("store task failed: {e}")))?
+    }
+
+    /// [`Self::with_store`] for a call that writes: a failure for want of disk turns health
+    /// NOT_SERVING (the caller gets UNAVAILABLE and retries), the next write that succeeds
+    /// turns it back.
+    async fn with_store_write<T, F>(&self, f: F) -> Result<T, LeagueError>
+    where
+        T: Send + 'static,
+        F: FnOnce(&mut Store) -> Result<T, LeagueError> + Send + 'static,
+    {
+        let r = self.with_store(f).await;
+        let w = &self.inner.writable;
+        match &r {
+            Err(LeagueError::Store(e)) if crate::storage_failure(e) => {
+                if w.send_if_modified(|ok| std::mem::replace(ok, false)) {
+                    tracing::error!(error = %e, "the league cannot write its database (disk full or I/O error): NOT_SERVING until a write succeeds");
+                }
+            }
+            Ok(_) => {
+                if w.send_if_modified(|ok| !std::mem::replace(ok, true)) {
+                    tracing::warn!("the league writes its database again: SERVING");
+                }
+            }
+            Err(_) => {}
+        }
+        r
+    }
+
+    /// Follows whether writes succeed (for the health status).
+    pub(crate) fn writable(&self) -> watch::Receiver<bool> {
+        self.inner.writable.subscribe()
     }
 }
 
@@ -155,7 +196,7 @@ impl League for LeagueService {
             .validate()
             .map_err(|e| LeagueError::InvalidArgument(format!("replacement rule: {e}")))?;
         let (created, last_sequence) = self
-            .with_store(move |s| s.register(&m.run_id, &m.game, &m.algo, rule))
+            .with_store_write(move |s| s.register(&m.run_id, &m.game, &m.algo, rule))
             .await?;
         Ok(Response::new(v1::RegisterRunResponse {
             created,
@@ -178,7 +219,7 @@ impl League for LeagueService {
             result,
             events: m.events,
         };
-        let reply = self.with_store(move |s| s.report(report)).await?;
+        let reply = self.with_store_write(move |s| s.report(report)).await?;
         Ok(Response::new(reply))
     }
 
@@ -248,7 +289,7 @@ impl League for LeagueService {
         .await
         .map_err(|e| LeagueError::Internal(format!("snapshot check failed: {e}")))??;
         Ok(Response::new(
-            self.with_store(move |s| s.publish(snap)).await?,
+            self.with_store_write(move |s| s.publish(snap)).await?,
         ))
     }
 
@@ -269,7 +310,8 @@ impl League for LeagueService {
     ) -> Result<Response<v1::ReportRatingsResponse>, Status> {
         let report = ratings_report(request.into_inner())?;
         Ok(Response::new(
-            self.with_store(move |s| s.report_ratings(report)).await?,
+            self.with_store_write(move |s| s.report_ratings(report))
+                .await?,
         ))
     }
 
