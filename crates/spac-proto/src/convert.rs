@@ -94,11 +94,54 @@ pub fn match_result_from_wire(m: &v1::ReportResultRequest) -> Result<MatchResult
             why: format!("{r} is not a plausible episode return"),
         });
     }
+    if let Some(e) = &m.events {
+        check_events(e, m.length)?;
+    }
     Ok(MatchResult {
         returns: [returns[0] as f32, returns[1] as f32],
         versions: [PolicyVersion(versions[0]), PolicyVersion(versions[1])],
         length: m.length,
     })
+}
+
+/// Events a step can produce at most, per counter (hits of every player, a bounce or two):
+/// generous for every game, and what keeps a report's events from growing without bound.
+pub const MAX_EVENTS_PER_STEP: u64 = 16;
+
+/// An episode's events: one count per side (at most two entries per repeated field), each
+/// count at most [`MAX_EVENTS_PER_STEP`] per step of the episode.
+fn check_events(e: &v1::GameEvents, length: u32) -> Result<(), ProtoError> {
+    let limit = MAX_EVENTS_PER_STEP * u64::from(length.max(1));
+    for (field, v) in [
+        ("events.hits", &e.hits),
+        ("events.misses", &e.misses),
+        ("events.scores", &e.scores),
+    ] {
+        if v.len() > 2 {
+            return Err(ProtoError::Field {
+                field,
+                why: format!("one count per side, not {} entries", v.len()),
+            });
+        }
+        if let Some(n) = v.iter().find(|&&n| u64::from(n) > limit) {
+            return Err(ProtoError::Field {
+                field,
+                why: format!("{n} in an episode of {length} steps (at most {limit})"),
+            });
+        }
+    }
+    for (field, n) in [
+        ("events.wall_bounces", e.wall_bounces),
+        ("events.collisions", e.collisions),
+    ] {
+        if u64::from(n) > limit {
+            return Err(ProtoError::Field {
+                field,
+                why: format!("{n} in an episode of {length} steps (at most {limit})"),
+            });
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -127,6 +170,35 @@ mod tests {
         m.returns[1] = f64::NAN;
         assert!(match_result_from_wire(&m).is_err());
         m.returns = vec![1.0];
+        assert!(match_result_from_wire(&m).is_err());
+    }
+
+    #[test]
+    fn events_are_bounded_by_the_episode() {
+        let mut m = v1::ReportResultRequest {
+            returns: vec![1.0, -1.0],
+            versions: vec![3, 4],
+            length: 25,
+            events: Some(v1::GameEvents {
+                hits: vec![3, 5],
+                scores: vec![1, 0],
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        match_result_from_wire(&m).unwrap();
+        // 16 MiB of hits, the attack of issue 14: refused.
+        m.events.as_mut().unwrap().hits = vec![1; 4 << 20];
+        let e = match_result_from_wire(&m).unwrap_err().to_string();
+        assert!(
+            e.contains("events.hits") && e.contains("one count per side"),
+            "{e}"
+        );
+        m.events.as_mut().unwrap().hits = vec![0, 25 * 16 + 1];
+        assert!(match_result_from_wire(&m).is_err());
+        m.events.as_mut().unwrap().hits = vec![0, 25 * 16];
+        match_result_from_wire(&m).unwrap();
+        m.events.as_mut().unwrap().wall_bounces = 1_000_000;
         assert!(match_result_from_wire(&m).is_err());
     }
 }
