@@ -20,7 +20,7 @@ use crate::util::{Proc, rt};
 
 const WAIT: Duration = Duration::from_secs(60);
 
-async fn learner_client(addr: &str) -> LearnerClient<Channel> {
+pub(crate) async fn learner_client(addr: &str) -> LearnerClient<Channel> {
     let net = spac_rpc::NetConfig::default();
     LearnerClient::new(
         spac_rpc::connect_with_backoff(addr, &net, Duration::from_secs(30))
@@ -39,7 +39,7 @@ async fn league_client(addr: &str) -> LeagueClient<Channel> {
     )
 }
 
-async fn status(c: &mut LearnerClient<Channel>, run: &str) -> v1::LearnerStatus {
+pub(crate) async fn status(c: &mut LearnerClient<Channel>, run: &str) -> v1::LearnerStatus {
     c.status(v1::LearnerStatusRequest { run_id: run.into() })
         .await
         .unwrap()
@@ -47,7 +47,7 @@ async fn status(c: &mut LearnerClient<Channel>, run: &str) -> v1::LearnerStatus 
 }
 
 /// Polls `status` until `done` holds (panics after `limit` with the last status).
-async fn wait_status(
+pub(crate) async fn wait_status(
     c: &mut LearnerClient<Channel>,
     run: &str,
     limit: Duration,

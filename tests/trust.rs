@@ -8,42 +8,10 @@ use spac_proto::v1;
 use spac_proto::v1::learner_client::LearnerClient;
 use spac_rpc::Channel;
 
+use crate::faults::{learner_client, status, wait_status};
 use crate::util::{Proc, rt};
 
 const WAIT: Duration = Duration::from_secs(60);
-
-async fn learner_client(addr: &str) -> LearnerClient<Channel> {
-    let net = spac_rpc::NetConfig::default();
-    LearnerClient::new(
-        spac_rpc::connect_with_backoff(addr, &net, Duration::from_secs(30))
-            .await
-            .unwrap(),
-    )
-}
-
-async fn status(c: &mut LearnerClient<Channel>, run: &str) -> v1::LearnerStatus {
-    c.status(v1::LearnerStatusRequest { run_id: run.into() })
-        .await
-        .unwrap()
-        .into_inner()
-}
-
-async fn wait_for(
-    c: &mut LearnerClient<Channel>,
-    run: &str,
-    what: &str,
-    done: impl Fn(&v1::LearnerStatus) -> bool,
-) -> v1::LearnerStatus {
-    let deadline = Instant::now() + WAIT;
-    loop {
-        let st = status(c, run).await;
-        if done(&st) {
-            return st;
-        }
-        assert!(Instant::now() < deadline, "{what}: {st:?}");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-}
 
 /// A valid push batch claiming `worker`'s id, in `session`, acting with the learner's current
 /// versions (so that it is ingested, not refused as stale).
@@ -95,7 +63,7 @@ fn a_batch_claiming_another_workers_id_cannot_silence_it() {
     );
     rt().block_on(async {
         let mut c = learner_client(&learner.addr).await;
-        let st = wait_for(&mut c, run, "the victim trains", |s| {
+        let st = wait_status(&mut c, run, WAIT, "the victim trains", |s| {
             s.batches_accepted >= 10
         })
         .await;
@@ -235,7 +203,7 @@ fn implausible_magnitudes_are_refused_before_they_reach_the_optimizer() {
             .unwrap()
             .into_inner();
         assert!(ack.accepted, "{ack:?}");
-        let st = wait_for(&mut c, run, "an update", |s| s.updates > 0).await;
+        let st = wait_status(&mut c, run, WAIT, "an update", |s| s.updates > 0).await;
         assert!(
             st.critic_loss.is_finite() && st.actor_loss.is_finite(),
             "{st:?}"
@@ -343,7 +311,7 @@ fn idle_streams_are_not_workers_are_closed_and_are_capped() {
     );
     rt().block_on(async {
         let mut c = learner_client(&learner.addr).await;
-        wait_for(&mut c, run, "the worker trains", |s| s.updates > 0).await;
+        wait_status(&mut c, run, WAIT, "the worker trains", |s| s.updates > 0).await;
         let rate = |c: &mut LearnerClient<Channel>| {
             let mut c = c.clone();
             async move {
