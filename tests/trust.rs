@@ -530,3 +530,74 @@ fn a_full_disk_makes_the_league_unavailable_not_broken_and_it_recovers() {
     });
     league.kill9();
 }
+
+#[test]
+fn a_learner_whose_checkpoints_fail_keeps_training_says_so_and_backs_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(disk) = SmallDisk::mount(dir.path(), "64k") else {
+        return;
+    };
+    let run = "ckfull";
+    let cfg = spac_learner::LearnerConfig {
+        run_id: run.into(),
+        game: "push".into(),
+        checkpoint_dir: Some(disk.path.join("ckpt")),
+        checkpoint_every: 20,
+        ..Default::default()
+    };
+    let path = dir.path().join("learner.toml");
+    std::fs::write(&path, toml::to_string(&cfg).unwrap()).unwrap();
+    let mut learner = Proc::start(
+        &[
+            "learner",
+            "--addr",
+            "127.0.0.1:0",
+            "--config",
+            path.to_str().unwrap(),
+        ],
+        "error",
+    );
+    let mut worker = Proc::start(
+        &[
+            "worker",
+            "--learner",
+            &learner.addr,
+            "--run-id",
+            run,
+            "--game",
+            "push",
+            "--envs",
+            "4",
+            "--worker-id",
+            "w",
+            "--seed",
+            "1",
+        ],
+        "warn",
+    );
+    rt().block_on(async {
+        let mut c = learner_client(&learner.addr).await;
+        let st = wait_status(&mut c, run, WAIT, "a failed checkpoint", |s| {
+            s.checkpoint_failures > 0
+        })
+        .await;
+        eprintln!("checkpoint error: {}", st.checkpoint_error);
+        assert!(!st.checkpoint_error.is_empty(), "{st:?}");
+        // Training goes on, and a failure is retried every checkpoint_every updates (per side),
+        // not on every update.
+        let later = wait_status(&mut c, run, WAIT, "more updates", |s| {
+            s.updates >= st.updates + 400
+        })
+        .await;
+        let per_side = (later.updates - st.updates) / 2;
+        let attempts = later.checkpoint_failures - st.checkpoint_failures;
+        eprintln!("{attempts} failed attempts over {per_side} updates per side");
+        assert!(
+            attempts <= per_side / 20 + 1,
+            "{attempts} attempts in {per_side} updates"
+        );
+        assert!(later.critic_loss.is_finite());
+    });
+    worker.kill9();
+    learner.kill9();
+}

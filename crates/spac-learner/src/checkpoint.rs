@@ -174,7 +174,11 @@ pub fn save(
     let tmp = root.join(format!(".tmp-{name}"));
     let fin = root.join(&name);
     fs::create_dir(&tmp).map_err(|e| io(&tmp, e))?;
-    trainer.save(&tmp)?;
+    // A failed write (a full disk) leaves no half-written directory behind.
+    if let Err(e) = trainer.save(&tmp) {
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(e.into());
+    }
     if let Err(e) = check_finite(&tmp) {
         let _ = fs::remove_dir_all(&tmp);
         return Err(e);

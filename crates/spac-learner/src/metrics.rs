@@ -26,6 +26,10 @@ pub(crate) fn describe() {
         "Batches refused, by reason: invalid (malformed, oversized, NaN), stale (policy version), dropped (queue full)"
     );
     describe_counter!(
+        "spac_learner_checkpoint_failures_total",
+        "Checkpoints that failed (full disk, I/O error, non-finite weights); retried after checkpoint_every updates"
+    );
+    describe_counter!(
         "spac_learner_updates_skipped_nonfinite_total",
         "Updates skipped because a loss or gradient was not finite (weights untouched)"
     );
@@ -108,6 +112,10 @@ pub(crate) fn export(s: &Shared) {
     counter(
         "spac_learner_updates_skipped_nonfinite_total",
         c.updates_skipped_nonfinite.load(Relaxed),
+    );
+    counter(
+        "spac_learner_checkpoint_failures_total",
+        c.checkpoint_failures.load(Relaxed),
     );
     counter(
         "spac_learner_replacements_total",

@@ -437,6 +437,8 @@ impl Learner for LearnerService {
             critic_loss,
             actor_loss,
             last_checkpoint: self.shared.last_checkpoint(),
+            checkpoint_failures: c.checkpoint_failures.load(Relaxed),
+            checkpoint_error: self.shared.checkpoint_error(),
             segment_steps: self.shared.segment_steps.unwrap_or(0) as u32,
             max_version_lag: self.cfg.max_version_lag,
             stochastic: self.shared.algo.is_ppo(),

@@ -36,6 +36,8 @@ pub struct Counters {
     pub connected_workers: AtomicU64,
     /// Transition streams open, with or without a batch yet.
     pub open_streams: AtomicU64,
+    /// Checkpoints that failed.
+    pub checkpoint_failures: AtomicU64,
     /// Calls refused for want of a valid token (shared with the server's auth layer).
     pub auth_refused: Arc<spac_rpc::Refusals>,
 }
@@ -65,6 +67,8 @@ pub struct Shared {
     board: watch::Sender<Arc<Board>>,
     losses: Mutex<(f32, f32)>,
     last_checkpoint: Mutex<String>,
+    /// The last checkpoint failure since the last success ("" if none).
+    checkpoint_error: Mutex<String>,
     evaluation: Mutex<Option<spac_model::Evaluation>>,
 }
 
@@ -80,6 +84,7 @@ impl Shared {
             board: watch::Sender::new(Arc::new(Board::default())),
             losses: Mutex::new((0.0, 0.0)),
             last_checkpoint: Mutex::new(String::new()),
+            checkpoint_error: Mutex::new(String::new()),
             evaluation: Mutex::new(None),
         }
     }
@@ -132,5 +137,21 @@ impl Shared {
         if let Ok(mut l) = self.last_checkpoint.lock() {
             *l = name.to_string();
         }
+        self.set_checkpoint_error("");
+    }
+
+    /// Records why the last checkpoint failed ("" after a success).
+    pub(crate) fn set_checkpoint_error(&self, e: &str) {
+        if let Ok(mut l) = self.checkpoint_error.lock() {
+            *l = e.to_string();
+        }
+    }
+
+    /// The last checkpoint failure since the last success ("" if none).
+    pub fn checkpoint_error(&self) -> String {
+        self.checkpoint_error
+            .lock()
+            .map(|l| l.clone())
+            .unwrap_or_default()
     }
 }

@@ -535,6 +535,11 @@ impl TrainLoop {
                         // Tried again after another `checkpoint_every` updates, not on every
                         // update (a full disk or non-finite weights do not heal at once).
                         self.last_checkpoint = u;
+                        self.shared
+                            .counters
+                            .checkpoint_failures
+                            .fetch_add(1, Relaxed);
+                        self.shared.set_checkpoint_error(&e.to_string());
                         tracing::error!(error = %e, "checkpoint failed; next attempt in checkpoint_every updates");
                     }
                 }
