@@ -99,7 +99,7 @@ fn league_proc(db: &Path, addr: &str) -> Proc {
     )
 }
 
-fn worker_args<'a>(learner: &'a str, run: &'a str, id: &'a str) -> Vec<&'a str> {
+pub(crate) fn worker_args<'a>(learner: &'a str, run: &'a str, id: &'a str) -> Vec<&'a str> {
     vec![
         "worker",
         "--learner",

@@ -8,7 +8,7 @@ use spac_proto::v1;
 use spac_proto::v1::learner_client::LearnerClient;
 use spac_rpc::Channel;
 
-use crate::faults::{learner_client, status, wait_status};
+use crate::faults::{learner_client, status, wait_status, worker_args};
 use crate::util::{Proc, rt};
 
 const WAIT: Duration = Duration::from_secs(60);
@@ -28,6 +28,18 @@ fn forged(
     t.encode()
 }
 
+/// Why a batch was refused: the call's error, or the message of a rejecting ack.
+fn refused(r: Result<tonic::Response<v1::BatchAck>, tonic::Status>) -> String {
+    match r {
+        Err(e) => e.message().to_string(),
+        Ok(a) => {
+            let a = a.into_inner();
+            assert!(!a.accepted, "accepted: {a:?}");
+            a.message
+        }
+    }
+}
+
 #[test]
 fn a_batch_claiming_another_workers_id_cannot_silence_it() {
     let run = "silence";
@@ -43,24 +55,7 @@ fn a_batch_claiming_another_workers_id_cannot_silence_it() {
         ],
         "warn",
     );
-    let _victim = Proc::start(
-        &[
-            "worker",
-            "--learner",
-            &learner.addr,
-            "--run-id",
-            run,
-            "--game",
-            "push",
-            "--envs",
-            "4",
-            "--worker-id",
-            "victim",
-            "--seed",
-            "1",
-        ],
-        "warn",
-    );
+    let _victim = Proc::start(&worker_args(&learner.addr, run, "7"), "warn");
     rt().block_on(async {
         let mut c = learner_client(&learner.addr).await;
         let st = wait_status(&mut c, run, WAIT, "the victim trains", |s| {
@@ -71,7 +66,7 @@ fn a_batch_claiming_another_workers_id_cannot_silence_it() {
         let ack = c
             .push_transitions(forged(
                 run,
-                "victim",
+                "7",
                 "attacker-session-0001",
                 u64::MAX,
                 &st.policy_versions,
@@ -115,27 +110,13 @@ fn a_batch_claiming_another_workers_id_cannot_silence_it() {
         let jump = c
             .push_transitions(forged(run, "x", s, 10 + (1 << 21), &versions))
             .await;
-        let msg = match jump {
-            Err(e) => e.message().to_string(),
-            Ok(a) => {
-                let a = a.into_inner();
-                assert!(!a.accepted, "{a:?}");
-                a.message
-            }
-        };
+        let msg = refused(jump);
         assert!(msg.contains("jumps") && msg.contains("ahead"), "{msg}");
         // No session: a clear error, not silent acceptance.
         let none = c
             .push_transitions(forged(run, "x", "", 11, &versions))
             .await;
-        let msg = match none {
-            Err(e) => e.message().to_string(),
-            Ok(a) => {
-                let a = a.into_inner();
-                assert!(!a.accepted, "{a:?}");
-                a.message
-            }
-        };
+        let msg = refused(none);
         assert!(msg.contains("session must be 16 to 64 bytes"), "{msg}");
     });
 }
@@ -169,14 +150,6 @@ fn implausible_magnitudes_are_refused_before_they_reach_the_optimizer() {
             t.log_probs = vec![-1.5; t.shape.player_len()];
             t.means = vec![0.3; t.shape.action_len()];
             t
-        };
-        let refused = |r: Result<tonic::Response<v1::BatchAck>, tonic::Status>| match r {
-            Err(e) => e.message().to_string(),
-            Ok(a) => {
-                let a = a.into_inner();
-                assert!(!a.accepted, "accepted: {a:?}");
-                a.message
-            }
         };
         // Finite, but the PPO ratio exp(new - old) of an old log-probability of -1e30 is not.
         let mut t = segment(1);
@@ -291,24 +264,7 @@ fn idle_streams_are_not_workers_are_closed_and_are_capped() {
         ],
         "warn",
     );
-    let _worker = Proc::start(
-        &[
-            "worker",
-            "--learner",
-            &learner.addr,
-            "--run-id",
-            run,
-            "--game",
-            "push",
-            "--envs",
-            "4",
-            "--worker-id",
-            "w",
-            "--seed",
-            "1",
-        ],
-        "warn",
-    );
+    let _worker = Proc::start(&worker_args(&learner.addr, run, "1"), "warn");
     rt().block_on(async {
         let mut c = learner_client(&learner.addr).await;
         wait_status(&mut c, run, WAIT, "the worker trains", |s| s.updates > 0).await;
@@ -557,24 +513,7 @@ fn a_learner_whose_checkpoints_fail_keeps_training_says_so_and_backs_off() {
         ],
         "error",
     );
-    let mut worker = Proc::start(
-        &[
-            "worker",
-            "--learner",
-            &learner.addr,
-            "--run-id",
-            run,
-            "--game",
-            "push",
-            "--envs",
-            "4",
-            "--worker-id",
-            "w",
-            "--seed",
-            "1",
-        ],
-        "warn",
-    );
+    let mut worker = Proc::start(&worker_args(&learner.addr, run, "1"), "warn");
     rt().block_on(async {
         let mut c = learner_client(&learner.addr).await;
         let st = wait_status(&mut c, run, WAIT, "a failed checkpoint", |s| {
