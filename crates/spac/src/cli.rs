@@ -28,14 +28,17 @@ pub struct Cli {
 
 impl Command {
     /// Whether the command serves or supervises processes for longer than one answer: a server
-    /// role, `train` (league, learner and workers as children) or `experiment`. Such commands
-    /// must not die of a closed stdout.
+    /// role, `train` (league, learner and workers as children), `experiment`, or `bench` (which
+    /// serves a league, a learner and workers in-process and scrapes their metrics over HTTP:
+    /// with SIGPIPE's default action a write to a socket its peer had closed killed it, about
+    /// one `bench e2e` in two). Such commands must not die of a closed pipe or socket.
     pub fn manages_processes(&self) -> bool {
         match self {
             Command::Train(_)
             | Command::Learner(_)
             | Command::Worker(_)
-            | Command::Experiment(_) => true,
+            | Command::Experiment(_)
+            | Command::Bench { .. } => true,
             Command::League(l) => l.query.is_none(),
             _ => false,
         }
