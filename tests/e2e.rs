@@ -218,6 +218,7 @@ fn a_replacement_reaches_the_learner_both_workers_and_a_late_subscriber() {
         window: 8,
         margin: 0.3,
         enabled: true,
+        min_workers: 2,
     };
     let lpath = dir.path().join("learner.toml");
     std::fs::write(&lpath, toml::to_string(&cfg).unwrap()).unwrap();

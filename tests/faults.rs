@@ -30,7 +30,7 @@ pub(crate) async fn learner_client(addr: &str) -> LearnerClient<Channel> {
     .max_encoding_message_size(64 << 20)
 }
 
-async fn league_client(addr: &str) -> LeagueClient<Channel> {
+pub(crate) async fn league_client(addr: &str) -> LeagueClient<Channel> {
     let net = spac_rpc::NetConfig::default();
     LeagueClient::new(
         spac_rpc::connect_with_backoff(addr, &net, Duration::from_secs(30))
@@ -92,7 +92,7 @@ fn versions_in(line: &str, key: &str) -> Vec<u64> {
         .collect()
 }
 
-fn league_proc(db: &Path, addr: &str) -> Proc {
+pub(crate) fn league_proc(db: &Path, addr: &str) -> Proc {
     Proc::start(
         &["league", "--addr", addr, "--db", db.to_str().unwrap()],
         "warn",
@@ -125,7 +125,7 @@ fn checkpoints(root: &Path) -> Vec<LearnerState> {
         .collect()
 }
 
-fn write_learner_config(dir: &Path, cfg: &spac_learner::LearnerConfig) -> PathBuf {
+pub(crate) fn write_learner_config(dir: &Path, cfg: &spac_learner::LearnerConfig) -> PathBuf {
     let p = dir.join("learner.toml");
     std::fs::write(&p, toml::to_string(cfg).unwrap()).unwrap();
     p
@@ -350,7 +350,11 @@ async fn register_league_run(c: &mut LeagueClient<Channel>, run: &str) {
             window: 4,
             margin: 1.0,
             enabled: true,
+            min_workers: 1,
         }),
+        bounds: None,
+        // These results name versions nobody published.
+        accept_unannounced_versions: true,
     })
     .await
     .unwrap();

@@ -378,11 +378,16 @@ fn a_full_disk_makes_the_league_unavailable_not_broken_and_it_recovers() {
     // Ballast that the test deletes to free the disk again.
     let ballast = disk.path.join("ballast");
     std::fs::write(&ballast, vec![7u8; 700 << 10]).unwrap();
+    // Keep every snapshot, so that publishing them fills the disk.
+    let lcfg = dir.path().join("league.toml");
+    std::fs::write(&lcfg, "[retention]\nsnapshots_last = 100000\n").unwrap();
     let mut league = Proc::start(
         &[
             "league",
             "--addr",
             "127.0.0.1:0",
+            "--config",
+            lcfg.to_str().unwrap(),
             "--db",
             disk.path.join("league.db").to_str().unwrap(),
         ],
@@ -404,7 +409,9 @@ fn a_full_disk_makes_the_league_unavailable_not_broken_and_it_recovers() {
                 window: 10,
                 margin: 1.0,
                 enabled: true,
+                min_workers: 1,
             }),
+            ..Default::default()
         })
         .await
         .unwrap();
@@ -539,4 +546,152 @@ fn a_learner_whose_checkpoints_fail_keeps_training_says_so_and_backs_off() {
     });
     worker.kill9();
     learner.kill9();
+}
+
+/// Issue 14 item 2 against real processes: a client holding the worker token cannot get
+/// results recorded for versions the learner never handed out, outside the game's bounds, or
+/// force a replacement with lies within them while other workers are active; the real workers'
+/// results keep being recorded and the refusals are counted per worker.
+#[test]
+fn reports_must_be_plausible_and_one_liar_cannot_force_a_replacement() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = "liar";
+    let league = crate::faults::league_proc(&dir.path().join("league.db"), "127.0.0.1:0");
+    // A margin honest push play does not reach over a window (a side's return is
+    // 25 x (d_other - 2 d_own): even an agent that flies off at full speed makes margins of
+    // a few hundred): any replacement would be the liar's doing.
+    let mut cfg = spac_learner::LearnerConfig {
+        run_id: run.into(),
+        game: "push".into(),
+        league: Some(league.addr.clone()),
+        ..Default::default()
+    };
+    cfg.replacement.margin = 600.0;
+    let lcfg = crate::faults::write_learner_config(dir.path(), &cfg);
+    let learner = Proc::start(
+        &[
+            "learner",
+            "--addr",
+            "127.0.0.1:0",
+            "--config",
+            lcfg.to_str().unwrap(),
+        ],
+        "warn",
+    );
+    let mut workers = Vec::new();
+    for id in ["7", "8"] {
+        let mut args = worker_args(&learner.addr, run, id);
+        args.extend(["--league", league.addr.as_str()]);
+        workers.push(Proc::start(&args, "warn"));
+    }
+    rt().block_on(async {
+        let mut c = crate::faults::league_client(&league.addr).await;
+        let standings = |c: &mut spac_proto::v1::league_client::LeagueClient<Channel>| {
+            let mut c = c.clone();
+            async move {
+                c.standings(v1::StandingsRequest {
+                    run_id: run.into(),
+                    ..Default::default()
+                })
+                .await
+                .unwrap()
+                .into_inner()
+            }
+        };
+        let t0 = Instant::now();
+        let before = loop {
+            let st = c
+                .standings(v1::StandingsRequest {
+                    run_id: run.into(),
+                    ..Default::default()
+                })
+                .await;
+            match st {
+                Ok(st) if st.get_ref().episodes >= 40 => break st.into_inner(),
+                // Not registered yet, or too few results.
+                Ok(_) => {}
+                Err(e) => assert_eq!(e.code(), tonic::Code::NotFound, "{e:?}"),
+            }
+            assert!(t0.elapsed() < WAIT, "the workers' results are recorded");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        let mut lc = crate::faults::learner_client(&learner.addr).await;
+        let real = status(&mut lc, run).await.policy_versions;
+        let lie = |id: u64, returns: [f64; 2], versions: [u64; 2]| v1::ReportResultRequest {
+            run_id: run.into(),
+            worker_id: "liar".into(),
+            report_id: id,
+            returns: returns.to_vec(),
+            versions: versions.to_vec(),
+            length: 25,
+            events: None,
+        };
+        let mut refused = 0;
+        // Versions nobody published: a far one, the largest, and the real ones' sides swapped.
+        for (id, v) in [
+            (1, [1_000_000, 1_000_001]),
+            (2, [i64::MAX as u64, real[1]]),
+            (3, [real[1], real[0]]),
+        ] {
+            let e = c.report_result(lie(id, [1.0, 0.0], v)).await.unwrap_err();
+            assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{v:?}: {e:?}");
+            refused += 1;
+        }
+        // Outside push's bounds.
+        let e = c
+            .report_result(lie(4, [1e9, -1e9], [real[0], real[1]]))
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        refused += 1;
+        // Lies within the bounds, 300 of them: side 0 wins by over 1,100 every time. Without
+        // the guard one of them would replace (the window's mean margin would be far above
+        // 600).
+        let [lo, hi] = spac_env::GameKind::Push.spec().return_bounds;
+        let (r0, r1) = (f64::from(hi) * 0.9, f64::from(lo) * 0.9);
+        assert!(r0 - r1 > 1_100.0);
+        let mut forced = 0;
+        for id in 100..400 {
+            let r = c.report_result(lie(id, [r0, r1], [real[0], real[1]])).await;
+            match r {
+                Ok(r) => forced += usize::from(r.into_inner().replacement.is_some()),
+                // The learner published newer versions meanwhile: fine, still not recorded.
+                Err(e) => {
+                    assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+                    refused += 1;
+                }
+            }
+        }
+        let after = standings(&mut c).await;
+        eprintln!(
+            "episodes {} -> {}, replacements {} -> {}, refused {} (liar: {:?})",
+            before.episodes,
+            after.episodes,
+            before.total_replacements,
+            after.total_replacements,
+            after.refused_reports,
+            after
+                .refused_by_worker
+                .iter()
+                .find(|r| r.worker_id == "liar")
+        );
+        assert_eq!(forced, 0, "a lying worker forced a replacement");
+        let liar = after
+            .refused_by_worker
+            .iter()
+            .find(|r| r.worker_id == "liar")
+            .expect("the liar's refusals are listed");
+        assert_eq!(liar.count, refused);
+        // The real workers' results are still recorded.
+        let t1 = Instant::now();
+        loop {
+            let st = standings(&mut c).await;
+            if st.episodes >= after.episodes + 20 {
+                break;
+            }
+            assert!(t1.elapsed() < WAIT, "real results after the attack: {st:?}");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    });
+    drop(workers);
 }

@@ -20,6 +20,10 @@ pub struct ReplacementConfig {
     pub margin: f32,
     /// Turn replacement off entirely (both sides always train independently).
     pub enabled: bool,
+    /// The league's guard against one lying worker: a replacement needs results from at least
+    /// this many distinct workers in its window (or from all that reported in the last minute,
+    /// when fewer are active). In-process self-play has a single source and ignores it.
+    pub min_workers: usize,
 }
 
 impl Default for ReplacementConfig {
@@ -28,6 +32,7 @@ impl Default for ReplacementConfig {
             window: 100,
             margin: 1.0,
             enabled: true,
+            min_workers: 2,
         }
     }
 }
@@ -163,6 +168,7 @@ mod tests {
             window,
             margin,
             enabled: true,
+            min_workers: 1,
         }
     }
 

@@ -27,6 +27,10 @@ pub struct GameSpec {
     pub max_steps: u32,
     /// Simulated seconds per step.
     pub dt: f32,
+    /// The lowest and highest episode return one player can get (so also a side's mean over
+    /// its players), derived from the game's rules and config: the league refuses reported
+    /// results outside (a worker's lie or bug). Shaping is never part of a result.
+    pub return_bounds: [f32; 2],
 }
 
 impl GameSpec {

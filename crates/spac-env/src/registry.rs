@@ -106,6 +106,58 @@ impl FromStr for GameKind {
 mod tests {
     use super::*;
 
+    /// Always the same action: full throttle in one direction (the extremes random play misses).
+    struct Constant(f32);
+
+    impl Policy for Constant {
+        fn act(&mut self, _obs: &[f32], action: &mut [f32]) {
+            action.fill(self.0);
+        }
+        fn name(&self) -> &str {
+            "constant"
+        }
+    }
+
+    #[test]
+    fn played_returns_stay_within_the_stated_bounds() {
+        for k in GameKind::ALL {
+            let mut game = k.make();
+            let spec = game.spec().clone();
+            let [lo, hi] = spec.return_bounds;
+            assert!(
+                lo < 0.0 && hi > 0.0 && lo.is_finite() && hi.is_finite(),
+                "{k}: {lo} {hi}"
+            );
+            let mut widest = [f32::INFINITY, f32::NEG_INFINITY];
+            for ep in 0..24u64 {
+                let pick = |i: u64| -> Box<dyn Policy> {
+                    match i % 4 {
+                        0 => Box::new(crate::RandomPolicy::new(ep * 7 + i)),
+                        1 => k.scripted(),
+                        2 => Box::new(Constant(1.0)),
+                        _ => Box::new(Constant(-1.0)),
+                    }
+                };
+                let (mut a, mut b) = (pick(ep), pick(ep / 4 + 1));
+                let s = crate::play_episode(game.as_mut(), [&mut a, &mut b], ep, |_| {}).unwrap();
+                assert!(s.length <= spec.max_steps, "{k}: {} steps", s.length);
+                for r in s.returns {
+                    assert!(
+                        (lo..=hi).contains(&r),
+                        "{k}: return {r} outside [{lo}, {hi}]"
+                    );
+                    widest = [widest[0].min(r), widest[1].max(r)];
+                }
+            }
+            // Bounds a lie cannot hide in: within 1000x of what play reaches.
+            let span = (widest[1] - widest[0]).max(1.0);
+            assert!(
+                hi - lo <= 1000.0 * span,
+                "{k}: [{lo}, {hi}] for play within {widest:?}"
+            );
+        }
+    }
+
     #[test]
     fn names_round_trip_and_unknown_lists_valid() {
         for k in GameKind::ALL {

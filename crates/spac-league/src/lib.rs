@@ -51,6 +51,7 @@ pub const ADMIN_METHODS: &[&str] = &[
     "/spac.v1.League/RegisterRun",
     "/spac.v1.League/PublishPolicy",
     "/spac.v1.League/ReportRatings",
+    "/spac.v1.League/AnnounceVersions",
 ];
 
 /// Configuration of a league server.
@@ -68,6 +69,43 @@ pub struct LeagueConfig {
     pub draw_margin: f64,
     /// Largest snapshot (safetensors bytes) the league stores; larger ones are refused.
     pub max_snapshot_bytes: usize,
+    /// What the league keeps as runs grow.
+    pub retention: Retention,
+}
+
+/// What the league keeps as a run grows: stored snapshots are pruned on every publication to
+/// the ones below, and old result rows are folded into per-(version pair) totals (episodes,
+/// wins, draws, summed returns and lengths), so a run's database stays bounded. Ratings,
+/// replacements and announced versions are kept whole (a few dozen bytes each).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Retention {
+    /// The newest stored snapshots kept per side.
+    pub snapshots_last: u32,
+    /// Also kept: the oldest stored snapshot of each side in every block of this many versions
+    /// (0: none), an evenly spread history for tournaments.
+    pub snapshots_every: u64,
+    /// Also kept: the run's best-rated stored snapshots (its champions). Every replacement's
+    /// winner (the snapshot its event names) is always kept.
+    pub snapshots_top: u32,
+    /// Result rows kept per run (at least the replacement window); older ones are folded into
+    /// totals, in batches of a tenth of this.
+    pub result_rows: u64,
+    /// ... and only once they are this old, so a retried report is recognised as a duplicate
+    /// for at least this long.
+    pub result_min_age_s: u64,
+}
+
+impl Default for Retention {
+    fn default() -> Self {
+        Retention {
+            snapshots_last: 10,
+            snapshots_every: 1000,
+            snapshots_top: 10,
+            result_rows: 20_000,
+            result_min_age_s: 600,
+        }
+    }
 }
 
 impl Default for LeagueConfig {
@@ -78,6 +116,7 @@ impl Default for LeagueConfig {
             elo_k: 16.0,
             draw_margin: 0.0,
             max_snapshot_bytes: 8 << 20,
+            retention: Retention::default(),
         }
     }
 }
@@ -91,6 +130,9 @@ pub enum LeagueError {
     /// A message failed spac-proto's checks.
     #[error("invalid argument: {0}")]
     Proto(#[from] spac_proto::ProtoError),
+    /// A result names a version nobody announced for that side.
+    #[error("{0}")]
+    UnknownVersion(String),
     /// The run was never registered.
     #[error("unknown run `{0}`: register it with RegisterRun first")]
     UnknownRun(String),
@@ -157,7 +199,9 @@ fn status_of(e: LeagueError) -> tonic::Status {
                 Status::invalid_argument(msg)
             }
             LeagueError::UnknownRun(_) | LeagueError::NotFound(_) => Status::not_found(msg),
-            LeagueError::RunMismatch(_) => Status::failed_precondition(msg),
+            LeagueError::RunMismatch(_) | LeagueError::UnknownVersion(_) => {
+                Status::failed_precondition(msg)
+            }
             LeagueError::SnapshotConflict(_) => Status::already_exists(msg),
             LeagueError::TooLarge { .. } => Status::resource_exhausted(msg),
             LeagueError::Store(e) if storage_failure(&e) => Status::unavailable(format!(

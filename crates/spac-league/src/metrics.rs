@@ -5,7 +5,7 @@
 
 use metrics::{describe_counter, describe_gauge};
 
-use crate::run::RunState;
+use crate::run::{RefusalKind, RunState};
 
 /// Help texts (the `# HELP` lines).
 pub(crate) fn describe() {
@@ -31,6 +31,18 @@ pub(crate) fn describe() {
     );
     describe_gauge!("spac_league_watchers", "Open WatchReplacements streams");
     describe_counter!(
+        "spac_league_reports_refused_total",
+        "Match results refused, per run and reason (unknown_version, out_of_bounds, malformed)"
+    );
+    describe_counter!(
+        "spac_league_snapshots_pruned_total",
+        "Stored snapshots deleted by the retention policy, per run"
+    );
+    describe_counter!(
+        "spac_league_results_compacted_total",
+        "Result rows folded into per-version-pair totals, per run"
+    );
+    describe_counter!(
         "spac_league_errors_total",
         "Requests answered with an error, by gRPC code"
     );
@@ -47,6 +59,19 @@ pub(crate) fn run_state(run_id: &str, state: &RunState) {
     // Exported from the start (at 0), so dashboards and alerts see the series before any event.
     metrics::counter!("spac_league_results_duplicate_total", &[run()]).increment(0);
     metrics::counter!("spac_league_snapshots_published_total", &[run()]).increment(0);
+    metrics::counter!("spac_league_snapshots_pruned_total", &[run()]).increment(0);
+    metrics::counter!("spac_league_results_compacted_total", &[run()]).increment(0);
+    for kind in [
+        RefusalKind::UnknownVersion,
+        RefusalKind::OutOfBounds,
+        RefusalKind::Malformed,
+    ] {
+        metrics::counter!(
+            "spac_league_reports_refused_total",
+            &[run(), ("reason", kind.label().to_string())]
+        )
+        .increment(0);
+    }
     metrics::counter!("spac_league_replacements_total", &[run()]).absolute(state.last_sequence);
     for (side, m) in state.window_means().into_iter().enumerate() {
         metrics::gauge!(
@@ -67,6 +92,25 @@ pub(crate) fn duplicate(run_id: &str) {
 pub(crate) fn snapshot_published(run_id: &str) {
     metrics::counter!("spac_league_snapshots_published_total", "run" => run_id.to_string())
         .increment(1);
+}
+
+/// A report refused.
+pub(crate) fn refused(run_id: &str, kind: RefusalKind) {
+    metrics::counter!("spac_league_reports_refused_total", "run" => run_id.to_string(),
+        "reason" => kind.label())
+    .increment(1);
+}
+
+/// Snapshots deleted by the retention policy.
+pub(crate) fn snapshots_pruned(run_id: &str, n: usize) {
+    metrics::counter!("spac_league_snapshots_pruned_total", "run" => run_id.to_string())
+        .increment(n as u64);
+}
+
+/// Result rows folded into totals.
+pub(crate) fn results_compacted(run_id: &str, n: usize) {
+    metrics::counter!("spac_league_results_compacted_total", "run" => run_id.to_string())
+        .increment(n as u64);
 }
 
 /// A request answered with `code`.

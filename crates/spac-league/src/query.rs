@@ -167,22 +167,14 @@ impl Store {
         } else {
             0
         };
-        let mut side_wins = vec![0u64; 2];
-        let mut draws = 0;
-        let mut stmt = self.conn.prepare_cached(
-            "SELECT outcome, COUNT(*) FROM results WHERE run_id = ?1 GROUP BY outcome",
+        let side_wins = vec![run.outcomes[0], run.outcomes[1]];
+        let draws = run.outcomes[2];
+        let stored_snapshots: i64 = self.conn.query_row(
+            "SELECT COUNT(*) FROM snapshots WHERE run_id = ?1",
+            params![run_id],
+            |r| r.get(0),
         )?;
-        let counts = stmt
-            .query_map(params![run_id], |r| {
-                Ok((r.get::<_, i64>(0)?, r.get::<_, i64>(1)?))
-            })?
-            .collect::<Result<Vec<_>, _>>()?;
-        for (outcome, n) in counts {
-            match outcome {
-                0 | 1 => side_wins[outcome as usize] = n as u64,
-                _ => draws = n as u64,
-            }
-        }
+        let refused = self.refused.get(run_id);
         let means = run.window_means();
         let lead = means[0] - means[1];
         let leader = if lead >= 0.0 { Side::Zero } else { Side::One };
@@ -202,6 +194,9 @@ impl Store {
             total_ratings: total_ratings as u64,
             total_replacements: total_replacements as u64,
             next_ratings_offset,
+            refused_reports: refused.map_or(0, |r| r.total),
+            refused_by_worker: refused.map(|r| r.top_refused(20)).unwrap_or_default(),
+            stored_snapshots: stored_snapshots as u64,
         })
     }
 

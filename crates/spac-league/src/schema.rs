@@ -1,5 +1,15 @@
 //! The SQLite schema of the league (see the `store` module for how it is used).
 
+/// Columns added to `runs` after its first release: [`crate::store`] adds the missing ones to
+/// an older database file on open (new rows spell every value out).
+pub(crate) const RUNS_ADDED: &[(&str, &str)] = &[
+    ("min_workers", "INTEGER NOT NULL DEFAULT 1"),
+    ("min_return", "REAL"),
+    ("max_return", "REAL"),
+    ("max_length", "INTEGER"),
+    ("check_versions", "INTEGER NOT NULL DEFAULT 0"),
+];
+
 /// Every table, created if missing. `STRICT` tables: SQLite refuses a value of the wrong type.
 pub(crate) const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS runs (
@@ -11,7 +21,12 @@ CREATE TABLE IF NOT EXISTS runs (
   rule_enabled INTEGER NOT NULL,
   created INTEGER NOT NULL,
   seed_elo0 REAL,
-  seed_elo1 REAL
+  seed_elo1 REAL,
+  min_workers INTEGER NOT NULL DEFAULT 1,
+  min_return REAL,
+  max_return REAL,
+  max_length INTEGER,
+  check_versions INTEGER NOT NULL DEFAULT 0
 ) STRICT;
 CREATE TABLE IF NOT EXISTS results (
   run_id TEXT NOT NULL REFERENCES runs(run_id),
@@ -66,6 +81,29 @@ CREATE TABLE IF NOT EXISTS ratings (
   draws INTEGER NOT NULL,
   losses INTEGER NOT NULL,
   PRIMARY KEY (run_id, side, version)
+) STRICT;
+CREATE INDEX IF NOT EXISTS ratings_by_elo ON ratings(run_id, elo DESC, version DESC);
+CREATE TABLE IF NOT EXISTS versions (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  version INTEGER NOT NULL,
+  side INTEGER NOT NULL,
+  unix_ms INTEGER NOT NULL,
+  PRIMARY KEY (run_id, version)
+) STRICT, WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS result_totals (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  version0 INTEGER NOT NULL,
+  version1 INTEGER NOT NULL,
+  episodes INTEGER NOT NULL,
+  wins0 INTEGER NOT NULL,
+  wins1 INTEGER NOT NULL,
+  draws INTEGER NOT NULL,
+  sum_return0 REAL NOT NULL,
+  sum_return1 REAL NOT NULL,
+  sum_length INTEGER NOT NULL,
+  first_episode INTEGER NOT NULL,
+  last_episode INTEGER NOT NULL,
+  PRIMARY KEY (run_id, version0, version1)
 ) STRICT;
 CREATE TABLE IF NOT EXISTS rating_reports (
   run_id TEXT NOT NULL REFERENCES runs(run_id),

@@ -13,7 +13,7 @@ use tokio::sync::{broadcast, mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
-use crate::run::{NewSnapshot, RatingsReport, Report};
+use crate::run::{NewSnapshot, RatingsReport, RefusalKind, Report};
 use crate::store::Store;
 use crate::{LeagueConfig, LeagueError};
 
@@ -108,7 +108,13 @@ impl LeagueService {
             )));
         }
         let (events, _) = broadcast::channel(BROADCAST_CAPACITY);
-        let store = Store::open(&cfg.db, cfg.elo_k, cfg.draw_margin, events.clone())?;
+        let store = Store::open(
+            &cfg.db,
+            cfg.elo_k,
+            cfg.draw_margin,
+            cfg.retention.clone(),
+            events.clone(),
+        )?;
         let (closing, _) = watch::channel(false);
         let (writable, _) = watch::channel(true);
         Ok(LeagueService {
@@ -195,9 +201,7 @@ impl League for LeagueService {
         crate::run::rule_config(&rule)
             .validate()
             .map_err(|e| LeagueError::InvalidArgument(format!("replacement rule: {e}")))?;
-        let (created, last_sequence) = self
-            .with_store_write(move |s| s.register(&m.run_id, &m.game, &m.algo, rule))
-            .await?;
+        let (created, last_sequence) = self.with_store_write(move |s| s.register(&m)).await?;
         Ok(Response::new(v1::RegisterRunResponse {
             created,
             last_sequence,
@@ -210,7 +214,18 @@ impl League for LeagueService {
     ) -> Result<Response<v1::ReportResultResponse>, Status> {
         let m = request.into_inner();
         check_id("worker_id", &m.worker_id)?;
-        let result = spac_proto::match_result_from_wire(&m).map_err(LeagueError::from)?;
+        let result = match spac_proto::match_result_from_wire(&m) {
+            Ok(r) => r,
+            Err(e) => {
+                let (run, worker) = (m.run_id, m.worker_id);
+                let err = self
+                    .with_store(move |s| {
+                        Ok(s.refuse(&run, &worker, RefusalKind::Malformed, e.into()))
+                    })
+                    .await?;
+                return Err(err.into());
+            }
+        };
         let report = Report {
             returns: [m.returns[0], m.returns[1]],
             run_id: m.run_id,
@@ -313,6 +328,22 @@ impl League for LeagueService {
             self.with_store_write(move |s| s.report_ratings(report))
                 .await?,
         ))
+    }
+
+    async fn announce_versions(
+        &self,
+        request: Request<v1::AnnounceVersionsRequest>,
+    ) -> Result<Response<v1::AnnounceVersionsResponse>, Status> {
+        let m = request.into_inner();
+        let versions = m
+            .versions
+            .iter()
+            .map(|v| Ok((v.version, spac_proto::side_from_wire(v.side)?)))
+            .collect::<Result<Vec<_>, LeagueError>>()?;
+        let added = self
+            .with_store_write(move |s| s.announce(&m.run_id, &versions))
+            .await?;
+        Ok(Response::new(v1::AnnounceVersionsResponse { added }))
     }
 
     async fn list_runs(

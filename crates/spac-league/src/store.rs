@@ -49,10 +49,13 @@ use spac_core::{MatchResult, Side};
 use spac_proto::v1;
 use tokio::sync::broadcast;
 
-use crate::LeagueError;
 use crate::rating::{self, INITIAL_ELO};
-use crate::run::{NewSnapshot, RatingsReport, Report, RunState};
-use crate::schema::SCHEMA;
+use crate::run::{NewSnapshot, RatingsReport, RefusalKind, RefusedBook, Report, RunState};
+use crate::schema::{RUNS_ADDED, SCHEMA};
+use crate::{LeagueError, Retention};
+
+/// Most versions one `AnnounceVersions` may carry.
+pub(crate) const MAX_ANNOUNCED: usize = 4096;
 
 /// Result outcome codes of `results.outcome`.
 const OUTCOME_DRAW: i64 = 2;
@@ -61,8 +64,14 @@ const OUTCOME_DRAW: i64 = 2;
 pub(crate) struct Store {
     pub(crate) conn: Connection,
     pub(crate) runs: HashMap<String, RunState>,
+    /// Refused reports per run (this process's life).
+    pub(crate) refused: HashMap<String, RefusedBook>,
+    /// Per run: episodes folded into `result_totals` so far, and when compaction may next be
+    /// tried (unix ms) after one that found too few old rows.
+    compaction: HashMap<String, (u64, i64)>,
     elo_k: f64,
     draw_margin: f64,
+    pub(crate) retention: Retention,
     events: broadcast::Sender<v1::ReplacementEvent>,
 }
 
@@ -105,6 +114,7 @@ impl Store {
         path: &Path,
         elo_k: f64,
         draw_margin: f64,
+        retention: Retention,
         events: broadcast::Sender<v1::ReplacementEvent>,
     ) -> Result<Store, LeagueError> {
         let conn = Connection::open(path)?;
@@ -120,11 +130,15 @@ impl Store {
         conn.pragma_update(None, "foreign_keys", "ON")?;
         conn.busy_timeout(std::time::Duration::from_secs(5))?;
         conn.execute_batch(SCHEMA)?;
+        migrate(&conn)?;
         let mut store = Store {
             conn,
             runs: HashMap::new(),
+            refused: HashMap::new(),
+            compaction: HashMap::new(),
             elo_k,
             draw_margin,
+            retention,
             events,
         };
         store.rebuild()?;
@@ -133,10 +147,23 @@ impl Store {
 
     fn rebuild(&mut self) -> Result<(), LeagueError> {
         let mut stmt = self.conn.prepare(
-            "SELECT run_id, game, algo, rule_window, rule_margin, rule_enabled FROM runs",
+            "SELECT run_id, game, algo, rule_window, rule_margin, rule_enabled, min_workers,
+                    min_return, max_return, max_length, check_versions FROM runs",
         )?;
         let rows = stmt
             .query_map([], |r| {
+                let bounds = match (
+                    r.get::<_, Option<f64>>(7)?,
+                    r.get::<_, Option<f64>>(8)?,
+                    r.get::<_, Option<i64>>(9)?,
+                ) {
+                    (Some(min_return), Some(max_return), len) => Some(v1::ResultBounds {
+                        min_return,
+                        max_return,
+                        max_length: len.unwrap_or(0) as u32,
+                    }),
+                    _ => None,
+                };
                 Ok((
                     r.get::<_, String>(0)?,
                     r.get::<_, String>(1)?,
@@ -145,48 +172,80 @@ impl Store {
                         window: r.get(3)?,
                         margin: r.get(4)?,
                         enabled: r.get(5)?,
+                        min_workers: r.get(6)?,
                     },
+                    bounds,
+                    r.get::<_, bool>(10)?,
                 ))
             })?
             .collect::<Result<Vec<_>, _>>()?;
         drop(stmt);
-        for (run_id, game, algo, rule) in rows {
+        for (run_id, game, algo, rule, bounds, check_versions) in rows {
             let mut state = RunState::new(game, algo, rule)?;
-            let (episodes, last_sequence, last_at): (i64, i64, i64) = self.conn.query_row(
-                "SELECT (SELECT COUNT(*) FROM results WHERE run_id = ?1),
+            state.bounds = bounds;
+            state.check_versions = check_versions;
+            let (episodes, last_sequence, last_at, folded): (i64, i64, i64, i64) =
+                self.conn.query_row(
+                    "SELECT MAX(COALESCE((SELECT MAX(episode) FROM results WHERE run_id = ?1), 0),
+                                COALESCE((SELECT MAX(last_episode) FROM result_totals
+                                          WHERE run_id = ?1), 0)),
                         COALESCE((SELECT MAX(sequence) FROM replacements WHERE run_id = ?1), 0),
                         COALESCE((SELECT at_episode FROM replacements WHERE run_id = ?1
-                                  ORDER BY sequence DESC LIMIT 1), 0)",
-                params![run_id],
-                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
-            )?;
+                                  ORDER BY sequence DESC LIMIT 1), 0),
+                        COALESCE((SELECT MAX(last_episode) FROM result_totals
+                                  WHERE run_id = ?1), 0)",
+                    params![run_id],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
+                )?;
             state.episodes = episodes as u64;
             state.last_sequence = last_sequence as u64;
+            state.outcomes = self.conn.query_row(
+                "SELECT COALESCE(SUM(outcome = 0), 0) + COALESCE((SELECT SUM(wins0)
+                          FROM result_totals WHERE run_id = ?1), 0),
+                        COALESCE(SUM(outcome = 1), 0) + COALESCE((SELECT SUM(wins1)
+                          FROM result_totals WHERE run_id = ?1), 0),
+                        COALESCE(SUM(outcome = 2), 0) + COALESCE((SELECT SUM(draws)
+                          FROM result_totals WHERE run_id = ?1), 0)
+                 FROM results WHERE run_id = ?1",
+                params![run_id],
+                |r| {
+                    Ok([
+                        r.get::<_, i64>(0)? as u64,
+                        r.get::<_, i64>(1)? as u64,
+                        r.get::<_, i64>(2)? as u64,
+                    ])
+                },
+            )?;
             let mut stmt = self.conn.prepare(
-                "SELECT return0, return1, version0, version1, length FROM results
-                 WHERE run_id = ?1 AND episode > ?2 ORDER BY episode DESC LIMIT ?3",
+                "SELECT return0, return1, version0, version1, length, worker_id, unix_ms
+                 FROM results WHERE run_id = ?1 AND episode > ?2 ORDER BY episode DESC LIMIT ?3",
             )?;
             let mut recent = stmt
                 .query_map(params![run_id, last_at, state.rule_wire.window], |r| {
-                    Ok(MatchResult {
-                        returns: [r.get::<_, f64>(0)? as f32, r.get::<_, f64>(1)? as f32],
-                        versions: [
-                            spac_core::PolicyVersion(r.get::<_, i64>(2)? as u64),
-                            spac_core::PolicyVersion(r.get::<_, i64>(3)? as u64),
-                        ],
-                        length: r.get(4)?,
-                    })
+                    Ok((
+                        MatchResult {
+                            returns: [r.get::<_, f64>(0)? as f32, r.get::<_, f64>(1)? as f32],
+                            versions: [
+                                spac_core::PolicyVersion(r.get::<_, i64>(2)? as u64),
+                                spac_core::PolicyVersion(r.get::<_, i64>(3)? as u64),
+                            ],
+                            length: r.get(4)?,
+                        },
+                        r.get::<_, String>(5)?,
+                        r.get::<_, i64>(6)?,
+                    ))
                 })?
                 .collect::<Result<Vec<_>, _>>()?;
             recent.reverse();
-            for res in &recent {
-                if state.observe(res).is_some() {
+            for (res, worker, at) in &recent {
+                if state.observe(res, worker, *at).is_some() {
                     // Cannot happen: the old league would have replaced at that result.
                     tracing::warn!(%run_id, "rebuilt window calls for a replacement; ignored");
                 }
             }
             tracing::info!(%run_id, episodes, last_sequence, window = recent.len(), "run restored");
             crate::metrics::run_state(&run_id, &state);
+            self.compaction.insert(run_id.clone(), (folded as u64, 0));
             self.runs.insert(run_id, state);
         }
         Ok(())
@@ -200,49 +259,211 @@ impl Store {
     }
 
     /// Creates a run, or checks an existing one; returns (created, last sequence).
+    /// A run's rule's `min_workers`, its result bounds and whether it checks versions are
+    /// set by every registration (an admin's call); the game and the rest of the rule must
+    /// match an existing run's.
     pub(crate) fn register(
         &mut self,
-        run_id: &str,
-        game: &str,
-        algo: &str,
-        rule: v1::ReplacementRule,
+        m: &v1::RegisterRunRequest,
     ) -> Result<(bool, u64), LeagueError> {
-        if let Some(s) = self.runs.get(run_id) {
-            if s.game != game || s.rule_wire != rule {
+        let (run_id, game) = (m.run_id.as_str(), m.game.as_str());
+        let rule = m.rule.unwrap_or_default();
+        if let Some(b) = &m.bounds
+            && !(b.min_return.is_finite()
+                && b.max_return.is_finite()
+                && b.min_return <= b.max_return)
+        {
+            return Err(LeagueError::InvalidArgument(format!(
+                "result bounds [{}, {}] must be finite with min <= max",
+                b.min_return, b.max_return
+            )));
+        }
+        let bounds = m.bounds;
+        let check_versions = !m.accept_unannounced_versions;
+        let (min_return, max_return, max_length) = match &bounds {
+            Some(b) => (
+                Some(b.min_return),
+                Some(b.max_return),
+                Some(i64::from(b.max_length)),
+            ),
+            None => (None, None, None),
+        };
+        let compared = v1::ReplacementRule {
+            min_workers: 0,
+            ..rule
+        };
+        let created = if let Some(s) = self.runs.get(run_id) {
+            if s.game != game || s.rule_wire != compared {
                 return Err(LeagueError::RunMismatch(format!(
                     "run `{run_id}` exists with game `{}` and rule {:?}; this registration asks \
-                     for game `{game}` and rule {rule:?} (use a new run id for a new setup)",
+                     for game `{game}` and rule {compared:?} (use a new run id for a new setup)",
                     s.game, s.rule_wire
                 )));
             }
-            return Ok((false, s.last_sequence));
+            self.conn.execute(
+                "UPDATE runs SET min_workers = ?2, min_return = ?3, max_return = ?4,
+                   max_length = ?5, check_versions = ?6 WHERE run_id = ?1",
+                params![
+                    run_id,
+                    rule.min_workers,
+                    min_return,
+                    max_return,
+                    max_length,
+                    check_versions
+                ],
+            )?;
+            false
+        } else {
+            self.conn.execute(
+                "INSERT INTO runs (run_id, game, algo, rule_window, rule_margin, rule_enabled,
+                   created, min_workers, min_return, max_return, max_length, check_versions)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+                params![
+                    run_id,
+                    game,
+                    m.algo,
+                    rule.window,
+                    rule.margin,
+                    rule.enabled,
+                    now_ms(),
+                    rule.min_workers,
+                    min_return,
+                    max_return,
+                    max_length,
+                    check_versions
+                ],
+            )?;
+            let state = RunState::new(game.to_string(), m.algo.clone(), rule)?;
+            crate::metrics::run_state(run_id, &state);
+            self.runs.insert(run_id.to_string(), state);
+            self.compaction.insert(run_id.to_string(), (0, 0));
+            true
+        };
+        let s = self
+            .runs
+            .get_mut(run_id)
+            .ok_or_else(|| LeagueError::Internal("registered run vanished".into()))?;
+        s.min_workers = rule.min_workers;
+        s.bounds = bounds;
+        s.check_versions = check_versions;
+        Ok((created, s.last_sequence))
+    }
+
+    /// Counts a refused report and returns its error.
+    pub(crate) fn refuse(
+        &mut self,
+        run_id: &str,
+        worker_id: &str,
+        kind: RefusalKind,
+        err: LeagueError,
+    ) -> LeagueError {
+        if self.runs.contains_key(run_id) {
+            let why = err.to_string();
+            self.refused
+                .entry(run_id.to_string())
+                .or_default()
+                .refuse(worker_id, kind, &why);
+            crate::metrics::refused(run_id, kind);
+            tracing::debug!(%run_id, %worker_id, reason = kind.label(), %why, "report refused");
         }
-        let state = RunState::new(game.to_string(), algo.to_string(), rule)?;
-        self.conn.execute(
-            "INSERT INTO runs (run_id, game, algo, rule_window, rule_margin, rule_enabled, created)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-            params![
-                run_id,
-                game,
-                algo,
-                rule.window,
-                rule.margin,
-                rule.enabled,
-                now_ms()
-            ],
-        )?;
-        crate::metrics::run_state(run_id, &state);
-        self.runs.insert(run_id.to_string(), state);
-        Ok((true, 0))
+        err
+    }
+
+    /// Registers versions a learner hands out; returns how many were new.
+    pub(crate) fn announce(
+        &mut self,
+        run_id: &str,
+        versions: &[(u64, Side)],
+    ) -> Result<u32, LeagueError> {
+        self.run(run_id)?;
+        if versions.len() > MAX_ANNOUNCED {
+            return Err(LeagueError::InvalidArgument(format!(
+                "{} versions in one AnnounceVersions; at most {MAX_ANNOUNCED}",
+                versions.len()
+            )));
+        }
+        let tx = self.conn.transaction()?;
+        let mut added = 0;
+        let now = now_ms();
+        for &(v, side) in versions {
+            if announce_one(&tx, run_id, v, side, now)? {
+                added += 1;
+            }
+        }
+        tx.commit()?;
+        Ok(added)
+    }
+
+    /// Why `versions` (side 0's, side 1's) are not a pairing the run announced, if they are not.
+    fn unannounced(&self, run_id: &str, versions: [i64; 2]) -> Result<Option<String>, LeagueError> {
+        let mut stmt = self
+            .conn
+            .prepare_cached("SELECT side FROM versions WHERE run_id = ?1 AND version = ?2")?;
+        for (i, &v) in versions.iter().enumerate() {
+            let side: Option<i64> = stmt
+                .query_row(params![run_id, v], |r| r.get(0))
+                .optional()?;
+            match side {
+                Some(s) if s == i as i64 => {}
+                Some(s) => {
+                    return Ok(Some(format!(
+                        "versions[{i}] = {v} was announced for {}, not side {i}",
+                        side_of(s)
+                    )));
+                }
+                None => {
+                    let newest: Option<i64> = self.conn.query_row(
+                        "SELECT MAX(version) FROM versions WHERE run_id = ?1 AND side = ?2",
+                        params![run_id, i as i64],
+                        |r| r.get(0),
+                    )?;
+                    let newest = newest.map_or("none yet".to_string(), |n| n.to_string());
+                    return Ok(Some(format!(
+                        "versions[{i}] = {v} was never announced for run `{run_id}` (a result \
+                         may name only versions its learner handed out; the newest of side {i} \
+                         is {newest})"
+                    )));
+                }
+            }
+        }
+        Ok(None)
     }
 
     /// Applies one report in one transaction; broadcasts the replacement it triggered.
     pub(crate) fn report(&mut self, rep: Report) -> Result<v1::ReportResultResponse, LeagueError> {
         let mut state = self.run(&rep.run_id)?.clone();
-        let versions = [
-            sql_u64("versions[0]", rep.result.versions[0].0)?,
-            sql_u64("versions[1]", rep.result.versions[1].0)?,
-        ];
+        if let Some(why) = state.out_of_bounds(rep.returns, rep.result.length) {
+            return Err(self.refuse(
+                &rep.run_id,
+                &rep.worker_id,
+                RefusalKind::OutOfBounds,
+                LeagueError::InvalidArgument(why),
+            ));
+        }
+        let versions = match (
+            sql_u64("versions[0]", rep.result.versions[0].0),
+            sql_u64("versions[1]", rep.result.versions[1].0),
+        ) {
+            (Ok(a), Ok(b)) => [a, b],
+            (Err(e), _) | (_, Err(e)) => {
+                let kind = if state.check_versions {
+                    RefusalKind::UnknownVersion
+                } else {
+                    RefusalKind::Malformed
+                };
+                return Err(self.refuse(&rep.run_id, &rep.worker_id, kind, e));
+            }
+        };
+        if state.check_versions
+            && let Some(why) = self.unannounced(&rep.run_id, versions)?
+        {
+            return Err(self.refuse(
+                &rep.run_id,
+                &rep.worker_id,
+                RefusalKind::UnknownVersion,
+                LeagueError::UnknownVersion(why),
+            ));
+        }
         let report_id = rep.report_id as i64; // only compared, so the bit pattern is enough
         let tx = self.conn.transaction()?;
         let earlier: Option<Option<i64>> = tx
@@ -290,7 +511,9 @@ impl Store {
             save_rating(&tx, &rep.run_id, r)?;
         }
         let mut event = None;
-        if let Some(d) = state.observe(&rep.result) {
+        let now = now_ms();
+        state.outcomes[outcome as usize] += 1;
+        if let Some(d) = state.observe(&rep.result, &rep.worker_id, now) {
             let sequence = state.last_sequence + 1;
             let (winner_hash, winner_hash_version): (String, i64) = tx
                 .query_row(
@@ -362,10 +585,26 @@ impl Store {
                 outcome,
                 rep.events.as_ref().map(|e| e.encode_to_vec()),
                 event.as_ref().map(|e| e.sequence as i64),
-                now_ms()
+                now
             ],
         )?;
+        let folded = self
+            .compaction
+            .get(&rep.run_id)
+            .copied()
+            .unwrap_or_default();
+        let window = u64::from(state.rule_wire.window);
+        let compacted = compact(
+            &tx,
+            &self.retention,
+            window,
+            &rep.run_id,
+            episode,
+            now,
+            folded,
+        )?;
         tx.commit()?;
+        self.compaction.insert(rep.run_id.clone(), compacted);
         state.episodes = episode;
         let run_id = rep.run_id;
         crate::metrics::run_state(&run_id, &state);
@@ -408,8 +647,8 @@ impl Store {
         if let Some((a, b)) = earlier {
             return Ok(v1::ReportRatingsResponse {
                 duplicate: true,
-                a: Some(rated(&tx, run_id, snapshot_side(&tx, run_id, a)?, a)?),
-                b: Some(rated(&tx, run_id, snapshot_side(&tx, run_id, b)?, b)?),
+                a: Some(rated(&tx, run_id, known_side(&tx, run_id, a)?, a)?),
+                b: Some(rated(&tx, run_id, known_side(&tx, run_id, b)?, b)?),
             });
         }
         let sides = [
@@ -500,7 +739,9 @@ impl Store {
                 snap.hash
             )));
         }
-        self.conn.execute(
+        let tx = self.conn.transaction()?;
+        announce_one(&tx, &run_id, snap.wire.version, snap.side, now_ms())?;
+        tx.execute(
             "INSERT INTO snapshots (run_id, version, side, hash, bytes, learner_updates,
                env_steps, unix_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
             params![
@@ -514,12 +755,155 @@ impl Store {
                 now_ms()
             ],
         )?;
+        let pruned = prune_snapshots(&tx, &self.retention, &run_id)?;
+        tx.commit()?;
+        if pruned > 0 {
+            crate::metrics::snapshots_pruned(&run_id, pruned);
+        }
         crate::metrics::snapshot_published(&run_id);
         Ok(v1::PublishPolicyResponse {
             content_hash: snap.hash,
             duplicate: false,
         })
     }
+}
+
+/// Adds the columns an older database's `runs` lacks.
+fn migrate(conn: &Connection) -> Result<(), LeagueError> {
+    let have: Vec<String> = conn
+        .prepare("SELECT name FROM pragma_table_info('runs')")?
+        .query_map([], |r| r.get(0))?
+        .collect::<Result<_, _>>()?;
+    for (col, decl) in RUNS_ADDED {
+        if !have.iter().any(|h| h == col) {
+            conn.execute_batch(&format!("ALTER TABLE runs ADD COLUMN {col} {decl}"))?;
+            tracing::info!(column = col, "league database: added a column to runs");
+        }
+    }
+    Ok(())
+}
+
+/// Registers `version` for `side`; false if it was already, an error if for the other side.
+fn announce_one(
+    tx: &Transaction<'_>,
+    run_id: &str,
+    version: u64,
+    side: Side,
+    now: i64,
+) -> Result<bool, LeagueError> {
+    let v = sql_u64("version", version)?;
+    let existing: Option<i64> = tx
+        .query_row(
+            "SELECT side FROM versions WHERE run_id = ?1 AND version = ?2",
+            params![run_id, v],
+            |r| r.get(0),
+        )
+        .optional()?;
+    match existing {
+        Some(s) if s == side_sql(side) => Ok(false),
+        Some(s) => Err(LeagueError::SnapshotConflict(format!(
+            "run `{run_id}`: version {version} was announced for {}, not {side} (versions are \
+             run-global: each belongs to one side)",
+            side_of(s)
+        ))),
+        None => {
+            tx.execute(
+                "INSERT INTO versions (run_id, version, side, unix_ms) VALUES (?1, ?2, ?3, ?4)",
+                params![run_id, v, side_sql(side), now],
+            )?;
+            Ok(true)
+        }
+    }
+}
+
+/// Deletes the run's stored snapshots that [`Retention`] does not keep; returns how many.
+fn prune_snapshots(
+    tx: &Transaction<'_>,
+    ret: &Retention,
+    run_id: &str,
+) -> Result<usize, LeagueError> {
+    let every = i64::try_from(ret.snapshots_every).unwrap_or(i64::MAX);
+    Ok(tx.execute(
+        "DELETE FROM snapshots WHERE run_id = ?1 AND version NOT IN (
+           SELECT version FROM (SELECT version FROM snapshots WHERE run_id = ?1 AND side = 0
+                                ORDER BY version DESC LIMIT ?2)
+           UNION SELECT version FROM (SELECT version FROM snapshots WHERE run_id = ?1
+                                      AND side = 1 ORDER BY version DESC LIMIT ?2)
+           UNION SELECT MIN(version) FROM snapshots WHERE run_id = ?1 AND ?3 > 0
+                 GROUP BY side, version / MAX(?3, 1)
+           UNION SELECT s.version FROM snapshots s JOIN replacements p
+                 ON p.run_id = s.run_id AND p.winner = s.side AND p.winner_hash = s.hash
+                 WHERE s.run_id = ?1
+           UNION SELECT version FROM (SELECT s.version FROM ratings r JOIN snapshots s
+                 ON s.run_id = r.run_id AND s.version = r.version AND s.side = r.side
+                 WHERE r.run_id = ?1 ORDER BY r.elo DESC, r.version DESC LIMIT ?4))",
+        params![
+            run_id,
+            i64::from(ret.snapshots_last.max(1)),
+            every,
+            i64::from(ret.snapshots_top)
+        ],
+    )?)
+}
+
+/// Folds the run's oldest result rows into `result_totals` once more than
+/// `max(result_rows, window)` plus a batch are stored and the folded ones are old enough.
+/// `state` is (episodes folded so far, unix ms before which not to try again); returns the new
+/// one. Folds a contiguous range of episodes, so `results` always holds the newest ones.
+fn compact(
+    tx: &Transaction<'_>,
+    ret: &Retention,
+    window: u64,
+    run_id: &str,
+    episode: u64,
+    now: i64,
+    state: (u64, i64),
+) -> Result<(u64, i64), LeagueError> {
+    let (folded, next_try) = state;
+    let keep = ret.result_rows.max(window).max(1);
+    let batch = (keep / 10).max(100);
+    if episode <= folded + keep + batch || now < next_try {
+        return Ok(state);
+    }
+    let cutoff = now.saturating_sub(
+        i64::try_from(ret.result_min_age_s.saturating_mul(1000)).unwrap_or(i64::MAX),
+    );
+    let young: Option<i64> = tx.query_row(
+        "SELECT MIN(episode) FROM results WHERE run_id = ?1 AND episode > ?2 AND episode <= ?3
+           AND unix_ms > ?4",
+        params![run_id, folded as i64, (episode - keep) as i64, cutoff],
+        |r| r.get(0),
+    )?;
+    let upto = young.map_or(episode - keep, |y| (y as u64).saturating_sub(1));
+    if upto < folded + batch {
+        // Too few rows old enough: try again in a while rather than on every report.
+        return Ok((folded, now + 10_000));
+    }
+    let range = params![run_id, folded as i64, upto as i64];
+    tx.execute(
+        "INSERT INTO result_totals (run_id, version0, version1, episodes, wins0, wins1, draws,
+           sum_return0, sum_return1, sum_length, first_episode, last_episode)
+         SELECT run_id, version0, version1, COUNT(*), SUM(outcome = 0), SUM(outcome = 1),
+           SUM(outcome = 2), SUM(return0), SUM(return1), SUM(length), MIN(episode), MAX(episode)
+         FROM results WHERE run_id = ?1 AND episode > ?2 AND episode <= ?3
+         GROUP BY version0, version1
+         ON CONFLICT (run_id, version0, version1) DO UPDATE SET
+           episodes = episodes + excluded.episodes, wins0 = wins0 + excluded.wins0,
+           wins1 = wins1 + excluded.wins1, draws = draws + excluded.draws,
+           sum_return0 = sum_return0 + excluded.sum_return0,
+           sum_return1 = sum_return1 + excluded.sum_return1,
+           sum_length = sum_length + excluded.sum_length,
+           first_episode = MIN(first_episode, excluded.first_episode),
+           last_episode = MAX(last_episode, excluded.last_episode)",
+        range,
+    )?;
+    let n = tx.execute(
+        "DELETE FROM results WHERE run_id = ?1 AND episode > ?2 AND episode <= ?3",
+        range,
+    )?;
+    crate::metrics::results_compacted(run_id, n);
+    tracing::debug!(%run_id, rows = n, through = upto, "result rows folded into totals");
+    Ok((upto, 0))
 }
 
 /// The stored rating row of (side, version), if any.
@@ -638,6 +1022,22 @@ fn start_elo(
         )
         .optional()?
         .unwrap_or(INITIAL_ELO))
+}
+
+/// The side a version was announced (or its snapshot published) for: a rated version's
+/// snapshot may have been pruned since.
+fn known_side(tx: &Transaction<'_>, run_id: &str, version: i64) -> Result<Side, LeagueError> {
+    let side: Option<i64> = tx
+        .query_row(
+            "SELECT side FROM versions WHERE run_id = ?1 AND version = ?2",
+            params![run_id, version],
+            |r| r.get(0),
+        )
+        .optional()?;
+    match side {
+        Some(s) => Ok(side_of(s)),
+        None => snapshot_side(tx, run_id, version),
+    }
 }
 
 /// The side a stored snapshot of the run was published for; NotFound without one.

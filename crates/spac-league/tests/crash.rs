@@ -81,7 +81,10 @@ async fn register(c: &mut LeagueClient<Channel>) {
             window: 4,
             margin: 1.0,
             enabled: true,
+            min_workers: 1,
         }),
+        bounds: None,
+        accept_unannounced_versions: true,
     })
     .await
     .unwrap();

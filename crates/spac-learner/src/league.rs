@@ -2,13 +2,15 @@
 //! league's replacement announcements into work for the training thread (resuming after the
 //! last applied sequence number, so a reconnect neither misses nor repeats one).
 
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
 use spac_rpc::Channel;
 use spac_rpc::{Backoff, NetConfig};
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{Notify, mpsc, watch};
 
 use crate::LearnerConfig;
 use crate::train::Work;
@@ -53,7 +55,13 @@ pub(crate) async fn register(
         window: cfg.replacement.window as u32,
         margin: f64::from(cfg.replacement.margin),
         enabled: cfg.replacement.enabled,
+        min_workers: u32::try_from(cfg.replacement.min_workers).unwrap_or(u32::MAX),
     };
+    let spec = cfg
+        .game
+        .parse::<spac_env::GameKind>()
+        .map_err(|e| crate::LearnerError::Config(e.to_string()))?
+        .spec();
     client
         .register_run(call(
             v1::RegisterRunRequest {
@@ -61,6 +69,12 @@ pub(crate) async fn register(
                 game: cfg.game.clone(),
                 algo: cfg.algo.name().to_string(),
                 rule: Some(rule),
+                bounds: Some(v1::ResultBounds {
+                    min_return: f64::from(spec.return_bounds[0]),
+                    max_return: f64::from(spec.return_bounds[1]),
+                    max_length: spec.max_steps,
+                }),
+                accept_unannounced_versions: false,
             },
             &cfg.net,
         ))
@@ -84,6 +98,111 @@ pub(crate) async fn register(
         }
     }
     Ok((client, latest))
+}
+
+/// What the training thread hands the league tasks: snapshots to store, and every published
+/// version to announce.
+#[derive(Debug, Clone)]
+pub(crate) struct ToLeague {
+    /// Snapshots to store (every `league_publish_every`-th publication).
+    pub(crate) snapshots: mpsc::Sender<v1::PolicySnapshot>,
+    /// Versions to announce (all of them).
+    pub(crate) announce: Arc<Announcer>,
+}
+
+/// Versions waiting to be announced. The training thread never blocks on it; the announce
+/// loop sends everything pending in one call and keeps it on failure, so no version is lost
+/// while the league is away (beyond [`MAX_PENDING`], the oldest are dropped: their results will
+/// be refused).
+#[derive(Debug, Default)]
+pub(crate) struct Announcer {
+    pending: Mutex<VecDeque<v1::AnnouncedVersion>>,
+    wake: Notify,
+}
+
+/// Versions kept while the league cannot be told.
+const MAX_PENDING: usize = 65_536;
+
+impl Announcer {
+    /// Queues the versions of one publication.
+    pub(crate) fn push(&self, versions: [u64; 2]) {
+        if let Ok(mut p) = self.pending.lock() {
+            for (side, version) in [v1::Side::Zero, v1::Side::One].into_iter().zip(versions) {
+                p.push_back(v1::AnnouncedVersion {
+                    version,
+                    side: side as i32,
+                });
+            }
+            while p.len() > MAX_PENDING {
+                p.pop_front();
+            }
+        }
+        self.wake.notify_one();
+    }
+
+    fn take(&self) -> Vec<v1::AnnouncedVersion> {
+        self.pending.lock().map_or_else(
+            |_| Vec::new(),
+            |mut p| {
+                let n = p.len().min(4096);
+                p.drain(..n).collect()
+            },
+        )
+    }
+
+    fn put_back(&self, mut versions: Vec<v1::AnnouncedVersion>) {
+        if let Ok(mut p) = self.pending.lock() {
+            while let Some(v) = versions.pop() {
+                p.push_front(v);
+            }
+            while p.len() > MAX_PENDING {
+                p.pop_front();
+            }
+        }
+    }
+}
+
+/// Announces every published version to the league as soon as it is published, so workers'
+/// results naming it are accepted (workers retry a refusal for an unknown version for a while,
+/// which covers the moments between the publication and this call).
+pub(crate) async fn announce_loop(
+    mut client: LeagueClient<Channel>,
+    net: NetConfig,
+    run_id: String,
+    announcer: Arc<Announcer>,
+) {
+    let mut backoff = Backoff::default();
+    loop {
+        let batch = announcer.take();
+        if batch.is_empty() {
+            announcer.wake.notified().await;
+            continue;
+        }
+        let req = call(
+            v1::AnnounceVersionsRequest {
+                run_id: run_id.clone(),
+                versions: batch.clone(),
+            },
+            &net,
+        );
+        match client.announce_versions(req).await {
+            Ok(_) => backoff.reset(),
+            Err(s)
+                if matches!(
+                    s.code(),
+                    tonic::Code::Unavailable | tonic::Code::DeadlineExceeded
+                ) =>
+            {
+                tracing::debug!(status = %s, "league unreachable; versions kept to announce");
+                announcer.put_back(batch);
+                backoff.wait().await;
+            }
+            Err(s) => {
+                tracing::warn!(status = %s, versions = batch.len(), "league refused to register versions; results naming them will be refused");
+                backoff.wait().await;
+            }
+        }
+    }
 }
 
 /// Publishes every snapshot the training thread hands over (retrying a few times).

@@ -142,8 +142,18 @@ pub async fn serve_with(
         // Versions stay unique across restarts: start above anything the league stores.
         state.next_version = state.next_version.max(latest + 1);
         let (tx, rx) = mpsc::channel(64);
-        to_league = Some(tx);
+        let announce = Arc::new(league::Announcer::default());
+        to_league = Some(league::ToLeague {
+            snapshots: tx,
+            announce: announce.clone(),
+        });
         initial_client = Some(client.clone());
+        league_tasks.push(tokio::spawn(league::announce_loop(
+            client.clone(),
+            cfg.net.clone(),
+            cfg.run_id.clone(),
+            announce,
+        )));
         league_tasks.push(tokio::spawn(league::publish_loop(
             client.clone(),
             cfg.net.clone(),

@@ -56,7 +56,7 @@ pub(crate) struct TrainLoop {
     pub(crate) state: LearnerState,
     /// env steps of the trainer at resume (its own counter restarts at 0).
     pub(crate) steps_offset: u64,
-    pub(crate) to_league: Option<mpsc::Sender<v1::PolicySnapshot>>,
+    pub(crate) to_league: Option<crate::league::ToLeague>,
     /// Last ingested sequence per worker session.
     pub(crate) sessions: Sessions,
     pub(crate) published: VecDeque<[u64; 2]>,
@@ -134,7 +134,7 @@ impl TrainLoop {
         shared: Arc<Shared>,
         cfg: LearnerConfig,
         state: LearnerState,
-        to_league: Option<mpsc::Sender<v1::PolicySnapshot>>,
+        to_league: Option<crate::league::ToLeague>,
     ) -> TrainLoop {
         let steps_offset = state.env_steps;
         let updates = trainer.updates(0);
@@ -316,9 +316,12 @@ impl TrainLoop {
             versions[i] = v;
             snaps.push(wire);
         }
+        if let Some(l) = &self.to_league {
+            l.announce.push(versions);
+        }
         if let Some(tx) = self.to_league.as_ref().filter(|_| to_league) {
             for s in &snaps {
-                if tx.try_send(s.clone()).is_err() {
+                if tx.snapshots.try_send(s.clone()).is_err() {
                     tracing::warn!(
                         version = s.version,
                         "league publication queue full; skipped"

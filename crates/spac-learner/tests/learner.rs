@@ -401,6 +401,7 @@ async fn a_league_replacement_copies_the_winner_into_the_loser() {
         window: 4,
         margin: 1.0,
         enabled: true,
+        min_workers: 1,
     };
     let mut l = start(cfg).await;
     for seq in 1..=4 {

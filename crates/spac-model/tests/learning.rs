@@ -29,6 +29,7 @@ fn push_margin(input: CriticInput, lr: f64, seed: u64) -> f32 {
             window: 200,
             margin: 5.0,
             enabled: true,
+            min_workers: 1,
         },
         seed,
         shaping: 0.0,

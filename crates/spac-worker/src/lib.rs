@@ -172,7 +172,14 @@ pub async fn run_with_stats(
     watch.abort();
     if let (Some(task), Some(q)) = (league, &queue) {
         if !results::drained(q, cfg.flush()).await {
-            tracing::warn!("stopping with unreported results");
+            // Counted as dropped: the league never got them.
+            let left = q.outstanding();
+            stats::WorkerStats::add(&stats.results_dropped, left as u64);
+            tracing::warn!(
+                results = left,
+                flush_ms = cfg.flush_ms,
+                "stopping with unreported results (the league did not take them within flush_ms)"
+            );
         }
         task.abort();
     }

@@ -56,6 +56,11 @@ impl ResultQueue {
         }
     }
 
+    /// Results not reported yet (queued plus the one in flight).
+    pub(crate) fn outstanding(&self) -> usize {
+        self.outstanding.load(Ordering::Acquire)
+    }
+
     /// Adds `r`, dropping the oldest result if the queue is full. Never blocks on the league.
     pub(crate) fn push(&self, r: EpisodeResult, stats: &WorkerStats) {
         {
@@ -95,6 +100,11 @@ impl ResultQueue {
         }
     }
 }
+
+/// Retries of a result the league refuses for naming a version it does not know (with the
+/// backoff, about 10 s in all): long enough for the learner's announcement to land, short
+/// enough that a result that will never be accepted does not hold up the queue.
+const UNKNOWN_VERSION_RETRIES: u32 = 8;
 
 /// The message of one result.
 fn request(
@@ -141,6 +151,7 @@ pub(crate) async fn report_results(
         let r = queue.next().await;
         report_id += 1;
         let msg = request(&run_id, &worker_id, report_id, &r);
+        let mut unknown_version = 0;
         loop {
             let c = match &mut client {
                 Some(c) => c,
@@ -163,6 +174,16 @@ pub(crate) async fn report_results(
                 }
                 Err(s) if matches!(s.code(), Code::Unavailable | Code::DeadlineExceeded) => {
                     tracing::debug!(report_id, error = %s, "league call failed; retrying");
+                    backoff.wait().await;
+                }
+                // A version the league has not heard of yet: the learner announces each one as
+                // it publishes it, and this result may have overtaken that call.
+                Err(s)
+                    if s.code() == Code::FailedPrecondition
+                        && unknown_version < UNKNOWN_VERSION_RETRIES =>
+                {
+                    unknown_version += 1;
+                    tracing::debug!(report_id, error = %s, "version not announced yet; retrying");
                     backoff.wait().await;
                 }
                 Err(s) => {

@@ -94,6 +94,44 @@ fn check_batches(batches: &[Transitions], spec: &GameSpec, steps: usize) {
     }
 }
 
+/// Issue 14 item 5, worker side: a league that cannot write (UNAVAILABLE, as on a full disk)
+/// and one that does not know a version yet (FAILED_PRECONDITION) delay results, never lose
+/// them; a result refused for good (INVALID_ARGUMENT) is dropped and counted.
+#[tokio::test]
+async fn results_wait_out_a_full_disk_and_an_unannounced_version() {
+    use tonic::Code;
+    let fake = FakeLearner::new(initial(Algo::SpacDdpg));
+    let learner = serve_learner(fake.clone()).await;
+    let league_fake = FakeLeague::default();
+    league_fake.refuse.lock().unwrap().extend(
+        [Code::Unavailable; 5]
+            .into_iter()
+            .chain([Code::FailedPrecondition; 3])
+            .chain([Code::InvalidArgument]),
+    );
+    let league = serve_league(league_fake.clone()).await;
+    let cfg = WorkerConfig {
+        league: Some(league.addr.to_string()),
+        env_steps: (ENVS * 16 * 4) as u64,
+        // The backoff through 8 refusals takes about 8 s.
+        flush_ms: 40_000,
+        ..config(learner.addr)
+    };
+    let report = tokio::time::timeout(4 * LIMIT, spac_worker::run(cfg, std::future::pending()))
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(report.episodes, 8);
+    let refused = league_fake.refused.lock().unwrap().clone();
+    assert_eq!(refused.len(), 9, "{refused:?}");
+    // The first result was retried through 8 refusals, then refused for good: dropped.
+    assert!(refused.iter().all(|&id| id == refused[0]), "{refused:?}");
+    let results = league_fake.results.lock().unwrap().clone();
+    assert_eq!((report.results_reported, report.results_dropped), (7, 1));
+    assert_eq!(results.len(), 7);
+    assert!(results.iter().all(|r| r.report_id != refused[0]));
+}
+
 #[tokio::test]
 async fn batches_flow_and_episodes_are_reported() {
     let fake = FakeLearner::new(initial(Algo::SpacDdpg));

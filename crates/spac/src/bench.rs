@@ -94,6 +94,7 @@ pub fn peer_spec() -> spac_env::GameSpec {
         extra_state_dim: 0,
         max_steps: 25,
         dt: 0.1,
+        return_bounds: [-1e3, 1e3],
     }
 }
 

@@ -380,6 +380,29 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 0)]
         scrape_ms: u64,
     },
+    /// The league's database bytes and Standings latency as a strict run's results, versions
+    /// and snapshots accumulate (a league served in-process, reporters over loopback gRPC).
+    League {
+        /// Results reported in all.
+        #[arg(long, default_value_t = 1_000_000)]
+        episodes: u64,
+        /// Concurrent reporters (distinct worker ids).
+        #[arg(long, default_value_t = 4)]
+        clients: usize,
+        /// Episodes per announced version pair (10: 1M episodes rate 200k versions).
+        #[arg(long, default_value_t = 10)]
+        versions_every: u64,
+        /// Episodes per published snapshot (a real push actor).
+        #[arg(long, default_value_t = 1_000)]
+        snapshot_every: u64,
+        /// Episodes between printed lines.
+        #[arg(long, default_value_t = 100_000)]
+        report_every: u64,
+        /// Directory of the database (default: a fresh temporary directory; the database's
+        /// size does not depend on the file system, its speed does).
+        #[arg(long)]
+        dir: Option<PathBuf>,
+    },
     /// Transitions per second through one StreamTransitions stream to a decode-and-ack server.
     Transport {
         /// Transitions per batch (one line each).
@@ -551,6 +574,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
                 scrape_ms,
             })?,
+            BenchWhat::League {
+                episodes,
+                clients,
+                versions_every,
+                snapshot_every,
+                report_every,
+                dir,
+            } => {
+                crate::bench_league::league_command(&crate::bench_league::LeagueBenchParams {
+                    episodes,
+                    clients,
+                    versions_every,
+                    snapshot_every,
+                    report_every,
+                    dir,
+                })?;
+            }
             BenchWhat::Transport {
                 batch_transitions,
                 seconds,

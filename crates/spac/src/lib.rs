@@ -20,6 +20,7 @@
 
 pub mod bench;
 pub mod bench_e2e;
+pub mod bench_league;
 pub mod cli;
 pub mod eval;
 pub mod experiment;

@@ -142,6 +142,12 @@ impl Pong {
             extra_state_dim: 0,
             max_steps: cfg.max_steps,
             dt: cfg.dt,
+            // At most one point (+-1) and one hit reward per step.
+            return_bounds: {
+                let t = cfg.max_steps as f32;
+                let h = cfg.hit_reward;
+                [-t * (1.0 + (-h).max(0.0)), t * (1.0 + h.max(0.0))]
+            },
         };
         let params = IntegrationParameters {
             max_ccd_substeps: 1,

@@ -75,6 +75,19 @@ pub struct Push {
     t: u32,
 }
 
+/// Bounds of one player's episode return: each step pays `d_other - 2 d_own`, with distances to
+/// the landmark at most `D` = the spawn square's diagonal plus what two agents can travel. An
+/// agent's velocity per axis stays within `gain / damping` under its own force; a collision can
+/// at most hand it the other's speed too, so `2 sqrt(2) gain / damping` bounds its speed.
+fn return_bounds(c: &PushConfig) -> [f32; 2] {
+    let gain = c.sensitivity / c.mass * c.dt;
+    let speed = 2.0 * std::f32::consts::SQRT_2 * gain / c.damping.max(1e-3);
+    let travel = c.max_steps as f32 * c.dt * speed;
+    let d = 2.0 * std::f32::consts::SQRT_2 * c.spawn + travel;
+    let t = c.max_steps as f32;
+    [-2.0 * d * t, d * t]
+}
+
 impl Push {
     /// A new game (reset with seed 0).
     pub fn new(cfg: PushConfig) -> Self {
@@ -87,6 +100,7 @@ impl Push {
             extra_state_dim: EXTRA_DIM,
             max_steps: cfg.max_steps,
             dt: cfg.dt,
+            return_bounds: return_bounds(&cfg),
         };
         let mut world = World::new(Vector::ZERO, physics::fast_params(cfg.dt, 1));
         let mut agents = [RigidBodyHandle::invalid(); 2];

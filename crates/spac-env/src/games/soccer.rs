@@ -222,6 +222,8 @@ impl Soccer {
             extra_state_dim: EXTRA_DIM,
             max_steps: cfg.max_steps,
             dt: cfg.dt,
+            // One goal ends the episode: the scorers get at most 1, the conceders -1.
+            return_bounds: [-1.0, 1.0],
         };
         let mut world = World::new(
             Vector::ZERO,

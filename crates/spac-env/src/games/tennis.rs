@@ -209,6 +209,12 @@ impl Tennis {
             extra_state_dim: EXTRA_DIM,
             max_steps: cfg.max_steps,
             dt: cfg.dt,
+            // One point ends the episode (+-1); the over-net bonus is paid at most once a step.
+            return_bounds: {
+                let t = cfg.max_steps as f32;
+                let b = cfg.over_net_reward;
+                [-1.0 - t * (-b).max(0.0), 1.0 + t * b.max(0.0)]
+            },
         };
         let mut params = physics::fast_params(cfg.dt, cfg.solver_iterations.max(1));
         // CCD for the ball only: it is the one fast body, and the rackets and net are thin.

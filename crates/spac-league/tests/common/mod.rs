@@ -71,7 +71,11 @@ pub async fn register(
             window,
             margin,
             enabled: true,
+            min_workers: 1,
         }),
+        bounds: None,
+        // The tests' results name versions at will; `checks.rs` tests the announced ones.
+        accept_unannounced_versions: true,
     })
     .await
     .unwrap()

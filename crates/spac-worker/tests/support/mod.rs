@@ -264,6 +264,11 @@ impl Learner for FakeLearner {
 pub struct FakeLeague {
     /// Results in arrival order.
     pub results: Arc<Mutex<Vec<v1::ReportResultRequest>>>,
+    /// Answers to give, one per call, before recording results (a full disk's UNAVAILABLE, a
+    /// not yet announced version's FAILED_PRECONDITION...).
+    pub refuse: Arc<Mutex<std::collections::VecDeque<tonic::Code>>>,
+    /// Report calls refused so far.
+    pub refused: Arc<Mutex<Vec<u64>>>,
 }
 
 #[tonic::async_trait]
@@ -281,6 +286,11 @@ impl League for FakeLeague {
         &self,
         r: Request<v1::ReportResultRequest>,
     ) -> Result<Response<v1::ReportResultResponse>, Status> {
+        let code = self.refuse.lock().unwrap().pop_front();
+        if let Some(code) = code {
+            self.refused.lock().unwrap().push(r.get_ref().report_id);
+            return Err(Status::new(code, "scripted refusal"));
+        }
         let mut results = self.results.lock().unwrap();
         results.push(r.into_inner());
         Ok(Response::new(v1::ReportResultResponse {
@@ -328,6 +338,13 @@ impl League for FakeLeague {
         &self,
         _r: Request<v1::ReportRatingsRequest>,
     ) -> Result<Response<v1::ReportRatingsResponse>, Status> {
+        Err(Status::unimplemented("fake"))
+    }
+
+    async fn announce_versions(
+        &self,
+        _r: Request<v1::AnnounceVersionsRequest>,
+    ) -> Result<Response<v1::AnnounceVersionsResponse>, Status> {
         Err(Status::unimplemented("fake"))
     }
 }
