@@ -11,6 +11,7 @@ mod faults;
 mod interrupt;
 mod observe;
 mod outside;
+mod outside_py;
 mod plot;
 mod runs;
 mod trust;

@@ -248,8 +248,8 @@ fn idle_streams_are_not_workers_are_closed_and_are_capped() {
         run_id: run.into(),
         game: "push".into(),
         algo: spac_model::Algo::SpacPpo,
-        max_streams: 8,
-        stream_idle_ms: 1_500,
+        max_streams: 202,
+        stream_idle_ms: 3_000,
         ..Default::default()
     };
     let path = dir.path().join("learner.toml");
@@ -277,9 +277,9 @@ fn idle_streams_are_not_workers_are_closed_and_are_capped() {
             }
         };
         let before = rate(&mut c).await;
-        // Six streams that never send a batch.
+        // 200 streams that never send a batch.
         let mut idle = Vec::new();
-        for _ in 0..6 {
+        for _ in 0..200 {
             let s = c
                 .stream_transitions(tokio_stream::pending::<v1::TransitionBatch>())
                 .await
@@ -289,36 +289,36 @@ fn idle_streams_are_not_workers_are_closed_and_are_capped() {
         }
         let during = rate(&mut c).await;
         let st = status(&mut c, run).await;
-        eprintln!("PPO updates/s: {before} alone, {during} with 6 idle streams; {st:?}");
+        eprintln!("PPO updates/s: {before} alone, {during} with 200 idle streams; {st:?}");
         assert_eq!(
             st.connected_workers, 1,
             "idle streams are not workers: {st:?}"
         );
         assert!(during >= 0.5 * before, "{before} -> {during}");
-        // Seven streams are open (the worker's and six idle ones): one more fits, then the
+        // 201 streams are open (the worker's and 200 idle ones): one more fits, then the
         // limit refuses.
-        let eighth = c
+        let last_that_fits = c
             .stream_transitions(tokio_stream::pending::<v1::TransitionBatch>())
             .await
             .unwrap();
-        let ninth = c
+        let over_the_cap = c
             .stream_transitions(tokio_stream::pending::<v1::TransitionBatch>())
             .await;
-        let code = match ninth {
+        let code = match over_the_cap {
             Err(e) => e.code(),
             Ok(r) => match r.into_inner().message().await {
                 Err(e) => e.code(),
-                Ok(m) => panic!("a ninth stream was served: {m:?}"),
+                Ok(m) => panic!("a stream beyond the cap was served: {m:?}"),
             },
         };
         assert_eq!(code, tonic::Code::ResourceExhausted);
-        drop(eighth);
+        drop(last_that_fits);
         // After the idle limit each idle stream is closed with a reason.
         let t0 = Instant::now();
         for s in &mut idle {
             let e = s.message().await.unwrap_err();
             assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
-            assert!(e.message().contains("no batch for 1500 ms"), "{e:?}");
+            assert!(e.message().contains("no batch for 3000 ms"), "{e:?}");
         }
         eprintln!(
             "idle streams closed after {:.1} s",

@@ -47,12 +47,31 @@ pub(crate) fn event(
         .optional()?)
 }
 
+/// A page of ratings, best first, by the Elo index. `?2` is unused (the same parameters as
+/// [`STORED_RATING_QUERY`]).
 const RATING_QUERY: &str = "SELECT r.side, r.version, r.elo, r.games, r.wins, r.draws, r.losses,
       COALESCE(s.hash, '')
     FROM ratings r LEFT JOIN snapshots s
       ON s.run_id = r.run_id AND s.version = r.version AND s.side = r.side
-    WHERE r.run_id = ?1 AND (?2 = 0 OR s.hash IS NOT NULL)
+    WHERE r.run_id = ?1 AND ?2 = 0
     ORDER BY r.elo DESC, r.version DESC LIMIT ?3 OFFSET ?4";
+
+/// A page of the ratings of stored snapshots, best first: from the few stored snapshots
+/// (`CROSS JOIN` keeps them the outer loop), not a walk down every rating.
+const STORED_RATING_QUERY: &str = "SELECT r.side, r.version, r.elo, r.games, r.wins, r.draws,
+      r.losses, s.hash
+    FROM snapshots s CROSS JOIN ratings r
+      ON r.run_id = s.run_id AND r.version = s.version AND r.side = s.side
+    WHERE s.run_id = ?1 AND ?2 = 1
+    ORDER BY r.elo DESC, r.version DESC LIMIT ?3 OFFSET ?4";
+
+fn rating_query(stored_only: bool) -> &'static str {
+    if stored_only {
+        STORED_RATING_QUERY
+    } else {
+        RATING_QUERY
+    }
+}
 
 /// Ratings in a page at most, and replacements (defaults when a request says 0).
 pub(crate) const MAX_PAGE: u32 = 10_000;
@@ -128,20 +147,24 @@ impl Store {
         let stored = i64::from(req.stored_only);
         let ratings = self
             .conn
-            .prepare_cached(RATING_QUERY)?
+            .prepare_cached(rating_query(req.stored_only))?
             .query_map(params![run_id, stored, limit, offset], rating_row)?
             .collect::<Result<Vec<_>, _>>()?;
-        let total_ratings: i64 = self.conn.query_row(
-            "SELECT COUNT(*) FROM ratings r WHERE r.run_id = ?1 AND (?2 = 0 OR EXISTS (SELECT 1
-               FROM snapshots s WHERE s.run_id = r.run_id AND s.version = r.version
-               AND s.side = r.side))",
-            params![run_id, stored],
-            |r| r.get(0),
-        )?;
+        // Counted from the few stored snapshots, or kept in memory: not a scan of every rating.
+        let total_ratings: i64 = if req.stored_only {
+            self.conn.query_row(
+                "SELECT COUNT(*) FROM snapshots s JOIN ratings r ON r.run_id = s.run_id
+                   AND r.side = s.side AND r.version = s.version WHERE s.run_id = ?1",
+                params![run_id],
+                |r| r.get(0),
+            )?
+        } else {
+            self.rating_rows.get(run_id).copied().unwrap_or(0) as i64
+        };
         // The champion over every rating, not only this page's.
         let best = self
             .conn
-            .prepare_cached(RATING_QUERY)?
+            .prepare_cached(STORED_RATING_QUERY)?
             .query_map(params![run_id, 1, 1, 0], rating_row)?
             .next()
             .transpose()?;
@@ -231,9 +254,9 @@ impl Store {
                 let best: Option<(i64, i64)> = self
                     .conn
                     .query_row(
-                        "SELECT s.version, s.side FROM ratings r JOIN snapshots s
-                           ON s.run_id = r.run_id AND s.version = r.version AND s.side = r.side
-                         WHERE r.run_id = ?1 ORDER BY r.elo DESC, r.version DESC LIMIT 1",
+                        "SELECT s.version, s.side FROM snapshots s CROSS JOIN ratings r
+                           ON r.run_id = s.run_id AND r.version = s.version AND r.side = s.side
+                         WHERE s.run_id = ?1 ORDER BY r.elo DESC, r.version DESC LIMIT 1",
                         params![run_id],
                         |r| Ok((r.get(0)?, r.get(1)?)),
                     )

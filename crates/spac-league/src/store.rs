@@ -66,6 +66,8 @@ pub(crate) struct Store {
     pub(crate) runs: HashMap<String, RunState>,
     /// Refused reports per run (this process's life).
     pub(crate) refused: HashMap<String, RefusedBook>,
+    /// Rating rows per run (so `Standings` need not count them).
+    pub(crate) rating_rows: HashMap<String, u64>,
     /// Per run: episodes folded into `result_totals` so far, and when compaction may next be
     /// tried (unix ms) after one that found too few old rows.
     compaction: HashMap<String, (u64, i64)>,
@@ -135,6 +137,7 @@ impl Store {
             conn,
             runs: HashMap::new(),
             refused: HashMap::new(),
+            rating_rows: HashMap::new(),
             compaction: HashMap::new(),
             elo_k,
             draw_margin,
@@ -246,6 +249,12 @@ impl Store {
             tracing::info!(%run_id, episodes, last_sequence, window = recent.len(), "run restored");
             crate::metrics::run_state(&run_id, &state);
             self.compaction.insert(run_id.clone(), (folded as u64, 0));
+            let rated: i64 = self.conn.query_row(
+                "SELECT COUNT(*) FROM ratings WHERE run_id = ?1",
+                params![run_id],
+                |r| r.get(0),
+            )?;
+            self.rating_rows.insert(run_id.clone(), rated as u64);
             self.runs.insert(run_id, state);
         }
         Ok(())
@@ -496,6 +505,8 @@ impl Store {
         };
         let mut r0 = rating_or_seed(&tx, &rep.run_id, Side::Zero, versions[0])?;
         let mut r1 = rating_or_seed(&tx, &rep.run_id, Side::One, versions[1])?;
+        // Stored rows have played; a row without games is new.
+        let new_ratings = u64::from(r0.games == 0) + u64::from(r1.games == 0);
         let (e0, e1) = rating::update(r0.elo, r1.elo, score0, self.elo_k);
         r0.elo = e0;
         r1.elo = e1;
@@ -605,6 +616,7 @@ impl Store {
         )?;
         tx.commit()?;
         self.compaction.insert(rep.run_id.clone(), compacted);
+        *self.rating_rows.entry(rep.run_id.clone()).or_default() += new_ratings;
         state.episodes = episode;
         let run_id = rep.run_id;
         crate::metrics::run_state(&run_id, &state);
@@ -657,6 +669,7 @@ impl Store {
         ];
         let mut a = rating_outside_self_play(&tx, run_id, sides[0], versions[0])?;
         let mut b = rating_outside_self_play(&tx, run_id, sides[1], versions[1])?;
+        let new_ratings = u64::from(a.games == 0) + u64::from(b.games == 0);
         let mut total = 0.0;
         for &score in &rep.scores_a {
             let score = f64::from(score);
@@ -697,6 +710,7 @@ impl Store {
             b: Some(rated(&tx, run_id, sides[1], versions[1])?),
         };
         tx.commit()?;
+        *self.rating_rows.entry(run_id.to_string()).or_default() += new_ratings;
         tracing::debug!(%run_id, evaluator = %rep.evaluator_id, games = rep.scores_a.len(),
             a = versions[0], b = versions[1], "ratings reported");
         Ok(reply)

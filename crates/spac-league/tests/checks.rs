@@ -440,6 +440,22 @@ async fn snapshots_and_results_stay_bounded_and_counts_survive() {
     assert_eq!(st.episodes, 1234);
     assert_eq!((st.side_wins.clone(), st.draws), (vec![411, 412], 411));
     assert_eq!(st.stored_snapshots, 14);
+    assert_eq!((st.total_ratings, st.ratings.len()), (2, 2));
+    let stored = c
+        .standings(v1::StandingsRequest {
+            run_id: "r".into(),
+            stored_only: true,
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(stored.total_ratings, 2);
+    assert!(stored.ratings.iter().all(|r| !r.content_hash.is_empty()));
+    assert_eq!(
+        stored.champion.as_ref().map(|c| c.version),
+        Some(st.ratings[0].version)
+    );
     server.stop().await;
     let conn = rusqlite::Connection::open(&db).unwrap();
     let rows: i64 = conn

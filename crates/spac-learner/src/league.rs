@@ -13,6 +13,7 @@ use spac_rpc::{Backoff, NetConfig};
 use tokio::sync::{Notify, mpsc, watch};
 
 use crate::LearnerConfig;
+use crate::shared::{Board, Shared};
 use crate::train::Work;
 
 /// A request with the configured deadline.
@@ -117,13 +118,30 @@ pub(crate) struct ToLeague {
 #[derive(Debug, Default)]
 pub(crate) struct Announcer {
     pending: Mutex<VecDeque<v1::AnnouncedVersion>>,
+    /// The newest publication, handed to workers once the league knows its versions (or
+    /// after [`BOARD_WAIT`], whichever comes first).
+    board: Mutex<Option<Board>>,
     wake: Notify,
 }
+
+/// Longest a publication waits for the league to register its versions before workers get it
+/// anyway (their results naming it are then retried until the announcement lands).
+const BOARD_WAIT: Duration = Duration::from_millis(200);
 
 /// Versions kept while the league cannot be told.
 const MAX_PENDING: usize = 65_536;
 
 impl Announcer {
+    /// Queues the versions of one publication, and the publication itself, which the announce
+    /// loop shows to workers once the league has registered its versions.
+    pub(crate) fn push_board(&self, board: Board) {
+        let versions = board.versions;
+        if let Ok(mut b) = self.board.lock() {
+            *b = Some(board);
+        }
+        self.push(versions);
+    }
+
     /// Queues the versions of one publication.
     pub(crate) fn push(&self, versions: [u64; 2]) {
         if let Ok(mut p) = self.pending.lock() {
@@ -170,11 +188,16 @@ pub(crate) async fn announce_loop(
     net: NetConfig,
     run_id: String,
     announcer: Arc<Announcer>,
+    shared: Arc<Shared>,
 ) {
     let mut backoff = Backoff::default();
     loop {
         let batch = announcer.take();
+        let mut board = announcer.board.lock().ok().and_then(|mut b| b.take());
         if batch.is_empty() {
+            if let Some(b) = board {
+                shared.set_board(b);
+            }
             announcer.wake.notified().await;
             continue;
         }
@@ -185,7 +208,22 @@ pub(crate) async fn announce_loop(
             },
             &net,
         );
-        match client.announce_versions(req).await {
+        let sent = client.announce_versions(req);
+        tokio::pin!(sent);
+        let answer = tokio::select! {
+            a = &mut sent => a,
+            _ = tokio::time::sleep(BOARD_WAIT) => {
+                tracing::debug!("the league is slow to register versions; publishing anyway");
+                if let Some(b) = board.take() {
+                    shared.set_board(b);
+                }
+                sent.await
+            }
+        };
+        if let Some(b) = board {
+            shared.set_board(b);
+        }
+        match answer {
             Ok(_) => backoff.reset(),
             Err(s)
                 if matches!(

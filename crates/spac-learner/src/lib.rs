@@ -136,6 +136,7 @@ pub async fn serve_with(
     let (work_tx, work_rx) = mpsc::channel::<Work>(cfg.queue_batches.max(1));
     let mut to_league = None;
     let mut initial_client = None;
+    let mut announce_task = None;
     let mut league_tasks = Vec::new();
     if let Some(addr) = &cfg.league {
         let (client, latest) = league::register(&cfg, addr, Duration::from_secs(30)).await?;
@@ -148,12 +149,7 @@ pub async fn serve_with(
             announce: announce.clone(),
         });
         initial_client = Some(client.clone());
-        league_tasks.push(tokio::spawn(league::announce_loop(
-            client.clone(),
-            cfg.net.clone(),
-            cfg.run_id.clone(),
-            announce,
-        )));
+        announce_task = Some((client.clone(), announce));
         league_tasks.push(tokio::spawn(league::publish_loop(
             client.clone(),
             cfg.net.clone(),
@@ -186,6 +182,15 @@ pub async fn serve_with(
         let s = shared.clone();
         move || crate::metrics::export(&s)
     });
+    if let Some((client, announce)) = announce_task {
+        league_tasks.push(tokio::spawn(league::announce_loop(
+            client,
+            cfg.net.clone(),
+            cfg.run_id.clone(),
+            announce,
+            shared.clone(),
+        )));
+    }
     let mut train = TrainLoop::new(trainer, shared.clone(), cfg.clone(), state, to_league);
     train.publish(true)?;
     if let Some(client) = &initial_client {

@@ -316,9 +316,6 @@ impl TrainLoop {
             versions[i] = v;
             snaps.push(wire);
         }
-        if let Some(l) = &self.to_league {
-            l.announce.push(versions);
-        }
         if let Some(tx) = self.to_league.as_ref().filter(|_| to_league) {
             for s in &snaps {
                 if tx.snapshots.try_send(s.clone()).is_err() {
@@ -336,10 +333,20 @@ impl TrainLoop {
         let [s0, s1]: [v1::PolicySnapshot; 2] = snaps
             .try_into()
             .map_err(|_| LearnerError::Config("two sides".into()))?;
-        self.shared.set_board(Board {
+        let board = Board {
             versions,
             snapshots: [s0, s1],
-        });
+        };
+        match &self.to_league {
+            // Workers get it once the league knows its versions (the first one: at once, it is
+            // stored in the league before the learner serves).
+            Some(l) if self.publications > 1 => l.announce.push_board(board),
+            Some(l) => {
+                l.announce.push(versions);
+                self.shared.set_board(board);
+            }
+            None => self.shared.set_board(board),
+        }
         self.last_publish = self.trainer.updates(0);
         Ok(())
     }

@@ -5,7 +5,9 @@
 //! run rates episodes / versions_every x 2 versions), a real push snapshot published every
 //! `snapshot_every` episodes under the default retention policy. Every `report_every` episodes
 //! it prints the database's bytes (file plus WAL), bytes per episode, reports per second,
-//! and the default `Standings` call's latency (median and worst of 20) and size.
+//! and the default `Standings` call's latency (median and worst of 20) and size; at the end,
+//! the rows of each table. Result rows are folded into totals as soon as they leave the newest
+//! `result_rows` (the default waits 10 minutes too, which a run of hours always satisfies).
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -112,8 +114,15 @@ fn db_bytes(db: &std::path::Path) -> u64 {
 async fn run(p: &LeagueBenchParams, db: PathBuf) -> anyhow::Result<Vec<LeagueBenchLine>> {
     let listener = TcpListener::bind("127.0.0.1:0").await?;
     let addr = listener.local_addr()?.to_string();
+    // The default retention, except that result rows are folded as soon as they leave the
+    // newest `result_rows` (not only after 10 minutes): the benchmark plays in minutes what a
+    // run plays in hours.
     let cfg = spac_league::LeagueConfig {
         db: db.clone(),
+        retention: spac_league::Retention {
+            result_min_age_s: 0,
+            ..Default::default()
+        },
         ..Default::default()
     };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -213,7 +222,12 @@ async fn run(p: &LeagueBenchParams, db: PathBuf) -> anyhow::Result<Vec<LeagueBen
         while (published + 1) * p.snapshot_every <= done {
             published += 1;
             let version = 2 * ((published * p.snapshot_every - 1) / p.versions_every) + 1;
-            let snap = trainer.snapshot(0, spac_core::PolicyVersion(version))?;
+            let mut snap = trainer.snapshot(0, spac_core::PolicyVersion(version))?;
+            // Distinct weights, as a learner's would be (identical ones share a hash, and
+            // every snapshot would count as some replacement's winner).
+            if let Some(b) = snap.layers.first_mut().and_then(|l| l.1.first_mut()) {
+                *b = published as f32;
+            }
             let wire = spac_proto::snapshot_to_wire(RUN, spac_core::Side::Zero, &snap, 0, 0)?;
             c.publish_policy(v1::PublishPolicyRequest {
                 snapshot: Some(wire),
@@ -250,5 +264,20 @@ async fn run(p: &LeagueBenchParams, db: PathBuf) -> anyhow::Result<Vec<LeagueBen
     }
     let _ = stop_tx.send(());
     server.await??;
+    // Where the bytes are: rows per table.
+    let conn = rusqlite::Connection::open(&db)?;
+    let mut counts = Vec::new();
+    for table in [
+        "results",
+        "result_totals",
+        "ratings",
+        "versions",
+        "snapshots",
+        "replacements",
+    ] {
+        let n: i64 = conn.query_row(&format!("SELECT COUNT(*) FROM {table}"), [], |r| r.get(0))?;
+        counts.push(format!("{table}={n}"));
+    }
+    println!("bench league rows {}", counts.join(" "));
     Ok(lines)
 }

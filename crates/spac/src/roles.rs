@@ -372,6 +372,14 @@ pub fn learner(a: LearnerArgs) -> anyhow::Result<()> {
     }
     a.serve.apply(&mut cfg.net);
     crate::logging::set_context("", &cfg.run_id, "");
+    if cfg.checkpoint_dir.is_none() && cfg.checkpoint_every > 0 {
+        // The game preset checkpoints (spac train gives it a run directory); a learner started
+        // with flags alone has nowhere to write them, and would fail every checkpoint_every.
+        tracing::info!(
+            "no --checkpoint-dir: checkpoints are off (pass --checkpoint-dir DIR to write them)"
+        );
+        cfg.checkpoint_every = 0;
+    }
     log_config("learner", &cfg);
     let addr = a
         .serve

@@ -1,0 +1,187 @@
+//! Trust at the service boundary (issue 14) from outside: `tests/py/attacks.py`, a Python
+//! grpcio client whose stubs are generated from `proto/` at run time, repeats the attacks of
+//! `trust.rs` against a real league, learner and worker that use bearer tokens (the attacker
+//! holds the worker token). The interpreter is `$SPAC_TEST_PYTHON` (`.ci/run` sets it to a
+//! virtualenv it installs grpcio into) or `python3`; skipped, with a `SKIPPED:` line, where it
+//! cannot import grpcio and grpcio-tools (`pip install grpcio grpcio-tools`).
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use spac_proto::v1;
+use spac_proto::v1::league_client::LeagueClient;
+
+use crate::faults::worker_args;
+use crate::util::{Proc, rt};
+
+const WAIT: Duration = Duration::from_secs(60);
+const WORKER_TOKEN: &str = "py-worker-token-0123456789abcdef";
+const ADMIN_TOKEN: &str = "py-admin-token-fedcba9876543210";
+
+/// The Python interpreter to run the script with.
+fn python() -> String {
+    std::env::var("SPAC_TEST_PYTHON").unwrap_or_else(|_| "python3".to_string())
+}
+
+/// Why [`python`] cannot run the script, if it cannot.
+fn python_missing() -> Option<String> {
+    match Command::new(python())
+        .args(["-c", "import grpc, grpc_tools"])
+        .output()
+    {
+        Ok(o) if o.status.success() => None,
+        Ok(o) => Some(format!(
+            "{} cannot import grpc and grpc_tools (pip install grpcio grpcio-tools): {}",
+            python(),
+            String::from_utf8_lossy(&o.stderr).trim()
+        )),
+        Err(e) => Some(format!("no {}: {e}", python())),
+    }
+}
+
+/// Episodes the league recorded for `run` (0 before the learner registered it).
+async fn episodes(c: &mut LeagueClient<spac_rpc::Channel>, run: &str) -> u64 {
+    let st = c
+        .standings(v1::StandingsRequest {
+            run_id: run.into(),
+            ..Default::default()
+        })
+        .await;
+    match st {
+        Ok(st) => st.into_inner().episodes,
+        Err(e) if e.code() == tonic::Code::NotFound => 0,
+        Err(e) => panic!("{e:?}"),
+    }
+}
+
+/// Polls the league until `run` has at least `n` episodes (panics after [`WAIT`]).
+async fn wait_episodes(c: &mut LeagueClient<spac_rpc::Channel>, run: &str, n: u64) -> u64 {
+    let t0 = Instant::now();
+    loop {
+        let e = episodes(c, run).await;
+        if e >= n {
+            return e;
+        }
+        assert!(t0.elapsed() < WAIT, "{run}: {e} episodes, waiting for {n}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[test]
+fn a_python_grpcio_client_repeats_the_attacks() {
+    if let Some(why) = python_missing() {
+        eprintln!("SKIPPED: {why}");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let worker_token = dir.path().join("worker.token");
+    let admin_token = dir.path().join("admin.token");
+    std::fs::write(&worker_token, format!("{WORKER_TOKEN}\n")).unwrap();
+    std::fs::write(&admin_token, format!("{ADMIN_TOKEN}\n")).unwrap();
+    let (wt, at) = (
+        worker_token.to_str().unwrap(),
+        admin_token.to_str().unwrap(),
+    );
+    let tokens = ["--worker-token-file", wt, "--admin-token-file", at];
+
+    let run = "outside-py";
+    let db = dir.path().join("league.db");
+    let mut args = vec![
+        "league",
+        "--addr",
+        "127.0.0.1:0",
+        "--db",
+        db.to_str().unwrap(),
+    ];
+    args.extend(tokens);
+    let mut league = Proc::start(&args, "warn");
+    // The learner registers the run, announces every version it hands out and pushes the
+    // game's result bounds: the run the attacks need, set up the way production does it.
+    let cfg = spac_learner::LearnerConfig {
+        run_id: run.into(),
+        game: "push".into(),
+        league: Some(league.addr.clone()),
+        ..Default::default()
+    };
+    let lcfg = crate::faults::write_learner_config(dir.path(), &cfg);
+    let mut args = vec![
+        "learner",
+        "--addr",
+        "127.0.0.1:0",
+        "--config",
+        lcfg.to_str().unwrap(),
+    ];
+    args.extend(tokens);
+    let mut learner = Proc::start(&args, "warn");
+    let worker = {
+        let mut args = worker_args(&learner.addr, run, "7");
+        args.extend(["--league", league.addr.as_str(), "--worker-token-file", wt]);
+        Proc::start(&args, "warn")
+    };
+
+    // The test's own client holds the admin token (it only reads the standings).
+    let net = spac_rpc::NetConfig {
+        auth: spac_rpc::AuthConfig {
+            worker_token_file: Some(worker_token.clone()),
+            admin_token_file: Some(admin_token.clone()),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let rt = rt();
+    let mut c = rt.block_on(async {
+        LeagueClient::new(
+            spac_rpc::connect_with_backoff(&league.addr, &net, WAIT)
+                .await
+                .unwrap(),
+        )
+    });
+    let before = rt.block_on(wait_episodes(&mut c, run, 10));
+
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/attacks.py");
+    let proto = Path::new(env!("CARGO_MANIFEST_DIR")).join("proto");
+    let out_dir = dir.path().join("py-stubs");
+    let t0 = Instant::now();
+    let out = Command::new(python())
+        .arg(&script)
+        .args([
+            "--league",
+            league.addr.as_str(),
+            "--learner",
+            learner.addr.as_str(),
+        ])
+        .args(["--run", run])
+        .arg("--proto-dir")
+        .arg(&proto)
+        .arg("--out-dir")
+        .arg(&out_dir)
+        .args(["--worker-token-file", wt, "--admin-token-file", at])
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    eprintln!(
+        "attacks.py ({:.1} s, {}):\n{stdout}{}",
+        t0.elapsed().as_secs_f64(),
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "attacks.py failed: {}", out.status);
+    // One line per attack, a to i, every one as expected; with tokens on, none is skipped.
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    assert_eq!(lines.len(), 9, "{stdout}");
+    for l in &lines {
+        assert_eq!(l["ok"].as_bool(), Some(true), "{l}");
+        assert!(l.get("skipped").is_none(), "{l}");
+    }
+
+    // Both services survived, and the real worker's results are still recorded.
+    assert!(league.running(), "the league exited");
+    assert!(learner.running(), "the learner exited");
+    let after = rt.block_on(wait_episodes(&mut c, run, before + 10));
+    eprintln!("episodes: {before} before the attacks, {after} after");
+    drop(worker);
+}
