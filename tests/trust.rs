@@ -249,7 +249,7 @@ fn idle_streams_are_not_workers_are_closed_and_are_capped() {
         game: "push".into(),
         algo: spac_model::Algo::SpacPpo,
         max_streams: 202,
-        stream_idle_ms: 3_000,
+        stream_idle_ms: 6_000,
         ..Default::default()
     };
     let path = dir.path().join("learner.toml");
@@ -271,9 +271,11 @@ fn idle_streams_are_not_workers_are_closed_and_are_capped() {
         let rate = |c: &mut LearnerClient<Channel>| {
             let mut c = c.clone();
             async move {
+                // 3 s: updates arrive a rollout at a time, so 1 s windows are +-20% noise.
                 let a = status(&mut c, run).await.updates;
-                tokio::time::sleep(Duration::from_millis(1000)).await;
-                (status(&mut c, run).await.updates - a) as f64
+                let t0 = Instant::now();
+                tokio::time::sleep(Duration::from_millis(3000)).await;
+                (status(&mut c, run).await.updates - a) as f64 / t0.elapsed().as_secs_f64()
             }
         };
         let before = rate(&mut c).await;
@@ -289,7 +291,7 @@ fn idle_streams_are_not_workers_are_closed_and_are_capped() {
         }
         let during = rate(&mut c).await;
         let st = status(&mut c, run).await;
-        eprintln!("PPO updates/s: {before} alone, {during} with 200 idle streams; {st:?}");
+        eprintln!("PPO updates/s: {before:.0} alone, {during:.0} with 200 idle streams; {st:?}");
         assert_eq!(
             st.connected_workers, 1,
             "idle streams are not workers: {st:?}"
@@ -318,7 +320,7 @@ fn idle_streams_are_not_workers_are_closed_and_are_capped() {
         for s in &mut idle {
             let e = s.message().await.unwrap_err();
             assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
-            assert!(e.message().contains("no batch for 3000 ms"), "{e:?}");
+            assert!(e.message().contains("no batch for 6000 ms"), "{e:?}");
         }
         eprintln!(
             "idle streams closed after {:.1} s",
