@@ -13,6 +13,13 @@
 //! acknowledged write is there, nothing is applied twice (reports are idempotent by
 //! `(run_id, worker_id, report_id)`), and subscribers resume by sequence number without a gap.
 //!
+//! Only plausible results count: a run's learner announces every version it hands to workers
+//! (`AnnounceVersions`) and registers its game's result bounds; a result naming another version,
+//! or outside the bounds, is refused and counted per worker. A replacement needs results from
+//! several workers when several are active (the rule's `min_workers`), so one lying worker cannot
+//! force one. Growth is bounded by [`Retention`]: stored snapshots are pruned on every
+//! publication, old result rows are folded into per-version-pair totals.
+//!
 //! With tokens configured (`net.auth`), the league's writes that decide which policy plays
 //! ([`ADMIN_METHODS`]: registering runs, publishing policies, reporting ratings) need the admin
 //! token; workers' calls (results, replacements, standings, snapshots) accept the worker token.

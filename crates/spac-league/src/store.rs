@@ -7,6 +7,12 @@
 //! each run's window is rebuilt from its stored results after its last replacement, so a
 //! restarted league decides exactly as the old one would have.
 //!
+//! A report is checked first: its versions must have been announced for their sides (when the
+//! run checks versions) and its returns and length must lie within the run's bounds; a refusal
+//! is counted in memory per worker. Every publication prunes the run's snapshots to the
+//! [`Retention`] policy in its transaction; a report that takes the run past the kept result
+//! rows plus a batch folds the oldest (old enough) rows into `result_totals` in its transaction.
+//!
 //! Ratings: a version's rating row is created by its first result. A new version of a side
 //! starts at the rating of that side's highest rated version (the ghost trainer carries the
 //! current policy's rating over), or [`INITIAL_ELO`]; the first new version of a side after that
@@ -24,7 +30,8 @@
 //! # Schema
 //! ```sql
 //! runs(run_id TEXT PK, game, algo, rule_window, rule_margin REAL, rule_enabled, created,
-//!      seed_elo0 REAL NULL, seed_elo1 REAL NULL)
+//!      seed_elo0 REAL NULL, seed_elo1 REAL NULL, min_workers, min_return REAL NULL,
+//!      max_return REAL NULL, max_length NULL, check_versions)
 //! results(run_id, episode, worker_id, report_id, return0, return1, version0, version1, length,
 //!         outcome /* 0, 1: that side won; 2: draw */, events BLOB /* GameEvents */,
 //!         replacement /* sequence it triggered, NULL */, unix_ms,
@@ -37,6 +44,10 @@
 //! rating_reports(run_id, evaluator_id, report_id, version_a, version_b, games,
 //!                score_a REAL /* A's total score */, unix_ms,
 //!                PK(run_id, evaluator_id, report_id))
+//! versions(run_id, version, side, unix_ms, PK(run_id, version))  /* announced or published */
+//! result_totals(run_id, version0, version1, episodes, wins0, wins1, draws, sum_return0,
+//!               sum_return1, sum_length, first_episode, last_episode,
+//!               PK(run_id, version0, version1))  /* folded result rows */
 //! ```
 
 use std::collections::HashMap;

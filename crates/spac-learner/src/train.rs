@@ -293,7 +293,8 @@ impl TrainLoop {
     /// together.
     /// With `to_league`, or on every `league_publish_every`-th publication, the snapshots are
     /// also stored in the league.
-    pub(crate) fn publish(&mut self, to_league: bool) -> Result<(), LearnerError> {
+    /// Returns the versions published.
+    pub(crate) fn publish(&mut self, to_league: bool) -> Result<[u64; 2], LearnerError> {
         self.publications += 1;
         let to_league = to_league
             || self
@@ -348,7 +349,7 @@ impl TrainLoop {
             None => self.shared.set_board(board),
         }
         self.last_publish = self.trainer.updates(0);
-        Ok(())
+        Ok(versions)
     }
 
     /// Publications between the one that produced `version` for `side` and now.
@@ -578,9 +579,17 @@ impl TrainLoop {
             margin = ev.margin,
             "replacement applied"
         );
-        self.publish(true)?;
+        let versions = self.publish(true)?;
         // Counted once both sides' new versions are visible, so a client that sees the count
-        // also sees the winner's weights on both sides.
+        // also sees the winner's weights on both sides. The board waits for the league to know
+        // the versions (at most the announce loop's 200 ms): so does the count, on this rare
+        // path only.
+        let t0 = std::time::Instant::now();
+        while self.shared.board().versions != versions
+            && t0.elapsed() < std::time::Duration::from_millis(500)
+        {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
         self.shared.counters.replacements.fetch_add(1, Relaxed);
         Ok(())
     }
