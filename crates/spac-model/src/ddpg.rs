@@ -247,6 +247,9 @@ pub struct Ddpg {
     helper: helper::Helper,
     /// `γ^k` for `k < n_step`: an `h`-step transition's `not_done` factor is `γ^(h-1)`.
     gamma_pow: Vec<f32>,
+    /// Both sides' target actions (tanh applied) at the next observations of the sampled
+    /// transitions `idx`, when already computed for them ([`Ddpg::update_pair`]).
+    next_actions: Option<[Vec<f32>; 2]>,
 }
 
 fn new_side(
@@ -296,6 +299,7 @@ impl Ddpg {
             idx: Vec::new(),
             batch: Batch::default(),
             helper: helper::Helper::default(),
+            next_actions: None,
         })
     }
 
@@ -337,6 +341,37 @@ impl Ddpg {
     /// gradient, and the actor step back-propagates through the critic to the action only.
     /// The actor step uses the critic's weights from before this update's critic step.
     pub fn update(&mut self, side: usize, replay: &ReplayBuffer) -> Result<UpdateStats> {
+        self.sample(replay)?;
+        self.step(side, replay)
+    }
+
+    /// One update of each side from one shared minibatch: both sides' target actions are
+    /// computed once, from the target actors before either side's step (a documented deviation
+    /// from two independent samples: the same batch size and update ratio, half the target-actor
+    /// passes and replay reads).
+    pub fn update_pair(&mut self, replay: &ReplayBuffer) -> Result<[UpdateStats; 2]> {
+        self.sample(replay)?;
+        let first = self.step(0, replay)?;
+        let second = self.step(1, replay)?;
+        Ok([first, second])
+    }
+
+    /// Samples the minibatch of the next [`Ddpg::step`]s.
+    fn sample(&mut self, replay: &ReplayBuffer) -> Result<()> {
+        if replay.is_empty() {
+            return Err(ModelError::Config(
+                "cannot update from an empty replay buffer".into(),
+            ));
+        }
+        let mut idx = std::mem::take(&mut self.idx);
+        replay.sample_into(&mut self.rng, self.cfg.batch_size, &mut idx);
+        self.idx = idx;
+        self.next_actions = None;
+        Ok(())
+    }
+
+    /// One update of `side` on the sampled minibatch.
+    fn step(&mut self, side: usize, replay: &ReplayBuffer) -> Result<UpdateStats> {
         let (critic_grads, actor_grads, mut stats) = self.gradients(side, replay)?;
         // Checked before any optimizer step: one bad batch must not make the weights
         // non-finite (they could then never be checkpointed or recovered).
@@ -560,6 +595,40 @@ mod tests {
         assert_eq!((st.updates, st.skipped_nonfinite), (0, 2), "{st:?}");
     }
 
+    /// `update_pair` is one sampled minibatch for both sides with both sides' target actions
+    /// computed once, before side 0's step: side 0's update is exactly a lone update on that
+    /// minibatch; side 1's differs from one that recomputes its target actions only through
+    /// side 0's soft target update (negligible with a tiny tau, visible with a big one).
+    #[test]
+    fn update_pair_shares_one_minibatch_and_its_target_actions() {
+        for game in [GameKind::Push, GameKind::Soccer] {
+            let spec = game.spec();
+            let rb = filled_replay(&spec, 64);
+            for tau in [1e-7, 0.5] {
+                let cfg = DdpgConfig {
+                    batch_size: 16,
+                    tau,
+                    ..DdpgConfig::default()
+                };
+                let mut shared = Ddpg::new(&spec, cfg.clone(), 5).unwrap();
+                let mut own = Ddpg::new(&spec, cfg, 5).unwrap();
+                let pair = shared.update_pair(&rb).unwrap();
+                own.sample(&rb).unwrap();
+                assert_eq!(own.idx, shared.idx, "one minibatch, sampled as before");
+                assert_eq!(pair[0], own.step(0, &rb).unwrap(), "{game:?} side 0");
+                own.next_actions = None;
+                let second = own.step(1, &rb).unwrap();
+                let rel = (pair[1].critic_loss - second.critic_loss).abs()
+                    / second.critic_loss.abs().max(1e-6);
+                if tau < 1e-3 {
+                    assert!(rel < 1e-4, "{game:?}: {pair:?} vs {second:?}");
+                } else {
+                    assert_ne!(pair[1], second, "{game:?}: side 0's target moved");
+                }
+            }
+        }
+    }
+
     /// Largest absolute difference, relative to the reference's largest magnitude.
     fn rel_diff(got: &[f32], want: &[f32]) -> f32 {
         assert_eq!(got.len(), want.len());
@@ -599,6 +668,7 @@ mod tests {
                     d.update(1, &rb).unwrap();
                 }
                 for side in 0..2 {
+                    d.sample(&rb).unwrap();
                     let (cg, ag, stats) = d.gradients(side, &rb).unwrap();
                     let (s, b, dev) = (&d.sides[side], &d.batch, &Device::Cpu);
                     let (xd, ad, qd) = (

@@ -51,6 +51,8 @@ impl Ddpg {
     /// Fills `self.batch` for `side` from `self.idx` (the next-state action columns are left
     /// for [`target_actions`]).
     fn gather(&mut self, side: usize, replay: &ReplayBuffer) {
+        // The other side's update of this minibatch computed the target actions already.
+        let need_next_obs = self.next_actions.is_none();
         let (spec, input, b) = (&self.spec, self.cfg.critic_input, &mut self.batch);
         let (xd, od, ad) = (input.observation_dim(spec), spec.obs_dim, spec.action_dim);
         let qd = input.q_input_dim(spec);
@@ -62,7 +64,10 @@ impl Ddpg {
                 v.resize(rows * qd, 0.0);
             }
         }
-        std::hint::black_box(replay.touch(&self.idx));
+        if need_next_obs {
+            // The first side's pass over the minibatch brings its rows into the cache.
+            std::hint::black_box(replay.touch(&self.idx));
+        }
         b.own_obs.clear();
         b.rewards.clear();
         b.not_done.clear();
@@ -75,9 +80,11 @@ impl Ddpg {
         for &i in &self.idx {
             let t = replay.get(i);
             let h = (replay.horizon(i) as usize).min(gamma_pow.len());
-            for q in 0..2 {
-                for p in spec.players_of(q) {
-                    b.next_obs[q].extend_from_slice(&t.next_obs[p * od..(p + 1) * od]);
+            if need_next_obs {
+                for q in 0..2 {
+                    for p in spec.players_of(q) {
+                        b.next_obs[q].extend_from_slice(&t.next_obs[p * od..(p + 1) * od]);
+                    }
                 }
             }
             for p in spec.players_of(side) {
@@ -105,21 +112,13 @@ impl Ddpg {
         }
     }
 
-    /// Samples a batch and computes the critic's and the actor's loss gradients (in
-    /// [`crate::nets::Mlp::vars`] order) of one update of `side`, without applying them.
+    /// Computes the critic's and the actor's loss gradients (in [`crate::nets::Mlp::vars`]
+    /// order) of one update of `side` on the sampled minibatch `idx`, without applying them.
     pub(super) fn gradients(
         &mut self,
         side: usize,
         replay: &ReplayBuffer,
     ) -> Result<(Grads, Grads, UpdateStats)> {
-        if replay.is_empty() {
-            return Err(ModelError::Config(
-                "cannot update from an empty replay buffer".into(),
-            ));
-        }
-        let mut idx = std::mem::take(&mut self.idx);
-        replay.sample_into(&mut self.rng, self.cfg.batch_size, &mut idx);
-        self.idx = idx;
         self.gather(side, replay);
         let sh = Shapes {
             spec: &self.spec,
@@ -129,7 +128,7 @@ impl Ddpg {
         };
         let (gamma, transitions) = (self.cfg.gamma as f32, self.idx.len());
         let split = self.cfg.update_threads > 1 && sh.rows >= PARALLEL_ROWS;
-        let (sides, helper) = (&self.sides, &mut self.helper);
+        let (sides, helper, cached) = (&self.sides, &mut self.helper, &mut self.next_actions);
         let b = &mut self.batch;
         let xin = Arc::new(storage(std::mem::take(&mut b.xin)));
         let obs = Arc::new(storage(std::mem::take(&mut b.own_obs)));
@@ -144,7 +143,7 @@ impl Ddpg {
             } = b;
             let (dims, rows) = (sh.dims(), sh.rows);
             let mut critic = |z1c: Option<Vec<f32>>| -> Result<CriticOut> {
-                target_actions(sh, sides, transitions, next_obs, xin_next)?;
+                target_actions(sh, sides, transitions, next_obs, xin_next, cached)?;
                 let xn = storage(std::mem::take(xin_next));
                 let q_next = sides[side].target_critic.view().forward(&xn, rows);
                 *xin_next = take_values(xn);
@@ -190,28 +189,36 @@ impl Ddpg {
 }
 
 /// Writes the target actions of every player (own, then the others laid out like the critic
-/// input) into the action columns of `xin_next`. No gradient.
+/// input) into the action columns of `xin_next`. No gradient. Both sides' target actions are
+/// computed once per minibatch and kept in `cached` for the other side's update.
 fn target_actions(
     sh: Shapes<'_>,
     sides: &[DdpgSide; 2],
     transitions: usize,
     next_obs: &mut [Vec<f32>; 2],
     xin_next: &mut [f32],
+    cached: &mut Option<[Vec<f32>; 2]>,
 ) -> Result<()> {
     let spec = sh.spec;
     let (ad, k, od) = (spec.action_dim, spec.players_per_side, spec.obs_dim);
     let (xd, _, qd) = sh.dims();
     let oad = sh.input.others_action_dim(spec);
-    let mut next: [Vec<f32>; 2] = [Vec::new(), Vec::new()];
-    for (q, out) in next.iter_mut().enumerate() {
-        let obs = storage(std::mem::take(&mut next_obs[q]));
-        let n = values(&obs).len() / od;
-        let a = sides[q].target_actor.view().forward(&obs, n);
-        next_obs[q] = take_values(obs);
-        let mut a = a?.out;
-        a.iter_mut().for_each(|v| *v = tanh(*v));
-        *out = a;
+    if cached.is_none() {
+        let mut next: [Vec<f32>; 2] = [Vec::new(), Vec::new()];
+        for (q, out) in next.iter_mut().enumerate() {
+            let obs = storage(std::mem::take(&mut next_obs[q]));
+            let n = values(&obs).len() / od;
+            let a = sides[q].target_actor.view().forward(&obs, n);
+            next_obs[q] = take_values(obs);
+            let mut a = a?.out;
+            a.iter_mut().for_each(|v| *v = tanh(*v));
+            *out = a;
+        }
+        *cached = Some(next);
     }
+    let Some(next) = cached.as_ref() else {
+        return Err(ModelError::Config("target actions missing".into()));
+    };
     // Row of (transition t, player p) in next[side(p)] is t * k + (p - first player of that side).
     let at = |t: usize, p: usize| {
         let q = spec.side_of(p);

@@ -119,8 +119,7 @@ impl DdpgLearner {
         let mut stats = LearnStats::default();
         while self.update_credit >= 1.0 {
             self.update_credit -= 1.0;
-            for side in 0..SIDES {
-                let s = self.ddpg.update(side, &self.replay)?;
+            for s in self.ddpg.update_pair(&self.replay)? {
                 if s.skipped {
                     stats.skipped_nonfinite += 1;
                     continue;
