@@ -105,8 +105,11 @@ pub struct UpdateTiming {
     pub batch: usize,
     /// Median microseconds of one side's update.
     pub one_side_us: f64,
-    /// Median microseconds of updating both sides.
+    /// Median microseconds of updating both sides, each from its own minibatch.
     pub two_sides_us: f64,
+    /// Median µs of [`spac_model::Ddpg::update_pair`]: both sides from one minibatch (what
+    /// training runs).
+    pub pair_us: f64,
     /// 10th / 90th percentile of one side's update.
     pub p10_p90: (f64, f64),
 }
@@ -152,11 +155,18 @@ pub fn model_updates(batch: usize, updates: usize, warmup: usize) -> anyhow::Res
         d.update(1, &replay)?;
         two.push(t.elapsed().as_secs_f64() * 1e6);
     }
+    let mut pair = Vec::with_capacity(updates / 2);
+    for _ in 0..updates / 2 {
+        let t = Instant::now();
+        d.update_pair(&replay)?;
+        pair.push(t.elapsed().as_secs_f64() * 1e6);
+    }
     let (m, p10, p90) = percentiles(one);
     Ok(UpdateTiming {
         batch,
         one_side_us: m,
         two_sides_us: percentiles(two).0,
+        pair_us: percentiles(pair).0,
         p10_p90: (p10, p90),
     })
 }
