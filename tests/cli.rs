@@ -209,12 +209,61 @@ fn bench_model_prints_machine_readable_lines() {
         .collect();
     assert_eq!(updates.len(), 2, "{s}");
     assert!(updates[0].contains("batch=8 us_per_update="), "{s}");
+    assert!(updates.iter().all(|l| l.contains(" pair_us=")), "{s}");
     assert!(
         s.lines().any(|l| l.starts_with("bench model actor_b1_us=")),
         "{s}"
     );
     let o = run(&["bench", "model", "--batch", "0"]);
     assert!(!o.status.success());
+}
+
+#[test]
+fn bench_league_reports_growth_and_standings_and_the_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = run(&[
+        "bench",
+        "league",
+        "--episodes",
+        "2400",
+        "--report-every",
+        "1200",
+        "--snapshot-every",
+        "400",
+        "--clients",
+        "3",
+        "--dir",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<&str> = s
+        .lines()
+        .filter(|l| l.starts_with("bench league episodes="))
+        .collect();
+    assert_eq!(lines.len(), 2, "{s}");
+    // A version pair every 10 episodes: 240 pairs, 480 rated versions, all of them recorded.
+    assert!(
+        lines[1].starts_with("bench league episodes=2400 ratings=480 "),
+        "{s}"
+    );
+    for key in [
+        "db_mb=",
+        "reports_per_s=",
+        "standings_p50_ms=",
+        "standings_bytes=",
+    ] {
+        assert!(lines[1].contains(key), "{key}: {s}");
+    }
+    let rows = s
+        .lines()
+        .find(|l| l.starts_with("bench league rows "))
+        .expect("rows per table");
+    assert!(
+        rows.contains("results=2400 ") && rows.contains("versions=480 "),
+        "{rows}"
+    );
+    assert!(dir.path().join("bench-league.db").exists());
 }
 
 #[test]
