@@ -252,3 +252,60 @@ fn first_seed_moves_every_run_to_other_seeds_and_the_summary_tests_the_pairs() {
         "--evaluation and --first-seed conflict"
     );
 }
+
+/// The `--quick` presets give exactly the results committed in `docs/results/baseline-quick/`
+/// before the experience-path redesign (issue 15): a refactor must not change a single bit.
+/// The figures depend on the CPU's floating-point paths (the AVX2 build of the update, the
+/// matrix kernels chosen at run time), so the test runs only where those are the baseline's.
+#[test]
+fn the_quick_presets_reproduce_the_committed_baseline_bit_for_bit() {
+    #[cfg(target_arch = "x86_64")]
+    let same_cpu_paths = std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+        && std::env::var_os("SPAC_PORTABLE").is_none();
+    #[cfg(not(target_arch = "x86_64"))]
+    let same_cpu_paths = false;
+    if !same_cpu_paths {
+        eprintln!("SKIPPED: the baseline was taken with AVX2 and FMA code paths");
+        return;
+    }
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/results/baseline-quick");
+    let dir = tempfile::tempdir().unwrap();
+    for preset in [
+        "fig3-push",
+        "fig3-pong",
+        "fig3-tennis",
+        "fig3-soccer",
+        "fig4-tennis",
+        "fig4-soccer",
+        "fig5-pong",
+        "fig6-soccer",
+    ] {
+        let out = dir.path().join(preset);
+        ok(&run(&[
+            "experiment",
+            preset,
+            "--quick",
+            "--no-progress",
+            "--jobs",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ]));
+        let got = std::fs::read_to_string(out.join("results.csv")).unwrap();
+        let want = std::fs::read_to_string(base.join(preset).join("results.csv")).unwrap();
+        if got != want {
+            let first = got
+                .lines()
+                .zip(want.lines())
+                .position(|(a, b)| a != b)
+                .unwrap_or(0);
+            panic!(
+                "{preset}: results.csv differs from the baseline from line {}:\n got: {}\nwant: {}",
+                first + 1,
+                got.lines().nth(first).unwrap_or(""),
+                want.lines().nth(first).unwrap_or("")
+            );
+        }
+    }
+}
