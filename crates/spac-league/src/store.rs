@@ -416,14 +416,8 @@ impl Store {
 
     /// Why `versions` (side 0's, side 1's) are not a pairing the run announced, if they are not.
     fn unannounced(&self, run_id: &str, versions: [i64; 2]) -> Result<Option<String>, LeagueError> {
-        let mut stmt = self
-            .conn
-            .prepare_cached("SELECT side FROM versions WHERE run_id = ?1 AND version = ?2")?;
         for (i, &v) in versions.iter().enumerate() {
-            let side: Option<i64> = stmt
-                .query_row(params![run_id, v], |r| r.get(0))
-                .optional()?;
-            match side {
+            match announced_side(&self.conn, run_id, v)? {
                 Some(s) if s == i as i64 => {}
                 Some(s) => {
                     return Ok(Some(format!(
@@ -808,6 +802,18 @@ fn migrate(conn: &Connection) -> Result<(), LeagueError> {
     Ok(())
 }
 
+/// The side `version` was announced (or published) for, if it was.
+fn announced_side(
+    conn: &Connection,
+    run_id: &str,
+    version: i64,
+) -> Result<Option<i64>, LeagueError> {
+    Ok(conn
+        .prepare_cached("SELECT side FROM versions WHERE run_id = ?1 AND version = ?2")?
+        .query_row(params![run_id, version], |r| r.get(0))
+        .optional()?)
+}
+
 /// Registers `version` for `side`; false if it was already, an error if for the other side.
 fn announce_one(
     tx: &Transaction<'_>,
@@ -817,14 +823,7 @@ fn announce_one(
     now: i64,
 ) -> Result<bool, LeagueError> {
     let v = sql_u64("version", version)?;
-    let existing: Option<i64> = tx
-        .query_row(
-            "SELECT side FROM versions WHERE run_id = ?1 AND version = ?2",
-            params![run_id, v],
-            |r| r.get(0),
-        )
-        .optional()?;
-    match existing {
+    match announced_side(tx, run_id, v)? {
         Some(s) if s == side_sql(side) => Ok(false),
         Some(s) => Err(LeagueError::SnapshotConflict(format!(
             "run `{run_id}`: version {version} was announced for {}, not {side} (versions are \
@@ -1052,14 +1051,7 @@ fn start_elo(
 /// The side a version was announced (or its snapshot published) for: a rated version's
 /// snapshot may have been pruned since.
 fn known_side(tx: &Transaction<'_>, run_id: &str, version: i64) -> Result<Side, LeagueError> {
-    let side: Option<i64> = tx
-        .query_row(
-            "SELECT side FROM versions WHERE run_id = ?1 AND version = ?2",
-            params![run_id, version],
-            |r| r.get(0),
-        )
-        .optional()?;
-    match side {
+    match announced_side(tx, run_id, version)? {
         Some(s) => Ok(side_of(s)),
         None => snapshot_side(tx, run_id, version),
     }

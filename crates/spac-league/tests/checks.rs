@@ -221,16 +221,6 @@ async fn announce(c: &mut LeagueClient<Channel>, run: &str, versions: &[(u64, v1
     .added
 }
 
-async fn standings(c: &mut LeagueClient<Channel>, run: &str) -> v1::StandingsResponse {
-    c.standings(v1::StandingsRequest {
-        run_id: run.into(),
-        ..Default::default()
-    })
-    .await
-    .unwrap()
-    .into_inner()
-}
-
 /// Issue 14 item 2: results must name announced versions of their sides and stay within the
 /// game's bounds; refusals are counted per worker and by reason.
 #[tokio::test]

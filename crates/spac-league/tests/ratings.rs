@@ -30,16 +30,6 @@ async fn rate(
     c.report_ratings(m).await.unwrap().into_inner()
 }
 
-async fn standings(c: &mut LeagueClient<Channel>, run: &str) -> v1::StandingsResponse {
-    c.standings(v1::StandingsRequest {
-        run_id: run.into(),
-        ..Default::default()
-    })
-    .await
-    .unwrap()
-    .into_inner()
-}
-
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() < 1e-9
 }

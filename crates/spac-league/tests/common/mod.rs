@@ -104,6 +104,17 @@ pub async fn report(
     c.report_result(m).await.unwrap().into_inner()
 }
 
+/// The default page of a run's standings.
+pub async fn standings(c: &mut LeagueClient<Channel>, run: &str) -> v1::StandingsResponse {
+    c.standings(v1::StandingsRequest {
+        run_id: run.into(),
+        ..Default::default()
+    })
+    .await
+    .unwrap()
+    .into_inner()
+}
+
 pub fn snapshot(run: &str, side: Side, version: u64, w: f32) -> v1::PolicySnapshot {
     let snap = PolicySnapshot {
         game: "pong".into(),
