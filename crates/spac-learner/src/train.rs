@@ -569,7 +569,7 @@ impl TrainLoop {
         if winner == loser {
             return Err(LearnerError::Invalid("a side cannot replace itself".into()));
         }
-        self.trainer.replace(winner.index(), loser.index())?;
+        self.trainer.replace(winner, loser)?;
         self.leader = winner.index();
         self.state.applied_replacement = ev.sequence;
         tracing::info!(

@@ -10,6 +10,7 @@
 use candle_core::Device;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
+use spac_core::Side;
 use spac_env::GameSpec;
 
 use crate::adam::{Adam, AdamConfig};
@@ -396,14 +397,18 @@ impl Ddpg {
 
     /// Self-play replacement: `loser` becomes a copy of `winner` (actor, critic, both targets);
     /// the loser's optimizer state is reset.
-    pub fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
-        if winner == loser || winner > 1 || loser > 1 {
+    pub fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {
+        if winner == loser {
             return Err(ModelError::Config(format!(
-                "cannot replace side {loser} with side {winner}"
+                "cannot replace {loser} with itself"
             )));
         }
         let [s0, s1] = &mut self.sides;
-        let (w, l) = if winner == 0 { (&*s0, s1) } else { (&*s1, s0) };
+        let (w, l) = if winner == Side::Zero {
+            (&*s0, s1)
+        } else {
+            (&*s1, s0)
+        };
         l.actor.copy_from(&w.actor)?;
         l.critic.copy_from(&w.critic)?;
         l.target_actor.copy_from(&w.target_actor)?;
@@ -809,14 +814,14 @@ mod tests {
         d.act(0, &obs, &mut a0).unwrap();
         d.act(1, &obs, &mut a1).unwrap();
         assert_ne!(a0, a1);
-        d.replace(0, 1).unwrap();
+        d.replace(Side::Zero, Side::One).unwrap();
         d.act(1, &obs, &mut a1).unwrap();
         assert_eq!(
             a0, a1,
             "the loser must act exactly like the winner after a replacement"
         );
         assert_eq!(d.side(1).actor_opt.steps(), 0);
-        assert!(d.replace(1, 1).is_err());
+        assert!(d.replace(Side::One, Side::One).is_err());
         assert!(d.act(0, &obs[1..], &mut a0).is_err());
     }
 }

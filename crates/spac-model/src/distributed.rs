@@ -18,7 +18,7 @@ use std::str::FromStr;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
-use spac_core::{PolicyKind, PolicySnapshot, PolicyVersion, TensorFile};
+use spac_core::{PolicyKind, PolicySnapshot, PolicyVersion, Side, TensorFile};
 use spac_env::{GameSpec, SIDES};
 
 use crate::checkpoint::{
@@ -218,7 +218,7 @@ pub trait Trainer: Send {
     /// Takes a segment and trains when due.
     fn ingest(&mut self, seg: &Segment<'_>) -> Result<Option<LearnStats>>;
     /// Replaces `loser`'s networks with copies of `winner`'s (optimizer state reset).
-    fn replace(&mut self, winner: usize, loser: usize) -> Result<()>;
+    fn replace(&mut self, winner: Side, loser: Side) -> Result<()>;
     /// `side`'s current actor as a snapshot labelled `version`.
     fn snapshot(&self, side: usize, version: PolicyVersion) -> Result<PolicySnapshot>;
     /// Gradient steps applied to `side`.
@@ -316,7 +316,7 @@ impl Trainer for DdpgTrainer {
         self.inner.train(seg.steps * e)
     }
 
-    fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
+    fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {
         self.inner.replace(winner, loser)
     }
 
@@ -378,7 +378,7 @@ impl Trainer for PpoTrainer {
         store_segment(&mut self.inner, &spec, seg)
     }
 
-    fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
+    fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {
         self.inner.replace(winner, loser)
     }
 

@@ -4,7 +4,9 @@
 //! The learner service runs the same pieces distributed; tests, benchmarks and experiments use
 //! this loop directly.
 
-use spac_core::{MatchResult, PolicyVersion, Replacement, ReplacementConfig, ReplacementRule};
+use spac_core::{
+    MatchResult, PolicyVersion, Replacement, ReplacementConfig, ReplacementRule, Side,
+};
 use spac_env::{EpisodeSummary, GameKind, GameSpec, Policy, SIDES, VecBuffers, VecGame};
 
 use crate::{ModelError, Result};
@@ -76,7 +78,7 @@ pub trait SelfPlayLearner {
     fn record(&mut self, exp: &Experience<'_>) -> Result<Option<LearnStats>>;
 
     /// Replaces `loser`'s networks with copies of `winner`'s.
-    fn replace(&mut self, winner: usize, loser: usize) -> Result<()>;
+    fn replace(&mut self, winner: Side, loser: Side) -> Result<()>;
 
     /// A deterministic copy of `side`'s current policy, for evaluation.
     fn policy(&self, side: usize) -> Result<Box<dyn Policy>>;
@@ -269,7 +271,7 @@ impl SelfPlay {
                     length: f.summary.length,
                 };
                 if let Some(r) = self.rule.observe(&result) {
-                    learner.replace(r.winner.index(), r.loser.index())?;
+                    learner.replace(r.winner, r.loser)?;
                     self.versions[r.loser.index()] = self.versions[r.winner.index()];
                     self.report
                         .replacements
@@ -331,9 +333,9 @@ mod tests {
             self.recorded += exp.terminated.len() as u64;
             Ok(None)
         }
-        fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
-            self.replaced.push((winner, loser));
-            self.smart[loser] = self.smart[winner];
+        fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {
+            self.replaced.push((winner.index(), loser.index()));
+            self.smart[loser.index()] = self.smart[winner.index()];
             Ok(())
         }
         fn policy(&self, _side: usize) -> Result<Box<dyn Policy>> {

@@ -13,7 +13,7 @@ use crate::noise::Noise;
 use crate::nstep::NStep;
 use crate::replay::{ReplayBuffer, Transition};
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
-use spac_core::PolicyVersion;
+use spac_core::{PolicyVersion, Side};
 
 /// Self-play (SPAC-)DDPG with replay and exploration.
 #[derive(Debug)]
@@ -182,7 +182,7 @@ impl SelfPlayLearner for DdpgLearner {
         self.train(exp.terminated.len())
     }
 
-    fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
+    fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {
         self.ddpg.replace(winner, loser)
     }
 

@@ -21,6 +21,7 @@ use candle_core::{Device, Tensor, Var};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
+use spac_core::Side;
 use spac_env::{GameSpec, Policy, SIDES, derive_seed};
 
 use super::rollout::{Pending, Rollout};
@@ -412,14 +413,18 @@ impl SelfPlayLearner for PpoLearner {
         self.store(&p, exp)
     }
 
-    fn replace(&mut self, winner: usize, loser: usize) -> Result<()> {
-        if winner == loser || winner >= SIDES || loser >= SIDES {
+    fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {
+        if winner == loser {
             return Err(ModelError::Config(format!(
-                "cannot replace side {loser} with side {winner}"
+                "cannot replace {loser} with itself"
             )));
         }
         let [s0, s1] = &mut self.sides;
-        let (w, l) = if winner == 0 { (&*s0, s1) } else { (&*s1, s0) };
+        let (w, l) = if winner == Side::Zero {
+            (&*s0, s1)
+        } else {
+            (&*s1, s0)
+        };
         l.actor.copy_from(&w.actor)?;
         l.critic.copy_from(&w.critic)?;
         l.log_std.set(&w.log_std.as_tensor().copy()?)?;

@@ -282,7 +282,8 @@ fn replacement_copies_the_winner_and_discards_the_rollout() {
     };
     let (mut p0, mut p1) = (l.policy(0).unwrap(), l.policy(1).unwrap());
     assert_ne!(act(&mut p0), act(&mut p1));
-    l.replace(0, 1).unwrap();
+    l.replace(spac_core::Side::Zero, spac_core::Side::One)
+        .unwrap();
     assert_eq!(
         act(&mut p0),
         act(&mut l.policy(1).unwrap()),
@@ -301,7 +302,11 @@ fn replacement_copies_the_winner_and_discards_the_rollout() {
         0,
         "on-policy: the rollout in progress is dropped"
     );
-    assert!(l.replace(1, 1).is_err() && l.replace(0, 2).is_err());
+    // A side cannot replace itself (and a side out of range is not a `Side`).
+    assert!(
+        l.replace(spac_core::Side::One, spac_core::Side::One)
+            .is_err()
+    );
 }
 
 #[test]
