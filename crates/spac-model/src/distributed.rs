@@ -1,121 +1,31 @@
 //! The learning core split for the actor-learner service.
 //!
 //! In the local loop one object acts and learns. Distributed, rollout workers act with policy
-//! snapshots ([`Behavior`]) and send what they saw as [`Segment`]s; the learner feeds them to a
-//! [`Trainer`] and publishes new snapshots. [`Algo`] names the six algorithms and
-//! [`new_trainer`] builds any of them.
+//! snapshots ([`crate::Behavior`]) and send what they saw as [`Segment`]s; the learner feeds them
+//! to a [`Trainer`] and publishes new snapshots. [`new_trainer`] builds one for any
+//! [`crate::Algo`].
 //!
 //! On-policy data (the PPO family): a PPO segment is one complete rollout (exactly
-//! [`PpoConfig::rollout`] steps of the worker's environments), carries the sampling policy's
+//! [`crate::PpoConfig::rollout`] steps of the worker's environments), carries the sampling policy's
 //! log-probabilities and means, and triggers one update of both sides. Because the ratio in the
 //! PPO loss uses the recorded log-probabilities, a segment collected by a policy a version or
 //! two old is still a valid (slightly off-policy) sample; how much lag is accepted is the
 //! learner service's choice.
 
 use std::path::Path;
-use std::str::FromStr;
 
-use rand::{Rng, SeedableRng};
-use rand_distr::StandardNormal;
-use rand_pcg::Pcg64Mcg;
-use spac_core::{PolicyKind, PolicySnapshot, PolicyVersion, Side, TensorFile};
+use spac_core::{PolicySnapshot, PolicyVersion, Side, TensorFile};
 use spac_env::{GameSpec, SIDES};
 
+use crate::algo::{Algo, AlgoConfig};
 use crate::checkpoint::{
     deterministic_snapshot, gaussian_snapshot, load_ddpg, load_ppo_side, save_ddpg, save_ppo_side,
 };
 use crate::ddpg::learner::DdpgLearner;
 use crate::error::check_len;
-use crate::inference::FastActor;
-use crate::noise::{Noise, NoiseConfig};
-use crate::ppo::gaussian_log_prob;
 use crate::ppo::rollout::Pending;
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
-use crate::{CriticInput, DdpgConfig, ModelError, PpoConfig, PpoLearner, Result};
-
-/// The algorithms spac trains, by the names users type.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-pub enum Algo {
-    /// Self-play DDPG: each critic sees its own player's observation and action.
-    #[serde(rename = "ddpg")]
-    Ddpg,
-    /// SPAC-DDPG: critics see both sides' observations and actions (paper 4.2).
-    #[serde(rename = "spac-ddpg")]
-    SpacDdpg,
-    /// SPAC-DDPG with the opponent's observations only (paper 4.1).
-    #[serde(rename = "spac-ddpg-obs")]
-    SpacDdpgObs,
-    /// Self-play PPO: value critics of the player's own observation.
-    #[serde(rename = "ppo")]
-    Ppo,
-    /// SPAC-PPO: critics of both sides' observations and actions (paper 4.2, Eq. 8).
-    #[serde(rename = "spac-ppo")]
-    SpacPpo,
-    /// SPAC-PPO with the opponent's observations only (paper 4.1, Eq. 5).
-    #[serde(rename = "spac-ppo-obs")]
-    SpacPpoObs,
-}
-
-impl Algo {
-    /// Every algorithm.
-    pub const ALL: [Algo; 6] = [
-        Algo::Ddpg,
-        Algo::SpacDdpg,
-        Algo::SpacDdpgObs,
-        Algo::Ppo,
-        Algo::SpacPpo,
-        Algo::SpacPpoObs,
-    ];
-
-    /// The name users type.
-    pub fn name(self) -> &'static str {
-        match self {
-            Algo::Ddpg => "ddpg",
-            Algo::SpacDdpg => "spac-ddpg",
-            Algo::SpacDdpgObs => "spac-ddpg-obs",
-            Algo::Ppo => "ppo",
-            Algo::SpacPpo => "spac-ppo",
-            Algo::SpacPpoObs => "spac-ppo-obs",
-        }
-    }
-
-    /// The critic input the algorithm uses.
-    pub fn critic_input(self) -> CriticInput {
-        match self {
-            Algo::Ddpg | Algo::Ppo => CriticInput::Local,
-            Algo::SpacDdpgObs | Algo::SpacPpoObs => CriticInput::State,
-            Algo::SpacDdpg | Algo::SpacPpo => CriticInput::StateAndActions,
-        }
-    }
-
-    /// Whether it is of the PPO (stochastic, on-policy) family.
-    pub fn is_ppo(self) -> bool {
-        matches!(self, Algo::Ppo | Algo::SpacPpo | Algo::SpacPpoObs)
-    }
-}
-
-impl std::fmt::Display for Algo {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Algo {
-    type Err = ModelError;
-
-    fn from_str(s: &str) -> Result<Algo> {
-        Algo::ALL
-            .into_iter()
-            .find(|a| a.name() == s)
-            .ok_or_else(|| {
-                let names: Vec<_> = Algo::ALL.iter().map(|a| a.name()).collect();
-                ModelError::Config(format!(
-                    "unknown algorithm `{s}`; valid algorithms: {}",
-                    names.join(", ")
-                ))
-            })
-    }
-}
+use crate::{ModelError, PpoLearner, Result};
 
 /// One worker batch as the learner sees it: `steps` consecutive steps of `envs` environments,
 /// step-major; column layouts as in [`Experience`] with a leading `steps` axis.
@@ -232,16 +142,6 @@ pub trait Trainer: Send {
     /// The same learner driven step by step by the local loop ([`crate::selfplay`]), as
     /// experiments do.
     fn learner(&mut self) -> &mut dyn SelfPlayLearner;
-}
-
-/// Both families' configurations; the algorithm picks which one is used.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct AlgoConfig {
-    /// DDPG-family hyper-parameters (the critic input is set from the algorithm).
-    pub ddpg: DdpgConfig,
-    /// PPO-family hyper-parameters (the critic input is set from the algorithm).
-    pub ppo: PpoConfig,
 }
 
 /// A trainer for `algo` on `spec`, seeded from `seed`.
@@ -459,151 +359,6 @@ fn store_segment(
         last = ppo.store(&p, &exp)?;
     }
     Ok(last)
-}
-
-/// What a rollout worker runs: both sides' policy snapshots, batched over environments, with
-/// exploration (noise for deterministic policies, sampling for Gaussian ones).
-#[derive(Debug)]
-pub struct Behavior {
-    spec: GameSpec,
-    actors: [FastActor; 2],
-    versions: [PolicyVersion; 2],
-    noise: Option<Noise>,
-    noise_cfg: NoiseConfig,
-    rng: Pcg64Mcg,
-}
-
-impl Behavior {
-    /// Behaviour of `spec` with `policies` (side 0, side 1) and `noise` for deterministic ones.
-    pub fn new(
-        spec: &GameSpec,
-        policies: [&PolicySnapshot; 2],
-        noise: NoiseConfig,
-        seed: u64,
-    ) -> Result<Behavior> {
-        let a0 = Self::checked(spec, policies[0])?;
-        let a1 = Self::checked(spec, policies[1])?;
-        if a0.kind() != a1.kind() {
-            return Err(ModelError::Config(
-                "both sides' policies must be of the same kind".into(),
-            ));
-        }
-        Ok(Behavior {
-            spec: spec.clone(),
-            actors: [a0, a1],
-            versions: [policies[0].version, policies[1].version],
-            noise: None,
-            noise_cfg: noise,
-            rng: Pcg64Mcg::seed_from_u64(seed),
-        })
-    }
-
-    fn checked(spec: &GameSpec, s: &PolicySnapshot) -> Result<FastActor> {
-        if s.game != spec.name || s.obs_dim() != spec.obs_dim || s.action_dim() != spec.action_dim {
-            return Err(ModelError::Config(format!(
-                "policy for {} ({} -> {}) cannot play {} ({} -> {})",
-                s.game,
-                s.obs_dim(),
-                s.action_dim(),
-                spec.name,
-                spec.obs_dim,
-                spec.action_dim
-            )));
-        }
-        FastActor::from_snapshot(s)
-    }
-
-    /// Swaps in a new policy for `side` (same kind and shapes).
-    pub fn set_policy(&mut self, side: usize, s: &PolicySnapshot) -> Result<()> {
-        let a = Self::checked(&self.spec, s)?;
-        let slot = self
-            .actors
-            .get_mut(side)
-            .ok_or_else(|| ModelError::Config(format!("there is no side {side}")))?;
-        if a.kind() != slot.kind() {
-            return Err(ModelError::Config(format!(
-                "side {side} plays a {:?} policy, not {:?}",
-                slot.kind(),
-                a.kind()
-            )));
-        }
-        *slot = a;
-        self.versions[side] = s.version;
-        Ok(())
-    }
-
-    /// Policy versions acting for side 0 and 1.
-    pub fn versions(&self) -> [PolicyVersion; 2] {
-        self.versions
-    }
-
-    /// Whether the policies are Gaussian (batches then carry log-probabilities and means).
-    pub fn is_stochastic(&self) -> bool {
-        self.actors[0].kind() == PolicyKind::Gaussian
-    }
-
-    /// Actions of every player of `envs` environments (`obs`: `[envs, players, obs_dim]`).
-    /// With `explore`, deterministic policies add noise annealed at `step` and Gaussian ones
-    /// sample, writing log-probabilities to `log_probs` (`[envs, players]`) and means to
-    /// `means`; otherwise the deterministic action (or mean) is played.
-    pub fn act(
-        &mut self,
-        obs: &[f32],
-        explore: Option<u64>,
-        actions: &mut [f32],
-        log_probs: &mut Vec<f32>,
-        means: &mut Vec<f32>,
-    ) -> Result<()> {
-        let (od, ad, k) = (
-            self.spec.obs_dim,
-            self.spec.action_dim,
-            self.spec.players_per_side,
-        );
-        let rows = obs.len() / od.max(1);
-        check_len("observations", obs.len(), rows * od)?;
-        check_len("actions", actions.len(), rows * ad)?;
-        for (r, (o, a)) in obs
-            .chunks_exact(od)
-            .zip(actions.chunks_exact_mut(ad))
-            .enumerate()
-        {
-            let side = (r % self.spec.players) / k;
-            self.actors[side].act_into(o, a);
-        }
-        log_probs.clear();
-        means.clear();
-        let Some(step) = explore else {
-            return Ok(());
-        };
-        if self.is_stochastic() {
-            means.extend_from_slice(actions);
-            for (r, a) in actions.chunks_exact_mut(ad).enumerate() {
-                let side = (r % self.spec.players) / k;
-                let ls = self.actors[side].log_std().unwrap_or(&[]);
-                let mu = &means[r * ad..(r + 1) * ad];
-                for ((x, m), l) in a.iter_mut().zip(mu).zip(ls) {
-                    let z: f32 = self.rng.sample(StandardNormal);
-                    *x = m + l.exp() * z;
-                }
-                log_probs.push(gaussian_log_prob(a, mu, ls));
-            }
-        } else {
-            let n = actions.len();
-            let noise = self
-                .noise
-                .get_or_insert_with(|| Noise::new(self.noise_cfg.clone(), n));
-            noise.apply(&mut self.rng, step, actions);
-        }
-        Ok(())
-    }
-
-    /// Resets the exploration noise of environment `env` (its episode ended).
-    pub fn episode_ended(&mut self, env: usize) {
-        let ja = self.spec.joint_action_dim();
-        if let Some(n) = &mut self.noise {
-            n.reset(env * ja..(env + 1) * ja);
-        }
-    }
 }
 
 #[cfg(test)]

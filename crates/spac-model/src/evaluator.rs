@@ -232,7 +232,7 @@ impl Drop for Evaluator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::distributed::{AlgoConfig, new_trainer};
+    use crate::{AlgoConfig, new_trainer};
     use spac_core::PolicyVersion;
 
     fn snapshot(game: GameKind) -> PolicySnapshot {

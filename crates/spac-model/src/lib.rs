@@ -19,10 +19,14 @@
 //!   thread of its own ([`Evaluator`]);
 //! - [`ppo`]: self-play PPO and SPAC-PPO, Gaussian actors and value critics ([`ppo::PpoLearner`]);
 //! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop;
-//! - [`distributed`]: the same split for the service: [`Algo`], [`Trainer`] (fed worker
-//!   [`Segment`]s) and [`Behavior`] (what a rollout worker runs).
+//! - [`algo`]: [`Algo`], the six algorithms by name, and [`AlgoConfig`];
+//! - [`distributed`]: the same split for the service: [`Trainer`] (fed worker [`Segment`]s) and
+//!   [`new_trainer`];
+//! - [`behavior`]: [`Behavior`], what a rollout worker runs (both snapshots, exploration).
 
 pub mod adam;
+pub mod algo;
+pub mod behavior;
 pub mod checkpoint;
 pub mod critic;
 pub mod ddpg;
@@ -37,9 +41,11 @@ pub mod ppo;
 pub mod replay;
 pub mod selfplay;
 
+pub use algo::{Algo, AlgoConfig};
+pub use behavior::Behavior;
 pub use critic::CriticInput;
 pub use ddpg::{Ddpg, DdpgConfig, LrSchedule, UpdateStats};
-pub use distributed::{Algo, AlgoConfig, Behavior, Segment, Trainer, new_trainer};
+pub use distributed::{Segment, Trainer, new_trainer};
 pub use error::{ModelError, Result};
 pub use evaluator::{EvalConfig, EvalRequest, Evaluation, Evaluator};
 pub use ppo::{Objective, PpoConfig, PpoLearner};

@@ -1,5 +1,9 @@
 use super::*;
+use crate::inference::FastActor;
+use crate::noise::NoiseConfig;
 use crate::noise::NoiseKind;
+use crate::ppo::gaussian_log_prob;
+use crate::{Behavior, CriticInput, PpoConfig};
 use spac_env::{GameKind, VecBuffers, VecGame};
 
 fn ppo_cfg(rollout: usize, input: CriticInput) -> PpoConfig {
