@@ -6,13 +6,12 @@
 //! embedded in the binary (DejaVu Sans, see `crates/spac/assets/README.md`), so drawing needs no
 //! system fonts. Non-finite values are skipped; degenerate ranges are padded.
 
-use std::io::Write;
-use std::path::Path;
 use std::sync::OnceLock;
 
 use anyhow::Context;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use spac_core::tensor_file::write_atomic;
 
 /// One x position of a series: mean across seeds and its 95% band.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -173,27 +172,6 @@ pub fn draw(fig: &Figure, png: &std::path::Path, svg: &std::path::Path) -> anyho
     write_atomic(png, &png_bytes)?;
     write_atomic(svg, svg_text.as_bytes())?;
     Ok(())
-}
-
-/// Writes `bytes` to a temporary file next to `path`, then renames it over `path`.
-fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let name = path
-        .file_name()
-        .with_context(|| format!("{} is not a file path", path.display()))?;
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(name);
-    tmp_name.push(format!(".tmp{}", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.with_context(|| format!("writing {}", path.display()))
 }
 
 /// Draws the whole figure on `root`.
@@ -465,7 +443,7 @@ mod tests {
     }
 
     /// Decodes a PNG: (width, height, number of distinct RGB colours).
-    fn decode(path: &Path) -> (u32, u32, usize) {
+    fn decode(path: &std::path::Path) -> (u32, u32, usize) {
         let dec = ::png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
         let mut reader = dec.read_info().unwrap();
         let mut buf = vec![0; reader.output_buffer_size().unwrap()];

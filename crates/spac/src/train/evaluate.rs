@@ -162,9 +162,10 @@ impl Best {
             episodes: e.vs_scripted.a.episodes,
         };
         snap.save(&self.dir.join("best.safetensors"))?;
-        let tmp = self.dir.join("best.json.tmp");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&rec)?)?;
-        std::fs::rename(&tmp, self.dir.join("best.json"))?;
+        spac_core::tensor_file::write_atomic(
+            &self.dir.join("best.json"),
+            serde_json::to_string_pretty(&rec)?.as_bytes(),
+        )?;
         self.record = Some(rec);
         self.snapshot = Some(snap);
         Ok(true)
