@@ -119,6 +119,17 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
              the published versions); the champion is the best-rated version that has them\n",
         );
     }
+    if s.refused_reports > 0 {
+        let _ = writeln!(
+            out,
+            "\n{} reports refused by this league process (unknown versions, out of the game's \
+             bounds, malformed); by worker:",
+            s.refused_reports
+        );
+        for r in &s.refused_by_worker {
+            let _ = writeln!(out, "  {} x{}: {}", r.worker_id, r.count, r.last_reason);
+        }
+    }
     if s.history.is_empty() {
         out.push_str("\nno replacements yet\n");
     } else {
@@ -277,5 +288,18 @@ mod tests {
         );
         s.ratings.remove(0);
         assert!(!format_standings(&s).contains("hash `-`"));
+        assert!(!format_standings(&s).contains("refused"));
+        s.refused_reports = 3;
+        s.refused_by_worker = vec![v1::RefusedReports {
+            worker_id: "w9".into(),
+            count: 3,
+            last_reason: "unknown_version: versions[0] = 7 was never announced".into(),
+        }];
+        let text = format_standings(&s);
+        assert!(text.contains("3 reports refused"), "{text}");
+        assert!(
+            text.contains("  w9 x3: unknown_version: versions[0] = 7"),
+            "{text}"
+        );
     }
 }
