@@ -282,13 +282,14 @@ fn the_quick_presets_reproduce_the_committed_baseline_bit_for_bit() {
         "fig6-soccer",
     ] {
         let out = dir.path().join(preset);
+        // One job (the same bytes as two): the other tests, some of them timed, keep a core.
         ok(&run(&[
             "experiment",
             preset,
             "--quick",
             "--no-progress",
             "--jobs",
-            "2",
+            "1",
             "--out",
             out.to_str().unwrap(),
         ]));
