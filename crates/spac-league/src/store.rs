@@ -320,24 +320,16 @@ impl Store {
                     s.game, s.rule_wire
                 )));
             }
-            self.conn.execute(
-                "UPDATE runs SET min_workers = ?2, min_return = ?3, max_return = ?4,
-                   max_length = ?5, check_versions = ?6 WHERE run_id = ?1",
-                params![
-                    run_id,
-                    rule.min_workers,
-                    min_return,
-                    max_return,
-                    max_length,
-                    check_versions
-                ],
-            )?;
             false
         } else {
-            self.conn.execute(
+            true
+        };
+        // One transaction: a new run's row and the fields every registration sets.
+        let tx = self.conn.transaction()?;
+        if created {
+            tx.execute(
                 "INSERT INTO runs (run_id, game, algo, rule_window, rule_margin, rule_enabled,
-                   created, min_workers, min_return, max_return, max_length, check_versions)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+                   created) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
                 params![
                     run_id,
                     game,
@@ -345,20 +337,29 @@ impl Store {
                     rule.window,
                     rule.margin,
                     rule.enabled,
-                    now_ms(),
-                    rule.min_workers,
-                    min_return,
-                    max_return,
-                    max_length,
-                    check_versions
+                    now_ms()
                 ],
             )?;
+        }
+        tx.execute(
+            "UPDATE runs SET min_workers = ?2, min_return = ?3, max_return = ?4, max_length = ?5,
+               check_versions = ?6 WHERE run_id = ?1",
+            params![
+                run_id,
+                rule.min_workers,
+                min_return,
+                max_return,
+                max_length,
+                check_versions
+            ],
+        )?;
+        tx.commit()?;
+        if created {
             let state = RunState::new(game.to_string(), m.algo.clone(), rule)?;
             crate::metrics::run_state(run_id, &state);
             self.runs.insert(run_id.to_string(), state);
             self.compaction.insert(run_id.to_string(), (0, 0));
-            true
-        };
+        }
         let s = self
             .runs
             .get_mut(run_id)
