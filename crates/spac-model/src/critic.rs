@@ -106,6 +106,67 @@ pub fn others_actions_part(
     }
 }
 
+/// Which stored column a [`Run`] copies from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Source {
+    /// Every player's observation (`players * obs_dim`).
+    Obs,
+    /// Both sides' extra state (`2 * extra_state_dim`).
+    Extra,
+    /// Every player's action (`players * action_dim`).
+    Actions,
+}
+
+/// One contiguous copy of an action-value critic's input row: `len` values from
+/// `source[src..]` to `row[dst..]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Run {
+    /// The column copied from.
+    pub source: Source,
+    /// First value in the source.
+    pub src: usize,
+    /// First value in the row.
+    pub dst: usize,
+    /// Values copied.
+    pub len: usize,
+}
+
+/// The row `[S_p (or o_p), a_p, a_others]` of player `player`'s action-value critic as the
+/// fewest contiguous copies from the stored columns: the layout of [`observation_part`] and
+/// [`others_actions_part`], with neighbouring values merged into one copy (player 0 of soccer
+/// copies its state in one run where the value-by-value layout takes five). A batch assembly
+/// loop runs these instead of one copy per player block.
+pub fn q_row_runs(input: CriticInput, spec: &GameSpec, player: usize) -> Vec<Run> {
+    let (d, a) = (spec.obs_dim, spec.action_dim);
+    let side = spec.side_of(player);
+    let mut blocks = vec![(Source::Obs, player * d, d)];
+    if input != CriticInput::Local {
+        blocks.extend(others(spec, player).map(|q| (Source::Obs, q * d, d)));
+        let e = spec.extra_state_dim;
+        blocks.push((Source::Extra, side * e, e));
+    }
+    blocks.push((Source::Actions, player * a, a));
+    if input == CriticInput::StateAndActions {
+        blocks.extend(others(spec, player).map(|q| (Source::Actions, q * a, a)));
+    }
+    let mut runs: Vec<Run> = Vec::new();
+    let mut dst = 0;
+    for (source, src, len) in blocks {
+        match runs.last_mut() {
+            Some(r) if r.source == source && r.src + r.len == src => r.len += len,
+            _ if len > 0 => runs.push(Run {
+                source,
+                src,
+                dst,
+                len,
+            }),
+            _ => {}
+        }
+        dst += len;
+    }
+    runs
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -148,6 +209,52 @@ mod tests {
         observation_part(CriticInput::State, &spec, 1, &obs, &extra, &mut s_state);
         assert_eq!(s_state, s);
         assert_eq!(CriticInput::State.q_input_dim(&spec), 14 + 2);
+    }
+
+    #[test]
+    fn row_runs_lay_out_exactly_the_critic_input_and_merge_neighbours() {
+        for kind in [GameKind::Push, GameKind::Soccer, GameKind::Tennis] {
+            let spec = kind.spec();
+            let obs: Vec<f32> = (0..spec.players * spec.obs_dim).map(|x| x as f32).collect();
+            let extra: Vec<f32> = (0..2 * spec.extra_state_dim)
+                .map(|x| 1000.0 + x as f32)
+                .collect();
+            let acts: Vec<f32> = (0..spec.players * spec.action_dim)
+                .map(|x| -1.0 - x as f32)
+                .collect();
+            for input in CriticInput::ALL {
+                for p in 0..spec.players {
+                    let (xd, ad) = (input.observation_dim(&spec), spec.action_dim);
+                    let e = spec.extra_state_dim;
+                    let side_extra = &extra[spec.side_of(p) * e..(spec.side_of(p) + 1) * e];
+                    let mut want = vec![f32::NAN; input.q_input_dim(&spec)];
+                    observation_part(input, &spec, p, &obs, side_extra, &mut want[..xd]);
+                    want[xd..xd + ad].copy_from_slice(&acts[p * ad..(p + 1) * ad]);
+                    others_actions_part(input, &spec, p, &acts, &mut want[xd + ad..]);
+                    let mut got = vec![f32::NAN; want.len()];
+                    let runs = q_row_runs(input, &spec, p);
+                    for r in &runs {
+                        let src = match r.source {
+                            Source::Obs => &obs,
+                            Source::Extra => &extra,
+                            Source::Actions => &acts,
+                        };
+                        got[r.dst..r.dst + r.len].copy_from_slice(&src[r.src..r.src + r.len]);
+                    }
+                    assert_eq!(got, want, "{kind:?} {input:?} player {p}");
+                    let merged = runs
+                        .windows(2)
+                        .all(|w| !(w[0].source == w[1].source && w[0].src + w[0].len == w[1].src));
+                    assert!(merged, "{runs:?}");
+                }
+            }
+        }
+        // Soccer player 0 sees the stored order: state, extra, actions in three copies.
+        let soccer = GameKind::Soccer.spec();
+        assert_eq!(
+            q_row_runs(CriticInput::StateAndActions, &soccer, 0).len(),
+            3
+        );
     }
 
     #[test]

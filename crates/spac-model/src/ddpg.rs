@@ -251,6 +251,8 @@ pub struct Ddpg {
     /// Both sides' target actions (tanh applied) at the next observations of the sampled
     /// transitions `idx`, when already computed for them ([`Ddpg::update_pair`]).
     next_actions: Option<[Vec<f32>; 2]>,
+    /// Per side, per player of the side: the copies that assemble its critic input row.
+    row_runs: [Vec<Vec<crate::critic::Run>>; 2],
 }
 
 fn new_side(
@@ -291,6 +293,11 @@ impl Ddpg {
         let gamma_pow = (0..cfg.n_step)
             .map(|k| (cfg.gamma as f32).powi(k as i32))
             .collect();
+        let row_runs = [0, 1].map(|side| {
+            spec.players_of(side)
+                .map(|p| crate::critic::q_row_runs(cfg.critic_input, spec, p))
+                .collect()
+        });
         Ok(Ddpg {
             gamma_pow,
             spec: spec.clone(),
@@ -301,6 +308,7 @@ impl Ddpg {
             batch: Batch::default(),
             helper: helper::Helper::default(),
             next_actions: None,
+            row_runs,
         })
     }
 

@@ -66,6 +66,27 @@ impl FastActor {
     /// deterministic policy and the mean of a Gaussian one. Inputs of the wrong
     /// length give a zero action (callers validate shapes at their boundary).
     pub fn act_into(&mut self, obs: &[f32], action: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::nets::avx2() {
+            // SAFETY: the CPU has AVX2 and FMA (checked by `avx2`). A measured hot path (STYLE:
+            // no unsafe code otherwise).
+            #[allow(unsafe_code)]
+            return unsafe { self.act_avx2(obs, action) };
+        }
+        self.act_body(obs, action)
+    }
+
+    /// [`FastActor::act_into`] compiled for AVX2 (no fused multiply-adds: the same results).
+    /// Left to the portable build alone, LLVM kept or dropped the vectorization of the inner
+    /// loop depending on what else the crate contained (1.6 against 4 µs per action).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn act_avx2(&mut self, obs: &[f32], action: &mut [f32]) {
+        self.act_body(obs, action)
+    }
+
+    #[inline(always)]
+    fn act_body(&mut self, obs: &[f32], action: &mut [f32]) {
         if obs.len() != self.obs_dim() || action.len() != self.action_dim() {
             action.fill(0.0);
             return;
@@ -79,9 +100,7 @@ impl FastActor {
             let out = &mut b[..o];
             out.copy_from_slice(bias);
             for (x, row) in a[..i].iter().zip(w.chunks_exact(o)) {
-                for (y, wij) in out.iter_mut().zip(row) {
-                    *y += x * wij;
-                }
+                crate::nets::axpy(*x, row, out);
             }
             if k < last {
                 for y in out.iter_mut() {

@@ -34,6 +34,7 @@ pub mod distributed;
 pub mod error;
 pub mod evaluator;
 pub mod inference;
+mod matmul;
 pub mod nets;
 pub mod noise;
 pub mod nstep;

@@ -7,6 +7,7 @@ use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 
 use crate::Result;
+use crate::matmul::Epilogue;
 
 /// Hidden-layer activation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -350,15 +351,17 @@ fn transposed(rows: usize, cols: usize, offset: usize) -> Layout {
     Layout::new(Shape::from((cols, rows)), vec![1, cols], offset)
 }
 
-/// `lhs (m, k) · rhs (k, n)` into a new row-major vector, by the `gemm` crate's kernels (those
-/// candle's CPU matmul uses) called directly: candle's matmul first zeroes its output (a memset
-/// per product, 1.4% of a soccer update) and may hand these small products to rayon. One thread.
+/// `lhs (m, k) · rhs (k, n)` into a new row-major vector, then `epilogue`: by
+/// [`crate::matmul`] where it applies, otherwise by the `gemm` crate's kernels (those candle's
+/// CPU matmul uses) called directly: candle's matmul first zeroes its output (a memset per
+/// product, 1.4% of a soccer update) and may hand these small products to rayon. One thread.
 fn gemm(
     lhs: &CpuStorage,
     ll: &Layout,
     rhs: &CpuStorage,
     rl: &Layout,
     (m, n, k): (usize, usize, usize),
+    epilogue: Epilogue<'_>,
 ) -> Result<Vec<f32>> {
     let (a, b) = (f32_of(lhs), f32_of(rhs));
     // Row and column strides, and a bounds check of the last element each operand reads.
@@ -376,6 +379,35 @@ fn gemm(
     };
     let (a_rs, a_cs) = strides(ll, a.len(), (m, k))?;
     let (b_rs, b_cs) = strides(rl, b.len(), (k, n))?;
+    if crate::matmul::supports(n) && a_rs >= 0 && a_cs >= 0 && b_rs >= 0 && b_cs >= 0 {
+        let b = &b[rl.start_offset()..];
+        // The kernel reads `b` row-major: a transposed right operand (`W^T` of a backward
+        // pass) is copied into that layout first, as gemm's packing would.
+        let row_major;
+        let b = if b_cs == 1 && b_rs == n as isize {
+            b
+        } else if b_rs == 1 && b_cs == k as isize {
+            row_major = crate::matmul::transpose(b, n, k);
+            &row_major
+        } else {
+            let (rs, cs) = (b_rs as usize, b_cs as usize);
+            let mut t = vec![0.0f32; k * n];
+            for (p, row) in t.chunks_exact_mut(n).enumerate() {
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v = b[p * rs + j * cs];
+                }
+            }
+            row_major = t;
+            &row_major
+        };
+        return Ok(crate::matmul::matmul(
+            (m, n, k),
+            &a[ll.start_offset()..],
+            (a_rs as usize, a_cs as usize),
+            b,
+            epilogue,
+        ));
+    }
     let mut dst: Vec<f32> = Vec::with_capacity(m * n);
     if m * n > 0 {
         // SAFETY: both operands were bounds-checked above for their shapes and strides; `dst`
@@ -408,6 +440,7 @@ fn gemm(
             dst.set_len(m * n);
         }
     }
+    epilogue.apply(&mut dst, n);
     Ok(dst)
 }
 
@@ -517,7 +550,41 @@ pub fn tanh(x: f32) -> f32 {
 
 /// Whether every value of every gradient is finite.
 pub(crate) fn all_finite(grads: &[Vec<f32>]) -> bool {
-    grads.iter().all(|g| g.iter().all(|v| v.is_finite()))
+    #[cfg(target_arch = "x86_64")]
+    if avx2() {
+        // SAFETY: the CPU has AVX2 and FMA (checked by `avx2`). A measured hot path (STYLE: no
+        // unsafe code otherwise).
+        #[allow(unsafe_code)]
+        return unsafe { all_finite_avx2(grads) };
+    }
+    all_finite_body(grads)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn all_finite_avx2(grads: &[Vec<f32>]) -> bool {
+    all_finite_body(grads)
+}
+
+/// A value is finite iff its exponent bits are not all ones: the largest magnitude bit pattern
+/// decides. No early exit, so the loop vectorizes (a short-circuiting `all` over 35k gradients
+/// ran one value per cycle: 3.8% of a soccer update).
+#[inline(always)]
+fn all_finite_body(grads: &[Vec<f32>]) -> bool {
+    grads.iter().all(|g| {
+        let mut max = [0u32; 8];
+        let chunks = g.chunks_exact(8);
+        let tail = chunks.remainder();
+        for c in chunks {
+            for l in 0..8 {
+                max[l] = max[l].max(c[l].to_bits() & 0x7fff_ffff);
+            }
+        }
+        let m = tail
+            .iter()
+            .fold(0u32, |m, v| m.max(v.to_bits() & 0x7fff_ffff));
+        max.iter().fold(m, |a, &b| a.max(b)) < 0x7f80_0000
+    })
 }
 
 /// `y += alpha * x`.
@@ -595,25 +662,34 @@ impl MlpView<'_> {
     fn layer_body(&self, l: usize, x: &CpuStorage, rows: usize, act: bool) -> Result<Vec<f32>> {
         let (i, o) = (self.sizes[l], self.sizes[l + 1]);
         let (ws, wo) = &self.w[l];
-        let mut z = if o <= THIN {
-            let wt = transpose(self.weights(l)?, i, o);
-            let mut z = vec![0.0f32; rows * o];
-            for (x, z) in f32_of(x).chunks_exact(i).zip(z.chunks_exact_mut(o)) {
-                for (z, w) in z.iter_mut().zip(wt.chunks_exact(i)) {
-                    *z = dot(x, w);
-                }
-            }
-            z
-        } else {
-            gemm(
+        let b = self.bias(l)?;
+        if o > THIN {
+            // The bias (and a relu) are applied as the product is written.
+            let relu = act && self.activation == Activation::Relu;
+            let mut z = gemm(
                 x,
                 &dense(rows, i),
                 cpu_of(ws)?,
                 &Layout::contiguous_with_offset((i, o), *wo),
                 (rows, o, i),
-            )?
-        };
-        let b = self.bias(l)?;
+                if relu {
+                    Epilogue::BiasRelu(b)
+                } else {
+                    Epilogue::Bias(b)
+                },
+            )?;
+            if act && self.activation == Activation::Tanh {
+                z.iter_mut().for_each(|v| *v = tanh(*v));
+            }
+            return Ok(z);
+        }
+        let wt = transpose(self.weights(l)?, i, o);
+        let mut z = vec![0.0f32; rows * o];
+        for (x, z) in f32_of(x).chunks_exact(i).zip(z.chunks_exact_mut(o)) {
+            for (z, w) in z.iter_mut().zip(wt.chunks_exact(i)) {
+                *z = dot(x, w);
+            }
+        }
         match (act, self.activation) {
             (false, _) => add_rows(&mut z, b, |v| v),
             (true, Activation::Relu) => add_rows(&mut z, b, |v| v.max(0.0)),
@@ -624,20 +700,28 @@ impl MlpView<'_> {
 
     dispatch_method! {
         /// The rest of a forward pass from the first layer's pre-activation `z1`.
-        pub(crate) fn finish / finish_avx2 => finish_body(&self, rows: usize, z1: Vec<f32>) -> Result<Trace>
+        pub(crate) fn finish / finish_avx2 => finish_pre(&self, rows: usize, z1: Vec<f32>) -> Result<Trace>
     }
 
     #[inline(always)]
-    fn finish_body(&self, rows: usize, z1: Vec<f32>) -> Result<Trace> {
-        let n = self.sizes.len() - 1;
-        let mut hidden = Vec::with_capacity(n - 1);
+    fn finish_pre(&self, rows: usize, z1: Vec<f32>) -> Result<Trace> {
         let mut z = z1;
-        if n > 1 {
+        if self.sizes.len() > 2 {
             match self.activation {
                 Activation::Relu => z.iter_mut().for_each(|v| *v = v.max(0.0)),
                 Activation::Tanh => z.iter_mut().for_each(|v| *v = tanh(*v)),
             }
         }
+        self.finish_body(rows, z)
+    }
+
+    /// The rest of a forward pass from the first layer's output `h1` (activated if the layer
+    /// is hidden).
+    #[inline(always)]
+    fn finish_body(&self, rows: usize, h1: Vec<f32>) -> Result<Trace> {
+        let n = self.sizes.len() - 1;
+        let mut hidden = Vec::with_capacity(n - 1);
+        let mut z = h1;
         for l in 1..n {
             hidden.push(CpuStorage::F32(z));
             // Bias and activation of the hidden layers in one pass.
@@ -646,10 +730,16 @@ impl MlpView<'_> {
         Ok(Trace { hidden, out: z })
     }
 
-    /// A forward pass on a `(rows, input_dim)` input, keeping the activations.
-    pub(crate) fn forward(&self, x: &CpuStorage, rows: usize) -> Result<Trace> {
-        let z1 = self.linear(0, x, rows)?;
-        self.finish(rows, z1)
+    dispatch_method! {
+        /// A forward pass on a `(rows, input_dim)` input, keeping the activations.
+        pub(crate) fn forward / forward_avx2 => forward_body(&self, x: &CpuStorage, rows: usize) -> Result<Trace>
+    }
+
+    #[inline(always)]
+    fn forward_body(&self, x: &CpuStorage, rows: usize) -> Result<Trace> {
+        // The first layer's activation applied as its product is written.
+        let h1 = self.layer_body(0, x, rows, self.sizes.len() > 2)?;
+        self.finish_body(rows, h1)
     }
 
     dispatch_method! {
@@ -693,6 +783,7 @@ impl MlpView<'_> {
                         &dz,
                         &dense(rows, o),
                         (i, o, rows),
+                        Epilogue::None,
                     )?
                 };
                 let mut db = vec![0.0f32; o];
@@ -707,6 +798,8 @@ impl MlpView<'_> {
                 break;
             }
             let (ws, wo) = &self.w[l];
+            let h = f32_of(&trace.hidden[l - 1]);
+            let relu = self.activation == Activation::Relu;
             let mut dh = if o <= THIN {
                 let wt = transpose(self.weights(l)?, i, o);
                 let mut dh = vec![0.0f32; rows * i];
@@ -715,29 +808,27 @@ impl MlpView<'_> {
                         axpy(*d, w, h);
                     }
                 }
+                if relu {
+                    Epilogue::ReluMask(h).apply(&mut dh, i);
+                }
                 dh
             } else {
+                // Through a relu, the mask is applied as the product is written.
                 gemm(
                     &dz,
                     &dense(rows, o),
                     cpu_of(ws)?,
                     &transposed(i, o, *wo),
                     (rows, i, o),
+                    if relu {
+                        Epilogue::ReluMask(h)
+                    } else {
+                        Epilogue::None
+                    },
                 )?
             };
-            let h = f32_of(&trace.hidden[l - 1]);
-            match self.activation {
-                // Branch-free (the sign pattern is random: a branch mispredicts half the time),
-                // and into a new buffer: in place, LLVM turns the select into masked stores,
-                // which Zen microcodes (5% of a soccer update).
-                Activation::Relu => {
-                    dh = dh
-                        .iter()
-                        .zip(h)
-                        .map(|(d, h)| if *h > 0.0 { *d } else { 0.0 })
-                        .collect()
-                }
-                Activation::Tanh => dh.iter_mut().zip(h).for_each(|(d, h)| *d *= 1.0 - h * h),
+            if self.activation == Activation::Tanh {
+                dh.iter_mut().zip(h).for_each(|(d, h)| *d *= 1.0 - h * h);
             }
             dz = CpuStorage::F32(dh);
         }
@@ -792,6 +883,39 @@ mod tests {
     }
 
     #[test]
+    fn all_finite_finds_every_non_finite_value_in_the_lanes_and_the_tail() {
+        let finite = [
+            0.0,
+            -0.0,
+            f32::MAX,
+            f32::MIN,
+            f32::MIN_POSITIVE,
+            1e-45,
+            -3.5,
+        ];
+        for len in [1usize, 7, 8, 9, 17, 35] {
+            let clean: Vec<f32> = (0..len).map(|i| finite[i % finite.len()]).collect();
+            assert!(all_finite(&[clean.clone(), Vec::new()]), "len {len}");
+            for bad in [f32::NAN, -f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                for at in 0..len {
+                    let mut g = clean.clone();
+                    g[at] = bad;
+                    assert!(!all_finite(&[clean.clone(), g]), "{bad} at {at} of {len}");
+                    assert_eq!(
+                        all_finite(&[g_of(&clean, at, bad)]),
+                        all_finite_body(&[g_of(&clean, at, bad)])
+                    );
+                }
+            }
+        }
+        fn g_of(c: &[f32], at: usize, v: f32) -> Vec<f32> {
+            let mut g = c.to_vec();
+            g[at] = v;
+            g
+        }
+    }
+
+    #[test]
     fn gemm_multiplies_plain_transposed_and_offset_operands_and_refuses_short_buffers() {
         let (m, n, k) = (7, 5, 9);
         let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
@@ -814,6 +938,7 @@ mod tests {
             &sb,
             &Layout::contiguous_with_offset((k, n), 3),
             (m, n, k),
+            Epilogue::None,
         )
         .unwrap();
         assert!(close(
@@ -827,6 +952,7 @@ mod tests {
             &sb,
             &Layout::contiguous_with_offset((k, n), 3),
             (m, n, k),
+            Epilogue::None,
         )
         .unwrap();
         assert!(close(
@@ -841,6 +967,7 @@ mod tests {
             &short,
             &Layout::contiguous_with_offset((k, n), 3),
             (m, n, k),
+            Epilogue::None,
         );
         assert!(e.is_err());
     }
@@ -868,7 +995,7 @@ mod tests {
             // The dispatching methods take the AVX2 build on CPUs that have it.
             let fast = v.forward(&x, rows).unwrap();
             let z1 = v.layer_body(0, &x, rows, false).unwrap();
-            let portable = v.finish_body(rows, z1).unwrap();
+            let portable = v.finish_pre(rows, z1).unwrap();
             assert_eq!(bits(&fast.out), bits(&portable.out));
             let (g1, d1) = v.backward(Some(&x), &fast, dout.clone(), rows).unwrap();
             let (g2, d2) = v.backward_body(Some(&x), &portable, dout, rows).unwrap();

@@ -15,7 +15,7 @@ use candle_core::CpuStorage;
 use spac_env::GameSpec;
 
 use super::{Batch, Ddpg, DdpgSide, Grads, UpdateStats, td_targets};
-use crate::critic::{CriticInput, observation_part, others, others_actions_part};
+use crate::critic::{CriticInput, Source, others};
 use crate::nets::{Mlp, axpy, dot, storage, take_values, tanh, values};
 use crate::replay::ReplayBuffer;
 use crate::{ModelError, Result};
@@ -54,7 +54,7 @@ impl Ddpg {
         // The other side's update of this minibatch computed the target actions already.
         let need_next_obs = self.next_actions.is_none();
         let (spec, input, b) = (&self.spec, self.cfg.critic_input, &mut self.batch);
-        let (xd, od, ad) = (input.observation_dim(spec), spec.obs_dim, spec.action_dim);
+        let (xd, od) = (input.observation_dim(spec), spec.obs_dim);
         let qd = input.q_input_dim(spec);
         let rows = self.idx.len() * spec.players_per_side;
         // Every value of both is overwritten below (and in `target_actions`): no zeroing.
@@ -74,7 +74,6 @@ impl Ddpg {
         for v in b.next_obs.iter_mut() {
             v.clear();
         }
-        let e = spec.extra_state_dim;
         let mut r = 0;
         let gamma_pow = &self.gamma_pow;
         for &i in &self.idx {
@@ -82,26 +81,27 @@ impl Ddpg {
             let h = (replay.horizon(i) as usize).min(gamma_pow.len());
             if need_next_obs {
                 for q in 0..2 {
-                    for p in spec.players_of(q) {
-                        b.next_obs[q].extend_from_slice(&t.next_obs[p * od..(p + 1) * od]);
-                    }
+                    let ps = spec.players_of(q);
+                    b.next_obs[q].extend_from_slice(&t.next_obs[ps.start * od..ps.end * od]);
                 }
             }
-            for p in spec.players_of(side) {
-                let extra = &t.extra[side * e..(side + 1) * e];
-                let next_extra = &t.next_extra[side * e..(side + 1) * e];
+            for (runs, p) in self.row_runs[side].iter().zip(spec.players_of(side)) {
                 let row = &mut b.xin[r * qd..(r + 1) * qd];
-                observation_part(input, spec, p, t.obs, extra, &mut row[..xd]);
-                row[xd..xd + ad].copy_from_slice(&t.actions[p * ad..(p + 1) * ad]);
-                others_actions_part(input, spec, p, t.actions, &mut row[xd + ad..]);
-                observation_part(
-                    input,
-                    spec,
-                    p,
-                    t.next_obs,
-                    next_extra,
-                    &mut b.xin_next[r * qd..r * qd + xd],
-                );
+                let next = &mut b.xin_next[r * qd..r * qd + xd];
+                for run in runs {
+                    let (src, next_src) = match run.source {
+                        Source::Obs => (t.obs, Some(t.next_obs)),
+                        Source::Extra => (t.extra, Some(t.next_extra)),
+                        Source::Actions => (t.actions, None),
+                    };
+                    let (from, to) = (run.src..run.src + run.len, run.dst..run.dst + run.len);
+                    row[to.clone()].copy_from_slice(&src[from.clone()]);
+                    // The next state's observation part; its action columns are the target
+                    // actors' ([`target_actions`]).
+                    if let Some(next_src) = next_src {
+                        next[to].copy_from_slice(&next_src[from]);
+                    }
+                }
                 b.own_obs.extend_from_slice(&t.obs[p * od..(p + 1) * od]);
                 b.rewards.push(t.rewards[p]);
                 // y = r + γ · not_done · Q': an h-step transition bootstraps with γ^h.
@@ -283,6 +283,42 @@ fn critic_job(
 /// step) to the action only. `z1c` is the critic's first pre-activation on `xin`. Returns the
 /// actor's gradients and loss `-mean Q(x, μ(o))`.
 fn actor_job(
+    dims: (usize, usize, usize),
+    rows: usize,
+    actor: &Mlp,
+    critic: &Mlp,
+    xin: &CpuStorage,
+    obs: &CpuStorage,
+    z1c: &[f32],
+) -> Result<(Grads, f32)> {
+    #[cfg(target_arch = "x86_64")]
+    if crate::nets::avx2() {
+        // SAFETY: the CPU has AVX2 and FMA (checked by `avx2`). A measured hot path (STYLE: no
+        // unsafe code otherwise).
+        #[allow(unsafe_code)]
+        return unsafe { actor_job_avx2(dims, rows, actor, critic, xin, obs, z1c) };
+    }
+    actor_job_body(dims, rows, actor, critic, xin, obs, z1c)
+}
+
+/// [`actor_job`] compiled for AVX2/FMA (its own loops, `axpy` and `dot`; no fused multiply-adds,
+/// so the results are those of the portable build).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn actor_job_avx2(
+    dims: (usize, usize, usize),
+    rows: usize,
+    actor: &Mlp,
+    critic: &Mlp,
+    xin: &CpuStorage,
+    obs: &CpuStorage,
+    z1c: &[f32],
+) -> Result<(Grads, f32)> {
+    actor_job_body(dims, rows, actor, critic, xin, obs, z1c)
+}
+
+#[inline(always)]
+fn actor_job_body(
     (xd, ad, qd): (usize, usize, usize),
     rows: usize,
     actor: &Mlp,
