@@ -18,6 +18,8 @@
 //! - [`evaluator`]: evaluation during training, PK against random and scripted players on a
 //!   thread of its own ([`Evaluator`]);
 //! - [`ppo`]: self-play PPO and SPAC-PPO, Gaussian actors and value critics ([`ppo::PpoLearner`]);
+//! - [`collector`]: [`Collector`], the one stepping path (a game, its buffers, each step as an
+//!   [`Experience`]) under the local loop and the rollout worker;
 //! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop;
 //! - [`algo`]: [`Algo`], the six algorithms by name, and [`AlgoConfig`];
 //! - [`distributed`]: the same split for the service: [`Trainer`] (fed worker [`Segment`]s) and
@@ -28,6 +30,7 @@ pub mod adam;
 pub mod algo;
 pub mod behavior;
 pub mod checkpoint;
+pub mod collector;
 pub mod critic;
 pub mod ddpg;
 pub mod distributed;
@@ -44,6 +47,7 @@ pub mod selfplay;
 
 pub use algo::{Algo, AlgoConfig};
 pub use behavior::Behavior;
+pub use collector::{Collector, Step};
 pub use critic::CriticInput;
 pub use ddpg::{Ddpg, DdpgConfig, LrSchedule, UpdateStats};
 pub use distributed::{Segment, Trainer, new_trainer};

@@ -7,44 +7,11 @@
 use spac_core::{
     MatchResult, PolicyVersion, Replacement, ReplacementConfig, ReplacementRule, Side,
 };
-use spac_env::{EpisodeSummary, GameKind, GameSpec, Policy, SIDES, VecBuffers, VecGame};
+use spac_env::{EpisodeSummary, GameKind, GameSpec, Policy};
 
+use crate::collector::Collector;
+pub use crate::collector::Experience;
 use crate::{ModelError, Result};
-
-/// One [`VecGame`] step as a learner sees it. Layouts as in [`spac_env::VecStep`]; the `extra`
-/// columns are each side's extra state (`[envs, SIDES, extra_state_dim]`).
-#[derive(Debug, Clone, Copy)]
-pub struct Experience<'a> {
-    /// Observations the actions were chosen from.
-    pub obs: &'a [f32],
-    /// Extra state of each side at those observations.
-    pub extra: &'a [f32],
-    /// Actions taken (exploration included), `[envs, players, action_dim]`.
-    pub actions: &'a [f32],
-    /// Rewards received, `[envs, players]`.
-    pub rewards: &'a [f32],
-    /// Observations after the step; for an environment whose episode ended, the final ones.
-    pub next_obs: &'a [f32],
-    /// Extra state after the step (final where the episode ended).
-    pub next_extra: &'a [f32],
-    /// Episodes that terminated at this step.
-    pub terminated: &'a [bool],
-    /// Episodes that were truncated at this step.
-    pub truncated: &'a [bool],
-}
-
-impl Experience<'_> {
-    /// Values per environment of the `(obs, extra, actions, rewards)` columns (`next_obs` and
-    /// `next_extra` are as wide as `obs` and `extra`).
-    pub(crate) fn widths(spec: &GameSpec) -> (usize, usize, usize, usize) {
-        (
-            spec.players * spec.obs_dim,
-            SIDES * spec.extra_state_dim,
-            spec.joint_action_dim(),
-            spec.players,
-        )
-    }
-}
 
 /// What a learner reports when it trained.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -147,17 +114,8 @@ pub fn run(
 /// The local loop as a value, to be advanced in stages (evaluations between them): the same
 /// run as [`run`] whatever the stages.
 pub struct SelfPlay {
-    vg: VecGame,
-    spec: GameSpec,
+    collector: Collector,
     rule: ReplacementRule,
-    buf: VecBuffers,
-    obs: Vec<f32>,
-    state: Vec<f32>,
-    next_obs: Vec<f32>,
-    next_state: Vec<f32>,
-    actions: Vec<f32>,
-    extra: Vec<f32>,
-    next_extra: Vec<f32>,
     versions: [PolicyVersion; 2],
     report: SelfPlayReport,
 }
@@ -166,44 +124,22 @@ impl SelfPlay {
     /// A loop over `cfg.envs` instances of `game` (seeded from `cfg.seed`) for a learner built
     /// for `learner_spec`.
     pub fn new(game: GameKind, learner_spec: &GameSpec, cfg: &SelfPlayConfig) -> Result<Self> {
-        if cfg.envs == 0 {
-            return Err(ModelError::Config("envs must be at least 1".into()));
-        }
         let rule = ReplacementRule::new(cfg.replacement.clone())
             .map_err(|e| ModelError::Config(e.to_string()))?;
-        let vg = VecGame::new(cfg.envs, cfg.seed, || game.make())
-            .with_shaping(cfg.shaping)
-            .map_err(|e| ModelError::Config(e.to_string()))?;
-        let spec = vg.spec().clone();
-        if &spec != learner_spec {
+        let collector = Collector::new(game, cfg.envs, cfg.seed, cfg.shaping)?;
+        let spec = collector.spec();
+        if spec != learner_spec {
             return Err(ModelError::Config(format!(
                 "the learner was built for {}, not {}",
                 learner_spec.name, spec.name
             )));
         }
-        let n = cfg.envs;
-        let (sd, e) = (spec.state_dim(), spec.extra_state_dim);
-        let buf = VecBuffers::new(&spec, n);
-        let mut obs = vec![0.0; n * spec.players * spec.obs_dim];
-        let mut state = vec![0.0; n * SIDES * sd];
-        vg.observe(&mut obs, &mut state)?;
-        let mut sp = SelfPlay {
-            actions: vec![0.0; n * spec.joint_action_dim()],
-            extra: vec![0.0; n * SIDES * e],
-            next_extra: vec![0.0; n * SIDES * e],
-            next_obs: vec![0.0; obs.len()],
-            next_state: vec![0.0; state.len()],
-            vg,
+        Ok(SelfPlay {
+            collector,
             rule,
-            buf,
-            obs,
-            state,
             versions: [PolicyVersion(0); 2],
             report: SelfPlayReport::default(),
-            spec,
-        };
-        extract(&sp.spec, &sp.state, &mut sp.extra);
-        Ok(sp)
+        })
     }
 
     /// Environment steps played so far.
@@ -229,31 +165,20 @@ impl SelfPlay {
         until: u64,
         mut on_episode: impl FnMut(&EpisodeSummary),
     ) -> Result<()> {
-        if learner.spec() != &self.spec {
+        let spec = self.collector.spec();
+        if learner.spec() != spec {
             return Err(ModelError::Config(format!(
                 "the learner was built for {}, not {}",
                 learner.spec().name,
-                self.spec.name
+                spec.name
             )));
         }
-        let n = self.vg.len() as u64;
+        let n = self.collector.envs() as u64;
         while self.report.env_steps < until {
-            learner.act(&self.obs, true, &mut self.actions)?;
-            self.vg.step(&self.actions, self.buf.view())?;
-            // next_obs / next_extra: the final observation where an episode ended.
-            self.buf.next_into(&mut self.next_obs, &mut self.next_state);
-            extract(&self.spec, &self.next_state, &mut self.next_extra);
-            let exp = Experience {
-                obs: &self.obs,
-                extra: &self.extra,
-                actions: &self.actions,
-                rewards: &self.buf.rewards,
-                next_obs: &self.next_obs,
-                next_extra: &self.next_extra,
-                terminated: &self.buf.terminated,
-                truncated: &self.buf.truncated,
-            };
-            if let Some(s) = learner.record(&exp)? {
+            let step = self
+                .collector
+                .step(|obs, actions| learner.act(obs, true, actions))?;
+            if let Some(s) = learner.record(&step.experience)? {
                 self.report.updates += s.updates;
                 let sums = &mut self.report.learn_sums;
                 sums[0] += f64::from(s.critic_loss);
@@ -262,7 +187,7 @@ impl SelfPlay {
                 self.report.learn_calls += 1;
             }
             self.report.env_steps += n;
-            for f in self.vg.finished() {
+            for f in step.finished {
                 self.report.episodes.push(f.summary);
                 on_episode(&f.summary);
                 let result = MatchResult {
@@ -278,21 +203,8 @@ impl SelfPlay {
                         .push((self.report.episodes.len(), r));
                 }
             }
-            self.obs.copy_from_slice(&self.buf.obs);
-            extract(&self.spec, &self.buf.state, &mut self.extra);
         }
         Ok(())
-    }
-}
-
-/// Each side's extra state columns (the tail of its state row).
-fn extract(spec: &GameSpec, state: &[f32], out: &mut [f32]) {
-    let (sd, e) = (spec.state_dim(), spec.extra_state_dim);
-    if e == 0 {
-        return;
-    }
-    for (row, o) in state.chunks_exact(sd).zip(out.chunks_exact_mut(e)) {
-        o.copy_from_slice(&row[sd - e..]);
     }
 }
 

@@ -24,7 +24,8 @@
 //! - [`config`] — [`WorkerConfig`];
 //! - [`stats`] — [`WorkerStats`] (live counters) and [`WorkerReport`];
 //! - [`error`] — [`WorkerError`];
-//! - `stepper` — the stepping thread;
+//! - `stepper` — the stepping thread: a `spac_model::Collector` (the local loop's stepping path)
+//!   played by a `spac_model::Behavior`, each step appended to a transition batch;
 //! - `transport` — the transition stream with acks, resends and reconnects;
 //! - `policies` — the policy watch;
 //! - `results` — the drop-oldest result queue and the league task;

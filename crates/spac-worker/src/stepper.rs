@@ -1,5 +1,6 @@
-//! The stepping thread: a [`VecGame`] played by both sides' current policies with one batched
-//! inference call per step, cut into transition batches of `batch_steps` steps.
+//! The stepping thread: a [`Collector`] (the game and its buffers, the same stepping path as the
+//! local loop's) played by both sides' current policies with one batched inference call per
+//! step, cut into transition batches of `batch_steps` steps.
 //!
 //! It runs on a dedicated OS thread (inference and physics are CPU-bound and must not stall
 //! tokio's workers) and talks to the async side through channels only: finished batches go out
@@ -12,8 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::Receiver;
 
 use spac_core::{PolicySnapshot, Side};
-use spac_env::{GameSpec, SIDES, VecBuffers, VecGame};
-use spac_model::Behavior;
+use spac_model::{Behavior, Collector};
 use spac_proto::v1::TransitionBatch;
 use spac_proto::{BatchShape, DONE_TERMINATED, DONE_TRUNCATED, Transitions};
 use tokio::sync::mpsc;
@@ -70,16 +70,9 @@ pub(crate) struct Links {
 
 /// The game, the behaviour and every buffer of the stepping loop (allocated once).
 pub(crate) struct Stepper {
-    vg: VecGame,
-    spec: GameSpec,
+    /// The game and its stepping buffers: the same path as the local loop's.
+    collector: Collector,
     behavior: Behavior,
-    buf: VecBuffers,
-    obs: Vec<f32>,
-    extra: Vec<f32>,
-    next_obs: Vec<f32>,
-    next_state: Vec<f32>,
-    next_extra: Vec<f32>,
-    actions: Vec<f32>,
     log_probs: Vec<f32>,
     means: Vec<f32>,
     /// The batch being filled; its columns keep their capacity from batch to batch.
@@ -128,10 +121,9 @@ impl Stepper {
         behavior: Behavior,
         p: StepperParams,
     ) -> Result<Stepper, WorkerError> {
-        let vg = VecGame::new(p.envs, p.seed, || game.make())
-            .with_shaping(p.shaping)
+        let collector = Collector::new(game, p.envs, p.seed, p.shaping)
             .map_err(|e| WorkerError::Config(e.to_string()))?;
-        let spec = vg.spec().clone();
+        let spec = collector.spec().clone();
         let n = p.envs;
         let shape = BatchShape {
             steps: p.batch_steps,
@@ -169,21 +161,10 @@ impl Stepper {
                 Vec::new()
             },
         };
-        let obs_len = n * spec.players * spec.obs_dim;
-        let state_len = n * SIDES * spec.state_dim();
-        let extra_len = n * SIDES * spec.extra_state_dim;
         Ok(Stepper {
-            buf: VecBuffers::new(&spec, n),
-            obs: vec![0.0; obs_len],
-            extra: vec![0.0; extra_len],
-            next_obs: vec![0.0; obs_len],
-            next_state: vec![0.0; state_len],
-            next_extra: vec![0.0; extra_len],
-            actions: vec![0.0; n * spec.joint_action_dim()],
+            collector,
             log_probs: Vec::with_capacity(n * spec.players),
             means: Vec::with_capacity(n * spec.joint_action_dim()),
-            vg,
-            spec,
             behavior,
             batch,
             limit: p.limit,
@@ -207,9 +188,6 @@ impl Stepper {
 
     /// Plays batches until stopped, the env-step limit is reached, or the transport is gone.
     fn run(mut self, links: Links) -> Result<(), WorkerError> {
-        let mut state = vec![0.0; self.next_state.len()];
-        self.vg.observe(&mut self.obs, &mut state)?;
-        extract(&self.spec, &state, &mut self.extra);
         let mut sequence = first_sequence().saturating_sub(1);
         let steps = self.batch.shape.steps;
         let per_batch = (steps * self.batch.shape.envs) as u64;
@@ -321,25 +299,19 @@ impl Stepper {
     /// loop of `spac_model::selfplay::run`).
     fn step(&mut self, links: &Links) -> Result<(), WorkerError> {
         let explore = self.anneal_base + self.anneal_own;
-        self.behavior.act(
-            &self.obs,
-            Some(explore),
-            &mut self.actions,
-            &mut self.log_probs,
-            &mut self.means,
-        )?;
-        self.vg.step(&self.actions, self.buf.view())?;
-        // next_obs / next_extra: the final observation where an episode ended.
-        self.buf.next_into(&mut self.next_obs, &mut self.next_state);
-        extract(&self.spec, &self.next_state, &mut self.next_extra);
-        let b = &mut self.batch;
-        b.obs.extend_from_slice(&self.obs);
-        b.extra.extend_from_slice(&self.extra);
-        b.actions.extend_from_slice(&self.actions);
-        b.rewards.extend_from_slice(&self.buf.rewards);
-        b.next_obs.extend_from_slice(&self.next_obs);
-        b.next_extra.extend_from_slice(&self.next_extra);
-        for (&term, &trunc) in self.buf.terminated.iter().zip(&self.buf.truncated) {
+        let (behavior, log_probs, means) =
+            (&mut self.behavior, &mut self.log_probs, &mut self.means);
+        let step = self
+            .collector
+            .step(|obs, actions| behavior.act(obs, Some(explore), actions, log_probs, means))?;
+        let (x, b) = (step.experience, &mut self.batch);
+        b.obs.extend_from_slice(x.obs);
+        b.extra.extend_from_slice(x.extra);
+        b.actions.extend_from_slice(x.actions);
+        b.rewards.extend_from_slice(x.rewards);
+        b.next_obs.extend_from_slice(x.next_obs);
+        b.next_extra.extend_from_slice(x.next_extra);
+        for (&term, &trunc) in x.terminated.iter().zip(x.truncated) {
             b.done.push(
                 if term { DONE_TERMINATED } else { 0 } | if trunc { DONE_TRUNCATED } else { 0 },
             );
@@ -348,8 +320,8 @@ impl Stepper {
             b.log_probs.extend_from_slice(&self.log_probs);
             b.means.extend_from_slice(&self.means);
         }
-        let versions = self.batch.policy_versions;
-        for f in self.vg.finished() {
+        let versions = b.policy_versions;
+        for f in step.finished {
             self.behavior.episode_ended(f.env);
             WorkerStats::add(&links.stats.episodes, 1);
             self.episode_metrics
@@ -366,20 +338,7 @@ impl Stepper {
                 );
             }
         }
-        self.obs.copy_from_slice(&self.buf.obs);
-        extract(&self.spec, &self.buf.state, &mut self.extra);
         self.anneal_own += self.batch.shape.envs as u64;
         Ok(())
-    }
-}
-
-/// Each side's extra state: the last `extra_state_dim` values of its state row.
-fn extract(spec: &GameSpec, state: &[f32], out: &mut [f32]) {
-    let (sd, e) = (spec.state_dim(), spec.extra_state_dim);
-    if e == 0 {
-        return;
-    }
-    for (row, o) in state.chunks_exact(sd).zip(out.chunks_exact_mut(e)) {
-        o.copy_from_slice(&row[sd - e..]);
     }
 }

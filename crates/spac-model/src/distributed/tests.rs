@@ -1,10 +1,11 @@
 use super::*;
+use crate::Collector;
 use crate::inference::FastActor;
 use crate::noise::NoiseConfig;
 use crate::noise::NoiseKind;
 use crate::ppo::gaussian_log_prob;
 use crate::{Behavior, CriticInput, PpoConfig};
-use spac_env::{GameKind, VecBuffers, VecGame};
+use spac_env::GameKind;
 
 fn ppo_cfg(rollout: usize, input: CriticInput) -> PpoConfig {
     PpoConfig {
@@ -49,19 +50,8 @@ impl Columns {
 }
 
 fn play_locally(ppo: &mut PpoLearner, game: GameKind, envs: usize, steps: usize) -> Columns {
-    let mut vg = VecGame::new(envs, 5, || game.make());
-    let spec = vg.spec().clone();
-    let (sd, ed) = (spec.state_dim(), spec.extra_state_dim);
-    let mut buf = VecBuffers::new(&spec, envs);
-    let mut obs = vec![0.0; envs * spec.players * spec.obs_dim];
-    let mut state = vec![0.0; envs * SIDES * sd];
-    vg.observe(&mut obs, &mut state).unwrap();
-    let extras = |state: &[f32]| -> Vec<f32> {
-        state
-            .chunks_exact(sd)
-            .flat_map(|row| row[sd - ed..].to_vec())
-            .collect()
-    };
+    let mut collector = Collector::new(game, envs, 5, 0.0).unwrap();
+    let spec = collector.spec().clone();
     let mut c = Columns {
         obs: vec![],
         extra: vec![],
@@ -74,9 +64,10 @@ fn play_locally(ppo: &mut PpoLearner, game: GameKind, envs: usize, steps: usize)
         log_probs: vec![],
         means: vec![],
     };
-    let mut actions = vec![0.0; envs * spec.joint_action_dim()];
     for _ in 0..steps {
-        ppo.act(&obs, true, &mut actions).unwrap();
+        let step = collector
+            .step(|obs, actions| ppo.act(obs, true, actions))
+            .unwrap();
         // The worker's columns are player-major per environment; the pending sample is
         // side-major: interleave it back.
         let p = ppo.pending().unwrap();
@@ -89,32 +80,16 @@ fn play_locally(ppo: &mut PpoLearner, game: GameKind, envs: usize, steps: usize)
                     .extend_from_slice(&p.mu[side][r.start * ad..r.end * ad]);
             }
         }
-        let extra = extras(&state);
-        vg.step(&actions, buf.view()).unwrap();
-        let (mut next_obs, mut next_state) = (obs.clone(), state.clone());
-        buf.next_into(&mut next_obs, &mut next_state);
-        let next_extra = extras(&next_state);
-        c.obs.extend_from_slice(&obs);
-        c.extra.extend_from_slice(&extra);
-        c.actions.extend_from_slice(&actions);
-        c.rewards.extend_from_slice(&buf.rewards);
-        c.next_obs.extend_from_slice(&next_obs);
-        c.next_extra.extend_from_slice(&next_extra);
-        c.terminated.extend_from_slice(&buf.terminated);
-        c.truncated.extend_from_slice(&buf.truncated);
-        ppo.record(&Experience {
-            obs: &obs,
-            extra: &extra,
-            actions: &actions,
-            rewards: &buf.rewards,
-            next_obs: &next_obs,
-            next_extra: &next_extra,
-            terminated: &buf.terminated,
-            truncated: &buf.truncated,
-        })
-        .unwrap();
-        obs.copy_from_slice(&buf.obs);
-        state.copy_from_slice(&buf.state);
+        let x = step.experience;
+        c.obs.extend_from_slice(x.obs);
+        c.extra.extend_from_slice(x.extra);
+        c.actions.extend_from_slice(x.actions);
+        c.rewards.extend_from_slice(x.rewards);
+        c.next_obs.extend_from_slice(x.next_obs);
+        c.next_extra.extend_from_slice(x.next_extra);
+        c.terminated.extend_from_slice(x.terminated);
+        c.truncated.extend_from_slice(x.truncated);
+        ppo.record(&x).unwrap();
     }
     c
 }
