@@ -402,9 +402,12 @@ fn bad_input_over_the_wire_is_rejected_with_codes_and_counted() {
         let mk = |seq: u64, steps: usize| crate::util::push_transitions("bad", "w", seq, steps);
         let mut nan = mk(1, 2);
         nan.actions[0] = f32::NAN;
-        let e = c.push_transitions(nan.encode()).await.unwrap_err();
+        let e = c
+            .push_transitions(spac_proto::v1::TransitionBatch::from(&nan))
+            .await
+            .unwrap_err();
         assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
-        let mut m = mk(2, 2).encode();
+        let mut m = spac_proto::v1::TransitionBatch::from(&mk(2, 2));
         m.obs_dim = 3;
         assert_eq!(
             c.push_transitions(m).await.unwrap_err().code(),
@@ -413,7 +416,10 @@ fn bad_input_over_the_wire_is_rejected_with_codes_and_counted() {
         let mut stale = mk(3, 2);
         stale.policy_versions = [1, 999];
         assert_eq!(
-            c.push_transitions(stale.encode()).await.unwrap_err().code(),
+            c.push_transitions(spac_proto::v1::TransitionBatch::from(&stale))
+                .await
+                .unwrap_err()
+                .code(),
             tonic::Code::FailedPrecondition
         );
         // ~20 MB: over the default 16 MiB limit.
@@ -422,7 +428,10 @@ fn bad_input_over_the_wire_is_rejected_with_codes_and_counted() {
         big.shape.envs = 16;
         let n = big.shape.obs_len();
         big.obs = vec![0.0; n];
-        let e = c.push_transitions(big.encode()).await.unwrap_err();
+        let e = c
+            .push_transitions(spac_proto::v1::TransitionBatch::from(&big))
+            .await
+            .unwrap_err();
         assert!(
             matches!(
                 e.code(),
@@ -431,7 +440,7 @@ fn bad_input_over_the_wire_is_rejected_with_codes_and_counted() {
             "{e:?}"
         );
         let ok = c
-            .push_transitions(mk(5, 2).encode())
+            .push_transitions(spac_proto::v1::TransitionBatch::from(&mk(5, 2)))
             .await
             .unwrap()
             .into_inner();

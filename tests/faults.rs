@@ -519,7 +519,9 @@ fn kill_9_of_the_league_mid_reports_keeps_every_ack_once_and_watchers_resume_wit
 
 /// A small valid push batch (`steps` x 4 envs) for `run`, played by versions [1, 2].
 fn batch(run: &str, worker: &str, sequence: u64, steps: usize) -> v1::TransitionBatch {
-    crate::util::push_transitions(run, worker, sequence, steps).encode()
+    spac_proto::v1::TransitionBatch::from(&crate::util::push_transitions(
+        run, worker, sequence, steps,
+    ))
 }
 
 /// (VmRSS in MB, open file descriptors) of a process.

@@ -25,7 +25,7 @@ fn forged(
     let mut t = crate::util::push_transitions(run, worker, sequence, 4);
     t.session = session.into();
     t.policy_versions = [versions[0], versions[1]];
-    t.encode()
+    spac_proto::v1::TransitionBatch::from(&t)
 }
 
 /// Why a batch was refused: the call's error, or the message of a rejecting ack.
@@ -154,24 +154,33 @@ fn implausible_magnitudes_are_refused_before_they_reach_the_optimizer() {
         // Finite, but the PPO ratio exp(new - old) of an old log-probability of -1e30 is not.
         let mut t = segment(1);
         t.log_probs[3] = -1e30;
-        let msg = refused(c.push_transitions(t.encode()).await);
+        let msg = refused(
+            c.push_transitions(spac_proto::v1::TransitionBatch::from(&t))
+                .await,
+        );
         assert!(
             msg.contains("log_probs[3]") && msg.contains("outside"),
             "{msg}"
         );
         let mut t = segment(2);
         t.means[0] = 5.0;
-        let msg = refused(c.push_transitions(t.encode()).await);
+        let msg = refused(
+            c.push_transitions(spac_proto::v1::TransitionBatch::from(&t))
+                .await,
+        );
         assert!(msg.contains("means[0]"), "{msg}");
         let mut t = segment(3);
         t.obs[7] = 1e20;
-        let msg = refused(c.push_transitions(t.encode()).await);
+        let msg = refused(
+            c.push_transitions(spac_proto::v1::TransitionBatch::from(&t))
+                .await,
+        );
         assert!(msg.contains("obs[7]"), "{msg}");
         let after = status(&mut c, run).await;
         assert_eq!(after.rejected_invalid, st.rejected_invalid + 3, "{after:?}");
         // A plausible segment still trains, and the weights stay finite.
         let ack = c
-            .push_transitions(segment(4).encode())
+            .push_transitions(spac_proto::v1::TransitionBatch::from(&segment(4)))
             .await
             .unwrap()
             .into_inner();

@@ -212,9 +212,9 @@ pub(crate) fn push_transitions(
     worker: &str,
     sequence: u64,
     steps: usize,
-) -> spac_proto::Transitions {
+) -> spac_core::Transitions {
     let spec = spac_env::GameKind::Push.spec();
-    let shape = spac_proto::BatchShape {
+    let shape = spac_core::BatchShape {
         steps,
         envs: 4,
         players: spec.players,
@@ -222,7 +222,7 @@ pub(crate) fn push_transitions(
         action_dim: spec.action_dim,
         extra_dim: spec.extra_state_dim,
     };
-    spac_proto::Transitions {
+    spac_core::Transitions {
         run_id: run.into(),
         worker_id: worker.into(),
         sequence,
@@ -236,7 +236,8 @@ pub(crate) fn push_transitions(
         rewards: vec![-1.0; shape.player_len()],
         next_obs: vec![0.1; shape.obs_len()],
         next_extra: vec![0.0; shape.extra_len()],
-        done: vec![0; shape.rows()],
+        terminated: vec![false; shape.rows()],
+        truncated: vec![false; shape.rows()],
         log_probs: vec![],
         means: vec![],
     }

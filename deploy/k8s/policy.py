@@ -218,7 +218,7 @@ STRUCTS = {
     "AuthConfig": "crates/spac-rpc/src/auth.rs",
     "TlsConfig": "crates/spac-rpc/src/tls.rs",
     "ReplacementConfig": "crates/spac-core/src/replacement.rs",
-    "AlgoConfig": "crates/spac-model/src/algo.rs",
+    "AlgoConfig": "crates/spac-model/src/trainers.rs",
     "DdpgConfig": "crates/spac-model/src/ddpg.rs",
     "PpoConfig": "crates/spac-model/src/ppo.rs",
     "AdamConfig": "crates/spac-model/src/adam.rs",

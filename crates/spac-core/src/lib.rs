@@ -9,15 +9,19 @@
 //! - [`replacement`]: the paper's rule "if one agent beats another by a certain score, its opponent
 //!   is replaced with the winner", over a window of episode results;
 //! - [`tensor_file`]: named f32 tensors in safetensors with strict, hostile-input-safe loading
-//!   and atomic writes; [`snapshot`]: [`PolicySnapshot`], an actor's weights with a content hash.
+//!   and atomic writes; [`snapshot`]: [`PolicySnapshot`], an actor's weights with a content hash;
+//! - [`transitions`]: [`Transitions`], the columnar batch of experience (the wire layout), and
+//!   [`Experience`], one step of it borrowed.
 
 pub mod replacement;
 pub mod snapshot;
 pub mod tensor_file;
+pub mod transitions;
 
 pub use replacement::{Replacement, ReplacementConfig, ReplacementRule};
 pub use snapshot::{POLICY_FORMAT, PolicyKind, PolicySnapshot};
 pub use tensor_file::{TensorFile, TensorFileError};
+pub use transitions::{BatchShape, Experience, MAX_BATCH_TRANSITIONS, ShapeError, Transitions};
 
 use std::fmt;
 

@@ -31,6 +31,9 @@ pub enum LearnerError {
     /// The training thread is gone (shutting down).
     #[error("the learner is shutting down")]
     ShuttingDown,
+    /// Training on a valid batch failed (the learner's fault, not the sender's).
+    #[error("training failed: {0}")]
+    Training(String),
     /// The learning core failed.
     #[error("model: {0}")]
     Model(#[from] spac_model::ModelError),
@@ -56,6 +59,7 @@ impl LearnerError {
             LearnerError::Overloaded => Code::ResourceExhausted,
             LearnerError::ShuttingDown => Code::Unavailable,
             LearnerError::Config(_)
+            | LearnerError::Training(_)
             | LearnerError::Model(_)
             | LearnerError::Checkpoint(_)
             | LearnerError::Rpc(_)

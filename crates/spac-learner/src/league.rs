@@ -14,7 +14,7 @@ use tokio::sync::{Notify, mpsc, watch};
 
 use crate::LearnerConfig;
 use crate::shared::{Board, Shared};
-use crate::train::Work;
+use crate::work::Work;
 
 /// A request with the configured deadline.
 fn call<T>(msg: T, net: &NetConfig) -> tonic::Request<T> {

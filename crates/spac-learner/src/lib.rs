@@ -5,11 +5,13 @@
 //! thread, publishes policy versions (`WatchPolicies`), applies the replacements the league
 //! announces, and writes checkpoints.
 //!
-//! Data path: worker → `StreamTransitions` → decode + validate (shape, finiteness, rewards,
-//! run) → bounded queue → training thread (dedup by worker id and sequence number, policy
-//! version check) → [`spac_model::Trainer::ingest`] → ack. Every rejection has a status code
+//! Data path: worker → `StreamTransitions` → decode into a [`spac_core::Transitions`] batch and
+//! validate (shape, finiteness, rewards, run: the one validation) → bounded queue → training
+//! thread (dedup by worker id and sequence number, policy version check) →
+//! [`spac_model::Trainer::ingest`] → ack. Every rejection has a status code
 //! (INVALID_ARGUMENT, FAILED_PRECONDITION for stale versions, RESOURCE_EXHAUSTED when
-//! dropping, NOT_FOUND for another run) and a counter in `Status`.
+//! dropping, NOT_FOUND for another run, INTERNAL when training on a valid batch failed) and a
+//! counter in `Status` or in `spac_learner_batches_rejected_total{reason}`.
 //!
 //! On-policy data (PPO family): a batch must be one complete rollout; it is trained on if its
 //! policy versions are at most [`LearnerConfig::max_version_lag`] publications old (PPO's ratio
@@ -24,7 +26,9 @@
 //! # Layout
 //! - [`config`]: the role's configuration, [`LearnerConfig`];
 //! - [`service`]: the gRPC handlers; [`shared`]: counters and the current policies;
-//! - `train`: the training thread; [`checkpoint`]: atomic, verified checkpoint directories
+//! - `work`: what the training thread is asked to do (one bounded queue);
+//! - `train`: the training thread (on-policy gathering and evaluation during training in its
+//!   submodules); [`checkpoint`]: atomic, verified checkpoint directories
 //!   (crash-tested at every stage through the test-only `failpoints` feature);
 //! - `league`: registering the run, publishing snapshots, following replacements;
 //! - `metrics`: the counters copied into Prometheus at each scrape, the version-lag summary.
@@ -39,6 +43,7 @@ pub mod service;
 mod sessions;
 pub mod shared;
 mod train;
+mod work;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -54,7 +59,8 @@ pub use config::LearnerConfig;
 pub use error::LearnerError;
 pub use shared::{Board, Counters, Shared};
 
-use train::{TrainLoop, Work};
+use train::TrainLoop;
+use work::Work;
 
 /// What a finished learner did.
 #[derive(Debug, Clone, Default)]

@@ -101,6 +101,7 @@ pub(crate) fn export(s: &Shared) {
         ("invalid", &c.rejected_invalid),
         ("stale", &c.rejected_stale),
         ("dropped", &c.rejected_dropped),
+        ("train_failed", &c.train_failed),
     ] {
         metrics::counter!(
             "spac_learner_batches_rejected_total",

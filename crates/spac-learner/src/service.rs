@@ -12,15 +12,16 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
 
+use spac_core::Transitions;
 use spac_proto::v1::learner_server::Learner;
-use spac_proto::{Transitions, side_from_wire, v1};
+use spac_proto::{side_from_wire, v1};
 use tokio::sync::{mpsc, oneshot, watch};
 use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::shared::Shared;
-use crate::train::{Ingested, Work};
+use crate::work::{Ingested, Work};
 use crate::{LearnerConfig, LearnerError};
 
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
@@ -119,45 +120,13 @@ impl LearnerService {
                 m.session.len()
             )));
         }
-        let t = Transitions::decode(m)?;
-        let spec = &self.shared.spec;
-        let s = &t.shape;
-        if (s.players, s.obs_dim, s.action_dim, s.extra_dim)
-            != (
-                spec.players,
-                spec.obs_dim,
-                spec.action_dim,
-                spec.extra_state_dim,
-            )
-        {
-            return Err(LearnerError::Invalid(format!(
-                "batch has {} players with obs {}, action {}, extra {}; {} has {} players with \
-                 obs {}, action {}, extra {}",
-                s.players,
-                s.obs_dim,
-                s.action_dim,
-                s.extra_dim,
-                spec.name,
-                spec.players,
-                spec.obs_dim,
-                spec.action_dim,
-                spec.extra_state_dim
-            )));
-        }
-        if let Some(n) = self.shared.segment_steps {
-            if s.steps != n {
-                return Err(LearnerError::Invalid(format!(
-                    "{} batches must be one complete rollout of {n} steps, not {}",
-                    self.shared.algo, s.steps
-                )));
+        let t = Transitions::try_from(m)?;
+        spac_model::check_batch(&self.shared.spec, &t, self.shared.segment_steps).map_err(|e| {
+            match e {
+                spac_model::ModelError::Batch(m) => LearnerError::Invalid(m),
+                e => LearnerError::Invalid(e.to_string()),
             }
-            if !t.is_stochastic() {
-                return Err(LearnerError::Invalid(format!(
-                    "{} batches must carry log_probs and means",
-                    self.shared.algo
-                )));
-            }
-        }
+        })?;
         let limit = self.cfg.max_abs_reward;
         if let Some(r) = t.rewards.iter().find(|r| r.abs() > limit) {
             return Err(LearnerError::Invalid(format!(
@@ -172,7 +141,8 @@ impl LearnerService {
         let c = &self.shared.counters;
         match e {
             LearnerError::Overloaded => c.rejected_dropped.fetch_add(1, Relaxed),
-            LearnerError::Stale(_) => 0, // counted by the training thread
+            // Counted by the training thread.
+            LearnerError::Stale(_) | LearnerError::Training(_) => 0,
             _ => c.rejected_invalid.fetch_add(1, Relaxed),
         };
     }

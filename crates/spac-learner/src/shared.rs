@@ -28,6 +28,8 @@ pub struct Counters {
     pub rejected_stale: AtomicU64,
     /// Batches dropped because the queue was full.
     pub rejected_dropped: AtomicU64,
+    /// Valid batches the training step failed on (an internal error, reported as INTERNAL).
+    pub train_failed: AtomicU64,
     /// Replacements applied.
     pub replacements: AtomicU64,
     /// Work items waiting for the training thread.

@@ -6,47 +6,26 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
 
+use spac_core::Transitions;
 use spac_core::{PolicyVersion, Side};
-use spac_model::{Segment, Trainer};
-use spac_proto::{DONE_TERMINATED, DONE_TRUNCATED, Transitions, snapshot_to_wire, v1};
-use tokio::sync::{mpsc, oneshot};
+use spac_model::{ModelError, Trainer};
+use spac_proto::{snapshot_to_wire, v1};
+use tokio::sync::mpsc;
 
 use crate::checkpoint::{self, LearnerState};
 use crate::sessions::{Seen, Sessions};
 use crate::shared::{Board, Shared};
+use crate::work::{Ingested, Work};
+
+mod eval;
+mod gather;
+
 use crate::{LearnerConfig, LearnerError};
+use eval::eval_every;
+use gather::{GATHER_TICK, MAX_GATHER_WAIT, Pending};
 
 /// Publication events remembered for the on-policy lag check.
 const LAG_HISTORY: usize = 64;
-
-/// How often waiting on-policy segments are reconsidered.
-const GATHER_TICK: std::time::Duration = std::time::Duration::from_millis(20);
-
-/// Longest wait for other workers' segments before training on those that arrived.
-const MAX_GATHER_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
-
-/// What the training thread is asked to do.
-#[derive(Debug)]
-pub(crate) enum Work {
-    /// Ingest a validated batch; the reply says whether it was new.
-    Batch {
-        batch: Box<Transitions>,
-        reply: oneshot::Sender<Result<Ingested, LearnerError>>,
-    },
-    /// Apply a league replacement.
-    Replace(v1::ReplacementEvent),
-    /// Final checkpoint, then exit.
-    Stop,
-}
-
-/// How a batch was taken.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Ingested {
-    /// New data, trained on.
-    New,
-    /// Seen before (a retry); not ingested again.
-    Duplicate,
-}
 
 /// The thread's state.
 pub(crate) struct TrainLoop {
@@ -64,8 +43,6 @@ pub(crate) struct TrainLoop {
     /// Publications so far (the league gets every `league_publish_every`-th).
     publications: u64,
     pub(crate) last_checkpoint: u64,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
     /// On-policy segments waiting to be trained on together, with their replies.
     pending: Vec<Pending>,
     /// When the first of them arrived.
@@ -78,54 +55,6 @@ pub(crate) struct TrainLoop {
     next_eval: u64,
     /// The side that won the latest replacement (side 0 before any): the one evaluated.
     leader: usize,
-}
-
-type Pending = (
-    Box<Transitions>,
-    oneshot::Sender<Result<Ingested, LearnerError>>,
-);
-
-/// Segments of equal length side by side: one segment whose environments are all of theirs.
-fn merge<'a>(parts: impl Iterator<Item = &'a Transitions> + Clone) -> Transitions {
-    let mut it = parts.clone();
-    let Some(first) = it.next() else {
-        return Transitions::default();
-    };
-    if it.next().is_none() {
-        return first.clone();
-    }
-    let s = first.shape;
-    let envs: usize = parts.clone().map(|p| p.shape.envs).sum();
-    let mut out = Transitions {
-        run_id: first.run_id.clone(),
-        worker_id: first.worker_id.clone(),
-        sequence: first.sequence,
-        session: first.session.clone(),
-        policy_versions: first.policy_versions,
-        shape: spac_proto::BatchShape { envs, ..s },
-        ..Transitions::default()
-    };
-    let (p, od, ad, ed) = (s.players, s.obs_dim, s.action_dim, s.extra_dim);
-    for t in 0..s.steps {
-        for b in parts.clone() {
-            let n = b.shape.envs;
-            // Step t's rows of a column with w values per environment.
-            let rows = |w: usize| (t * n * w)..((t + 1) * n * w);
-            out.obs.extend_from_slice(&b.obs[rows(p * od)]);
-            out.extra.extend_from_slice(&b.extra[rows(2 * ed)]);
-            out.actions.extend_from_slice(&b.actions[rows(p * ad)]);
-            out.rewards.extend_from_slice(&b.rewards[rows(p)]);
-            out.next_obs.extend_from_slice(&b.next_obs[rows(p * od)]);
-            out.next_extra
-                .extend_from_slice(&b.next_extra[rows(2 * ed)]);
-            out.done.extend_from_slice(&b.done[t * n..(t + 1) * n]);
-            if !b.log_probs.is_empty() {
-                out.log_probs.extend_from_slice(&b.log_probs[rows(p)]);
-                out.means.extend_from_slice(&b.means[rows(p * ad)]);
-            }
-        }
-    }
-    out
 }
 
 impl TrainLoop {
@@ -174,8 +103,6 @@ impl TrainLoop {
             last_publish: updates,
             publications: 0,
             last_checkpoint: updates,
-            terminated: Vec::new(),
-            truncated: Vec::new(),
             pending: Vec::new(),
             pending_since: std::time::Instant::now(),
             lag_metric,
@@ -239,54 +166,6 @@ impl TrainLoop {
 
     fn env_steps(&self) -> u64 {
         self.steps_offset + self.trainer.env_steps()
-    }
-
-    /// Takes a finished evaluation and starts the next one when it is due (never waits: an
-    /// evaluation still running only makes them sparser).
-    fn evaluate(&mut self) {
-        let steps = self.env_steps();
-        let Some(ev) = self.evaluator.as_mut() else {
-            return;
-        };
-        match ev.poll() {
-            Some(Ok(e)) => {
-                tracing::info!(
-                    env_steps = e.env_steps,
-                    side = e.side,
-                    version = e.version,
-                    vs_random = e.vs_random.margin,
-                    vs_random_ci95 = e.vs_random.margin_ci95,
-                    vs_scripted = e.vs_scripted.margin,
-                    vs_scripted_ci95 = e.vs_scripted.margin_ci95,
-                    "evaluation: {}",
-                    e.brief()
-                );
-                self.shared.set_evaluation(e);
-            }
-            Some(Err(e)) => tracing::warn!(error = %e, "evaluation failed"),
-            None => {}
-        }
-        if steps < self.next_eval || ev.is_busy() {
-            return;
-        }
-        let every = eval_every(&self.cfg);
-        self.next_eval = (steps / every + 1) * every;
-        let side = self.leader;
-        let version = self.shared.board().versions[side];
-        match self
-            .trainer
-            .snapshot(side, spac_core::PolicyVersion(version))
-        {
-            Ok(snapshot) => {
-                ev.submit(spac_model::EvalRequest {
-                    env_steps: steps,
-                    side,
-                    snapshot,
-                    episodes: self.cfg.eval.episodes,
-                });
-            }
-            Err(e) => tracing::warn!(error = %e, "cannot snapshot the policy to evaluate"),
-        }
     }
 
     /// Versions are run-global and increase by one per snapshot; both sides are published
@@ -390,69 +269,6 @@ impl TrainLoop {
         Ok(())
     }
 
-    /// On-policy: holds fresh segments until every connected worker has sent one (or one
-    /// sends a second), then trains on all of them in one update, so that every worker's
-    /// rollout comes from the same policy version and none goes stale while others train.
-    fn gather(
-        &mut self,
-        batch: Box<Transitions>,
-        reply: oneshot::Sender<Result<Ingested, LearnerError>>,
-    ) {
-        match self.seen(&batch) {
-            Ok(Ingested::New) => {}
-            Ok(i) => {
-                let _ = reply.send(Ok(i));
-                return;
-            }
-            Err(e) => {
-                let _ = reply.send(Err(e));
-                return;
-            }
-        }
-        if let Err(e) = self.check_versions(&batch) {
-            self.shared.counters.rejected_stale.fetch_add(1, Relaxed);
-            let _ = reply.send(Err(e));
-            return;
-        }
-        let again = self.pending.iter().any(|(b, _)| b.session == batch.session);
-        if again {
-            self.train_pending();
-        }
-        if self.pending.is_empty() {
-            self.pending_since = std::time::Instant::now();
-        }
-        self.pending.push((batch, reply));
-        let workers = self.shared.counters.connected_workers.load(Relaxed).max(1) as usize;
-        if self.pending.len() >= workers {
-            self.train_pending();
-        }
-    }
-
-    fn train_pending(&mut self) {
-        if self.pending.is_empty() {
-            return;
-        }
-        let pending = std::mem::take(&mut self.pending);
-        let merged = merge(pending.iter().map(|(b, _)| b.as_ref()));
-        let r = self.ingest(&merged);
-        if r.is_ok() {
-            // Every merged batch counts; `ingest` counted one.
-            let c = &self.shared.counters;
-            c.accepted.fetch_add(pending.len() as u64 - 1, Relaxed);
-            for (b, _) in &pending {
-                self.sessions.record(&b.session, b.sequence);
-            }
-        }
-        for (_, reply) in pending {
-            let mine = match &r {
-                Ok(i) => Ok(*i),
-                Err(LearnerError::Stale(m)) => Err(LearnerError::Stale(m.clone())),
-                Err(e) => Err(LearnerError::Invalid(e.to_string())),
-            };
-            let _ = reply.send(mine);
-        }
-    }
-
     /// Whether `b` is new, a retry (counted) or too far ahead of its session (counted as
     /// invalid).
     fn seen(&self, b: &Transitions) -> Result<Ingested, LearnerError> {
@@ -487,31 +303,18 @@ impl TrainLoop {
                 self.lag_metric[side].record(lag as f64);
             }
         }
-        self.terminated.clear();
-        self.truncated.clear();
-        for &d in &b.done {
-            self.terminated.push(d & DONE_TERMINATED != 0);
-            self.truncated.push(d & DONE_TRUNCATED != 0);
-        }
-        let seg = Segment {
-            steps: b.shape.steps,
-            envs: b.shape.envs,
-            obs: &b.obs,
-            extra: &b.extra,
-            actions: &b.actions,
-            rewards: &b.rewards,
-            next_obs: &b.next_obs,
-            next_extra: &b.next_extra,
-            terminated: &self.terminated,
-            truncated: &self.truncated,
-            log_probs: &b.log_probs,
-            means: &b.means,
-        };
-        let stats = match self.trainer.ingest(&seg) {
+        let stats = match self.trainer.ingest(b) {
             Ok(s) => s,
-            Err(e) => {
+            Err(e @ (ModelError::Batch(_) | ModelError::Shape { .. })) => {
+                // The batch does not fit the learner: the sender's fault.
                 self.shared.counters.rejected_invalid.fetch_add(1, Relaxed);
                 return Err(LearnerError::Invalid(e.to_string()));
+            }
+            Err(e) => {
+                // The learner failed on a valid batch: an internal error, not the worker's.
+                self.shared.counters.train_failed.fetch_add(1, Relaxed);
+                tracing::error!(error = %e, sequence = b.sequence, "training on a batch failed");
+                return Err(LearnerError::Training(e.to_string()));
             }
         };
         self.sessions.record(&b.session, b.sequence);
@@ -609,13 +412,5 @@ impl TrainLoop {
         self.last_checkpoint = self.trainer.updates(0);
         self.shared.set_last_checkpoint(&name);
         Ok(name)
-    }
-}
-
-/// Env steps between evaluations.
-fn eval_every(cfg: &LearnerConfig) -> u64 {
-    match cfg.eval.every_env_steps {
-        0 => crate::config::DEFAULT_EVAL_EVERY,
-        n => n,
     }
 }

@@ -4,12 +4,13 @@
 use std::time::{Duration, Instant};
 
 use spac_core::ReplacementConfig;
+use spac_core::{BatchShape, Transitions};
 use spac_env::GameKind;
 use spac_learner::{LearnerConfig, serve};
 use spac_model::Algo;
+use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
 use spac_proto::v1::learner_client::LearnerClient;
-use spac_proto::{BatchShape, Transitions, v1};
 use spac_rpc::Channel;
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
@@ -87,8 +88,8 @@ fn batch(
             .map(|i| (((i as u64 * 2654435761 + k * 97 + seq) % 2000) as f32 / 1000.0) - 1.0)
             .collect()
     };
-    let mut done = vec![0u8; shape.rows()];
-    done[shape.rows() - 1] = spac_proto::DONE_TRUNCATED;
+    let mut truncated = vec![false; shape.rows()];
+    truncated[shape.rows() - 1] = true;
     Transitions {
         run_id: "t".into(),
         worker_id: "w1".into(),
@@ -102,7 +103,8 @@ fn batch(
         rewards: col(shape.player_len(), 4),
         next_obs: col(shape.obs_len(), 5),
         next_extra: col(shape.extra_len(), 6),
-        done,
+        terminated: vec![false; shape.rows()],
+        truncated,
         log_probs: if stochastic {
             vec![-1.0; shape.player_len()]
         } else {
@@ -151,7 +153,7 @@ async fn streamed_batches_train_and_publish_new_versions() {
         if seq == 6 {
             b.obs[3] = f32::NAN;
         }
-        out.push(b.encode());
+        out.push(spac_proto::v1::TransitionBatch::from(&b));
     }
     let acks: Vec<v1::BatchAck> = l
         .client
@@ -189,7 +191,14 @@ async fn streamed_batches_train_and_publish_new_versions() {
     // A retried batch is acknowledged as a duplicate and not ingested twice.
     let dup = l
         .client
-        .push_transitions(batch(GameKind::Push, 4, 8, 12, [1, 2], false).encode())
+        .push_transitions(spac_proto::v1::TransitionBatch::from(&batch(
+            GameKind::Push,
+            4,
+            8,
+            12,
+            [1, 2],
+            false,
+        )))
         .await
         .unwrap()
         .into_inner();
@@ -206,7 +215,10 @@ async fn bad_batches_get_the_right_status_codes_and_are_counted() {
     let mut l = start(cfg).await;
     let push = |b: Transitions| {
         let mut c = l.client.clone();
-        async move { c.push_transitions(b.encode()).await }
+        async move {
+            c.push_transitions(spac_proto::v1::TransitionBatch::from(&b))
+                .await
+        }
     };
     let mut seq = 0;
     let mut next = || {
@@ -226,7 +238,7 @@ async fn bad_batches_get_the_right_status_codes_and_are_counted() {
     t.worker_id = "w1".into();
     assert_eq!(push(t).await.unwrap_err().code(), Code::InvalidArgument);
     // Truncated column.
-    let mut m = next().encode();
+    let mut m = spac_proto::v1::TransitionBatch::from(&next());
     m.actions = m.actions.slice(0..8);
     assert_eq!(
         l.client
@@ -283,7 +295,10 @@ async fn ppo_takes_whole_rollouts_of_recent_policies_only() {
     let pc = l.client.clone();
     let push = |b: Transitions| {
         let mut c = pc.clone();
-        async move { c.push_transitions(b.encode()).await }
+        async move {
+            c.push_transitions(spac_proto::v1::TransitionBatch::from(&b))
+                .await
+        }
     };
     let game = GameKind::PongCoop;
     // Not a whole rollout; no log-probabilities.
@@ -331,7 +346,14 @@ async fn a_resumed_learner_continues_from_its_last_checkpoint() {
     let mut l = start(cfg.clone()).await;
     for seq in 1..=6 {
         l.client
-            .push_transitions(batch(GameKind::Push, 4, 8, seq, [1, 2], false).encode())
+            .push_transitions(spac_proto::v1::TransitionBatch::from(&batch(
+                GameKind::Push,
+                4,
+                8,
+                seq,
+                [1, 2],
+                false,
+            )))
             .await
             .unwrap();
     }
@@ -406,7 +428,14 @@ async fn a_league_replacement_copies_the_winner_into_the_loser() {
     let mut l = start(cfg).await;
     for seq in 1..=4 {
         l.client
-            .push_transitions(batch(GameKind::Push, 4, 8, seq, [1, 2], false).encode())
+            .push_transitions(spac_proto::v1::TransitionBatch::from(&batch(
+                GameKind::Push,
+                4,
+                8,
+                seq,
+                [1, 2],
+                false,
+            )))
             .await
             .unwrap();
     }

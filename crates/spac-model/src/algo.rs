@@ -1,10 +1,10 @@
 //! [`Algo`]: the six algorithms spac trains, by the names users type (the paper's SPAC in two
-//! critic variants and the self-play baseline, each in the DDPG and the PPO family), and
-//! [`AlgoConfig`], both families' hyper-parameters.
+//! critic variants and the self-play baseline, each in the DDPG and the PPO family). Their
+//! hyper-parameters and the trainer of each are in [`crate::trainers`].
 
 use std::str::FromStr;
 
-use crate::{CriticInput, DdpgConfig, ModelError, PpoConfig, Result};
+use crate::{CriticInput, ModelError, Result};
 
 /// The algorithms spac trains, by the names users type.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -82,20 +82,10 @@ impl FromStr for Algo {
             .find(|a| a.name() == s)
             .ok_or_else(|| {
                 let names: Vec<_> = Algo::ALL.iter().map(|a| a.name()).collect();
-                ModelError::Config(format!(
-                    "unknown algorithm `{s}`; valid algorithms: {}",
-                    names.join(", ")
-                ))
+                ModelError::UnknownAlgorithm {
+                    name: s.to_string(),
+                    valid: names.join(", "),
+                }
             })
     }
-}
-
-/// Both families' configurations; the algorithm picks which one is used.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct AlgoConfig {
-    /// DDPG-family hyper-parameters (the critic input is set from the algorithm).
-    pub ddpg: DdpgConfig,
-    /// PPO-family hyper-parameters (the critic input is set from the algorithm).
-    pub ppo: PpoConfig,
 }

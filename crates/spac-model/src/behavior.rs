@@ -1,16 +1,15 @@
 //! [`Behavior`]: what a rollout worker runs. Both sides' policy snapshots, batched over
 //! environments, with exploration: noise for deterministic policies, sampling for Gaussian ones.
 
-use rand::{Rng, SeedableRng};
-use rand_distr::StandardNormal;
+use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use spac_core::{PolicyKind, PolicySnapshot, PolicyVersion};
 use spac_env::GameSpec;
 
 use crate::error::check_len;
+use crate::explore::Exploration;
 use crate::inference::FastActor;
-use crate::noise::{Noise, NoiseConfig};
-use crate::ppo::gaussian_log_prob;
+use crate::noise::NoiseConfig;
 use crate::{ModelError, Result};
 
 /// What a rollout worker runs: both sides' policy snapshots, batched over environments, with
@@ -20,9 +19,7 @@ pub struct Behavior {
     spec: GameSpec,
     actors: [FastActor; 2],
     versions: [PolicyVersion; 2],
-    noise: Option<Noise>,
-    noise_cfg: NoiseConfig,
-    rng: Pcg64Mcg,
+    explore: Exploration,
 }
 
 impl Behavior {
@@ -36,7 +33,7 @@ impl Behavior {
         let a0 = Self::checked(spec, policies[0])?;
         let a1 = Self::checked(spec, policies[1])?;
         if a0.kind() != a1.kind() {
-            return Err(ModelError::Config(
+            return Err(ModelError::Policy(
                 "both sides' policies must be of the same kind".into(),
             ));
         }
@@ -44,15 +41,13 @@ impl Behavior {
             spec: spec.clone(),
             actors: [a0, a1],
             versions: [policies[0].version, policies[1].version],
-            noise: None,
-            noise_cfg: noise,
-            rng: Pcg64Mcg::seed_from_u64(seed),
+            explore: Exploration::new(noise, Pcg64Mcg::seed_from_u64(seed)),
         })
     }
 
     fn checked(spec: &GameSpec, s: &PolicySnapshot) -> Result<FastActor> {
         if s.game != spec.name || s.obs_dim() != spec.obs_dim || s.action_dim() != spec.action_dim {
-            return Err(ModelError::Config(format!(
+            return Err(ModelError::Policy(format!(
                 "policy for {} ({} -> {}) cannot play {} ({} -> {})",
                 s.game,
                 s.obs_dim(),
@@ -68,12 +63,9 @@ impl Behavior {
     /// Swaps in a new policy for `side` (same kind and shapes).
     pub fn set_policy(&mut self, side: usize, s: &PolicySnapshot) -> Result<()> {
         let a = Self::checked(&self.spec, s)?;
-        let slot = self
-            .actors
-            .get_mut(side)
-            .ok_or_else(|| ModelError::Config(format!("there is no side {side}")))?;
+        let slot = self.actors.get_mut(side).ok_or(ModelError::NoSide(side))?;
         if a.kind() != slot.kind() {
-            return Err(ModelError::Config(format!(
+            return Err(ModelError::Policy(format!(
                 "side {side} plays a {:?} policy, not {:?}",
                 slot.kind(),
                 a.kind()
@@ -133,18 +125,10 @@ impl Behavior {
                 let side = (r % self.spec.players) / k;
                 let ls = self.actors[side].log_std().unwrap_or(&[]);
                 let mu = &means[r * ad..(r + 1) * ad];
-                for ((x, m), l) in a.iter_mut().zip(mu).zip(ls) {
-                    let z: f32 = self.rng.sample(StandardNormal);
-                    *x = m + l.exp() * z;
-                }
-                log_probs.push(gaussian_log_prob(a, mu, ls));
+                log_probs.push(self.explore.sample(mu, ls, a));
             }
         } else {
-            let n = actions.len();
-            let noise = self
-                .noise
-                .get_or_insert_with(|| Noise::new(self.noise_cfg.clone(), n));
-            noise.apply(&mut self.rng, step, actions);
+            self.explore.perturb(step, actions);
         }
         Ok(())
     }
@@ -152,8 +136,6 @@ impl Behavior {
     /// Resets the exploration noise of environment `env` (its episode ended).
     pub fn episode_ended(&mut self, env: usize) {
         let ja = self.spec.joint_action_dim();
-        if let Some(n) = &mut self.noise {
-            n.reset(env * ja..(env + 1) * ja);
-        }
+        self.explore.episode_ended(env * ja..(env + 1) * ja);
     }
 }

@@ -1,20 +1,19 @@
-//! Saving and loading: policy-only [`PolicySnapshot`]s (small, for workers and the league) and
-//! the complete training state of a (SPAC-)DDPG side (actor, critic, both targets, optimizer
-//! moments, counters) as safetensors files. Loading checks the format, the exact tensor set,
-//! every shape and dtype, and fails with a message naming what differs.
+//! Saving and loading, the generic part: policy-only [`PolicySnapshot`]s (small, for workers and
+//! the league) built from an actor network, and the safetensors layout of a side's complete
+//! training state (named parameters, each optimizer's moments and step count, a header the
+//! loader checks). Loading checks the format, the game, the exact tensor set, every shape and
+//! dtype, and fails with a message naming what differs. Each algorithm says which networks and
+//! optimizers make up its side: [`crate::ddpg::save`], [`crate::ppo::save`].
 
 use std::path::Path;
 
 use candle_core::{Device, Tensor, Var};
 use spac_core::{PolicyKind, PolicySnapshot, PolicyVersion, TensorFile};
+use spac_env::SIDES;
 
 use crate::adam::Adam;
-use crate::ddpg::Ddpg;
 use crate::nets::{Activation, Mlp, to_vec};
 use crate::{ModelError, Result};
-
-/// Format tag of a DDPG side's training state.
-pub const DDPG_SIDE_FORMAT: &str = "spac-ddpg-side/1";
 
 fn activation_name(a: Activation) -> &'static str {
     match a {
@@ -23,7 +22,7 @@ fn activation_name(a: Activation) -> &'static str {
     }
 }
 
-fn ckpt(path: &str, reason: String) -> ModelError {
+pub(crate) fn ckpt(path: &str, reason: String) -> ModelError {
     ModelError::Checkpoint {
         path: path.into(),
         reason,
@@ -118,7 +117,7 @@ fn put_adam(f: &mut TensorFile, prefix: &str, opt: &Adam) -> Result<()> {
     Ok(())
 }
 
-fn parse_u64(f: &TensorFile, key: &str, path: &str) -> Result<u64> {
+pub(crate) fn parse_u64(f: &TensorFile, key: &str, path: &str) -> Result<u64> {
     f.meta(key, path)?
         .parse::<u64>()
         .map_err(|e| ckpt(path, format!("metadata `{key}`: {e}")))
@@ -126,7 +125,7 @@ fn parse_u64(f: &TensorFile, key: &str, path: &str) -> Result<u64> {
 
 /// Writes a side's training state: every named parameter, every optimizer's moments and step
 /// count, and the metadata loaders check.
-fn save_side(
+pub(crate) fn save_side(
     header: [(&str, String); 4],
     named: Vec<(String, Var)>,
     opts: &[(&str, &Adam)],
@@ -145,7 +144,7 @@ fn save_side(
 /// Restores a side written by [`save_side`]: checks the format tag, the game, every tensor's
 /// presence and shape and the exact tensor count before changing anything; returns the
 /// `updates` counter.
-fn load_side(
+pub(crate) fn load_side(
     f: &TensorFile,
     path: &str,
     format: &str,
@@ -197,7 +196,12 @@ fn load_side(
     Ok(updates)
 }
 
-fn header(format: &str, game: &str, updates: u64, config: String) -> [(&'static str, String); 4] {
+pub(crate) fn header(
+    format: &str,
+    game: &str,
+    updates: u64,
+    config: String,
+) -> [(&'static str, String); 4] {
     [
         ("format", format.into()),
         ("game", game.into()),
@@ -206,35 +210,11 @@ fn header(format: &str, game: &str, updates: u64, config: String) -> [(&'static 
     ]
 }
 
-fn config_json<T: serde::Serialize>(c: &T) -> Result<String> {
-    serde_json::to_string(c).map_err(|e| ModelError::Config(e.to_string()))
+pub(crate) fn config_json<T: serde::Serialize>(c: &T) -> Result<String> {
+    serde_json::to_string(c).map_err(|e| ModelError::Internal(format!("config to JSON: {e}")))
 }
 
-fn ddpg_named(s: &crate::ddpg::DdpgSide) -> Vec<(String, Var)> {
-    let mut v = s.actor.named_vars("actor");
-    v.extend(s.critic.named_vars("critic"));
-    v.extend(s.target_actor.named_vars("target_actor"));
-    v.extend(s.target_critic.named_vars("target_critic"));
-    v
-}
-
-/// The complete training state of DDPG side `side`: actor, critic, both targets, both
-/// optimizers' moments and step counts, the update counter and the config.
-pub fn save_ddpg_side(d: &Ddpg, side: usize) -> Result<TensorFile> {
-    let s = d.side(side);
-    save_side(
-        header(
-            DDPG_SIDE_FORMAT,
-            d.spec().name,
-            s.updates,
-            config_json(d.config())?,
-        ),
-        ddpg_named(s),
-        &[("opt.actor", &s.actor_opt), ("opt.critic", &s.critic_opt)],
-    )
-}
-
-fn set_vars(f: &TensorFile, named: Vec<(String, Var)>, path: &str) -> Result<()> {
+pub(crate) fn set_vars(f: &TensorFile, named: Vec<(String, Var)>, path: &str) -> Result<()> {
     for (n, v) in named {
         let t = f.expect(&n, v.dims(), path)?;
         v.set(&Tensor::from_slice(&t.data, v.dims(), &Device::Cpu)?)?;
@@ -242,7 +222,7 @@ fn set_vars(f: &TensorFile, named: Vec<(String, Var)>, path: &str) -> Result<()>
     Ok(())
 }
 
-fn take_adam(
+pub(crate) fn take_adam(
     f: &TensorFile,
     prefix: &str,
     opt: &mut Adam,
@@ -259,297 +239,13 @@ fn take_adam(
     opt.restore(m, v, parse_u64(f, &format!("{prefix}.steps"), path)?)
 }
 
-/// Restores side `side` of `d` from a file written by [`save_ddpg_side`]. The file must be for the
-/// same game and architecture; nothing is changed if any check fails.
-pub fn load_ddpg_side(d: &mut Ddpg, side: usize, f: &TensorFile, path: &str) -> Result<()> {
-    let game = d.spec().name;
-    let s = d.side_mut(side);
-    let named = ddpg_named(s);
-    let updates = load_side(
-        f,
-        path,
-        DDPG_SIDE_FORMAT,
-        game,
-        named,
-        vec![
-            ("opt.actor", &mut s.actor_opt),
-            ("opt.critic", &mut s.critic_opt),
-        ],
-    )?;
-    s.updates = updates;
-    Ok(())
-}
-
-/// Format tag of a PPO side's training state.
-pub const PPO_SIDE_FORMAT: &str = "spac-ppo-side/1";
-
-fn ppo_named(s: &crate::ppo::learner::PpoSide) -> Vec<(String, Var)> {
-    let mut v = s.actor.named_vars("actor");
-    v.push(("actor.log_std".into(), s.log_std.clone()));
-    v.extend(s.critic.named_vars("critic"));
-    v
-}
-
-/// The complete training state of PPO side `side`: mean network, log-std, value critic, both
-/// optimizers, the update counter and the config.
-pub fn save_ppo_side(p: &crate::PpoLearner, side: usize) -> Result<TensorFile> {
-    use crate::selfplay::SelfPlayLearner;
-    let s = p.side(side)?;
-    save_side(
-        header(
-            PPO_SIDE_FORMAT,
-            p.spec().name,
-            s.updates,
-            config_json(p.config())?,
-        ),
-        ppo_named(s),
-        &[("opt.actor", &s.actor_opt), ("opt.critic", &s.critic_opt)],
-    )
-}
-
-/// Restores PPO side `side` from a file written by [`save_ppo_side`]; nothing changes on error.
-/// The rollout in progress is kept: it is the caller's choice to resume collecting.
-pub fn load_ppo_side(
-    p: &mut crate::PpoLearner,
-    side: usize,
-    f: &TensorFile,
-    path: &str,
-) -> Result<()> {
-    use crate::selfplay::SelfPlayLearner;
-    let game = p.spec().name;
-    let s = p.side_mut(side)?;
-    let named = ppo_named(s);
-    let updates = load_side(
-        f,
-        path,
-        PPO_SIDE_FORMAT,
-        game,
-        named,
-        vec![
-            ("opt.actor", &mut s.actor_opt),
-            ("opt.critic", &mut s.critic_opt),
-        ],
-    )?;
-    s.updates = updates;
-    Ok(())
-}
-
-/// Saves both sides of `d` to `dir/side0.safetensors` and `dir/side1.safetensors` (atomically,
-/// each) and side 0's policy to `dir/policy0.safetensors`, side 1's to `dir/policy1.safetensors`.
-pub fn save_ddpg(d: &Ddpg, dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|source| ModelError::Io {
-        path: dir.display().to_string(),
-        source,
-    })?;
-    for side in 0..2 {
-        save_ddpg_side(d, side)?.save(&dir.join(format!("side{side}.safetensors")))?;
-        deterministic_snapshot(
-            d.spec().name,
-            &d.side(side).actor,
-            PolicyVersion(d.side(side).updates),
-        )?
-        .save(&dir.join(format!("policy{side}.safetensors")))?;
-    }
-    Ok(())
-}
-
-/// Loads both sides saved by [`save_ddpg`].
-pub fn load_ddpg(d: &mut Ddpg, dir: &Path) -> Result<()> {
-    let files = (0..2)
+/// The side files `dir/side0.safetensors`, `dir/side1.safetensors`, each with its path: all are
+/// read (and parsed) before any is applied, so a missing or corrupt one changes nothing.
+pub(crate) fn load_side_files(dir: &Path) -> Result<Vec<(TensorFile, String)>> {
+    (0..SIDES)
         .map(|side| {
             let p = dir.join(format!("side{side}.safetensors"));
             Ok((TensorFile::load(&p)?, p.display().to_string()))
         })
-        .collect::<Result<Vec<_>>>()?;
-    for (side, (f, p)) in files.iter().enumerate() {
-        load_ddpg_side(d, side, f, p)?;
-    }
-    Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::DdpgConfig;
-    use crate::nets::matrix;
-    use crate::replay::{ReplayBuffer, Transition};
-    use spac_env::GameKind;
-
-    fn trained(seed: u64) -> Ddpg {
-        let spec = GameKind::Push.spec();
-        let mut rb = ReplayBuffer::new(&spec, 64).unwrap();
-        for k in 0..64 {
-            let v = |n: usize| {
-                (0..n)
-                    .map(|i| ((k + i) % 7) as f32 * 0.1)
-                    .collect::<Vec<f32>>()
-            };
-            let (o, e, a, r) = (v(8), v(12), v(4), v(2));
-            rb.push(&Transition {
-                obs: &o,
-                extra: &e,
-                actions: &a,
-                rewards: &r,
-                next_obs: &o,
-                next_extra: &e,
-                terminated: false,
-            })
-            .unwrap();
-        }
-        let mut d = Ddpg::new(
-            &spec,
-            DdpgConfig {
-                batch_size: 16,
-                ..DdpgConfig::default()
-            },
-            seed,
-        )
-        .unwrap();
-        for _ in 0..5 {
-            d.update(0, &rb).unwrap();
-            d.update(1, &rb).unwrap();
-        }
-        d
-    }
-
-    fn actions(d: &Ddpg, side: usize) -> Vec<f32> {
-        let obs: Vec<f32> = (0..12).map(|i| i as f32 * 0.1 - 0.5).collect();
-        let mut out = vec![0.0; 6];
-        d.act(side, &obs, &mut out).unwrap();
-        out
-    }
-
-    fn q(d: &Ddpg, side: usize) -> Vec<f32> {
-        let x = matrix(
-            &vec![0.2; d.side(side).critic.input_dim()],
-            d.side(side).critic.input_dim(),
-            &Device::Cpu,
-        )
-        .unwrap();
-        to_vec(&d.side(side).target_critic.forward(&x).unwrap()).unwrap()
-    }
-
-    #[test]
-    fn training_state_round_trips_exactly() {
-        let dir = tempfile::tempdir().unwrap();
-        let a = trained(1);
-        save_ddpg(&a, dir.path()).unwrap();
-        let mut b = Ddpg::new(a.spec(), a.config().clone(), 99).unwrap();
-        assert_ne!(actions(&a, 0), actions(&b, 0));
-        load_ddpg(&mut b, dir.path()).unwrap();
-        for side in 0..2 {
-            assert_eq!(
-                actions(&a, side),
-                actions(&b, side),
-                "side {side} acts differently after loading"
-            );
-            assert_eq!(
-                q(&a, side),
-                q(&b, side),
-                "side {side}'s target critic differs"
-            );
-            assert_eq!(b.side(side).updates, 5);
-            assert_eq!(b.side(side).critic_opt.steps(), 5);
-            assert_eq!(
-                to_vec(&b.side(side).actor_opt.moments().1[0]).unwrap(),
-                to_vec(&a.side(side).actor_opt.moments().1[0]).unwrap()
-            );
-        }
-        // The policy-only snapshot rebuilds the same actor.
-        let snap = PolicySnapshot::load(&dir.path().join("policy1.safetensors")).unwrap();
-        let actor = actor_from_snapshot(&snap, 4, 2).unwrap();
-        let obs = matrix(&[0.1, 0.2, -0.3, 0.4], 4, &Device::Cpu).unwrap();
-        let want = to_vec(&a.side(1).actor.forward(&obs).unwrap()).unwrap();
-        assert_eq!(to_vec(&actor.forward(&obs).unwrap()).unwrap(), want);
-        assert!(
-            actor_from_snapshot(&snap, 13, 2)
-                .unwrap_err()
-                .to_string()
-                .contains("needs 13 -> 2")
-        );
-    }
-
-    #[test]
-    fn corrupt_or_mismatched_checkpoints_are_rejected_and_change_nothing() {
-        let dir = tempfile::tempdir().unwrap();
-        save_ddpg(&trained(1), dir.path()).unwrap();
-        // Another architecture.
-        let spec = GameKind::Push.spec();
-        let mut wide = Ddpg::new(
-            &spec,
-            DdpgConfig {
-                critic_hidden: vec![32, 32],
-                ..DdpgConfig::default()
-            },
-            3,
-        )
-        .unwrap();
-        let before = q(&wide, 0);
-        let err = load_ddpg(&mut wide, dir.path()).unwrap_err().to_string();
-        assert!(
-            err.contains("shape") && err.contains("side0.safetensors"),
-            "{err}"
-        );
-        assert_eq!(q(&wide, 0), before, "a failed load changed the networks");
-        // Another critic input (a different critic input size).
-        let mut local = Ddpg::new(
-            &spec,
-            DdpgConfig {
-                critic_input: crate::CriticInput::Local,
-                ..DdpgConfig::default()
-            },
-            3,
-        )
-        .unwrap();
-        assert!(load_ddpg(&mut local, dir.path()).is_err());
-        // Another game.
-        let mut pong = Ddpg::new(&GameKind::Pong.spec(), DdpgConfig::default(), 3).unwrap();
-        assert!(
-            load_ddpg(&mut pong, dir.path())
-                .unwrap_err()
-                .to_string()
-                .contains("game `push`")
-        );
-        // A truncated file.
-        let p = dir.path().join("side0.safetensors");
-        let mut bytes = std::fs::read(&p).unwrap();
-        let n = bytes.len();
-        bytes.truncate(n - 10);
-        std::fs::write(&p, &bytes).unwrap();
-        let mut d = trained(2);
-        let err = load_ddpg(&mut d, dir.path()).unwrap_err().to_string();
-        assert!(err.contains("not a valid safetensors"), "{err}");
-        // A missing file.
-        std::fs::remove_file(&p).unwrap();
-        assert!(matches!(
-            load_ddpg(&mut d, dir.path()),
-            Err(ModelError::Io { .. })
-        ));
-    }
-
-    #[test]
-    fn ppo_side_round_trips_and_rejects_a_ddpg_file() {
-        use crate::selfplay::SelfPlayLearner;
-        use crate::{PpoConfig, PpoLearner};
-        let spec = GameKind::Pong.spec();
-        let a = PpoLearner::new(&spec, PpoConfig::default(), 1).unwrap();
-        let mut b = PpoLearner::new(&spec, PpoConfig::default(), 2).unwrap();
-        let f = TensorFile::from_bytes(&save_ppo_side(&a, 0).unwrap().to_bytes().unwrap(), "p")
-            .unwrap();
-        load_ppo_side(&mut b, 1, &f, "p").unwrap();
-        let obs: Vec<f32> = (0..13).map(|i| i as f32 * 0.05).collect();
-        let (mut x, mut y) = ([0.0; 2], [0.0; 2]);
-        a.policy(0).unwrap().act(&obs, &mut x);
-        b.policy(1).unwrap().act(&obs, &mut y);
-        assert_eq!(x, y);
-        assert_eq!(
-            to_vec(b.side(1).unwrap().log_std.as_tensor()).unwrap(),
-            to_vec(a.side(0).unwrap().log_std.as_tensor()).unwrap()
-        );
-        let ddpg = save_ddpg_side(&trained(1), 0).unwrap();
-        let err = load_ppo_side(&mut b, 0, &ddpg, "d")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("is not `spac-ppo-side/1`"), "{err}");
-    }
+        .collect()
 }

@@ -11,39 +11,17 @@ use spac_env::{FinishedEpisode, GameKind, GameSpec, SIDES, VecBuffers, VecGame};
 
 use crate::{ModelError, Result};
 
-/// One [`VecGame`] step as a learner sees it. Layouts as in [`spac_env::VecStep`]; the `extra`
-/// columns are each side's extra state (`[envs, SIDES, extra_state_dim]`).
-#[derive(Debug, Clone, Copy)]
-pub struct Experience<'a> {
-    /// Observations the actions were chosen from.
-    pub obs: &'a [f32],
-    /// Extra state of each side at those observations.
-    pub extra: &'a [f32],
-    /// Actions taken (exploration included), `[envs, players, action_dim]`.
-    pub actions: &'a [f32],
-    /// Rewards received, `[envs, players]`.
-    pub rewards: &'a [f32],
-    /// Observations after the step; for an environment whose episode ended, the final ones.
-    pub next_obs: &'a [f32],
-    /// Extra state after the step (final where the episode ended).
-    pub next_extra: &'a [f32],
-    /// Episodes that terminated at this step.
-    pub terminated: &'a [bool],
-    /// Episodes that were truncated at this step.
-    pub truncated: &'a [bool],
-}
+pub use spac_core::Experience;
 
-impl Experience<'_> {
-    /// Values per environment of the `(obs, extra, actions, rewards)` columns (`next_obs` and
-    /// `next_extra` are as wide as `obs` and `extra`).
-    pub(crate) fn widths(spec: &GameSpec) -> (usize, usize, usize, usize) {
-        (
-            spec.players * spec.obs_dim,
-            SIDES * spec.extra_state_dim,
-            spec.joint_action_dim(),
-            spec.players,
-        )
-    }
+/// Values per environment of an [`Experience`]'s `(obs, extra, actions, rewards)` columns
+/// (`next_obs` and `next_extra` are as wide as `obs` and `extra`).
+pub(crate) fn widths(spec: &GameSpec) -> (usize, usize, usize, usize) {
+    (
+        spec.players * spec.obs_dim,
+        SIDES * spec.extra_state_dim,
+        spec.joint_action_dim(),
+        spec.players,
+    )
 }
 
 /// What one [`Collector::step`] produced: the step's columns and the episodes it finished

@@ -16,6 +16,39 @@ pub enum ModelError {
         /// Values received.
         got: usize,
     },
+    /// A batch of experience that does not fit the learner (game widths, column lengths, the
+    /// policy columns of a stochastic learner, a PPO rollout's length).
+    #[error("invalid batch: {0}")]
+    Batch(String),
+    /// Non-finite values (NaN or an infinity) where finite ones are required; nothing was
+    /// stored or changed.
+    #[error("{what} holds NaN or infinity")]
+    NonFinite {
+        /// What held them.
+        what: &'static str,
+    },
+    /// A side index other than 0 and 1.
+    #[error("there is no side {0}; sides are 0 and 1")]
+    NoSide(usize),
+    /// A policy snapshot that does not fit the game or the other side's policy.
+    #[error("policy: {0}")]
+    Policy(String),
+    /// An algorithm name spac does not know.
+    #[error("unknown algorithm `{name}`; valid algorithms: {valid}")]
+    UnknownAlgorithm {
+        /// The name asked for.
+        name: String,
+        /// The valid names, comma-separated.
+        valid: String,
+    },
+    /// A call the learner's state does not allow (e.g. `record` without a preceding exploring
+    /// `act`, replacing a side with itself, updating from an empty replay buffer).
+    #[error("{0}")]
+    Usage(String),
+    /// A broken internal invariant (a bug): non-CPU or non-f32 tensors on the manual path, a
+    /// stopped helper thread.
+    #[error("internal error: {0}")]
+    Internal(String),
     /// A configuration value out of range.
     #[error("invalid config: {0}")]
     Config(String),

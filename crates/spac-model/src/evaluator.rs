@@ -116,7 +116,7 @@ pub fn evaluate(game: GameKind, req: &EvalRequest, seed: u64) -> Result<Evaluati
     let spec = game.spec();
     let snap = &req.snapshot;
     if snap.obs_dim() != spec.obs_dim || snap.sizes.last() != Some(&spec.action_dim) {
-        return Err(ModelError::Config(format!(
+        return Err(ModelError::Policy(format!(
             "cannot evaluate a {} policy ({} observations -> {:?} actions) on {} ({} -> {})",
             snap.game,
             snap.obs_dim(),
@@ -210,7 +210,7 @@ impl Evaluator {
             Err(mpsc::TryRecvError::Disconnected) => {
                 let was_busy = std::mem::replace(&mut self.busy, false);
                 was_busy.then(|| {
-                    Err(ModelError::Config(
+                    Err(ModelError::Internal(
                         "the evaluation thread stopped unexpectedly".into(),
                     ))
                 })

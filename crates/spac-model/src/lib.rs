@@ -6,24 +6,35 @@
 //! the player's own observation (the self-play DDPG / PPO baselines), the comprehensive state
 //! `S` (SPAC with the opponent's observations) or `S` and every player's action (full SPAC).
 //!
-//! A plain library: no async runtime, no networking. The learner service wraps it.
+//! A plain library: no async runtime, no networking. The learner service wraps it. Each
+//! algorithm's module is ordered config → networks → update → `Trainer` impl → save/load; the
+//! modules form no cycle (the shared pieces — networks, optimizer, replay, exploration,
+//! checkpoint layout — know no algorithm).
 //!
 //! # Layout
 //! - [`critic`]: [`CriticInput`] and the pure input-assembly functions;
-//! - [`nets`]: seeded MLPs, soft updates and copies; [`adam`]: Adam with saveable moments;
-//! - [`replay`]: the replay buffer of the self-play tuple; [`noise`]: Gaussian / OU exploration;
-//! - [`ddpg`]: self-play DDPG and SPAC-DDPG ([`ddpg::learner::DdpgLearner`] adds replay and noise);
-//! - [`checkpoint`]: policy snapshots and complete training states in safetensors;
+//! - [`nets`]: seeded MLPs, soft updates and copies, and the graph-free forward/backward path
+//!   with its AVX2 kernels; [`adam`]: Adam with saveable moments;
+//! - [`replay`]: the replay buffer of the self-play tuple; [`noise`]: Gaussian / OU noise;
+//!   [`explore`]: [`Exploration`], the one exploration path (noise or Gaussian sampling, one
+//!   annealing clock) of the learners and of [`Behavior`];
+//! - [`ddpg`]: self-play DDPG and SPAC-DDPG: config and update, [`ddpg::learner::DdpgLearner`]
+//!   (replay and noise), its `Trainer` impl and [`ddpg::save`];
+//! - [`checkpoint`]: policy snapshots of an actor and the generic safetensors layout of a side's
+//!   training state (each algorithm's `save` module names its networks and optimizers);
 //! - [`inference`]: [`inference::FastActor`], candle-free batch-1 inference of a snapshot;
 //! - [`evaluator`]: evaluation during training, PK against random and scripted players on a
 //!   thread of its own ([`Evaluator`]);
-//! - [`ppo`]: self-play PPO and SPAC-PPO, Gaussian actors and value critics ([`ppo::PpoLearner`]);
+//! - [`ppo`]: self-play PPO and SPAC-PPO, Gaussian actors and value critics ([`ppo::PpoLearner`]),
+//!   its `Trainer` impl and [`ppo::save`];
 //! - [`collector`]: [`Collector`], the one stepping path (a game, its buffers, each step as an
 //!   [`Experience`]) under the local loop and the rollout worker;
 //! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop;
-//! - [`algo`]: [`Algo`], the six algorithms by name, and [`AlgoConfig`];
-//! - [`distributed`]: the same split for the service: [`Trainer`] (fed worker [`Segment`]s) and
-//!   [`new_trainer`];
+//! - [`algo`]: [`Algo`], the six algorithms by name;
+//! - [`trainers`]: [`AlgoConfig`] (both families' hyper-parameters) and [`new_trainer`];
+//! - [`trainer`]: the learner as the service drives it: [`Trainer`], fed workers'
+//!   [`spac_core::Transitions`] batches (checked by [`check_batch`]; each family's impl in
+//!   `ddpg::trainer` / `ppo::trainer`);
 //! - [`behavior`]: [`Behavior`], what a rollout worker runs (both snapshots, exploration).
 
 pub mod adam;
@@ -33,28 +44,31 @@ pub mod checkpoint;
 pub mod collector;
 pub mod critic;
 pub mod ddpg;
-pub mod distributed;
 pub mod error;
 pub mod evaluator;
+pub mod explore;
 pub mod inference;
-mod matmul;
 pub mod nets;
 pub mod noise;
 pub mod nstep;
 pub mod ppo;
 pub mod replay;
 pub mod selfplay;
+pub mod trainer;
+pub mod trainers;
 
-pub use algo::{Algo, AlgoConfig};
+pub use algo::Algo;
 pub use behavior::Behavior;
 pub use collector::{Collector, Step};
 pub use critic::CriticInput;
 pub use ddpg::{Ddpg, DdpgConfig, LrSchedule, UpdateStats};
-pub use distributed::{Segment, Trainer, new_trainer};
 pub use error::{ModelError, Result};
 pub use evaluator::{EvalConfig, EvalRequest, Evaluation, Evaluator};
+pub use explore::Exploration;
 pub use ppo::{Objective, PpoConfig, PpoLearner};
 pub use replay::{ReplayBuffer, Transition};
 pub use selfplay::{
     Experience, LearnStats, SelfPlay, SelfPlayConfig, SelfPlayLearner, SelfPlayReport,
 };
+pub use trainer::{Trainer, check_batch};
+pub use trainers::{AlgoConfig, new_trainer};

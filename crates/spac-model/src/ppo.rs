@@ -27,11 +27,13 @@ pub mod learner;
 #[cfg(test)]
 pub(crate) mod reference;
 pub(crate) mod rollout;
+pub mod save;
+pub(crate) mod trainer;
 
+pub use crate::explore::gaussian_log_prob;
 pub use learner::PpoLearner;
 
-/// `ln(2π)`.
-const LN_2PI: f32 = 1.837_877_1;
+use crate::explore::LN_2PI;
 
 /// The policy objective.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -176,20 +178,6 @@ impl PpoConfig {
         }
         Ok(())
     }
-}
-
-/// Log-density of `a` under the diagonal Gaussian `N(mu, exp(log_std)²)`:
-/// `Σ_d [-(a_d - μ_d)² / (2σ_d²) - log σ_d - ln(2π) / 2]`. The slices have one value per action
-/// dimension (extra values of the longer ones are ignored).
-pub fn gaussian_log_prob(a: &[f32], mu: &[f32], log_std: &[f32]) -> f32 {
-    a.iter()
-        .zip(mu)
-        .zip(log_std)
-        .map(|((a, m), ls)| {
-            let z = (a - m) / ls.exp();
-            -0.5 * z * z - ls - 0.5 * LN_2PI
-        })
-        .sum()
 }
 
 /// `KL(N(mu_old, σ_old²) || N(mu_new, σ_new²))` between diagonal Gaussians:

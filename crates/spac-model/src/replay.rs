@@ -150,9 +150,9 @@ impl ReplayBuffer {
             t.next_extra,
         ];
         if all.iter().any(|c| c.iter().any(|x| !x.is_finite())) {
-            return Err(crate::ModelError::Config(
-                "transition holds NaN or infinity; it was not stored".into(),
-            ));
+            return Err(crate::ModelError::NonFinite {
+                what: "a transition (not stored)",
+            });
         }
         Ok(())
     }

@@ -1,11 +1,14 @@
-//! Columnar transition batches: f32 columns as raw little-endian `bytes`.
+//! The `TransitionBatch` message and [`Transitions`], the columnar batch it carries: f32 columns
+//! as raw little-endian `bytes`, the two episode-end flags packed in one `done` byte per row.
 //!
 //! Measured on loopback, raw `bytes` columns carry 2.5-4.5x more transitions per second than
-//! packed `repeated float`: decoding is a length check and a copy. [`Transitions::decode`] checks
-//! every column's length against the declared shape (with overflow-checked products and a size
-//! cap) and every value for finiteness before anything reaches a learner.
+//! packed `repeated float`: decoding is a length check and a copy. Decoding
+//! (`Transitions::try_from(&TransitionBatch)`) checks the declared shape (overflow-checked
+//! products, a size cap), every column's length and every value's finiteness: the one place a
+//! batch is validated, where it enters the learner process.
 
 use bytes::Bytes;
+use spac_core::{BatchShape, Transitions};
 
 use crate::ProtoError;
 use crate::v1::TransitionBatch;
@@ -15,116 +18,8 @@ pub const DONE_TERMINATED: u8 = 1;
 /// `done` flag bit: the episode was cut by the time limit (bootstrap from the next observation).
 pub const DONE_TRUNCATED: u8 = 2;
 
-/// Transitions a single batch may carry (steps x envs); larger ones are rejected as absurd.
-pub const MAX_BATCH_TRANSITIONS: usize = 1 << 20;
-
-/// The shape of a batch: how many steps of how many environments, and the game's widths.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct BatchShape {
-    /// Steps in the batch.
-    pub steps: usize,
-    /// Environments per step.
-    pub envs: usize,
-    /// Players per environment.
-    pub players: usize,
-    /// Observation width per player.
-    pub obs_dim: usize,
-    /// Action width per player.
-    pub action_dim: usize,
-    /// Extra-state width per side.
-    pub extra_dim: usize,
-}
-
-impl BatchShape {
-    /// Transitions (steps x envs).
-    pub fn rows(&self) -> usize {
-        self.steps * self.envs
-    }
-
-    /// f32 values of the observation column.
-    pub fn obs_len(&self) -> usize {
-        self.rows() * self.players * self.obs_dim
-    }
-
-    /// f32 values of the extra-state column.
-    pub fn extra_len(&self) -> usize {
-        self.rows() * 2 * self.extra_dim
-    }
-
-    /// f32 values of the action (and mean) column.
-    pub fn action_len(&self) -> usize {
-        self.rows() * self.players * self.action_dim
-    }
-
-    /// f32 values of the reward (and log-probability) column.
-    pub fn player_len(&self) -> usize {
-        self.rows() * self.players
-    }
-
-    fn checked(&self) -> Result<(), ProtoError> {
-        let rows = self
-            .steps
-            .checked_mul(self.envs)
-            .filter(|&r| r <= MAX_BATCH_TRANSITIONS)
-            .ok_or_else(|| {
-                ProtoError::Shape(format!(
-                    "{} steps x {} envs is over the limit of {MAX_BATCH_TRANSITIONS} transitions",
-                    self.steps, self.envs
-                ))
-            })?;
-        if rows == 0 || self.players == 0 || self.obs_dim == 0 || self.action_dim == 0 {
-            return Err(ProtoError::Shape(format!(
-                "steps, envs, players, obs_dim and action_dim must be positive (got {self:?})"
-            )));
-        }
-        let widest = self.obs_dim.max(self.action_dim).max(self.extra_dim);
-        if self.players > 64 || widest > 4096 {
-            return Err(ProtoError::Shape(format!(
-                "{} players of width {widest} is not a spac game",
-                self.players
-            )));
-        }
-        Ok(())
-    }
-}
-
-/// A decoded, validated transition batch (the `TransitionBatch` message's content).
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Transitions {
-    /// Run the data belongs to.
-    pub run_id: String,
-    /// Sending worker.
-    pub worker_id: String,
-    /// Per-session sequence number.
-    pub sequence: u64,
-    /// The sending process's random session id (see the proto).
-    pub session: String,
-    /// Policy version each side acted with.
-    pub policy_versions: [u64; 2],
-    /// Shape.
-    pub shape: BatchShape,
-    /// `[steps, envs, players, obs_dim]`.
-    pub obs: Vec<f32>,
-    /// `[steps, envs, 2, extra_dim]`.
-    pub extra: Vec<f32>,
-    /// `[steps, envs, players, action_dim]`.
-    pub actions: Vec<f32>,
-    /// `[steps, envs, players]`.
-    pub rewards: Vec<f32>,
-    /// Like `obs`.
-    pub next_obs: Vec<f32>,
-    /// Like `extra`.
-    pub next_extra: Vec<f32>,
-    /// `[steps, envs]` flags ([`DONE_TERMINATED`], [`DONE_TRUNCATED`]).
-    pub done: Vec<u8>,
-    /// `[steps, envs, players]` log-probabilities (stochastic policies), else empty.
-    pub log_probs: Vec<f32>,
-    /// `[steps, envs, players, action_dim]` policy means (stochastic policies), else empty.
-    pub means: Vec<f32>,
-}
-
 /// The f32 slice as little-endian bytes.
-pub fn f32_bytes(values: &[f32]) -> Bytes {
+fn f32_bytes(values: &[f32]) -> Bytes {
     let mut out = Vec::with_capacity(values.len() * 4);
     for v in values {
         out.extend_from_slice(&v.to_le_bytes());
@@ -134,7 +29,7 @@ pub fn f32_bytes(values: &[f32]) -> Bytes {
 
 /// Decodes little-endian f32 bytes into `out` (cleared first), checking the length and that
 /// every value is finite.
-pub fn read_f32s(
+fn read_f32s(
     column: &'static str,
     bytes: &[u8],
     expected: usize,
@@ -163,37 +58,49 @@ pub fn read_f32s(
     Ok(())
 }
 
-impl Transitions {
-    /// The wire message.
-    pub fn encode(&self) -> TransitionBatch {
-        let s = &self.shape;
+impl From<&Transitions> for TransitionBatch {
+    fn from(t: &Transitions) -> TransitionBatch {
+        let s = &t.shape;
+        let done = t
+            .terminated
+            .iter()
+            .zip(&t.truncated)
+            .map(|(&term, &cut)| {
+                let term = if term { DONE_TERMINATED } else { 0 };
+                term | if cut { DONE_TRUNCATED } else { 0 }
+            })
+            .collect::<Vec<u8>>();
         TransitionBatch {
-            run_id: self.run_id.clone(),
-            worker_id: self.worker_id.clone(),
-            sequence: self.sequence,
-            session: self.session.clone(),
-            policy_versions: self.policy_versions.to_vec(),
+            run_id: t.run_id.clone(),
+            worker_id: t.worker_id.clone(),
+            sequence: t.sequence,
+            session: t.session.clone(),
+            policy_versions: t.policy_versions.to_vec(),
             envs: s.envs as u32,
             steps: s.steps as u32,
             players: s.players as u32,
             obs_dim: s.obs_dim as u32,
             action_dim: s.action_dim as u32,
             extra_dim: s.extra_dim as u32,
-            obs: f32_bytes(&self.obs),
-            extra: f32_bytes(&self.extra),
-            actions: f32_bytes(&self.actions),
-            rewards: f32_bytes(&self.rewards),
-            next_obs: f32_bytes(&self.next_obs),
-            next_extra: f32_bytes(&self.next_extra),
-            done: Bytes::from(self.done.clone()),
-            log_probs: f32_bytes(&self.log_probs),
-            means: f32_bytes(&self.means),
+            obs: f32_bytes(&t.obs),
+            extra: f32_bytes(&t.extra),
+            actions: f32_bytes(&t.actions),
+            rewards: f32_bytes(&t.rewards),
+            next_obs: f32_bytes(&t.next_obs),
+            next_extra: f32_bytes(&t.next_extra),
+            done: Bytes::from(done),
+            log_probs: f32_bytes(&t.log_probs),
+            means: f32_bytes(&t.means),
         }
     }
+}
+
+impl TryFrom<&TransitionBatch> for Transitions {
+    type Error = ProtoError;
 
     /// Decodes and validates a wire message: shape sane, every column the declared length,
-    /// every value finite, done flags known, two policy versions.
-    pub fn decode(m: &TransitionBatch) -> Result<Transitions, ProtoError> {
+    /// every value finite, done flags known, two policy versions, a sequence number from 1.
+    fn try_from(m: &TransitionBatch) -> Result<Transitions, ProtoError> {
         let shape = BatchShape {
             steps: m.steps as usize,
             envs: m.envs as usize,
@@ -202,7 +109,7 @@ impl Transitions {
             action_dim: m.action_dim as usize,
             extra_dim: m.extra_dim as usize,
         };
-        shape.checked()?;
+        shape.check().map_err(|e| ProtoError::Shape(e.0))?;
         let policy_versions: [u64; 2] =
             m.policy_versions
                 .as_slice()
@@ -254,7 +161,8 @@ impl Transitions {
                 why: format!("unknown flag bits {:#x} at row {i}", m.done[i]),
             });
         }
-        t.done = m.done.to_vec();
+        t.terminated = m.done.iter().map(|d| d & DONE_TERMINATED != 0).collect();
+        t.truncated = m.done.iter().map(|d| d & DONE_TRUNCATED != 0).collect();
         if !m.log_probs.is_empty() || !m.means.is_empty() {
             read_f32s(
                 "log_probs",
@@ -265,11 +173,6 @@ impl Transitions {
             read_f32s("means", &m.means, shape.action_len(), &mut t.means)?;
         }
         Ok(t)
-    }
-
-    /// Whether the batch carries log-probabilities and means (stochastic policies).
-    pub fn is_stochastic(&self) -> bool {
-        !self.log_probs.is_empty()
     }
 }
 
@@ -300,7 +203,8 @@ mod tests {
             rewards: col(shape.player_len(), 2.0),
             next_obs: col(shape.obs_len(), 0.25),
             next_extra: col(shape.extra_len(), 1.0),
-            done: vec![0, 1, 0, 2, 0, 0],
+            terminated: vec![false, true, false, false, false, false],
+            truncated: vec![false, false, false, true, false, false],
             log_probs: vec![],
             means: vec![],
         }
@@ -309,27 +213,30 @@ mod tests {
     #[test]
     fn round_trip_is_exact() {
         let t = sample();
-        assert_eq!(Transitions::decode(&t.encode()).unwrap(), t);
+        assert_eq!(
+            Transitions::try_from(&TransitionBatch::from(&t)).unwrap(),
+            t
+        );
         let mut s = sample();
         s.log_probs = vec![-1.5; s.shape.player_len()];
         s.means = vec![0.3; s.shape.action_len()];
-        let back = Transitions::decode(&s.encode()).unwrap();
+        let back = Transitions::try_from(&TransitionBatch::from(&s)).unwrap();
         assert!(back.is_stochastic());
         assert_eq!(back, s);
     }
 
     #[test]
     fn bad_columns_are_named() {
-        let mut m = sample().encode();
+        let mut m = TransitionBatch::from(&sample());
         m.obs = m.obs.slice(4..);
         assert!(matches!(
-            Transitions::decode(&m),
+            Transitions::try_from(&m),
             Err(ProtoError::Length { column: "obs", .. })
         ));
         let mut t = sample();
         t.rewards[3] = f32::NAN;
         assert!(matches!(
-            Transitions::decode(&t.encode()),
+            Transitions::try_from(&TransitionBatch::from(&t)),
             Err(ProtoError::NonFinite {
                 column: "rewards",
                 index: 3,
@@ -339,37 +246,46 @@ mod tests {
         t = sample();
         t.next_obs[0] = f32::INFINITY;
         assert!(matches!(
-            Transitions::decode(&t.encode()),
+            Transitions::try_from(&TransitionBatch::from(&t)),
             Err(ProtoError::NonFinite {
                 column: "next_obs",
                 ..
             })
         ));
-        let mut m = sample().encode();
+        let mut m = TransitionBatch::from(&sample());
         m.done = Bytes::from(vec![0, 4, 0, 0, 0, 0]);
         assert!(matches!(
-            Transitions::decode(&m),
+            Transitions::try_from(&m),
             Err(ProtoError::Field { field: "done", .. })
         ));
-        let mut m = sample().encode();
+        let mut m = TransitionBatch::from(&sample());
         m.policy_versions.pop();
-        assert!(Transitions::decode(&m).is_err());
-        let mut m = sample().encode();
+        assert!(Transitions::try_from(&m).is_err());
+        let mut m = TransitionBatch::from(&sample());
         m.sequence = 0;
-        assert!(Transitions::decode(&m).is_err());
+        assert!(Transitions::try_from(&m).is_err());
     }
 
     #[test]
     fn absurd_shapes_are_refused_before_allocating() {
-        let mut m = sample().encode();
+        let mut m = TransitionBatch::from(&sample());
         m.steps = u32::MAX;
         m.envs = u32::MAX;
-        assert!(matches!(Transitions::decode(&m), Err(ProtoError::Shape(_))));
-        let mut m = sample().encode();
+        assert!(matches!(
+            Transitions::try_from(&m),
+            Err(ProtoError::Shape(_))
+        ));
+        let mut m = TransitionBatch::from(&sample());
         m.envs = 0;
-        assert!(matches!(Transitions::decode(&m), Err(ProtoError::Shape(_))));
-        let mut m = sample().encode();
+        assert!(matches!(
+            Transitions::try_from(&m),
+            Err(ProtoError::Shape(_))
+        ));
+        let mut m = TransitionBatch::from(&sample());
         m.obs_dim = 1 << 30;
-        assert!(matches!(Transitions::decode(&m), Err(ProtoError::Shape(_))));
+        assert!(matches!(
+            Transitions::try_from(&m),
+            Err(ProtoError::Shape(_))
+        ));
     }
 }

@@ -7,14 +7,14 @@
 //!
 //! # Layout
 //! - [`v1`]: generated code (`v1::learner_client::LearnerClient`, `v1::league_server::LeagueServer`, ...);
-//! - [`columns`]: raw little-endian f32 `bytes` columns and [`Transitions`], the decoded,
-//!   validated form of a `TransitionBatch`;
+//! - [`columns`]: `TransitionBatch` to and from [`spac_core::Transitions`] (`From` / `TryFrom`,
+//!   validating): raw little-endian f32 `bytes` columns, the done flags;
 //! - [`convert`]: sides, snapshots and match results to and from their messages.
 
 pub mod columns;
 pub mod convert;
 
-pub use columns::{BatchShape, DONE_TERMINATED, DONE_TRUNCATED, Transitions};
+pub use columns::{DONE_TERMINATED, DONE_TRUNCATED};
 pub use convert::{
     match_result_from_wire, side_from_wire, side_to_wire, snapshot_from_wire, snapshot_to_wire,
 };

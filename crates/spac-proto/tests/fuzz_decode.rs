@@ -21,9 +21,9 @@ use bytes::Bytes;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestCaseError, TestRunner};
 use prost::Message;
-use spac_proto::columns::MAX_BATCH_TRANSITIONS;
+use spac_core::{BatchShape, MAX_BATCH_TRANSITIONS, Transitions};
 use spac_proto::v1::TransitionBatch;
-use spac_proto::{BatchShape, DONE_TERMINATED, DONE_TRUNCATED, Transitions};
+use spac_proto::{DONE_TERMINATED, DONE_TRUNCATED};
 
 thread_local! {
     /// Inputs the decoder accepted on this thread (each property runs on its own test thread).
@@ -133,7 +133,7 @@ fn reference_ok(m: &TransitionBatch) -> bool {
 
 /// Decodes `m` and checks every property against the reference.
 fn decode_checked(m: &TransitionBatch) -> Result<Option<Transitions>, TestCaseError> {
-    let got = Transitions::decode(m);
+    let got = Transitions::try_from(m);
     let want = reference_ok(m);
     prop_assert_eq!(
         got.is_ok(),
@@ -171,7 +171,8 @@ fn decode_checked(m: &TransitionBatch) -> Result<Option<Transitions>, TestCaseEr
     prop_assert_eq!(t.next_extra.len(), s.extra_len());
     prop_assert_eq!(t.actions.len(), s.action_len());
     prop_assert_eq!(t.rewards.len(), s.player_len());
-    prop_assert_eq!(t.done.len(), s.rows());
+    prop_assert_eq!(t.terminated.len(), s.rows());
+    prop_assert_eq!(t.truncated.len(), s.rows());
     if t.is_stochastic() {
         prop_assert_eq!(t.log_probs.len(), s.player_len());
         prop_assert_eq!(t.means.len(), s.action_len());
@@ -190,18 +191,18 @@ fn decode_checked(m: &TransitionBatch) -> Result<Option<Transitions>, TestCaseEr
     ] {
         prop_assert!(col.iter().all(|x| x.is_finite()));
     }
-    prop_assert!(
-        t.done
-            .iter()
-            .all(|&d| d & !(DONE_TERMINATED | DONE_TRUNCATED) == 0)
-    );
+    // The two episode-end flags come from the done byte's two known bits.
+    for (r, &d) in m.done.iter().enumerate() {
+        prop_assert_eq!(t.terminated[r], d & DONE_TERMINATED != 0);
+        prop_assert_eq!(t.truncated[r], d & DONE_TRUNCATED != 0);
+    }
     prop_assert_eq!(t.sequence, m.sequence);
     prop_assert!(t.sequence > 0);
     prop_assert_eq!(t.policy_versions.to_vec(), m.policy_versions.clone());
     // Accepted batches re-encode to an identical message and decode to themselves.
-    let again = t.encode();
+    let again = spac_proto::v1::TransitionBatch::from(&t);
     prop_assert_eq!(&again, m);
-    prop_assert_eq!(Transitions::decode(&again), Ok(t.clone()));
+    prop_assert_eq!(Transitions::try_from(&again), Ok(t.clone()));
     Ok(Some(t))
 }
 
@@ -275,7 +276,8 @@ fn valid_batch() -> impl Strategy<Value = Transitions> {
                 rewards,
                 next_obs,
                 next_extra,
-                done,
+                terminated: done.iter().map(|d| d & DONE_TERMINATED != 0).collect(),
+                truncated: done.iter().map(|d| d & DONE_TRUNCATED != 0).collect(),
                 log_probs,
                 means,
             },
@@ -384,12 +386,12 @@ fn apply(m: &mut TransitionBatch, mutation: &Mutation) {
 #[test]
 fn fuzz_valid_batches_round_trip() {
     check("valid batches round-trip", valid_batch(), |t| {
-        let m = t.encode();
+        let m = spac_proto::v1::TransitionBatch::from(&t);
         let back = decode_checked(&m)?;
         prop_assert_eq!(back.as_ref(), Some(&t));
         // And through the wire bytes.
         let wire = TransitionBatch::decode(m.encode_to_vec().as_slice()).unwrap();
-        prop_assert_eq!(Transitions::decode(&wire), Ok(t));
+        prop_assert_eq!(Transitions::try_from(&wire), Ok(t));
         Ok(())
     });
 }
@@ -400,7 +402,7 @@ fn fuzz_mutated_batches() {
         "mutated batches",
         (valid_batch(), proptest::collection::vec(mutation(), 1..4)),
         |(t, mutations)| {
-            let mut m = t.encode();
+            let mut m = spac_proto::v1::TransitionBatch::from(&t);
             for mu in &mutations {
                 apply(&mut m, mu);
             }
@@ -444,7 +446,7 @@ fn fuzz_mutated_wire_bytes() {
         "mutated wire bytes",
         (valid_batch(), proptest::collection::vec(edit, 1..5)),
         |(t, edits)| {
-            let mut bytes = t.encode().encode_to_vec();
+            let mut bytes = spac_proto::v1::TransitionBatch::from(&t).encode_to_vec();
             for e in &edits {
                 let n = bytes.len().max(1);
                 match *e {

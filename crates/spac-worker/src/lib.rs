@@ -29,6 +29,7 @@
 //! - `transport` — the transition stream with acks, resends and reconnects;
 //! - `policies` — the policy watch;
 //! - `results` — the drop-oldest result queue and the league task;
+//! - `session` — the process's session id and first sequence number (the dedup keys);
 //! - `metrics` — [`WorkerStats`] copied into Prometheus at each scrape, episode summaries.
 
 #![forbid(unsafe_code)]
@@ -38,6 +39,7 @@ pub mod error;
 mod metrics;
 mod policies;
 mod results;
+mod session;
 pub mod stats;
 mod stepper;
 mod transport;

@@ -146,7 +146,7 @@ pub(crate) async fn report_results(
     // The league deduplicates by (run, worker id, report id): like batch sequences, a process's
     // report ids start at the wall clock in µs, so a worker restarted with the same id (a pod
     // name) never has its new results taken for its predecessor's.
-    let mut report_id = crate::stepper::first_sequence().saturating_sub(1);
+    let mut report_id = crate::session::first_sequence().saturating_sub(1);
     loop {
         let r = queue.next().await;
         report_id += 1;

@@ -12,36 +12,16 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::Receiver;
 
+use spac_core::{BatchShape, Transitions};
 use spac_core::{PolicySnapshot, Side};
 use spac_model::{Behavior, Collector};
 use spac_proto::v1::TransitionBatch;
-use spac_proto::{BatchShape, DONE_TERMINATED, DONE_TRUNCATED, Transitions};
 use tokio::sync::mpsc;
 
 use crate::metrics::EpisodeMetrics;
 use crate::results::{EpisodeResult, ResultQueue};
+use crate::session::{first_sequence, new_session};
 use crate::{WorkerError, WorkerStats};
-
-/// The sequence number of a process's first batch: the wall clock in microseconds (at least 1).
-///
-/// The learner deduplicates by (session, sequence) and each process has its own session, so
-/// this is belt and braces: a later process with the same worker id also starts above
-/// everything an earlier one sent (no worker sends a batch per microsecond); the numbers of one
-/// process stay consecutive.
-pub(crate) fn first_sequence() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX / 2))
-        .unwrap_or(0)
-        .max(1)
-}
-
-/// A fresh session id: 32 hex digits of a 128-bit number from the OS-seeded generator. The
-/// learner deduplicates by (session, sequence); nobody else knows this process's session, so
-/// no other client can make its batches look like duplicates.
-pub(crate) fn new_session() -> String {
-    format!("{:032x}", rand::random::<u128>())
-}
 
 /// A verified snapshot for the stepping thread.
 #[derive(Debug)]
@@ -77,6 +57,8 @@ pub(crate) struct Stepper {
     means: Vec<f32>,
     /// The batch being filled; its columns keep their capacity from batch to batch.
     batch: Transitions,
+    /// Steps per batch.
+    batch_steps: usize,
     /// Environment steps after which to stop (0: never).
     limit: u64,
     /// Environment steps played in complete batches.
@@ -133,33 +115,12 @@ impl Stepper {
             action_dim: spec.action_dim,
             extra_dim: spec.extra_state_dim,
         };
-        let stochastic = behavior.is_stochastic();
         let episode_metrics = EpisodeMetrics::new(&p.run_id);
-        let cap = |len: usize| Vec::with_capacity(len);
         let batch = Transitions {
             run_id: p.run_id,
             worker_id: p.worker_id,
-            sequence: 0,
             session: new_session(),
-            policy_versions: [0; 2],
-            shape,
-            obs: cap(shape.obs_len()),
-            extra: cap(shape.extra_len()),
-            actions: cap(shape.action_len()),
-            rewards: cap(shape.player_len()),
-            next_obs: cap(shape.obs_len()),
-            next_extra: cap(shape.extra_len()),
-            done: Vec::with_capacity(shape.rows()),
-            log_probs: if stochastic {
-                cap(shape.player_len())
-            } else {
-                Vec::new()
-            },
-            means: if stochastic {
-                cap(shape.action_len())
-            } else {
-                Vec::new()
-            },
+            ..Transitions::with_capacity(shape, p.batch_steps, behavior.is_stochastic())
         };
         Ok(Stepper {
             collector,
@@ -167,6 +128,7 @@ impl Stepper {
             means: Vec::with_capacity(n * spec.joint_action_dim()),
             behavior,
             batch,
+            batch_steps: p.batch_steps,
             limit: p.limit,
             played: 0,
             anneal_base: p.anneal_base,
@@ -189,7 +151,7 @@ impl Stepper {
     /// Plays batches until stopped, the env-step limit is reached, or the transport is gone.
     fn run(mut self, links: Links) -> Result<(), WorkerError> {
         let mut sequence = first_sequence().saturating_sub(1);
-        let steps = self.batch.shape.steps;
+        let steps = self.batch_steps;
         let per_batch = (steps * self.batch.shape.envs) as u64;
         loop {
             if self.limit > 0 && self.played >= self.limit {
@@ -206,7 +168,7 @@ impl Stepper {
             }
             sequence += 1;
             self.batch.sequence = sequence;
-            let msg = self.batch.encode();
+            let msg = TransitionBatch::from(&self.batch);
             if links.batches.blocking_send(msg).is_err() {
                 return Ok(());
             }
@@ -277,22 +239,9 @@ impl Stepper {
     }
 
     fn clear_batch(&mut self) {
-        let b = &mut self.batch;
         let v = self.behavior.versions();
-        b.policy_versions = [v[0].0, v[1].0];
-        for col in [
-            &mut b.obs,
-            &mut b.extra,
-            &mut b.actions,
-            &mut b.rewards,
-            &mut b.next_obs,
-            &mut b.next_extra,
-            &mut b.log_probs,
-            &mut b.means,
-        ] {
-            col.clear();
-        }
-        b.done.clear();
+        self.batch.policy_versions = [v[0].0, v[1].0];
+        self.batch.clear();
     }
 
     /// One step of every environment, appended to the batch (the same columns as the local
@@ -304,22 +253,11 @@ impl Stepper {
         let step = self
             .collector
             .step(|obs, actions| behavior.act(obs, Some(explore), actions, log_probs, means))?;
-        let (x, b) = (step.experience, &mut self.batch);
-        b.obs.extend_from_slice(x.obs);
-        b.extra.extend_from_slice(x.extra);
-        b.actions.extend_from_slice(x.actions);
-        b.rewards.extend_from_slice(x.rewards);
-        b.next_obs.extend_from_slice(x.next_obs);
-        b.next_extra.extend_from_slice(x.next_extra);
-        for (&term, &trunc) in x.terminated.iter().zip(x.truncated) {
-            b.done.push(
-                if term { DONE_TERMINATED } else { 0 } | if trunc { DONE_TRUNCATED } else { 0 },
-            );
-        }
-        if self.behavior.is_stochastic() {
-            b.log_probs.extend_from_slice(&self.log_probs);
-            b.means.extend_from_slice(&self.means);
-        }
+        let policy = behavior
+            .is_stochastic()
+            .then_some((&log_probs[..], &means[..]));
+        let b = &mut self.batch;
+        b.push(&step.experience, policy);
         let versions = b.policy_versions;
         for f in step.finished {
             self.behavior.episode_ended(f.env);

@@ -10,9 +10,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use spac_core::Side;
+use spac_core::{BatchShape, Transitions};
 use spac_env::{GameKind, GameSpec};
 use spac_model::Algo;
-use spac_proto::{BatchShape, DONE_TRUNCATED, Transitions, snapshot_from_wire};
+use spac_proto::snapshot_from_wire;
 use spac_worker::{WorkerConfig, WorkerError, WorkerStats};
 use support::{FakeLeague, FakeLearner, RUN, initial, serve_league, serve_learner, wait_for};
 
@@ -64,8 +65,8 @@ fn check_batches(batches: &[Transitions], spec: &GameSpec, steps: usize) {
             let (b, r) = row(g, e);
             let ended = (g + 1) % 25 == 0;
             assert_eq!(
-                b.done[r],
-                if ended { DONE_TRUNCATED } else { 0 },
+                (b.terminated[r], b.truncated[r]),
+                (false, ended),
                 "step {g} env {e}"
             );
             if g + 1 == total {

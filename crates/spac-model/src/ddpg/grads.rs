@@ -217,7 +217,7 @@ fn target_actions(
         *cached = Some(next);
     }
     let Some(next) = cached.as_ref() else {
-        return Err(ModelError::Config("target actions missing".into()));
+        return Err(ModelError::Internal("target actions missing".into()));
     };
     // Row of (transition t, player p) in next[side(p)] is t * k + (p - first player of that side).
     let at = |t: usize, p: usize| {

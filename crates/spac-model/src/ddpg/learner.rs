@@ -8,8 +8,8 @@ use spac_env::{GameSpec, Policy, SIDES, derive_seed};
 use crate::Result;
 use crate::checkpoint::deterministic_snapshot;
 use crate::ddpg::{Ddpg, DdpgConfig};
+use crate::explore::Exploration;
 use crate::inference::FastActor;
-use crate::noise::Noise;
 use crate::nstep::NStep;
 use crate::replay::{ReplayBuffer, Transition};
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
@@ -21,8 +21,7 @@ pub struct DdpgLearner {
     ddpg: Ddpg,
     replay: ReplayBuffer,
     nstep: NStep,
-    noise: Option<Noise>,
-    rng: Pcg64Mcg,
+    explore: Exploration,
     steps: u64,
     update_credit: f64,
     side_obs: [Vec<f32>; 2],
@@ -34,12 +33,15 @@ impl DdpgLearner {
     pub fn new(spec: &GameSpec, cfg: DdpgConfig, seed: u64) -> Result<DdpgLearner> {
         let replay = ReplayBuffer::new(spec, cfg.replay_capacity)?;
         let nstep = NStep::new(cfg.n_step, cfg.gamma, &replay);
+        let explore = Exploration::new(
+            cfg.noise.clone(),
+            Pcg64Mcg::seed_from_u64(derive_seed(seed, 0xdd9, 1)),
+        );
         Ok(DdpgLearner {
+            explore,
             nstep,
             ddpg: Ddpg::new(spec, cfg, derive_seed(seed, 0xdd9, 0))?,
             replay,
-            noise: None,
-            rng: Pcg64Mcg::seed_from_u64(derive_seed(seed, 0xdd9, 1)),
             steps: 0,
             update_credit: 0.0,
             side_obs: [Vec::new(), Vec::new()],
@@ -72,7 +74,7 @@ impl DdpgLearner {
     pub(crate) fn store(&mut self, exp: &Experience<'_>, first_stream: usize) -> Result<()> {
         let spec = self.ddpg.spec();
         let envs = exp.terminated.len();
-        let (od, ed, ad, np) = Experience::widths(spec);
+        let (od, ed, ad, np) = crate::collector::widths(spec);
         for i in 0..envs {
             let ended = exp.terminated[i] || exp.truncated[i];
             let t = Transition {
@@ -86,8 +88,8 @@ impl DdpgLearner {
             };
             self.nstep
                 .push(first_stream + i, &t, ended, &mut self.replay)?;
-            if ended && let Some(n) = &mut self.noise {
-                n.reset(i * ad..(i + 1) * ad);
+            if ended {
+                self.explore.episode_ended(i * ad..(i + 1) * ad);
             }
         }
         Ok(())
@@ -169,10 +171,7 @@ impl SelfPlayLearner for DdpgLearner {
             }
         }
         if explore {
-            let noise = self
-                .noise
-                .get_or_insert_with(|| Noise::new(self.ddpg.config().noise.clone(), actions.len()));
-            noise.apply(&mut self.rng, self.steps, actions);
+            self.explore.perturb(self.steps, actions);
         }
         Ok(())
     }

@@ -18,18 +18,18 @@
 //! policy) is discarded and collection starts afresh.
 
 use candle_core::{Device, Tensor, Var};
-use rand::{Rng, SeedableRng};
-use rand_distr::StandardNormal;
+use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use spac_core::Side;
 use spac_env::{GameSpec, Policy, SIDES, derive_seed};
 
 use super::rollout::{Pending, Rollout};
-use super::{PpoConfig, gaussian_log_prob, sizes};
+use super::{PpoConfig, sizes};
 use crate::adam::{Adam, AdamConfig};
 use crate::checkpoint::gaussian_snapshot;
 use crate::critic::{CriticInput, observation_part, others_actions_part};
 use crate::error::check_len;
+use crate::explore::Exploration;
 use crate::inference::FastActor;
 use crate::nets::{Mlp, matrix, to_vec};
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
@@ -98,7 +98,7 @@ pub struct PpoLearner {
     cfg: PpoConfig,
     sides: [PpoSide; 2],
     device: Device,
-    rng: Pcg64Mcg,
+    explore: Exploration,
     pending: Option<Pending>,
     rollout: Rollout,
     /// Minibatch buffers reused by every update.
@@ -127,7 +127,10 @@ impl PpoLearner {
             cfg,
             sides,
             device,
-            rng: Pcg64Mcg::seed_from_u64(derive_seed(seed, 0x990, 1)),
+            explore: Exploration::new(
+                crate::noise::NoiseConfig::default(),
+                Pcg64Mcg::seed_from_u64(derive_seed(seed, 0x990, 1)),
+            ),
             pending: None,
             rollout: Rollout::default(),
             buffers: update::UpdateBuffers::default(),
@@ -195,13 +198,9 @@ impl PpoLearner {
         let ad = self.spec.action_dim;
         actions.clear();
         logp.clear();
-        for m in mu.chunks_exact(ad) {
-            let start = actions.len();
-            for (mu_d, ls) in m.iter().zip(&log_std) {
-                let eps: f32 = self.rng.sample(StandardNormal);
-                actions.push(mu_d + ls.exp() * eps);
-            }
-            logp.push(gaussian_log_prob(&actions[start..], m, &log_std));
+        actions.resize(mu.len(), 0.0);
+        for (m, a) in mu.chunks_exact(ad).zip(actions.chunks_exact_mut(ad)) {
+            logp.push(self.explore.sample(m, &log_std, a));
         }
         Ok(())
     }
@@ -235,16 +234,18 @@ impl PpoLearner {
         Ok(joint)
     }
 
-    /// Stores one step whose sampling is described by `p` (from `act`, or rebuilt from a
-    /// worker's batch), and updates both sides when the rollout is complete.
+    /// Stores one step sampled with log-probabilities `logp` (`[envs, players]`) and policy
+    /// means `mu` (`[envs, players, action_dim]`) — from `act`, or a worker's batch — and
+    /// updates both sides when the rollout is complete.
     pub(crate) fn store(
         &mut self,
-        p: &Pending,
         exp: &Experience<'_>,
+        logp: &[f32],
+        mu: &[f32],
     ) -> Result<Option<LearnStats>> {
         let spec = self.spec.clone();
         let input = self.cfg.critic_input;
-        let envs = p.envs;
+        let envs = exp.terminated.len();
         let (od, ed, ja) = (
             spec.players * spec.obs_dim,
             spec.extra_state_dim,
@@ -266,6 +267,8 @@ impl PpoLearner {
         check_len("experience rewards", exp.rewards.len(), envs * spec.players)?;
         check_len("experience terminated", exp.terminated.len(), envs)?;
         check_len("experience truncated", exp.truncated.len(), envs)?;
+        check_len("log-probabilities", logp.len(), envs * spec.players)?;
+        check_len("policy means", mu.len(), envs * ja)?;
         if self.rollout.steps == 0 {
             self.rollout.envs = envs;
         } else if self.rollout.envs != envs {
@@ -288,10 +291,18 @@ impl PpoLearner {
         let vd = input.v_input_dim(&spec);
         for side in 0..SIDES {
             let sr = &mut self.rollout.sides[side];
-            sr.obs.extend_from_slice(&p.side_obs[side]);
-            sr.actions.extend_from_slice(&p.actions[side]);
-            sr.mu.extend_from_slice(&p.mu[side]);
-            sr.logp.extend_from_slice(&p.logp[side]);
+            let (pod, ad) = (spec.obs_dim, spec.action_dim);
+            // The side's rows, (environment, player of the side), in the order it trains on.
+            for e in 0..envs {
+                for player in spec.players_of(side) {
+                    let g = e * spec.players + player;
+                    sr.obs.extend_from_slice(&exp.obs[g * pod..(g + 1) * pod]);
+                    sr.actions
+                        .extend_from_slice(&exp.actions[g * ad..(g + 1) * ad]);
+                    sr.mu.extend_from_slice(&mu[g * ad..(g + 1) * ad]);
+                    sr.logp.push(logp[g]);
+                }
+            }
             for e in 0..envs {
                 let (o, no) = (
                     &exp.obs[e * od..(e + 1) * od],
@@ -329,7 +340,7 @@ impl PpoLearner {
 }
 
 fn bad_side(side: usize) -> ModelError {
-    ModelError::Config(format!("there is no side {side}; sides are 0 and 1"))
+    ModelError::NoSide(side)
 }
 
 /// Writes row `(player, side)`'s value-critic input: observation part from `obs`/`extra`
@@ -359,39 +370,45 @@ impl SelfPlayLearner for PpoLearner {
         let (od, ad, k) = (spec.obs_dim, spec.action_dim, spec.players_per_side);
         let envs = obs.len().checked_div(spec.players * od).unwrap_or(0);
         if envs == 0 {
-            return Err(ModelError::Config(
+            return Err(ModelError::Usage(
                 "act needs at least one environment".into(),
             ));
         }
         check_len("observations", obs.len(), envs * spec.players * od)?;
         check_len("actions", actions.len(), envs * spec.players * ad)?;
         let mut pending = Pending {
-            envs,
             obs: obs.to_vec(),
             ..Pending::default()
         };
+        if explore {
+            pending.logp = vec![0.0; envs * spec.players];
+            pending.mu = vec![0.0; envs * spec.players * ad];
+        }
         // Batch every environment's players of one side through that side's actor.
+        let mut side_obs = Vec::with_capacity(envs * k * od);
         for side in 0..SIDES {
-            let so = &mut pending.side_obs[side];
+            side_obs.clear();
             for e in 0..envs {
                 let p0 = e * spec.players + side * k;
-                so.extend_from_slice(&obs[p0 * od..(p0 + k) * od]);
+                side_obs.extend_from_slice(&obs[p0 * od..(p0 + k) * od]);
             }
-            let mu = self.means(side, &pending.side_obs[side])?;
+            let mu = self.means(side, &side_obs)?;
+            let (mut a, mut lp) = (Vec::new(), Vec::new());
             if explore {
-                let (mut a, mut lp) = (Vec::new(), Vec::new());
                 self.sample(side, &mu, &mut a, &mut lp)?;
-                pending.actions[side] = a;
-                pending.logp[side] = lp;
-            } else {
-                pending.actions[side] = mu.clone();
             }
-            let sa = &pending.actions[side];
+            let sa = if explore { &a } else { &mu };
             for e in 0..envs {
                 let p0 = e * spec.players + side * k;
-                actions[p0 * ad..(p0 + k) * ad].copy_from_slice(&sa[e * k * ad..(e + 1) * k * ad]);
+                let rows = e * k..(e + 1) * k;
+                actions[p0 * ad..(p0 + k) * ad]
+                    .copy_from_slice(&sa[rows.start * ad..rows.end * ad]);
+                if explore {
+                    pending.mu[p0 * ad..(p0 + k) * ad]
+                        .copy_from_slice(&mu[rows.start * ad..rows.end * ad]);
+                    pending.logp[p0..p0 + k].copy_from_slice(&lp[rows]);
+                }
             }
-            pending.mu[side] = mu;
         }
         if explore {
             self.pending = Some(pending);
@@ -401,21 +418,21 @@ impl SelfPlayLearner for PpoLearner {
 
     fn record(&mut self, exp: &Experience<'_>) -> Result<Option<LearnStats>> {
         let Some(p) = self.pending.take() else {
-            return Err(ModelError::Config(
+            return Err(ModelError::Usage(
                 "record needs a preceding exploring act".into(),
             ));
         };
         if exp.obs != p.obs.as_slice() {
-            return Err(ModelError::Config(
+            return Err(ModelError::Usage(
                 "record's observations are not those of the last exploring act".into(),
             ));
         }
-        self.store(&p, exp)
+        self.store(exp, &p.logp, &p.mu)
     }
 
     fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {
         if winner == loser {
-            return Err(ModelError::Config(format!(
+            return Err(ModelError::Usage(format!(
                 "cannot replace {loser} with itself"
             )));
         }

@@ -63,19 +63,15 @@ impl Rollout {
     }
 }
 
-/// What an exploring `act` sampled, waiting for the matching `record`.
+/// What an exploring `act` sampled, waiting for the matching `record`: in the layout of the
+/// experience it will be recorded with (player-major per environment), as a worker's batch
+/// carries it.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct Pending {
-    /// Environments of the call.
-    pub(crate) envs: usize,
     /// The observations acted on, `[envs, players, obs_dim]`.
     pub(crate) obs: Vec<f32>,
-    /// Per side: actor inputs of the side's rows, `[R, obs_dim]`.
-    pub(crate) side_obs: [Vec<f32>; 2],
-    /// Per side: sampled actions, `[R, action_dim]`.
-    pub(crate) actions: [Vec<f32>; 2],
-    /// Per side: policy means, `[R, action_dim]`.
-    pub(crate) mu: [Vec<f32>; 2],
-    /// Per side: log-probabilities of the samples, `[R]`.
-    pub(crate) logp: [Vec<f32>; 2],
+    /// Log-probabilities of the samples, `[envs, players]`.
+    pub(crate) logp: Vec<f32>,
+    /// Policy means, `[envs, players, action_dim]`.
+    pub(crate) mu: Vec<f32>,
 }

@@ -9,13 +9,14 @@ use std::pin::Pin;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use spac_core::Transitions;
 use spac_core::{PolicyVersion, Side};
 use spac_env::GameKind;
 use spac_model::{Algo, AlgoConfig};
 use spac_proto::v1::league_server::{League, LeagueServer};
 use spac_proto::v1::learner_server::{Learner, LearnerServer};
 use spac_proto::v1::{self, BatchAck, TransitionBatch};
-use spac_proto::{Transitions, side_from_wire, snapshot_to_wire};
+use spac_proto::{side_from_wire, snapshot_to_wire};
 use tokio::net::TcpListener;
 use tokio::sync::{broadcast, mpsc, oneshot};
 use tokio_stream::Stream;
@@ -157,7 +158,7 @@ impl Learner for FakeLearner {
                     accepted: true,
                     ..BatchAck::default()
                 };
-                match Transitions::decode(&m) {
+                match Transitions::try_from(&m) {
                     Ok(t) => {
                         let mut s = seen.lock().unwrap();
                         if s.keys.insert((t.worker_id.clone(), t.sequence)) {

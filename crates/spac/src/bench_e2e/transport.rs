@@ -15,11 +15,11 @@ use anyhow::Context;
 use prost::Message;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
+use spac_core::{BatchShape, Transitions};
 use spac_env::GameKind;
 use spac_proto::v1::learner_client::LearnerClient;
 use spac_proto::v1::learner_server::{Learner, LearnerServer};
 use spac_proto::v1::{self, BatchAck, TransitionBatch};
-use spac_proto::{BatchShape, DONE_TRUNCATED, Transitions};
 use spac_rpc::NetConfig;
 use tokio::net::TcpListener;
 use tokio::sync::mpsc;
@@ -94,7 +94,7 @@ impl Learner for Sink {
         let (tx, rx) = mpsc::channel(64);
         tokio::spawn(async move {
             while let Ok(Some(m)) = inbound.message().await {
-                let ack = match Transitions::decode(&m) {
+                let ack = match Transitions::try_from(&m) {
                     Ok(t) => BatchAck {
                         sequence: t.sequence,
                         accepted: true,
@@ -179,14 +179,13 @@ pub fn push_batch(rows: usize, seed: u64) -> anyhow::Result<TransitionBatch> {
         rewards: col(shape.player_len(), 0.1),
         next_obs: col(shape.obs_len(), 1.0),
         next_extra: col(shape.extra_len(), 1.0),
-        done: (0..rows)
-            .map(|i| if i % 25 == 24 { DONE_TRUNCATED } else { 0 })
-            .collect(),
+        terminated: vec![false; rows],
+        truncated: (0..rows).map(|i| i % 25 == 24).collect(),
         log_probs: vec![],
         means: vec![],
     };
-    let m = t.encode();
-    Transitions::decode(&m).context("the generated batch does not validate")?;
+    let m = spac_proto::v1::TransitionBatch::from(&t);
+    Transitions::try_from(&m).context("the generated batch does not validate")?;
     Ok(m)
 }
 

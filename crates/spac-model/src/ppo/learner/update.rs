@@ -41,7 +41,7 @@ impl PpoLearner {
             spec,
             cfg,
             sides,
-            rng,
+            explore,
             rollout,
             buffers,
             ..
@@ -90,7 +90,7 @@ impl PpoLearner {
             old_log_std: &old_log_std,
         };
         for _ in 0..cfg.epochs {
-            idx.shuffle(rng);
+            idx.shuffle(explore.rng());
             for chunk in idx.chunks(cfg.minibatch) {
                 mb.gather(sr, chunk, &adv, &ret, od, ad, vd);
                 mb.log_std.clear();

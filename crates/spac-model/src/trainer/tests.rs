@@ -1,11 +1,14 @@
 use super::*;
-use crate::Collector;
 use crate::inference::FastActor;
 use crate::noise::NoiseConfig;
 use crate::noise::NoiseKind;
 use crate::ppo::gaussian_log_prob;
+use crate::ppo::learner::PpoLearner;
+use crate::{AlgoConfig, Collector, new_trainer};
 use crate::{Behavior, CriticInput, PpoConfig};
+use spac_core::BatchShape;
 use spac_env::GameKind;
+use spac_env::SIDES;
 
 fn ppo_cfg(rollout: usize, input: CriticInput) -> PpoConfig {
     PpoConfig {
@@ -15,83 +18,37 @@ fn ppo_cfg(rollout: usize, input: CriticInput) -> PpoConfig {
     }
 }
 
-/// Plays `steps` steps of `envs` pong-coop games with `ppo`'s exploring act + record, and
-/// returns the segment a worker would have sent for them.
-struct Columns {
-    obs: Vec<f32>,
-    extra: Vec<f32>,
-    actions: Vec<f32>,
-    rewards: Vec<f32>,
-    next_obs: Vec<f32>,
-    next_extra: Vec<f32>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
-    log_probs: Vec<f32>,
-    means: Vec<f32>,
-}
-
-impl Columns {
-    fn segment(&self, steps: usize, envs: usize) -> Segment<'_> {
-        Segment {
-            steps,
-            envs,
-            obs: &self.obs,
-            extra: &self.extra,
-            actions: &self.actions,
-            rewards: &self.rewards,
-            next_obs: &self.next_obs,
-            next_extra: &self.next_extra,
-            terminated: &self.terminated,
-            truncated: &self.truncated,
-            log_probs: &self.log_probs,
-            means: &self.means,
-        }
-    }
-}
-
-fn play_locally(ppo: &mut PpoLearner, game: GameKind, envs: usize, steps: usize) -> Columns {
+/// Plays `steps` steps of `envs` games with `ppo`'s exploring act + record, and returns the
+/// batch a worker would have sent for them.
+fn play_locally(ppo: &mut PpoLearner, game: GameKind, envs: usize, steps: usize) -> Transitions {
     let mut collector = Collector::new(game, envs, 5, 0.0).unwrap();
     let spec = collector.spec().clone();
-    let mut c = Columns {
-        obs: vec![],
-        extra: vec![],
-        actions: vec![],
-        rewards: vec![],
-        next_obs: vec![],
-        next_extra: vec![],
-        terminated: vec![],
-        truncated: vec![],
-        log_probs: vec![],
-        means: vec![],
+    let shape = BatchShape {
+        steps,
+        envs,
+        players: spec.players,
+        obs_dim: spec.obs_dim,
+        action_dim: spec.action_dim,
+        extra_dim: spec.extra_state_dim,
     };
+    let mut b = Transitions::with_capacity(shape, steps, true);
     for _ in 0..steps {
         let step = collector
             .step(|obs, actions| ppo.act(obs, true, actions))
             .unwrap();
-        // The worker's columns are player-major per environment; the pending sample is
-        // side-major: interleave it back.
+        // The pending sample has the worker's layout (player-major per environment).
         let p = ppo.pending().unwrap();
-        let (k, ad) = (spec.players_per_side, spec.action_dim);
-        for e in 0..envs {
-            for side in 0..SIDES {
-                let r = e * k..(e + 1) * k;
-                c.log_probs.extend_from_slice(&p.logp[side][r.clone()]);
-                c.means
-                    .extend_from_slice(&p.mu[side][r.start * ad..r.end * ad]);
-            }
-        }
-        let x = step.experience;
-        c.obs.extend_from_slice(x.obs);
-        c.extra.extend_from_slice(x.extra);
-        c.actions.extend_from_slice(x.actions);
-        c.rewards.extend_from_slice(x.rewards);
-        c.next_obs.extend_from_slice(x.next_obs);
-        c.next_extra.extend_from_slice(x.next_extra);
-        c.terminated.extend_from_slice(x.terminated);
-        c.truncated.extend_from_slice(x.truncated);
-        ppo.record(&x).unwrap();
+        b.push(&step.experience, Some((&p.logp, &p.mu)));
+        ppo.record(&step.experience).unwrap();
     }
-    c
+    b
+}
+
+/// `b` without its policy columns, as a deterministic behaviour sends it.
+fn deterministic(mut b: Transitions) -> Transitions {
+    b.log_probs.clear();
+    b.means.clear();
+    b
 }
 
 #[test]
@@ -115,9 +72,10 @@ fn a_worker_segment_fills_the_rollout_exactly_as_local_acting_does() {
         let mut local = PpoLearner::new(&spec, cfg.clone(), 9).unwrap();
         let cols = play_locally(&mut local, game, envs, steps);
         let mut remote = PpoLearner::new(&spec, cfg, 9).unwrap();
-        let seg = cols.segment(steps, envs);
-        seg.check(&spec, true).unwrap();
-        assert!(store_segment(&mut remote, &spec, &seg).unwrap().is_none());
+        check_batch(&spec, &cols, Some(steps)).unwrap();
+        // Part of a rollout (no update yet), stored as `Trainer::ingest` stores a whole one.
+        let stored = crate::ppo::trainer::store_rollout(&mut remote, &cols).unwrap();
+        assert!(stored.is_none());
         let (a, b) = (local.rollout(), remote.rollout());
         assert_eq!(a.steps, b.steps);
         for side in 0..SIDES {
@@ -148,14 +106,19 @@ fn ppo_trainer_takes_only_complete_rollouts_and_updates_on_each() {
     cfg.ppo.minibatch = 8;
     let mut t = new_trainer(Algo::SpacPpo, &spec, &cfg, 3).unwrap();
     assert_eq!(t.segment_steps(), Some(steps));
-    let short = cols.segment(steps - 1, envs);
-    let short = Segment {
-        obs: &short.obs[..short.obs.len() / steps * (steps - 1)],
-        ..short
-    };
-    assert!(t.ingest(&short).is_err());
+    // One step short of a rollout, and a batch whose columns disagree with its shape.
+    let mut short = cols.clone();
+    short.clear();
+    for s in 0..steps - 1 {
+        let (lp, mu) = cols.step_policy(s);
+        short.push(&cols.step(s), Some((lp, mu)));
+    }
+    assert!(matches!(t.ingest(&short), Err(ModelError::Batch(_))));
+    let mut torn = cols.clone();
+    torn.obs.pop();
+    assert!(matches!(t.ingest(&torn), Err(ModelError::Batch(_))));
     let before = t.snapshot(0, PolicyVersion(0)).unwrap().content_hash();
-    let stats = t.ingest(&cols.segment(steps, envs)).unwrap().unwrap();
+    let stats = t.ingest(&cols).unwrap().unwrap();
     assert!(stats.updates > 0 && stats.critic_loss.is_finite());
     assert!(t.updates(0) > 0 && t.updates(1) > 0);
     assert_eq!(t.env_steps(), (envs * steps) as u64);
@@ -163,9 +126,10 @@ fn ppo_trainer_takes_only_complete_rollouts_and_updates_on_each() {
         t.snapshot(0, PolicyVersion(0)).unwrap().content_hash(),
         before
     );
-    let mut bad = cols.segment(steps, envs);
-    bad.log_probs = &[];
-    assert!(t.ingest(&bad).is_err());
+    assert!(matches!(
+        t.ingest(&deterministic(cols)),
+        Err(ModelError::Batch(_))
+    ));
 }
 
 #[test]
@@ -178,10 +142,7 @@ fn ddpg_trainer_learns_from_segments_and_saves_and_loads() {
     assert_eq!(t.segment_steps(), None);
     let mut ppo = PpoLearner::new(&spec, ppo_cfg(100, CriticInput::Local), 0).unwrap();
     let cols = play_locally(&mut ppo, GameKind::Push, 4, 10);
-    let mut seg = cols.segment(10, 4);
-    seg.log_probs = &[];
-    seg.means = &[];
-    let stats = t.ingest(&seg).unwrap().unwrap();
+    let stats = t.ingest(&deterministic(cols)).unwrap().unwrap();
     assert!(stats.updates > 0);
     assert_eq!(t.env_steps(), 40);
     let dir = tempfile::tempdir().unwrap();

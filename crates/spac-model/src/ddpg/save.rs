@@ -1,0 +1,93 @@
+//! Saving and loading a (SPAC-)DDPG learner's complete training state: per side the actor, the
+//! critic, both target networks, both optimizers' moments and step counts, the update counter
+//! and the config, in the generic layout of [`crate::checkpoint`].
+
+use std::path::Path;
+
+use candle_core::Var;
+use spac_core::{PolicyVersion, TensorFile};
+use spac_env::SIDES;
+
+use crate::checkpoint::{
+    config_json, deterministic_snapshot, header, load_side, load_side_files, save_side,
+};
+use crate::ddpg::{Ddpg, DdpgSide};
+use crate::{ModelError, Result};
+
+/// Format tag of a DDPG side's training state.
+pub const DDPG_SIDE_FORMAT: &str = "spac-ddpg-side/1";
+
+fn ddpg_named(s: &DdpgSide) -> Vec<(String, Var)> {
+    let mut v = s.actor.named_vars("actor");
+    v.extend(s.critic.named_vars("critic"));
+    v.extend(s.target_actor.named_vars("target_actor"));
+    v.extend(s.target_critic.named_vars("target_critic"));
+    v
+}
+
+/// The complete training state of DDPG side `side`: actor, critic, both targets, both
+/// optimizers' moments and step counts, the update counter and the config.
+pub fn save_ddpg_side(d: &Ddpg, side: usize) -> Result<TensorFile> {
+    let s = d.side(side);
+    save_side(
+        header(
+            DDPG_SIDE_FORMAT,
+            d.spec().name,
+            s.updates,
+            config_json(d.config())?,
+        ),
+        ddpg_named(s),
+        &[("opt.actor", &s.actor_opt), ("opt.critic", &s.critic_opt)],
+    )
+}
+
+/// Restores side `side` of `d` from a file written by [`save_ddpg_side`]. The file must be for the
+/// same game and architecture; nothing is changed if any check fails.
+pub fn load_ddpg_side(d: &mut Ddpg, side: usize, f: &TensorFile, path: &str) -> Result<()> {
+    let game = d.spec().name;
+    let s = d.side_mut(side);
+    let named = ddpg_named(s);
+    let updates = load_side(
+        f,
+        path,
+        DDPG_SIDE_FORMAT,
+        game,
+        named,
+        vec![
+            ("opt.actor", &mut s.actor_opt),
+            ("opt.critic", &mut s.critic_opt),
+        ],
+    )?;
+    s.updates = updates;
+    Ok(())
+}
+
+/// Saves both sides of `d` to `dir/side0.safetensors` and `dir/side1.safetensors` (atomically,
+/// each) and side 0's policy to `dir/policy0.safetensors`, side 1's to `dir/policy1.safetensors`.
+pub fn save_ddpg(d: &Ddpg, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|source| ModelError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    for side in 0..SIDES {
+        save_ddpg_side(d, side)?.save(&dir.join(format!("side{side}.safetensors")))?;
+        deterministic_snapshot(
+            d.spec().name,
+            &d.side(side).actor,
+            PolicyVersion(d.side(side).updates),
+        )?
+        .save(&dir.join(format!("policy{side}.safetensors")))?;
+    }
+    Ok(())
+}
+
+/// Loads both sides saved by [`save_ddpg`].
+pub fn load_ddpg(d: &mut Ddpg, dir: &Path) -> Result<()> {
+    for (side, (f, p)) in load_side_files(dir)?.iter().enumerate() {
+        load_ddpg_side(d, side, f, p)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+pub(crate) mod tests;
