@@ -23,7 +23,7 @@ use tonic::codegen::http;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::transport::server::{TcpConnectInfo, TlsConnectInfo};
 
-use crate::RpcError;
+use crate::error::RpcError;
 
 /// Environment variable holding the worker token (when `worker_token_file` is not set).
 pub const WORKER_TOKEN_ENV: &str = "SPAC_WORKER_TOKEN";

@@ -21,7 +21,7 @@ use std::sync::{Arc, Mutex};
 use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle};
 use tokio::net::TcpListener;
 
-use crate::RpcError;
+use crate::error::RpcError;
 
 type Hook = Arc<dyn Fn() + Send + Sync>;
 
@@ -136,7 +136,7 @@ pub async fn serve(
 /// current runtime for as long as that runtime lives. Returns the bound address.
 pub async fn start(addr: SocketAddr, role: &str) -> Result<SocketAddr, RpcError> {
     install(role)?;
-    let (l, bound) = crate::bind_port("metrics", addr).await?;
+    let (l, bound) = crate::listen::bind_port("metrics", addr).await?;
     tokio::spawn(async move {
         if let Err(e) = serve(l, std::future::pending()).await {
             tracing::warn!(error = %e, "the metrics endpoint failed");

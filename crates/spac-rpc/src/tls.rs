@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use tonic::transport::{Certificate, ClientTlsConfig, Identity, ServerTlsConfig};
 
-use crate::RpcError;
+use crate::error::RpcError;
 
 /// TLS from PEM files. A server uses TLS when `cert` and `key` are set; a client uses TLS
 /// (`https://`) for every connection when `ca` is set. A process that both serves and connects
