@@ -214,7 +214,7 @@ STRUCTS = {
     "LeagueConfig": "crates/spac-league/src/lib.rs",
     "LearnerConfig": "crates/spac-learner/src/config.rs",
     "WorkerConfig": "crates/spac-worker/src/config.rs",
-    "NetConfig": "crates/spac-rpc/src/lib.rs",
+    "NetConfig": "crates/spac-rpc/src/config.rs",
     "AuthConfig": "crates/spac-rpc/src/auth.rs",
     "TlsConfig": "crates/spac-rpc/src/tls.rs",
     "ReplacementConfig": "crates/spac-core/src/replacement.rs",
