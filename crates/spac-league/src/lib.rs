@@ -27,19 +27,25 @@
 //! # Layout
 //! - [`LeagueConfig`], [`LeagueError`], [`serve`], [`ADMIN_METHODS`]: this file;
 //! - [`rating`]: Elo as pure functions;
-//! - `schema`: the SQLite tables; `store`: opening the database (WAL, `synchronous=FULL`),
-//!   rebuilding each run's replacement window, one transaction per report; `query`: read-only
-//!   questions (standings, snapshots, events); `run`: a run's in-memory state;
-//! - [`service`]: [`LeagueService`], the `spac.v1.League` implementation (streams included);
+//! - `domain`: the league's records, plain types: what the store applies (a run's
+//!   registration, a report, a snapshot) and what it answers (standings, ratings, replacement
+//!   events, stored snapshots, runs);
+//! - `store`: the SQLite persistence, which takes and returns only those records: `schema`
+//!   (tables and migrations), opening the database (WAL, `synchronous=FULL`) and rebuilding
+//!   each run's window, `runs` (registration, announced versions), `results` (one transaction
+//!   per report), `ratings`, `snapshots` (publication, pruning), `query` (read-only questions);
+//! - `run`: a run's in-memory state (the replacement rule's window, refused reports);
+//! - [`service`]: [`LeagueService`], the `spac.v1.League` implementation (streams included),
+//!   which checks requests and converts records to and from messages with `convert`;
 //! - [`client`]: standings and a reconnecting replacement watcher, for the CLI;
 //! - `metrics`: Prometheus series per run (results, replacements, window means) and errors.
 
 pub mod client;
+mod convert;
+mod domain;
 mod metrics;
-mod query;
 pub mod rating;
 mod run;
-mod schema;
 pub mod service;
 mod store;
 

@@ -1,12 +1,12 @@
-//! A run's in-memory state and the validated inputs the store applies.
+//! A run's in-memory state: the replacement rule's window, counters and refused reports.
 
 use std::collections::{HashMap, VecDeque};
 use std::hash::{Hash, Hasher};
 
 use spac_core::{MatchResult, ReplacementConfig, Side};
-use spac_proto::v1;
 
 use crate::LeagueError;
+use crate::domain::{ReplacementRule, ResultBounds, WorkerRefusals};
 
 /// A run's in-memory state: what the stored rows imply, kept so a report does not re-read them.
 #[derive(Debug, Clone)]
@@ -16,7 +16,7 @@ pub(crate) struct RunState {
     /// Algorithm name.
     pub(crate) algo: String,
     /// The rule as registered (compared on re-registration).
-    pub(crate) rule_wire: v1::ReplacementRule,
+    pub(crate) registered_rule: ReplacementRule,
     /// The rule's configuration (window, margin, on/off).
     rule: ReplacementConfig,
     /// The episodes in the rule's window: returns and a hash of the reporting worker's id
@@ -30,7 +30,7 @@ pub(crate) struct RunState {
     /// are active).
     pub(crate) min_workers: u32,
     /// Plausible results of the run's game (None: only finiteness is checked).
-    pub(crate) bounds: Option<v1::ResultBounds>,
+    pub(crate) bounds: Option<ResultBounds>,
     /// Results must name versions announced for their side.
     pub(crate) check_versions: bool,
     /// Episodes recorded.
@@ -73,11 +73,11 @@ impl RefusedBook {
     }
 
     /// The workers with the most refused reports, most first (at most `n`).
-    pub(crate) fn top_refused(&self, n: usize) -> Vec<v1::RefusedReports> {
+    pub(crate) fn top_refused(&self, n: usize) -> Vec<WorkerRefusals> {
         let mut v: Vec<_> = self
             .by_worker
             .iter()
-            .map(|(k, r)| v1::RefusedReports {
+            .map(|(k, r)| WorkerRefusals {
                 worker_id: k.clone(),
                 count: r.count,
                 last_reason: r.last_reason.clone(),
@@ -137,18 +137,18 @@ impl RunState {
     pub(crate) fn new(
         game: String,
         algo: String,
-        rule_wire: v1::ReplacementRule,
+        registered_rule: ReplacementRule,
     ) -> Result<Self, LeagueError> {
-        let rule = rule_config(&rule_wire);
+        let rule = rule_config(&registered_rule);
         rule.validate()
             .map_err(|e| LeagueError::InvalidArgument(format!("replacement rule: {e}")))?;
-        let min_workers = rule_wire.min_workers;
+        let min_workers = registered_rule.min_workers;
         Ok(RunState {
             game,
             algo,
-            rule_wire: v1::ReplacementRule {
+            registered_rule: ReplacementRule {
                 min_workers: 0,
-                ..rule_wire
+                ..registered_rule
             },
             rule,
             window: VecDeque::new(),
@@ -282,57 +282,12 @@ impl RunState {
     }
 }
 
-/// The rule a wire message describes.
-pub(crate) fn rule_config(r: &v1::ReplacementRule) -> ReplacementConfig {
+/// The rule's configuration of a registered rule.
+pub(crate) fn rule_config(r: &ReplacementRule) -> ReplacementConfig {
     ReplacementConfig {
         window: r.window as usize,
         margin: r.margin as f32,
         enabled: r.enabled,
         min_workers: r.min_workers as usize,
     }
-}
-
-/// One validated episode report.
-#[derive(Debug, Clone)]
-pub(crate) struct Report {
-    /// Run.
-    pub(crate) run_id: String,
-    /// Reporting worker.
-    pub(crate) worker_id: String,
-    /// Per-worker id.
-    pub(crate) report_id: u64,
-    /// Returns as sent (f64).
-    pub(crate) returns: [f64; 2],
-    /// The result the rule sees.
-    pub(crate) result: MatchResult,
-    /// Game metrics.
-    pub(crate) events: Option<v1::GameEvents>,
-}
-
-/// A checked snapshot to store.
-#[derive(Debug, Clone)]
-pub(crate) struct NewSnapshot {
-    /// The message (bytes as received, already validated).
-    pub(crate) wire: v1::PolicySnapshot,
-    /// Side.
-    pub(crate) side: Side,
-    /// Game named in the file.
-    pub(crate) game: String,
-    /// Hash the league computed.
-    pub(crate) hash: String,
-}
-
-/// One validated `ReportRatings` request: games between two stored versions, outside self-play.
-#[derive(Debug, Clone)]
-pub(crate) struct RatingsReport {
-    /// Run.
-    pub(crate) run_id: String,
-    /// Who played the games.
-    pub(crate) evaluator_id: String,
-    /// Per-evaluator id.
-    pub(crate) report_id: u64,
-    /// Versions A and B (different).
-    pub(crate) versions: [u64; 2],
-    /// A's score per game, in order: each exactly 0, 0.5 or 1.
-    pub(crate) scores_a: Vec<f32>,
 }

@@ -4,18 +4,23 @@
 //! is a few reports per second per worker; serialising them also gives each run a total order).
 //! Replacements are broadcast from inside that lock right after their commit, so live
 //! subscribers see them in sequence order.
+//!
+//! Requests are checked and turned into the league's records here, and the store's answers into
+//! replies (`convert`): the store never sees a wire message.
 
 use std::sync::{Arc, Mutex};
 
+use prost::Message;
 use spac_proto::v1;
 use spac_proto::v1::league_server::League;
 use tokio::sync::{broadcast, mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
-use crate::run::{NewSnapshot, RatingsReport, RefusalKind, Report};
+use crate::domain::{NewSnapshot, RatingsReport, ReplacementEvent, ReplacementRule, Report};
+use crate::run::RefusalKind;
 use crate::store::Store;
-use crate::{LeagueConfig, LeagueError};
+use crate::{LeagueConfig, LeagueError, convert};
 
 /// Live replacements buffered per subscriber before it lags (and re-reads the database).
 const BROADCAST_CAPACITY: usize = 256;
@@ -34,7 +39,7 @@ pub struct LeagueService {
 
 struct Inner {
     store: Arc<Mutex<Store>>,
-    events: broadcast::Sender<v1::ReplacementEvent>,
+    events: broadcast::Sender<ReplacementEvent>,
     closing: watch::Sender<bool>,
     max_snapshot_bytes: usize,
     /// False from a write that failed for want of disk (or an I/O error) until one succeeds:
@@ -195,17 +200,15 @@ impl League for LeagueService {
     ) -> Result<Response<v1::RegisterRunResponse>, Status> {
         let m = request.into_inner();
         check_id("run_id", &m.run_id)?;
-        let rule = m.rule.ok_or_else(|| {
+        let rule = ReplacementRule::from(m.rule.ok_or_else(|| {
             LeagueError::InvalidArgument("RegisterRun needs a replacement rule".into())
-        })?;
+        })?);
         crate::run::rule_config(&rule)
             .validate()
             .map_err(|e| LeagueError::InvalidArgument(format!("replacement rule: {e}")))?;
-        let (created, last_sequence) = self.with_store_write(move |s| s.register(&m)).await?;
-        Ok(Response::new(v1::RegisterRunResponse {
-            created,
-            last_sequence,
-        }))
+        let run = convert::new_run(m, rule);
+        let registered = self.with_store_write(move |s| s.register(&run)).await?;
+        Ok(Response::new(registered.into()))
     }
 
     async fn report_result(
@@ -232,10 +235,10 @@ impl League for LeagueService {
             worker_id: m.worker_id,
             report_id: m.report_id,
             result,
-            events: m.events,
+            events: m.events.as_ref().map(Message::encode_to_vec),
         };
-        let reply = self.with_store_write(move |s| s.report(report)).await?;
-        Ok(Response::new(reply))
+        let ack = self.with_store_write(move |s| s.report(report)).await?;
+        Ok(Response::new(ack.into()))
     }
 
     type WatchReplacementsStream = ReceiverStream<Result<v1::ReplacementEvent, Status>>;
@@ -269,10 +272,9 @@ impl League for LeagueService {
         &self,
         request: Request<v1::StandingsRequest>,
     ) -> Result<Response<v1::StandingsResponse>, Status> {
-        let req = request.into_inner();
-        Ok(Response::new(
-            self.with_store(move |s| s.standings(&req)).await?,
-        ))
+        let query = crate::domain::StandingsQuery::from(request.into_inner());
+        let standings = self.with_store(move |s| s.standings(&query)).await?;
+        Ok(Response::new(standings.into()))
     }
 
     async fn publish_policy(
@@ -294,18 +296,22 @@ impl League for LeagueService {
         // Parsing and hashing a few MB is CPU work: keep it off the async workers too.
         let snap = tokio::task::spawn_blocking(move || {
             let (side, snap) = spac_proto::snapshot_from_wire(&wire)?;
+            let hash = snap.content_hash();
             Ok::<_, LeagueError>(NewSnapshot {
+                run_id: wire.run_id,
+                version: wire.version,
                 side,
-                hash: snap.content_hash(),
                 game: snap.game,
-                wire,
+                hash,
+                bytes: Vec::from(wire.safetensors),
+                learner_updates: wire.learner_updates,
+                env_steps: wire.env_steps,
             })
         })
         .await
         .map_err(|e| LeagueError::Internal(format!("snapshot check failed: {e}")))??;
-        Ok(Response::new(
-            self.with_store_write(move |s| s.publish(snap)).await?,
-        ))
+        let published = self.with_store_write(move |s| s.publish(snap)).await?;
+        Ok(Response::new(published.into()))
     }
 
     async fn get_policy(
@@ -313,10 +319,14 @@ impl League for LeagueService {
         request: Request<v1::GetPolicyRequest>,
     ) -> Result<Response<v1::PolicySnapshot>, Status> {
         let m = request.into_inner();
-        Ok(Response::new(
-            self.with_store(move |s| s.policy(&m.run_id, m.which.as_ref()))
-                .await?,
-        ))
+        let snapshot = self
+            .with_store(move |s| {
+                // An unknown run is named before a malformed choice, as the store would.
+                s.run(&m.run_id)?;
+                s.policy(&m.run_id, convert::policy_query(m.which.as_ref())?)
+            })
+            .await?;
+        Ok(Response::new(snapshot.into()))
     }
 
     async fn report_ratings(
@@ -324,10 +334,10 @@ impl League for LeagueService {
         request: Request<v1::ReportRatingsRequest>,
     ) -> Result<Response<v1::ReportRatingsResponse>, Status> {
         let report = ratings_report(request.into_inner())?;
-        Ok(Response::new(
-            self.with_store_write(move |s| s.report_ratings(report))
-                .await?,
-        ))
+        let ack = self
+            .with_store_write(move |s| s.report_ratings(report))
+            .await?;
+        Ok(Response::new(ack.into()))
     }
 
     async fn announce_versions(
@@ -351,7 +361,9 @@ impl League for LeagueService {
         _request: Request<v1::ListRunsRequest>,
     ) -> Result<Response<v1::ListRunsResponse>, Status> {
         let runs = self.with_store(|s| Ok(s.list_runs())).await?;
-        Ok(Response::new(v1::ListRunsResponse { runs }))
+        Ok(Response::new(v1::ListRunsResponse {
+            runs: runs.into_iter().map(Into::into).collect(),
+        }))
     }
 }
 
@@ -370,8 +382,8 @@ struct Watcher {
 impl Watcher {
     async fn run(
         mut self,
-        mut stored: Vec<v1::ReplacementEvent>,
-        mut live: broadcast::Receiver<v1::ReplacementEvent>,
+        mut stored: Vec<ReplacementEvent>,
+        mut live: broadcast::Receiver<ReplacementEvent>,
     ) {
         loop {
             for ev in stored.drain(..) {
@@ -420,11 +432,11 @@ impl Watcher {
     }
 
     /// Sends one event; false when the subscriber left or the league is closing.
-    async fn send(&mut self, ev: v1::ReplacementEvent) -> bool {
+    async fn send(&mut self, ev: ReplacementEvent) -> bool {
         tokio::select! {
             biased;
             _ = self.closing.wait_for(|c| *c) => false,
-            sent = self.tx.send(Ok(ev)) => sent.is_ok(),
+            sent = self.tx.send(Ok(ev.into())) => sent.is_ok(),
         }
     }
 }

@@ -1,8 +1,13 @@
-//! The SQLite schema of the league (see the `store` module for how it is used).
+//! The SQLite schema of the league (see the `store` module for how it is used), and the
+//! migration an older database file gets on open.
 
-/// Columns added to `runs` after its first release: [`crate::store`] adds the missing ones to
+use rusqlite::Connection;
+
+use crate::LeagueError;
+
+/// Columns added to `runs` after its first release: [`migrate`] adds the missing ones to
 /// an older database file on open (new rows spell every value out).
-pub(crate) const RUNS_ADDED: &[(&str, &str)] = &[
+const RUNS_ADDED: &[(&str, &str)] = &[
     ("min_workers", "INTEGER NOT NULL DEFAULT 1"),
     ("min_return", "REAL"),
     ("max_return", "REAL"),
@@ -11,7 +16,7 @@ pub(crate) const RUNS_ADDED: &[(&str, &str)] = &[
 ];
 
 /// Every table, created if missing. `STRICT` tables: SQLite refuses a value of the wrong type.
-pub(crate) const SCHEMA: &str = "
+pub(super) const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS runs (
   run_id TEXT PRIMARY KEY NOT NULL,
   game TEXT NOT NULL,
@@ -117,3 +122,18 @@ CREATE TABLE IF NOT EXISTS rating_reports (
   PRIMARY KEY (run_id, evaluator_id, report_id)
 ) STRICT;
 ";
+
+/// Adds the columns an older database's `runs` lacks.
+pub(super) fn migrate(conn: &Connection) -> Result<(), LeagueError> {
+    let have: Vec<String> = conn
+        .prepare("SELECT name FROM pragma_table_info('runs')")?
+        .query_map([], |r| r.get(0))?
+        .collect::<Result<_, _>>()?;
+    for (col, decl) in RUNS_ADDED {
+        if !have.iter().any(|h| h == col) {
+            conn.execute_batch(&format!("ALTER TABLE runs ADD COLUMN {col} {decl}"))?;
+            tracing::info!(column = col, "league database: added a column to runs");
+        }
+    }
+    Ok(())
+}

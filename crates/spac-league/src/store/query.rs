@@ -2,10 +2,12 @@
 
 use rusqlite::{Connection, OptionalExtension, Row, params};
 use spac_core::Side;
-use spac_proto::v1;
 
+use super::{Store, side_of, side_sql, sql_u64};
 use crate::LeagueError;
-use crate::store::{Store, side_sql, sql_u64};
+use crate::domain::{
+    PolicyQuery, Rating, ReplacementEvent, RunInfo, Standings, StandingsQuery, StoredSnapshot,
+};
 
 /// The last column is the version of the snapshot `winner_hash` names (its newest stored
 /// version with that hash on the winner's side; 0 without one).
@@ -14,12 +16,12 @@ const EVENT_COLUMNS: &str = "run_id, sequence, winner, loser, margin, episodes, 
     COALESCE((SELECT MAX(s.version) FROM snapshots s WHERE s.run_id = replacements.run_id
       AND s.side = replacements.winner AND s.hash = replacements.winner_hash), 0)";
 
-fn event_row(r: &Row<'_>) -> rusqlite::Result<v1::ReplacementEvent> {
-    Ok(v1::ReplacementEvent {
+fn event_row(r: &Row<'_>) -> rusqlite::Result<ReplacementEvent> {
+    Ok(ReplacementEvent {
         run_id: r.get(0)?,
         sequence: r.get::<_, i64>(1)? as u64,
-        winner: r.get(2)?,
-        loser: r.get(3)?,
+        winner: side_of(r.get(2)?),
+        loser: side_of(r.get(3)?),
         margin: r.get(4)?,
         episodes: r.get(5)?,
         winner_version: r.get::<_, i64>(6)? as u64,
@@ -31,11 +33,11 @@ fn event_row(r: &Row<'_>) -> rusqlite::Result<v1::ReplacementEvent> {
 }
 
 /// Replacement `sequence` of a run, if stored.
-pub(crate) fn event(
+pub(super) fn event(
     conn: &Connection,
     run_id: &str,
     sequence: i64,
-) -> Result<Option<v1::ReplacementEvent>, LeagueError> {
+) -> Result<Option<ReplacementEvent>, LeagueError> {
     Ok(conn
         .query_row(
             &format!(
@@ -74,19 +76,19 @@ fn rating_query(stored_only: bool) -> &'static str {
 }
 
 /// Ratings in a page at most, and replacements (defaults when a request says 0).
-pub(crate) const MAX_PAGE: u32 = 10_000;
+const MAX_PAGE: u32 = 10_000;
 /// Ratings in a page when the request does not say.
-pub(crate) const DEFAULT_RATINGS: u32 = 50;
+const DEFAULT_RATINGS: u32 = 50;
 /// Replacements in a page when the request does not say.
-pub(crate) const DEFAULT_HISTORY: u32 = 20;
+const DEFAULT_HISTORY: u32 = 20;
 
 /// The rating of (side, version) of a run, if rated.
-pub(crate) fn rating(
+pub(super) fn rating(
     conn: &Connection,
     run_id: &str,
     side: Side,
     version: i64,
-) -> Result<Option<v1::Rating>, LeagueError> {
+) -> Result<Option<Rating>, LeagueError> {
     Ok(conn
         .query_row(
             "SELECT r.side, r.version, r.elo, r.games, r.wins, r.draws, r.losses,
@@ -100,9 +102,9 @@ pub(crate) fn rating(
         .optional()?)
 }
 
-fn rating_row(r: &Row<'_>) -> rusqlite::Result<v1::Rating> {
-    Ok(v1::Rating {
-        side: r.get(0)?,
+fn rating_row(r: &Row<'_>) -> rusqlite::Result<Rating> {
+    Ok(Rating {
+        side: side_of(r.get(0)?),
         version: r.get::<_, i64>(1)? as u64,
         elo: r.get(2)?,
         games: r.get::<_, i64>(3)? as u64,
@@ -119,7 +121,7 @@ impl Store {
         &self,
         run_id: &str,
         after: u64,
-    ) -> Result<Vec<v1::ReplacementEvent>, LeagueError> {
+    ) -> Result<Vec<ReplacementEvent>, LeagueError> {
         self.run(run_id)?;
         let after = sql_u64("after_sequence", after).unwrap_or(i64::MAX);
         let mut stmt = self.conn.prepare_cached(&format!(
@@ -132,11 +134,8 @@ impl Store {
         Ok(rows)
     }
 
-    /// Everything a `StandingsResponse` holds.
-    pub(crate) fn standings(
-        &self,
-        req: &v1::StandingsRequest,
-    ) -> Result<v1::StandingsResponse, LeagueError> {
+    /// A run's standings: totals, the page of ratings `req` asks for, the latest replacements.
+    pub(crate) fn standings(&self, req: &StandingsQuery) -> Result<Standings, LeagueError> {
         let run_id = req.run_id.as_str();
         let run = self.run(run_id)?;
         let page = |n: u32, default: u32| i64::from(if n == 0 { default } else { n.min(MAX_PAGE) });
@@ -190,7 +189,7 @@ impl Store {
         } else {
             0
         };
-        let side_wins = vec![run.outcomes[0], run.outcomes[1]];
+        let side_wins = [run.outcomes[0], run.outcomes[1]];
         let draws = run.outcomes[2];
         let stored_snapshots: i64 = self.conn.query_row(
             "SELECT COUNT(*) FROM snapshots WHERE run_id = ?1",
@@ -201,19 +200,19 @@ impl Store {
         let means = run.window_means();
         let lead = means[0] - means[1];
         let leader = if lead >= 0.0 { Side::Zero } else { Side::One };
-        Ok(v1::StandingsResponse {
+        Ok(Standings {
             run_id: run_id.to_string(),
             game: run.game.clone(),
             algo: run.algo.clone(),
             episodes: run.episodes,
-            leader: spac_proto::side_to_wire(leader) as i32,
+            leader,
             leader_margin: lead.abs(),
             champion,
             ratings,
             history,
             side_wins,
             draws,
-            window_means: means.to_vec(),
+            window_means: means,
             total_ratings: total_ratings as u64,
             total_replacements: total_replacements as u64,
             next_ratings_offset,
@@ -227,30 +226,21 @@ impl Store {
     pub(crate) fn policy(
         &self,
         run_id: &str,
-        which: Option<&v1::get_policy_request::Which>,
-    ) -> Result<v1::PolicySnapshot, LeagueError> {
-        use v1::get_policy_request::Which;
+        which: PolicyQuery,
+    ) -> Result<StoredSnapshot, LeagueError> {
         self.run(run_id)?;
         let (clause, arg, what) = match which {
-            None => {
-                return Err(LeagueError::InvalidArgument(
-                    "GetPolicy needs `version`, `latest_of` or `champion`".into(),
-                ));
-            }
-            Some(Which::Version(v)) => (
+            PolicyQuery::Version(v) => (
                 "version = ?2",
-                sql_u64("version", *v)?,
+                sql_u64("version", v)?,
                 format!("version {v}"),
             ),
-            Some(Which::LatestOf(s)) => {
-                let side = spac_proto::side_from_wire(*s)?;
-                (
-                    "side = ?2 ORDER BY version DESC LIMIT 1",
-                    side_sql(side),
-                    format!("{side}"),
-                )
-            }
-            Some(Which::Champion(_)) => {
+            PolicyQuery::LatestOf(side) => (
+                "side = ?2 ORDER BY version DESC LIMIT 1",
+                side_sql(side),
+                format!("{side}"),
+            ),
+            PolicyQuery::Champion => {
                 let best: Option<(i64, i64)> = self
                     .conn
                     .query_row(
@@ -278,12 +268,12 @@ impl Store {
                 ),
                 params![run_id, arg],
                 |r| {
-                    Ok(v1::PolicySnapshot {
+                    Ok(StoredSnapshot {
                         run_id: run_id.to_string(),
-                        side: r.get(0)?,
+                        side: side_of(r.get(0)?),
                         version: r.get::<_, i64>(1)? as u64,
                         content_hash: r.get(2)?,
-                        safetensors: r.get::<_, Vec<u8>>(3)?.into(),
+                        bytes: r.get(3)?,
                         learner_updates: r.get::<_, i64>(4)? as u64,
                         env_steps: r.get::<_, i64>(5)? as u64,
                     })
@@ -294,7 +284,7 @@ impl Store {
             Some(snap) => Ok(snap),
             None => {
                 let hint = match which {
-                    Some(Which::Version(_)) => self.stored_versions_hint(run_id, arg),
+                    PolicyQuery::Version(_) => self.stored_versions_hint(run_id, arg),
                     _ => String::new(),
                 };
                 Err(LeagueError::NotFound(format!(
@@ -337,11 +327,11 @@ impl Store {
     }
 
     /// Every run, by id.
-    pub(crate) fn list_runs(&self) -> Vec<v1::RunInfo> {
+    pub(crate) fn list_runs(&self) -> Vec<RunInfo> {
         let mut runs: Vec<_> = self
             .runs
             .iter()
-            .map(|(id, s)| v1::RunInfo {
+            .map(|(id, s)| RunInfo {
                 run_id: id.clone(),
                 game: s.game.clone(),
                 algo: s.algo.clone(),

@@ -1,0 +1,285 @@
+//! The league's durable state: one SQLite file in WAL mode with `synchronous=FULL`, so a commit
+//! has reached the disk before the league acknowledges it.
+//!
+//! Each result report is applied in one transaction (result row, both rating rows, the replacement row
+//! if it triggered one); the in-memory state of its run (replacement window, counters) is
+//! updated only after that commit, and the replacement is broadcast only after it too. On open,
+//! each run's window is rebuilt from its stored results after its last replacement, so a
+//! restarted league decides exactly as the old one would have.
+//!
+//! A report is checked first: its versions must have been announced for their sides (when the
+//! run checks versions) and its returns and length must lie within the run's bounds; a refusal
+//! is counted in memory per worker. Every publication prunes the run's snapshots to the
+//! [`Retention`] policy in its transaction; a report that takes the run past the kept result
+//! rows plus a batch folds the oldest (old enough) rows into `result_totals` in its transaction.
+//!
+//! Ratings: a version's rating row is created by its first result. A new version of a side
+//! starts at the rating of that side's highest rated version (the ghost trainer carries the
+//! current policy's rating over), or [`INITIAL_ELO`]; the first new version of a side after that
+//! side lost a replacement starts at the winner's rating instead (the replacement stores it in
+//! `runs.seed_elo<side>` and the first new version consumes it).
+//!
+//! Rated games outside self-play (`ReportRatings`, e.g. `spac league tournament`) are applied
+//! game by game with the same K in one transaction with their idempotence row in
+//! `rating_reports`; they change only the two rating rows, never `results`, the replacement
+//! window, episode counts or replacements. Each version is rated as the side its snapshot was
+//! published for. A version without a rating row starts as a self-play result would start it,
+//! except that it consumes a pending replacement seed only when it is newer than every rated
+//! version of its side (an old snapshot is not the loser's copy of the winner).
+//!
+//! # Schema
+//! ```sql
+//! runs(run_id TEXT PK, game, algo, rule_window, rule_margin REAL, rule_enabled, created,
+//!      seed_elo0 REAL NULL, seed_elo1 REAL NULL, min_workers, min_return REAL NULL,
+//!      max_return REAL NULL, max_length NULL, check_versions)
+//! results(run_id, episode, worker_id, report_id, return0, return1, version0, version1, length,
+//!         outcome /* 0, 1: that side won; 2: draw */, events BLOB /* GameEvents */,
+//!         replacement /* sequence it triggered, NULL */, unix_ms,
+//!         PK(run_id, episode), UNIQUE(run_id, worker_id, report_id))
+//! replacements(run_id, sequence, winner, loser, margin, episodes, winner_version, at_episode,
+//!              winner_hash, winner_elo, unix_ms, PK(run_id, sequence))
+//! snapshots(run_id, version, side, hash, bytes BLOB, learner_updates, env_steps, unix_ms,
+//!           PK(run_id, version))
+//! ratings(run_id, side, version, elo, games, wins, draws, losses, PK(run_id, side, version))
+//! rating_reports(run_id, evaluator_id, report_id, version_a, version_b, games,
+//!                score_a REAL /* A's total score */, unix_ms,
+//!                PK(run_id, evaluator_id, report_id))
+//! versions(run_id, version, side, unix_ms, PK(run_id, version))  /* announced or published */
+//! result_totals(run_id, version0, version1, episodes, wins0, wins1, draws, sum_return0,
+//!               sum_return1, sum_length, first_episode, last_episode,
+//!               PK(run_id, version0, version1))  /* folded result rows */
+//! ```
+//!
+//! # Layout
+//! - this file: [`Store`] (the connection and every run's in-memory state), opening the
+//!   database and rebuilding each run's state from it, the SQL value helpers;
+//! - `schema`: the tables, and the columns an older file gains on open;
+//! - `runs`: registering runs, announcing versions, counting refused reports;
+//! - `results`: one transaction per match result (ratings, the replacement, compaction);
+//! - `ratings`: rating rows (seeding, updates) and `ReportRatings`;
+//! - `snapshots`: publishing a snapshot and pruning to the [`Retention`] policy;
+//! - `query`: read-only questions (events, standings, ratings, snapshots, runs).
+//!
+//! Everything here takes and returns the league's own records ([`crate::domain`]); the service
+//! converts them to and from wire messages.
+
+mod query;
+mod ratings;
+mod results;
+mod runs;
+mod schema;
+mod snapshots;
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use rusqlite::{Connection, params};
+use spac_core::{MatchResult, Side};
+use tokio::sync::broadcast;
+
+use crate::domain::{ReplacementEvent, ReplacementRule, ResultBounds};
+use crate::run::{RefusedBook, RunState};
+use crate::{LeagueError, Retention};
+
+/// The database connection plus every run's in-memory state.
+pub(crate) struct Store {
+    conn: Connection,
+    runs: HashMap<String, RunState>,
+    /// Refused reports per run (this process's life).
+    refused: HashMap<String, RefusedBook>,
+    /// Rating rows per run (so `Standings` need not count them).
+    rating_rows: HashMap<String, u64>,
+    /// Per run: episodes folded into `result_totals` so far, and when compaction may next be
+    /// tried (unix ms) after one that found too few old rows.
+    compaction: HashMap<String, (u64, i64)>,
+    elo_k: f64,
+    draw_margin: f64,
+    retention: Retention,
+    /// Every committed replacement, for live subscribers.
+    events: broadcast::Sender<ReplacementEvent>,
+}
+
+fn now_ms() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+/// A u64 that SQLite must order (versions): refused above `i64::MAX`.
+fn sql_u64(field: &str, v: u64) -> Result<i64, LeagueError> {
+    i64::try_from(v)
+        .map_err(|_| LeagueError::InvalidArgument(format!("{field} {v} is above 2^63 - 1")))
+}
+
+/// A side as stored (its index).
+fn side_sql(side: Side) -> i64 {
+    side.index() as i64
+}
+
+/// A stored side.
+fn side_of(v: i64) -> Side {
+    if v == 1 { Side::One } else { Side::Zero }
+}
+
+impl Store {
+    /// Opens (or creates) the database at `path` and rebuilds every run's state.
+    pub(crate) fn open(
+        path: &Path,
+        elo_k: f64,
+        draw_margin: f64,
+        retention: Retention,
+        events: broadcast::Sender<ReplacementEvent>,
+    ) -> Result<Store, LeagueError> {
+        let conn = Connection::open(path)?;
+        let mode: String =
+            conn.pragma_update_and_check(None, "journal_mode", "WAL", |r| r.get(0))?;
+        if !mode.eq_ignore_ascii_case("wal") {
+            return Err(LeagueError::Internal(format!(
+                "{} does not support WAL (journal mode is {mode})",
+                path.display()
+            )));
+        }
+        conn.pragma_update(None, "synchronous", "FULL")?;
+        conn.pragma_update(None, "foreign_keys", "ON")?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))?;
+        conn.execute_batch(schema::SCHEMA)?;
+        schema::migrate(&conn)?;
+        let mut store = Store {
+            conn,
+            runs: HashMap::new(),
+            refused: HashMap::new(),
+            rating_rows: HashMap::new(),
+            compaction: HashMap::new(),
+            elo_k,
+            draw_margin,
+            retention,
+            events,
+        };
+        store.rebuild()?;
+        Ok(store)
+    }
+
+    fn rebuild(&mut self) -> Result<(), LeagueError> {
+        let mut stmt = self.conn.prepare(
+            "SELECT run_id, game, algo, rule_window, rule_margin, rule_enabled, min_workers,
+                    min_return, max_return, max_length, check_versions FROM runs",
+        )?;
+        let rows = stmt
+            .query_map([], |r| {
+                let bounds = match (
+                    r.get::<_, Option<f64>>(7)?,
+                    r.get::<_, Option<f64>>(8)?,
+                    r.get::<_, Option<i64>>(9)?,
+                ) {
+                    (Some(min_return), Some(max_return), len) => Some(ResultBounds {
+                        min_return,
+                        max_return,
+                        max_length: len.unwrap_or(0) as u32,
+                    }),
+                    _ => None,
+                };
+                Ok((
+                    r.get::<_, String>(0)?,
+                    r.get::<_, String>(1)?,
+                    r.get::<_, String>(2)?,
+                    ReplacementRule {
+                        window: r.get(3)?,
+                        margin: r.get(4)?,
+                        enabled: r.get(5)?,
+                        min_workers: r.get(6)?,
+                    },
+                    bounds,
+                    r.get::<_, bool>(10)?,
+                ))
+            })?
+            .collect::<Result<Vec<_>, _>>()?;
+        drop(stmt);
+        for (run_id, game, algo, rule, bounds, check_versions) in rows {
+            let mut state = RunState::new(game, algo, rule)?;
+            state.bounds = bounds;
+            state.check_versions = check_versions;
+            let (episodes, last_sequence, last_at, folded): (i64, i64, i64, i64) =
+                self.conn.query_row(
+                    "SELECT MAX(COALESCE((SELECT MAX(episode) FROM results WHERE run_id = ?1), 0),
+                                COALESCE((SELECT MAX(last_episode) FROM result_totals
+                                          WHERE run_id = ?1), 0)),
+                        COALESCE((SELECT MAX(sequence) FROM replacements WHERE run_id = ?1), 0),
+                        COALESCE((SELECT at_episode FROM replacements WHERE run_id = ?1
+                                  ORDER BY sequence DESC LIMIT 1), 0),
+                        COALESCE((SELECT MAX(last_episode) FROM result_totals
+                                  WHERE run_id = ?1), 0)",
+                    params![run_id],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
+                )?;
+            state.episodes = episodes as u64;
+            state.last_sequence = last_sequence as u64;
+            state.outcomes = self.conn.query_row(
+                "SELECT COALESCE(SUM(outcome = 0), 0) + COALESCE((SELECT SUM(wins0)
+                          FROM result_totals WHERE run_id = ?1), 0),
+                        COALESCE(SUM(outcome = 1), 0) + COALESCE((SELECT SUM(wins1)
+                          FROM result_totals WHERE run_id = ?1), 0),
+                        COALESCE(SUM(outcome = 2), 0) + COALESCE((SELECT SUM(draws)
+                          FROM result_totals WHERE run_id = ?1), 0)
+                 FROM results WHERE run_id = ?1",
+                params![run_id],
+                |r| {
+                    Ok([
+                        r.get::<_, i64>(0)? as u64,
+                        r.get::<_, i64>(1)? as u64,
+                        r.get::<_, i64>(2)? as u64,
+                    ])
+                },
+            )?;
+            let mut stmt = self.conn.prepare(
+                "SELECT return0, return1, version0, version1, length, worker_id, unix_ms
+                 FROM results WHERE run_id = ?1 AND episode > ?2 ORDER BY episode DESC LIMIT ?3",
+            )?;
+            let mut recent = stmt
+                .query_map(
+                    params![run_id, last_at, state.registered_rule.window],
+                    |r| {
+                        Ok((
+                            MatchResult {
+                                returns: [r.get::<_, f64>(0)? as f32, r.get::<_, f64>(1)? as f32],
+                                versions: [
+                                    spac_core::PolicyVersion(r.get::<_, i64>(2)? as u64),
+                                    spac_core::PolicyVersion(r.get::<_, i64>(3)? as u64),
+                                ],
+                                length: r.get(4)?,
+                            },
+                            r.get::<_, String>(5)?,
+                            r.get::<_, i64>(6)?,
+                        ))
+                    },
+                )?
+                .collect::<Result<Vec<_>, _>>()?;
+            recent.reverse();
+            for (res, worker, at) in &recent {
+                if state.observe(res, worker, *at).is_some() {
+                    // Cannot happen: the old league would have replaced at that result.
+                    tracing::warn!(%run_id, "rebuilt window calls for a replacement; ignored");
+                }
+            }
+            tracing::info!(%run_id, episodes, last_sequence, window = recent.len(), "run restored");
+            crate::metrics::run_state(&run_id, &state);
+            self.compaction.insert(run_id.clone(), (folded as u64, 0));
+            let rated: i64 = self.conn.query_row(
+                "SELECT COUNT(*) FROM ratings WHERE run_id = ?1",
+                params![run_id],
+                |r| r.get(0),
+            )?;
+            self.rating_rows.insert(run_id.clone(), rated as u64);
+            self.runs.insert(run_id, state);
+        }
+        Ok(())
+    }
+
+    /// The state of a known run.
+    pub(crate) fn run(&self, run_id: &str) -> Result<&RunState, LeagueError> {
+        self.runs
+            .get(run_id)
+            .ok_or_else(|| LeagueError::UnknownRun(run_id.to_string()))
+    }
+}
