@@ -565,7 +565,9 @@ fn pk_columns_line_up_with_long_policy_paths() {
         0,
     )
     .unwrap();
-    let snap = trainer.snapshot(0, spac_core::PolicyVersion(1)).unwrap();
+    let snap = trainer
+        .snapshot(spac_core::Side::Zero, spac_core::PolicyVersion(1))
+        .unwrap();
     let file = deep.join("policy.safetensors");
     snap.save(&file).unwrap();
     let o = run(&["pk", file.to_str().unwrap(), "random", "--episodes", "2"]);

@@ -440,7 +440,9 @@ fn a_full_disk_makes_the_league_unavailable_not_broken_and_it_recovers() {
         )
         .unwrap();
         let publish = |v: u64| {
-            let snap = trainer.snapshot(0, spac_core::PolicyVersion(v)).unwrap();
+            let snap = trainer
+                .snapshot(spac_core::Side::Zero, spac_core::PolicyVersion(v))
+                .unwrap();
             v1::PublishPolicyRequest {
                 snapshot: Some(
                     spac_proto::snapshot_to_wire(run, spac_core::Side::Zero, &snap, v, v).unwrap(),

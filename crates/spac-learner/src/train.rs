@@ -54,7 +54,7 @@ pub(crate) struct TrainLoop {
     /// Env steps at which the next evaluation is due.
     next_eval: u64,
     /// The side that won the latest replacement (side 0 before any): the one evaluated.
-    leader: usize,
+    leader: Side,
 }
 
 impl TrainLoop {
@@ -66,7 +66,7 @@ impl TrainLoop {
         to_league: Option<crate::league::ToLeague>,
     ) -> TrainLoop {
         let steps_offset = state.env_steps;
-        let updates = trainer.updates(0);
+        let updates = trainer.updates(Side::Zero);
         let lag_metric = crate::metrics::lag_histograms(&shared.run_id);
         let evaluator = if cfg.eval.enabled {
             let spawned = shared
@@ -91,7 +91,7 @@ impl TrainLoop {
         TrainLoop {
             evaluator,
             next_eval,
-            leader: 0,
+            leader: Side::Zero,
             trainer,
             shared,
             cfg,
@@ -185,12 +185,12 @@ impl TrainLoop {
         for (i, side) in Side::BOTH.into_iter().enumerate() {
             let v = self.state.next_version;
             self.state.next_version += 1;
-            let snap = self.trainer.snapshot(i, PolicyVersion(v))?;
+            let snap = self.trainer.snapshot(side, PolicyVersion(v))?;
             let wire = snapshot_to_wire(
                 &self.cfg.run_id,
                 side,
                 &snap,
-                self.trainer.updates(i),
+                self.trainer.updates(side),
                 env_steps,
             )?;
             versions[i] = v;
@@ -227,7 +227,7 @@ impl TrainLoop {
             }
             None => self.shared.set_board(board),
         }
-        self.last_publish = self.trainer.updates(0);
+        self.last_publish = self.trainer.updates(Side::Zero);
         Ok(versions)
     }
 
@@ -335,7 +335,7 @@ impl TrainLoop {
             if s.updates > 0 && s.critic_loss.is_finite() && s.actor_loss.is_finite() {
                 self.shared.set_losses(s.critic_loss, s.actor_loss);
             }
-            let u = self.trainer.updates(0);
+            let u = self.trainer.updates(Side::Zero);
             let on_policy = self.trainer.segment_steps().is_some();
             if on_policy || u >= self.last_publish + self.cfg.publish_every.max(1) {
                 self.publish(false)?;
@@ -373,7 +373,7 @@ impl TrainLoop {
             return Err(LearnerError::Invalid("a side cannot replace itself".into()));
         }
         self.trainer.replace(winner, loser)?;
-        self.leader = winner.index();
+        self.leader = winner;
         self.state.applied_replacement = ev.sequence;
         tracing::info!(
             sequence = ev.sequence,
@@ -402,14 +402,17 @@ impl TrainLoop {
             return Err(LearnerError::Config("no checkpoint_dir configured".into()));
         };
         self.state.env_steps = self.env_steps();
-        self.state.updates = [self.trainer.updates(0), self.trainer.updates(1)];
+        self.state.updates = [
+            self.trainer.updates(Side::Zero),
+            self.trainer.updates(Side::One),
+        ];
         let name = checkpoint::save(
             &root,
             self.trainer.as_ref(),
             &self.state,
             self.cfg.keep_checkpoints,
         )?;
-        self.last_checkpoint = self.trainer.updates(0);
+        self.last_checkpoint = self.trainer.updates(Side::Zero);
         self.shared.set_last_checkpoint(&name);
         Ok(name)
     }

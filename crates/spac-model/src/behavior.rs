@@ -3,7 +3,7 @@
 
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
-use spac_core::{PolicyKind, PolicySnapshot, PolicyVersion};
+use spac_core::{PolicyKind, PolicySnapshot, PolicyVersion, Side};
 use spac_env::GameSpec;
 
 use crate::error::check_len;
@@ -61,9 +61,9 @@ impl Behavior {
     }
 
     /// Swaps in a new policy for `side` (same kind and shapes).
-    pub fn set_policy(&mut self, side: usize, s: &PolicySnapshot) -> Result<()> {
+    pub fn set_policy(&mut self, side: Side, s: &PolicySnapshot) -> Result<()> {
         let a = Self::checked(&self.spec, s)?;
-        let slot = self.actors.get_mut(side).ok_or(ModelError::NoSide(side))?;
+        let slot = &mut self.actors[side.index()];
         if a.kind() != slot.kind() {
             return Err(ModelError::Policy(format!(
                 "side {side} plays a {:?} policy, not {:?}",
@@ -72,7 +72,7 @@ impl Behavior {
             )));
         }
         *slot = a;
-        self.versions[side] = s.version;
+        self.versions[side.index()] = s.version;
         Ok(())
     }
 

@@ -233,12 +233,12 @@ impl Drop for Evaluator {
 mod tests {
     use super::*;
     use crate::{AlgoConfig, new_trainer};
-    use spac_core::PolicyVersion;
+    use spac_core::{PolicyVersion, Side};
 
     fn snapshot(game: GameKind) -> PolicySnapshot {
         let spec = game.spec();
         let t = new_trainer(crate::Algo::SpacDdpg, &spec, &AlgoConfig::default(), 3).unwrap();
-        t.snapshot(0, PolicyVersion(7)).unwrap()
+        t.snapshot(Side::Zero, PolicyVersion(7)).unwrap()
     }
 
     fn wait(ev: &mut Evaluator) -> Evaluation {

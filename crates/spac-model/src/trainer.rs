@@ -83,9 +83,9 @@ pub trait Trainer: Send {
     /// Replaces `loser`'s networks with copies of `winner`'s (optimizer state reset).
     fn replace(&mut self, winner: Side, loser: Side) -> Result<()>;
     /// `side`'s current actor as a snapshot labelled `version`.
-    fn snapshot(&self, side: usize, version: PolicyVersion) -> Result<PolicySnapshot>;
+    fn snapshot(&self, side: Side, version: PolicyVersion) -> Result<PolicySnapshot>;
     /// Gradient steps applied to `side`.
-    fn updates(&self, side: usize) -> u64;
+    fn updates(&self, side: Side) -> u64;
     /// Environment steps ingested.
     fn env_steps(&self) -> u64;
     /// Writes the complete training state into `dir` (which exists and is empty).

@@ -221,7 +221,7 @@ impl Stepper {
         if u.snap.version <= self.behavior.versions()[side] {
             return;
         }
-        match self.behavior.set_policy(side, &u.snap) {
+        match self.behavior.set_policy(u.side, &u.snap) {
             Ok(()) => {
                 WorkerStats::add(&links.stats.policy_updates, 1);
                 links.stats.versions[side].store(u.snap.version.0, Ordering::Relaxed);

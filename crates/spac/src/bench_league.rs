@@ -222,7 +222,8 @@ async fn run(p: &LeagueBenchParams, db: PathBuf) -> anyhow::Result<Vec<LeagueBen
         while (published + 1) * p.snapshot_every <= done {
             published += 1;
             let version = 2 * ((published * p.snapshot_every - 1) / p.versions_every) + 1;
-            let mut snap = trainer.snapshot(0, spac_core::PolicyVersion(version))?;
+            let mut snap =
+                trainer.snapshot(spac_core::Side::Zero, spac_core::PolicyVersion(version))?;
             // Distinct weights, as a learner's would be (identical ones share a hash, and
             // every snapshot would count as some replacement's winner).
             if let Some(b) = snap.layers.first_mut().and_then(|l| l.1.first_mut()) {

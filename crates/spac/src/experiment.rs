@@ -476,7 +476,7 @@ impl Experiment {
             let lead = recent.iter().map(|r| (r[1] - r[0]) as f64).sum::<f64>();
             let leader = usize::from(lead > 0.0);
             leaders.push(leader);
-            let snap = trainer.snapshot(leader, PolicyVersion(k as u64))?;
+            let snap = trainer.snapshot(spac_core::Side::BOTH[leader], PolicyVersion(k as u64))?;
             snap.save(&dir.join(format!("ckpt-{k}.safetensors")))?;
         }
         write_atomic(&dir.join("episodes.csv"), episodes.as_bytes())?;

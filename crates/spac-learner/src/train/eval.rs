@@ -36,7 +36,7 @@ impl TrainLoop {
         let every = eval_every(&self.cfg);
         self.next_eval = (steps / every + 1) * every;
         let side = self.leader;
-        let version = self.shared.board().versions[side];
+        let version = self.shared.board().versions[side.index()];
         match self
             .trainer
             .snapshot(side, spac_core::PolicyVersion(version))
@@ -44,7 +44,7 @@ impl TrainLoop {
             Ok(snapshot) => {
                 ev.submit(spac_model::EvalRequest {
                     env_steps: steps,
-                    side,
+                    side: side.index(),
                     snapshot,
                     episodes: self.cfg.eval.episodes,
                 });

@@ -53,13 +53,13 @@ impl Trainer for DdpgTrainer {
         self.inner.replace(winner, loser)
     }
 
-    fn snapshot(&self, side: usize, version: PolicyVersion) -> Result<PolicySnapshot> {
+    fn snapshot(&self, side: Side, version: PolicyVersion) -> Result<PolicySnapshot> {
         let d = self.inner.ddpg();
-        deterministic_snapshot(d.spec().name, &d.side(side).actor, version)
+        deterministic_snapshot(d.spec().name, &d.side(side.index()).actor, version)
     }
 
-    fn updates(&self, side: usize) -> u64 {
-        self.inner.ddpg().side(side).updates
+    fn updates(&self, side: Side) -> u64 {
+        self.inner.ddpg().side(side.index()).updates
     }
 
     fn env_steps(&self) -> u64 {

@@ -44,8 +44,8 @@ impl Trainer for PpoTrainer {
         self.inner.replace(winner, loser)
     }
 
-    fn snapshot(&self, side: usize, version: PolicyVersion) -> Result<PolicySnapshot> {
-        let s = self.inner.side(side)?;
+    fn snapshot(&self, side: Side, version: PolicyVersion) -> Result<PolicySnapshot> {
+        let s = self.inner.side(side.index())?;
         gaussian_snapshot(
             SelfPlayLearner::spec(&self.inner).name,
             &s.actor,
@@ -54,8 +54,8 @@ impl Trainer for PpoTrainer {
         )
     }
 
-    fn updates(&self, side: usize) -> u64 {
-        self.inner.side(side).map(|s| s.updates).unwrap_or(0)
+    fn updates(&self, side: Side) -> u64 {
+        self.inner.side(side.index()).map_or(0, |s| s.updates)
     }
 
     fn env_steps(&self) -> u64 {

@@ -117,13 +117,18 @@ fn ppo_trainer_takes_only_complete_rollouts_and_updates_on_each() {
     let mut torn = cols.clone();
     torn.obs.pop();
     assert!(matches!(t.ingest(&torn), Err(ModelError::Batch(_))));
-    let before = t.snapshot(0, PolicyVersion(0)).unwrap().content_hash();
+    let before = t
+        .snapshot(Side::Zero, PolicyVersion(0))
+        .unwrap()
+        .content_hash();
     let stats = t.ingest(&cols).unwrap().unwrap();
     assert!(stats.updates > 0 && stats.critic_loss.is_finite());
-    assert!(t.updates(0) > 0 && t.updates(1) > 0);
+    assert!(t.updates(Side::Zero) > 0 && t.updates(Side::One) > 0);
     assert_eq!(t.env_steps(), (envs * steps) as u64);
     assert_ne!(
-        t.snapshot(0, PolicyVersion(0)).unwrap().content_hash(),
+        t.snapshot(Side::Zero, PolicyVersion(0))
+            .unwrap()
+            .content_hash(),
         before
     );
     assert!(matches!(
@@ -149,11 +154,15 @@ fn ddpg_trainer_learns_from_segments_and_saves_and_loads() {
     t.save(dir.path()).unwrap();
     let mut u = new_trainer(Algo::SpacDdpg, &spec, &cfg, 99).unwrap();
     assert_ne!(
-        u.snapshot(1, PolicyVersion(1)).unwrap().content_hash(),
-        t.snapshot(1, PolicyVersion(1)).unwrap().content_hash()
+        u.snapshot(Side::One, PolicyVersion(1))
+            .unwrap()
+            .content_hash(),
+        t.snapshot(Side::One, PolicyVersion(1))
+            .unwrap()
+            .content_hash()
     );
     u.load(dir.path()).unwrap();
-    for side in 0..SIDES {
+    for side in Side::BOTH {
         assert_eq!(
             u.snapshot(side, PolicyVersion(1)).unwrap().content_hash(),
             t.snapshot(side, PolicyVersion(1)).unwrap().content_hash()
@@ -170,8 +179,8 @@ fn behavior_plays_snapshots_with_noise_or_sampling() {
     let cfg = AlgoConfig::default();
     let det = new_trainer(Algo::SpacDdpg, &spec, &cfg, 4).unwrap();
     let snaps = [
-        det.snapshot(0, PolicyVersion(3)).unwrap(),
-        det.snapshot(1, PolicyVersion(4)).unwrap(),
+        det.snapshot(Side::Zero, PolicyVersion(3)).unwrap(),
+        det.snapshot(Side::One, PolicyVersion(4)).unwrap(),
     ];
     let noise = NoiseConfig {
         kind: NoiseKind::Gaussian,
@@ -211,8 +220,8 @@ fn behavior_plays_snapshots_with_noise_or_sampling() {
     pcfg.ppo.init_log_std = -1.0;
     let sto = new_trainer(Algo::SpacPpo, &spec, &pcfg, 4).unwrap();
     let gs = [
-        sto.snapshot(0, PolicyVersion(1)).unwrap(),
-        sto.snapshot(1, PolicyVersion(1)).unwrap(),
+        sto.snapshot(Side::Zero, PolicyVersion(1)).unwrap(),
+        sto.snapshot(Side::One, PolicyVersion(1)).unwrap(),
     ];
     let mut g = Behavior::new(&spec, [&gs[0], &gs[1]], noise, 2).unwrap();
     assert!(g.is_stochastic());
@@ -229,12 +238,15 @@ fn behavior_plays_snapshots_with_noise_or_sampling() {
         assert!((lp[r] - want).abs() < 1e-5);
     }
     // A deterministic policy cannot replace a Gaussian one, nor a push policy a soccer one.
-    assert!(g.set_policy(0, &snaps[0]).is_err());
+    assert!(g.set_policy(Side::Zero, &snaps[0]).is_err());
     let push = new_trainer(Algo::Ddpg, &GameKind::Push.spec(), &cfg, 0).unwrap();
     assert!(
-        b.set_policy(0, &push.snapshot(0, PolicyVersion(9)).unwrap())
-            .is_err()
+        b.set_policy(
+            Side::Zero,
+            &push.snapshot(Side::Zero, PolicyVersion(9)).unwrap()
+        )
+        .is_err()
     );
-    b.set_policy(1, &snaps[0]).unwrap();
+    b.set_policy(Side::One, &snaps[0]).unwrap();
     assert_eq!(b.versions()[1], PolicyVersion(3));
 }

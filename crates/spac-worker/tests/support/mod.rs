@@ -38,9 +38,7 @@ pub fn wire_snapshot(
     let mut cfg = AlgoConfig::default();
     cfg.ddpg.replay_capacity = 1_000;
     let trainer = spac_model::new_trainer(algo, &spec, &cfg, seed).unwrap();
-    let snap = trainer
-        .snapshot(side.index(), PolicyVersion(version))
-        .unwrap();
+    let snap = trainer.snapshot(side, PolicyVersion(version)).unwrap();
     snapshot_to_wire(RUN, side, &snap, 0, 100 * version).unwrap()
 }
 
