@@ -42,7 +42,7 @@ fn train_runs_league_learner_and_two_workers_and_the_policy_beats_random() {
     let runs = dir.path().to_str().unwrap();
     // A deliberately broken learner (learning rate 0) next to the real one.
     let broken = dir.path().join("broken.toml");
-    let preset = spac::train::TrainConfig::load("push").unwrap();
+    let preset = spac_lab::TrainConfig::load("push").unwrap();
     let mut b = preset.clone();
     b.learner.model.ddpg.actor_adam.lr = 0.0;
     b.learner.model.ddpg.critic_adam.lr = 0.0;
@@ -125,7 +125,7 @@ fn train_runs_league_learner_and_two_workers_and_the_policy_beats_random() {
             stdout.contains("champion (side") && stdout.contains("vs scripted: margin"),
             "{stdout}"
         );
-        let tags: Vec<String> = spac::tensorboard::read_events(&tb[0].as_ref().unwrap().path())
+        let tags: Vec<String> = spac_lab::tensorboard::read_events(&tb[0].as_ref().unwrap().path())
             .unwrap()
             .into_iter()
             .filter_map(|e| e.summary)

@@ -24,10 +24,12 @@
 //! - [`HealthServer`]: health alone on a port (the worker's probes);
 //! - [`metrics`]: the Prometheus recorder, scrape hooks and the `/metrics` endpoint;
 //! - [`auth`]: tokens, the server layer, the client interceptor; [`tls`]: certificates;
-//! - [`connect`], [`Backoff`]: clients ([`Channel`]: a channel that sends the token).
+//! - [`connect`], [`Backoff`]: clients ([`Channel`]: a channel that sends the token);
+//! - [`process`]: a process's tokio [`runtime`] and the command-line clients' [`client_net`].
 
 pub mod auth;
 pub mod metrics;
+pub mod process;
 pub mod tls;
 
 use std::future::Future;
@@ -44,6 +46,7 @@ use tower_layer::{Identity, Stack};
 pub use auth::{
     ADMIN_TOKEN_ENV, Access, AuthConfig, AuthLayer, BearerToken, Refusals, Tokens, WORKER_TOKEN_ENV,
 };
+pub use process::{client_net, runtime};
 pub use tls::TlsConfig;
 pub use tonic_health::ServingStatus;
 pub use tonic_health::server::HealthReporter;

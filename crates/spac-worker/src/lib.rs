@@ -24,6 +24,7 @@
 //! - [`config`] — [`WorkerConfig`];
 //! - [`stats`] — [`WorkerStats`] (live counters) and [`WorkerReport`];
 //! - [`error`] — [`WorkerError`];
+//! - [`health`] — [`WorkerHealth`]: liveness and readiness on a health port of its own;
 //! - `stepper` — the stepping thread: a `spac_model::Collector` (the local loop's stepping path)
 //!   played by a `spac_model::Behavior`, each step appended to a transition batch;
 //! - `transport` — the transition stream with acks, resends and reconnects;
@@ -35,6 +36,7 @@
 
 pub mod config;
 pub mod error;
+pub mod health;
 mod metrics;
 mod policies;
 mod results;
@@ -54,6 +56,7 @@ use spac_rpc::Channel;
 
 pub use config::WorkerConfig;
 pub use error::WorkerError;
+pub use health::{WORKER_HEALTH, WorkerHealth};
 pub use stats::{WorkerReport, WorkerStats};
 
 use results::ResultQueue;

@@ -292,7 +292,7 @@ impl TrainThroughput {
 /// timed; then at least `min_time` of training is.
 pub fn train(game: GameKind, min_time: Duration, seed: u64) -> anyhow::Result<TrainThroughput> {
     use spac_model::{SelfPlay, SelfPlayConfig};
-    let cfg = crate::train::TrainConfig::for_game(game.name())?;
+    let cfg = spac_lab::TrainConfig::for_game(game.name())?;
     let spec = game.spec();
     let mut model = cfg.learner.model.clone();
     model.ddpg.update_threads = 1;

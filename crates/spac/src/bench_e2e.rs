@@ -32,8 +32,8 @@ use spac_model::ddpg::learner::DdpgLearner;
 use spac_model::{DdpgConfig, SelfPlayConfig};
 use tokio::net::TcpListener;
 
-use crate::train::TrainConfig;
 use sampler::{GROUPS, LEAGUE, sample};
+use spac_lab::TrainConfig;
 use threads::{SchedStat, cpu_since, cpu_us_per, split};
 
 /// What `spac bench e2e` runs.

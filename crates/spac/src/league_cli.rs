@@ -127,7 +127,7 @@ fn tournament(
     use spac_proto::v1::get_policy_request::Which;
     anyhow::ensure!(top >= 2, "--top must be at least 2");
     anyhow::ensure!(episodes >= 2, "--episodes must be at least 2");
-    let net = crate::roles::client_net();
+    let net = spac_rpc::client_net();
     let rt = crate::roles::runtime(1)?;
     let (mut c, mut entrants) = rt.block_on(async {
         // The best versions whose weights are stored: the ones a tournament can load.
@@ -313,7 +313,7 @@ async fn standings_of(
             .map_err(|e| explain(e, &a.addr, &run));
     };
     anyhow::ensure!(db.is_file(), "league database {} not found", db.display());
-    let (addr, tx, server) = crate::eval::local_league(db.clone()).await?;
+    let (addr, tx, server) = spac_lab::eval::local_league(db.clone()).await?;
     let s = spac_league::client::standings_page(&addr.to_string(), req, net).await;
     let _ = tx.send(());
     let _ = server.await;
@@ -354,7 +354,7 @@ pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
         );
         return tournament(&q.addr, &q.run_id()?, *top, *episodes, *seed, *dry_run);
     }
-    let net = crate::roles::client_net();
+    let net = spac_rpc::client_net();
     crate::roles::runtime(1)?.block_on(async move {
         match q {
             LeagueQuery::Standings(a) => {

@@ -1,4 +1,4 @@
-//! The `spac` binary: parses arguments and hands them to [`spac::cli::run`].
+//! The `spac` binary: parses arguments and hands them to [`spac::dispatch::run`].
 
 use clap::Parser;
 
@@ -13,7 +13,7 @@ fn main() -> std::process::ExitCode {
         default_sigpipe();
     }
     spac::logging::init(cli.log_format, cli.command.role());
-    match spac::cli::run(cli) {
+    match spac::dispatch::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use crate::plot::{Band, Figure, Panel, Series};
+use spac_lab::plot::{Band, Figure, Panel, Series};
 
 /// Metrics drawn when no `--metric` is given: what shows learning. The self-play returns
 /// (`mean_return_side0`) are zero-sum and reset at every replacement, so they are not among them.
@@ -278,7 +278,7 @@ pub fn plot(a: &PlotArgs) -> anyhow::Result<(PathBuf, PathBuf)> {
     }
     let runs: Vec<(String, Table)> = runs.into_iter().map(|(n, t, _)| (n, t)).collect();
     let fig = figure(&runs, &metrics, a.smooth);
-    crate::plot::draw(&fig, &png, &svg)?;
+    spac_lab::plot::draw(&fig, &png, &svg)?;
     Ok((png, svg))
 }
 

@@ -7,8 +7,7 @@ use std::path::Path;
 use anyhow::Context;
 use spac_env::render::{Filming, Recording, record_episodes};
 use spac_env::{GameKind, derive_seed};
-
-use crate::eval::PolicyRef;
+use spac_lab::eval::PolicyRef;
 
 /// Plays `filming.episodes` episodes of `game` with `players[s]` on side `s` (built-in players
 /// or trained policies) and writes them to `out`.

@@ -1,5 +1,5 @@
-//! [`ExperimentConfig`]: one paper figure as a TOML file, and the presets compiled into the
-//! binary (`deploy/configs/paper/fig*.toml`).
+//! [`ExperimentConfig`]: one paper figure as a TOML file, or one of the presets compiled into
+//! the binary ([`crate::presets`], [`Kind::Experiment`]: `deploy/configs/paper/fig*.toml`).
 
 use std::collections::BTreeSet;
 
@@ -7,6 +7,8 @@ use anyhow::Context;
 use spac_core::ReplacementConfig;
 use spac_env::GameKind;
 use spac_model::{Algo, AlgoConfig};
+
+use crate::presets::{self, Kind};
 
 /// One figure: arms (training configurations) run for every seed, and panels of series
 /// evaluated at evenly spaced checkpoints of those runs.
@@ -249,55 +251,10 @@ impl Opponent {
     }
 }
 
-/// Experiment presets compiled into the binary: `(name, TOML)`.
-pub const EXPERIMENTS: &[(&str, &str)] = &[
-    (
-        "fig3-push",
-        include_str!("../../../../deploy/configs/paper/fig3-push.toml"),
-    ),
-    (
-        "fig3-pong",
-        include_str!("../../../../deploy/configs/paper/fig3-pong.toml"),
-    ),
-    (
-        "fig3-tennis",
-        include_str!("../../../../deploy/configs/paper/fig3-tennis.toml"),
-    ),
-    (
-        "fig3-soccer",
-        include_str!("../../../../deploy/configs/paper/fig3-soccer.toml"),
-    ),
-    (
-        "fig4-tennis",
-        include_str!("../../../../deploy/configs/paper/fig4-tennis.toml"),
-    ),
-    (
-        "fig4-soccer",
-        include_str!("../../../../deploy/configs/paper/fig4-soccer.toml"),
-    ),
-    (
-        "fig5-pong",
-        include_str!("../../../../deploy/configs/paper/fig5-pong.toml"),
-    ),
-    (
-        "fig6-soccer",
-        include_str!("../../../../deploy/configs/paper/fig6-soccer.toml"),
-    ),
-];
-
 impl ExperimentConfig {
     /// A preset by name, or a TOML file by path; checked.
     pub fn load(what: &str) -> anyhow::Result<ExperimentConfig> {
-        let text = match EXPERIMENTS.iter().find(|(n, _)| *n == what) {
-            Some((_, t)) => (*t).to_string(),
-            None => std::fs::read_to_string(what).map_err(|e| {
-                let names: Vec<_> = EXPERIMENTS.iter().map(|(n, _)| *n).collect();
-                anyhow::anyhow!(
-                    "`{what}` is neither an experiment preset ({}) nor a readable file: {e}",
-                    names.join(", ")
-                )
-            })?,
-        };
+        let text = presets::text(Kind::Experiment, what, "an experiment preset")?;
         let c: ExperimentConfig =
             toml::from_str(&text).map_err(|e| anyhow::anyhow!("bad experiment `{what}`: {e}"))?;
         c.check()
@@ -455,116 +412,4 @@ impl ExperimentConfig {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn every_experiment_preset_parses_checks_and_has_a_quick_variant() {
-        for (name, _) in EXPERIMENTS {
-            let c = ExperimentConfig::load(name).unwrap();
-            assert_eq!(&c.name, name);
-            assert_eq!(c.seeds, 5, "{name}: the paper's five seeds");
-            assert_eq!(c.episodes, 50, "{name}: the paper's 50 PK episodes");
-            assert!(
-                c.evaluation.seeds >= 10 && !c.tuning().overlaps(&c.evaluation),
-                "{name}: at least 10 evaluation seeds, disjoint from the tuning seeds"
-            );
-            let q = c.clone().quick();
-            q.check().unwrap();
-            assert!(q.env_steps < c.env_steps && q.seeds <= c.seeds, "{name}");
-        }
-    }
-
-    #[test]
-    fn bad_experiments_are_refused_with_the_reason() {
-        let base = r#"
-            name = "x"
-            [[arms]]
-            name = "a"
-            algo = "ddpg"
-            [[panels]]
-            title = "p"
-            [[panels.series]]
-            arm = "a"
-            vs = "random"
-        "#;
-        let ok: ExperimentConfig = toml::from_str(base).unwrap();
-        ok.check().unwrap();
-        for (bad, why) in [
-            (
-                base.replace("vs = \"random\"", "vs = \"arm:b\""),
-                "no arm named `b`",
-            ),
-            (
-                base.replace("vs = \"random\"", "vs = \"best\""),
-                "is not `arm:NAME`",
-            ),
-            (
-                base.replace("name = \"a\"", "name = \"a b\""),
-                "must be non-empty",
-            ),
-            (
-                base.replace("algo = \"ddpg\"", "algo = \"ddpg\"\ngame = \"chess\""),
-                "chess",
-            ),
-        ] {
-            let c: ExperimentConfig = toml::from_str(&bad).unwrap();
-            let e = format!("{:#}", c.check().unwrap_err());
-            assert!(e.contains(why), "{e}");
-        }
-        assert!(toml::from_str::<ExperimentConfig>("seedz = 3").is_err());
-        // Evaluation seeds that reuse a tuning seed are refused when the preset is loaded.
-        let dir = tempfile::tempdir().unwrap();
-        let f = dir.path().join("overlap.toml");
-        std::fs::write(
-            &f,
-            format!("seeds = 5\n{base}\n[evaluation]\nfirst_seed = 4\nseeds = 10\n"),
-        )
-        .unwrap();
-        let e = format!(
-            "{:#}",
-            ExperimentConfig::load(f.to_str().unwrap()).unwrap_err()
-        );
-        assert!(e.contains("overlap the tuning seeds"), "{e}");
-        let c: ExperimentConfig = toml::from_str(base).unwrap();
-        assert!(c.on_evaluation_seeds().is_err(), "none declared");
-        assert!(ExperimentConfig::load("fig9-nothing").is_err());
-    }
-
-    #[test]
-    fn seed_ranges() {
-        let c = ExperimentConfig {
-            seeds: 3,
-            first_seed: 7,
-            evaluation: SeedRange {
-                first_seed: 100,
-                seeds: 10,
-            },
-            ..Default::default()
-        };
-        assert_eq!(c.seed_range(), 7..10);
-        let e = c.clone().on_evaluation_seeds().unwrap();
-        assert_eq!(e.seed_range(), 100..110);
-        let r = |first_seed, seeds| SeedRange { first_seed, seeds };
-        assert!(r(0, 5).overlaps(&r(4, 1)) && !r(0, 5).overlaps(&r(5, 10)));
-        assert!(
-            !r(0, 0).overlaps(&r(0, 5)),
-            "an empty range overlaps nothing"
-        );
-    }
-
-    #[test]
-    fn checkpoints_are_evenly_spaced_and_end_at_the_budget() {
-        let c = ExperimentConfig {
-            env_steps: 1000,
-            checkpoints: 4,
-            envs: 10,
-            ..Default::default()
-        };
-        let s: Vec<_> = (1..=4).map(|k| c.checkpoint_steps(k)).collect();
-        assert_eq!(s, [250, 500, 750, 1000]);
-        let c = ExperimentConfig { envs: 8, ..c };
-        let s: Vec<_> = (1..=4).map(|k| c.checkpoint_steps(k)).collect();
-        assert_eq!(s, [256, 504, 752, 1000]);
-    }
-}
+mod tests;

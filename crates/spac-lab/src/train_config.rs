@@ -1,9 +1,12 @@
-//! [`TrainConfig`]: one file describing a whole local run, and the presets compiled into the
-//! binary.
+//! [`TrainConfig`]: one file describing a whole local run (`spac train`), read from a game's
+//! preset ([`crate::presets`], [`Kind::Train`]) or a file; the same presets give the roles their
+//! defaults ([`TrainConfig::role_defaults`]).
 
 use std::path::PathBuf;
 
 use spac_model::Algo;
+
+use crate::presets::{self, Kind};
 
 /// A local training run: the run's identity and budget, and each role's configuration. The
 /// run-wide fields (run id, game, algorithm, seed, addresses, checkpoint directory) are copied
@@ -59,43 +62,10 @@ impl Default for TrainConfig {
     }
 }
 
-/// Presets compiled into the binary: `(name, TOML)`. The files live in `deploy/configs/paper/`.
-pub const PRESETS: &[(&str, &str)] = &[
-    (
-        "push",
-        include_str!("../../../../deploy/configs/paper/push.toml"),
-    ),
-    (
-        "pong",
-        include_str!("../../../../deploy/configs/paper/pong.toml"),
-    ),
-    (
-        "pong-coop",
-        include_str!("../../../../deploy/configs/paper/pong-coop.toml"),
-    ),
-    (
-        "tennis",
-        include_str!("../../../../deploy/configs/paper/tennis.toml"),
-    ),
-    (
-        "soccer",
-        include_str!("../../../../deploy/configs/paper/soccer.toml"),
-    ),
-];
-
 impl TrainConfig {
     /// A preset by name, or a TOML file by path.
     pub fn load(what: &str) -> anyhow::Result<TrainConfig> {
-        let text = match PRESETS.iter().find(|(n, _)| *n == what) {
-            Some((_, t)) => (*t).to_string(),
-            None => std::fs::read_to_string(what).map_err(|e| {
-                let names: Vec<_> = PRESETS.iter().map(|(n, _)| *n).collect();
-                anyhow::anyhow!(
-                    "`{what}` is neither a preset ({}) nor a readable file: {e}",
-                    names.join(", ")
-                )
-            })?,
-        };
+        let text = presets::text(Kind::Train, what, "a preset")?;
         toml::from_str(&text).map_err(|e| {
             // `worker = 2` for `workers = 2` is the typo a person makes: `[worker]` is the
             // workers' table, so TOML reports a type error or a duplicate key.
@@ -115,7 +85,7 @@ impl TrainConfig {
 
     /// The preset for a game (its paper configuration), or the defaults.
     pub fn for_game(game: &str) -> anyhow::Result<TrainConfig> {
-        if PRESETS.iter().any(|(n, _)| *n == game) {
+        if presets::find(Kind::Train, game).is_some() {
             TrainConfig::load(game)
         } else {
             Ok(TrainConfig {
@@ -123,6 +93,22 @@ impl TrainConfig {
                 ..TrainConfig::default()
             })
         }
+    }
+
+    /// What a role (`spac learner`, `spac worker`) starts from without a config file: its
+    /// game's `spac train` preset (the same hyper-parameters `spac train --game G` uses: one
+    /// source of per-game defaults), with the preset's game and algorithm filled in; `push`
+    /// when no game is named.
+    pub fn role_defaults(game: Option<&str>) -> anyhow::Result<TrainConfig> {
+        let game = game.unwrap_or("push");
+        let mut p = TrainConfig::for_game(game)?;
+        p.learner.game = p.game.clone();
+        p.learner.algo = p.algo;
+        p.worker.game = p
+            .game
+            .parse()
+            .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+        Ok(p)
     }
 }
 
@@ -132,9 +118,9 @@ mod tests {
 
     #[test]
     fn every_preset_parses_and_names_its_game() {
-        for (name, _) in PRESETS {
-            let c = TrainConfig::load(name).unwrap();
-            assert_eq!(&c.game, name);
+        for p in presets::of(Kind::Train) {
+            let c = TrainConfig::load(p.name).unwrap();
+            assert_eq!(c.game, p.name);
             let _: spac_env::GameKind = c.game.parse().unwrap();
             assert!(c.env_steps > 0 && c.workers > 0);
         }
@@ -153,7 +139,7 @@ mod tests {
 
     #[test]
     fn the_readme_configuration_example_parses() {
-        let readme = include_str!("../../../../README.md");
+        let readme = include_str!("../../../README.md");
         let start = readme.find("```toml\n").unwrap() + "```toml\n".len();
         let len = readme[start..].find("```").unwrap();
         let c: TrainConfig = toml::from_str(&readme[start..start + len]).unwrap();
@@ -166,7 +152,7 @@ mod tests {
 
     #[test]
     fn the_readme_security_example_parses_as_a_learner_config() {
-        let readme = include_str!("../../../../README.md");
+        let readme = include_str!("../../../README.md");
         let section = readme.find("### Security").unwrap();
         let start = section + readme[section..].find("```toml\n").unwrap() + "```toml\n".len();
         let len = readme[start..].find("```").unwrap();

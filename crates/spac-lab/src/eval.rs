@@ -1,0 +1,133 @@
+//! `spac pk` and `spac eval`: the paper's head-to-head ("PK") evaluation and its complementary
+//! evaluations (vs random, vs scripted, vs a well-trained policy).
+//!
+//! A policy is named by a [`PolicyRef`]: `random`, `scripted`, a policy snapshot file
+//! (`*.safetensors`), or a run directory (`runs/<id>`, its final `policies/side0.safetensors`;
+//! `runs/<id>:1` for side 1), or a snapshot stored in a league:
+//! `league://HOST:PORT/RUN/champion`, `.../RUN/side0` (latest of a side) or `.../RUN/v12`, or
+//! one stored in a run directory's own league database: `RUN:champion`, `RUN:side1`, `RUN:v12`
+//! (RUN a run directory or a run id under `runs/`).
+//!
+//! # Layout
+//! - [`policy`]: [`PolicyRef`], what names a policy, and loading it;
+//! - `league`: snapshots fetched from a league server or a run's own league database;
+//! - [`report`]: a series' report as a table or JSON.
+//!
+//! The series themselves ([`pk`], [`pairs`]) are here.
+
+mod league;
+pub mod policy;
+pub mod report;
+
+use anyhow::Context;
+use spac_env::{GameKind, PkReport, head_to_head, pk_report};
+
+pub use league::{LEAGUE_TOKEN_FILE, local_league};
+pub use policy::PolicyRef;
+pub use report::{format, format_pairs, json};
+
+/// The game of a series: `--game`, else the first snapshot's game; snapshots must agree.
+pub fn resolve_game(game: Option<GameKind>, refs: &[&PolicyRef]) -> anyhow::Result<GameKind> {
+    let mut found = game;
+    for r in refs {
+        if let Some(g) = r.game()? {
+            match found {
+                None => found = Some(g),
+                Some(f) if f != g => {
+                    anyhow::bail!("{} is a {g} policy, but the series is {f}", r.label())
+                }
+                _ => {}
+            }
+        }
+    }
+    found.context("name the game with --game (no policy file to take it from)")
+}
+
+/// Plays `episodes` PK episodes of A against B (A on each side half the time).
+pub fn pk(
+    game: GameKind,
+    a: &PolicyRef,
+    b: &PolicyRef,
+    episodes: usize,
+    seed: u64,
+    draw_margin: f64,
+) -> anyhow::Result<PkReport> {
+    anyhow::ensure!(episodes >= 2, "--episodes must be at least 2");
+    let mut pa = a.load(game, spac_env::derive_seed(seed, 0xa, 0))?;
+    let mut pb = b.load(game, spac_env::derive_seed(seed, 0xb, 0))?;
+    let mut g = game.make();
+    let m = head_to_head(&mut *g, &mut *pa, &mut *pb, episodes, seed)?;
+    Ok(pk_report(&m, draw_margin))
+}
+
+/// One pair of a cooperative game (both paddles on the same team): its rally.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PairStats {
+    /// `A + A`, `B + B` or `A + B`, with the policies' labels.
+    pub pair: String,
+    /// Episodes played.
+    pub episodes: usize,
+    /// Paddle bounces per episode.
+    pub bounces: f64,
+    /// Misses per episode (each ends a rally; the ball is served again).
+    pub misses: f64,
+    /// Bounces per rally: per episode bounces / (misses + 1) (a rally runs from a serve to a
+    /// miss or the episode's end), averaged over the episodes, with its 95% CI.
+    pub rally: f64,
+    /// Half-width of the 95% CI of `rally`.
+    pub rally_ci95: f64,
+}
+
+/// A cooperative game's evaluation: A with itself, B with itself, and A with B (A on each
+/// paddle half the time). Wins and margins mean nothing between partners; the rally does.
+pub fn pairs(
+    game: GameKind,
+    a: &PolicyRef,
+    b: &PolicyRef,
+    episodes: usize,
+    seed: u64,
+) -> anyhow::Result<Vec<PairStats>> {
+    anyhow::ensure!(episodes >= 2, "--episodes must be at least 2");
+    let mut out = Vec::with_capacity(3);
+    for (k, (x, y)) in [(a, a), (b, b), (a, b)].into_iter().enumerate() {
+        let k = k as u64;
+        let mut px = x.load(game, spac_env::derive_seed(seed, 0xa0 + k, 0))?;
+        let mut py = y.load(game, spac_env::derive_seed(seed, 0xb0 + k, 0))?;
+        let mut g = game.make();
+        // The same episode seeds for every pair: the pairs differ only in who plays.
+        let m = head_to_head(&mut *g, &mut *px, &mut *py, episodes, seed)?;
+        let n = m.events.len().max(1) as f64;
+        let per = |f: &dyn Fn(&spac_env::Events) -> f64| m.events.iter().map(f).sum::<f64>() / n;
+        let misses = |e: &spac_env::Events| f64::from(e.misses[0] + e.misses[1]);
+        let rallies: Vec<f64> = m
+            .events
+            .iter()
+            .map(|e| f64::from(e.paddle_bounces()) / (misses(e) + 1.0))
+            .collect();
+        let (rally, rally_ci95) = mean_ci95(&rallies);
+        let name = |p: &PolicyRef| p.label();
+        out.push(PairStats {
+            pair: format!("{} + {}", name(x), name(y)),
+            episodes: m.events.len(),
+            bounces: per(&|e| f64::from(e.paddle_bounces())),
+            misses: per(&misses),
+            rally,
+            rally_ci95,
+        });
+    }
+    Ok(out)
+}
+
+/// Mean and 95% CI half-width (normal approximation) of `xs`.
+fn mean_ci95(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    if xs.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = xs.iter().sum::<f64>() / n;
+    if xs.len() < 2 {
+        return (mean, f64::NAN);
+    }
+    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, 1.96 * (var / n).sqrt())
+}

@@ -1,0 +1,120 @@
+//! A series' report for people (a table) and for programs (one JSON object).
+
+use spac_env::{GameKind, PkReport};
+
+use super::PairStats;
+use super::PolicyRef;
+
+/// The pairs as text: one row per pair, then A's pair against B's.
+pub fn format_pairs(game: GameKind, r: &[PairStats]) -> String {
+    let w = r
+        .iter()
+        .map(|p| p.pair.chars().count())
+        .max()
+        .unwrap_or(4)
+        .max(4);
+    let episodes = r.first().map_or(0, |p| p.episodes);
+    let mut out = format!(
+        "{game}: cooperative, the two paddles are partners; {episodes} episodes per pair\n\
+         {:<w$} {:>20} {:>15} {:>14}\n",
+        "pair", "bounces per rally", "bounces/episode", "misses/episode"
+    );
+    for p in r {
+        out += &format!(
+            "{:<w$} {:>11.2} ± {:<6.2} {:>15.2} {:>14.2}\n",
+            p.pair, p.rally, p.rally_ci95, p.bounces, p.misses
+        );
+    }
+    if let [aa, bb, ..] = r {
+        let d = aa.rally - bb.rally;
+        let ci = (aa.rally_ci95.powi(2) + bb.rally_ci95.powi(2)).sqrt();
+        out += &format!(
+            "{} - {}: {d:+.2} ± {ci:.2} bounces per rally ({})\n",
+            aa.pair,
+            bb.pair,
+            if d - ci > 0.0 {
+                "the first pair rallies significantly longer"
+            } else if d + ci < 0.0 {
+                "the second pair rallies significantly longer"
+            } else {
+                "not significant"
+            }
+        );
+    }
+    out
+}
+
+/// The report as text.
+pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> String {
+    // The name column fits the longest label, so long paths do not push the numbers about.
+    let w = a
+        .label()
+        .chars()
+        .count()
+        .max(b.label().chars().count())
+        .max(6);
+    let side = |name: &str, s: &spac_env::PkSide| {
+        format!(
+            "{name:<w$} {:+9.3} ± {:<7.3} {:>4} {:>5} {:>6} {:>7.2} {:>7.2}\n",
+            s.mean, s.ci95, s.wins, s.draws, s.losses, s.hits, s.scores
+        )
+    };
+    let mut out = format!(
+        "{game}: {} episodes, each policy on each side half the time\n{:<w$} {:>21} {:>4} {:>5} {:>6} {:>7} {:>7}\n",
+        r.a.episodes, "policy", "mean return ± 95% CI", "wins", "draws", "losses", "hits", "scores"
+    );
+    out += &side(&a.label(), &r.a);
+    out += &side(&b.label(), &r.b);
+    let touches = match game {
+        GameKind::Pong | GameKind::PongCoop => Some("paddle bounces"),
+        GameKind::Tennis => Some("racket hits"),
+        GameKind::Soccer => Some("ball touches"),
+        GameKind::Push => None,
+    };
+    out += &format!(
+        "margin A - B: {:+.3} ± {:.3} ({}){}\n",
+        r.margin,
+        r.margin_ci95,
+        if r.a_significantly_better() {
+            "A significantly better"
+        } else if r.margin + r.margin_ci95 < 0.0 {
+            "B significantly better"
+        } else {
+            "not significant"
+        },
+        touches.map_or_else(String::new, |t| format!(
+            "; {t} per episode: {:.2}",
+            r.paddle_bounces
+        ))
+    );
+    if game == GameKind::PongCoop {
+        // Partners: each side's `scores` are the other's misses.
+        let misses = r.a.scores + r.b.scores;
+        out += &format!(
+            "cooperative: the two play as partners, so the margin between them says little; the \
+             pair: {:.2} bounces and {misses:.2} misses per episode, {:.2} bounces per rally\n",
+            r.paddle_bounces,
+            r.paddle_bounces / (misses + 1.0)
+        );
+    }
+    out
+}
+
+/// The report as one JSON object.
+pub fn json(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> serde_json::Value {
+    let side = |label: String, s: &spac_env::PkSide| {
+        serde_json::json!({
+            "policy": label, "mean": s.mean, "ci95": s.ci95, "wins": s.wins, "draws": s.draws,
+            "losses": s.losses, "episodes": s.episodes,
+            "metrics": { "hits": s.hits, "scores": s.scores },
+        })
+    };
+    serde_json::json!({
+        "game": game.name(),
+        "a": side(a.label(), &r.a),
+        "b": side(b.label(), &r.b),
+        "margin": r.margin,
+        "margin_ci95": r.margin_ci95,
+        "metrics": { "paddle_bounces": r.paddle_bounces },
+    })
+}

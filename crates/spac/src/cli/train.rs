@@ -1,0 +1,99 @@
+//! `spac train` and `spac experiment`: a whole run on this machine, and one of the paper's
+//! figures.
+
+use std::path::PathBuf;
+
+use super::parse_count;
+
+/// Arguments of `spac train`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// A preset name (push, pong, pong-coop, tennis, soccer) or a TOML file; default: the
+    /// preset of `--game` (push).
+    #[arg(long)]
+    pub config: Option<String>,
+    /// Game (picks its preset when no --config is given).
+    #[arg(long)]
+    pub game: Option<String>,
+    /// Algorithm: ddpg, spac-ddpg, spac-ddpg-obs, ppo, spac-ppo, spac-ppo-obs.
+    #[arg(long)]
+    pub algo: Option<spac_model::Algo>,
+    /// Worker processes.
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Environment steps over all workers (`60000`, `60_000`, `60k`, `2M`).
+    #[arg(long, value_parser = parse_count, allow_negative_numbers = true)]
+    pub env_steps: Option<u64>,
+    /// Run seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Run id (default: generated).
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Directory of run directories.
+    #[arg(long)]
+    pub runs_dir: Option<PathBuf>,
+    /// Continue the run with this id or directory (its config, checkpoints and league
+    /// database); `--env-steps` raises its budget.
+    #[arg(long)]
+    pub resume: Option<String>,
+    /// Start over even if the run id exists: the old run directory is moved aside to
+    /// `<id>.old-<unix seconds>`, never deleted.
+    #[arg(long, conflicts_with = "resume")]
+    pub force: bool,
+    /// No progress bar (periodic log lines instead).
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+/// `spac experiment` arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ExperimentArgs {
+    /// A preset (`fig3-push`, `fig3-pong`, `fig3-tennis`, `fig3-soccer`, `fig4-tennis`,
+    /// `fig4-soccer`, `fig5-pong`, `fig6-soccer`) or a TOML file.
+    pub config: String,
+    /// Output directory (default `experiments/<name>`, `experiments/<name>-quick` with
+    /// `--quick`). An existing one is resumed.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// The preset's small variant: fewer seeds, steps and episodes (a few minutes).
+    #[arg(long)]
+    pub quick: bool,
+    /// Parallel training runs and evaluations (default: the machine's cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Override the number of seeds.
+    #[arg(long)]
+    pub seeds: Option<u64>,
+    /// Run seeds `S..S+seeds` instead of the preset's tuning seeds (default directory
+    /// `experiments/<name>-seed<S>`).
+    #[arg(long, value_name = "S", conflicts_with = "evaluation")]
+    pub first_seed: Option<u64>,
+    /// Run on the preset's declared evaluation seeds (`[evaluation]`, disjoint from the tuning
+    /// seeds; default directory `experiments/<name>-eval`).
+    #[arg(long)]
+    pub evaluation: bool,
+    /// Override the environment steps of every training run.
+    #[arg(long, value_parser = parse_count, allow_negative_numbers = true)]
+    pub env_steps: Option<u64>,
+    /// No progress bars.
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+impl ExperimentArgs {
+    /// What [`spac_lab::experiment::run`] is asked to do.
+    pub fn to_options(&self) -> spac_lab::experiment::Options {
+        spac_lab::experiment::Options {
+            config: self.config.clone(),
+            out: self.out.clone(),
+            quick: self.quick,
+            jobs: self.jobs,
+            seeds: self.seeds,
+            first_seed: self.first_seed,
+            evaluation: self.evaluation,
+            env_steps: self.env_steps,
+            progress: !self.no_progress,
+        }
+    }
+}

@@ -1,0 +1,234 @@
+//! Runs a parsed command: each subcommand handed to the module (or library) that does it.
+//! Nothing imports this module but the crate root, so it may use every other one.
+
+use std::time::Duration;
+
+use spac_env::GameKind;
+use spac_lab::eval::PolicyRef;
+
+use crate::cli::{BenchWhat, Cli, Command, PkOpts};
+
+/// Runs the parsed command.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Train(a) => {
+            crate::train::train(a)?;
+        }
+        Command::League(l) => match l.query {
+            None => crate::roles::league(l.serve)?,
+            Some(q) => crate::league_cli::query(q)?,
+        },
+        Command::Learner(a) => crate::roles::learner(a)?,
+        Command::Worker(a) => crate::roles::worker(a)?,
+        Command::Pk(a) => pk_command(&a.a, &a.b, &a.opts)?,
+        Command::Eval(a) => pk_command(&a.policy, &a.vs, &a.opts)?,
+        Command::Render(a) => {
+            if let Some(f) = &a.league_token_file {
+                let _ = spac_lab::eval::LEAGUE_TOKEN_FILE.set(f.clone());
+            }
+            let (blue, red): (PolicyRef, PolicyRef) = match &a.policy {
+                Some(p) => (p.parse()?, a.vs.as_deref().unwrap_or("random").parse()?),
+                None => (a.blue.parse()?, a.red.parse()?),
+            };
+            let any_file = [&blue, &red]
+                .iter()
+                .any(|p| matches!(p, PolicyRef::File(_)));
+            let game = match a.game {
+                None if !any_file => GameKind::Pong,
+                g => spac_lab::eval::resolve_game(g, &[&blue, &red])?,
+            };
+            let filming = spac_env::render::Filming {
+                size: (a.width, a.height),
+                episodes: a.episodes as usize,
+                fps: a.fps,
+            };
+            let r = crate::render::render(game, [&blue, &red], a.seed, &a.out, filming)?;
+            let mut total = spac_env::EpisodeSummary::default();
+            for s in &r.episodes {
+                total.length += s.length;
+                total.returns[0] += s.returns[0];
+                total.returns[1] += s.returns[1];
+                total.events += s.events;
+            }
+            let e = &total.events;
+            let n = r.episodes.len();
+            let what = if n == 1 {
+                format!("{game} ({} steps)", total.length)
+            } else {
+                format!("{n} episodes of {game} ({} steps)", total.length)
+            };
+            println!(
+                "rendered {what} to {}: {} frames at {:.0} fps, {:.1} s; returns blue {:.3}, red {:.3}; \
+                 score {}-{}, ball touches {}/{}, misses {}/{} (blue/red)",
+                a.out.display(),
+                r.frames,
+                r.fps,
+                r.seconds,
+                total.returns[0],
+                total.returns[1],
+                e.scores[0],
+                e.scores[1],
+                e.hits[0],
+                e.hits[1],
+                e.misses[0],
+                e.misses[1]
+            );
+        }
+        Command::Plot(a) => {
+            let (png, svg) = crate::plot_cli::plot(&a)?;
+            println!("wrote {}", png.display());
+            println!("wrote {}", svg.display());
+        }
+        Command::Experiment(a) => {
+            let o = spac_lab::experiment::run(&a.to_options())?;
+            print!("{}", o.summary);
+            println!(
+                "{}: {} training runs and {} evaluations done now; wrote results.csv, figure.csv, \
+                 summary.md, figure.png and figure.svg",
+                o.dir.display(),
+                o.runs_trained,
+                o.evaluations_done
+            );
+        }
+        Command::Games => {
+            println!("game       players obs state action max_steps dt");
+            for k in GameKind::ALL {
+                let s = k.spec();
+                println!(
+                    "{:<10} {:>7} {:>3} {:>5} {:>6} {:>9} {}",
+                    k.name(),
+                    s.players,
+                    s.obs_dim,
+                    s.state_dim(),
+                    s.action_dim,
+                    s.max_steps,
+                    s.dt
+                );
+            }
+        }
+        Command::Bench { what } => match what {
+            BenchWhat::Games {
+                games,
+                envs,
+                seconds,
+                seed,
+            } => {
+                anyhow::ensure!(envs > 0, "--envs must be at least 1");
+                let (games, time) = bench_games(games, seconds)?;
+                for g in games {
+                    println!("{}", crate::bench::games(g, envs, time, seed)?.line());
+                }
+            }
+            BenchWhat::Train {
+                games,
+                seconds,
+                seed,
+            } => {
+                let (games, time) = bench_games(games, seconds)?;
+                for g in games {
+                    println!("{}", crate::bench::train(g, time, seed)?.line());
+                }
+            }
+            BenchWhat::Model { batches, updates } => {
+                anyhow::ensure!(updates >= 2, "--updates must be at least 2");
+                for b in batches {
+                    anyhow::ensure!(b > 0, "--batch must be at least 1");
+                    let t = crate::bench::model_updates(b, updates, (updates / 10).max(1))?;
+                    println!(
+                        "bench model algo=spac-ddpg batch={} us_per_update={:.1} us_p10={:.1} us_p90={:.1} two_sides_us={:.1} pair_us={:.1}",
+                        t.batch, t.one_side_us, t.p10_p90.0, t.p10_p90.1, t.two_sides_us, t.pair_us
+                    );
+                }
+                for b in [32usize, 256, 1024] {
+                    let us = crate::bench::ppo_update(b, 128, 3)?;
+                    println!(
+                        "bench model algo=spac-ppo minibatch={b} us_per_minibatch_step={us:.1}"
+                    );
+                }
+                let (candle, fast) = crate::bench::actor_b1(20_000)?;
+                println!("bench model actor_b1_us={fast:.2} candle_actor_b1_us={candle:.2}");
+            }
+            BenchWhat::E2e {
+                env_steps,
+                workers,
+                envs,
+                seed,
+                scrape_ms,
+            } => crate::bench_e2e::e2e_command(&crate::bench_e2e::E2eParams {
+                env_steps,
+                workers,
+                envs,
+                seed,
+                scrape_ms,
+            })?,
+            BenchWhat::League {
+                episodes,
+                clients,
+                versions_every,
+                snapshot_every,
+                report_every,
+                dir,
+            } => {
+                crate::bench_league::league_command(&crate::bench_league::LeagueBenchParams {
+                    episodes,
+                    clients,
+                    versions_every,
+                    snapshot_every,
+                    report_every,
+                    dir,
+                })?;
+            }
+            BenchWhat::Transport {
+                batch_transitions,
+                seconds,
+                window,
+            } => {
+                crate::bench_e2e::transport::transport_command(&batch_transitions, seconds, window)?
+            }
+        },
+    }
+    Ok(())
+}
+
+fn pk_command(a: &str, b: &str, o: &PkOpts) -> anyhow::Result<()> {
+    if let Some(f) = &o.league_token_file {
+        let _ = spac_lab::eval::LEAGUE_TOKEN_FILE.set(f.clone());
+    }
+    let (a, b): (PolicyRef, PolicyRef) = (a.parse()?, b.parse()?);
+    let game = spac_lab::eval::resolve_game(o.game, &[&a, &b])?;
+    anyhow::ensure!(o.draw_margin >= 0.0, "--draw-margin must be at least 0");
+    if game == GameKind::PongCoop {
+        // Partners, not opponents: compare the pairs each policy makes.
+        let r = spac_lab::eval::pairs(game, &a, &b, o.episodes, o.seed)?;
+        if o.json {
+            println!(
+                "{}",
+                serde_json::json!({ "game": game.name(), "cooperative": true, "pairs": r })
+            );
+        } else {
+            print!("{}", spac_lab::eval::format_pairs(game, &r));
+        }
+        return Ok(());
+    }
+    let r = spac_lab::eval::pk(game, &a, &b, o.episodes, o.seed, o.draw_margin)?;
+    if o.json {
+        println!("{}", spac_lab::eval::json(game, &a, &b, &r));
+    } else {
+        print!("{}", spac_lab::eval::format(game, &a, &b, &r));
+    }
+    Ok(())
+}
+
+/// The games a `spac bench` command measures (all when none is named) and its checked time.
+fn bench_games(games: Vec<GameKind>, seconds: f64) -> anyhow::Result<(Vec<GameKind>, Duration)> {
+    anyhow::ensure!(
+        seconds.is_finite() && seconds > 0.0,
+        "--seconds must be a positive number"
+    );
+    let games = if games.is_empty() {
+        GameKind::ALL.to_vec()
+    } else {
+        games
+    };
+    Ok((games, Duration::from_secs_f64(seconds)))
+}

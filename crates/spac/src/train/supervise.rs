@@ -1,0 +1,403 @@
+//! The run itself: league, learner and workers started in order, then followed until the
+//! budget is played (or Ctrl-C): progress and metrics, the periodic evaluations, and at the end
+//! the final policies, their evaluation and the summary.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use spac_lab::TrainConfig;
+use spac_proto::v1;
+
+use super::TrainSummary;
+use super::evaluate::{Best, champion_side, fetch_policy, leader, wait_for};
+use super::metrics::Metrics;
+use super::role::{Role, crash_report, write_toml};
+
+/// The two final policies of a cooperative run playing together: bounces and misses per
+/// episode, and bounces per rally (a rally runs from a serve to a miss or the episode's end).
+fn pair_rally(
+    a: &spac_core::PolicySnapshot,
+    b: &spac_core::PolicySnapshot,
+    episodes: usize,
+    seed: u64,
+) -> anyhow::Result<String> {
+    let mut pa = spac_model::inference::FastActor::from_snapshot(a)?;
+    let mut pb = spac_model::inference::FastActor::from_snapshot(b)?;
+    let mut g = spac_env::GameKind::PongCoop.make();
+    let m = spac_env::head_to_head(&mut *g, &mut pa, &mut pb, episodes, seed)?;
+    let n = m.events.len().max(1) as f64;
+    let bounces = m
+        .events
+        .iter()
+        .map(|e| f64::from(e.paddle_bounces()))
+        .sum::<f64>()
+        / n;
+    let misses = m
+        .events
+        .iter()
+        .map(|e| f64::from(e.misses[0] + e.misses[1]))
+        .sum::<f64>()
+        / n;
+    Ok(format!(
+        "pair (side 0 with side 1), {episodes} episodes: {bounces:.2} bounces and {misses:.2} \
+         misses per episode, {:.2} bounces per rally (the scripted pair: about 6.4 and no \
+         misses; a random pair: about 0.4 per rally)",
+        bounces / (misses + 1.0)
+    ))
+}
+
+/// Runs the whole tree of processes for `cfg` in `dir`.
+pub(super) async fn run(
+    cfg: TrainConfig,
+    dir: PathBuf,
+    no_progress: bool,
+) -> anyhow::Result<TrainSummary> {
+    let logs = dir.join("logs");
+    let s = |p: PathBuf| p.display().to_string();
+    write_toml(&dir.join("league.toml"), &cfg.league)?;
+    let (mut league, league_addr) = Role::spawn(
+        "league",
+        &[
+            "league".into(),
+            "--config".into(),
+            s(dir.join("league.toml")),
+            "--addr".into(),
+            "127.0.0.1:0".into(),
+            "--exit-on-stdin-eof".into(),
+        ],
+        &logs,
+    )
+    .await?;
+    let league_addr = league_addr.context("league address")?;
+    let mut lcfg = cfg.learner.clone();
+    lcfg.league = Some(league_addr.clone());
+    write_toml(&dir.join("learner.toml"), &lcfg)?;
+    let (mut learner, learner_addr) = Role::spawn(
+        "learner",
+        &[
+            "learner".into(),
+            "--config".into(),
+            s(dir.join("learner.toml")),
+            "--addr".into(),
+            "127.0.0.1:0".into(),
+            "--exit-on-stdin-eof".into(),
+        ],
+        &logs,
+    )
+    .await?;
+    let learner_addr = learner_addr.context("learner address")?;
+    let net = cfg.learner.net.clone();
+    let mut lc =
+        v1::learner_client::LearnerClient::new(spac_rpc::connect(&learner_addr, &net).await?)
+            .max_decoding_message_size(net.max_message_bytes);
+    let status = lc
+        .status(v1::LearnerStatusRequest {
+            run_id: cfg.run_id.clone(),
+        })
+        .await?
+        .into_inner();
+    let start_steps = status.env_steps;
+    let remaining = cfg.env_steps.saturating_sub(start_steps);
+    let mut workers = Vec::new();
+    for i in 0..cfg.workers {
+        let mut w = cfg.worker.clone();
+        w.learner = learner_addr.clone();
+        w.league = Some(league_addr.clone());
+        w.seed = cfg
+            .seed
+            .wrapping_add(1 + i as u64)
+            .wrapping_add(start_steps);
+        let share =
+            remaining / cfg.workers as u64 + u64::from((i as u64) < remaining % cfg.workers as u64);
+        w.env_steps = share.max(1);
+        // One fixed health or metrics port in the run file would clash between workers: worker
+        // i gets port + i (port 0 stays 0: any free port).
+        for addr in [&mut w.net.health_addr, &mut w.net.metrics_addr]
+            .into_iter()
+            .flatten()
+        {
+            if addr.port() != 0 {
+                addr.set_port(addr.port().saturating_add(i as u16));
+            }
+        }
+        let name = format!("worker-{i}");
+        write_toml(&dir.join(format!("{name}.toml")), &w)?;
+        let (role, _) = Role::spawn(
+            &name,
+            &[
+                "worker".into(),
+                "--config".into(),
+                s(dir.join(format!("{name}.toml"))),
+                "--exit-on-stdin-eof".into(),
+            ],
+            &logs,
+        )
+        .await?;
+        workers.push(role);
+    }
+    let mut league_client =
+        v1::league_client::LeagueClient::new(spac_rpc::connect(&league_addr, &net).await?);
+    let mut metrics = Metrics::create(&dir, cfg.env_steps, start_steps, no_progress)?;
+    let game: spac_env::GameKind = cfg
+        .game
+        .parse()
+        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+    let mut evaluator =
+        spac_model::Evaluator::spawn(game, spac_env::derive_seed(cfg.seed, 0xe7a1, 0))?;
+    let mut best = Best::open(&dir.join("policies"))?;
+    let every = cfg.eval.interval(cfg.env_steps);
+    let mut next_eval = (start_steps / every + 1) * every;
+    let started = Instant::now();
+    let mut interrupted = false;
+    let mut last_row = Instant::now() - Duration::from_secs(3600);
+    let ctrl_c = tokio::signal::ctrl_c();
+    tokio::pin!(ctrl_c);
+    let rpc_wait = Duration::from_secs(5);
+    loop {
+        // A process that died is noticed at once: the others are stopped in order and the
+        // user is told which one, how, and what its log said last.
+        let mut crashed = None;
+        for role in [&mut league, &mut learner] {
+            if let Some(status) = role.exited() {
+                crashed = Some((role.name.clone(), status));
+            }
+        }
+        let mut running = 0;
+        for w in &mut workers {
+            match w.exited() {
+                None => running += 1,
+                Some(status) if !status.success() => crashed = Some((w.name.clone(), status)),
+                Some(_) => {}
+            }
+        }
+        if let Some((role, status)) = crashed {
+            metrics.finish();
+            for w in workers {
+                w.stop(Duration::from_secs(5)).await;
+            }
+            learner.stop(Duration::from_secs(30)).await;
+            league.stop(Duration::from_secs(10)).await;
+            return Err(crash_report(&logs, &role, status));
+        }
+        let st = tokio::time::timeout(
+            rpc_wait,
+            lc.status(v1::LearnerStatusRequest {
+                run_id: cfg.run_id.clone(),
+            }),
+        )
+        .await
+        .ok()
+        .and_then(|r| r.ok())
+        .map(|r| r.into_inner());
+        let standings = tokio::time::timeout(
+            rpc_wait,
+            league_client.standings(v1::StandingsRequest {
+                run_id: cfg.run_id.clone(),
+                ..Default::default()
+            }),
+        )
+        .await
+        .ok()
+        .and_then(|r| r.ok())
+        .map(|r| r.into_inner());
+        if let Some(r) = evaluator.poll() {
+            match r {
+                Ok(e) => {
+                    if best.observe(&e)? {
+                        tracing::info!(
+                            env_steps = e.env_steps,
+                            side = e.side,
+                            version = e.version,
+                            vs_scripted = e.vs_scripted.margin,
+                            "new best policy against scripted"
+                        );
+                    }
+                    metrics.evaluation(e)?
+                }
+                Err(e) => tracing::warn!(error = %e, "evaluation failed"),
+            }
+        }
+        if let Some(st) = &st
+            && cfg.eval.enabled
+            && st.env_steps >= next_eval
+            && !evaluator.is_busy()
+        {
+            next_eval = (st.env_steps / every + 1) * every;
+            let side = leader(standings.as_ref());
+            match fetch_policy(&mut lc, &cfg.run_id, side).await {
+                Ok(snapshot) => {
+                    best.submit(
+                        &mut evaluator,
+                        spac_model::EvalRequest {
+                            env_steps: st.env_steps,
+                            side,
+                            snapshot,
+                            episodes: cfg.eval.episodes,
+                        },
+                    );
+                }
+                Err(e) => tracing::warn!(error = %e, "cannot fetch the policy to evaluate"),
+            }
+        }
+        let row_due = last_row.elapsed().as_secs_f64() >= cfg.metrics_every_s;
+        metrics.update(st.as_ref(), standings.as_ref(), started.elapsed(), row_due)?;
+        if row_due {
+            last_row = Instant::now();
+        }
+        if running == 0 || interrupted {
+            break;
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(Duration::from_millis(250)) => {}
+            _ = &mut ctrl_c => {
+                interrupted = true;
+                metrics.note(
+                    "Ctrl-C: stopping in order (final policies, evaluation, summary); \
+                     Ctrl-C again stops at once",
+                );
+                tokio::spawn(async {
+                    if tokio::signal::ctrl_c().await.is_ok() {
+                        eprintln!(
+                            "second Ctrl-C: stopped at once; the children stop as their input \
+                             closes, the checkpoints written so far are kept"
+                        );
+                        std::process::exit(130);
+                    }
+                });
+            }
+        }
+    }
+    for w in workers {
+        w.stop(Duration::from_secs(10)).await;
+    }
+    // Final policies, before the learner goes.
+    let pol = dir.join("policies");
+    std::fs::create_dir_all(&pol)?;
+    let mut finals = [None, None];
+    for (side, slot) in finals.iter_mut().enumerate() {
+        match fetch_policy(&mut lc, &cfg.run_id, side).await {
+            Ok(snap) => {
+                snap.save(&pol.join(format!("side{side}.safetensors")))?;
+                *slot = Some(snap);
+            }
+            Err(e) => tracing::warn!(side, error = %e, "cannot fetch the final policy"),
+        }
+    }
+    let st = lc
+        .status(v1::LearnerStatusRequest {
+            run_id: cfg.run_id.clone(),
+        })
+        .await?
+        .into_inner();
+    learner.stop(Duration::from_secs(120)).await;
+    let standings = league_client
+        .standings(v1::StandingsRequest {
+            run_id: cfg.run_id.clone(),
+            ..Default::default()
+        })
+        .await?
+        .into_inner();
+    league.stop(Duration::from_secs(30)).await;
+    // The final evaluation of the leading side, from the snapshot fetched above, on the
+    // evaluation thread (CPU work stays off the runtime); first the periodic one still running.
+    if let Some(e) = wait_for(&mut evaluator).await {
+        best.observe(&e)?;
+        metrics.evaluation(e)?;
+        // Its row, before the final evaluation replaces it.
+        metrics.update(Some(&st), Some(&standings), started.elapsed(), false)?;
+    }
+    // Cooperative pong: the pair's rally is what the game is about (a margin between the two
+    // partners, or against random, says nothing there).
+    let pair = match (&finals[0], &finals[1]) {
+        (Some(a), Some(b)) if game == spac_env::GameKind::PongCoop => {
+            let (a, b) = (a.clone(), b.clone());
+            let (episodes, seed) = (
+                cfg.eval.final_episodes,
+                spac_env::derive_seed(cfg.seed, 0xc00b, 0),
+            );
+            tokio::task::spawn_blocking(move || pair_rally(&a, &b, episodes, seed))
+                .await
+                .ok()
+                .and_then(|r| r.ok())
+        }
+        _ => None,
+    };
+    let side = champion_side(Some(&standings));
+    let mut evaluation = None;
+    if let Some(snapshot) = finals[side].take()
+        && best.submit(
+            &mut evaluator,
+            spac_model::EvalRequest {
+                env_steps: st.env_steps,
+                side,
+                snapshot,
+                episodes: cfg.eval.final_episodes,
+            },
+        )
+    {
+        evaluation = wait_for(&mut evaluator).await;
+        if let Some(e) = &evaluation {
+            best.observe(e)?;
+            metrics.evaluation(e.clone())?;
+        }
+    }
+    // The best policy's margin on the episodes that selected it is biased upwards: re-check it
+    // on episodes no selection has seen (another evaluation seed).
+    let mut best_summary = None;
+    if let (Some(rec), Some(snapshot)) = (best.record.clone(), best.snapshot.clone()) {
+        let mut fresh =
+            spac_model::Evaluator::spawn(game, spac_env::derive_seed(cfg.seed, 0xbe57, 1))?;
+        let recheck = if fresh.submit(spac_model::EvalRequest {
+            env_steps: rec.env_steps,
+            side: rec.side,
+            snapshot,
+            episodes: cfg.eval.final_episodes,
+        }) {
+            wait_for(&mut fresh).await
+        } else {
+            None
+        };
+        best_summary = Some((rec, recheck));
+    }
+    metrics.update(Some(&st), Some(&standings), started.elapsed(), true)?;
+    metrics.finish();
+    let elapsed = started.elapsed().as_secs_f64();
+    say!(
+        "{} run {} ({} {}): {} env steps, {} updates, {} episodes, {} replacements in {:.1} s ({:.0} env steps/s)",
+        if interrupted { "stopped" } else { "finished" },
+        cfg.run_id,
+        cfg.algo,
+        cfg.game,
+        st.env_steps,
+        st.updates,
+        standings.episodes,
+        standings.history.len(),
+        elapsed,
+        (st.env_steps - start_steps) as f64 / elapsed.max(1e-9)
+    );
+    say!("{}", spac_league::client::format_standings(&standings));
+    say!(
+        "run directory: {}\n  policies: {}\n  checkpoints: {} (last: {})\n  metrics: {}",
+        dir.display(),
+        pol.display(),
+        dir.join("checkpoints").display(),
+        // Read after the learner stopped: its final checkpoint is written at shutdown, after
+        // the last status.
+        spac_learner::checkpoint::list(&dir.join("checkpoints"))
+            .first()
+            .and_then(|p| p.file_name())
+            .map_or_else(|| "-".to_string(), |n| n.to_string_lossy().into_owned()),
+        dir.join("metrics.csv").display()
+    );
+    Ok(TrainSummary {
+        dir,
+        env_steps: st.env_steps,
+        updates: st.updates,
+        episodes: standings.episodes,
+        replacements: standings.history.len() as u64,
+        evaluation,
+        best: best_summary,
+        pair,
+    })
+}
