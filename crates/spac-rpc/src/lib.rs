@@ -30,7 +30,8 @@
 //!   sends the token);
 //! - `error`: [`RpcError`];
 //! - [`metrics`]: the Prometheus recorder, scrape hooks and the `/metrics` endpoint;
-//! - [`auth`]: tokens, the server layer, the client interceptor; [`tls`]: certificates.
+//! - [`auth`]: tokens, the server layer, the client interceptor; [`tls`]: certificates;
+//! - [`process`]: a process's tokio [`runtime`] and the command-line clients' [`client_net`].
 //!
 //! Dependencies run one way, from the server side down: `serving` → `health` → `listen` →
 //! `config` → [`auth`], [`tls`] → `error`; `client` uses `config` and [`auth`], [`metrics`] uses
@@ -43,6 +44,7 @@ mod error;
 mod health;
 mod listen;
 pub mod metrics;
+pub mod process;
 mod serving;
 pub mod tls;
 
@@ -54,6 +56,7 @@ pub use config::NetConfig;
 pub use error::RpcError;
 pub use health::{HEALTH_NOTICE, HealthServer, health_reporter, set_status, stop_serving};
 pub use listen::{bind_port, incoming, write_addr_file};
+pub use process::{client_net, runtime};
 pub use serving::{
     SecureRouter, SecureServer, secure_server, serve, serve_with_grace, server, standard_router,
 };
