@@ -8,6 +8,8 @@
 //! rollout storage. Columns are step-major, then environment, then player: the layouts of
 //! [`Experience`] with a leading `steps` axis.
 
+use std::borrow::Cow;
+
 /// Transitions a single batch may carry (steps x envs); larger ones are rejected as absurd.
 pub const MAX_BATCH_TRANSITIONS: usize = 1 << 20;
 
@@ -203,6 +205,13 @@ impl Transitions {
     /// The step's columns must have this batch's widths (the collector that produced it has
     /// the same game).
     pub fn push(&mut self, x: &Experience<'_>, policy: Option<(&[f32], &[f32])>) {
+        self.append_rows(x, policy);
+        self.shape.steps += 1;
+    }
+
+    /// Appends `x`'s environments' columns without counting a step (a step of several
+    /// batches' environments is appended part by part).
+    fn append_rows(&mut self, x: &Experience<'_>, policy: Option<(&[f32], &[f32])>) {
         self.obs.extend_from_slice(x.obs);
         self.extra.extend_from_slice(x.extra);
         self.actions.extend_from_slice(x.actions);
@@ -215,7 +224,6 @@ impl Transitions {
             self.log_probs.extend_from_slice(log_probs);
             self.means.extend_from_slice(means);
         }
-        self.shape.steps += 1;
     }
 
     /// Whether the batch carries log-probabilities and means (stochastic policies).
@@ -286,9 +294,9 @@ impl Transitions {
     }
 
     /// Batches of equal length side by side: one batch whose environments are all of theirs, in
-    /// order (the header is the first's). `None` when `parts` is empty or their steps or widths
-    /// differ.
-    pub fn concat_envs(parts: &[&Transitions]) -> Option<Transitions> {
+    /// order (the header is the first's); a single batch is lent, not copied. `None` when
+    /// `parts` is empty or their steps or widths differ.
+    pub fn concat_envs<'a>(parts: &[&'a Transitions]) -> Option<Cow<'a, Transitions>> {
         let first = *parts.first()?;
         let s = first.shape;
         let same = |p: &&Transitions| {
@@ -302,7 +310,7 @@ impl Transitions {
             return None;
         }
         if parts.len() == 1 {
-            return Some(first.clone());
+            return Some(Cow::Borrowed(first));
         }
         let envs = parts.iter().map(|p| p.shape.envs).sum();
         let mut out =
@@ -316,11 +324,11 @@ impl Transitions {
             for p in parts {
                 let (log_probs, means) = p.step_policy(t);
                 let policy = p.is_stochastic().then_some((log_probs, means));
-                out.push(&p.step(t), policy);
+                out.append_rows(&p.step(t), policy);
             }
+            out.shape.steps += 1;
         }
-        out.shape.steps = s.steps;
-        Some(out)
+        Some(Cow::Owned(out))
     }
 }
 
@@ -416,7 +424,10 @@ mod tests {
         assert!(Transitions::concat_envs(&[&a, &batch(1, 2, 0.0, true)]).is_none());
         assert!(Transitions::concat_envs(&[&a, &batch(1, 3, 0.0, false)]).is_none());
         assert!(Transitions::concat_envs(&[]).is_none());
-        assert_eq!(Transitions::concat_envs(&[&a]).unwrap(), a);
+        assert!(matches!(
+            Transitions::concat_envs(&[&a]),
+            Some(Cow::Borrowed(x)) if *x == a
+        ));
     }
 
     #[test]

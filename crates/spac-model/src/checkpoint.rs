@@ -123,19 +123,33 @@ pub(crate) fn parse_u64(f: &TensorFile, key: &str, path: &str) -> Result<u64> {
         .map_err(|e| ckpt(path, format!("metadata `{key}`: {e}")))
 }
 
-/// Writes a side's training state: every named parameter, every optimizer's moments and step
-/// count, and the metadata loaders check.
-pub(crate) fn save_side(
-    header: [(&str, String); 4],
+/// Key prefixes of a side's two optimizers (every algorithm has an actor and a critic one).
+const OPTIMIZERS: [&str; 2] = ["opt.actor", "opt.critic"];
+
+/// Writes a side's training state: every named parameter, the actor's and the critic's
+/// optimizer (moments and step count), and the metadata loaders check (format tag, game, the
+/// side's update counter, the config as JSON).
+pub(crate) fn save_side<C: serde::Serialize>(
+    format: &str,
+    game: &str,
+    updates: u64,
+    config: &C,
     named: Vec<(String, Var)>,
-    opts: &[(&str, &Adam)],
+    opts: [&Adam; 2],
 ) -> Result<TensorFile> {
     let mut f = TensorFile::default();
     put_vars(&mut f, named)?;
-    for (prefix, opt) in opts {
+    for (prefix, opt) in OPTIMIZERS.into_iter().zip(opts) {
         put_adam(&mut f, prefix, opt)?;
     }
-    for (k, v) in header {
+    let config = serde_json::to_string(config)
+        .map_err(|e| ModelError::Internal(format!("config to JSON: {e}")))?;
+    for (k, v) in [
+        ("format", format.to_string()),
+        ("game", game.to_string()),
+        ("updates", updates.to_string()),
+        ("config", config),
+    ] {
         f.metadata.insert(k.into(), v);
     }
     Ok(f)
@@ -150,8 +164,9 @@ pub(crate) fn load_side(
     format: &str,
     game: &str,
     named: Vec<(String, Var)>,
-    opts: Vec<(&str, &mut Adam)>,
+    opts: [&mut Adam; 2],
 ) -> Result<u64> {
+    let opts: Vec<(&str, &mut Adam)> = OPTIMIZERS.into_iter().zip(opts).collect();
     let found = f.meta("format", path)?;
     if found != format {
         return Err(ckpt(path, format!("format `{found}` is not `{format}`")));
@@ -194,24 +209,6 @@ pub(crate) fn load_side(
         take_adam(f, prefix, opt, dims, path)?;
     }
     Ok(updates)
-}
-
-pub(crate) fn header(
-    format: &str,
-    game: &str,
-    updates: u64,
-    config: String,
-) -> [(&'static str, String); 4] {
-    [
-        ("format", format.into()),
-        ("game", game.into()),
-        ("updates", updates.to_string()),
-        ("config", config),
-    ]
-}
-
-pub(crate) fn config_json<T: serde::Serialize>(c: &T) -> Result<String> {
-    serde_json::to_string(c).map_err(|e| ModelError::Internal(format!("config to JSON: {e}")))
 }
 
 pub(crate) fn set_vars(f: &TensorFile, named: Vec<(String, Var)>, path: &str) -> Result<()> {

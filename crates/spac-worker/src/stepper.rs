@@ -12,8 +12,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::Receiver;
 
-use spac_core::{BatchShape, Transitions};
-use spac_core::{PolicySnapshot, Side};
+use spac_core::{BatchShape, PolicySnapshot, Side, Transitions};
 use spac_model::{Behavior, Collector};
 use spac_proto::v1::TransitionBatch;
 use tokio::sync::mpsc;

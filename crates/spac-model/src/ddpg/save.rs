@@ -8,9 +8,7 @@ use candle_core::Var;
 use spac_core::{PolicyVersion, TensorFile};
 use spac_env::SIDES;
 
-use crate::checkpoint::{
-    config_json, deterministic_snapshot, header, load_side, load_side_files, save_side,
-};
+use crate::checkpoint::{deterministic_snapshot, load_side, load_side_files, save_side};
 use crate::ddpg::{Ddpg, DdpgSide};
 use crate::{ModelError, Result};
 
@@ -30,14 +28,12 @@ fn ddpg_named(s: &DdpgSide) -> Vec<(String, Var)> {
 pub fn save_ddpg_side(d: &Ddpg, side: usize) -> Result<TensorFile> {
     let s = d.side(side);
     save_side(
-        header(
-            DDPG_SIDE_FORMAT,
-            d.spec().name,
-            s.updates,
-            config_json(d.config())?,
-        ),
+        DDPG_SIDE_FORMAT,
+        d.spec().name,
+        s.updates,
+        d.config(),
         ddpg_named(s),
-        &[("opt.actor", &s.actor_opt), ("opt.critic", &s.critic_opt)],
+        [&s.actor_opt, &s.critic_opt],
     )
 }
 
@@ -47,18 +43,8 @@ pub fn load_ddpg_side(d: &mut Ddpg, side: usize, f: &TensorFile, path: &str) -> 
     let game = d.spec().name;
     let s = d.side_mut(side);
     let named = ddpg_named(s);
-    let updates = load_side(
-        f,
-        path,
-        DDPG_SIDE_FORMAT,
-        game,
-        named,
-        vec![
-            ("opt.actor", &mut s.actor_opt),
-            ("opt.critic", &mut s.critic_opt),
-        ],
-    )?;
-    s.updates = updates;
+    let opts = [&mut s.actor_opt, &mut s.critic_opt];
+    s.updates = load_side(f, path, DDPG_SIDE_FORMAT, game, named, opts)?;
     Ok(())
 }
 

@@ -9,7 +9,7 @@ use spac_core::TensorFile;
 use spac_env::SIDES;
 
 use crate::Result;
-use crate::checkpoint::{config_json, header, load_side, load_side_files, save_side};
+use crate::checkpoint::{load_side, load_side_files, save_side};
 use crate::ppo::learner::{PpoLearner, PpoSide};
 use crate::selfplay::SelfPlayLearner;
 
@@ -28,14 +28,12 @@ fn ppo_named(s: &PpoSide) -> Vec<(String, Var)> {
 pub fn save_ppo_side(p: &PpoLearner, side: usize) -> Result<TensorFile> {
     let s = p.side(side)?;
     save_side(
-        header(
-            PPO_SIDE_FORMAT,
-            p.spec().name,
-            s.updates,
-            config_json(p.config())?,
-        ),
+        PPO_SIDE_FORMAT,
+        p.spec().name,
+        s.updates,
+        p.config(),
         ppo_named(s),
-        &[("opt.actor", &s.actor_opt), ("opt.critic", &s.critic_opt)],
+        [&s.actor_opt, &s.critic_opt],
     )
 }
 
@@ -45,18 +43,8 @@ pub fn load_ppo_side(p: &mut PpoLearner, side: usize, f: &TensorFile, path: &str
     let game = p.spec().name;
     let s = p.side_mut(side)?;
     let named = ppo_named(s);
-    let updates = load_side(
-        f,
-        path,
-        PPO_SIDE_FORMAT,
-        game,
-        named,
-        vec![
-            ("opt.actor", &mut s.actor_opt),
-            ("opt.critic", &mut s.critic_opt),
-        ],
-    )?;
-    s.updates = updates;
+    let opts = [&mut s.actor_opt, &mut s.critic_opt];
+    s.updates = load_side(f, path, PPO_SIDE_FORMAT, game, named, opts)?;
     Ok(())
 }
 
