@@ -310,3 +310,129 @@ fn the_quick_presets_reproduce_the_committed_baseline_bit_for_bit() {
         }
     }
 }
+
+/// A push figure trained through the service (`--service`: league, learner and two workers
+/// in the process over loopback gRPC): the policies it saves beat random by far more than an
+/// untrained actor does (-13..+16 over four seeds at this setting, measured), the training
+/// episodes are the league's records, and the directory is not mixed up with a local one.
+#[test]
+fn a_figure_trained_through_the_service_learns_and_records_the_leagues_episodes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("push-vs-random.toml");
+    std::fs::write(
+        &cfg,
+        r#"
+name = "push-vs-random"
+game = "push"
+seeds = 2
+env_steps = 20_000
+envs = 8
+checkpoints = 2
+episodes = 40
+[replacement]
+window = 100
+margin = 5.0
+[model.ddpg]
+actor_adam = { lr = 1e-3 }
+critic_adam = { lr = 1e-3 }
+batch_size = 32
+warmup_steps = 1_000
+updates_per_step = 0.25
+[[arms]]
+name = "SPAC-DDPG"
+algo = "spac-ddpg"
+[[panels]]
+title = "push vs random"
+[[panels.series]]
+kind = "pk"
+arm = "SPAC-DDPG"
+vs = "random"
+"#,
+    )
+    .unwrap();
+    let out = tmp.path().join("out");
+    let (cfg, out_s) = (cfg.to_str().unwrap(), out.to_str().unwrap());
+    let args = [
+        "experiment",
+        cfg,
+        "--service",
+        "--service-workers",
+        "2",
+        "--jobs",
+        "2",
+        "--no-progress",
+        "--out",
+        out_s,
+    ];
+    let stdout = ok(&run(&args));
+    assert!(
+        stdout.contains("2 training runs and 4 evaluations done now"),
+        "{stdout}"
+    );
+    let results = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let finals: Vec<f64> = results
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|f| f[6] == "2")
+        .map(|f| f[13].parse().unwrap())
+        .collect();
+    assert_eq!(finals.len(), 2, "{results}");
+    assert!(
+        finals.iter().all(|m| *m >= 30.0),
+        "final margins over random {finals:?}"
+    );
+    for seed in [0, 1] {
+        let run_dir = out.join(format!("runs/SPAC-DDPG/seed-{seed}"));
+        let done: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(run_dir.join("done.json")).unwrap()).unwrap();
+        assert!(done["env_steps"].as_u64().unwrap() >= 20_000, "{done}");
+        assert!(done["updates"].as_u64().unwrap() > 0, "{done}");
+        let key = std::fs::read_to_string(run_dir.join("run.json")).unwrap();
+        assert!(
+            key.contains("\"service\"") && key.contains("\"workers\": 2"),
+            "{key}"
+        );
+        // The training episodes are exactly the league's records, stamped in order.
+        let league = spac_league::LeagueFile::open(&run_dir.join("league.db")).unwrap();
+        let recorded = league.results(&format!("SPAC-DDPG-seed-{seed}")).unwrap();
+        let episodes = std::fs::read_to_string(run_dir.join("episodes.csv")).unwrap();
+        let rows: Vec<Vec<&str>> = episodes
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').collect())
+            .collect();
+        assert_eq!(rows.len(), recorded.len());
+        assert_eq!(rows.len() as u64, done["episodes"].as_u64().unwrap());
+        assert!(
+            rows.len() >= 600,
+            "push episodes last 25 steps: {}",
+            rows.len()
+        );
+        let workers: std::collections::BTreeSet<&str> =
+            recorded.iter().map(|r| r.worker_id.as_str()).collect();
+        assert_eq!(workers.len(), 2, "{workers:?}");
+        let stamps: Vec<u64> = rows.iter().map(|r| r[0].parse().unwrap()).collect();
+        assert!(stamps.windows(2).all(|w| w[0] <= w[1]));
+        assert!(*stamps.last().unwrap() <= done["env_steps"].as_u64().unwrap() + 1_000);
+        for (row, rec) in rows.iter().zip(&recorded) {
+            let r0: f64 = row[2].parse().unwrap();
+            assert!((r0 - rec.returns[0]).abs() < 1e-3, "{row:?} vs {rec:?}");
+        }
+    }
+    // The same directory without `--service` holds another experiment.
+    let o = run(&[
+        "experiment",
+        cfg,
+        "--jobs",
+        "2",
+        "--no-progress",
+        "--out",
+        out_s,
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && stderr.contains("holds a different experiment"),
+        "{stderr}"
+    );
+}

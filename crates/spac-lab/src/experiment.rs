@@ -19,9 +19,15 @@
 //! Runs and evaluations already on disk are not redone, so an interrupted experiment resumes
 //! where it stopped (a training run interrupted midway restarts from its beginning).
 //!
+//! With [`ExperimentConfig::service`] (`spac experiment --service`) every run is trained by the
+//! service itself instead: a league, a learner and workers in this process over loopback gRPC
+//! (`served`; each run directory then also holds the league's `league.db`). Its runs are not
+//! bit-reproducible (the workers act with whichever policy version has reached them).
+//!
 //! # Layout
 //! - [`config`]: [`ExperimentConfig`], one figure as TOML;
 //! - `training`: the training runs (`runs/<arm>/seed-<s>/`, reused across experiments);
+//! - `served`: a training run trained through the service (`--service`);
 //! - `evaluation`: PK episodes or training-episode statistics at every checkpoint;
 //! - `results`: `results.csv`, one row per evaluation;
 //! - `report`: the figure, `figure.csv` and `summary.md`.
@@ -30,6 +36,7 @@ pub mod config;
 mod evaluation;
 mod report;
 mod results;
+mod served;
 mod training;
 
 use std::collections::BTreeMap;
@@ -43,7 +50,7 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use spac_core::tensor_file::write_atomic;
 
-pub use config::{Arm, ExperimentConfig, Opponent, SeriesKind};
+pub use config::{Arm, ExperimentConfig, Opponent, SeriesKind, ServiceOptions};
 
 use report::figure_csv;
 
@@ -69,6 +76,9 @@ pub struct Options {
     pub env_steps: Option<u64>,
     /// Draw progress bars.
     pub progress: bool,
+    /// Train through the service with this many workers (`--service`, see
+    /// [`ServiceOptions`]) instead of the local loop.
+    pub service: Option<usize>,
 }
 
 /// What an experiment wrote.
@@ -106,7 +116,13 @@ pub fn run(args: &Options) -> anyhow::Result<Outcome> {
     if let Some(n) = args.env_steps {
         cfg.env_steps = n;
     }
+    if let Some(workers) = args.service {
+        cfg.service = Some(ServiceOptions { workers });
+    }
     cfg.check()?;
+    if cfg.service.is_some() {
+        suffix += "-service";
+    }
     if quick {
         suffix += "-quick";
     }

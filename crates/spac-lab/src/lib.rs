@@ -16,6 +16,8 @@
 //!   runs, evaluations at checkpoints, `results.csv`, the figure and summary;
 //! - [`eval`]: PK series between policies ([`eval::PolicyRef`]: random, scripted, files, run
 //!   directories, league snapshots), cooperative pairs, their reports;
+//! - [`service`]: [`service::InProcess`], league, learner and workers in this process over
+//!   loopback gRPC (`spac bench e2e`, `spac experiment --service`);
 //! - [`plot`]: figures of means with 95% bands, drawn as PNG and SVG;
 //! - [`tensorboard`]: TensorBoard event files (writer and reader).
 
@@ -25,6 +27,7 @@ pub mod eval;
 pub mod experiment;
 pub mod plot;
 pub mod presets;
+pub mod service;
 pub mod tensorboard;
 pub mod train_config;
 

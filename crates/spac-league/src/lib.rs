@@ -38,11 +38,14 @@
 //! - [`service`]: [`LeagueService`], the `spac.v1.League` implementation (streams included),
 //!   which checks requests and converts records to and from messages with `convert`;
 //! - [`client`]: standings and a reconnecting replacement watcher, for the CLI;
+//! - [`file`]: [`LeagueFile`], a league's database read without a server (every recorded
+//!   result of a run, for `spac experiment --service`);
 //! - `metrics`: Prometheus series per run (results, replacements, window means) and errors.
 
 pub mod client;
 mod convert;
 mod domain;
+pub mod file;
 mod metrics;
 pub mod rating;
 mod run;
@@ -56,6 +59,7 @@ use spac_proto::v1::league_server::{LeagueServer, SERVICE_NAME};
 use spac_rpc::{NetConfig, ServingStatus};
 use tokio::net::TcpListener;
 
+pub use file::{LeagueFile, RecordedResult};
 pub use service::LeagueService;
 
 /// Methods that need the admin token when tokens are configured; the others accept the worker

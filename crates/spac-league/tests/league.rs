@@ -444,3 +444,39 @@ async fn standings_come_in_pages_with_totals_and_the_champion_over_all_of_them()
     assert!(bytes < 16_000, "{bytes}");
     server.stop().await;
 }
+
+#[tokio::test]
+async fn the_database_file_is_readable_without_the_server_while_it_serves() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("league.db");
+    let server = start(&db).await;
+    let mut c = connect(&server.addr).await;
+    register(&mut c, "r", 100, 1.0).await;
+    register(&mut c, "empty", 100, 1.0).await;
+    for (id, r0) in [(1, 2.0), (2, -1.5), (3, 0.25)] {
+        report(&mut c, result("r", id, r0, 0.5, [0, 1])).await;
+    }
+    // A retry is one row, not two.
+    report(&mut c, result("r", 2, -1.5, 0.5, [0, 1])).await;
+    let file = spac_league::LeagueFile::open(&db).unwrap();
+    let rows = file.results("r").unwrap();
+    assert_eq!(
+        rows.iter()
+            .map(|r| (r.episode, r.returns[0]))
+            .collect::<Vec<_>>(),
+        [(1, 2.0), (2, -1.5), (3, 0.25)]
+    );
+    let r = &rows[0];
+    assert_eq!(
+        (r.worker_id.as_str(), r.versions, r.length),
+        ("w0", [0, 1], 100)
+    );
+    assert_eq!(r.events.as_ref().unwrap().hits, [3, 1]);
+    assert!(r.unix_ms > 0);
+    assert!(file.results("empty").unwrap().is_empty());
+    assert!(matches!(
+        file.results("nope"),
+        Err(spac_league::LeagueError::UnknownRun(_))
+    ));
+    server.stop().await;
+}

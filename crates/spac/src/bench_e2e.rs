@@ -1,7 +1,8 @@
 //! `spac bench e2e`: the push preset's training run two ways, with the same DDPG configuration
 //! and update-to-data ratio: the learning core's local loop ([`spac_model::selfplay::run`], no
 //! gRPC), and a league, a learner and N rollout workers in this process talking over loopback
-//! TCP (the library `serve` / `run_with_stats` functions, not child processes).
+//! TCP ([`spac_lab::service::InProcess`], the same in-process service `spac experiment
+//! --service` trains with).
 //!
 //! The local figure times the whole loop (acting, stepping, replay, updates on one thread). The
 //! gRPC figure is timed from the first batch the learner ingests to the learner having ingested
@@ -30,10 +31,10 @@ use anyhow::Context;
 use spac_env::GameKind;
 use spac_model::ddpg::learner::DdpgLearner;
 use spac_model::{DdpgConfig, SelfPlayConfig};
-use tokio::net::TcpListener;
 
 use sampler::{GROUPS, LEAGUE, sample};
 use spac_lab::TrainConfig;
+use spac_lab::service::InProcess;
 use threads::{SchedStat, cpu_since, cpu_us_per, split};
 
 /// What `spac bench e2e` runs.
@@ -184,7 +185,7 @@ pub fn local(p: &E2eParams) -> anyhow::Result<E2eFigures> {
 
 /// The gRPC run: league, learner and `workers` workers in this process over loopback TCP.
 pub fn grpc(p: &E2eParams) -> anyhow::Result<E2eFigures> {
-    let (cfg, game, ddpg) = preset()?;
+    let (cfg, _, ddpg) = preset()?;
     let dir = std::env::temp_dir().join(format!(
         "spac-bench-e2e-{}-{}",
         std::process::id(),
@@ -211,7 +212,7 @@ pub fn grpc(p: &E2eParams) -> anyhow::Result<E2eFigures> {
             Some(Scraper::start(addr, std::time::Duration::from_millis(ms)))
         }
     };
-    let out = rt.block_on(grpc_run(p, cfg, game, ddpg, &dir, league_rt.handle()));
+    let out = rt.block_on(grpc_run(p, cfg, ddpg, &dir, league_rt.handle()));
     if let Some(s) = scraper {
         println!("{}", s.finish());
     }
@@ -273,89 +274,27 @@ impl Scraper {
 async fn grpc_run(
     p: &E2eParams,
     cfg: TrainConfig,
-    game: GameKind,
     ddpg: DdpgConfig,
     dir: &std::path::Path,
     league_rt: &tokio::runtime::Handle,
 ) -> anyhow::Result<E2eFigures> {
-    let run_id = "bench-e2e".to_string();
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let stopped = move || {
-        let mut rx = stop_rx.clone();
-        async move {
-            let _ = rx.wait_for(|s| *s).await;
-        }
-    };
-
-    // The league has a runtime of its own (as its own process would), so that its CPU time
-    // (SQLite with synchronous=FULL, snapshot storage) is reported apart.
-    let league_cfg = spac_league::LeagueConfig {
-        db: dir.join("league.db"),
-        ..cfg.league.clone()
-    };
-    let (addr_tx, addr_rx) = tokio::sync::oneshot::channel();
-    let league_stop = stopped();
-    let league = league_rt.spawn(async move {
-        let l = TcpListener::bind("127.0.0.1:0").await?;
-        let _ = addr_tx.send(l.local_addr()?);
-        spac_league::serve(l, league_cfg, league_stop).await?;
-        anyhow::Ok(())
-    });
-    let league_addr = match addr_rx.await {
-        Ok(a) => a.to_string(),
-        Err(_) => {
-            return Err(match league.await {
-                Ok(Err(e)) => e.context("the league did not start"),
-                _ => anyhow::anyhow!("the league did not start"),
-            });
-        }
-    };
-
-    let learner_l = TcpListener::bind("127.0.0.1:0").await?;
-    let learner_addr = learner_l.local_addr()?.to_string();
-    let mut model = cfg.learner.model.clone();
-    model.ddpg = ddpg.clone();
-    let lcfg = spac_learner::LearnerConfig {
-        run_id: run_id.clone(),
-        game: cfg.game.clone(),
-        algo: cfg.algo,
-        model,
+    let mut run = TrainConfig {
+        run_id: "bench-e2e".into(),
         seed: p.seed,
-        checkpoint_dir: None,
-        checkpoint_every: 0,
-        resume: false,
-        league: Some(league_addr.clone()),
-        replacement: cfg.learner.replacement.clone(),
-        ..cfg.learner.clone()
+        workers: p.workers,
+        env_steps: p.env_steps,
+        ..cfg
     };
-    let (shared_tx, shared_rx) = tokio::sync::oneshot::channel();
-    let learner = tokio::spawn(spac_learner::serve_with(
-        learner_l,
-        lcfg,
-        stopped(),
-        move |s| {
-            let _ = shared_tx.send(s);
-        },
-    ));
-    let shared = match shared_rx.await {
-        Ok(s) => s,
-        Err(_) => {
-            let _ = stop_tx.send(true);
-            let e = match learner.await {
-                Ok(Err(e)) => anyhow::Error::from(e),
-                _ => anyhow::anyhow!("the learner stopped before serving"),
-            };
-            return Err(e.context("the learner did not start"));
-        }
-    };
-
-    let rows = (p.envs * cfg.worker.batch_steps.max(1)) as u64;
-    let n = p.workers as u64;
-    let shares: Vec<u64> = (0..n)
-        .map(|i| (p.env_steps / n + u64::from(i < p.env_steps % n)).max(1))
-        .collect();
+    run.learner.model.ddpg = ddpg;
+    run.learner.checkpoint_dir = None;
+    run.learner.checkpoint_every = 0;
+    run.learner.resume = false;
+    run.worker.envs = p.envs;
+    let mut svc = InProcess::start(&run, &dir.join("league.db"), league_rt).await?;
+    let rows = (p.envs * run.worker.batch_steps.max(1)) as u64;
     // Batches are never cut short: each worker plays whole batches up to its share.
-    let expected: u64 = shares.iter().map(|s| s.div_ceil(rows) * rows).sum();
+    let expected: u64 = svc.shares().iter().map(|s| s.div_ceil(rows) * rows).sum();
+    let shared = svc.shared().clone();
     let abort = Arc::new(AtomicBool::new(false));
     let sampler = {
         let (shared, abort) = (shared.clone(), abort.clone());
@@ -363,53 +302,19 @@ async fn grpc_run(
             .name("bench-sampler".into())
             .spawn(move || sample(&shared, expected, &abort))?
     };
-    let mut workers = Vec::new();
-    for (i, share) in (0..n).zip(shares) {
-        let w = spac_worker::WorkerConfig {
-            run_id: run_id.clone(),
-            worker_id: format!("bench-e2e-{i}"),
-            game,
-            learner: learner_addr.clone(),
-            league: Some(league_addr.clone()),
-            envs: p.envs,
-            seed: p.seed.wrapping_add(1 + i),
-            env_steps: share,
-            noise: ddpg.noise.clone(),
-            ..cfg.worker.clone()
-        };
-        let stats = Arc::new(spac_worker::WorkerStats::default());
-        workers.push(tokio::spawn(spac_worker::run_with_stats(
-            w,
-            stats,
-            stopped(),
-        )));
-    }
-    let mut failed = None;
-    for w in workers {
-        match w.await {
-            Ok(Ok(_)) => {}
-            Ok(Err(e)) => failed = failed.or(Some(anyhow::Error::from(e))),
-            Err(e) => failed = failed.or(Some(anyhow::anyhow!("a worker panicked: {e}"))),
-        }
-    }
+    svc.spawn_workers();
+    let played = svc.join_workers().await;
     abort.store(true, Ordering::Relaxed);
     let sampled = tokio::task::spawn_blocking(move || sampler.join())
         .await?
         .map_err(|_| anyhow::anyhow!("the sampler panicked"))?;
-    let _ = stop_tx.send(true);
-    let learned = learner.await;
-    let _ = league.await;
-    if let Some(e) = failed {
-        return Err(e.context("a worker failed"));
-    }
-    learned??;
+    let stopped = svc.stop().await;
+    played?;
+    stopped?;
     let (Some(first), Some(last)) = (sampled.first, sampled.last) else {
         anyhow::bail!(
             "the learner ingested {} of {expected} env steps",
-            shared
-                .counters
-                .env_steps
-                .load(std::sync::atomic::Ordering::Relaxed)
+            shared.counters.env_steps.load(Ordering::Relaxed)
         );
     };
     let secs = last.0.duration_since(first.0).as_secs_f64();

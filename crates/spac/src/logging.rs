@@ -82,9 +82,12 @@ pub fn init(format: LogFormat, role: &str) {
         *f = format;
     }
     // Client commands answer on stdout and log only warnings unless asked (`SPAC_LOG=info`);
-    // servers, `train` and `experiment` log progress at info.
+    // servers, `train` and `experiment` log progress at info. The services `experiment
+    // --service` and `bench e2e` run in process log only warnings (every replacement and
+    // worker would be a line).
     let default = match role {
         "pk" | "eval" | "league-client" | "render" | "plot" | "games" => "warn",
+        "experiment" | "bench" => "info,spac_league=warn,spac_learner=warn,spac_worker=warn",
         _ => "info",
     };
     let filter =

@@ -55,6 +55,24 @@ pub struct ExperimentConfig {
     pub arms: Vec<Arm>,
     /// The figure's panels, drawn side by side.
     pub panels: Vec<PanelSpec>,
+    /// Train through the service (league, learner and workers in one process over loopback
+    /// gRPC) instead of the local loop (`spac experiment --service`; absent: the local loop).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub service: Option<ServiceOptions>,
+}
+
+/// How `spac experiment --service` trains each run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServiceOptions {
+    /// Rollout workers; the run's `envs` are split among them (each gets at least one).
+    pub workers: usize,
+}
+
+impl Default for ServiceOptions {
+    fn default() -> Self {
+        ServiceOptions { workers: 1 }
+    }
 }
 
 impl Default for ExperimentConfig {
@@ -78,6 +96,7 @@ impl Default for ExperimentConfig {
             quick: Quick::default(),
             arms: Vec::new(),
             panels: Vec::new(),
+            service: None,
         }
     }
 }
@@ -340,6 +359,14 @@ impl ExperimentConfig {
     /// Rejects what cannot run, with the reason.
     pub fn check(&self) -> anyhow::Result<()> {
         anyhow::ensure!(self.seeds >= 1, "seeds must be at least 1");
+        if let Some(svc) = &self.service {
+            anyhow::ensure!(
+                svc.workers >= 1 && svc.workers <= self.envs,
+                "service.workers ({}) must be between 1 and envs ({})",
+                svc.workers,
+                self.envs
+            );
+        }
         anyhow::ensure!(
             self.first_seed.checked_add(self.seeds).is_some()
                 && self

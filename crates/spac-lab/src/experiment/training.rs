@@ -15,22 +15,22 @@ use super::{Arm, Experiment, parallel};
 
 /// One training run: an arm and a seed.
 #[derive(Debug, Clone)]
-struct RunJob {
-    arm: Arm,
-    game: GameKind,
-    seed: u64,
+pub(super) struct RunJob {
+    pub(super) arm: Arm,
+    pub(super) game: GameKind,
+    pub(super) seed: u64,
 }
 
 /// What a finished training run recorded (`done.json`).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub(super) struct RunDone {
-    env_steps: u64,
-    updates: u64,
-    episodes: usize,
-    replacements: usize,
+    pub(super) env_steps: u64,
+    pub(super) updates: u64,
+    pub(super) episodes: usize,
+    pub(super) replacements: usize,
     pub(super) wall_s: f64,
     /// The side saved at each checkpoint.
-    leaders: Vec<usize>,
+    pub(super) leaders: Vec<usize>,
 }
 
 /// Everything that determines a training run (`run.json`): two experiments whose runs have
@@ -48,6 +48,9 @@ struct RunKey {
     /// Left out when 0, so that the keys of runs made before shaping existed still match.
     #[serde(default, skip_serializing_if = "is_zero")]
     shaping: f32,
+    /// Trained through the service (left out for the local loop, so older keys still match).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    service: Option<super::ServiceOptions>,
 }
 
 fn is_zero(x: &f32) -> bool {
@@ -55,9 +58,10 @@ fn is_zero(x: &f32) -> bool {
 }
 
 /// `learning.csv`: per stage of a run, the means of what the learner reported.
-const LEARNING_HEADER: &str = "env_steps,updates,replacements,critic_loss,actor_loss,q_mean";
+pub(super) const LEARNING_HEADER: &str =
+    "env_steps,updates,replacements,critic_loss,actor_loss,q_mean";
 
-const EPISODES_HEADER: &str =
+pub(super) const EPISODES_HEADER: &str =
     "env_steps,length,return0,return1,hits0,hits1,scores0,scores1,paddle_bounces";
 
 impl Experiment {
@@ -75,10 +79,11 @@ impl Experiment {
             checkpoints: self.cfg.checkpoints,
             seed: job.seed,
             shaping: self.cfg.shaping,
+            service: self.cfg.service,
         }
     }
 
-    fn replacement_of(&self, arm: &Arm) -> spac_core::ReplacementConfig {
+    pub(super) fn replacement_of(&self, arm: &Arm) -> spac_core::ReplacementConfig {
         arm.replacement
             .clone()
             .unwrap_or_else(|| self.cfg.replacement.clone())
@@ -162,18 +167,31 @@ impl Experiment {
     }
 
     fn train(&self, job: &RunJob, update_threads: usize, bar: &ProgressBar) -> anyhow::Result<()> {
-        let t0 = Instant::now();
-        let cfg = &self.cfg;
         let dir = self.run_dir(&job.arm.name, job.seed);
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
+        let key = serde_json::to_string_pretty(&self.run_key(job))?;
+        write_atomic(&dir.join("run.json"), key.as_bytes())?;
+        match self.cfg.service {
+            Some(svc) => self.train_served(job, svc, &dir, bar),
+            None => self.train_local(job, update_threads, &dir, bar),
+        }
+    }
+
+    fn train_local(
+        &self,
+        job: &RunJob,
+        update_threads: usize,
+        dir: &std::path::Path,
+        bar: &ProgressBar,
+    ) -> anyhow::Result<()> {
+        let t0 = Instant::now();
+        let cfg = &self.cfg;
         let spec = job.game.spec();
         let mut model = cfg.model.clone();
         model.ddpg.update_threads = update_threads;
         let mut trainer = spac_model::new_trainer(job.arm.algo, &spec, &model, job.seed)
             .with_context(|| format!("arm `{}`", job.arm.name))?;
-        let key = serde_json::to_string_pretty(&self.run_key(job))?;
-        write_atomic(&dir.join("run.json"), key.as_bytes())?;
         let replacement = self.replacement_of(&job.arm);
         let recent_n = replacement.window.max(20);
         let sp_cfg = SelfPlayConfig {
@@ -249,7 +267,7 @@ impl Experiment {
     }
 }
 
-fn episode_line(env_steps: u64, e: &EpisodeSummary) -> String {
+pub(super) fn episode_line(env_steps: u64, e: &EpisodeSummary) -> String {
     format!(
         "{env_steps},{},{},{},{},{},{},{},{}",
         e.length,

@@ -76,6 +76,15 @@ pub struct ExperimentArgs {
     /// Override the environment steps of every training run.
     #[arg(long, value_parser = parse_count, allow_negative_numbers = true)]
     pub env_steps: Option<u64>,
+    /// Train every run through the service instead of the local loop: a league, a learner and
+    /// workers in this process over loopback gRPC, the run's envs split among the workers
+    /// (default directory `experiments/<name>-service`). Not bit-reproducible (the workers
+    /// act with whatever policy version has arrived).
+    #[arg(long)]
+    pub service: bool,
+    /// Workers of `--service` (default 1).
+    #[arg(long, value_name = "N", requires = "service")]
+    pub service_workers: Option<usize>,
     /// No progress bars.
     #[arg(long)]
     pub no_progress: bool,
@@ -94,6 +103,7 @@ impl ExperimentArgs {
             evaluation: self.evaluation,
             env_steps: self.env_steps,
             progress: !self.no_progress,
+            service: self.service.then(|| self.service_workers.unwrap_or(1)),
         }
     }
 }
