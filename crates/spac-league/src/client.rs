@@ -76,18 +76,72 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
         side_label(s.leader),
         s.leader_margin
     );
-    match &s.champion {
-        Some(c) => {
+    match (&s.fitted_champion, &s.champion) {
+        (Some(f), _) => {
+            let provisional = if f.games < s.champion_min_games {
+                format!(
+                    "; provisional: no snapshot has {} games yet",
+                    s.champion_min_games
+                )
+            } else {
+                String::new()
+            };
             let _ = writeln!(
                 out,
-                "champion: side {} v{} elo {:.1} (hash {})",
+                "champion: side {} v{} rating {:.0} ± {:.0} (lower bound {:.0}, {} games{provisional}) (hash {})",
+                side_label(f.side),
+                f.version,
+                f.rating,
+                f.sd,
+                f.lower,
+                f.games,
+                short(&f.content_hash)
+            );
+        }
+        (None, Some(c)) => {
+            let _ = writeln!(
+                out,
+                "champion: side {} v{} elo {:.1} (hash {}; no stored snapshot has games yet)",
                 side_label(c.side),
                 c.version,
                 c.elo,
                 short(&c.content_hash)
             );
         }
-        None => out.push_str("champion: none yet\n"),
+        (None, None) => out.push_str("champion: none yet\n"),
+    }
+    if !s.snapshot_ratings.is_empty() {
+        let _ = writeln!(
+            out,
+            "\nstored snapshots, rated over all games (Bradley-Terry, ± 1 sd; the champion has \
+             the best lower bound among those with {} games):",
+            s.champion_min_games
+        );
+        let _ = writeln!(
+            out,
+            "{:>4} {:>6} {:>7} {:>5} {:>7} {:>7} {:>6} {:>6} {:>6}  hash",
+            "side", "ver", "rating", "sd", "lower", "games", "wins", "draws", "losses"
+        );
+        for r in s.snapshot_ratings.iter().take(TOP_RATINGS) {
+            let _ = writeln!(
+                out,
+                "{:>4} {:>6} {:>7.0} {:>5.0} {:>7.0} {:>7} {:>6} {:>6} {:>6}  {}",
+                side_label(r.side),
+                r.version,
+                r.rating,
+                r.sd,
+                r.lower,
+                r.games,
+                r.wins,
+                r.draws,
+                r.losses,
+                short(&r.content_hash)
+            );
+        }
+        if s.snapshot_ratings.len() > TOP_RATINGS {
+            let _ = writeln!(out, "  ... {} more", s.snapshot_ratings.len() - TOP_RATINGS);
+        }
+        out.push_str("\nevery version, incremental Elo:\n");
     }
     let _ = writeln!(
         out,

@@ -8,8 +8,8 @@ use spac_proto::v1;
 use crate::LeagueError;
 use crate::domain::{
     NewRun, PolicyQuery, Published, Rating, RatingsAck, Registered, ReplacementEvent,
-    ReplacementRule, ReportAck, ResultBounds, RunInfo, Standings, StandingsQuery, StoredSnapshot,
-    WorkerRefusals,
+    ReplacementRule, ReportAck, ResultBounds, RunInfo, SnapshotRating, Standings, StandingsQuery,
+    StoredSnapshot, WorkerRefusals,
 };
 
 impl From<v1::ReplacementRule> for ReplacementRule {
@@ -188,6 +188,26 @@ impl From<Standings> for v1::StandingsResponse {
             refused_reports: s.refused_reports,
             refused_by_worker: s.refused_by_worker.into_iter().map(Into::into).collect(),
             stored_snapshots: s.stored_snapshots,
+            snapshot_ratings: s.snapshot_ratings.into_iter().map(Into::into).collect(),
+            fitted_champion: s.fitted_champion.map(Into::into),
+            champion_min_games: s.champion_min_games,
+        }
+    }
+}
+
+impl From<SnapshotRating> for v1::SnapshotRating {
+    fn from(r: SnapshotRating) -> Self {
+        v1::SnapshotRating {
+            side: spac_proto::side_to_wire(r.side) as i32,
+            version: r.version,
+            content_hash: r.content_hash,
+            rating: r.rating,
+            sd: r.sd,
+            lower: r.lower,
+            games: r.games,
+            wins: r.wins,
+            draws: r.draws,
+            losses: r.losses,
         }
     }
 }

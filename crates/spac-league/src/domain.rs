@@ -133,6 +133,32 @@ pub(crate) struct Rating {
     pub(crate) content_hash: String,
 }
 
+/// A stored snapshot's fitted rating ([`crate::skill`]): its games are its own version's and
+/// those of the unstored versions published after it on its side.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct SnapshotRating {
+    /// The side the snapshot was published for.
+    pub(crate) side: Side,
+    /// Its version.
+    pub(crate) version: u64,
+    /// Its content hash.
+    pub(crate) content_hash: String,
+    /// Fitted rating, Elo scale.
+    pub(crate) rating: f64,
+    /// Standard deviation relative to the population's mean.
+    pub(crate) sd: f64,
+    /// `rating − 1.96 sd`.
+    pub(crate) lower: f64,
+    /// Games credited to it.
+    pub(crate) games: u64,
+    /// ... won, drawn and lost.
+    pub(crate) wins: u64,
+    /// Drawn.
+    pub(crate) draws: u64,
+    /// Lost.
+    pub(crate) losses: u64,
+}
+
 /// One validated `ReportRatings` request: games between two stored versions, outside self-play.
 #[derive(Debug, Clone)]
 pub(crate) struct RatingsReport {
@@ -249,8 +275,15 @@ pub(crate) struct Standings {
     pub(crate) leader: Side,
     /// By how much (mean return, absolute).
     pub(crate) leader_margin: f64,
-    /// The best-rated stored version (or the best-rated version when none is stored).
+    /// The champion: the fitted champion's version (its Elo row when it has one), or, while no
+    /// stored snapshot has games, the best Elo-rated stored version (or any version).
     pub(crate) champion: Option<Rating>,
+    /// The fitted champion, if any stored snapshot has games.
+    pub(crate) fitted_champion: Option<SnapshotRating>,
+    /// Every stored snapshot with games, fitted, best lower bound first.
+    pub(crate) snapshot_ratings: Vec<SnapshotRating>,
+    /// Games a snapshot needs to be the champion.
+    pub(crate) champion_min_games: u64,
     /// The page of ratings, best first.
     pub(crate) ratings: Vec<Rating>,
     /// The latest replacements, in order.

@@ -27,6 +27,7 @@
 //! # Layout
 //! - [`LeagueConfig`], [`LeagueError`], [`serve`], [`ADMIN_METHODS`]: this file;
 //! - [`rating`]: Elo as pure functions;
+//! - [`skill`]: ratings with uncertainty, a Bradley-Terry fit over every game at once;
 //! - `domain`: the league's records, plain types: what the store applies (a run's
 //!   registration, a report, a snapshot) and what it answers (standings, ratings, replacement
 //!   events, stored snapshots, runs);
@@ -50,6 +51,7 @@ mod metrics;
 pub mod rating;
 mod run;
 pub mod service;
+pub mod skill;
 mod store;
 
 use std::future::Future;
@@ -88,6 +90,30 @@ pub struct LeagueConfig {
     pub max_snapshot_bytes: usize,
     /// What the league keeps as runs grow.
     pub retention: Retention,
+    /// How stored snapshots are rated and the champion chosen.
+    pub ratings: RatingModel,
+}
+
+/// The rating model of stored snapshots ([`skill`]): a Bradley-Terry fit over every game, with
+/// uncertainty, recomputed from the database when asked (so it survives restarts and resumes).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RatingModel {
+    /// Standard deviation of the Gaussian prior on every snapshot's strength, Elo points
+    /// (smaller: ratings shrink harder towards the mean until games say otherwise).
+    pub prior_sd: f64,
+    /// Games a snapshot needs before it can be the champion (the best lower 95% bound among
+    /// those that have them; until one has, the best lower bound among all rated snapshots).
+    pub champion_min_games: u64,
+}
+
+impl Default for RatingModel {
+    fn default() -> Self {
+        RatingModel {
+            prior_sd: 400.0,
+            champion_min_games: 30,
+        }
+    }
 }
 
 /// What the league keeps as a run grows: stored snapshots are pruned on every publication to
@@ -134,6 +160,7 @@ impl Default for LeagueConfig {
             draw_margin: 0.0,
             max_snapshot_bytes: 8 << 20,
             retention: Retention::default(),
+            ratings: RatingModel::default(),
         }
     }
 }

@@ -112,12 +112,19 @@ impl LeagueService {
                 cfg.draw_margin
             )));
         }
+        if !(cfg.ratings.prior_sd.is_finite() && cfg.ratings.prior_sd > 0.0) {
+            return Err(LeagueError::InvalidArgument(format!(
+                "ratings.prior_sd must be a finite number > 0, got {}",
+                cfg.ratings.prior_sd
+            )));
+        }
         let (events, _) = broadcast::channel(BROADCAST_CAPACITY);
         let store = Store::open(
             &cfg.db,
             cfg.elo_k,
             cfg.draw_margin,
             cfg.retention.clone(),
+            cfg.ratings.clone(),
             events.clone(),
         )?;
         let (closing, _) = watch::channel(false);

@@ -267,3 +267,112 @@ async fn an_old_unrated_snapshot_does_not_take_the_losers_seed() {
     );
     server.stop().await;
 }
+
+/// Stored snapshots with known strengths (0, 100, ..., 400 Elo apart) play a round robin
+/// of rated games; the fit orders them as their strengths are ordered, every rating carries a
+/// deviation, and the champion is the best *lower bound* among snapshots with enough games:
+/// a snapshot that won its only 4 games against the strongest rates high but is not the
+/// champion. Self-play results of unstored versions count for the snapshot they descend from.
+/// A restarted league rates the same.
+#[tokio::test]
+async fn snapshots_are_rated_with_uncertainty_and_the_champion_is_the_best_lower_bound() {
+    use rand::{Rng, SeedableRng};
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("league.db");
+    let server = start(&db).await;
+    let mut c = connect(&server.addr).await;
+    // A window no margin fills: no replacement interferes.
+    register(&mut c, "r", 1000, 1e9).await;
+    let sides = [Side::Zero, Side::One];
+    for v in 1..=6u64 {
+        publish(
+            &mut c,
+            snapshot("r", sides[(v % 2) as usize], v, v as f32 * 0.1),
+        )
+        .await
+        .unwrap();
+    }
+    let strength = |v: u64| (v as f64 - 1.0) * 100.0;
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+    let mut id = 0;
+    for a in 1..=5u64 {
+        for b in (a + 1)..=5 {
+            let p = 1.0 / (1.0 + 10f64.powf((strength(b) - strength(a)) / 400.0));
+            let scores: Vec<f32> = (0..40)
+                .map(|_| f32::from(u8::from(rng.random::<f64>() < p)))
+                .collect();
+            id += 1;
+            rate(&mut c, ratings("r", id, a, b, &scores)).await;
+        }
+    }
+    id += 1;
+    rate(&mut c, ratings("r", id, 6, 5, &[1.0; 4])).await;
+
+    let s = standings(&mut c, "r").await;
+    assert_eq!(s.champion_min_games, 30);
+    let by_version = |v: u64| {
+        s.snapshot_ratings
+            .iter()
+            .find(|r| r.version == v)
+            .unwrap()
+            .clone()
+    };
+    let mut order: Vec<u64> = (1..=5).collect();
+    order.sort_by(|&a, &b| by_version(a).rating.total_cmp(&by_version(b).rating));
+    assert_eq!(order, [1, 2, 3, 4, 5], "{:#?}", s.snapshot_ratings);
+    for v in 1..=5 {
+        let r = by_version(v);
+        assert_eq!(r.games, if v == 5 { 164 } else { 160 });
+        assert!(r.sd > 10.0 && r.sd < 100.0, "{r:?}");
+        assert!((r.lower - (r.rating - 1.96 * r.sd)).abs() < 1e-9);
+    }
+    let lucky = by_version(6);
+    assert_eq!((lucky.games, lucky.wins), (4, 4));
+    assert!(lucky.sd > 2.0 * by_version(5).sd, "{lucky:?}");
+    let champ = s.fitted_champion.clone().unwrap();
+    assert_eq!(champ.version, 5, "{champ:?}");
+    assert_eq!(s.champion.as_ref().unwrap().version, 5);
+    assert!(
+        s.snapshot_ratings
+            .windows(2)
+            .all(|w| w[0].lower >= w[1].lower),
+        "best lower bound first"
+    );
+    let text = spac_league::client::format_standings(&s);
+    assert!(text.contains("champion: side 1 v5 rating"), "{text}");
+    // GetPolicy(champion) hands out the same snapshot.
+    let got = c
+        .get_policy(v1::GetPolicyRequest {
+            run_id: "r".into(),
+            which: Some(v1::get_policy_request::Which::Champion(true)),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(got.version, 5);
+
+    // Self-play: versions 8 (side 0, after the stored v6) and 7 (side 1, after the stored v5)
+    // are unstored; their games count for v6 and v5.
+    for k in 0..10 {
+        report(&mut c, result("r", 100 + k, 1.0, 0.0, [8, 7])).await;
+    }
+    let after = standings(&mut c, "r").await;
+    let games = |s: &v1::StandingsResponse, v: u64| {
+        s.snapshot_ratings
+            .iter()
+            .find(|r| r.version == v)
+            .unwrap()
+            .games
+    };
+    assert_eq!(games(&after, 5), 174);
+    assert_eq!(games(&after, 6), 14);
+
+    // Restart: the ratings are recomputed from the database, identically.
+    server.stop().await;
+    let server = start(&db).await;
+    let mut c = connect(&server.addr).await;
+    let again = standings(&mut c, "r").await;
+    assert_eq!(again.snapshot_ratings, after.snapshot_ratings);
+    assert_eq!(again.fitted_champion, after.fitted_champion);
+    server.stop().await;
+}

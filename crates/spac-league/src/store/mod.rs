@@ -57,12 +57,16 @@
 //! - `runs`: registering runs, announcing versions, counting refused reports;
 //! - `results`: one transaction per match result (ratings, the replacement, compaction);
 //! - `ratings`: rating rows (seeding, updates) and `ReportRatings`;
+//! - `fit`: the stored snapshots' ratings with uncertainty (a [`crate::skill`] fit over every
+//!   game, each version's games credited to the stored snapshot it descends from) and the
+//!   champion;
 //! - `snapshots`: publishing a snapshot and pruning to the [`Retention`] policy;
 //! - `query`: read-only questions (events, standings, ratings, snapshots, runs).
 //!
 //! Everything here takes and returns the league's own records ([`crate::domain`]); the service
 //! converts them to and from wire messages.
 
+mod fit;
 mod query;
 mod ratings;
 mod results;
@@ -80,7 +84,7 @@ use tokio::sync::broadcast;
 
 use crate::domain::{ReplacementEvent, ReplacementRule, ResultBounds};
 use crate::run::{RefusedBook, RunState};
-use crate::{LeagueError, Retention};
+use crate::{LeagueError, RatingModel, Retention};
 
 /// The database connection plus every run's in-memory state.
 pub(crate) struct Store {
@@ -96,6 +100,7 @@ pub(crate) struct Store {
     elo_k: f64,
     draw_margin: f64,
     retention: Retention,
+    ratings: RatingModel,
     /// Every committed replacement, for live subscribers.
     events: broadcast::Sender<ReplacementEvent>,
 }
@@ -130,6 +135,7 @@ impl Store {
         elo_k: f64,
         draw_margin: f64,
         retention: Retention,
+        ratings: RatingModel,
         events: broadcast::Sender<ReplacementEvent>,
     ) -> Result<Store, LeagueError> {
         let conn = Connection::open(path)?;
@@ -155,6 +161,7 @@ impl Store {
             elo_k,
             draw_margin,
             retention,
+            ratings,
             events,
         };
         store.rebuild()?;

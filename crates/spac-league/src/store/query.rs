@@ -160,6 +160,13 @@ impl Store {
         } else {
             self.rating_rows.get(run_id).copied().unwrap_or(0) as i64
         };
+        let snapshot_ratings = self.snapshot_ratings(run_id)?;
+        let min = self.ratings.champion_min_games;
+        let fitted_champion = snapshot_ratings
+            .iter()
+            .find(|r| r.games >= min)
+            .or_else(|| snapshot_ratings.first())
+            .cloned();
         // The champion over every rating, not only this page's.
         let best = self
             .conn
@@ -167,9 +174,21 @@ impl Store {
             .query_map(params![run_id, 1, 1, 0], rating_row)?
             .next()
             .transpose()?;
-        let champion = match best {
-            Some(b) => Some(b),
-            None => self
+        let champion = match (&fitted_champion, best) {
+            (Some(f), _) => Some(
+                rating(&self.conn, run_id, f.side, f.version as i64)?.unwrap_or_else(|| Rating {
+                    side: f.side,
+                    version: f.version,
+                    elo: f.rating,
+                    games: f.games,
+                    wins: f.wins,
+                    draws: f.draws,
+                    losses: f.losses,
+                    content_hash: f.content_hash.clone(),
+                }),
+            ),
+            (None, Some(b)) => Some(b),
+            (None, None) => self
                 .conn
                 .prepare_cached(RATING_QUERY)?
                 .query_map(params![run_id, 0, 1, 0], rating_row)?
@@ -208,6 +227,9 @@ impl Store {
             leader,
             leader_margin: lead.abs(),
             champion,
+            fitted_champion,
+            snapshot_ratings,
+            champion_min_games: min,
             ratings,
             history,
             side_wins,
@@ -241,17 +263,22 @@ impl Store {
                 format!("{side}"),
             ),
             PolicyQuery::Champion => {
-                let best: Option<(i64, i64)> = self
-                    .conn
-                    .query_row(
-                        "SELECT s.version, s.side FROM snapshots s CROSS JOIN ratings r
-                           ON r.run_id = s.run_id AND r.version = s.version AND r.side = s.side
-                         WHERE s.run_id = ?1 ORDER BY r.elo DESC, r.version DESC LIMIT 1",
-                        params![run_id],
-                        |r| Ok((r.get(0)?, r.get(1)?)),
-                    )
-                    .optional()?;
-                let Some((version, _)) = best else {
+                let fitted = self.champion(run_id)?.map(|c| c.version as i64);
+                let best: Option<i64> = match fitted {
+                    Some(v) => Some(v),
+                    None => self
+                        .conn
+                        .query_row(
+                            "SELECT s.version FROM snapshots s CROSS JOIN ratings r
+                               ON r.run_id = s.run_id AND r.version = s.version
+                               AND r.side = s.side
+                             WHERE s.run_id = ?1 ORDER BY r.elo DESC, r.version DESC LIMIT 1",
+                            params![run_id],
+                            |r| r.get(0),
+                        )
+                        .optional()?,
+                };
+                let Some(version) = best else {
                     return Err(LeagueError::NotFound(format!(
                         "run `{run_id}` has no rated version with a stored snapshot yet"
                     )));

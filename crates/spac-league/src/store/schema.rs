@@ -110,6 +110,12 @@ CREATE TABLE IF NOT EXISTS result_totals (
   last_episode INTEGER NOT NULL,
   PRIMARY KEY (run_id, version0, version1)
 ) STRICT;
+CREATE TABLE IF NOT EXISTS published (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  version INTEGER NOT NULL,
+  side INTEGER NOT NULL,
+  PRIMARY KEY (run_id, version)
+) STRICT, WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS rating_reports (
   run_id TEXT NOT NULL REFERENCES runs(run_id),
   evaluator_id TEXT NOT NULL,
@@ -135,5 +141,11 @@ pub(super) fn migrate(conn: &Connection) -> Result<(), LeagueError> {
             tracing::info!(column = col, "league database: added a column to runs");
         }
     }
+    // Every stored snapshot has been published (a file from before `published` existed
+    // learns its currently stored ones; the pruned ones are gone with their weights).
+    conn.execute_batch(
+        "INSERT OR IGNORE INTO published (run_id, version, side)
+         SELECT run_id, version, side FROM snapshots",
+    )?;
     Ok(())
 }

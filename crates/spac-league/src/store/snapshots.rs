@@ -43,8 +43,15 @@ impl Store {
                 snap.hash
             )));
         }
+        // The champion is kept whatever its incremental Elo (computed before the transaction:
+        // the new snapshot has no games yet, so it cannot change the champion).
+        let champion = self.champion(&run_id)?.map_or(-1, |c| c.version as i64);
         let tx = self.conn.transaction()?;
         announce_one(&tx, &run_id, snap.version, snap.side, now_ms())?;
+        tx.execute(
+            "INSERT OR IGNORE INTO published (run_id, version, side) VALUES (?1, ?2, ?3)",
+            params![run_id, version, side_sql(snap.side)],
+        )?;
         tx.execute(
             "INSERT INTO snapshots (run_id, version, side, hash, bytes, learner_updates,
                env_steps, unix_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
@@ -59,7 +66,7 @@ impl Store {
                 now_ms()
             ],
         )?;
-        let pruned = prune_snapshots(&tx, &self.retention, &run_id)?;
+        let pruned = prune_snapshots(&tx, &self.retention, &run_id, champion)?;
         tx.commit()?;
         if pruned > 0 {
             crate::metrics::snapshots_pruned(&run_id, pruned);
@@ -72,11 +79,13 @@ impl Store {
     }
 }
 
-/// Deletes the run's stored snapshots that [`Retention`] does not keep; returns how many.
+/// Deletes the run's stored snapshots that [`Retention`] does not keep (nor the fitted
+/// `champion` version, -1 for none); returns how many.
 fn prune_snapshots(
     tx: &Transaction<'_>,
     ret: &Retention,
     run_id: &str,
+    champion: i64,
 ) -> Result<usize, LeagueError> {
     let every = i64::try_from(ret.snapshots_every).unwrap_or(i64::MAX);
     Ok(tx.execute(
@@ -92,12 +101,14 @@ fn prune_snapshots(
                  WHERE s.run_id = ?1
            UNION SELECT version FROM (SELECT s.version FROM ratings r JOIN snapshots s
                  ON s.run_id = r.run_id AND s.version = r.version AND s.side = r.side
-                 WHERE r.run_id = ?1 ORDER BY r.elo DESC, r.version DESC LIMIT ?4))",
+                 WHERE r.run_id = ?1 ORDER BY r.elo DESC, r.version DESC LIMIT ?4)
+           UNION SELECT ?5)",
         params![
             run_id,
             i64::from(ret.snapshots_last.max(1)),
             every,
-            i64::from(ret.snapshots_top)
+            i64::from(ret.snapshots_top),
+            champion
         ],
     )?)
 }
