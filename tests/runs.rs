@@ -67,6 +67,29 @@ fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
             assert!(so.contains("run r1 (push / spac-ddpg)"), "{so}");
         }
     }
+    // The payoff matrix of the stored snapshots, as text and as a heatmap, from the file.
+    let (png, svg) = (dir.path().join("ct.png"), dir.path().join("ct.svg"));
+    let o = run_env(
+        &[
+            "league",
+            "crosstable",
+            "--db",
+            run_dir.join("league.db").to_str().unwrap(),
+            "--png",
+            png.to_str().unwrap(),
+            "--svg",
+            svg.to_str().unwrap(),
+        ],
+        "warn",
+    );
+    let so = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{so}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        so.contains("run r1: score rate of the row against the column") && so.contains("% ("),
+        "{so}"
+    );
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("payoff matrix"));
+    assert!(read(&png).starts_with(b"\x89PNG"));
     let o = run_env(
         &[
             "league",
@@ -101,8 +124,8 @@ fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
     assert_eq!(
         se.trim(),
         format!(
-            "error: the league at {} has no run `nosuch` (`spac league runs` lists the runs a \
-             league knows)",
+            "error: the league database {0} has no run `nosuch` (`spac league runs --db {0}` \
+             lists its runs)",
             db.display()
         )
     );

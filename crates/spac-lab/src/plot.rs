@@ -13,6 +13,10 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use spac_core::tensor_file::write_atomic;
 
+mod heatmap;
+
+pub use heatmap::{Heatmap, draw_heatmap};
+
 /// One x position of a series: mean across seeds and its 95% band.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Band {
@@ -105,7 +109,7 @@ const PANEL_H: u32 = 360;
 /// Height of the shared title strip in pixels.
 const TITLE_H: u32 = 40;
 /// The family the embedded font is registered under (plotters' name for sans-serif).
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 
 /// Series colours (Tableau 10), reused cyclically.
 const COLOURS: [RGBColor; 10] = [
@@ -140,15 +144,30 @@ fn figure_size(fig: &Figure) -> (u32, u32) {
     (PANEL_W.saturating_mul(panels), PANEL_H + TITLE_H)
 }
 
-/// Draws `fig` (panels side by side, ~480x360 px each, one shared title) as PNG and SVG.
-pub fn draw(fig: &Figure, png: &std::path::Path, svg: &std::path::Path) -> anyhow::Result<()> {
+/// Something drawn the same way as PNG and SVG.
+pub(crate) trait Drawing {
+    /// Size in pixels.
+    fn size(&self) -> (u32, u32);
+    /// Draws on `root` (already sized).
+    fn render<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> anyhow::Result<()>
+    where
+        DB::ErrorType: 'static;
+}
+
+/// Draws `d` as a PNG and an SVG file (each written atomically).
+pub(crate) fn save(
+    d: &impl Drawing,
+    png: &std::path::Path,
+    svg: &std::path::Path,
+) -> anyhow::Result<()> {
     register_fonts()?;
-    let (w, h) = figure_size(fig);
+    let (w, h) = d.size();
 
     let mut rgb = vec![255u8; w as usize * h as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-        render(&root, fig).with_context(|| format!("drawing {}", png.display()))?;
+        d.render(&root)
+            .with_context(|| format!("drawing {}", png.display()))?;
     }
     let mut png_bytes = Vec::new();
     {
@@ -166,12 +185,31 @@ pub fn draw(fig: &Figure, png: &std::path::Path, svg: &std::path::Path) -> anyho
     let mut svg_text = String::new();
     {
         let root = SVGBackend::with_string(&mut svg_text, (w, h)).into_drawing_area();
-        render(&root, fig).with_context(|| format!("drawing {}", svg.display()))?;
+        d.render(&root)
+            .with_context(|| format!("drawing {}", svg.display()))?;
     }
 
     write_atomic(png, &png_bytes)?;
     write_atomic(svg, svg_text.as_bytes())?;
     Ok(())
+}
+
+/// Draws `fig` (panels side by side, ~480x360 px each, one shared title) as PNG and SVG.
+pub fn draw(fig: &Figure, png: &std::path::Path, svg: &std::path::Path) -> anyhow::Result<()> {
+    save(fig, png, svg)
+}
+
+impl Drawing for Figure {
+    fn size(&self) -> (u32, u32) {
+        figure_size(self)
+    }
+
+    fn render<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> anyhow::Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        render(root, self)
+    }
 }
 
 /// Draws the whole figure on `root`.

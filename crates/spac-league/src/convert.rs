@@ -7,7 +7,7 @@ use spac_proto::v1;
 
 use crate::LeagueError;
 use crate::domain::{
-    NewRun, PolicyQuery, Published, Rating, RatingsAck, Registered, ReplacementEvent,
+    Crosstable, NewRun, PolicyQuery, Published, Rating, RatingsAck, Registered, ReplacementEvent,
     ReplacementRule, ReportAck, ResultBounds, RunInfo, SnapshotRating, Standings, StandingsQuery,
     StoredSnapshot, WorkerRefusals,
 };
@@ -192,6 +192,24 @@ impl From<Standings> for v1::StandingsResponse {
             fitted_champion: s.fitted_champion.map(Into::into),
             champion_min_games: s.champion_min_games,
         }
+    }
+}
+
+/// A run's crosstable as its message.
+pub(crate) fn crosstable(run_id: &str, c: Crosstable) -> v1::CrosstableResponse {
+    v1::CrosstableResponse {
+        run_id: run_id.to_string(),
+        snapshots: c.snapshots.into_iter().map(Into::into).collect(),
+        pairs: c
+            .pairs
+            .into_iter()
+            .map(|p| v1::Pairing {
+                version_a: p.a,
+                version_b: p.b,
+                games: p.games,
+                score_a: p.score_a,
+            })
+            .collect(),
     }
 }
 

@@ -159,6 +159,28 @@ pub(crate) struct SnapshotRating {
     pub(crate) losses: u64,
 }
 
+/// Games between two stored snapshots (versions), as credited for the fit.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Pairing {
+    /// One snapshot's version.
+    pub(crate) a: u64,
+    /// The other's.
+    pub(crate) b: u64,
+    /// Games between them.
+    pub(crate) games: f64,
+    /// Points `a` scored (a win 1, a draw ½).
+    pub(crate) score_a: f64,
+}
+
+/// The rated snapshots of a run and the games among them.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct Crosstable {
+    /// Every stored snapshot with games, best lower bound first.
+    pub(crate) snapshots: Vec<SnapshotRating>,
+    /// Every pair of them that played.
+    pub(crate) pairs: Vec<Pairing>,
+}
+
 /// One validated `ReportRatings` request: games between two stored versions, outside self-play.
 #[derive(Debug, Clone)]
 pub(crate) struct RatingsReport {

@@ -7,11 +7,11 @@
 
 use std::path::Path;
 
-use prost::Message;
-use rusqlite::{Connection, OpenFlags, params};
 use spac_proto::v1;
 
-use crate::LeagueError;
+use crate::domain::StandingsQuery;
+use crate::store::Store;
+use crate::{LeagueError, RatingModel};
 
 /// One recorded self-play result, as the league stored it.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,41 +32,63 @@ pub struct RecordedResult {
     pub unix_ms: i64,
 }
 
-/// A league database opened read-only.
+/// A league database opened read-only: the answers a league serving it would give (the same
+/// code, the same messages), and what no RPC needs.
 pub struct LeagueFile {
-    conn: Connection,
+    store: Store,
 }
 
 impl LeagueFile {
-    /// Opens the database at `path` read-only; a missing file is [`LeagueError::NotFound`]
-    /// (never created), a file that is not a league's is an error naming it.
+    /// Opens the database at `path` read-only with the default [`RatingModel`]; a missing
+    /// file is [`LeagueError::NotFound`] (never created), a file that is not a league's is an
+    /// error naming it.
     pub fn open(path: &Path) -> Result<LeagueFile, LeagueError> {
+        LeagueFile::open_with(path, RatingModel::default())
+    }
+
+    /// [`open`](Self::open) with the rating model the league was configured with.
+    pub fn open_with(path: &Path, ratings: RatingModel) -> Result<LeagueFile, LeagueError> {
         if !path.is_file() {
             return Err(LeagueError::NotFound(format!(
                 "no league database at {}",
                 path.display()
             )));
         }
-        let conn = Connection::open_with_flags(
-            path,
-            OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
-        )?;
-        let tables: i64 = conn
-            .query_row(
-                "SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name IN ('runs', 'results')",
-                [],
-                |r| r.get(0),
-            )
-            .map_err(|e| {
-                LeagueError::Internal(format!("{} is not a league database: {e}", path.display()))
-            })?;
-        if tables != 2 {
-            return Err(LeagueError::Internal(format!(
-                "{} is not a league database (no runs and results tables)",
-                path.display()
-            )));
-        }
-        Ok(LeagueFile { conn })
+        Ok(LeagueFile {
+            store: Store::open_read_only(path, ratings)?,
+        })
+    }
+
+    /// Every run, by id.
+    pub fn runs(&self) -> Vec<v1::RunInfo> {
+        self.store.list_runs().into_iter().map(Into::into).collect()
+    }
+
+    /// What `Standings` answers for `req`.
+    pub fn standings(
+        &self,
+        req: &v1::StandingsRequest,
+    ) -> Result<v1::StandingsResponse, LeagueError> {
+        let q = StandingsQuery::from(req.clone());
+        Ok(self.store.standings(&q)?.into())
+    }
+
+    /// What `Crosstable` answers for `run_id`.
+    pub fn crosstable(&self, run_id: &str) -> Result<v1::CrosstableResponse, LeagueError> {
+        Ok(crate::convert::crosstable(
+            run_id,
+            self.store.crosstable(run_id)?,
+        ))
+    }
+
+    /// Every replacement of `run_id`, in order.
+    pub fn history(&self, run_id: &str) -> Result<Vec<v1::ReplacementEvent>, LeagueError> {
+        Ok(self
+            .store
+            .events_after(run_id, 0)?
+            .into_iter()
+            .map(Into::into)
+            .collect())
     }
 
     /// Every result row of `run_id` still stored, in recording order (rows folded into totals
@@ -74,32 +96,7 @@ impl LeagueFile {
     /// [`LeagueError::UnknownRun`]. Events that do not decode are left out of their row
     /// (`events: None`), never an error.
     pub fn results(&self, run_id: &str) -> Result<Vec<RecordedResult>, LeagueError> {
-        let known: i64 = self.conn.query_row(
-            "SELECT COUNT(*) FROM runs WHERE run_id = ?1",
-            params![run_id],
-            |r| r.get(0),
-        )?;
-        if known == 0 {
-            return Err(LeagueError::UnknownRun(run_id.to_string()));
-        }
-        let mut stmt = self.conn.prepare(
-            "SELECT episode, worker_id, return0, return1, version0, version1, length, events,
-               unix_ms
-             FROM results WHERE run_id = ?1 ORDER BY episode",
-        )?;
-        let rows = stmt.query_map(params![run_id], |r| {
-            let events: Option<Vec<u8>> = r.get(7)?;
-            Ok(RecordedResult {
-                episode: r.get::<_, i64>(0)? as u64,
-                worker_id: r.get(1)?,
-                returns: [r.get(2)?, r.get(3)?],
-                versions: [r.get::<_, i64>(4)? as u64, r.get::<_, i64>(5)? as u64],
-                length: r.get(6)?,
-                events: events.and_then(|b| v1::GameEvents::decode(b.as_slice()).ok()),
-                unix_ms: r.get(8)?,
-            })
-        })?;
-        Ok(rows.collect::<Result<_, _>>()?)
+        self.store.recorded_results(run_id)
     }
 }
 
@@ -115,7 +112,7 @@ mod tests {
         assert!(matches!(e, LeagueError::NotFound(_)), "{e}");
         assert!(!missing.exists(), "opening must not create the file");
         let other = dir.path().join("other.db");
-        Connection::open(&other)
+        rusqlite::Connection::open(&other)
             .unwrap()
             .execute_batch("CREATE TABLE t (x INTEGER);")
             .unwrap();

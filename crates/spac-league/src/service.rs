@@ -284,6 +284,16 @@ impl League for LeagueService {
         Ok(Response::new(standings.into()))
     }
 
+    async fn crosstable(
+        &self,
+        request: Request<v1::CrosstableRequest>,
+    ) -> Result<Response<v1::CrosstableResponse>, Status> {
+        let run_id = request.into_inner().run_id;
+        let id = run_id.clone();
+        let table = self.with_store(move |s| s.crosstable(&id)).await?;
+        Ok(Response::new(crate::convert::crosstable(&run_id, table)))
+    }
+
     async fn publish_policy(
         &self,
         request: Request<v1::PublishPolicyRequest>,

@@ -312,18 +312,52 @@ async fn standings_of(
             .await
             .map_err(|e| explain(e, &a.addr, &run));
     };
-    anyhow::ensure!(db.is_file(), "league database {} not found", db.display());
-    let (addr, tx, server) = spac_lab::eval::local_league(db.clone()).await?;
-    let s = spac_league::client::standings_page(&addr.to_string(), req, net).await;
-    let _ = tx.send(());
-    let _ = server.await;
-    s.map_err(|e| explain(e, &db.display().to_string(), &run))
+    league_file(db)?
+        .standings(&req)
+        .map_err(|e| explain(e, &db.display().to_string(), &run))
+}
+
+/// A league database opened read-only.
+fn league_file(db: &std::path::Path) -> anyhow::Result<spac_league::LeagueFile> {
+    spac_league::LeagueFile::open(db).map_err(|e| match e {
+        spac_league::LeagueError::NotFound(_) => {
+            anyhow::anyhow!("league database {} not found", db.display())
+        }
+        e => anyhow::anyhow!("cannot read the league database {}: {e}", db.display()),
+    })
+}
+
+/// The crosstable of a run, from a running league or a database file.
+async fn crosstable_of(
+    a: &crate::cli::QueryArgs,
+    net: &spac_rpc::NetConfig,
+) -> anyhow::Result<v1::CrosstableResponse> {
+    let run = a.run_id()?;
+    if let Some(db) = &a.db {
+        return league_file(db)?
+            .crosstable(&run)
+            .map_err(|e| explain(e, &db.display().to_string(), &run));
+    }
+    let channel = spac_rpc::connect(&a.addr, net)
+        .await
+        .map_err(|e| explain(e.into(), &a.addr, &run))?;
+    let mut c = v1::league_client::LeagueClient::new(channel);
+    c.crosstable(v1::CrosstableRequest {
+        run_id: run.clone(),
+    })
+    .await
+    .map(|r| r.into_inner())
+    .map_err(|e| explain(e.into(), &a.addr, &run))
 }
 
 /// One line a person can act on for a failed league query: which league or file, which run,
 /// what to do.
 fn explain(e: spac_league::LeagueError, place: &str, run: &str) -> anyhow::Error {
     match &e {
+        spac_league::LeagueError::UnknownRun(_) => anyhow::anyhow!(
+            "the league database {place} has no run `{run}` (`spac league runs --db {place}` \
+             lists its runs)"
+        ),
         spac_league::LeagueError::Status(s) if s.code() == tonic::Code::NotFound => {
             anyhow::anyhow!(
                 "the league at {place} has no run `{run}` (`spac league runs` lists the runs a \
@@ -422,11 +456,48 @@ pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
                     _ = tokio::signal::ctrl_c() => {}
                 }
             }
+            LeagueQuery::Crosstable { q, top, png, svg } => {
+                let c = crosstable_of(&q, &net).await?;
+                print!("{}", spac_league::client::format_crosstable(&c, top.max(1)));
+                if png.is_some() || svg.is_some() {
+                    let m = spac_league::client::crosstable_matrix(&c, top.max(1));
+                    let h = spac_lab::plot::Heatmap {
+                        title: format!("{}: payoff matrix of the stored snapshots", c.run_id),
+                        labels: m.labels,
+                        rate: m.rate,
+                        games: m.games,
+                    };
+                    let tmp = std::env::temp_dir();
+                    let stem = format!("spac-crosstable-{}", std::process::id());
+                    let png_path = png
+                        .clone()
+                        .unwrap_or_else(|| tmp.join(format!("{stem}.png")));
+                    let svg_path = svg
+                        .clone()
+                        .unwrap_or_else(|| tmp.join(format!("{stem}.svg")));
+                    spac_lab::plot::draw_heatmap(&h, &png_path, &svg_path)?;
+                    for (asked, path) in [(png.is_some(), &png_path), (svg.is_some(), &svg_path)] {
+                        if asked {
+                            println!("wrote {}", path.display());
+                        } else {
+                            let _ = std::fs::remove_file(path);
+                        }
+                    }
+                }
+            }
             LeagueQuery::Tournament { .. } => {}
-            LeagueQuery::Runs { addr } => {
-                let mut c =
-                    v1::league_client::LeagueClient::new(spac_rpc::connect(&addr, &net).await?);
-                let runs = c.list_runs(v1::ListRunsRequest {}).await?.into_inner();
+            LeagueQuery::Runs { addr, db } => {
+                let runs = match db {
+                    Some(db) => v1::ListRunsResponse {
+                        runs: league_file(&db)?.runs(),
+                    },
+                    None => {
+                        let mut c = v1::league_client::LeagueClient::new(
+                            spac_rpc::connect(&addr, &net).await?,
+                        );
+                        c.list_runs(v1::ListRunsRequest {}).await?.into_inner()
+                    }
+                };
                 println!(
                     "{:<40} {:<10} {:<14} {:>9} {:>12}",
                     "run", "game", "algo", "episodes", "replacements"

@@ -18,7 +18,7 @@ use spac_core::Side;
 
 use super::{Store, side_of};
 use crate::LeagueError;
-use crate::domain::SnapshotRating;
+use crate::domain::{Crosstable, Pairing, SnapshotRating};
 use crate::skill::{self, PairGames};
 
 /// Games between two versions: `(side-tagged version a, version b, games, points of a, wins
@@ -31,6 +31,11 @@ impl Store {
         &self,
         run_id: &str,
     ) -> Result<Vec<SnapshotRating>, LeagueError> {
+        Ok(self.crosstable(run_id)?.snapshots)
+    }
+
+    /// The rated snapshots and the games between each pair of them (the payoff matrix).
+    pub(crate) fn crosstable(&self, run_id: &str) -> Result<Crosstable, LeagueError> {
         self.run(run_id)?;
         let stored: Vec<(Side, i64, String)> = self
             .conn
@@ -40,14 +45,15 @@ impl Store {
             })?
             .collect::<Result<_, _>>()?;
         if stored.is_empty() {
-            return Ok(Vec::new());
+            return Ok(Crosstable::default());
         }
         // Every version ever stored, per side, in order: what a version descends from.
         let mut published: [Vec<i64>; 2] = [Vec::new(), Vec::new()];
         let mut side_of_version = HashMap::new();
-        let mut stmt = self.conn.prepare_cached(
-            "SELECT side, version FROM published WHERE run_id = ?1 ORDER BY version",
-        )?;
+        let mut stmt = self.conn.prepare_cached(&format!(
+            "SELECT side, version FROM {} WHERE run_id = ?1 ORDER BY version",
+            self.published_table
+        ))?;
         for row in stmt.query_map(params![run_id], |r| {
             Ok((side_of(r.get(0)?), r.get::<_, i64>(1)?))
         })? {
@@ -97,6 +103,15 @@ impl Store {
         }
         let pairs: Vec<PairGames> = pairs.into_values().collect();
         let fitted = skill::fit(stored.len(), &pairs, self.ratings.prior_sd);
+        let pairings = pairs
+            .iter()
+            .map(|p| Pairing {
+                a: stored[p.a].1 as u64,
+                b: stored[p.b].1 as u64,
+                games: p.games,
+                score_a: p.score,
+            })
+            .collect();
         let mut out: Vec<SnapshotRating> = stored
             .into_iter()
             .zip(fitted)
@@ -118,7 +133,10 @@ impl Store {
             )
             .collect();
         out.sort_by(|a, b| b.lower.total_cmp(&a.lower).then(b.version.cmp(&a.version)));
-        Ok(out)
+        Ok(Crosstable {
+            snapshots: out,
+            pairs: pairings,
+        })
     }
 
     /// The champion: the best lower bound among the rated snapshots with at least

@@ -101,6 +101,9 @@ pub(crate) struct Store {
     draw_margin: f64,
     retention: Retention,
     ratings: RatingModel,
+    /// The table of every version ever stored: `published`, or `snapshots` in a read-only
+    /// view of a file from before `published` existed.
+    published_table: &'static str,
     /// Every committed replacement, for live subscribers.
     events: broadcast::Sender<ReplacementEvent>,
 }
@@ -162,6 +165,52 @@ impl Store {
             draw_margin,
             retention,
             ratings,
+            published_table: "published",
+            events,
+        };
+        store.rebuild()?;
+        Ok(store)
+    }
+
+    /// Opens the database at `path` read-only (it may be served meanwhile: WAL readers see
+    /// every committed transaction) and rebuilds every run's state, without writing anything.
+    pub(crate) fn open_read_only(path: &Path, ratings: RatingModel) -> Result<Store, LeagueError> {
+        let conn = Connection::open_with_flags(
+            path,
+            rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX,
+        )?;
+        let tables: Vec<String> = conn
+            .prepare("SELECT name FROM sqlite_master WHERE type = 'table'")
+            .and_then(|mut s| s.query_map([], |r| r.get(0))?.collect())
+            .map_err(|e| {
+                LeagueError::Internal(format!("{} is not a league database: {e}", path.display()))
+            })?;
+        let has = |t: &str| tables.iter().any(|n| n == t);
+        if !["runs", "results", "snapshots", "ratings", "replacements"]
+            .iter()
+            .all(|t| has(t))
+        {
+            return Err(LeagueError::Internal(format!(
+                "{} is not a league database (it lacks the league's tables)",
+                path.display()
+            )));
+        }
+        let (events, _) = broadcast::channel(1);
+        let mut store = Store {
+            conn,
+            runs: HashMap::new(),
+            refused: HashMap::new(),
+            rating_rows: HashMap::new(),
+            compaction: HashMap::new(),
+            elo_k: 16.0,
+            draw_margin: 0.0,
+            retention: Retention::default(),
+            ratings,
+            published_table: if has("published") {
+                "published"
+            } else {
+                "snapshots"
+            },
             events,
         };
         store.rebuild()?;

@@ -353,6 +353,33 @@ impl Store {
         )
     }
 
+    /// Every result row of a run still stored, in recording order.
+    pub(crate) fn recorded_results(
+        &self,
+        run_id: &str,
+    ) -> Result<Vec<crate::RecordedResult>, LeagueError> {
+        use prost::Message;
+        self.run(run_id)?;
+        let mut stmt = self.conn.prepare(
+            "SELECT episode, worker_id, return0, return1, version0, version1, length, events,
+               unix_ms
+             FROM results WHERE run_id = ?1 ORDER BY episode",
+        )?;
+        let rows = stmt.query_map(params![run_id], |r| {
+            let events: Option<Vec<u8>> = r.get(7)?;
+            Ok(crate::RecordedResult {
+                episode: r.get::<_, i64>(0)? as u64,
+                worker_id: r.get(1)?,
+                returns: [r.get(2)?, r.get(3)?],
+                versions: [r.get::<_, i64>(4)? as u64, r.get::<_, i64>(5)? as u64],
+                length: r.get(6)?,
+                events: events.and_then(|b| spac_proto::v1::GameEvents::decode(b.as_slice()).ok()),
+                unix_ms: r.get(8)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
     /// Every run, by id.
     pub(crate) fn list_runs(&self) -> Vec<RunInfo> {
         let mut runs: Vec<_> = self

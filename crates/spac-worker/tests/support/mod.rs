@@ -312,6 +312,13 @@ impl League for FakeLeague {
         Err(Status::unimplemented("fake"))
     }
 
+    async fn crosstable(
+        &self,
+        _r: Request<v1::CrosstableRequest>,
+    ) -> Result<Response<v1::CrosstableResponse>, Status> {
+        Err(Status::unimplemented("fake"))
+    }
+
     async fn publish_policy(
         &self,
         _r: Request<v1::PublishPolicyRequest>,

@@ -37,11 +37,31 @@ pub enum LeagueQuery {
     },
     /// Every replacement of a run, in order.
     History(QueryArgs),
+    /// The payoff matrix among a run's rated stored snapshots (self-play and tournament
+    /// games): each row's score rate against each column, as text, and as a heatmap with
+    /// `--png` / `--svg`.
+    Crosstable {
+        /// Which league and run.
+        #[command(flatten)]
+        q: QueryArgs,
+        /// Snapshots shown (the best by the lower bound of their rating).
+        #[arg(long, default_value_t = 12)]
+        top: usize,
+        /// Also draw the matrix as a PNG heatmap here.
+        #[arg(long)]
+        png: Option<std::path::PathBuf>,
+        /// ... and as an SVG here.
+        #[arg(long)]
+        svg: Option<std::path::PathBuf>,
+    },
     /// The runs the league knows.
     Runs {
         /// League address.
         #[arg(long, default_value = "127.0.0.1:50050")]
         addr: String,
+        /// Read a league database file instead, read-only.
+        #[arg(long, conflicts_with = "addr")]
+        db: Option<std::path::PathBuf>,
     },
     /// Round-robin PK among a run's best-rated stored snapshots: every pair's games are
     /// reported to the league (ReportRatings), which updates those snapshots' ratings (never the
@@ -75,8 +95,8 @@ pub struct QueryArgs {
     /// Run id (default with `--db`: the name of the directory holding the database).
     #[arg(long, required_unless_present = "db")]
     pub run: Option<String>,
-    /// Read a league database file directly (`runs/<id>/league.db`), without a league server
-    /// (standings and history).
+    /// Read a league database file directly (`runs/<id>/league.db`), read-only, without a
+    /// league server (standings, history, crosstable).
     #[arg(long, conflicts_with = "addr")]
     pub db: Option<std::path::PathBuf>,
 }
