@@ -892,3 +892,129 @@ fn a_batch_over_the_size_limit_is_refused_counted_and_the_learner_stays_healthy(
         assert!(st.critic_loss.is_finite() && st.actor_loss.is_finite());
     });
 }
+
+/// Issue 16: `kill -9` of the league under batched load from four simulated workers
+/// (`ReportResults`, 64 results a call, group commit): every result acknowledged before the
+/// kill is in the database, none twice, and resending everything afterwards records exactly
+/// the ones that were not.
+#[test]
+fn kill_9_of_the_league_under_batched_load_keeps_every_acknowledged_result_once() {
+    const WORKERS: u64 = 4;
+    const BATCH: u64 = 64;
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("league.db");
+    let run = "batched";
+    let mut league = league_proc(&db, "127.0.0.1:0");
+    let addr = league.addr.clone();
+    let msg = |w: u64, id: u64| v1::ReportResultRequest {
+        worker_id: format!("w{w}"),
+        ..report(run, id)
+    };
+    rt().block_on(async {
+        let mut c = league_client(&addr).await;
+        register_league_run(&mut c, run).await;
+        let acked = Arc::new(Mutex::new(Vec::<(u64, u64)>::new()));
+        let sent = Arc::new(Mutex::new(0u64));
+        let mut load = Vec::new();
+        for w in 0..WORKERS {
+            let (mut c, acked, sent) = (c.clone(), acked.clone(), sent.clone());
+            load.push(tokio::spawn(async move {
+                let mut call = 0u64;
+                loop {
+                    let ids: Vec<u64> = (call * BATCH + 1..=(call + 1) * BATCH).collect();
+                    {
+                        let mut s = sent.lock().unwrap();
+                        *s = (*s).max((call + 1) * BATCH);
+                    }
+                    let req = v1::ReportResultsRequest {
+                        results: ids.iter().map(|&id| msg(w, id)).collect(),
+                    };
+                    let Ok(out) = c.report_results(req).await else {
+                        return call;
+                    };
+                    let out = out.into_inner().outcomes;
+                    assert_eq!(out.len(), ids.len());
+                    let mut a = acked.lock().unwrap();
+                    for (id, o) in ids.iter().zip(out) {
+                        assert!(
+                            matches!(o.outcome, Some(v1::report_outcome::Outcome::Recorded(_))),
+                            "{o:?}"
+                        );
+                        a.push((w, *id));
+                    }
+                    drop(a);
+                    call += 1;
+                }
+            }));
+        }
+        // Kill once a few thousand results are in, with calls in flight.
+        let deadline = Instant::now() + WAIT;
+        while acked.lock().unwrap().len() < 3000 {
+            assert!(Instant::now() < deadline, "the load never got going");
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        league.kill9();
+        for t in load {
+            t.await.unwrap();
+        }
+        let acked = acked.lock().unwrap().clone();
+        let sent = *sent.lock().unwrap();
+        league = league_proc(&db, &addr);
+        let mut c = league_client(&addr).await;
+        let file = spac_league::LeagueFile::open(&db).unwrap();
+        let rows = file.results(run).unwrap();
+        let stored: std::collections::HashSet<(String, u64)> = rows
+            .iter()
+            .map(|r| (r.worker_id.clone(), r.report_id))
+            .collect();
+        assert_eq!(stored.len(), rows.len(), "a result stored twice");
+        let keys: std::collections::HashSet<(u64, u64)> = acked.iter().copied().collect();
+        assert_eq!(keys.len(), acked.len(), "an id acknowledged twice");
+        for (w, id) in &acked {
+            assert!(
+                stored.contains(&(format!("w{w}"), *id)),
+                "acknowledged result w{w}/{id} is not in the database"
+            );
+        }
+        // Every acknowledged result is a duplicate now; everything sent is recorded once.
+        let mut recorded_now = 0;
+        for w in 0..WORKERS {
+            for chunk in (1..=sent).collect::<Vec<_>>().chunks(BATCH as usize) {
+                let out = c
+                    .report_results(v1::ReportResultsRequest {
+                        results: chunk.iter().map(|&id| msg(w, id)).collect(),
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner()
+                    .outcomes;
+                for (&id, o) in chunk.iter().zip(out) {
+                    let Some(v1::report_outcome::Outcome::Recorded(r)) = o.outcome else {
+                        panic!("{o:?}");
+                    };
+                    if keys.contains(&(w, id)) {
+                        assert!(r.duplicate, "acknowledged result w{w}/{id} was lost");
+                    }
+                    recorded_now += u64::from(!r.duplicate);
+                }
+            }
+        }
+        let total = WORKERS * sent;
+        assert_eq!(rows.len() as u64 + recorded_now, total);
+        let runs = c
+            .list_runs(v1::ListRunsRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .runs;
+        assert_eq!(runs[0].episodes, total, "{runs:?}");
+        eprintln!(
+            "league kill -9 under batched load: {} acknowledged, {} stored at the kill, {} \
+             recorded by the resend, {total} in all",
+            acked.len(),
+            rows.len(),
+            recorded_now
+        );
+    });
+    drop(league);
+}

@@ -83,12 +83,20 @@ fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
         "warn",
     );
     let so = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{so}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "{so}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert!(
         so.contains("run r1: score rate of the row against the column") && so.contains("% ("),
         "{so}"
     );
-    assert!(std::fs::read_to_string(&svg).unwrap().contains("payoff matrix"));
+    assert!(
+        std::fs::read_to_string(&svg)
+            .unwrap()
+            .contains("payoff matrix")
+    );
     assert!(read(&png).starts_with(b"\x89PNG"));
     let o = run_env(
         &[

@@ -20,6 +20,8 @@ pub struct RecordedResult {
     pub episode: u64,
     /// The worker that reported it.
     pub worker_id: String,
+    /// The worker's id for the report (what deduplicates retries).
+    pub report_id: u64,
     /// Each side's episode return, as reported.
     pub returns: [f64; 2],
     /// The policy version each side played with.

@@ -35,6 +35,7 @@
 //!   (tables and migrations), opening the database (WAL, `synchronous=FULL`) and rebuilding
 //!   each run's window, `runs` (registration, announced versions), `results` (one transaction
 //!   per report), `ratings`, `snapshots` (publication, pruning), `query` (read-only questions);
+//! - `ingest`: group commit: one writer thread applies every queued report in one transaction;
 //! - `run`: a run's in-memory state (the replacement rule's window, refused reports);
 //! - [`service`]: [`LeagueService`], the `spac.v1.League` implementation (streams included),
 //!   which checks requests and converts records to and from messages with `convert`;
@@ -47,6 +48,7 @@ pub mod client;
 mod convert;
 mod domain;
 pub mod file;
+mod ingest;
 mod metrics;
 pub mod rating;
 mod run;
@@ -197,6 +199,9 @@ pub enum LeagueError {
     /// Nothing stored matches the request.
     #[error("not found: {0}")]
     NotFound(String),
+    /// The league cannot serve the request now (its disk refuses writes); retry later.
+    #[error("unavailable: {0}")]
+    Unavailable(String),
     /// The database failed.
     #[error("league database: {0}")]
     Store(#[from] rusqlite::Error),
@@ -252,7 +257,9 @@ fn status_of(e: LeagueError) -> tonic::Status {
                 "{msg} (the league cannot write: disk full or an I/O error; retry later)"
             )),
             LeagueError::Store(_) | LeagueError::Internal(_) => Status::internal(msg),
-            LeagueError::Rpc(_) | LeagueError::Transport(_) => Status::unavailable(msg),
+            LeagueError::Rpc(_) | LeagueError::Transport(_) | LeagueError::Unavailable(_) => {
+                Status::unavailable(msg)
+            }
             LeagueError::Status(s) => s,
         }
     }

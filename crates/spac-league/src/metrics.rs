@@ -43,6 +43,14 @@ pub(crate) fn describe() {
         "Result rows folded into per-version-pair totals, per run"
     );
     describe_counter!(
+        "spac_league_commits_total",
+        "Transactions that recorded match results (group commits: one fsync each)"
+    );
+    describe_counter!(
+        "spac_league_committed_reports_total",
+        "Match reports in those transactions (recorded, duplicate or refused in them)"
+    );
+    describe_counter!(
         "spac_league_errors_total",
         "Requests answered with an error, by gRPC code"
     );
@@ -114,6 +122,12 @@ pub(crate) fn results_compacted(run_id: &str, n: usize) {
 }
 
 /// A request answered with `code`.
+/// One group commit of `reports` reports.
+pub(crate) fn group_commit(reports: usize) {
+    metrics::counter!("spac_league_commits_total").increment(1);
+    metrics::counter!("spac_league_committed_reports_total").increment(reports as u64);
+}
+
 pub(crate) fn error(code: tonic::Code) {
     metrics::counter!("spac_league_errors_total", "code" => format!("{code:?}")).increment(1);
 }

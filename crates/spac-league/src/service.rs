@@ -18,6 +18,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
 use crate::domain::{NewSnapshot, RatingsReport, ReplacementEvent, ReplacementRule, Report};
+use crate::ingest::Ingest;
 use crate::run::RefusalKind;
 use crate::store::Store;
 use crate::{LeagueConfig, LeagueError, convert};
@@ -30,6 +31,8 @@ const STREAM_BUFFER: usize = 64;
 const MAX_ID_LEN: usize = 256;
 /// Most games one `ReportRatings` may rate.
 pub const MAX_RATED_GAMES: usize = 10_000;
+/// Most results one `ReportResults` may carry.
+pub const MAX_RESULTS_PER_CALL: usize = 4096;
 
 /// The league service: cheap to clone, every clone shares one store.
 #[derive(Clone)]
@@ -39,6 +42,8 @@ pub struct LeagueService {
 
 struct Inner {
     store: Arc<Mutex<Store>>,
+    /// The group-commit writer every result goes through.
+    ingest: Ingest,
     events: broadcast::Sender<ReplacementEvent>,
     closing: watch::Sender<bool>,
     max_snapshot_bytes: usize,
@@ -60,6 +65,18 @@ fn check_id(field: &str, id: &str) -> Result<(), LeagueError> {
         )));
     }
     Ok(())
+}
+
+/// A checked result report as the league's record.
+fn report_of(m: v1::ReportResultRequest, result: spac_core::MatchResult) -> Report {
+    Report {
+        returns: [m.returns[0], m.returns[1]],
+        events: m.events.as_ref().map(Message::encode_to_vec),
+        run_id: m.run_id,
+        worker_id: m.worker_id,
+        report_id: m.report_id,
+        result,
+    }
 }
 
 /// The checks of a `ReportRatings` request that need no database.
@@ -129,9 +146,12 @@ impl LeagueService {
         )?;
         let (closing, _) = watch::channel(false);
         let (writable, _) = watch::channel(true);
+        let store = Arc::new(Mutex::new(store));
+        let ingest = Ingest::start(store.clone(), writable.clone())?;
         Ok(LeagueService {
             inner: Arc::new(Inner {
-                store: Arc::new(Mutex::new(store)),
+                store,
+                ingest,
                 events,
                 closing,
                 max_snapshot_bytes: cfg.max_snapshot_bytes,
@@ -236,16 +256,80 @@ impl League for LeagueService {
                 return Err(err.into());
             }
         };
-        let report = Report {
-            returns: [m.returns[0], m.returns[1]],
-            run_id: m.run_id,
-            worker_id: m.worker_id,
-            report_id: m.report_id,
-            result,
-            events: m.events.as_ref().map(Message::encode_to_vec),
-        };
-        let ack = self.with_store_write(move |s| s.report(report)).await?;
+        let report = report_of(m, result);
+        let ack = self
+            .inner
+            .ingest
+            .submit(vec![report])
+            .await?
+            .pop()
+            .unwrap_or_else(|| Err(LeagueError::Internal("a report went missing".into())))?;
         Ok(Response::new(ack.into()))
+    }
+
+    async fn report_results(
+        &self,
+        request: Request<v1::ReportResultsRequest>,
+    ) -> Result<Response<v1::ReportResultsResponse>, Status> {
+        use v1::report_outcome::Outcome;
+        let m = request.into_inner();
+        if m.results.len() > MAX_RESULTS_PER_CALL {
+            return Err(LeagueError::InvalidArgument(format!(
+                "ReportResults carries at most {MAX_RESULTS_PER_CALL} results, got {}",
+                m.results.len()
+            ))
+            .into());
+        }
+        let refused = |e: LeagueError| {
+            let s = Status::from(e);
+            Outcome::Refused(v1::Refusal {
+                code: s.code() as i32,
+                message: s.message().to_string(),
+            })
+        };
+        let mut outcomes: Vec<Option<Outcome>> = vec![None; m.results.len()];
+        let (mut reports, mut slots, mut malformed) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, r) in m.results.into_iter().enumerate() {
+            if let Err(e) = check_id("worker_id", &r.worker_id) {
+                outcomes[i] = Some(refused(e));
+                continue;
+            }
+            match spac_proto::match_result_from_wire(&r) {
+                Ok(result) => {
+                    reports.push(report_of(r, result));
+                    slots.push(i);
+                }
+                Err(e) => malformed.push((i, r.run_id, r.worker_id, e)),
+            }
+        }
+        if !malformed.is_empty() {
+            let errs = self
+                .with_store(move |s| {
+                    Ok(malformed
+                        .into_iter()
+                        .map(|(i, run, worker, e)| {
+                            (i, s.refuse(&run, &worker, RefusalKind::Malformed, e.into()))
+                        })
+                        .collect::<Vec<_>>())
+                })
+                .await?;
+            for (i, e) in errs {
+                outcomes[i] = Some(refused(e));
+            }
+        }
+        let acks = self.inner.ingest.submit(reports).await?;
+        for (i, ack) in slots.into_iter().zip(acks) {
+            outcomes[i] = Some(match ack {
+                Ok(a) => Outcome::Recorded(a.into()),
+                Err(e) => refused(e),
+            });
+        }
+        Ok(Response::new(v1::ReportResultsResponse {
+            outcomes: outcomes
+                .into_iter()
+                .map(|o| v1::ReportOutcome { outcome: o })
+                .collect(),
+        }))
     }
 
     type WatchReplacementsStream = ReceiverStream<Result<v1::ReplacementEvent, Status>>;

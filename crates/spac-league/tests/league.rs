@@ -480,3 +480,80 @@ async fn the_database_file_is_readable_without_the_server_while_it_serves() {
     ));
     server.stop().await;
 }
+
+/// `ReportResults`: every result gets its own outcome, in order: recorded, a retry
+/// recognised as a duplicate (within the same call too), a malformed one refused with
+/// INVALID_ARGUMENT without holding up the others; an oversized call is refused whole.
+#[tokio::test]
+async fn batched_reports_answer_each_result_and_record_each_once() {
+    use v1::report_outcome::Outcome;
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&dir.path().join("league.db")).await;
+    let mut c = connect(&server.addr).await;
+    register(&mut c, "r", 1000, 1e9).await;
+    let mut nan = result("r", 3, 1.0, 0.0, [0, 1]);
+    nan.returns[0] = f64::NAN;
+    let batch = vec![
+        result("r", 1, 1.0, 0.0, [0, 1]),
+        result("r", 2, 0.0, 1.0, [0, 1]),
+        nan,
+        result("r", 1, 1.0, 0.0, [0, 1]),
+        result("r", 4, 0.5, 0.5, [0, 1]),
+    ];
+    let out = c
+        .report_results(v1::ReportResultsRequest { results: batch })
+        .await
+        .unwrap()
+        .into_inner()
+        .outcomes;
+    let got: Vec<String> = out
+        .iter()
+        .map(|o| match o.outcome.as_ref().unwrap() {
+            Outcome::Recorded(r) => format!("ok ep{} dup={}", r.episodes, r.duplicate),
+            Outcome::Refused(r) => format!("refused {}", r.code),
+        })
+        .collect();
+    assert_eq!(
+        got,
+        [
+            "ok ep1 dup=false",
+            "ok ep2 dup=false",
+            format!("refused {}", Code::InvalidArgument as i32).as_str(),
+            "ok ep2 dup=true",
+            "ok ep3 dup=false",
+        ]
+    );
+    let s = standings(&mut c, "r").await;
+    assert_eq!(
+        (s.episodes, s.side_wins.clone(), s.draws),
+        (3, vec![1, 1], 1)
+    );
+    assert_eq!(s.refused_reports, 1);
+    // Retrying the whole call records nothing new.
+    let again = c
+        .report_results(v1::ReportResultsRequest {
+            results: vec![
+                result("r", 1, 1.0, 0.0, [0, 1]),
+                result("r", 4, 0.5, 0.5, [0, 1]),
+            ],
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(again.outcomes.iter().all(|o| matches!(
+        o.outcome,
+        Some(Outcome::Recorded(v1::ReportResultResponse {
+            duplicate: true,
+            ..
+        }))
+    )));
+    assert_eq!(standings(&mut c, "r").await.episodes, 3);
+    let huge =
+        vec![result("r", 9, 1.0, 0.0, [0, 1]); spac_league::service::MAX_RESULTS_PER_CALL + 1];
+    let e = c
+        .report_results(v1::ReportResultsRequest { results: huge })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument, "{e}");
+    server.stop().await;
+}

@@ -83,7 +83,7 @@ impl ResultQueue {
             .pop_front()
     }
 
-    /// The result taken last is finished with (reported or given up on).
+    /// One result taken is finished with (reported or given up on).
     fn done(&self) {
         self.outstanding.fetch_sub(1, Ordering::AcqRel);
     }
@@ -130,9 +130,22 @@ fn request(
     }
 }
 
+/// Results sent in one `ReportResults` call at most (what has queued up meanwhile).
+const MAX_PER_CALL: usize = 256;
+
+/// A result on its way: its report id (kept across retries) and its unknown-version retries.
+struct InFlight {
+    id: u64,
+    msg: v1::ReportResultRequest,
+    unknown_version: u32,
+}
+
 /// Reports queued results to the league at `addr`, forever (the caller aborts it, or lets it
-/// finish the queue during shutdown). Connection problems are retried; a refused result is
-/// logged, counted as dropped and skipped.
+/// finish the queue during shutdown), in `ReportResults` calls of up to [`MAX_PER_CALL`]
+/// results: whatever has queued while the previous call was answered. A call that fails with
+/// UNAVAILABLE or DEADLINE_EXCEEDED is retried whole with the same report ids; a result the
+/// league refuses for naming a version it has not heard of yet is retried (with the next
+/// call) a few times; any other refusal is logged, counted as dropped and skipped.
 pub(crate) async fn report_results(
     addr: String,
     net: NetConfig,
@@ -141,59 +154,114 @@ pub(crate) async fn report_results(
     queue: Arc<ResultQueue>,
     stats: Arc<WorkerStats>,
 ) {
+    use v1::report_outcome::Outcome;
     let mut backoff = Backoff::default();
     let mut client: Option<LeagueClient<Channel>> = None;
     // The league deduplicates by (run, worker id, report id): like batch sequences, a process's
     // report ids start at the wall clock in µs, so a worker restarted with the same id (a pod
     // name) never has its new results taken for its predecessor's.
     let mut report_id = crate::session::first_sequence().saturating_sub(1);
-    loop {
-        let r = queue.next().await;
+    let mut pending: Vec<InFlight> = Vec::new();
+    let mut next = |r: &EpisodeResult| {
         report_id += 1;
-        let msg = request(&run_id, &worker_id, report_id, &r);
-        let mut unknown_version = 0;
-        loop {
-            let c = match &mut client {
-                Some(c) => c,
-                None => match spac_rpc::connect(&addr, &net).await {
-                    Ok(ch) => client.insert(LeagueClient::new(ch)),
-                    Err(e) => {
-                        tracing::debug!(%addr, error = %e, "league unreachable; retrying");
-                        backoff.wait().await;
-                        continue;
-                    }
-                },
-            };
-            let mut req = tonic::Request::new(msg.clone());
-            req.set_timeout(net.call_timeout());
-            match c.report_result(req).await {
-                Ok(_) => {
-                    backoff.reset();
-                    WorkerStats::add(&stats.results_reported, 1);
-                    break;
-                }
-                Err(s) if matches!(s.code(), Code::Unavailable | Code::DeadlineExceeded) => {
-                    tracing::debug!(report_id, error = %s, "league call failed; retrying");
+        InFlight {
+            id: report_id,
+            msg: request(&run_id, &worker_id, report_id, r),
+            unknown_version: 0,
+        }
+    };
+    loop {
+        if pending.is_empty() {
+            let r = queue.next().await;
+            pending.push(next(&r));
+        }
+        while pending.len() < MAX_PER_CALL {
+            match queue.pop() {
+                Some(r) => pending.push(next(&r)),
+                None => break,
+            }
+        }
+        let c = match &mut client {
+            Some(c) => c,
+            None => match spac_rpc::connect(&addr, &net).await {
+                Ok(ch) => client.insert(LeagueClient::new(ch)),
+                Err(e) => {
+                    tracing::debug!(%addr, error = %e, "league unreachable; retrying");
                     backoff.wait().await;
+                    continue;
+                }
+            },
+        };
+        let mut req = tonic::Request::new(v1::ReportResultsRequest {
+            results: pending.iter().map(|p| p.msg.clone()).collect(),
+        });
+        req.set_timeout(net.call_timeout());
+        let outcomes = match c.report_results(req).await {
+            Ok(r) => r.into_inner().outcomes,
+            Err(s) if matches!(s.code(), Code::Unavailable | Code::DeadlineExceeded) => {
+                tracing::debug!(results = pending.len(), error = %s, "league call failed; retrying");
+                backoff.wait().await;
+                continue;
+            }
+            Err(s) => {
+                tracing::warn!(results = pending.len(), code = ?s.code(), message = s.message(), "league refused a report call");
+                WorkerStats::add(&stats.results_dropped, pending.len() as u64);
+                for _ in pending.drain(..) {
+                    queue.done();
+                }
+                continue;
+            }
+        };
+        let mut retry = Vec::new();
+        let mut outcomes = outcomes.into_iter();
+        for p in pending.drain(..) {
+            match outcomes.next().and_then(|o| o.outcome) {
+                Some(Outcome::Recorded(_)) => {
+                    WorkerStats::add(&stats.results_reported, 1);
+                    queue.done();
                 }
                 // A version the league has not heard of yet: the learner announces each one as
                 // it publishes it, and this result may have overtaken that call.
-                Err(s)
-                    if s.code() == Code::FailedPrecondition
-                        && unknown_version < UNKNOWN_VERSION_RETRIES =>
+                Some(Outcome::Refused(r))
+                    if r.code == Code::FailedPrecondition as i32
+                        && p.unknown_version < UNKNOWN_VERSION_RETRIES =>
                 {
-                    unknown_version += 1;
-                    tracing::debug!(report_id, error = %s, "version not announced yet; retrying");
-                    backoff.wait().await;
+                    tracing::debug!(
+                        report_id = p.id,
+                        message = r.message,
+                        "version not announced yet; retrying"
+                    );
+                    retry.push(InFlight {
+                        unknown_version: p.unknown_version + 1,
+                        ..p
+                    });
                 }
-                Err(s) => {
-                    tracing::warn!(report_id, code = ?s.code(), message = s.message(), "league refused a result");
+                Some(Outcome::Refused(r)) => {
+                    tracing::warn!(
+                        report_id = p.id,
+                        code = r.code,
+                        message = r.message,
+                        "league refused a result"
+                    );
                     WorkerStats::add(&stats.results_dropped, 1);
-                    break;
+                    queue.done();
+                }
+                None => {
+                    tracing::warn!(
+                        report_id = p.id,
+                        "the league's answer left a result out; dropped"
+                    );
+                    WorkerStats::add(&stats.results_dropped, 1);
+                    queue.done();
                 }
             }
         }
-        queue.done();
+        if retry.is_empty() {
+            backoff.reset();
+        } else {
+            pending = retry;
+            backoff.wait().await;
+        }
     }
 }
 

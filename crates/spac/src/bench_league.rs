@@ -1,13 +1,19 @@
-//! `spac bench league`: how the league's database and `Standings` grow with a run. A league
-//! served in this process (the library `serve`, loopback TCP) takes `episodes` push results
-//! from `clients` concurrent reporters, as a strict run registered by a learner would: every
+//! `spac bench league`: how fast the league records results durably, and how its database and
+//! `Standings` grow with a run. A league served in this process (the library `serve`, loopback
+//! TCP) takes `episodes` push results from `clients` simulated workers, each sending
+//! `ReportResults` calls of `batch` results one after the other as a worker does (`batch` 0:
+//! one `ReportResult` call per result, as an outside client might), as a strict run registered
+//! by a learner would: every
 //! version announced before it is named (a new pair every `versions_every` episodes, so the
 //! run rates episodes / versions_every x 2 versions), a real push snapshot published every
 //! `snapshot_every` episodes under the default retention policy. Every `report_every` episodes
 //! it prints the database's bytes (file plus WAL), bytes per episode, reports per second,
 //! and the default `Standings` call's latency (median and worst of 20) and size; at the end,
-//! the rows of each table. Result rows are folded into totals as soon as they leave the newest
-//! `result_rows` (the default waits 10 minutes too, which a run of hours always satisfies).
+//! the rows of each table, and the line `bench league results_per_s=<N> p99_ack_ms=<N>`: results
+//! acknowledged (each only after its commit reached the disk) per second of reporting, and
+//! the 99th percentile of a call's time to its acknowledgement. Result rows are folded into
+//! totals as soon as they leave the newest `result_rows` (the default waits 10 minutes too,
+//! which a run of hours always satisfies).
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -24,8 +30,10 @@ use tokio::net::TcpListener;
 pub struct LeagueBenchParams {
     /// Results reported in all.
     pub episodes: u64,
-    /// Concurrent reporters (distinct worker ids).
+    /// Simulated workers (distinct worker ids), each with one call in flight.
     pub clients: usize,
+    /// Results per `ReportResults` call (0: one `ReportResult` call per result).
+    pub batch: usize,
     /// Episodes per version pair.
     pub versions_every: u64,
     /// Episodes per published snapshot.
@@ -155,6 +163,7 @@ async fn run(p: &LeagueBenchParams, db: PathBuf) -> anyhow::Result<Vec<LeagueBen
         spac_model::new_trainer(spac_model::Algo::SpacDdpg, &spec, &Default::default(), 0)?;
     let chunk = p.report_every.min(p.episodes.max(1));
     let mut lines = Vec::new();
+    let (mut all_acks_ms, mut reporting_s) = (Vec::new(), 0.0f64);
     let mut done = 0u64;
     let mut published = 0u64;
     while done < p.episodes {
@@ -184,39 +193,62 @@ async fn run(p: &LeagueBenchParams, db: PathBuf) -> anyhow::Result<Vec<LeagueBen
         let mut tasks = Vec::new();
         for k in 0..p.clients {
             let mut c = c.clone();
-            let (every, clients) = (p.versions_every, p.clients as u64);
+            let (every, clients, batch) = (p.versions_every, p.clients as u64, p.batch);
             tasks.push(tokio::spawn(async move {
                 let mut rng = Pcg64Mcg::seed_from_u64(k as u64);
                 let mut e = done + k as u64;
+                let mut acks_ms = Vec::new();
                 while e < done + n {
-                    let pair = e / every;
-                    let r0: f64 = rng.random_range(-30.0..0.0);
-                    let r1: f64 = rng.random_range(-30.0..0.0);
-                    c.report_result(v1::ReportResultRequest {
-                        run_id: RUN.into(),
-                        worker_id: format!("bench-worker-{k}"),
-                        report_id: e,
-                        returns: vec![r0, r1],
-                        versions: vec![2 * pair + 1, 2 * pair + 2],
-                        length: 25,
-                        events: Some(v1::GameEvents {
-                            hits: vec![0, 0],
-                            misses: vec![0, 0],
-                            scores: vec![0, 0],
-                            wall_bounces: 0,
-                            collisions: u32::from(rng.random_bool(0.3)),
-                        }),
-                    })
-                    .await?;
-                    e += clients;
+                    let mut calls = Vec::new();
+                    while e < done + n && calls.len() < batch.max(1) {
+                        let pair = e / every;
+                        let r0: f64 = rng.random_range(-30.0..0.0);
+                        let r1: f64 = rng.random_range(-30.0..0.0);
+                        calls.push(v1::ReportResultRequest {
+                            run_id: RUN.into(),
+                            worker_id: format!("bench-worker-{k}"),
+                            report_id: e,
+                            returns: vec![r0, r1],
+                            versions: vec![2 * pair + 1, 2 * pair + 2],
+                            length: 25,
+                            events: Some(v1::GameEvents {
+                                hits: vec![0, 0],
+                                misses: vec![0, 0],
+                                scores: vec![0, 0],
+                                wall_bounces: 0,
+                                collisions: u32::from(rng.random_bool(0.3)),
+                            }),
+                        });
+                        e += clients;
+                    }
+                    let t = Instant::now();
+                    if batch == 0 {
+                        for r in calls {
+                            c.report_result(r).await?;
+                        }
+                    } else {
+                        let out = c
+                            .report_results(v1::ReportResultsRequest { results: calls })
+                            .await?
+                            .into_inner();
+                        if let Some(bad) = out.outcomes.iter().find(|o| {
+                            !matches!(o.outcome, Some(v1::report_outcome::Outcome::Recorded(_)))
+                        }) {
+                            return Err(tonic::Status::internal(format!(
+                                "the league refused a benchmark result: {bad:?}"
+                            )));
+                        }
+                    }
+                    acks_ms.push(t.elapsed().as_secs_f64() * 1e3);
                 }
-                Ok::<_, tonic::Status>(())
+                Ok::<_, tonic::Status>(acks_ms)
             }));
         }
         for t in tasks {
-            t.await??;
+            all_acks_ms.extend(t.await??);
         }
         let elapsed = t0.elapsed().as_secs_f64();
+        reporting_s += elapsed;
         done += n;
         // Snapshots the learner would have stored meanwhile.
         while (published + 1) * p.snapshot_every <= done {
@@ -280,5 +312,17 @@ async fn run(p: &LeagueBenchParams, db: PathBuf) -> anyhow::Result<Vec<LeagueBen
         counts.push(format!("{table}={n}"));
     }
     println!("bench league rows {}", counts.join(" "));
+    all_acks_ms.sort_by(f64::total_cmp);
+    let p99 = all_acks_ms
+        .get(((all_acks_ms.len() as f64 - 1.0) * 0.99).round() as usize)
+        .copied()
+        .unwrap_or(f64::NAN);
+    println!(
+        "bench league results_per_s={:.0} p99_ack_ms={p99:.2} clients={} batch={} calls={}",
+        p.episodes as f64 / reporting_s.max(1e-9),
+        p.clients,
+        p.batch,
+        all_acks_ms.len()
+    );
     Ok(lines)
 }

@@ -164,6 +164,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             BenchWhat::League {
                 episodes,
                 clients,
+                batch,
                 versions_every,
                 snapshot_every,
                 report_every,
@@ -172,6 +173,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 crate::bench_league::league_command(&crate::bench_league::LeagueBenchParams {
                     episodes,
                     clients,
+                    batch,
                     versions_every,
                     snapshot_every,
                     report_every,

@@ -362,7 +362,7 @@ impl Store {
         self.run(run_id)?;
         let mut stmt = self.conn.prepare(
             "SELECT episode, worker_id, return0, return1, version0, version1, length, events,
-               unix_ms
+               unix_ms, report_id
              FROM results WHERE run_id = ?1 ORDER BY episode",
         )?;
         let rows = stmt.query_map(params![run_id], |r| {
@@ -375,6 +375,7 @@ impl Store {
                 length: r.get(6)?,
                 events: events.and_then(|b| spac_proto::v1::GameEvents::decode(b.as_slice()).ok()),
                 unix_ms: r.get(8)?,
+                report_id: r.get::<_, i64>(9)? as u64,
             })
         })?;
         Ok(rows.collect::<Result<_, _>>()?)

@@ -35,12 +35,13 @@ impl Store {
         let report_id = rep.report_id as i64; // only compared, so the bit pattern is enough
         let tx = self.conn.transaction()?;
         let earlier: Option<(i64, i64)> = tx
-            .query_row(
+            .prepare_cached(
                 "SELECT version_a, version_b FROM rating_reports
                  WHERE run_id = ?1 AND evaluator_id = ?2 AND report_id = ?3",
-                params![run_id, rep.evaluator_id, report_id],
-                |r| Ok((r.get(0)?, r.get(1)?)),
-            )
+            )?
+            .query_row(params![run_id, rep.evaluator_id, report_id], |r| {
+                Ok((r.get(0)?, r.get(1)?))
+            })
             .optional()?;
         if let Some((a, b)) = earlier {
             return Ok(RatingsAck {
@@ -76,20 +77,20 @@ impl Store {
         }
         save_rating(&tx, run_id, &a)?;
         save_rating(&tx, run_id, &b)?;
-        tx.execute(
+        tx.prepare_cached(
             "INSERT INTO rating_reports (run_id, evaluator_id, report_id, version_a, version_b,
                games, score_a, unix_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
-            params![
-                run_id,
-                rep.evaluator_id,
-                report_id,
-                versions[0],
-                versions[1],
-                rep.scores_a.len() as i64,
-                total,
-                now_ms()
-            ],
-        )?;
+        )?
+        .execute(params![
+            run_id,
+            rep.evaluator_id,
+            report_id,
+            versions[0],
+            versions[1],
+            rep.scores_a.len() as i64,
+            total,
+            now_ms()
+        ])?;
         let reply = RatingsAck {
             duplicate: false,
             a: rated(&tx, run_id, sides[0], versions[0])?,
@@ -111,22 +112,21 @@ fn stored_rating(
     version: i64,
 ) -> Result<Option<RatingRow>, LeagueError> {
     Ok(tx
-        .query_row(
+        .prepare_cached(
             "SELECT elo, games, wins, draws, losses FROM ratings
              WHERE run_id = ?1 AND side = ?2 AND version = ?3",
-            params![run_id, side_sql(side), version],
-            |r| {
-                Ok(RatingRow {
-                    side,
-                    version: version as u64,
-                    elo: r.get(0)?,
-                    games: r.get::<_, i64>(1)? as u64,
-                    wins: r.get::<_, i64>(2)? as u64,
-                    draws: r.get::<_, i64>(3)? as u64,
-                    losses: r.get::<_, i64>(4)? as u64,
-                })
-            },
-        )
+        )?
+        .query_row(params![run_id, side_sql(side), version], |r| {
+            Ok(RatingRow {
+                side,
+                version: version as u64,
+                elo: r.get(0)?,
+                games: r.get::<_, i64>(1)? as u64,
+                wins: r.get::<_, i64>(2)? as u64,
+                draws: r.get::<_, i64>(3)? as u64,
+                losses: r.get::<_, i64>(4)? as u64,
+            })
+        })
         .optional()?)
 }
 
@@ -158,11 +158,9 @@ fn rating_outside_self_play(
     if let Some(row) = stored_rating(tx, run_id, side, version)? {
         return Ok(row);
     }
-    let newest: Option<i64> = tx.query_row(
-        "SELECT MAX(version) FROM ratings WHERE run_id = ?1 AND side = ?2",
-        params![run_id, side_sql(side)],
-        |r| r.get(0),
-    )?;
+    let newest: Option<i64> = tx
+        .prepare_cached("SELECT MAX(version) FROM ratings WHERE run_id = ?1 AND side = ?2")?
+        .query_row(params![run_id, side_sql(side)], |r| r.get(0))?;
     let may_seed = newest.is_none_or(|n| version > n);
     Ok(fresh_rating(
         side,
@@ -197,26 +195,23 @@ fn start_elo(
         "seed_elo1"
     };
     if may_seed {
-        let seed: Option<f64> = tx.query_row(
-            &format!("SELECT {seed_col} FROM runs WHERE run_id = ?1"),
-            params![run_id],
-            |r| r.get(0),
-        )?;
+        let seed: Option<f64> = tx
+            .prepare_cached(&format!("SELECT {seed_col} FROM runs WHERE run_id = ?1"))?
+            .query_row(params![run_id], |r| r.get(0))?;
         if let Some(e) = seed {
-            tx.execute(
-                &format!("UPDATE runs SET {seed_col} = NULL WHERE run_id = ?1"),
-                params![run_id],
-            )?;
+            tx.prepare_cached(&format!(
+                "UPDATE runs SET {seed_col} = NULL WHERE run_id = ?1"
+            ))?
+            .execute(params![run_id])?;
             return Ok(e);
         }
     }
     Ok(tx
-        .query_row(
+        .prepare_cached(
             "SELECT elo FROM ratings WHERE run_id = ?1 AND side = ?2
              ORDER BY version DESC LIMIT 1",
-            params![run_id, side_sql(side)],
-            |r| r.get(0),
-        )
+        )?
+        .query_row(params![run_id, side_sql(side)], |r| r.get(0))
         .optional()?
         .unwrap_or(INITIAL_ELO))
 }
@@ -233,11 +228,8 @@ fn known_side(tx: &Transaction<'_>, run_id: &str, version: i64) -> Result<Side, 
 /// The side a stored snapshot of the run was published for; NotFound without one.
 fn snapshot_side(tx: &Transaction<'_>, run_id: &str, version: i64) -> Result<Side, LeagueError> {
     let side: Option<i64> = tx
-        .query_row(
-            "SELECT side FROM snapshots WHERE run_id = ?1 AND version = ?2",
-            params![run_id, version],
-            |r| r.get(0),
-        )
+        .prepare_cached("SELECT side FROM snapshots WHERE run_id = ?1 AND version = ?2")?
+        .query_row(params![run_id, version], |r| r.get(0))
         .optional()?;
     side.map(side_of).ok_or_else(|| {
         LeagueError::NotFound(format!(
@@ -267,22 +259,22 @@ pub(super) fn save_rating(
     run_id: &str,
     r: &RatingRow,
 ) -> Result<(), LeagueError> {
-    tx.execute(
+    tx.prepare_cached(
         "INSERT INTO ratings (run_id, side, version, elo, games, wins, draws, losses)
          VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)
          ON CONFLICT (run_id, side, version) DO UPDATE SET
            elo = excluded.elo, games = excluded.games, wins = excluded.wins,
            draws = excluded.draws, losses = excluded.losses",
-        params![
-            run_id,
-            side_sql(r.side),
-            r.version as i64,
-            r.elo,
-            r.games as i64,
-            r.wins as i64,
-            r.draws as i64,
-            r.losses as i64
-        ],
-    )?;
+    )?
+    .execute(params![
+        run_id,
+        side_sql(r.side),
+        r.version as i64,
+        r.elo,
+        r.games as i64,
+        r.wins as i64,
+        r.draws as i64,
+        r.losses as i64
+    ])?;
     Ok(())
 }

@@ -1,6 +1,8 @@
-//! Match results: each report is applied in one transaction (its result row, both rating rows,
-//! the replacement it triggered and the folding of old rows), then the run's in-memory state is
-//! updated and the replacement broadcast.
+//! Match results: a batch of reports is applied in one transaction (per report its result row,
+//! both rating rows, the replacement it triggered and the folding of old rows), then the runs'
+//! in-memory state is updated and the replacements broadcast. One report is a batch of one.
+
+use std::collections::HashMap;
 
 use rusqlite::{OptionalExtension, Transaction, params};
 use spac_core::Side;
@@ -8,16 +10,82 @@ use spac_core::Side;
 use super::ratings::{rating_or_seed, save_rating};
 use super::{Store, now_ms, side_sql, sql_u64};
 use crate::domain::{ReplacementEvent, Report, ReportAck};
-use crate::run::RefusalKind;
+use crate::run::{RefusalKind, RunState};
 use crate::{LeagueError, Retention, rating};
 
 /// Result outcome codes of `results.outcome`.
 const OUTCOME_DRAW: i64 = 2;
 
+/// A report that passed the checks made outside the transaction.
+struct Checked {
+    rep: Report,
+    versions: [i64; 2],
+}
+
+/// What a batch's transaction changed in memory, applied once it commits.
+#[derive(Default)]
+struct Pending {
+    /// Working copies of the runs' states.
+    states: HashMap<String, RunState>,
+    /// New compaction states per run.
+    compaction: HashMap<String, (u64, i64)>,
+    /// New rating rows per run.
+    new_ratings: HashMap<String, u64>,
+    /// Replacements to broadcast, in order.
+    events: Vec<ReplacementEvent>,
+}
+
 impl Store {
-    /// Applies one report in one transaction; broadcasts the replacement it triggered.
-    pub(crate) fn report(&mut self, rep: Report) -> Result<ReportAck, LeagueError> {
-        let mut state = self.run(&rep.run_id)?.clone();
+    /// Applies reports in order in **one** transaction (group commit: one fsync for all),
+    /// each exactly as it would be applied alone: a refused report gets its error and the
+    /// others go on. Nothing is acknowledged, and no in-memory state changes,
+    /// before the commit; if the transaction fails, the outer error is returned and nothing
+    /// was recorded.
+    pub(crate) fn report_many(
+        &mut self,
+        reps: Vec<Report>,
+    ) -> Result<Vec<Result<ReportAck, LeagueError>>, LeagueError> {
+        // Checks that read only what a report cannot change (bounds, announced versions).
+        let checked: Vec<Result<Checked, LeagueError>> =
+            reps.into_iter().map(|rep| self.check(rep)).collect();
+        let mut pending = Pending::default();
+        let mut acks = Vec::with_capacity(checked.len());
+        let tx = self.conn.transaction()?;
+        for c in checked {
+            acks.push(match c {
+                Ok(c) => Ok(apply(
+                    &tx,
+                    c,
+                    &self.runs,
+                    &self.compaction,
+                    (self.elo_k, self.draw_margin, &self.retention),
+                    &mut pending,
+                )?),
+                Err(e) => Err(e),
+            });
+        }
+        tx.commit()?;
+        self.compaction.extend(pending.compaction);
+        for (run_id, n) in pending.new_ratings {
+            *self.rating_rows.entry(run_id).or_default() += n;
+        }
+        for (run_id, state) in pending.states {
+            crate::metrics::run_state(&run_id, &state);
+            self.runs.insert(run_id, state);
+        }
+        for ev in pending.events {
+            tracing::info!(run_id = %ev.run_id, sequence = ev.sequence, winner = ev.winner.index(),
+                margin = ev.margin, "replacement");
+            // No receivers is fine: watchers catch up from the database.
+            let _ = self.events.send(ev);
+        }
+        Ok(acks)
+    }
+
+    /// The checks of a report made before its transaction (refusals are counted here).
+    fn check(&mut self, rep: Report) -> Result<Checked, LeagueError> {
+        let state = self.run(&rep.run_id)?;
+        let check_versions = state.check_versions;
         if let Some(why) = state.out_of_bounds(rep.returns, rep.result.length) {
             return Err(self.refuse(
                 &rep.run_id,
@@ -32,7 +100,7 @@ impl Store {
         ) {
             (Ok(a), Ok(b)) => [a, b],
             (Err(e), _) | (_, Err(e)) => {
-                let kind = if state.check_versions {
+                let kind = if check_versions {
                     RefusalKind::UnknownVersion
                 } else {
                     RefusalKind::Malformed
@@ -40,9 +108,7 @@ impl Store {
                 return Err(self.refuse(&rep.run_id, &rep.worker_id, kind, e));
             }
         };
-        if state.check_versions
-            && let Some(why) = self.unannounced(&rep.run_id, versions)?
-        {
+        if check_versions && let Some(why) = self.unannounced(&rep.run_id, versions)? {
             return Err(self.refuse(
                 &rep.run_id,
                 &rep.worker_id,
@@ -50,166 +116,174 @@ impl Store {
                 LeagueError::UnknownVersion(why),
             ));
         }
-        let report_id = rep.report_id as i64; // only compared, so the bit pattern is enough
-        let tx = self.conn.transaction()?;
-        let earlier: Option<Option<i64>> = tx
-            .query_row(
-                "SELECT replacement FROM results WHERE run_id = ?1 AND worker_id = ?2 AND report_id = ?3",
-                params![rep.run_id, rep.worker_id, report_id],
-                |r| r.get(0),
-            )
-            .optional()?;
-        if let Some(seq) = earlier {
-            crate::metrics::duplicate(&rep.run_id);
-            let replacement = match seq {
-                Some(s) => super::query::event(&tx, &rep.run_id, s)?,
-                None => None,
-            };
-            return Ok(ReportAck {
-                duplicate: true,
-                episodes: state.episodes,
-                replacement,
-            });
-        }
-        let episode = state.episodes + 1;
-        let diff = rep.returns[0] - rep.returns[1];
-        let (outcome, score0) = if diff > self.draw_margin {
-            (0, 1.0)
-        } else if diff < -self.draw_margin {
-            (1, 0.0)
-        } else {
-            (OUTCOME_DRAW, 0.5)
-        };
-        let mut r0 = rating_or_seed(&tx, &rep.run_id, Side::Zero, versions[0])?;
-        let mut r1 = rating_or_seed(&tx, &rep.run_id, Side::One, versions[1])?;
-        // Stored rows have played; a row without games is new.
-        let new_ratings = u64::from(r0.games == 0) + u64::from(r1.games == 0);
-        let (e0, e1) = rating::update(r0.elo, r1.elo, score0, self.elo_k);
-        r0.elo = e0;
-        r1.elo = e1;
-        for (r, won) in [(&mut r0, outcome == 0), (&mut r1, outcome == 1)] {
-            r.games += 1;
-            if outcome == OUTCOME_DRAW {
-                r.draws += 1;
-            } else if won {
-                r.wins += 1;
-            } else {
-                r.losses += 1;
-            }
-            save_rating(&tx, &rep.run_id, r)?;
-        }
-        let mut event = None;
-        let now = now_ms();
-        state.outcomes[outcome as usize] += 1;
-        if let Some(d) = state.observe(&rep.result, &rep.worker_id, now) {
-            let sequence = state.last_sequence + 1;
-            let (winner_hash, winner_hash_version): (String, i64) = tx
-                .query_row(
-                    "SELECT hash, version FROM snapshots WHERE run_id = ?1 AND side = ?2
-                     ORDER BY version DESC LIMIT 1",
-                    params![rep.run_id, side_sql(d.winner)],
-                    |r| Ok((r.get(0)?, r.get(1)?)),
-                )
-                .optional()?
-                .unwrap_or_default();
-            let winner_elo = if d.winner == Side::Zero { e0 } else { e1 };
-            let ev = ReplacementEvent {
-                run_id: rep.run_id.clone(),
-                sequence,
-                winner: d.winner,
-                loser: d.loser,
-                margin: f64::from(d.margin),
-                episodes: d.episodes as u32,
-                winner_version: rep.result.versions[d.winner.index()].0,
-                at_episode: episode,
-                winner_hash,
-                unix_ms: now_ms(),
-                winner_hash_version: winner_hash_version as u64,
-            };
-            tx.execute(
-                "INSERT INTO replacements (run_id, sequence, winner, loser, margin, episodes,
-                   winner_version, at_episode, winner_hash, winner_elo, unix_ms)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
-                params![
-                    ev.run_id,
-                    sequence as i64,
-                    side_sql(d.winner),
-                    side_sql(d.loser),
-                    ev.margin,
-                    ev.episodes,
-                    versions[d.winner.index()],
-                    episode as i64,
-                    ev.winner_hash,
-                    winner_elo,
-                    ev.unix_ms
-                ],
-            )?;
-            let seed_col = if d.loser == Side::Zero {
-                "seed_elo0"
-            } else {
-                "seed_elo1"
-            };
-            tx.execute(
-                &format!("UPDATE runs SET {seed_col} = ?2 WHERE run_id = ?1"),
-                params![rep.run_id, winner_elo],
-            )?;
-            state.last_sequence = sequence;
-            event = Some(ev);
-        }
-        tx.execute(
-            "INSERT INTO results (run_id, episode, worker_id, report_id, return0, return1,
-               version0, version1, length, outcome, events, replacement, unix_ms)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
-            params![
-                rep.run_id,
-                episode as i64,
-                rep.worker_id,
-                report_id,
-                rep.returns[0],
-                rep.returns[1],
-                versions[0],
-                versions[1],
-                rep.result.length,
-                outcome,
-                rep.events,
-                event.as_ref().map(|e| e.sequence as i64),
-                now
-            ],
-        )?;
-        let folded = self
-            .compaction
-            .get(&rep.run_id)
-            .copied()
-            .unwrap_or_default();
-        let window = u64::from(state.registered_rule.window);
-        let compacted = compact(
-            &tx,
-            &self.retention,
-            window,
-            &rep.run_id,
-            episode,
-            now,
-            folded,
-        )?;
-        tx.commit()?;
-        self.compaction.insert(rep.run_id.clone(), compacted);
-        *self.rating_rows.entry(rep.run_id.clone()).or_default() += new_ratings;
-        state.episodes = episode;
-        let run_id = rep.run_id;
-        crate::metrics::run_state(&run_id, &state);
-        self.runs.insert(run_id, state);
-        if let Some(ev) = &event {
-            tracing::info!(run_id = %ev.run_id, sequence = ev.sequence, winner = ev.winner.index(),
-                margin = ev.margin, "replacement");
-            // No receivers is fine: watchers catch up from the database.
-            let _ = self.events.send(ev.clone());
-        }
-        Ok(ReportAck {
-            duplicate: false,
-            episodes: episode,
-            replacement: event,
-        })
+        Ok(Checked { rep, versions })
     }
+}
+
+/// Applies one checked report inside the batch's transaction, against the working state in
+/// `pending` (the committed state in `runs` and `compaction` until the batch first touches a
+/// run). An SQL error aborts the whole batch.
+fn apply(
+    tx: &Transaction<'_>,
+    Checked { rep, versions }: Checked,
+    runs: &HashMap<String, RunState>,
+    compaction: &HashMap<String, (u64, i64)>,
+    (elo_k, draw_margin, retention): (f64, f64, &Retention),
+    pending: &mut Pending,
+) -> Result<ReportAck, LeagueError> {
+    let state = match pending.states.entry(rep.run_id.clone()) {
+        std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+        std::collections::hash_map::Entry::Vacant(e) => {
+            let committed = runs
+                .get(&rep.run_id)
+                .ok_or_else(|| LeagueError::UnknownRun(rep.run_id.clone()))?;
+            e.insert(committed.clone())
+        }
+    };
+    let report_id = rep.report_id as i64; // only compared, so the bit pattern is enough
+    let earlier: Option<Option<i64>> = tx
+        .prepare_cached("SELECT replacement FROM results WHERE run_id = ?1 AND worker_id = ?2 AND report_id = ?3")?
+.query_row(params![rep.run_id, rep.worker_id, report_id],
+            |r| r.get(0),
+        )
+        .optional()?;
+    if let Some(seq) = earlier {
+        crate::metrics::duplicate(&rep.run_id);
+        let replacement = match seq {
+            Some(s) => super::query::event(tx, &rep.run_id, s)?,
+            None => None,
+        };
+        return Ok(ReportAck {
+            duplicate: true,
+            episodes: state.episodes,
+            replacement,
+        });
+    }
+    let episode = state.episodes + 1;
+    let diff = rep.returns[0] - rep.returns[1];
+    let (outcome, score0) = if diff > draw_margin {
+        (0, 1.0)
+    } else if diff < -draw_margin {
+        (1, 0.0)
+    } else {
+        (OUTCOME_DRAW, 0.5)
+    };
+    let mut r0 = rating_or_seed(tx, &rep.run_id, Side::Zero, versions[0])?;
+    let mut r1 = rating_or_seed(tx, &rep.run_id, Side::One, versions[1])?;
+    // Stored rows have played; a row without games is new.
+    let new_ratings = u64::from(r0.games == 0) + u64::from(r1.games == 0);
+    let (e0, e1) = rating::update(r0.elo, r1.elo, score0, elo_k);
+    r0.elo = e0;
+    r1.elo = e1;
+    for (r, won) in [(&mut r0, outcome == 0), (&mut r1, outcome == 1)] {
+        r.games += 1;
+        if outcome == OUTCOME_DRAW {
+            r.draws += 1;
+        } else if won {
+            r.wins += 1;
+        } else {
+            r.losses += 1;
+        }
+        save_rating(tx, &rep.run_id, r)?;
+    }
+    let mut event = None;
+    let now = now_ms();
+    state.outcomes[outcome as usize] += 1;
+    if let Some(d) = state.observe(&rep.result, &rep.worker_id, now) {
+        let sequence = state.last_sequence + 1;
+        let (winner_hash, winner_hash_version): (String, i64) = tx
+            .prepare_cached(
+                "SELECT hash, version FROM snapshots WHERE run_id = ?1 AND side = ?2
+                 ORDER BY version DESC LIMIT 1",
+            )?
+            .query_row(params![rep.run_id, side_sql(d.winner)], |r| {
+                Ok((r.get(0)?, r.get(1)?))
+            })
+            .optional()?
+            .unwrap_or_default();
+        let winner_elo = if d.winner == Side::Zero { e0 } else { e1 };
+        let ev = ReplacementEvent {
+            run_id: rep.run_id.clone(),
+            sequence,
+            winner: d.winner,
+            loser: d.loser,
+            margin: f64::from(d.margin),
+            episodes: d.episodes as u32,
+            winner_version: rep.result.versions[d.winner.index()].0,
+            at_episode: episode,
+            winner_hash,
+            unix_ms: now_ms(),
+            winner_hash_version: winner_hash_version as u64,
+        };
+        tx.prepare_cached(
+            "INSERT INTO replacements (run_id, sequence, winner, loser, margin, episodes,
+               winner_version, at_episode, winner_hash, winner_elo, unix_ms)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+        )?
+        .execute(params![
+            ev.run_id,
+            sequence as i64,
+            side_sql(d.winner),
+            side_sql(d.loser),
+            ev.margin,
+            ev.episodes,
+            versions[d.winner.index()],
+            episode as i64,
+            ev.winner_hash,
+            winner_elo,
+            ev.unix_ms
+        ])?;
+        let seed_col = if d.loser == Side::Zero {
+            "seed_elo0"
+        } else {
+            "seed_elo1"
+        };
+        tx.prepare_cached(&format!(
+            "UPDATE runs SET {seed_col} = ?2 WHERE run_id = ?1"
+        ))?
+        .execute(params![rep.run_id, winner_elo])?;
+        state.last_sequence = sequence;
+        event = Some(ev);
+    }
+    tx.prepare_cached(
+        "INSERT INTO results (run_id, episode, worker_id, report_id, return0, return1,
+           version0, version1, length, outcome, events, replacement, unix_ms)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+    )?
+    .execute(params![
+        rep.run_id,
+        episode as i64,
+        rep.worker_id,
+        report_id,
+        rep.returns[0],
+        rep.returns[1],
+        versions[0],
+        versions[1],
+        rep.result.length,
+        outcome,
+        rep.events,
+        event.as_ref().map(|e| e.sequence as i64),
+        now
+    ])?;
+    let folded = pending
+        .compaction
+        .get(&rep.run_id)
+        .or_else(|| compaction.get(&rep.run_id))
+        .copied()
+        .unwrap_or_default();
+    let window = u64::from(state.registered_rule.window);
+    let compacted = compact(tx, retention, window, &rep.run_id, episode, now, folded)?;
+    pending.compaction.insert(rep.run_id.clone(), compacted);
+    *pending.new_ratings.entry(rep.run_id.clone()).or_default() += new_ratings;
+    state.episodes = episode;
+    if let Some(ev) = &event {
+        pending.events.push(ev.clone());
+    }
+    Ok(ReportAck {
+        duplicate: false,
+        episodes: episode,
+        replacement: event,
+    })
 }
 
 /// Folds the run's oldest result rows into `result_totals` once more than
@@ -234,19 +308,22 @@ fn compact(
     let cutoff = now.saturating_sub(
         i64::try_from(ret.result_min_age_s.saturating_mul(1000)).unwrap_or(i64::MAX),
     );
-    let young: Option<i64> = tx.query_row(
-        "SELECT MIN(episode) FROM results WHERE run_id = ?1 AND episode > ?2 AND episode <= ?3
+    let young: Option<i64> = tx
+        .prepare_cached(
+            "SELECT MIN(episode) FROM results WHERE run_id = ?1 AND episode > ?2 AND episode <= ?3
            AND unix_ms > ?4",
-        params![run_id, folded as i64, (episode - keep) as i64, cutoff],
-        |r| r.get(0),
-    )?;
+        )?
+        .query_row(
+            params![run_id, folded as i64, (episode - keep) as i64, cutoff],
+            |r| r.get(0),
+        )?;
     let upto = young.map_or(episode - keep, |y| (y as u64).saturating_sub(1));
     if upto < folded + batch {
         // Too few rows old enough: try again in a while rather than on every report.
         return Ok((folded, now + 10_000));
     }
     let range = params![run_id, folded as i64, upto as i64];
-    tx.execute(
+    tx.prepare_cached(
         "INSERT INTO result_totals (run_id, version0, version1, episodes, wins0, wins1, draws,
            sum_return0, sum_return1, sum_length, first_episode, last_episode)
          SELECT run_id, version0, version1, COUNT(*), SUM(outcome = 0), SUM(outcome = 1),
@@ -261,12 +338,11 @@ fn compact(
            sum_length = sum_length + excluded.sum_length,
            first_episode = MIN(first_episode, excluded.first_episode),
            last_episode = MAX(last_episode, excluded.last_episode)",
-        range,
-    )?;
-    let n = tx.execute(
-        "DELETE FROM results WHERE run_id = ?1 AND episode > ?2 AND episode <= ?3",
-        range,
-    )?;
+    )?
+    .execute(range)?;
+    let n = tx
+        .prepare_cached("DELETE FROM results WHERE run_id = ?1 AND episode > ?2 AND episode <= ?3")?
+        .execute(range)?;
     crate::metrics::results_compacted(run_id, n);
     tracing::debug!(%run_id, rows = n, through = upto, "result rows folded into totals");
     Ok((upto, 0))

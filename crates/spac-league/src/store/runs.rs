@@ -56,32 +56,32 @@ impl Store {
         // One transaction: a new run's row and the fields every registration sets.
         let tx = self.conn.transaction()?;
         if created {
-            tx.execute(
+            tx.prepare_cached(
                 "INSERT INTO runs (run_id, game, algo, rule_window, rule_margin, rule_enabled,
                    created) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-                params![
-                    run_id,
-                    game,
-                    m.algo,
-                    rule.window,
-                    rule.margin,
-                    rule.enabled,
-                    now_ms()
-                ],
-            )?;
+            )?
+            .execute(params![
+                run_id,
+                game,
+                m.algo,
+                rule.window,
+                rule.margin,
+                rule.enabled,
+                now_ms()
+            ])?;
         }
-        tx.execute(
+        tx.prepare_cached(
             "UPDATE runs SET min_workers = ?2, min_return = ?3, max_return = ?4, max_length = ?5,
                check_versions = ?6 WHERE run_id = ?1",
-            params![
-                run_id,
-                rule.min_workers,
-                min_return,
-                max_return,
-                max_length,
-                check_versions
-            ],
-        )?;
+        )?
+        .execute(params![
+            run_id,
+            rule.min_workers,
+            min_return,
+            max_return,
+            max_length,
+            check_versions
+        ])?;
         tx.commit()?;
         if created {
             let state = RunState::new(game.to_string(), m.algo.clone(), rule)?;
@@ -163,11 +163,12 @@ impl Store {
                     )));
                 }
                 None => {
-                    let newest: Option<i64> = self.conn.query_row(
-                        "SELECT MAX(version) FROM versions WHERE run_id = ?1 AND side = ?2",
-                        params![run_id, i as i64],
-                        |r| r.get(0),
-                    )?;
+                    let newest: Option<i64> = self
+                        .conn
+                        .prepare_cached(
+                            "SELECT MAX(version) FROM versions WHERE run_id = ?1 AND side = ?2",
+                        )?
+                        .query_row(params![run_id, i as i64], |r| r.get(0))?;
                     let newest = newest.map_or("none yet".to_string(), |n| n.to_string());
                     return Ok(Some(format!(
                         "versions[{i}] = {v} was never announced for run `{run_id}` (a result \
@@ -210,10 +211,10 @@ pub(super) fn announce_one(
             side_of(s)
         ))),
         None => {
-            tx.execute(
+            tx.prepare_cached(
                 "INSERT INTO versions (run_id, version, side, unix_ms) VALUES (?1, ?2, ?3, ?4)",
-                params![run_id, v, side_sql(side), now],
-            )?;
+            )?
+            .execute(params![run_id, v, side_sql(side), now])?;
             Ok(true)
         }
     }

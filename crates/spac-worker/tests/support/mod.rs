@@ -298,6 +298,46 @@ impl League for FakeLeague {
         }))
     }
 
+    /// One scripted answer per call, as for `report_result`: UNAVAILABLE fails the whole call
+    /// (nothing recorded, as a failed commit), any other code refuses the call's first result;
+    /// the rest are recorded.
+    async fn report_results(
+        &self,
+        r: Request<v1::ReportResultsRequest>,
+    ) -> Result<Response<v1::ReportResultsResponse>, Status> {
+        use v1::report_outcome::Outcome;
+        let items = r.into_inner().results;
+        let code = self.refuse.lock().unwrap().pop_front();
+        if let (Some(tonic::Code::Unavailable), Some(first)) = (code, items.first()) {
+            self.refused.lock().unwrap().push(first.report_id);
+            return Err(Status::unavailable("scripted refusal"));
+        }
+        let mut outcomes = Vec::new();
+        let mut results = self.results.lock().unwrap();
+        for (i, item) in items.into_iter().enumerate() {
+            let outcome = match code.filter(|_| i == 0) {
+                Some(c) => {
+                    self.refused.lock().unwrap().push(item.report_id);
+                    Outcome::Refused(v1::Refusal {
+                        code: c as i32,
+                        message: "scripted refusal".into(),
+                    })
+                }
+                None => {
+                    results.push(item);
+                    Outcome::Recorded(v1::ReportResultResponse {
+                        episodes: results.len() as u64,
+                        ..Default::default()
+                    })
+                }
+            };
+            outcomes.push(v1::ReportOutcome {
+                outcome: Some(outcome),
+            });
+        }
+        Ok(Response::new(v1::ReportResultsResponse { outcomes }))
+    }
+
     async fn watch_replacements(
         &self,
         _r: Request<v1::WatchReplacementsRequest>,

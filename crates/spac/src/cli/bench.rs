@@ -67,15 +67,19 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 0)]
         scrape_ms: u64,
     },
-    /// The league's database bytes and Standings latency as a strict run's results, versions
-    /// and snapshots accumulate (a league served in-process, reporters over loopback gRPC).
+    /// Durable results per second and acknowledgement latency of the league (group commit),
+    /// and its database bytes and Standings latency as a strict run's results, versions and
+    /// snapshots accumulate (a league served in-process, simulated workers over loopback gRPC).
     League {
         /// Results reported in all.
-        #[arg(long, default_value_t = 1_000_000)]
+        #[arg(long, default_value_t = 400_000)]
         episodes: u64,
-        /// Concurrent reporters (distinct worker ids).
-        #[arg(long, default_value_t = 4)]
+        /// Simulated workers (distinct worker ids), one call in flight each.
+        #[arg(long, default_value_t = 8)]
         clients: usize,
+        /// Results per ReportResults call (0: one ReportResult call per result).
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
         /// Episodes per announced version pair (10: 1M episodes rate 200k versions).
         #[arg(long, default_value_t = 10)]
         versions_every: u64,
