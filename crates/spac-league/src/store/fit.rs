@@ -34,9 +34,24 @@ impl Store {
         Ok(self.crosstable(run_id)?.snapshots)
     }
 
-    /// The rated snapshots and the games between each pair of them (the payoff matrix).
+    /// The rated snapshots and the games between each pair of them (the payoff matrix);
+    /// refitted only after a write changed the run.
     pub(crate) fn crosstable(&self, run_id: &str) -> Result<Crosstable, LeagueError> {
         self.run(run_id)?;
+        let generation = self.generation.get(run_id).copied().unwrap_or(0);
+        if let Some((g, c)) = self.fit_cache.borrow().get(run_id)
+            && *g == generation
+        {
+            return Ok(c.clone());
+        }
+        let fitted = self.fit(run_id)?;
+        self.fit_cache
+            .borrow_mut()
+            .insert(run_id.to_string(), (generation, fitted.clone()));
+        Ok(fitted)
+    }
+
+    fn fit(&self, run_id: &str) -> Result<Crosstable, LeagueError> {
         let stored: Vec<(Side, i64, String)> = self
             .conn
             .prepare_cached("SELECT side, version, hash FROM snapshots WHERE run_id = ?1")?

@@ -101,6 +101,11 @@ pub(crate) struct Store {
     draw_margin: f64,
     retention: Retention,
     ratings: RatingModel,
+    /// Per run: a counter of committed writes that change its ratings (results, snapshots,
+    /// rated games), and the fitted ratings as of a value of it (a fit costs a scan of the
+    /// run's results; `Standings` is polled).
+    generation: HashMap<String, u64>,
+    fit_cache: std::cell::RefCell<HashMap<String, (u64, crate::domain::Crosstable)>>,
     /// The table of every version ever stored: `published`, or `snapshots` in a read-only
     /// view of a file from before `published` existed.
     published_table: &'static str,
@@ -167,6 +172,8 @@ impl Store {
             draw_margin,
             retention,
             ratings,
+            generation: HashMap::new(),
+            fit_cache: Default::default(),
             published_table: "published",
             events,
         };
@@ -208,6 +215,8 @@ impl Store {
             draw_margin: 0.0,
             retention: Retention::default(),
             ratings,
+            generation: HashMap::new(),
+            fit_cache: Default::default(),
             published_table: if has("published") {
                 "published"
             } else {
@@ -332,6 +341,11 @@ impl Store {
             self.runs.insert(run_id, state);
         }
         Ok(())
+    }
+
+    /// Records a committed write that changes `run_id`'s ratings.
+    pub(crate) fn touched(&mut self, run_id: &str) {
+        *self.generation.entry(run_id.to_string()).or_default() += 1;
     }
 
     /// The state of a known run.

@@ -98,6 +98,7 @@ impl Store {
         };
         tx.commit()?;
         *self.rating_rows.entry(run_id.to_string()).or_default() += new_ratings;
+        self.touched(run_id);
         tracing::debug!(%run_id, evaluator = %rep.evaluator_id, games = rep.scores_a.len(),
             a = versions[0], b = versions[1], "ratings reported");
         Ok(reply)

@@ -71,6 +71,7 @@ impl Store {
         }
         for (run_id, state) in pending.states {
             crate::metrics::run_state(&run_id, &state);
+            self.touched(&run_id);
             self.runs.insert(run_id, state);
         }
         for ev in pending.events {

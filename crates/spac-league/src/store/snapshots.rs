@@ -72,6 +72,7 @@ impl Store {
             crate::metrics::snapshots_pruned(&run_id, pruned);
         }
         crate::metrics::snapshot_published(&run_id);
+        self.touched(&run_id);
         Ok(Published {
             content_hash: snap.hash,
             duplicate: false,
