@@ -185,3 +185,121 @@ fn a_python_grpcio_client_repeats_the_attacks() {
     eprintln!("episodes: {before} before the attacks, {after} after");
     drop(worker);
 }
+
+/// Issue 16 from outside: a Python grpcio client (stubs generated from `proto/`) reports a
+/// batch of results with `ReportResults` and reads the standings with their uncertainty and
+/// the crosstable; what it reads is what the league's own client reads.
+#[test]
+fn a_python_grpcio_client_reads_ratings_with_uncertainty_and_the_crosstable() {
+    if let Some(why) = python_missing() {
+        eprintln!("SKIPPED: {why}");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("league.db");
+    let league = Proc::start(
+        &[
+            "league",
+            "--addr",
+            "127.0.0.1:0",
+            "--db",
+            db.to_str().unwrap(),
+        ],
+        "warn",
+    );
+    let run = "py-read";
+    let rt = rt();
+    let mut c = rt.block_on(async {
+        LeagueClient::new(
+            spac_rpc::connect_with_backoff(&league.addr, &Default::default(), WAIT)
+                .await
+                .unwrap(),
+        )
+    });
+    rt.block_on(async {
+        c.register_run(v1::RegisterRunRequest {
+            run_id: run.into(),
+            game: "push".into(),
+            algo: "spac-ddpg".into(),
+            rule: Some(v1::ReplacementRule {
+                window: 1000,
+                margin: 1e9,
+                enabled: true,
+                min_workers: 1,
+            }),
+            bounds: None,
+            accept_unannounced_versions: true,
+        })
+        .await
+        .unwrap();
+        let spec = spac_env::GameKind::Push.spec();
+        let trainer =
+            spac_model::new_trainer(spac_model::Algo::SpacDdpg, &spec, &Default::default(), 0)
+                .unwrap();
+        for (v, side) in [(1u64, spac_core::Side::Zero), (2, spac_core::Side::One)] {
+            let mut snap = trainer.snapshot(side, spac_core::PolicyVersion(v)).unwrap();
+            if let Some(b) = snap.layers.first_mut().and_then(|l| l.1.first_mut()) {
+                *b = v as f32;
+            }
+            let wire = spac_proto::snapshot_to_wire(run, side, &snap, 0, 0).unwrap();
+            c.publish_policy(v1::PublishPolicyRequest {
+                snapshot: Some(wire),
+            })
+            .await
+            .unwrap();
+        }
+        // 30 rated games, 24 points to version 1.
+        c.report_ratings(v1::ReportRatingsRequest {
+            run_id: run.into(),
+            evaluator_id: "rust".into(),
+            report_id: 1,
+            version_a: 1,
+            version_b: 2,
+            scores_a: [vec![1.0f32; 24], vec![0.0; 6]].concat(),
+        })
+        .await
+        .unwrap();
+    });
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/league_read.py");
+    let proto = Path::new(env!("CARGO_MANIFEST_DIR")).join("proto");
+    let out = Command::new(python())
+        .arg(&script)
+        .args(["--league", league.addr.as_str(), "--run", run])
+        .arg("--proto-dir")
+        .arg(&proto)
+        .arg("--out-dir")
+        .arg(dir.path().join("py-stubs"))
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "league_read.py failed: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(
+        (got["recorded"].as_u64(), got["duplicates"].as_u64()),
+        (Some(10), Some(1))
+    );
+    // 30 rated games plus 9 self-play results (all won by side 0's version 1).
+    assert_eq!(got["games"].as_f64(), Some(39.0), "{got}");
+    assert_eq!(got["pairs"].as_u64(), Some(1), "{got}");
+    let mine = rt.block_on(async {
+        c.standings(v1::StandingsRequest {
+            run_id: run.into(),
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner()
+    });
+    let champ = mine.fitted_champion.unwrap();
+    assert_eq!(got["champion"]["version"].as_u64(), Some(champ.version));
+    assert_eq!(champ.version, 1);
+    assert!((got["champion"]["rating"].as_f64().unwrap() - champ.rating).abs() < 1e-9);
+    let sd = got["champion"]["sd"].as_f64().unwrap();
+    assert!(sd > 10.0 && (sd - champ.sd).abs() < 1e-9, "{got}");
+    assert_eq!(got["ratings"].as_array().unwrap().len(), 2, "{got}");
+    assert_eq!(got["min_games"].as_u64(), Some(30));
+}
