@@ -27,6 +27,7 @@
 //! # Layout
 //! - [`LeagueConfig`], [`LeagueError`], [`serve`], [`ADMIN_METHODS`]: this file;
 //! - [`rating`]: Elo as pure functions;
+//! - [`pool`]: opponent pools (window, PFSP, anchors): the sampling rule, not yet wired in;
 //! - [`skill`]: ratings with uncertainty, a Bradley-Terry fit over every game at once;
 //! - `domain`: the league's records, plain types: what the store applies (a run's
 //!   registration, a report, a snapshot) and what it answers (standings, ratings, replacement
@@ -50,6 +51,7 @@ mod domain;
 pub mod file;
 mod ingest;
 mod metrics;
+pub mod pool;
 pub mod rating;
 mod run;
 pub mod service;
