@@ -162,7 +162,28 @@ impl Store {
         conn.busy_timeout(std::time::Duration::from_secs(5))?;
         conn.execute_batch(schema::SCHEMA)?;
         schema::migrate(&conn)?;
-        let mut store = Store {
+        let mut store = Store::new(
+            conn,
+            (elo_k, draw_margin),
+            retention,
+            ratings,
+            "published",
+            events,
+        );
+        store.rebuild()?;
+        Ok(store)
+    }
+
+    /// A store over `conn` with no run state yet (see [`Store::rebuild`]).
+    fn new(
+        conn: Connection,
+        (elo_k, draw_margin): (f64, f64),
+        retention: Retention,
+        ratings: RatingModel,
+        published_table: &'static str,
+        events: broadcast::Sender<ReplacementEvent>,
+    ) -> Store {
+        Store {
             conn,
             runs: HashMap::new(),
             refused: HashMap::new(),
@@ -174,11 +195,9 @@ impl Store {
             ratings,
             generation: HashMap::new(),
             fit_cache: Default::default(),
-            published_table: "published",
+            published_table,
             events,
-        };
-        store.rebuild()?;
-        Ok(store)
+        }
     }
 
     /// Opens the database at `path` read-only (it may be served meanwhile: WAL readers see
@@ -205,25 +224,19 @@ impl Store {
             )));
         }
         let (events, _) = broadcast::channel(1);
-        let mut store = Store {
-            conn,
-            runs: HashMap::new(),
-            refused: HashMap::new(),
-            rating_rows: HashMap::new(),
-            compaction: HashMap::new(),
-            elo_k: 16.0,
-            draw_margin: 0.0,
-            retention: Retention::default(),
-            ratings,
-            generation: HashMap::new(),
-            fit_cache: Default::default(),
-            published_table: if has("published") {
-                "published"
-            } else {
-                "snapshots"
-            },
-            events,
+        let published = if has("published") {
+            "published"
+        } else {
+            "snapshots"
         };
+        let mut store = Store::new(
+            conn,
+            (16.0, 0.0),
+            Retention::default(),
+            ratings,
+            published,
+            events,
+        );
         store.rebuild()?;
         Ok(store)
     }
