@@ -227,9 +227,12 @@ pub struct CrosstableMatrix {
     pub games: Vec<Vec<f64>>,
 }
 
-/// The crosstable's first `top` snapshots (best lower bound first) as a square matrix.
+/// The crosstable's best `top` snapshots (by the lower bound of their rating) as a square
+/// matrix, in version order (self-play pairs each snapshot with its contemporaries, so games
+/// lie near the diagonal).
 pub fn crosstable_matrix(c: &v1::CrosstableResponse, top: usize) -> CrosstableMatrix {
-    let shown: Vec<&v1::SnapshotRating> = c.snapshots.iter().take(top).collect();
+    let mut shown: Vec<&v1::SnapshotRating> = c.snapshots.iter().take(top).collect();
+    shown.sort_by_key(|s| s.version);
     let index: std::collections::HashMap<u64, usize> = shown
         .iter()
         .enumerate()
@@ -294,8 +297,12 @@ pub fn format_crosstable(c: &v1::CrosstableResponse, top: usize) -> String {
         let _ = write!(out, " {l:>10}");
     }
     out.push('\n');
+    let by_version: std::collections::HashMap<u64, &v1::SnapshotRating> =
+        c.snapshots.iter().map(|s| (s.version, s)).collect();
+    let mut shown: Vec<u64> = c.snapshots.iter().take(top).map(|s| s.version).collect();
+    shown.sort_unstable();
     for (i, l) in labels.iter().enumerate() {
-        let s = &c.snapshots[i];
+        let s = by_version[&shown[i]];
         let _ = write!(out, "{l:>10} {:>6.0} ±{:>3.0}", s.rating, s.sd);
         for j in 0..labels.len() {
             let cell = match rate[i][j] {
@@ -306,6 +313,12 @@ pub fn format_crosstable(c: &v1::CrosstableResponse, top: usize) -> String {
             let _ = write!(out, " {cell:>10}");
         }
         out.push('\n');
+    }
+    if games.iter().flatten().all(|g| *g == 0.0) {
+        out.push_str(
+            "none of these met: self-play pairs each snapshot only with its contemporaries; \
+             `spac league tournament` plays every pair of the best ones\n",
+        );
     }
     out
 }
