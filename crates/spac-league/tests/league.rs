@@ -478,7 +478,32 @@ async fn the_database_file_is_readable_without_the_server_while_it_serves() {
         file.results("nope"),
         Err(spac_league::LeagueError::UnknownRun(_))
     ));
+    // Standings from the file are the server's.
+    publish(&mut c, snapshot("r", Side::Zero, 0, 0.1))
+        .await
+        .unwrap();
+    publish(&mut c, snapshot("r", Side::One, 1, 0.2))
+        .await
+        .unwrap();
+    let req = v1::StandingsRequest {
+        run_id: "r".into(),
+        ..Default::default()
+    };
+    let served = standings(&mut c, "r").await;
     server.stop().await;
+    let file = spac_league::LeagueFile::open(&db).unwrap();
+    assert_eq!(file.standings(&req).unwrap(), served);
+    assert_eq!(served.snapshot_ratings.len(), 2, "{served:?}");
+    // A file from before the `published` table: its stored snapshots stand for themselves.
+    rusqlite::Connection::open(&db)
+        .unwrap()
+        .execute_batch("DROP TABLE published;")
+        .unwrap();
+    let old = spac_league::LeagueFile::open(&db).unwrap();
+    assert_eq!(
+        old.standings(&req).unwrap().snapshot_ratings,
+        served.snapshot_ratings
+    );
 }
 
 /// `ReportResults`: every result gets its own outcome, in order: recorded, a retry

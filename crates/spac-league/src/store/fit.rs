@@ -5,8 +5,10 @@
 //! (`ReportRatings`). A game names policy versions; a version's games are credited to the stored
 //! snapshot it descends from: the newest version of its side published to the league (stored)
 //! at or before it. A learner stores every `league_publish_every`-th publication, so a stored
-//! snapshot stands for itself and the few unstored versions trained after it; games of
-//! versions whose snapshot has since been pruned are left out (their weights are gone). The
+//! snapshot stands for itself and the few unstored versions trained after it. A game counts
+//! only when both its versions are credited to a stored snapshot: games of versions whose
+//! snapshot has since been pruned (their weights are gone), or that descend from no stored
+//! snapshot (published before the side's first stored one), are left out. The
 //! [`crate::skill`] fit over those games rates each stored snapshot with a standard deviation;
 //! the champion is the best lower 95% bound among the snapshots with at least
 //! `champion_min_games` games.
