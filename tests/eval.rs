@@ -200,6 +200,7 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
         let rows: Vec<Vec<String>> = text
             .lines()
             .skip(3)
+            .take_while(|l| !l.starts_with("the league's fitted ratings"))
             .map(|r| r.split_whitespace().map(str::to_string).collect())
             .collect();
         assert_eq!(rows.len(), 3, "{text}");
@@ -235,24 +236,45 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
     let mut moved = 0.0;
     for r in &printed {
         let version: u64 = r[1].parse().unwrap();
-        let was = before
-            .ratings
-            .iter()
-            .find(|x| x.version == version)
-            .unwrap();
         let now = after.ratings.iter().find(|x| x.version == version).unwrap();
         assert!(!now.content_hash.is_empty(), "{now:?}");
-        assert_eq!(now.games, was.games + 8, "{was:?} -> {now:?}");
-        assert_eq!(
-            (now.wins + now.draws + now.losses) - (was.wins + was.draws + was.losses),
-            8
-        );
-        // The table shows the league's rating before and after.
-        assert_eq!(r[3], format!("{:.1}", was.elo), "{r:?}");
+        // The entrants are the best by fitted lower bound: one may not have played as
+        // itself before (its games were its unstored successors'), so it had no Elo row.
+        match before.ratings.iter().find(|x| x.version == version) {
+            Some(was) => {
+                assert_eq!(now.games, was.games + 8, "{was:?} -> {now:?}");
+                assert_eq!(
+                    (now.wins + now.draws + now.losses) - (was.wins + was.draws + was.losses),
+                    8
+                );
+                // The table shows the league's rating before and after.
+                assert_eq!(r[3], format!("{:.1}", was.elo), "{r:?}");
+                moved += (now.elo - was.elo).abs();
+            }
+            None => {
+                assert_eq!((now.games, r[3].as_str()), (8, "-"), "{r:?}");
+                moved += 1.0;
+            }
+        }
         assert_eq!(r[4], format!("{:.1}", now.elo), "{r:?}");
-        moved += (now.elo - was.elo).abs();
     }
     let all_drawn = printed.iter().all(|r| r[6] == "0" && r[8] == "0");
+    // The fit saw the tournament: every entrant has its 8 games more, and a champion.
+    assert!(
+        text.contains("the league's fitted ratings of the entrants now"),
+        "{text}"
+    );
+    assert!(after.fitted_champion.is_some(), "{after:?}");
+    for r in &printed {
+        let version: u64 = r[1].parse().unwrap();
+        let fitted = |s: &spac_proto::v1::StandingsResponse| {
+            s.snapshot_ratings
+                .iter()
+                .find(|x| x.version == version)
+                .map_or(0, |x| x.games)
+        };
+        assert_eq!(fitted(&after), fitted(&before) + 8, "v{version}");
+    }
     assert!(moved > 1e-6 || all_drawn, "ratings did not move:\n{text}");
     let runs = crate::util::rt().block_on(async {
         let ch = spac_rpc::connect(&league.addr, &Default::default())

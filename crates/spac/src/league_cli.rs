@@ -130,35 +130,51 @@ fn tournament(
     let net = spac_rpc::client_net();
     let rt = crate::roles::runtime(1)?;
     let (mut c, mut entrants) = rt.block_on(async {
-        // The best versions whose weights are stored: the ones a tournament can load.
+        // The versions whose weights are stored (the ones a tournament can load): the best by
+        // the lower bound of their fitted rating, or, before any has games, by Elo.
         let stored = v1::StandingsRequest {
             run_id: run.to_string(),
             stored_only: true,
-            max_ratings: u32::try_from(top).unwrap_or(u32::MAX),
+            max_ratings: 10_000,
             ..Default::default()
         };
         let s = spac_league::client::standings_page(addr, stored, &net).await?;
         let mut c = v1::league_client::LeagueClient::new(spac_rpc::connect(addr, &net).await?)
             .max_decoding_message_size(net.max_message_bytes);
+        let elo_of = |version: u64| {
+            s.ratings
+                .iter()
+                .find(|r| r.version == version)
+                .map_or(f64::NAN, |r| r.elo)
+        };
+        let chosen: Vec<(u64, i32, f64)> = if s.snapshot_ratings.is_empty() {
+            s.ratings
+                .iter()
+                .filter(|r| !r.content_hash.is_empty())
+                .take(top)
+                .map(|r| (r.version, r.side, r.elo))
+                .collect()
+        } else {
+            s.snapshot_ratings
+                .iter()
+                .take(top)
+                .map(|r| (r.version, r.side, elo_of(r.version)))
+                .collect()
+        };
         let mut out = Vec::new();
-        for r in s
-            .ratings
-            .iter()
-            .filter(|r| !r.content_hash.is_empty())
-            .take(top)
-        {
+        for (version, side, league_elo) in chosen {
             let m = c
                 .get_policy(v1::GetPolicyRequest {
                     run_id: run.to_string(),
-                    which: Some(Which::Version(r.version)),
+                    which: Some(Which::Version(version)),
                 })
                 .await?
                 .into_inner();
             let (_, snap) = spac_proto::snapshot_from_wire(&m)?;
             out.push(Entrant {
-                version: r.version,
-                side: r.side,
-                league_elo: r.elo,
+                version,
+                side,
+                league_elo,
                 league_now: None,
                 snap,
                 elo: spac_league::rating::INITIAL_ELO,
@@ -214,6 +230,7 @@ fn tournament(
             });
         }
     }
+    let mut fitted_after = None;
     let reported = if dry_run {
         None
     } else {
@@ -236,6 +253,7 @@ fn tournament(
                 .find(|r| r.version == e.version && r.side == e.side)
                 .map(|r| r.elo);
         }
+        fitted_after = Some(now);
         Some((evaluator, games, reports))
     };
     entrants.sort_by(|a, b| b.elo.total_cmp(&a.elo));
@@ -268,13 +286,12 @@ fn tournament(
         "tournament elo", "wins", "draws", "losses"
     );
     for (k, e) in entrants.iter().enumerate() {
-        let mut row = format!(
-            "{:>4} {:>7} {:>5} {:>11.1}",
-            k + 1,
-            e.version,
-            e.side,
-            e.league_elo
-        );
+        let before = if e.league_elo.is_finite() {
+            format!("{:.1}", e.league_elo)
+        } else {
+            "-".to_string()
+        };
+        let mut row = format!("{:>4} {:>7} {:>5} {before:>11}", k + 1, e.version, e.side);
         if after {
             let now = e
                 .league_now
@@ -289,6 +306,23 @@ fn tournament(
             e.record[2],
             hash(e)
         );
+    }
+    if let Some(now) = fitted_after {
+        println!("the league's fitted ratings of the entrants now (± 1 sd):");
+        for e in &entrants {
+            if let Some(r) = now.snapshot_ratings.iter().find(|r| r.version == e.version) {
+                println!(
+                    "  v{:<6} {:>6.0} ± {:<4.0} lower {:>6.0}, {} games",
+                    r.version, r.rating, r.sd, r.lower, r.games
+                );
+            }
+        }
+        if let Some(c) = &now.fitted_champion {
+            println!(
+                "champion: side {} v{} rating {:.0} ± {:.0} (lower bound {:.0}, {} games)",
+                c.side, c.version, c.rating, c.sd, c.lower, c.games
+            );
+        }
     }
     Ok(())
 }
