@@ -22,7 +22,7 @@ pub mod report;
 use anyhow::Context;
 use spac_env::{GameKind, PkReport, head_to_head, pk_report};
 
-pub use league::{LEAGUE_TOKEN_FILE, local_league};
+pub use league::LEAGUE_TOKEN_FILE;
 pub use policy::PolicyRef;
 pub use report::{format, format_pairs, json};
 

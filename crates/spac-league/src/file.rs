@@ -83,6 +83,14 @@ impl LeagueFile {
         ))
     }
 
+    /// What `GetPolicy` answers for `req`: a stored snapshot (by version, a side's latest, or
+    /// the champion).
+    pub fn policy(&self, req: &v1::GetPolicyRequest) -> Result<v1::PolicySnapshot, LeagueError> {
+        self.store.run(&req.run_id)?;
+        let which = crate::convert::policy_query(req.which.as_ref())?;
+        Ok(self.store.policy(&req.run_id, which)?.into())
+    }
+
     /// Every replacement of `run_id`, in order.
     pub fn history(&self, run_id: &str) -> Result<Vec<v1::ReplacementEvent>, LeagueError> {
         Ok(self

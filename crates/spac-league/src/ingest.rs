@@ -67,6 +67,24 @@ impl Ingest {
     }
 }
 
+/// Health follows writes: a write that failed for want of disk (or an I/O error) turns
+/// `writable` false (health NOT_SERVING), the next one that succeeds turns it back.
+pub(crate) fn note_write(writable: &watch::Sender<bool>, outcome: Result<(), &LeagueError>) {
+    match outcome {
+        Err(LeagueError::Store(e)) if crate::storage_failure(e) => {
+            if writable.send_if_modified(|ok| std::mem::replace(ok, false)) {
+                tracing::error!(error = %e, "the league cannot write its database (disk full or an I/O error): NOT_SERVING until a write succeeds");
+            }
+        }
+        Ok(()) => {
+            if writable.send_if_modified(|ok| !std::mem::replace(ok, true)) {
+                tracing::warn!("the league writes its database again: SERVING");
+            }
+        }
+        Err(_) => {}
+    }
+}
+
 fn writer(store: Arc<Mutex<Store>>, mut rx: mpsc::Receiver<Job>, writable: watch::Sender<bool>) {
     while let Some(first) = rx.blocking_recv() {
         let mut jobs = vec![first];
@@ -92,11 +110,9 @@ fn writer(store: Arc<Mutex<Store>>, mut rx: mpsc::Receiver<Job>, writable: watch
             )),
         };
         crate::metrics::group_commit(n);
+        note_write(&writable, out.as_ref().map(|_| ()));
         match out {
             Ok(acks) => {
-                if writable.send_if_modified(|ok| !std::mem::replace(ok, true)) {
-                    tracing::warn!("the league writes its database again: SERVING");
-                }
                 let mut acks = acks.into_iter();
                 for (job, size) in jobs.into_iter().zip(sizes) {
                     let _ = job.reply.send(Ok(acks.by_ref().take(size).collect()));
@@ -104,9 +120,6 @@ fn writer(store: Arc<Mutex<Store>>, mut rx: mpsc::Receiver<Job>, writable: watch
             }
             Err(e) => {
                 let storage = matches!(&e, LeagueError::Store(x) if crate::storage_failure(x));
-                if storage && writable.send_if_modified(|ok| std::mem::replace(ok, false)) {
-                    tracing::error!(error = %e, "the league cannot write its database (disk full or an I/O error): NOT_SERVING until a write succeeds");
-                }
                 let msg = e.to_string();
                 for job in jobs {
                     let err = if storage {

@@ -196,20 +196,7 @@ impl LeagueService {
         F: FnOnce(&mut Store) -> Result<T, LeagueError> + Send + 'static,
     {
         let r = self.with_store(f).await;
-        let w = &self.inner.writable;
-        match &r {
-            Err(LeagueError::Store(e)) if crate::storage_failure(e) => {
-                if w.send_if_modified(|ok| std::mem::replace(ok, false)) {
-                    tracing::error!(error = %e, "the league cannot write its database (disk full or I/O error): NOT_SERVING until a write succeeds");
-                }
-            }
-            Ok(_) => {
-                if w.send_if_modified(|ok| !std::mem::replace(ok, true)) {
-                    tracing::warn!("the league writes its database again: SERVING");
-                }
-            }
-            Err(_) => {}
-        }
+        crate::ingest::note_write(&self.inner.writable, r.as_ref().map(|_| ()));
         r
     }
 

@@ -1,13 +1,13 @@
 //! Snapshots stored in a league: fetched from a league server (`league://HOST:PORT/RUN/WHICH`)
-//! or from a run directory's own `league.db`, served for the lookup on a loopback port.
+//! or read from a run directory's own `league.db` (read-only, no server).
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use spac_core::PolicySnapshot;
 
-/// A snapshot from a finished (or running) run's own league database: a league is served on
-/// it for the lookup, on a loopback port of this process.
+/// A snapshot from a finished (or running) run's own league database, read directly
+/// (read-only, no server).
 pub(super) fn fetch_from_run_league(dir: &Path, which: &str) -> anyhow::Result<PolicySnapshot> {
     let db = dir.join("league.db");
     anyhow::ensure!(
@@ -20,41 +20,37 @@ pub(super) fn fetch_from_run_league(dir: &Path, which: &str) -> anyhow::Result<P
         .and_then(|n| n.to_str())
         .context("the run directory has no name")?
         .to_string();
-    let rt = runtime()?;
-    let (addr, stop, server) = rt.block_on(local_league(db))?;
-    // The server runs on `rt`'s worker; the lookup brings its own client runtime.
-    let got = fetch_from_league(&format!("{addr}/{run_id}/{which}"));
-    let _ = stop.send(());
-    rt.block_on(async {
-        match server.await {
-            Ok(Ok(())) => Ok(()),
-            Ok(Err(e)) => Err(anyhow::anyhow!("the run's league failed: {e}")),
-            Err(e) => Err(anyhow::anyhow!("the run's league panicked: {e}")),
-        }
-    })
-    .and(got)
+    let m = spac_league::LeagueFile::open(&db)
+        .and_then(|f| {
+            f.policy(&spac_proto::v1::GetPolicyRequest {
+                run_id,
+                which: Some(parse_which(which)?),
+            })
+        })
+        .map_err(|e| anyhow::anyhow!("{}", e.to_string().trim_start_matches("not found: ")))?;
+    let (_, snap) = spac_proto::snapshot_from_wire(&m)?;
+    Ok(snap)
 }
 
-/// A league serving the database file `db` on a loopback port, for a query or two: its address,
-/// the sender that stops it, and its task (spawned on the current runtime).
-pub async fn local_league(
-    db: PathBuf,
-) -> anyhow::Result<(
-    std::net::SocketAddr,
-    tokio::sync::oneshot::Sender<()>,
-    tokio::task::JoinHandle<Result<(), spac_league::LeagueError>>,
-)> {
-    let cfg = spac_league::LeagueConfig {
-        db,
-        ..Default::default()
-    };
-    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-    let addr = l.local_addr()?;
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(spac_league::serve(l, cfg, async {
-        let _ = rx.await;
-    }));
-    Ok((addr, tx, server))
+/// `champion`, `side0`, `side1` or `v<N>` as a `GetPolicy` choice.
+fn parse_which(
+    which: &str,
+) -> Result<spac_proto::v1::get_policy_request::Which, spac_league::LeagueError> {
+    use spac_proto::v1::get_policy_request::Which;
+    Ok(match which {
+        "champion" => Which::Champion(true),
+        "side0" => Which::LatestOf(spac_proto::v1::Side::Zero as i32),
+        "side1" => Which::LatestOf(spac_proto::v1::Side::One as i32),
+        v => Which::Version(
+            v.strip_prefix('v')
+                .and_then(|n| n.parse().ok())
+                .ok_or_else(|| {
+                    spac_league::LeagueError::InvalidArgument(format!(
+                        "`{v}` is not champion, side0, side1 or v<N>"
+                    ))
+                })?,
+        ),
+    })
 }
 
 /// The token file for `league://` references (`--league-token-file`), set once by the CLI.
@@ -81,22 +77,12 @@ fn league_ref_net() -> spac_rpc::NetConfig {
 
 /// `HOST:PORT/RUN/WHICH` → the league's stored snapshot (hash and shapes checked).
 pub(super) fn fetch_from_league(rest: &str) -> anyhow::Result<PolicySnapshot> {
-    use spac_proto::v1::get_policy_request::Which;
     let mut parts = rest.splitn(3, '/');
     let (addr, run, which) = match (parts.next(), parts.next(), parts.next()) {
         (Some(a), Some(r), Some(w)) if !a.is_empty() && !r.is_empty() => (a, r, w),
         _ => anyhow::bail!("expected league://HOST:PORT/RUN/champion|side0|side1|v<N>"),
     };
-    let which = match which {
-        "champion" => Which::Champion(true),
-        "side0" => Which::LatestOf(spac_proto::v1::Side::Zero as i32),
-        "side1" => Which::LatestOf(spac_proto::v1::Side::One as i32),
-        v => Which::Version(
-            v.strip_prefix('v')
-                .and_then(|n| n.parse().ok())
-                .with_context(|| format!("`{v}` is not champion, side0, side1 or v<N>"))?,
-        ),
-    };
+    let which = parse_which(which).map_err(|e| anyhow::anyhow!("{e}"))?;
     let net = league_ref_net();
     runtime()?.block_on(async {
         let ch = spac_rpc::connect(addr, &net).await?;

@@ -160,13 +160,17 @@ impl Store {
     /// `champion_min_games` games, or among all rated snapshots until one has them.
     pub(crate) fn champion(&self, run_id: &str) -> Result<Option<SnapshotRating>, LeagueError> {
         let rated = self.snapshot_ratings(run_id)?;
+        Ok(self.champion_among(&rated))
+    }
+
+    /// The champion rule over `rated` (best lower bound first).
+    pub(crate) fn champion_among(&self, rated: &[SnapshotRating]) -> Option<SnapshotRating> {
         let min = self.ratings.champion_min_games;
-        let best = rated
+        rated
             .iter()
             .find(|r| r.games >= min)
             .or_else(|| rated.first())
-            .cloned();
-        Ok(best)
+            .cloned()
     }
 
     /// Every game of the run between two versions, grouped by version pair.

@@ -161,12 +161,7 @@ impl Store {
             self.rating_rows.get(run_id).copied().unwrap_or(0) as i64
         };
         let snapshot_ratings = self.snapshot_ratings(run_id)?;
-        let min = self.ratings.champion_min_games;
-        let fitted_champion = snapshot_ratings
-            .iter()
-            .find(|r| r.games >= min)
-            .or_else(|| snapshot_ratings.first())
-            .cloned();
+        let fitted_champion = self.champion_among(&snapshot_ratings);
         // The champion over every rating, not only this page's.
         let best = self
             .conn
@@ -229,7 +224,7 @@ impl Store {
             champion,
             fitted_champion,
             snapshot_ratings,
-            champion_min_games: min,
+            champion_min_games: self.ratings.champion_min_games,
             ratings,
             history,
             side_wins,

@@ -107,6 +107,9 @@ impl QueryArgs {
         if let Some(r) = &self.run {
             return Ok(r.clone());
         }
+        if let Some(db) = self.db.as_ref().filter(|db| !db.is_file()) {
+            anyhow::bail!("league database {} not found", db.display());
+        }
         self.db
             .as_ref()
             .and_then(|db| db.canonicalize().ok())
