@@ -355,6 +355,7 @@ async fn register_league_run(c: &mut LeagueClient<Channel>, run: &str) {
         bounds: None,
         // These results name versions nobody published.
         accept_unannounced_versions: true,
+        pool: None,
     })
     .await
     .unwrap();
@@ -376,6 +377,7 @@ fn report(run: &str, id: u64) -> v1::ReportResultRequest {
         versions: vec![id / 30 * 2, id / 30 * 2 + 1],
         length: 50,
         events: None,
+        opponent: None,
     }
 }
 

@@ -643,6 +643,7 @@ fn reports_must_be_plausible_and_one_liar_cannot_force_a_replacement() {
             versions: versions.to_vec(),
             length: 25,
             events: None,
+            opponent: None,
         };
         let mut refused = 0;
         // Versions nobody published: a far one, the largest, and the real ones' sides swapped.

@@ -240,5 +240,6 @@ pub(crate) fn push_transitions(
         truncated: vec![false; shape.rows()],
         log_probs: vec![],
         means: vec![],
+        ..Default::default()
     }
 }

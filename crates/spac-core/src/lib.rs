@@ -13,6 +13,7 @@
 //! - [`transitions`]: [`Transitions`], the columnar batch of experience (the wire layout), and
 //!   [`Experience`], one step of it borrowed.
 
+pub mod pool;
 pub mod replacement;
 pub mod snapshot;
 pub mod tensor_file;
@@ -21,7 +22,10 @@ pub mod transitions;
 pub use replacement::{Replacement, ReplacementConfig, ReplacementRule};
 pub use snapshot::{POLICY_FORMAT, PolicyKind, PolicySnapshot};
 pub use tensor_file::{TensorFile, TensorFileError};
-pub use transitions::{BatchShape, Experience, MAX_BATCH_TRANSITIONS, ShapeError, Transitions};
+pub use transitions::{
+    BatchShape, Experience, FROZEN_NONE, FrozenStep, MAX_BATCH_TRANSITIONS, ShapeError,
+    Transitions, frozen_code, frozen_side,
+};
 
 use std::fmt;
 

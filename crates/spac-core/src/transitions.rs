@@ -16,6 +16,43 @@ pub const MAX_BATCH_TRANSITIONS: usize = 1 << 20;
 /// Sides of a self-play match (the extra-state columns hold one row per side).
 const SIDES: usize = 2;
 
+/// A row of [`Transitions::frozen`]: self-play, both sides learn.
+pub const FROZEN_NONE: u8 = 0;
+
+/// The side a [`Transitions::frozen`] code says was played by a frozen opponent (`None`:
+/// self-play; codes above 2 are not valid and also give `None`, see [`frozen_code_valid`]).
+pub fn frozen_side(code: u8) -> Option<crate::Side> {
+    match code {
+        1 => Some(crate::Side::Zero),
+        2 => Some(crate::Side::One),
+        _ => None,
+    }
+}
+
+/// The [`Transitions::frozen`] code of a row whose `side` was played by a frozen opponent.
+pub fn frozen_code(side: Option<crate::Side>) -> u8 {
+    match side {
+        None => FROZEN_NONE,
+        Some(s) => 1 + s.index() as u8,
+    }
+}
+
+/// Whether `code` is a valid [`Transitions::frozen`] value (0, 1 or 2).
+pub fn frozen_code_valid(code: u8) -> bool {
+    code <= 2
+}
+
+/// One step's opponent-pool columns: per environment the [`Transitions::frozen`] code, and the
+/// frozen players' actions at the next observations (`[envs, players, action_dim]`, zeros in
+/// the learning side's slots).
+#[derive(Debug, Clone, Copy)]
+pub struct FrozenStep<'a> {
+    /// `[envs]` codes ([`frozen_code`]).
+    pub frozen: &'a [u8],
+    /// `[envs, players, action_dim]`.
+    pub next_actions: &'a [f32],
+}
+
 /// A shape no spac game has (zero or absurd sizes), or columns that disagree with their shape.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{0}")]
@@ -156,6 +193,13 @@ pub struct Transitions {
     pub log_probs: Vec<f32>,
     /// Stochastic policies: `[steps, envs, players, action_dim]` policy means; else empty.
     pub means: Vec<f32>,
+    /// Games against frozen opponents (an opponent pool): `[steps, envs]` codes
+    /// ([`frozen_code`]: 0 self-play, 1 side zero frozen, 2 side one frozen); empty when every
+    /// row is self-play.
+    pub frozen: Vec<u8>,
+    /// With `frozen`: `[steps, envs, players, action_dim]`, the frozen players' actions at the
+    /// next observations (zeros elsewhere); empty otherwise.
+    pub frozen_next_actions: Vec<f32>,
 }
 
 impl Transitions {
@@ -194,9 +238,11 @@ impl Transitions {
             &mut self.next_extra,
             &mut self.log_probs,
             &mut self.means,
+            &mut self.frozen_next_actions,
         ] {
             col.clear();
         }
+        self.frozen.clear();
         self.terminated.clear();
         self.truncated.clear();
     }
@@ -206,7 +252,65 @@ impl Transitions {
     /// the same game).
     pub fn push(&mut self, x: &Experience<'_>, policy: Option<(&[f32], &[f32])>) {
         self.append_rows(x, policy);
+        self.append_frozen(None, x.terminated.len());
         self.shape.steps += 1;
+    }
+
+    /// [`Transitions::push`] with the step's opponent-pool columns. The frozen columns stay
+    /// empty while every row pushed is self-play (a step of codes 0 adds nothing to an empty
+    /// column); the first frozen row fills the earlier rows with zeros.
+    pub fn push_frozen(
+        &mut self,
+        x: &Experience<'_>,
+        policy: Option<(&[f32], &[f32])>,
+        frozen: FrozenStep<'_>,
+    ) {
+        self.append_rows(x, policy);
+        self.append_frozen(Some(frozen), x.terminated.len());
+        self.shape.steps += 1;
+    }
+
+    /// Appends `envs` rows of frozen columns (zeros for `None`) once the column exists or a
+    /// row is frozen.
+    fn append_frozen(&mut self, f: Option<FrozenStep<'_>>, envs: usize) {
+        let any = f.is_some_and(|f| f.frozen.iter().any(|&c| c != FROZEN_NONE));
+        if self.frozen.is_empty() && !any {
+            return;
+        }
+        let width = self.shape.players * self.shape.action_dim;
+        // Rows before this one (of earlier steps and of earlier parts of this step).
+        let before = self.terminated.len() - envs;
+        self.frozen.resize(before, FROZEN_NONE);
+        self.frozen_next_actions.resize(before * width, 0.0);
+        match f {
+            Some(f) => {
+                self.frozen.extend_from_slice(f.frozen);
+                self.frozen_next_actions.extend_from_slice(f.next_actions);
+            }
+            None => {
+                self.frozen.resize(before + envs, FROZEN_NONE);
+                self.frozen_next_actions
+                    .resize((before + envs) * width, 0.0);
+            }
+        }
+    }
+
+    /// Whether some row was played against a frozen opponent.
+    pub fn has_frozen(&self) -> bool {
+        !self.frozen.is_empty()
+    }
+
+    /// Step `t`'s opponent-pool columns, `None` when every row of the batch is self-play.
+    pub fn step_frozen(&self, t: usize) -> Option<FrozenStep<'_>> {
+        if !self.has_frozen() {
+            return None;
+        }
+        let s = &self.shape;
+        let (n, a) = (s.envs, s.envs * s.players * s.action_dim);
+        Some(FrozenStep {
+            frozen: &self.frozen[t * n..(t + 1) * n],
+            next_actions: &self.frozen_next_actions[t * a..(t + 1) * a],
+        })
     }
 
     /// Appends `x`'s environments' columns without counting a step (a step of several
@@ -253,12 +357,29 @@ impl Transitions {
             ("terminated", self.terminated.len(), s.rows()),
             ("truncated", self.truncated.len(), s.rows()),
         ];
-        for (name, got, expected) in columns.into_iter().chain(policy) {
+        let frozen = if self.has_frozen() || !self.frozen_next_actions.is_empty() {
+            [
+                ("frozen", self.frozen.len(), s.rows()),
+                (
+                    "frozen_next_actions",
+                    self.frozen_next_actions.len(),
+                    s.action_len(),
+                ),
+            ]
+        } else {
+            [("frozen", 0, 0), ("frozen_next_actions", 0, 0)]
+        };
+        for (name, got, expected) in columns.into_iter().chain(policy).chain(frozen) {
             if got != expected {
                 return Err(ShapeError(format!(
                     "column `{name}` has {got} values, the shape {s:?} needs {expected}"
                 )));
             }
+        }
+        if let Some(c) = self.frozen.iter().find(|&&c| !frozen_code_valid(c)) {
+            return Err(ShapeError(format!(
+                "column `frozen` holds {c}: codes are 0 (self-play), 1 or 2 (the frozen side + 1)"
+            )));
         }
         Ok(())
     }
@@ -324,7 +445,9 @@ impl Transitions {
             for p in parts {
                 let (log_probs, means) = p.step_policy(t);
                 let policy = p.is_stochastic().then_some((log_probs, means));
-                out.append_rows(&p.step(t), policy);
+                let x = p.step(t);
+                out.append_rows(&x, policy);
+                out.append_frozen(p.step_frozen(t), x.terminated.len());
             }
             out.shape.steps += 1;
         }
@@ -428,6 +551,88 @@ mod tests {
             Transitions::concat_envs(&[&a]),
             Some(Cow::Borrowed(x)) if *x == a
         ));
+    }
+
+    /// `b` with env 1 of step 1 (of at least 2 steps) frozen on side one.
+    fn with_frozen(b: &Transitions) -> Transitions {
+        let mut out = Transitions::with_capacity(b.shape, b.shape.steps, b.is_stochastic());
+        let width = b.shape.envs * b.shape.players * b.shape.action_dim;
+        for t in 0..b.shape.steps {
+            let mut codes = vec![FROZEN_NONE; b.shape.envs];
+            let mut next = vec![0.0; width];
+            if t == 1 {
+                codes[1] = frozen_code(Some(crate::Side::One));
+                next.fill(0.25);
+            }
+            let (lp, mu) = b.step_policy(t);
+            let policy = b.is_stochastic().then_some((lp, mu));
+            let f = FrozenStep {
+                frozen: &codes,
+                next_actions: &next,
+            };
+            out.push_frozen(&b.step(t), policy, f);
+        }
+        out
+    }
+
+    #[test]
+    fn frozen_columns_appear_with_the_first_frozen_row_and_survive_concatenation() {
+        let plain = batch(2, 3, 0.0, false);
+        // Pushing only self-play rows through push_frozen keeps the columns empty.
+        let mut same = Transitions::with_capacity(plain.shape, 3, false);
+        for t in 0..3 {
+            let zeros = vec![0.0; 8];
+            let f = FrozenStep {
+                frozen: &[0, 0],
+                next_actions: &zeros,
+            };
+            same.push_frozen(&plain.step(t), None, f);
+        }
+        assert!(!same.has_frozen());
+        assert_eq!(same, plain);
+        let f = with_frozen(&plain);
+        f.check_lengths().unwrap();
+        assert!(f.has_frozen());
+        assert_eq!(
+            f.frozen,
+            vec![0, 0, 0, 2, 0, 0],
+            "rows before the first are backfilled"
+        );
+        assert_eq!(f.step_frozen(1).unwrap().next_actions, &[0.25; 8]);
+        assert!(
+            f.step_frozen(0)
+                .unwrap()
+                .next_actions
+                .iter()
+                .all(|&v| v == 0.0)
+        );
+        assert_eq!(
+            frozen_side(f.step_frozen(1).unwrap().frozen[1]),
+            Some(crate::Side::One)
+        );
+        assert_eq!(frozen_side(0), None);
+        // A frozen batch next to a self-play one: the self-play rows get zeros.
+        let c = Transitions::concat_envs(&[&plain, &f]).unwrap();
+        c.check_lengths().unwrap();
+        assert_eq!(c.frozen, vec![0, 0, 0, 0, 0, 0, 0, 2, 0, 0, 0, 0]);
+        let c = Transitions::concat_envs(&[&plain, &plain]).unwrap();
+        assert!(!c.has_frozen());
+        // Bad codes and lengths are named.
+        let mut bad = f.clone();
+        bad.frozen[0] = 3;
+        assert!(
+            bad.check_lengths()
+                .unwrap_err()
+                .to_string()
+                .contains("`frozen`")
+        );
+        let mut bad = f.clone();
+        bad.frozen_next_actions.pop();
+        assert!(bad.check_lengths().is_err());
+        let mut c = f.clone();
+        c.clear();
+        assert!(!c.has_frozen());
+        c.check_lengths().unwrap();
     }
 
     #[test]

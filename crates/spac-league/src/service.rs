@@ -254,6 +254,13 @@ impl League for LeagueService {
         Ok(Response::new(ack.into()))
     }
 
+    async fn assign_opponents(
+        &self,
+        _request: Request<v1::AssignOpponentsRequest>,
+    ) -> Result<Response<v1::AssignOpponentsResponse>, Status> {
+        Err(Status::unimplemented("AssignOpponents: not yet"))
+    }
+
     async fn report_results(
         &self,
         request: Request<v1::ReportResultsRequest>,

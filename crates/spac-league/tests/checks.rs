@@ -199,6 +199,7 @@ async fn strict_run(c: &mut LeagueClient<Channel>, run: &str, window: u32, min_w
             max_length: 200,
         }),
         accept_unannounced_versions: false,
+        pool: None,
     })
     .await
     .unwrap();

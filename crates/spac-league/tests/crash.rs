@@ -65,6 +65,7 @@ fn result(id: u64) -> v1::ReportResultRequest {
         versions: vec![id / 30 * 2, id / 30 * 2 + 1],
         length: 50,
         events: None,
+        opponent: None,
     }
 }
 
@@ -85,6 +86,7 @@ async fn register(c: &mut LeagueClient<Channel>) {
         }),
         bounds: None,
         accept_unannounced_versions: true,
+        pool: None,
     })
     .await
     .unwrap();

@@ -57,6 +57,10 @@ pub struct LearnerConfig {
     pub league: Option<String>,
     /// The replacement rule registered with the league.
     pub replacement: ReplacementConfig,
+    /// The opponent pool registered with the league (default: the paper's self-play against
+    /// the latest policy). The league assigns each worker episode's opponent from it; rows
+    /// played against a frozen opponent train only the learning side.
+    pub pool: spac_core::pool::PoolConfig,
     /// Network settings.
     pub net: NetConfig,
     /// Evaluation of the leading side against random and scripted opponents on a thread of
@@ -93,6 +97,7 @@ impl Default for LearnerConfig {
             resume: false,
             league: None,
             replacement: ReplacementConfig::default(),
+            pool: spac_core::pool::PoolConfig::default(),
             net: NetConfig::default(),
             eval: spac_model::EvalConfig::default(),
         }

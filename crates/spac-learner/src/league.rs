@@ -76,6 +76,7 @@ pub(crate) async fn register(
                     max_length: spec.max_steps,
                 }),
                 accept_unannounced_versions: false,
+                pool: Some(spac_proto::pool::pool_to_wire(&cfg.pool)),
             },
             &cfg.net,
         ))

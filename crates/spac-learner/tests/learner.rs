@@ -115,6 +115,7 @@ fn batch(
         } else {
             vec![]
         },
+        ..Transitions::default()
     }
 }
 
@@ -482,6 +483,7 @@ async fn a_league_replacement_copies_the_winner_into_the_loser() {
             versions: vec![b[0].version, b[1].version],
             length: 25,
             events: None,
+            opponent: None,
         })
         .await
         .unwrap();

@@ -91,6 +91,8 @@ impl From<&Transitions> for TransitionBatch {
             done: Bytes::from(done),
             log_probs: f32_bytes(&t.log_probs),
             means: f32_bytes(&t.means),
+            frozen: Bytes::copy_from_slice(&t.frozen),
+            frozen_next_actions: f32_bytes(&t.frozen_next_actions),
         }
     }
 }
@@ -172,6 +174,35 @@ impl TryFrom<&TransitionBatch> for Transitions {
             )?;
             read_f32s("means", &m.means, shape.action_len(), &mut t.means)?;
         }
+        if !m.frozen.is_empty() || !m.frozen_next_actions.is_empty() {
+            if m.frozen.len() != shape.rows() {
+                return Err(ProtoError::Length {
+                    column: "frozen",
+                    expected: shape.rows(),
+                    got: m.frozen.len(),
+                });
+            }
+            if let Some(i) = m
+                .frozen
+                .iter()
+                .position(|&c| !spac_core::transitions::frozen_code_valid(c))
+            {
+                return Err(ProtoError::Field {
+                    field: "frozen",
+                    why: format!(
+                        "code {} at row {i}: 0 (self-play), 1 or 2 (the frozen side + 1)",
+                        m.frozen[i]
+                    ),
+                });
+            }
+            t.frozen = m.frozen.to_vec();
+            read_f32s(
+                "frozen_next_actions",
+                &m.frozen_next_actions,
+                shape.action_len(),
+                &mut t.frozen_next_actions,
+            )?;
+        }
         Ok(t)
     }
 }
@@ -207,6 +238,8 @@ mod tests {
             truncated: vec![false, false, false, true, false, false],
             log_probs: vec![],
             means: vec![],
+            frozen: vec![],
+            frozen_next_actions: vec![],
         }
     }
 
@@ -223,6 +256,54 @@ mod tests {
         let back = Transitions::try_from(&TransitionBatch::from(&s)).unwrap();
         assert!(back.is_stochastic());
         assert_eq!(back, s);
+        let mut f = sample();
+        f.frozen = vec![0, 1, 2, 0, 0, 1];
+        f.frozen_next_actions = vec![0.5; f.shape.action_len()];
+        let back = Transitions::try_from(&TransitionBatch::from(&f)).unwrap();
+        assert!(back.has_frozen());
+        assert_eq!(back, f);
+    }
+
+    #[test]
+    fn bad_frozen_columns_are_named() {
+        let mut f = sample();
+        f.frozen = vec![0, 1, 2, 0, 0, 1];
+        f.frozen_next_actions = vec![0.5; f.shape.action_len()];
+        let mut m = TransitionBatch::from(&f);
+        m.frozen = Bytes::from(vec![0, 3, 0, 0, 0, 0]);
+        assert!(matches!(
+            Transitions::try_from(&m),
+            Err(ProtoError::Field {
+                field: "frozen",
+                ..
+            })
+        ));
+        let mut m = TransitionBatch::from(&f);
+        m.frozen = m.frozen.slice(1..);
+        assert!(matches!(
+            Transitions::try_from(&m),
+            Err(ProtoError::Length {
+                column: "frozen",
+                ..
+            })
+        ));
+        let mut m = TransitionBatch::from(&f);
+        m.frozen_next_actions = Bytes::new();
+        assert!(matches!(
+            Transitions::try_from(&m),
+            Err(ProtoError::Length {
+                column: "frozen_next_actions",
+                ..
+            })
+        ));
+        f.frozen_next_actions[2] = f32::NAN;
+        assert!(matches!(
+            Transitions::try_from(&TransitionBatch::from(&f)),
+            Err(ProtoError::NonFinite {
+                column: "frozen_next_actions",
+                ..
+            })
+        ));
     }
 
     #[test]

@@ -13,6 +13,7 @@
 
 pub mod columns;
 pub mod convert;
+pub mod pool;
 
 pub use columns::{DONE_TERMINATED, DONE_TRUNCATED};
 pub use convert::{

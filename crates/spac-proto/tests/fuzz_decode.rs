@@ -280,6 +280,8 @@ fn valid_batch() -> impl Strategy<Value = Transitions> {
                 truncated: done.iter().map(|d| d & DONE_TRUNCATED != 0).collect(),
                 log_probs,
                 means,
+                frozen: vec![],
+                frozen_next_actions: vec![],
             },
         )
 }

@@ -33,6 +33,8 @@ pub(crate) struct EpisodeResult {
     pub(crate) length: u32,
     /// Game events of the episode.
     pub(crate) events: Events,
+    /// Who it was played against (the league's assignment; self-play without a pool).
+    pub(crate) opponent: spac_core::pool::Assignment,
 }
 
 /// A bounded queue that drops its oldest entry when full.
@@ -127,6 +129,8 @@ fn request(
             wall_bounces: r.events.wall_bounces,
             collisions: r.events.collisions,
         }),
+        opponent: (r.opponent.opponent != spac_core::pool::Opponent::Latest)
+            .then(|| spac_proto::pool::assignment_to_wire(&r.opponent)),
     }
 }
 
@@ -288,6 +292,7 @@ mod tests {
             versions: [1, 2],
             length,
             events: Events::default(),
+            opponent: spac_core::pool::Assignment::SELF_PLAY,
         }
     }
 

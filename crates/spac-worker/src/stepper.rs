@@ -270,6 +270,7 @@ impl Stepper {
                         versions,
                         length: f.summary.length,
                         events: f.summary.events,
+                        opponent: spac_core::pool::Assignment::SELF_PLAY,
                     },
                     &links.stats,
                 );

@@ -157,6 +157,7 @@ async fn run(p: &LeagueBenchParams, db: PathBuf) -> anyhow::Result<Vec<LeagueBen
             max_length: spec.max_steps,
         }),
         accept_unannounced_versions: false,
+        pool: None,
     })
     .await?;
     let trainer =
@@ -218,6 +219,7 @@ async fn run(p: &LeagueBenchParams, db: PathBuf) -> anyhow::Result<Vec<LeagueBen
                                 wall_bounces: 0,
                                 collisions: u32::from(rng.random_bool(0.3)),
                             }),
+                            opponent: None,
                         });
                         e += clients;
                     }

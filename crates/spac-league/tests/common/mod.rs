@@ -76,6 +76,7 @@ pub async fn register(
         bounds: None,
         // The tests' results name versions at will; `checks.rs` tests the announced ones.
         accept_unannounced_versions: true,
+        pool: None,
     })
     .await
     .unwrap()
@@ -94,6 +95,7 @@ pub fn result(run: &str, id: u64, r0: f64, r1: f64, versions: [u64; 2]) -> v1::R
             hits: vec![3, 1],
             ..Default::default()
         }),
+        opponent: None,
     }
 }
 

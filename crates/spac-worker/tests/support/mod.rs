@@ -281,6 +281,13 @@ impl League for FakeLeague {
         Err(Status::unimplemented("fake"))
     }
 
+    async fn assign_opponents(
+        &self,
+        _r: Request<v1::AssignOpponentsRequest>,
+    ) -> Result<Response<v1::AssignOpponentsResponse>, Status> {
+        Err(Status::unimplemented("fake"))
+    }
+
     async fn report_result(
         &self,
         r: Request<v1::ReportResultRequest>,

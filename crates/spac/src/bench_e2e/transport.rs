@@ -183,6 +183,7 @@ pub fn push_batch(rows: usize, seed: u64) -> anyhow::Result<TransitionBatch> {
         truncated: (0..rows).map(|i| i % 25 == 24).collect(),
         log_probs: vec![],
         means: vec![],
+        ..Transitions::default()
     };
     let m = spac_proto::v1::TransitionBatch::from(&t);
     Transitions::try_from(&m).context("the generated batch does not validate")?;
