@@ -52,6 +52,9 @@ pub(crate) async fn register(
         }
     };
     let mut client = LeagueClient::new(ch).max_decoding_message_size(cfg.net.max_message_bytes);
+    cfg.pool
+        .check()
+        .map_err(|e| crate::LearnerError::Config(format!("learner.pool: {e}")))?;
     let rule = v1::ReplacementRule {
         window: cfg.replacement.window as u32,
         margin: f64::from(cfg.replacement.margin),

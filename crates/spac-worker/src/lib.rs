@@ -17,8 +17,11 @@
 //!   (backpressure reaches the thread), reconnecting and resending unacked batches with their
 //!   original sequence numbers;
 //! - the **policy task**: `WatchPolicies`, every snapshot verified before the thread sees it;
-//! - the **league task** (optional): `ReportResult` per finished episode, never blocking the
-//!   games (a full queue drops its oldest result).
+//! - the **league task** (optional): `ReportResults` of finished episodes, never blocking the
+//!   games (a full queue drops its oldest result);
+//! - the **opponent supply** (with a league): `AssignOpponents` ahead of time, so that each
+//!   episode starts with the opponent the run's pool drew (a frozen snapshot, the scripted
+//!   player, random actions, or self-play), snapshot weights fetched and verified beforehand.
 //!
 //! # Layout
 //! - [`config`] — [`WorkerConfig`];
@@ -30,6 +33,7 @@
 //! - `transport` — the transition stream with acks, resends and reconnects;
 //! - `policies` — the policy watch;
 //! - `results` — the drop-oldest result queue and the league task;
+//! - `opponents` — the assignment queue and its supply task;
 //! - `session` — the process's session id and first sequence number (the dedup keys);
 //! - `metrics` — [`WorkerStats`] copied into Prometheus at each scrape, episode summaries.
 
@@ -39,6 +43,7 @@ pub mod config;
 pub mod error;
 pub mod health;
 mod metrics;
+mod opponents;
 mod policies;
 mod results;
 mod session;
@@ -126,6 +131,39 @@ pub async fn run_with_stats(
         .as_ref()
         .map(|_| Arc::new(ResultQueue::new(cfg.max_queued_results)));
     let stop = Arc::new(AtomicBool::new(false));
+    // Opponent assignments (opponent pools): stocked before the first episodes start.
+    let opponents = cfg
+        .league
+        .as_ref()
+        .map(|_| Arc::new(opponents::OpponentQueue::new(cfg.envs)));
+    let supply = match (&cfg.league, &opponents) {
+        (Some(addr), Some(q)) => {
+            let task = tokio::spawn(opponents::supply(
+                addr.clone(),
+                cfg.net.clone(),
+                cfg.run_id.clone(),
+                worker_id.clone(),
+                q.clone(),
+                stats.clone(),
+            ));
+            let first = async {
+                while q.len() < cfg.envs && !q.is_closed() {
+                    tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+                }
+            };
+            let wait = cfg
+                .net
+                .call_timeout()
+                .min(std::time::Duration::from_secs(2));
+            if tokio::time::timeout(wait, first).await.is_err() {
+                tracing::warn!(
+                    "no opponent assignments from the league yet; the first episodes are self-play"
+                );
+            }
+            Some(task)
+        }
+        _ => None,
+    };
     let stepper = Stepper::new(
         cfg.game,
         behavior,
@@ -149,6 +187,7 @@ pub async fn run_with_stats(
             results: queue.clone(),
             stats: stats.clone(),
             stop: stop.clone(),
+            opponents,
         })
         .map_err(|e| WorkerError::Thread(format!("cannot start: {e}")))?;
 
@@ -176,6 +215,9 @@ pub async fn run_with_stats(
     // The transport (and with it the batch receiver) is gone: a blocked thread wakes up.
     stop.store(true, Ordering::Relaxed);
     watch.abort();
+    if let Some(t) = supply {
+        t.abort();
+    }
     if let (Some(task), Some(q)) = (league, &queue) {
         if !results::drained(q, cfg.flush()).await {
             // Counted as dropped: the league never got them.

@@ -47,6 +47,18 @@ pub(crate) fn describe() {
             "spac_worker_results_dropped_total",
             "Match results dropped (queue full or refused by the league)",
         ),
+        (
+            "spac_worker_frozen_episodes_total",
+            "Episodes played against a frozen opponent the league assigned",
+        ),
+        (
+            "spac_worker_unassigned_episodes_total",
+            "Episodes started without an assignment at hand (played as self-play)",
+        ),
+        (
+            "spac_worker_assignments_skipped_total",
+            "Assigned opponents that could not be played (snapshot not fetched or not verified)",
+        ),
     ] {
         describe_counter!(name, help);
     }
@@ -87,6 +99,15 @@ pub(crate) fn export(s: &WorkerStats, run_id: &str) {
         ("spac_worker_reconnects_total", &s.reconnects),
         ("spac_worker_results_reported_total", &s.results_reported),
         ("spac_worker_results_dropped_total", &s.results_dropped),
+        ("spac_worker_frozen_episodes_total", &s.frozen_episodes),
+        (
+            "spac_worker_unassigned_episodes_total",
+            &s.unassigned_episodes,
+        ),
+        (
+            "spac_worker_assignments_skipped_total",
+            &s.assignments_skipped,
+        ),
     ] {
         metrics::counter!(name, &[run()]).absolute(get(c));
     }

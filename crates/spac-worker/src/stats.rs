@@ -28,6 +28,13 @@ pub struct WorkerStats {
     pub results_reported: AtomicU64,
     /// Results dropped: the queue was full, or the league refused them.
     pub results_dropped: AtomicU64,
+    /// Episodes played against a frozen opponent the league assigned (opponent pools).
+    pub frozen_episodes: AtomicU64,
+    /// Episodes started with no assignment at hand (the league was slow or unreachable):
+    /// played as self-play.
+    pub unassigned_episodes: AtomicU64,
+    /// Assignments the worker could not play (a snapshot it could not fetch or verify).
+    pub assignments_skipped: AtomicU64,
     /// Policy version each side is acting with.
     pub versions: [AtomicU64; 2],
     /// 1 while a transition stream to the learner is open, else 0.
@@ -62,6 +69,9 @@ impl WorkerStats {
             reconnects: get(&self.reconnects),
             results_reported: get(&self.results_reported),
             results_dropped: get(&self.results_dropped),
+            frozen_episodes: get(&self.frozen_episodes),
+            unassigned_episodes: get(&self.unassigned_episodes),
+            assignments_skipped: get(&self.assignments_skipped),
             versions: [get(&self.versions[0]), get(&self.versions[1])],
         }
     }
@@ -96,6 +106,12 @@ pub struct WorkerReport {
     pub results_reported: u64,
     /// See [`WorkerStats::results_dropped`].
     pub results_dropped: u64,
+    /// See [`WorkerStats::frozen_episodes`].
+    pub frozen_episodes: u64,
+    /// See [`WorkerStats::unassigned_episodes`].
+    pub unassigned_episodes: u64,
+    /// See [`WorkerStats::assignments_skipped`].
+    pub assignments_skipped: u64,
     /// Policy versions of side 0 and 1 at the end.
     pub versions: [u64; 2],
 }

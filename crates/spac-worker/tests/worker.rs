@@ -375,3 +375,138 @@ async fn a_restarted_worker_with_the_same_id_continues_above_the_old_sequences()
     assert!(b[2].sequence < b[3].sequence);
     assert!(b.iter().all(|t| t.worker_id == "w1"));
 }
+
+/// Opponent pools, worker side: each episode plays the league's assignment. A snapshot
+/// opponent's seat takes that snapshot's deterministic actions, a scripted one the game's
+/// scripted player's; the rows are tagged with the frozen side, the frozen player's action at
+/// the next observation is recorded (and is the one it plays next), and each result names
+/// its opponent with the frozen side's version (the snapshot's, 0 for the scripted player).
+#[tokio::test]
+async fn assigned_frozen_opponents_play_their_seat_and_tag_the_rows() {
+    use spac_model::inference::FastActor;
+    use spac_proto::v1;
+    use v1::OpponentKind;
+    let fake = FakeLearner::new(initial(Algo::SpacDdpg));
+    let learner = serve_learner(fake.clone()).await;
+    let league_fake = FakeLeague::default();
+    // A frozen snapshot of side one with weights unlike the current ones (another seed).
+    let frozen = support::wire_snapshot(Algo::SpacDdpg, GameKind::Push, 99, Side::One, 7);
+    league_fake
+        .snapshots
+        .lock()
+        .unwrap()
+        .insert(7, frozen.clone());
+    let assign = |kind: OpponentKind, version: u64, learning: Side| v1::OpponentAssignment {
+        kind: kind as i32,
+        version,
+        learning_side: spac_proto::side_to_wire(learning) as i32,
+    };
+    *league_fake.assignments.lock().unwrap() = Some(vec![
+        assign(OpponentKind::OpponentSnapshot, 7, Side::Zero),
+        assign(OpponentKind::OpponentScripted, 0, Side::One),
+        assign(OpponentKind::OpponentLatest, 0, Side::Zero),
+    ]);
+    let league = serve_league(league_fake.clone()).await;
+    let cfg = WorkerConfig {
+        league: Some(league.addr.to_string()),
+        env_steps: (ENVS * 16 * 8) as u64,
+        ..config(learner.addr)
+    };
+    let report = tokio::time::timeout(LIMIT, spac_worker::run(cfg, std::future::pending()))
+        .await
+        .unwrap()
+        .unwrap();
+    let spec = GameKind::Push.spec();
+    let batches = fake.batches();
+    check_batches(&batches, &spec, 16);
+    let mut actor =
+        FastActor::from_snapshot(&spac_proto::snapshot_from_wire(&frozen).unwrap().1).unwrap();
+    let (od, ad) = (spec.obs_dim, spec.action_dim);
+    let mut counts = [0usize; 3];
+    let mut out = vec![0.0; ad];
+    // Every row of every env in play order: (batch, step).
+    let rows: Vec<(usize, usize)> = (0..batches.len())
+        .flat_map(|b| (0..16).map(move |t| (b, t)))
+        .collect();
+    for (i, &(b, t)) in rows.iter().enumerate() {
+        let x = batches[b].step(t);
+        let f = batches[b]
+            .step_frozen(t)
+            .expect("every batch has frozen rows");
+        for e in 0..ENVS {
+            let code = f.frozen[e];
+            counts[code as usize] += 1;
+            // Player p of env e: rows e * 2 + p.
+            let next = |p: usize| &f.next_actions[(e * 2 + p) * ad..(e * 2 + p + 1) * ad];
+            let act = |p: usize| &x.actions[(e * 2 + p) * ad..(e * 2 + p + 1) * ad];
+            match code {
+                0 => assert!(
+                    f.next_actions[e * 2 * ad..(e + 1) * 2 * ad]
+                        .iter()
+                        .all(|v| *v == 0.0)
+                ),
+                2 => {
+                    // Side one frozen: the snapshot plays it, without noise.
+                    actor.act_into(&x.obs[(e * 2 + 1) * od..(e * 2 + 2) * od], &mut out);
+                    assert_eq!(act(1), &out[..], "batch {b} step {t} env {e}");
+                    actor.act_into(&x.next_obs[(e * 2 + 1) * od..(e * 2 + 2) * od], &mut out);
+                    assert_eq!(next(1), &out[..]);
+                    assert!(
+                        next(0).iter().all(|v| *v == 0.0),
+                        "the learning side's slot"
+                    );
+                }
+                1 => assert!(next(1).iter().all(|v| *v == 0.0)),
+                c => panic!("code {c}"),
+            }
+            // The recorded next action is the action played at the next step of the episode.
+            let ended = x.terminated[e] || x.truncated[e];
+            let next_row = rows.get(i + 1).filter(|_| code != 0 && !ended);
+            if let Some(&(b2, t2)) = next_row {
+                let y = batches[b2].step(t2);
+                let p = if code == 1 { 0 } else { 1 };
+                assert_eq!(
+                    &y.actions[(e * 2 + p) * ad..(e * 2 + p + 1) * ad],
+                    next(p),
+                    "batch {b} step {t} env {e}: next action not played"
+                );
+            }
+        }
+    }
+    assert!(counts.iter().all(|&c| c > 0), "rows per code {counts:?}");
+    wait_for("results", LIMIT, || {
+        league_fake.results.lock().unwrap().len() >= 16
+    })
+    .await;
+    let results = league_fake.results.lock().unwrap().clone();
+    let mut kinds = [0usize; 3];
+    for r in &results {
+        match &r.opponent {
+            None => {
+                kinds[0] += 1;
+                assert_eq!(r.versions, [1, 2]);
+            }
+            Some(o) if o.kind == OpponentKind::OpponentSnapshot as i32 => {
+                kinds[1] += 1;
+                assert_eq!((o.version, o.learning_side), (7, 0));
+                assert_eq!(
+                    r.versions,
+                    [1, 7],
+                    "the frozen side's version is the snapshot's"
+                );
+            }
+            Some(o) => {
+                kinds[2] += 1;
+                assert_eq!(o.kind, OpponentKind::OpponentScripted as i32);
+                assert_eq!(o.learning_side, 1);
+                assert_eq!(r.versions, [0, 2]);
+            }
+        }
+    }
+    assert!(
+        kinds.iter().all(|&k| k > 0),
+        "results per opponent {kinds:?}"
+    );
+    assert_eq!(report.frozen_episodes as usize, kinds[1] + kinds[2]);
+    assert_eq!(report.unassigned_episodes, 0);
+}

@@ -268,6 +268,13 @@ pub struct FakeLeague {
     pub refuse: Arc<Mutex<std::collections::VecDeque<tonic::Code>>>,
     /// Report calls refused so far.
     pub refused: Arc<Mutex<Vec<u64>>>,
+    /// Opponent assignments handed out in turn, cycling (None: AssignOpponents is
+    /// UNIMPLEMENTED, as in a league without pools).
+    pub assignments: Arc<Mutex<Option<Vec<v1::OpponentAssignment>>>>,
+    /// Assignments handed out so far.
+    pub assigned: Arc<Mutex<usize>>,
+    /// Snapshots GetPolicy serves by version.
+    pub snapshots: Arc<Mutex<std::collections::HashMap<u64, v1::PolicySnapshot>>>,
 }
 
 #[tonic::async_trait]
@@ -283,9 +290,18 @@ impl League for FakeLeague {
 
     async fn assign_opponents(
         &self,
-        _r: Request<v1::AssignOpponentsRequest>,
+        r: Request<v1::AssignOpponentsRequest>,
     ) -> Result<Response<v1::AssignOpponentsResponse>, Status> {
-        Err(Status::unimplemented("fake"))
+        let cycle = self.assignments.lock().unwrap().clone();
+        let Some(cycle) = cycle else {
+            return Err(Status::unimplemented("fake"));
+        };
+        let mut n = self.assigned.lock().unwrap();
+        let assignments = (0..r.get_ref().count as usize)
+            .map(|i| cycle[(*n + i) % cycle.len()])
+            .collect();
+        *n += r.get_ref().count as usize;
+        Ok(Response::new(v1::AssignOpponentsResponse { assignments }))
     }
 
     async fn report_result(
@@ -375,9 +391,19 @@ impl League for FakeLeague {
 
     async fn get_policy(
         &self,
-        _r: Request<v1::GetPolicyRequest>,
+        r: Request<v1::GetPolicyRequest>,
     ) -> Result<Response<v1::PolicySnapshot>, Status> {
-        Err(Status::unimplemented("fake"))
+        match r.into_inner().which {
+            Some(v1::get_policy_request::Which::Version(v)) => self
+                .snapshots
+                .lock()
+                .unwrap()
+                .get(&v)
+                .cloned()
+                .map(Response::new)
+                .ok_or_else(|| Status::not_found(format!("no snapshot v{v}"))),
+            _ => Err(Status::unimplemented("fake")),
+        }
     }
 
     async fn list_runs(
