@@ -211,6 +211,106 @@ impl std::fmt::Display for Anchor {
     }
 }
 
+/// Snapshots a `window` or `pfsp` pool considers when [`PoolConfig::parse_spec`] is not told.
+pub const DEFAULT_POOL_SIZE: usize = 8;
+
+/// Probability of self-play in a `window` or `pfsp` pool when not told.
+pub const DEFAULT_LATEST_RATIO: f64 = 0.5;
+
+/// Total probability of the anchors of a spec when not told.
+pub const DEFAULT_ANCHOR_RATIO: f64 = 0.1;
+
+impl PoolConfig {
+    /// A pool from a command-line spec: `latest`, `window[:SIZE[:LATEST_RATIO]]` or
+    /// `pfsp[:WEIGHTING[:SIZE[:LATEST_RATIO]]]`, then anchors `+scripted`, `+random`,
+    /// `+snapshot:V`, and their total probability `@RATIO` (default
+    /// [`DEFAULT_ANCHOR_RATIO`]). Example: `pfsp:squared:8:0.5+scripted+random@0.2`.
+    pub fn parse_spec(spec: &str) -> Result<PoolConfig, String> {
+        let (body, ratio) = match spec.split_once('@') {
+            Some((b, r)) => (
+                b,
+                Some(
+                    r.parse::<f64>()
+                        .map_err(|_| format!("`@{r}`: the anchors' ratio must be a number"))?,
+                ),
+            ),
+            None => (spec, None),
+        };
+        let mut parts = body.split('+');
+        let head = parts.next().unwrap_or_default();
+        let anchors = parts
+            .map(str::parse::<Anchor>)
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut f = head.split(':');
+        let kind = f.next().unwrap_or_default();
+        let fields: Vec<&str> = f.collect();
+        let size = |s: Option<&&str>| -> Result<usize, String> {
+            s.map_or(Ok(DEFAULT_POOL_SIZE), |v| {
+                v.parse()
+                    .map_err(|_| format!("`{v}`: the pool size must be a whole number"))
+            })
+        };
+        let latest = |s: Option<&&str>| -> Result<f64, String> {
+            s.map_or(Ok(DEFAULT_LATEST_RATIO), |v| {
+                v.parse()
+                    .map_err(|_| format!("`{v}`: the latest ratio must be a number"))
+            })
+        };
+        let too_many = |n: usize| {
+            if fields.len() > n {
+                Err(format!("`{head}`: too many fields for {kind}"))
+            } else {
+                Ok(())
+            }
+        };
+        let selection = match kind {
+            "latest" => {
+                too_many(0)?;
+                Selection::Latest
+            }
+            "window" => {
+                too_many(2)?;
+                Selection::Window {
+                    size: size(fields.first())?,
+                    latest_ratio: latest(fields.get(1))?,
+                }
+            }
+            "pfsp" => {
+                too_many(3)?;
+                let weighting = match fields.first().copied() {
+                    None | Some("squared") => Weighting::Squared,
+                    Some("variance") => Weighting::Variance,
+                    Some("linear") => Weighting::Linear,
+                    Some(w) => {
+                        return Err(format!(
+                            "`{w}`: the weighting is squared, variance or linear"
+                        ));
+                    }
+                };
+                Selection::Pfsp {
+                    weighting,
+                    size: size(fields.get(1))?,
+                    latest_ratio: latest(fields.get(2))?,
+                }
+            }
+            k => return Err(format!("`{k}`: a pool is latest, window or pfsp")),
+        };
+        let anchor_ratio = match (anchors.is_empty(), ratio) {
+            (true, Some(_)) => return Err("`@RATIO` needs anchors (`+scripted`...)".into()),
+            (true, None) => 0.0,
+            (false, r) => r.unwrap_or(DEFAULT_ANCHOR_RATIO),
+        };
+        let p = PoolConfig {
+            selection,
+            anchors,
+            anchor_ratio,
+            ..PoolConfig::default()
+        };
+        p.check()?;
+        Ok(p)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -233,5 +333,55 @@ mod tests {
         };
         assert_eq!(a.frozen_side(), Some(crate::Side::Zero));
         assert_eq!(Assignment::SELF_PLAY.frozen_side(), None);
+    }
+
+    #[test]
+    fn pool_specs_parse_with_defaults_and_bad_ones_say_why() {
+        assert_eq!(
+            PoolConfig::parse_spec("latest").unwrap(),
+            PoolConfig::default()
+        );
+        let p = PoolConfig::parse_spec("pfsp").unwrap();
+        assert_eq!(
+            p.selection,
+            Selection::Pfsp {
+                weighting: Weighting::Squared,
+                size: DEFAULT_POOL_SIZE,
+                latest_ratio: DEFAULT_LATEST_RATIO
+            }
+        );
+        let p = PoolConfig::parse_spec("pfsp:variance:4:0.25+scripted+snapshot:9@0.2").unwrap();
+        assert_eq!(
+            p.selection,
+            Selection::Pfsp {
+                weighting: Weighting::Variance,
+                size: 4,
+                latest_ratio: 0.25
+            }
+        );
+        assert_eq!(p.anchors, [Anchor::Scripted, Anchor::Snapshot(9)]);
+        assert_eq!(p.anchor_ratio, 0.2);
+        let p = PoolConfig::parse_spec("window:3+random").unwrap();
+        assert_eq!(
+            p.selection,
+            Selection::Window {
+                size: 3,
+                latest_ratio: DEFAULT_LATEST_RATIO
+            }
+        );
+        assert_eq!(p.anchor_ratio, DEFAULT_ANCHOR_RATIO);
+        for (bad, says) in [
+            ("league", "latest, window or pfsp"),
+            ("pfsp:cubic", "squared, variance or linear"),
+            ("window:x", "whole number"),
+            ("window:0", "size must be at least 1"),
+            ("pfsp:squared:8:2", "latest_ratio"),
+            ("latest@0.2", "needs anchors"),
+            ("latest+bot", "unknown anchor"),
+            ("window:1:0.5:9", "too many"),
+        ] {
+            let e = PoolConfig::parse_spec(bad).unwrap_err();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
     }
 }

@@ -184,6 +184,7 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
             let _ = writeln!(out, "  {} x{}: {}", r.worker_id, r.count, r.last_reason);
         }
     }
+    format_pool(&mut out, s);
     if s.history.is_empty() {
         out.push_str("\nno replacements yet\n");
     } else {
@@ -214,6 +215,87 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
         }
     }
     out
+}
+
+/// Rows of the pool's table shown per learning side by [`format_standings`].
+const TOP_POOL_RATES: usize = 12;
+
+/// `pfsp squared over the newest 8 snapshots, latest 0.5; anchors scripted, random (0.1);
+/// decay 0.99`: a pool in one line.
+pub fn describe_pool(p: &v1::OpponentPool) -> String {
+    let selection = match p.selection.as_str() {
+        "" | "latest" => "latest (the paper's self-play)".to_string(),
+        "window" => format!(
+            "window over the newest {} snapshots, latest {}",
+            p.size, p.latest_ratio
+        ),
+        "pfsp" => format!(
+            "pfsp {} over the newest {} snapshots, latest {}",
+            p.weighting, p.size, p.latest_ratio
+        ),
+        other => other.to_string(),
+    };
+    let anchors = if p.anchors.is_empty() {
+        String::new()
+    } else {
+        format!("; anchors {} ({})", p.anchors.join(", "), p.anchor_ratio)
+    };
+    format!("{selection}{anchors}; decay {}", p.decay)
+}
+
+/// The pool's win-rate table (when the run has one) under its configuration.
+fn format_pool(out: &mut String, s: &v1::StandingsResponse) {
+    if s.pool_rates.is_empty() {
+        return;
+    }
+    let pool = s.pool.as_ref().map_or_else(String::new, describe_pool);
+    let _ = writeln!(
+        out,
+        "
+opponent pool: {pool}"
+    );
+    for side in [v1::Side::Zero as i32, v1::Side::One as i32] {
+        let rows: Vec<&v1::PoolRate> = s
+            .pool_rates
+            .iter()
+            .filter(|r| r.learning_side == side)
+            .collect();
+        if rows.is_empty() {
+            continue;
+        }
+        let frozen: f64 = rows.iter().map(|r| r.probability).sum();
+        let _ = writeln!(
+            out,
+            "  learning side {} (self-play {:.3} of its assignments):",
+            side_label(side),
+            (1.0 - frozen).max(0.0)
+        );
+        let _ = writeln!(
+            out,
+            "    {:<16} {:>8} {:>7} {:>8} {:>9}",
+            "opponent", "win_rate", "games", "weight", "assigned"
+        );
+        for r in rows.iter().take(TOP_POOL_RATES) {
+            let opponent = match v1::OpponentKind::try_from(r.kind) {
+                Ok(v1::OpponentKind::OpponentSnapshot) => format!("snapshot:{}", r.version),
+                Ok(v1::OpponentKind::OpponentScripted) => "scripted".to_string(),
+                Ok(v1::OpponentKind::OpponentRandom) => "random".to_string(),
+                _ => format!("kind {}", r.kind),
+            };
+            let _ = writeln!(
+                out,
+                "    {:<16} {:>8.3} {:>7} {:>8.1} {:>9.3}",
+                opponent, r.win_rate, r.games, r.weight, r.probability
+            );
+        }
+        if rows.len() > TOP_POOL_RATES {
+            let _ = writeln!(out, "    ... {} more", rows.len() - TOP_POOL_RATES);
+        }
+    }
+    out.push_str(
+        "win_rate: the learning side's decayed win rate (0.5 before any game); assigned: the \
+         probability of that opponent in the side's next assignments\n",
+    );
 }
 
 /// A crosstable as a square matrix.
@@ -446,6 +528,10 @@ mod tests {
         assert!(
             text.contains("v20 abcdef012345 (v26 was not stored)"),
             "{text}"
+        );
+        assert!(
+            !text.contains("opponent pool"),
+            "no pool table without rows: {text}"
         );
         s.ratings.remove(0);
         assert!(!format_standings(&s).contains("hash `-`"));

@@ -3,13 +3,14 @@
 //! replies. (The league's records are its own, so these live here rather than in spac-proto,
 //! which must not depend on the league.)
 
+use spac_core::pool::{Assignment, PoolConfig};
 use spac_proto::v1;
 
 use crate::LeagueError;
 use crate::domain::{
-    Crosstable, NewRun, PolicyQuery, Published, Rating, RatingsAck, Registered, ReplacementEvent,
-    ReplacementRule, ReportAck, ResultBounds, RunInfo, SnapshotRating, Standings, StandingsQuery,
-    StoredSnapshot, WorkerRefusals,
+    Crosstable, NewRun, PolicyQuery, PoolRate, Published, Rating, RatingsAck, Registered,
+    ReplacementEvent, ReplacementRule, ReportAck, ResultBounds, RunInfo, SnapshotRating, Standings,
+    StandingsQuery, StoredSnapshot, WorkerRefusals,
 };
 
 impl From<v1::ReplacementRule> for ReplacementRule {
@@ -33,8 +34,13 @@ impl From<v1::ResultBounds> for ResultBounds {
     }
 }
 
-/// The registration a `RegisterRun` asks for, with its (already present) rule.
-pub(crate) fn new_run(m: v1::RegisterRunRequest, rule: ReplacementRule) -> NewRun {
+/// The registration a `RegisterRun` asks for, with its (already present) rule and its checked
+/// pool.
+pub(crate) fn new_run(
+    m: v1::RegisterRunRequest,
+    rule: ReplacementRule,
+    pool: PoolConfig,
+) -> NewRun {
     NewRun {
         run_id: m.run_id,
         game: m.game,
@@ -42,6 +48,25 @@ pub(crate) fn new_run(m: v1::RegisterRunRequest, rule: ReplacementRule) -> NewRu
         rule,
         bounds: m.bounds.map(ResultBounds::from),
         check_versions: !m.accept_unannounced_versions,
+        pool,
+    }
+}
+
+impl From<PoolRate> for v1::PoolRate {
+    fn from(r: PoolRate) -> Self {
+        let a = spac_proto::pool::assignment_to_wire(&Assignment {
+            opponent: r.opponent,
+            learning_side: r.learning_side,
+        });
+        v1::PoolRate {
+            learning_side: a.learning_side,
+            kind: a.kind,
+            version: a.version,
+            win_rate: r.win_rate,
+            games: r.games,
+            weight: r.weight,
+            probability: r.probability,
+        }
     }
 }
 
@@ -191,6 +216,8 @@ impl From<Standings> for v1::StandingsResponse {
             snapshot_ratings: s.snapshot_ratings.into_iter().map(Into::into).collect(),
             fitted_champion: s.fitted_champion.map(Into::into),
             champion_min_games: s.champion_min_games,
+            pool: Some(spac_proto::pool::pool_to_wire(&s.pool)),
+            pool_rates: s.pool_rates.into_iter().map(Into::into).collect(),
         }
     }
 }
@@ -238,6 +265,7 @@ impl From<RunInfo> for v1::RunInfo {
             algo: r.algo,
             episodes: r.episodes,
             replacements: r.replacements,
+            pool: Some(spac_proto::pool::pool_to_wire(&r.pool)),
         }
     }
 }

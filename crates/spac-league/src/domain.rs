@@ -2,6 +2,7 @@
 //! types (no wire messages). The service turns requests into these and these into replies
 //! (`convert`); the store never sees `spac_proto`.
 
+use spac_core::pool::{Assignment, Opponent, PoolConfig};
 use spac_core::{MatchResult, Side};
 
 /// The replacement rule as a run registers it. Kept as sent (the margin in f64, the window in
@@ -46,6 +47,8 @@ pub(crate) struct NewRun {
     pub(crate) bounds: Option<ResultBounds>,
     /// Results must name versions announced for their side.
     pub(crate) check_versions: bool,
+    /// The opponent pool (checked; updated on re-registration).
+    pub(crate) pool: PoolConfig,
 }
 
 /// What a registration did.
@@ -72,6 +75,9 @@ pub(crate) struct Report {
     pub(crate) result: MatchResult,
     /// Game metrics, encoded as sent (a `GameEvents` message), stored as they are.
     pub(crate) events: Option<Vec<u8>>,
+    /// The frozen opponent the episode was played against (None: self-play; never
+    /// [`Opponent::Latest`]).
+    pub(crate) opponent: Option<Assignment>,
 }
 
 /// What the league answers a report.
@@ -328,6 +334,27 @@ pub(crate) struct Standings {
     pub(crate) refused_by_worker: Vec<WorkerRefusals>,
     /// Stored snapshots of the run.
     pub(crate) stored_snapshots: u64,
+    /// The run's opponent pool.
+    pub(crate) pool: PoolConfig,
+    /// The pool's win-rate table and assignment probabilities, by learning side.
+    pub(crate) pool_rates: Vec<PoolRate>,
+}
+
+/// One learning side's record against a frozen opponent, and how often it is assigned now.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct PoolRate {
+    /// The side that learns from these games.
+    pub(crate) learning_side: Side,
+    /// The frozen opponent (never [`Opponent::Latest`]).
+    pub(crate) opponent: Opponent,
+    /// The decayed win rate (with its prior).
+    pub(crate) win_rate: f64,
+    /// Games recorded.
+    pub(crate) games: u64,
+    /// Their decayed weight.
+    pub(crate) weight: f64,
+    /// The probability of this opponent in an assignment with this learning side.
+    pub(crate) probability: f64,
 }
 
 /// Refused reports of one worker.
@@ -342,7 +369,7 @@ pub(crate) struct WorkerRefusals {
 }
 
 /// A run, for listing.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub(crate) struct RunInfo {
     /// Run.
     pub(crate) run_id: String,
@@ -354,4 +381,6 @@ pub(crate) struct RunInfo {
     pub(crate) episodes: u64,
     /// Replacements decided.
     pub(crate) replacements: u64,
+    /// Its opponent pool.
+    pub(crate) pool: PoolConfig,
 }

@@ -13,7 +13,8 @@ use crate::domain::StandingsQuery;
 use crate::store::Store;
 use crate::{LeagueError, RatingModel};
 
-/// One recorded self-play result, as the league stored it.
+/// One recorded result, as the league stored it: a self-play episode, or one played against a
+/// frozen opponent of the run's opponent pool (`opponent`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordedResult {
     /// 1, 2, 3, ... in the order the league recorded the run's results.
@@ -32,6 +33,9 @@ pub struct RecordedResult {
     pub events: Option<v1::GameEvents>,
     /// When the league recorded it (its clock, Unix milliseconds).
     pub unix_ms: i64,
+    /// The frozen opponent it was played against, and the side that learned (None: self-play
+    /// between both sides' current policies).
+    pub opponent: Option<spac_core::pool::Assignment>,
 }
 
 /// A league database opened read-only: the answers a league serving it would give (the same

@@ -24,10 +24,18 @@
 //! ([`ADMIN_METHODS`]: registering runs, publishing policies, reporting ratings) need the admin
 //! token; workers' calls (results, replacements, standings, snapshots) accept the worker token.
 //!
+//! Opponent pools ([`pool`]): a run may register a pool beyond the paper's self-play (a window
+//! of stored snapshots, AlphaStar's PFSP, fixed anchors). Workers ask `AssignOpponents` for their
+//! next episodes' opponents (the league draws the learning side and a frozen opponent for the
+//! other side) and report each result naming it. Those results are episodes of the run but
+//! never decide a replacement (only self-play does); they update the learning side's decayed
+//! win-rate table, which PFSP weights by and `Standings` shows, and snapshot games are rated.
+//!
 //! # Layout
 //! - [`LeagueConfig`], [`LeagueError`], [`serve`], [`ADMIN_METHODS`]: this file;
 //! - [`rating`]: Elo as pure functions;
-//! - [`pool`]: opponent pools (window, PFSP, anchors): the sampling rule, not yet wired in;
+//! - [`pool`]: opponent pools (window, PFSP, anchors): the sampling rule and who does what
+//!   (the store keeps each run's pool and win-rate tables and answers `AssignOpponents`);
 //! - [`skill`]: ratings with uncertainty, a Bradley-Terry fit over every game at once;
 //! - `domain`: the league's records, plain types: what the store applies (a run's
 //!   registration, a report, a snapshot) and what it answers (standings, ratings, replacement
@@ -37,13 +45,15 @@
 //!   each run's window, `runs` (registration, announced versions), `results` (one transaction
 //!   per report), `ratings`, `snapshots` (publication, pruning), `query` (read-only questions);
 //! - `ingest`: group commit: one writer thread applies every queued report in one transaction;
-//! - `run`: a run's in-memory state (the replacement rule's window, refused reports);
+//! - `run`: a run's in-memory state (the replacement rule's window, the pool and its win-rate
+//!   tables, refused reports);
 //! - [`service`]: [`LeagueService`], the `spac.v1.League` implementation (streams included),
 //!   which checks requests and converts records to and from messages with `convert`;
 //! - [`client`]: standings and a reconnecting replacement watcher, for the CLI;
 //! - [`file`]: [`LeagueFile`], a league's database read without a server (every recorded
 //!   result of a run, for `spac experiment --service`);
-//! - `metrics`: Prometheus series per run (results, replacements, window means) and errors.
+//! - `metrics`: Prometheus series per run (results, replacements, window means, assigned
+//!   opponents) and errors.
 
 pub mod client;
 mod convert;

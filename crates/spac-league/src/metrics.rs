@@ -1,7 +1,7 @@
 //! The league's Prometheus metrics (see `spac_rpc::metrics`), recorded as things happen: per
 //! run the recorded results, replacements and the rule's windowed mean returns (set from the
 //! run's state, so they continue across league restarts), plus duplicates, published
-//! snapshots, open watch streams and errors answered.
+//! snapshots, assigned opponents (per kind), open watch streams and errors answered.
 
 use metrics::{describe_counter, describe_gauge};
 
@@ -51,6 +51,11 @@ pub(crate) fn describe() {
         "Match reports in those transactions (recorded, duplicate or refused in them)"
     );
     describe_counter!(
+        "spac_league_assignments_total",
+        "Episode opponents assigned by AssignOpponents, per run and kind (latest: self-play, \
+         snapshot, scripted, random)"
+    );
+    describe_counter!(
         "spac_league_errors_total",
         "Requests answered with an error, by gRPC code"
     );
@@ -77,6 +82,13 @@ pub(crate) fn run_state(run_id: &str, state: &RunState) {
         metrics::counter!(
             "spac_league_reports_refused_total",
             &[run(), ("reason", kind.label().to_string())]
+        )
+        .increment(0);
+    }
+    for kind in ["latest", "snapshot", "scripted", "random"] {
+        metrics::counter!(
+            "spac_league_assignments_total",
+            &[run(), ("kind", kind.to_string())]
         )
         .increment(0);
     }
@@ -121,13 +133,20 @@ pub(crate) fn results_compacted(run_id: &str, n: usize) {
         .increment(n as u64);
 }
 
-/// A request answered with `code`.
+/// `n` opponents of `kind` assigned.
+pub(crate) fn assigned(run_id: &str, kind: &'static str, n: u64) {
+    metrics::counter!("spac_league_assignments_total", "run" => run_id.to_string(),
+        "kind" => kind)
+    .increment(n);
+}
+
 /// One group commit of `reports` reports.
 pub(crate) fn group_commit(reports: usize) {
     metrics::counter!("spac_league_commits_total").increment(1);
     metrics::counter!("spac_league_committed_reports_total").increment(reports as u64);
 }
 
+/// A request answered with `code`.
 pub(crate) fn error(code: tonic::Code) {
     metrics::counter!("spac_league_errors_total", "code" => format!("{code:?}")).increment(1);
 }

@@ -15,10 +15,29 @@
 //! [`WinRates`] keeps the decayed win rates (each new game weighs `1`, earlier ones are scaled by
 //! `decay`, so `1 / (1 − decay)` games is the memory), with a prior of one drawn game so an
 //! unplayed opponent counts as even. [`distribution`] turns a configuration, the stored
-//! snapshots and the rates into explicit probabilities; [`sample`] draws from them.
+//! snapshots and the rates into explicit probabilities; [`assignable`] is what the league
+//! actually draws from for one learning side (the pool as a run registered it, its anchors
+//! narrowed to the ones that side can meet); [`sample`] draws from them.
 //!
-//! The configuration types live in `spac_core::pool` (the learner registers a run's pool, the
-//! worker plays what the league assigns); this module is the league's sampling rule.
+//! # Who does what
+//! - the learner registers its run's pool (`RegisterRun.pool`, a `spac_core::pool::PoolConfig`
+//!   on the wire); the league checks it, stores it with the run and updates it when the run is
+//!   registered again;
+//! - a worker asks the league for its next episodes' opponents (`AssignOpponents`); for each the
+//!   league picks the learning side uniformly at random (a per-run seeded generator), the other
+//!   side is frozen, and the opponent is drawn from [`assignable`] over the snapshots stored for
+//!   the frozen side and the learning side's [`WinRates`]; the worker plays it and reports the
+//!   result naming it (`ReportResult.opponent`);
+//! - the league checks the named opponent (a snapshot must have been published for the frozen
+//!   side, scripted and random players carry version 0), records the result as an episode of
+//!   the run, keeps it out of the replacement rule's window (only self-play decides
+//!   replacements), updates the learning side's [`WinRates`] (persisted, so a restart resumes
+//!   the same table) and rates snapshot games in the Bradley-Terry fit (scripted and random
+//!   games are not rated);
+//! - the learner trains only the learning side on rows played against a frozen opponent.
+//!
+//! The configuration types live in `spac_core::pool`; this module is the league's sampling rule
+//! (the store wires it to runs, results and snapshots).
 
 use std::collections::HashMap;
 
@@ -29,22 +48,87 @@ pub use spac_core::pool::{Anchor, Opponent, PoolConfig, Selection, Weighting};
 /// The learner's decayed win rate against each opponent.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct WinRates {
-    /// Per opponent: decayed (points, games).
-    table: HashMap<Opponent, (f64, f64)>,
+    /// Per opponent: its decayed record.
+    table: HashMap<Opponent, Record>,
+}
+
+/// The learner's record against one opponent.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Record {
+    /// Decayed points (a win 1, a draw ½).
+    pub points: f64,
+    /// Decayed games: what `points` is out of.
+    pub weight: f64,
+    /// Games recorded, undecayed.
+    pub games: u64,
 }
 
 impl WinRates {
-    /// Records a game against `opp`: `score` 1 for a learner win, ½ a draw, 0 a loss.
-    pub fn record(&mut self, opp: Opponent, score: f64, decay: f64) {
-        let e = self.table.entry(opp).or_insert((0.0, 0.0));
-        *e = (e.0 * decay + score.clamp(0.0, 1.0), e.1 * decay + 1.0);
+    /// Records a game against `opp`: `score` 1 for a learner win, ½ a draw, 0 a loss; returns
+    /// the opponent's record after it.
+    pub fn record(&mut self, opp: Opponent, score: f64, decay: f64) -> Record {
+        let e = self.table.entry(opp).or_default();
+        e.points = e.points * decay + score.clamp(0.0, 1.0);
+        e.weight = e.weight * decay + 1.0;
+        e.games += 1;
+        *e
     }
 
     /// The learner's win rate against `opp`, with a prior of one drawn game (½ unplayed).
     pub fn rate(&self, opp: Opponent) -> f64 {
-        let (points, games) = self.table.get(&opp).copied().unwrap_or((0.0, 0.0));
-        (points + 0.5) / (games + 1.0)
+        let r = self.table.get(&opp).copied().unwrap_or_default();
+        (r.points + 0.5) / (r.weight + 1.0)
     }
+
+    /// The record against `opp`, if it was played.
+    pub fn get(&self, opp: Opponent) -> Option<Record> {
+        self.table.get(&opp).copied()
+    }
+
+    /// Sets the record against `opp` (restoring a stored table).
+    pub fn insert(&mut self, opp: Opponent, r: Record) {
+        self.table.insert(opp, r);
+    }
+
+    /// Every opponent played, with its record (in no particular order).
+    pub fn iter(&self) -> impl Iterator<Item = (Opponent, Record)> + '_ {
+        self.table.iter().map(|(o, r)| (*o, *r))
+    }
+}
+
+/// What the league draws one learning side's opponents from: the [`distribution`] over
+/// `frozen_stored` (the versions of the snapshots stored for the frozen side; a `latest`
+/// selection is self-play with the anchors mixed in) with the anchors narrowed to those this side can meet: a
+/// `snapshot:<v>` anchor counts only while `v` is stored for the frozen side (an anchor of the
+/// other side serves the other learning side, an unstored one nobody); `anchor_ratio` is then
+/// shared among the remaining anchors (all gone: none is mixed in).
+pub fn assignable(
+    cfg: &PoolConfig,
+    frozen_stored: &[u64],
+    rates: &WinRates,
+) -> Vec<(Opponent, f64)> {
+    let anchors: Vec<Anchor> = cfg
+        .anchors
+        .iter()
+        .copied()
+        .filter(|a| match a {
+            Anchor::Snapshot(v) => frozen_stored.contains(v),
+            Anchor::Scripted | Anchor::Random => true,
+        })
+        .collect();
+    if anchors.len() == cfg.anchors.len() {
+        return distribution(cfg, frozen_stored, rates);
+    }
+    let narrowed = PoolConfig {
+        anchor_ratio: if anchors.is_empty() {
+            0.0
+        } else {
+            cfg.anchor_ratio
+        },
+        anchors,
+        ..cfg.clone()
+    };
+    distribution(&narrowed, frozen_stored, rates)
 }
 
 /// The probability of each opponent under `cfg`, given the stored snapshots' versions (any
@@ -255,6 +339,69 @@ mod tests {
             !counts.contains_key(&Opponent::Snapshot(0)),
             "outside the window"
         );
+    }
+
+    /// What the league draws from: a `latest` selection is self-play with its anchors mixed in; a
+    /// snapshot anchor counts only while stored for the frozen side, its share going to the
+    /// remaining anchors (or, with none left, to the selection).
+    #[test]
+    fn assignable_narrows_the_anchors_to_the_frozen_sides_snapshots() {
+        let rates = WinRates::default();
+        let latest = PoolConfig {
+            anchors: vec![Anchor::Scripted],
+            anchor_ratio: 0.5,
+            ..Default::default()
+        };
+        assert_eq!(
+            assignable(&latest, &[1, 2], &rates),
+            [(Opponent::Scripted, 0.5), (Opponent::Latest, 0.5)]
+        );
+        let plain = PoolConfig::default();
+        assert_eq!(
+            assignable(&plain, &[1, 2], &rates),
+            [(Opponent::Latest, 1.0)]
+        );
+        let cfg = PoolConfig {
+            selection: Selection::Window {
+                size: 1,
+                latest_ratio: 0.5,
+            },
+            anchors: vec![Anchor::Random, Anchor::Snapshot(3)],
+            anchor_ratio: 0.2,
+            ..Default::default()
+        };
+        // v3 stored for the frozen side: both anchors, 0.1 each (v3 also outside the window).
+        let d = assignable(&cfg, &[3, 5], &rates);
+        assert_eq!(d, distribution(&cfg, &[3, 5], &rates));
+        assert!(
+            (prob(&d, Opponent::Snapshot(3)) - 0.1).abs() < 1e-12,
+            "{d:?}"
+        );
+        // Not stored for it: random takes the whole 0.2.
+        let d = assignable(&cfg, &[4, 6], &rates);
+        assert_eq!(prob(&d, Opponent::Snapshot(3)), 0.0);
+        assert!((prob(&d, Opponent::Random) - 0.2).abs() < 1e-12, "{d:?}");
+        assert!(
+            (prob(&d, Opponent::Snapshot(6)) - 0.4).abs() < 1e-12,
+            "{d:?}"
+        );
+        // No anchor left: the selection has it all.
+        let only = PoolConfig {
+            anchors: vec![Anchor::Snapshot(3)],
+            ..cfg
+        };
+        let d = assignable(&only, &[6], &rates);
+        assert!((prob(&d, Opponent::Latest) - 0.5).abs() < 1e-12, "{d:?}");
+        assert!(
+            (prob(&d, Opponent::Snapshot(6)) - 0.5).abs() < 1e-12,
+            "{d:?}"
+        );
+        // The record of a game, and the undecayed count.
+        let mut r = WinRates::default();
+        r.record(Opponent::Random, 1.0, 0.5);
+        let rec = r.record(Opponent::Random, 0.0, 0.5);
+        assert_eq!((rec.points, rec.weight, rec.games), (0.5, 1.5, 2));
+        assert_eq!(r.rate(Opponent::Random), 1.0 / 2.5);
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! A run's in-memory state: the replacement rule's window, counters and refused reports.
+//! A run's in-memory state: the replacement rule's window, counters, the opponent pool's
+//! win-rate tables and refused reports.
 
 use std::collections::{HashMap, VecDeque};
 use std::hash::{Hash, Hasher};
@@ -7,6 +8,7 @@ use spac_core::{MatchResult, ReplacementConfig, Side};
 
 use crate::LeagueError;
 use crate::domain::{ReplacementRule, ResultBounds, WorkerRefusals};
+use crate::pool::{PoolConfig, WinRates};
 
 /// A run's in-memory state: what the stored rows imply, kept so a report does not re-read them.
 #[derive(Debug, Clone)]
@@ -39,6 +41,11 @@ pub(crate) struct RunState {
     pub(crate) outcomes: [u64; 3],
     /// Sequence number of the last replacement (0: none).
     pub(crate) last_sequence: u64,
+    /// The opponent pool (the paper's self-play unless the run registered one).
+    pub(crate) pool: PoolConfig,
+    /// The pool's win-rate table of each learning side (by side index): its record against
+    /// every frozen opponent it played.
+    pub(crate) rates: [WinRates; 2],
 }
 
 /// A run's refused reports by worker id, over this league process's life (at most
@@ -160,6 +167,8 @@ impl RunState {
             episodes: 0,
             outcomes: [0; 3],
             last_sequence: 0,
+            pool: PoolConfig::default(),
+            rates: Default::default(),
         })
     }
 

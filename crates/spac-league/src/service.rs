@@ -11,8 +11,8 @@
 use std::sync::{Arc, Mutex};
 
 use prost::Message;
-use spac_proto::v1;
 use spac_proto::v1::league_server::League;
+use spac_proto::{ProtoError, v1};
 use tokio::sync::{broadcast, mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
@@ -67,15 +67,31 @@ fn check_id(field: &str, id: &str) -> Result<(), LeagueError> {
     Ok(())
 }
 
-/// A checked result report as the league's record.
-fn report_of(m: v1::ReportResultRequest, result: spac_core::MatchResult) -> Report {
-    Report {
-        returns: [m.returns[0], m.returns[1]],
-        events: m.events.as_ref().map(Message::encode_to_vec),
-        run_id: m.run_id,
-        worker_id: m.worker_id,
-        report_id: m.report_id,
-        result,
+/// A result report as the league's record, if its message passes spac-proto's checks (the
+/// result, and its opponent when it names one; an `OPPONENT_LATEST` opponent is self-play).
+/// The rest is checked by the store, against the run. A malformed one is returned as its run,
+/// its worker and why (the refusal is counted for them).
+fn report_of(m: v1::ReportResultRequest) -> Result<Report, Box<(String, String, ProtoError)>> {
+    let checked = spac_proto::match_result_from_wire(&m).and_then(|result| {
+        let opponent = m
+            .opponent
+            .as_ref()
+            .map(spac_proto::pool::assignment_from_wire)
+            .transpose()?
+            .filter(|a| a.opponent != spac_core::pool::Opponent::Latest);
+        Ok((result, opponent))
+    });
+    match checked {
+        Ok((result, opponent)) => Ok(Report {
+            returns: [m.returns[0], m.returns[1]],
+            events: m.events.as_ref().map(Message::encode_to_vec),
+            run_id: m.run_id,
+            worker_id: m.worker_id,
+            report_id: m.report_id,
+            result,
+            opponent,
+        }),
+        Err(e) => Err(Box::new((m.run_id, m.worker_id, e))),
     }
 }
 
@@ -220,7 +236,11 @@ impl League for LeagueService {
         crate::run::rule_config(&rule)
             .validate()
             .map_err(|e| LeagueError::InvalidArgument(format!("replacement rule: {e}")))?;
-        let run = convert::new_run(m, rule);
+        let pool = match &m.pool {
+            Some(p) => spac_proto::pool::pool_from_wire(p).map_err(LeagueError::from)?,
+            None => spac_core::pool::PoolConfig::default(),
+        };
+        let run = convert::new_run(m, rule, pool);
         let registered = self.with_store_write(move |s| s.register(&run)).await?;
         Ok(Response::new(registered.into()))
     }
@@ -231,10 +251,10 @@ impl League for LeagueService {
     ) -> Result<Response<v1::ReportResultResponse>, Status> {
         let m = request.into_inner();
         check_id("worker_id", &m.worker_id)?;
-        let result = match spac_proto::match_result_from_wire(&m) {
+        let report = match report_of(m) {
             Ok(r) => r,
-            Err(e) => {
-                let (run, worker) = (m.run_id, m.worker_id);
+            Err(bad) => {
+                let (run, worker, e) = *bad;
                 let err = self
                     .with_store(move |s| {
                         Ok(s.refuse(&run, &worker, RefusalKind::Malformed, e.into()))
@@ -243,7 +263,6 @@ impl League for LeagueService {
                 return Err(err.into());
             }
         };
-        let report = report_of(m, result);
         let ack = self
             .inner
             .ingest
@@ -256,9 +275,18 @@ impl League for LeagueService {
 
     async fn assign_opponents(
         &self,
-        _request: Request<v1::AssignOpponentsRequest>,
+        request: Request<v1::AssignOpponentsRequest>,
     ) -> Result<Response<v1::AssignOpponentsResponse>, Status> {
-        Err(Status::unimplemented("AssignOpponents: not yet"))
+        let m = request.into_inner();
+        let assigned = self
+            .with_store(move |s| s.assign(&m.run_id, m.count))
+            .await?;
+        Ok(Response::new(v1::AssignOpponentsResponse {
+            assignments: assigned
+                .iter()
+                .map(spac_proto::pool::assignment_to_wire)
+                .collect(),
+        }))
     }
 
     async fn report_results(
@@ -288,12 +316,15 @@ impl League for LeagueService {
                 outcomes[i] = Some(refused(e));
                 continue;
             }
-            match spac_proto::match_result_from_wire(&r) {
-                Ok(result) => {
-                    reports.push(report_of(r, result));
+            match report_of(r) {
+                Ok(report) => {
+                    reports.push(report);
                     slots.push(i);
                 }
-                Err(e) => malformed.push((i, r.run_id, r.worker_id, e)),
+                Err(bad) => {
+                    let (run, worker, e) = *bad;
+                    malformed.push((i, run, worker, e));
+                }
             }
         }
         if !malformed.is_empty() {

@@ -1,8 +1,11 @@
 //! The stored snapshots' ratings with uncertainty, and the champion.
 //!
 //! Every game the league holds is used, whatever its age: self-play results (the rows kept and
-//! the per-version-pair totals older rows were folded into) and games rated outside self-play
-//! (`ReportRatings`). A game names policy versions; a version's games are credited to the stored
+//! the per-version-pair totals older rows were folded into), results against a frozen snapshot
+//! of the opponent pool (a game between the learning side's version and the snapshot's) and
+//! games rated outside self-play (`ReportRatings`). Games against the scripted or random player
+//! are not rated (their rows are left out; folded, their side is a negative version, which no
+//! snapshot is). A game names policy versions; a version's games are credited to the stored
 //! snapshot it descends from: the newest version of its side published to the league (stored)
 //! at or before it. A learner stores every `league_publish_every`-th publication, so a stored
 //! snapshot stands for itself and the few unstored versions trained after it. A game counts
@@ -200,7 +203,7 @@ impl Store {
         };
         for sql in [
             "SELECT version0, version1, SUM(outcome = 0), SUM(outcome = 1), SUM(outcome = 2)
-             FROM results WHERE run_id = ?1 GROUP BY version0, version1",
+             FROM results WHERE run_id = ?1 AND opponent_kind < 2 GROUP BY version0, version1",
             "SELECT version0, version1, wins0, wins1, draws FROM result_totals WHERE run_id = ?1",
         ] {
             let mut stmt = self.conn.prepare_cached(sql)?;

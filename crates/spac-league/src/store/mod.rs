@@ -19,6 +19,15 @@
 //! side lost a replacement starts at the winner's rating instead (the replacement stores it in
 //! `runs.seed_elo<side>` and the first new version consumes it).
 //!
+//! Opponent pools (`pool`): a run's pool is stored in its `runs` row (an older file's runs are
+//! "latest", the paper's self-play). A result against a frozen opponent is an episode of the run
+//! but never enters the replacement window (rebuilt on open from self-play rows only); it
+//! updates the learning side's win-rate table, a row of `pool_rates` written in the result's
+//! transaction and read back on open (not replayed from `results`, whose old rows compaction
+//! folds away), so a restarted league assigns from the same table. Snapshot opponents' games are
+//! rated (the snapshot's rating row as a game outside self-play starts it), scripted and random
+//! players' are not.
+//!
 //! Rated games outside self-play (`ReportRatings`, e.g. `spac league tournament`) are applied
 //! game by game with the same K in one transaction with their idempotence row in
 //! `rating_reports`; they change only the two rating rows, never `results`, the replacement
@@ -31,10 +40,15 @@
 //! ```sql
 //! runs(run_id TEXT PK, game, algo, rule_window, rule_margin REAL, rule_enabled, created,
 //!      seed_elo0 REAL NULL, seed_elo1 REAL NULL, min_workers, min_return REAL NULL,
-//!      max_return REAL NULL, max_length NULL, check_versions)
+//!      max_return REAL NULL, max_length NULL, check_versions,
+//!      pool_selection TEXT NULL /* NULL: latest; window, pfsp */, pool_size,
+//!      pool_latest_ratio REAL, pool_weighting TEXT, pool_anchors TEXT /* a,b,... */,
+//!      pool_anchor_ratio REAL, pool_decay REAL)
 //! results(run_id, episode, worker_id, report_id, return0, return1, version0, version1, length,
 //!         outcome /* 0, 1: that side won; 2: draw */, events BLOB /* GameEvents */,
 //!         replacement /* sequence it triggered, NULL */, unix_ms,
+//!         opponent_kind /* OpponentKind: 0 self-play, 1 snapshot, 2 scripted, 3 random */,
+//!         opponent_version /* the snapshot's, else 0 */, learning_side,
 //!         PK(run_id, episode), UNIQUE(run_id, worker_id, report_id))
 //! replacements(run_id, sequence, winner, loser, margin, episodes, winner_version, at_episode,
 //!              winner_hash, winner_elo, unix_ms, PK(run_id, sequence))
@@ -47,13 +61,17 @@
 //! versions(run_id, version, side, unix_ms, PK(run_id, version))  /* announced or published */
 //! result_totals(run_id, version0, version1, episodes, wins0, wins1, draws, sum_return0,
 //!               sum_return1, sum_length, first_episode, last_episode,
-//!               PK(run_id, version0, version1))  /* folded result rows */
+//!               PK(run_id, version0, version1))  /* folded result rows; a scripted or random
+//!                                                   player's side as version -2 or -3 */
+//! pool_rates(run_id, learning_side, kind, version, points REAL, weight REAL, games,
+//!            PK(run_id, learning_side, kind, version))  /* the pools' win-rate tables */
 //! ```
 //!
 //! # Layout
 //! - this file: [`Store`] (the connection and every run's in-memory state), opening the
 //!   database and rebuilding each run's state from it, the SQL value helpers;
-//! - `schema`: the tables, and the columns an older file gains on open;
+//! - `schema`: the tables, the columns an older file gains on open (and the stand-ins a
+//!   read-only view of one gets);
 //! - `runs`: registering runs, announcing versions, counting refused reports;
 //! - `results`: one transaction per match result (ratings, the replacement, compaction);
 //! - `ratings`: rating rows (seeding, updates) and `ReportRatings`;
@@ -61,12 +79,15 @@
 //!   game, each version's games credited to the stored snapshot it descends from) and the
 //!   champion;
 //! - `snapshots`: publishing a snapshot and pruning to the [`Retention`] policy;
+//! - `pool`: the opponent pool's columns, win-rate rows, `AssignOpponents` and the pool's rows
+//!   of `Standings`;
 //! - `query`: read-only questions (events, standings, ratings, snapshots, runs).
 //!
 //! Everything here takes and returns the league's own records ([`crate::domain`]); the service
 //! converts them to and from wire messages.
 
 mod fit;
+mod pool;
 mod query;
 mod ratings;
 mod results;
@@ -111,6 +132,8 @@ pub(crate) struct Store {
     published_table: &'static str,
     /// Every committed replacement, for live subscribers.
     events: broadcast::Sender<ReplacementEvent>,
+    /// Per run: the assignment generator and the cached stored snapshots (`pool`).
+    assigners: HashMap<String, pool::Assigner>,
 }
 
 fn now_ms() -> i64 {
@@ -197,6 +220,7 @@ impl Store {
             fit_cache: Default::default(),
             published_table,
             events,
+            assigners: HashMap::new(),
         }
     }
 
@@ -223,6 +247,21 @@ impl Store {
                 path.display()
             )));
         }
+        // An older file lacks the pool's columns and table: temporary stand-ins (self-play).
+        for (table, shim) in schema::READ_ONLY_SHIMS {
+            let missing = match *table {
+                "runs" => !schema::columns(&conn, "runs")?
+                    .iter()
+                    .any(|c| c == "pool_selection"),
+                "results" => !schema::columns(&conn, "results")?
+                    .iter()
+                    .any(|c| c == "opponent_kind"),
+                t => !has(t),
+            };
+            if missing {
+                conn.execute_batch(shim)?;
+            }
+        }
         let (events, _) = broadcast::channel(1);
         let published = if has("published") {
             "published"
@@ -244,7 +283,9 @@ impl Store {
     fn rebuild(&mut self) -> Result<(), LeagueError> {
         let mut stmt = self.conn.prepare(
             "SELECT run_id, game, algo, rule_window, rule_margin, rule_enabled, min_workers,
-                    min_return, max_return, max_length, check_versions FROM runs",
+                    min_return, max_return, max_length, check_versions, pool_selection, pool_size,
+                    pool_latest_ratio, pool_weighting, pool_anchors, pool_anchor_ratio, pool_decay
+             FROM runs",
         )?;
         let rows = stmt
             .query_map([], |r| {
@@ -260,8 +301,18 @@ impl Store {
                     }),
                     _ => None,
                 };
+                let run_id = r.get::<_, String>(0)?;
+                let pool = pool::pool_of_columns(
+                    &run_id,
+                    r.get(11)?,
+                    r.get(12)?,
+                    r.get(13)?,
+                    &r.get::<_, String>(14)?,
+                    &r.get::<_, String>(15)?,
+                    (r.get(16)?, r.get(17)?),
+                );
                 Ok((
-                    r.get::<_, String>(0)?,
+                    run_id,
                     r.get::<_, String>(1)?,
                     r.get::<_, String>(2)?,
                     ReplacementRule {
@@ -272,14 +323,17 @@ impl Store {
                     },
                     bounds,
                     r.get::<_, bool>(10)?,
+                    pool,
                 ))
             })?
             .collect::<Result<Vec<_>, _>>()?;
         drop(stmt);
-        for (run_id, game, algo, rule, bounds, check_versions) in rows {
+        for (run_id, game, algo, rule, bounds, check_versions, pool) in rows {
             let mut state = RunState::new(game, algo, rule)?;
             state.bounds = bounds;
             state.check_versions = check_versions;
+            state.pool = pool;
+            state.rates = pool::load_rates(&self.conn, &run_id)?;
             let (episodes, last_sequence, last_at, folded): (i64, i64, i64, i64) =
                 self.conn.query_row(
                     "SELECT MAX(COALESCE((SELECT MAX(episode) FROM results WHERE run_id = ?1), 0),
@@ -312,9 +366,11 @@ impl Store {
                     ])
                 },
             )?;
+            // Only self-play results enter the rule's window.
             let mut stmt = self.conn.prepare(
                 "SELECT return0, return1, version0, version1, length, worker_id, unix_ms
-                 FROM results WHERE run_id = ?1 AND episode > ?2 ORDER BY episode DESC LIMIT ?3",
+                 FROM results WHERE run_id = ?1 AND episode > ?2 AND opponent_kind = 0
+                 ORDER BY episode DESC LIMIT ?3",
             )?;
             let mut recent = stmt
                 .query_map(

@@ -236,6 +236,8 @@ impl Store {
             refused_reports: refused.map_or(0, |r| r.total),
             refused_by_worker: refused.map(|r| r.top_refused(20)).unwrap_or_default(),
             stored_snapshots: stored_snapshots as u64,
+            pool: run.pool.clone(),
+            pool_rates: self.pool_rates(run_id)?,
         })
     }
 
@@ -357,11 +359,12 @@ impl Store {
         self.run(run_id)?;
         let mut stmt = self.conn.prepare(
             "SELECT episode, worker_id, return0, return1, version0, version1, length, events,
-               unix_ms, report_id
+               unix_ms, report_id, opponent_kind, opponent_version, learning_side
              FROM results WHERE run_id = ?1 ORDER BY episode",
         )?;
         let rows = stmt.query_map(params![run_id], |r| {
             let events: Option<Vec<u8>> = r.get(7)?;
+            let learning_side = side_of(r.get(12)?);
             Ok(crate::RecordedResult {
                 episode: r.get::<_, i64>(0)? as u64,
                 worker_id: r.get(1)?,
@@ -371,6 +374,12 @@ impl Store {
                 events: events.and_then(|b| spac_proto::v1::GameEvents::decode(b.as_slice()).ok()),
                 unix_ms: r.get(8)?,
                 report_id: r.get::<_, i64>(9)? as u64,
+                opponent: super::pool::opponent_of(r.get(10)?, r.get(11)?)
+                    .filter(|o| *o != spac_core::pool::Opponent::Latest)
+                    .map(|opponent| spac_core::pool::Assignment {
+                        opponent,
+                        learning_side,
+                    }),
             })
         })?;
         Ok(rows.collect::<Result<_, _>>()?)
@@ -387,6 +396,7 @@ impl Store {
                 algo: s.algo.clone(),
                 episodes: s.episodes,
                 replacements: s.last_sequence,
+                pool: s.pool.clone(),
             })
             .collect();
         runs.sort_by(|a, b| a.run_id.cmp(&b.run_id));

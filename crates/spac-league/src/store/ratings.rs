@@ -150,7 +150,7 @@ pub(super) fn rating_or_seed(
 
 /// The rating row of (side, version) for games outside self-play: a fresh one consumes a
 /// pending replacement seed only if it is newer than every rated version of its side.
-fn rating_outside_self_play(
+pub(super) fn rating_outside_self_play(
     tx: &Transaction<'_>,
     run_id: &str,
     side: Side,

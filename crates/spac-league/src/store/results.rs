@@ -1,14 +1,25 @@
 //! Match results: a batch of reports is applied in one transaction (per report its result row,
 //! both rating rows, the replacement it triggered and the folding of old rows), then the runs'
 //! in-memory state is updated and the replacements broadcast. One report is a batch of one.
+//!
+//! A result against a frozen opponent of the run's pool (`opponent` set) is an episode of the
+//! run like any other (numbered, counted, stored with its opponent), but it never enters the
+//! replacement rule's window: it updates the learning side's win-rate table instead (its row in
+//! `pool_rates` in the same transaction) with the learning side's score: 1 when its return beat
+//! the frozen side's, ½ a draw, 0 a loss (the result's `outcome`: a difference within the
+//! league's `draw_margin` is a draw; by default only an exact tie). A snapshot opponent's game
+//! is rated like a self-play game between the two versions (the snapshot's rating row as a
+//! game outside self-play would start it); a scripted or random player's is not rated at all.
 
 use std::collections::HashMap;
 
 use rusqlite::{OptionalExtension, Transaction, params};
 use spac_core::Side;
+use spac_core::pool::{Assignment, Opponent};
 
-use super::ratings::{rating_or_seed, save_rating};
-use super::{Store, now_ms, side_sql, sql_u64};
+use super::pool::{opponent_sql, save_rate};
+use super::ratings::{rating_or_seed, rating_outside_self_play, save_rating};
+use super::{Store, now_ms, side_of, side_sql, sql_u64};
 use crate::domain::{ReplacementEvent, Report, ReportAck};
 use crate::run::{RefusalKind, RunState};
 use crate::{LeagueError, Retention, rating};
@@ -109,7 +120,17 @@ impl Store {
                 return Err(self.refuse(&rep.run_id, &rep.worker_id, kind, e));
             }
         };
-        if check_versions && let Some(why) = self.unannounced(&rep.run_id, versions)? {
+        if let Some(a) = rep.opponent
+            && let Some((kind, err)) = self.bad_opponent(&rep.run_id, a, versions)?
+        {
+            return Err(self.refuse(&rep.run_id, &rep.worker_id, kind, err));
+        }
+        // A frozen opponent's version is checked above, not against the announcements.
+        let learning: &[Side] = match &rep.opponent {
+            None => &Side::BOTH,
+            Some(a) => std::slice::from_ref(&a.learning_side),
+        };
+        if check_versions && let Some(why) = self.unannounced(&rep.run_id, versions, learning)? {
             return Err(self.refuse(
                 &rep.run_id,
                 &rep.worker_id,
@@ -118,6 +139,67 @@ impl Store {
             ));
         }
         Ok(Checked { rep, versions })
+    }
+
+    /// Why a result's frozen opponent is not one it can have played, if it is not: a snapshot
+    /// must be named by the frozen side's entry of `versions` and have been published for
+    /// that side (stored then; it may have been pruned since the worker was assigned it); a
+    /// scripted or random player's entry is 0.
+    fn bad_opponent(
+        &self,
+        run_id: &str,
+        a: Assignment,
+        versions: [i64; 2],
+    ) -> Result<Option<(RefusalKind, LeagueError)>, LeagueError> {
+        let frozen = a.learning_side.opponent();
+        let got = versions[frozen.index()];
+        let malformed =
+            |why: String| Some((RefusalKind::Malformed, LeagueError::InvalidArgument(why)));
+        Ok(match a.opponent {
+            Opponent::Latest => None,
+            Opponent::Snapshot(v) => {
+                if u64::try_from(got).ok() != Some(v) {
+                    return Ok(malformed(format!(
+                        "opponent is snapshot {v} playing {frozen}, but versions[{}] = {got} (the \
+                         frozen side's entry names the snapshot it played)",
+                        frozen.index()
+                    )));
+                }
+                let side: Option<i64> = self
+                    .conn
+                    .prepare_cached(&format!(
+                        "SELECT side FROM {} WHERE run_id = ?1 AND version = ?2",
+                        self.published_table
+                    ))?
+                    .query_row(params![run_id, got], |r| r.get(0))
+                    .optional()?;
+                match side {
+                    Some(s) if s == side_sql(frozen) => None,
+                    Some(s) => Some((
+                        RefusalKind::UnknownVersion,
+                        LeagueError::UnknownVersion(format!(
+                            "opponent snapshot {v} was published for {}, not for the frozen \
+                             {frozen}",
+                            side_of(s)
+                        )),
+                    )),
+                    None => Some((
+                        RefusalKind::UnknownVersion,
+                        LeagueError::UnknownVersion(format!(
+                            "opponent snapshot {v} was never stored for run `{run_id}` (a frozen \
+                             opponent is a snapshot the league assigned)"
+                        )),
+                    )),
+                }
+            }
+            Opponent::Scripted | Opponent::Random if got != 0 => malformed(format!(
+                "opponent is the {} player on {frozen}, but versions[{}] = {got} (a scripted or \
+                 random player's version is 0)",
+                a.opponent,
+                frozen.index()
+            )),
+            Opponent::Scripted | Opponent::Random => None,
+        })
     }
 }
 
@@ -169,28 +251,61 @@ fn apply(
     } else {
         (OUTCOME_DRAW, 0.5)
     };
-    let mut r0 = rating_or_seed(tx, &rep.run_id, Side::Zero, versions[0])?;
-    let mut r1 = rating_or_seed(tx, &rep.run_id, Side::One, versions[1])?;
-    // Stored rows have played; a row without games is new.
-    let new_ratings = u64::from(r0.games == 0) + u64::from(r1.games == 0);
-    let (e0, e1) = rating::update(r0.elo, r1.elo, score0, elo_k);
-    r0.elo = e0;
-    r1.elo = e1;
-    for (r, won) in [(&mut r0, outcome == 0), (&mut r1, outcome == 1)] {
-        r.games += 1;
-        if outcome == OUTCOME_DRAW {
-            r.draws += 1;
-        } else if won {
-            r.wins += 1;
-        } else {
-            r.losses += 1;
+    // Self-play and snapshot games are rated; a scripted or random player's are not.
+    let frozen = rep.opponent.map(|a| a.learning_side.opponent());
+    let rated = !matches!(
+        rep.opponent,
+        Some(Assignment {
+            opponent: Opponent::Scripted | Opponent::Random,
+            ..
+        })
+    );
+    let mut new_ratings = 0;
+    let (mut e0, mut e1) = (0.0, 0.0);
+    if rated {
+        let row = |side: Side| {
+            if frozen == Some(side) {
+                rating_outside_self_play(tx, &rep.run_id, side, versions[side.index()])
+            } else {
+                rating_or_seed(tx, &rep.run_id, side, versions[side.index()])
+            }
+        };
+        let mut r0 = row(Side::Zero)?;
+        let mut r1 = row(Side::One)?;
+        // Stored rows have played; a row without games is new.
+        new_ratings = u64::from(r0.games == 0) + u64::from(r1.games == 0);
+        (e0, e1) = rating::update(r0.elo, r1.elo, score0, elo_k);
+        r0.elo = e0;
+        r1.elo = e1;
+        for (r, won) in [(&mut r0, outcome == 0), (&mut r1, outcome == 1)] {
+            r.games += 1;
+            if outcome == OUTCOME_DRAW {
+                r.draws += 1;
+            } else if won {
+                r.wins += 1;
+            } else {
+                r.losses += 1;
+            }
+            save_rating(tx, &rep.run_id, r)?;
         }
-        save_rating(tx, &rep.run_id, r)?;
     }
     let mut event = None;
     let now = now_ms();
     state.outcomes[outcome as usize] += 1;
-    if let Some(d) = state.observe(&rep.result, &rep.worker_id, now) {
+    if let Some(a) = rep.opponent {
+        // The pool's table, never the rule's window: the learning side's score.
+        let learning = a.learning_side;
+        let score = if outcome == OUTCOME_DRAW {
+            0.5
+        } else if outcome == side_sql(learning) {
+            1.0
+        } else {
+            0.0
+        };
+        let decay = state.pool.decay;
+        let rec = state.rates[learning.index()].record(a.opponent, score, decay);
+        save_rate(tx, &rep.run_id, learning, a.opponent, &rec)?;
+    } else if let Some(d) = state.observe(&rep.result, &rep.worker_id, now) {
         let sequence = state.last_sequence + 1;
         let (winner_hash, winner_hash_version): (String, i64) = tx
             .prepare_cached(
@@ -246,10 +361,14 @@ fn apply(
         state.last_sequence = sequence;
         event = Some(ev);
     }
+    let (opponent_kind, opponent_version) =
+        opponent_sql(rep.opponent.map_or(Opponent::Latest, |a| a.opponent));
+    let learning_side = rep.opponent.map_or(0, |a| side_sql(a.learning_side));
     tx.prepare_cached(
         "INSERT INTO results (run_id, episode, worker_id, report_id, return0, return1,
-           version0, version1, length, outcome, events, replacement, unix_ms)
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+           version0, version1, length, outcome, events, replacement, unix_ms, opponent_kind,
+           opponent_version, learning_side)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16)",
     )?
     .execute(params![
         rep.run_id,
@@ -264,7 +383,10 @@ fn apply(
         outcome,
         rep.events,
         event.as_ref().map(|e| e.sequence as i64),
-        now
+        now,
+        opponent_kind,
+        opponent_version,
+        learning_side
     ])?;
     let folded = pending
         .compaction
@@ -288,7 +410,9 @@ fn apply(
 }
 
 /// Folds the run's oldest result rows into `result_totals` once more than
-/// `max(result_rows, window)` plus a batch are stored and the folded ones are old enough.
+/// `max(result_rows, window)` plus a batch are stored and the folded ones are old enough. A
+/// game against a scripted or random player is folded with that player's side as version -2
+/// or -3 (`-OpponentKind`), which no stored snapshot is: it stays counted, and unrated.
 /// `state` is (episodes folded so far, unix ms before which not to try again); returns the new
 /// one. Folds a contiguous range of episodes, so `results` always holds the newest ones.
 fn compact(
@@ -327,10 +451,16 @@ fn compact(
     tx.prepare_cached(
         "INSERT INTO result_totals (run_id, version0, version1, episodes, wins0, wins1, draws,
            sum_return0, sum_return1, sum_length, first_episode, last_episode)
-         SELECT run_id, version0, version1, COUNT(*), SUM(outcome = 0), SUM(outcome = 1),
+         SELECT run_id, v0, v1, COUNT(*), SUM(outcome = 0), SUM(outcome = 1),
            SUM(outcome = 2), SUM(return0), SUM(return1), SUM(length), MIN(episode), MAX(episode)
-         FROM results WHERE run_id = ?1 AND episode > ?2 AND episode <= ?3
-         GROUP BY version0, version1
+         FROM (SELECT run_id, outcome, return0, return1, length, episode,
+                 CASE WHEN opponent_kind >= 2 AND learning_side = 1 THEN -opponent_kind
+                      ELSE version0 END AS v0,
+                 CASE WHEN opponent_kind >= 2 AND learning_side = 0 THEN -opponent_kind
+                      ELSE version1 END AS v1
+               FROM results WHERE run_id = ?1 AND episode > ?2 AND episode <= ?3)
+         WHERE true
+         GROUP BY v0, v1
          ON CONFLICT (run_id, version0, version1) DO UPDATE SET
            episodes = episodes + excluded.episodes, wins0 = wins0 + excluded.wins0,
            wins1 = wins1 + excluded.wins1, draws = draws + excluded.draws,

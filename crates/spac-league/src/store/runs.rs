@@ -4,6 +4,7 @@
 use rusqlite::{Connection, OptionalExtension, Transaction, params};
 use spac_core::Side;
 
+use super::pool::PoolColumns;
 use super::{Store, now_ms, side_of, side_sql, sql_u64};
 use crate::LeagueError;
 use crate::domain::{NewRun, Registered, ReplacementRule};
@@ -13,7 +14,9 @@ use crate::run::{RefusalKind, RunState};
 const MAX_ANNOUNCED: usize = 4096;
 
 impl Store {
-    /// match an existing run's.
+    /// Registers a run, or registers it again with updated settings (result bounds, version
+    /// checks, `min_workers`, the opponent pool); the game and the rule must match an existing
+    /// run's.
     pub(crate) fn register(&mut self, m: &NewRun) -> Result<Registered, LeagueError> {
         let (run_id, game) = (m.run_id.as_str(), m.game.as_str());
         let rule = m.rule;
@@ -82,6 +85,22 @@ impl Store {
             max_length,
             check_versions
         ])?;
+        let p = PoolColumns::from(&m.pool);
+        tx.prepare_cached(
+            "UPDATE runs SET pool_selection = ?2, pool_size = ?3, pool_latest_ratio = ?4,
+               pool_weighting = ?5, pool_anchors = ?6, pool_anchor_ratio = ?7, pool_decay = ?8
+             WHERE run_id = ?1",
+        )?
+        .execute(params![
+            run_id,
+            p.selection,
+            p.size,
+            p.latest_ratio,
+            p.weighting,
+            p.anchors,
+            p.anchor_ratio,
+            p.decay
+        ])?;
         tx.commit()?;
         if created {
             let state = RunState::new(game.to_string(), m.algo.clone(), rule)?;
@@ -96,9 +115,15 @@ impl Store {
         s.min_workers = rule.min_workers;
         s.bounds = bounds;
         s.check_versions = check_versions;
+        if s.pool != m.pool {
+            tracing::info!(%run_id, pool = ?m.pool, "opponent pool registered");
+        }
+        s.pool = m.pool.clone();
+        let last_sequence = s.last_sequence;
+        self.pool_changed(run_id);
         Ok(Registered {
             created,
-            last_sequence: s.last_sequence,
+            last_sequence,
         })
     }
 
@@ -147,13 +172,18 @@ impl Store {
         Ok(added)
     }
 
-    /// Why `versions` (side 0's, side 1's) are not a pairing the run announced, if they are not.
+    /// Why `versions` (side 0's, side 1's) are not a pairing the run announced, if they are
+    /// not; only the sides in `sides` are checked (a frozen opponent's is not).
     pub(super) fn unannounced(
         &self,
         run_id: &str,
         versions: [i64; 2],
+        sides: &[Side],
     ) -> Result<Option<String>, LeagueError> {
         for (i, &v) in versions.iter().enumerate() {
+            if !sides.iter().any(|s| s.index() == i) {
+                continue;
+            }
             match announced_side(&self.conn, run_id, v)? {
                 Some(s) if s == i as i64 => {}
                 Some(s) => {

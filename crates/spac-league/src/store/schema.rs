@@ -13,6 +13,23 @@ const RUNS_ADDED: &[(&str, &str)] = &[
     ("max_return", "REAL"),
     ("max_length", "INTEGER"),
     ("check_versions", "INTEGER NOT NULL DEFAULT 0"),
+    // The opponent pool (`pool_selection` NULL: "latest", as an older file's runs are).
+    ("pool_selection", "TEXT"),
+    ("pool_size", "INTEGER NOT NULL DEFAULT 0"),
+    ("pool_latest_ratio", "REAL NOT NULL DEFAULT 0"),
+    ("pool_weighting", "TEXT NOT NULL DEFAULT ''"),
+    ("pool_anchors", "TEXT NOT NULL DEFAULT ''"),
+    ("pool_anchor_ratio", "REAL NOT NULL DEFAULT 0"),
+    ("pool_decay", "REAL NOT NULL DEFAULT 0.99"),
+];
+
+/// Columns added to `results` after its first release (an older file's rows are self-play):
+/// the frozen opponent's kind (`OpponentKind`'s numbers: 0 self-play, 1 snapshot, 2 scripted,
+/// 3 random), its version (the snapshot's, else 0) and the side that learned.
+pub(super) const RESULTS_ADDED: &[(&str, &str)] = &[
+    ("opponent_kind", "INTEGER NOT NULL DEFAULT 0"),
+    ("opponent_version", "INTEGER NOT NULL DEFAULT 0"),
+    ("learning_side", "INTEGER NOT NULL DEFAULT 0"),
 ];
 
 /// Every table, created if missing. `STRICT` tables: SQLite refuses a value of the wrong type.
@@ -31,7 +48,14 @@ CREATE TABLE IF NOT EXISTS runs (
   min_return REAL,
   max_return REAL,
   max_length INTEGER,
-  check_versions INTEGER NOT NULL DEFAULT 0
+  check_versions INTEGER NOT NULL DEFAULT 0,
+  pool_selection TEXT,
+  pool_size INTEGER NOT NULL DEFAULT 0,
+  pool_latest_ratio REAL NOT NULL DEFAULT 0,
+  pool_weighting TEXT NOT NULL DEFAULT '',
+  pool_anchors TEXT NOT NULL DEFAULT '',
+  pool_anchor_ratio REAL NOT NULL DEFAULT 0,
+  pool_decay REAL NOT NULL DEFAULT 0.99
 ) STRICT;
 CREATE TABLE IF NOT EXISTS results (
   run_id TEXT NOT NULL REFERENCES runs(run_id),
@@ -47,6 +71,9 @@ CREATE TABLE IF NOT EXISTS results (
   events BLOB,
   replacement INTEGER,
   unix_ms INTEGER NOT NULL,
+  opponent_kind INTEGER NOT NULL DEFAULT 0,
+  opponent_version INTEGER NOT NULL DEFAULT 0,
+  learning_side INTEGER NOT NULL DEFAULT 0,
   PRIMARY KEY (run_id, episode),
   UNIQUE (run_id, worker_id, report_id)
 ) STRICT;
@@ -127,18 +154,57 @@ CREATE TABLE IF NOT EXISTS rating_reports (
   unix_ms INTEGER NOT NULL,
   PRIMARY KEY (run_id, evaluator_id, report_id)
 ) STRICT;
+CREATE TABLE IF NOT EXISTS pool_rates (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  learning_side INTEGER NOT NULL,
+  kind INTEGER NOT NULL,
+  version INTEGER NOT NULL,
+  points REAL NOT NULL,
+  weight REAL NOT NULL,
+  games INTEGER NOT NULL,
+  PRIMARY KEY (run_id, learning_side, kind, version)
+) STRICT, WITHOUT ROWID;
 ";
 
-/// Adds the columns an older database's `runs` lacks.
-pub(super) fn migrate(conn: &Connection) -> Result<(), LeagueError> {
-    let have: Vec<String> = conn
-        .prepare("SELECT name FROM pragma_table_info('runs')")?
+/// What a read-only view of an older file lacks, supplied as temporary views and tables (the
+/// temporary schema shadows the file's tables of the same name, and is writable even when the
+/// file is not): runs without a pool, results that are all self-play, no win-rate table.
+pub(super) const READ_ONLY_SHIMS: &[(&str, &str)] = &[
+    (
+        "runs",
+        "CREATE TEMP VIEW runs AS SELECT *, NULL AS pool_selection, 0 AS pool_size,
+           0.0 AS pool_latest_ratio, '' AS pool_weighting, '' AS pool_anchors,
+           0.0 AS pool_anchor_ratio, 0.99 AS pool_decay FROM main.runs",
+    ),
+    (
+        "results",
+        "CREATE TEMP VIEW results AS SELECT *, 0 AS opponent_kind, 0 AS opponent_version,
+           0 AS learning_side FROM main.results",
+    ),
+    (
+        "pool_rates",
+        "CREATE TEMP TABLE pool_rates (run_id TEXT, learning_side INTEGER, kind INTEGER,
+           version INTEGER, points REAL, weight REAL, games INTEGER)",
+    ),
+];
+
+/// The columns of `table`.
+pub(super) fn columns(conn: &Connection, table: &str) -> Result<Vec<String>, LeagueError> {
+    Ok(conn
+        .prepare(&format!("SELECT name FROM pragma_table_info('{table}')"))?
         .query_map([], |r| r.get(0))?
-        .collect::<Result<_, _>>()?;
-    for (col, decl) in RUNS_ADDED {
-        if !have.iter().any(|h| h == col) {
-            conn.execute_batch(&format!("ALTER TABLE runs ADD COLUMN {col} {decl}"))?;
-            tracing::info!(column = col, "league database: added a column to runs");
+        .collect::<Result<_, _>>()?)
+}
+
+/// Adds the columns an older database's `runs` and `results` lack.
+pub(super) fn migrate(conn: &Connection) -> Result<(), LeagueError> {
+    for (table, added) in [("runs", RUNS_ADDED), ("results", RESULTS_ADDED)] {
+        let have = columns(conn, table)?;
+        for (col, decl) in added {
+            if !have.iter().any(|h| h == col) {
+                conn.execute_batch(&format!("ALTER TABLE {table} ADD COLUMN {col} {decl}"))?;
+                tracing::info!(table, column = col, "league database: added a column");
+            }
         }
     }
     // Every stored snapshot has been published (a file from before `published` existed

@@ -73,6 +73,8 @@ impl Store {
         }
         crate::metrics::snapshot_published(&run_id);
         self.touched(&run_id);
+        // The pool's stored snapshots changed (a new one, perhaps pruned ones).
+        self.pool_changed(&run_id);
         Ok(Published {
             content_hash: snap.hash,
             duplicate: false,

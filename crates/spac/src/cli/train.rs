@@ -44,6 +44,17 @@ pub struct TrainArgs {
     /// No progress bar (periodic log lines instead).
     #[arg(long)]
     pub no_progress: bool,
+    /// Opponent pool (beyond the paper; default `latest`, the paper's self-play):
+    /// `window[:SIZE[:LATEST_RATIO]]` or `pfsp[:squared|variance|linear[:SIZE[:LATEST_RATIO]]]`
+    /// (size 8, latest ratio 0.5 when left out), then anchors `+scripted`, `+random`,
+    /// `+snapshot:V` and their total probability `@RATIO` (default 0.1); e.g.
+    /// `pfsp+scripted@0.2`. Sets `[learner.pool]` of the config.
+    #[arg(long, value_parser = parse_pool, value_name = "SPEC")]
+    pub pool: Option<spac_core::pool::PoolConfig>,
+}
+
+fn parse_pool(s: &str) -> Result<spac_core::pool::PoolConfig, String> {
+    spac_core::pool::PoolConfig::parse_spec(s)
 }
 
 /// `spac experiment` arguments.

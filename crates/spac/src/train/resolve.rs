@@ -98,6 +98,9 @@ pub(super) fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
         if let Some(v) = a.seed.filter(|v| *v != cfg.seed) {
             clashes.push(format!("--seed {v} (the run's seed is {})", cfg.seed));
         }
+        if a.pool.as_ref().is_some_and(|p| *p != cfg.learner.pool) {
+            clashes.push("--pool (the run has its own opponent pool)".to_string());
+        }
         if let Some(v) = a.run_id.as_ref().filter(|v| **v != cfg.run_id) {
             clashes.push(format!("--run-id {v} (the run's id is {})", cfg.run_id));
         }
@@ -143,6 +146,9 @@ pub(super) fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
     }
     if let Some(v) = a.seed {
         cfg.seed = v;
+    }
+    if let Some(p) = &a.pool {
+        cfg.learner.pool = p.clone();
     }
     if let Some(v) = &a.run_id {
         cfg.run_id = v.clone();
