@@ -6,6 +6,14 @@
 //!
 //! Teammates (soccer) share their side's actor and critic: every player of the side contributes
 //! one row per sampled transition.
+//!
+//! Opponent pools: a replay entry played against a frozen opponent ([`crate::replay::Frozen`])
+//! trains only the other side, the *learning side*: a side's minibatches are drawn from the
+//! entries it learns from ([`ReplayBuffer::sample_side_into`]), and in the learning side's TD
+//! target `Q'_i(S', μ'_i(o'_i), a'_j)` the frozen side's next actions `a'_j` are the frozen
+//! policy's recorded ones instead of side `j`'s target actor's (a `StateAndActions` critic is
+//! the only one that sees them). The current-state critic input has the actions taken, the
+//! frozen side's included.
 
 use candle_core::Device;
 use rand::SeedableRng;
@@ -199,6 +207,17 @@ pub struct UpdateStats {
     /// A loss or a gradient was not finite: nothing was applied (weights, optimizer state and
     /// targets untouched).
     pub skipped: bool,
+    /// The side had no entry to learn from (every stored entry was played against a frozen
+    /// copy of it): nothing was computed or applied, the losses are 0.
+    pub no_data: bool,
+}
+
+/// The stats of an update that had no entry to learn from.
+fn no_data() -> UpdateStats {
+    UpdateStats {
+        no_data: true,
+        ..UpdateStats::default()
+    }
 }
 
 /// The TD targets `y = r + γ (1 - terminated) Q'(S', a')` (Eq. 5 / 7), elementwise.
@@ -234,6 +253,12 @@ struct Batch {
     not_done: Vec<f32>,
     next_obs: [Vec<f32>; 2],
     y: Vec<f32>,
+    /// Per sampled transition its frozen code, when the critic sees the other players' actions
+    /// and the replay buffer holds frozen entries (empty otherwise).
+    frozen: Vec<u8>,
+    /// With `frozen`: per sampled transition the frozen players' next actions
+    /// (`players * action_dim`).
+    frozen_next: Vec<f32>,
 }
 
 /// Self-play (SPAC-)DDPG for both sides of a game.
@@ -343,29 +368,48 @@ impl Ddpg {
     }
 
     /// One update of `side`: a critic TD step, an actor step through the critic, soft updates
-    /// of both targets. Needs at least one stored transition.
+    /// of both targets, on a minibatch of the entries `side` learns from. Needs at least one
+    /// stored transition; when none is one `side` learns from (every entry was played against a
+    /// frozen copy of it) nothing is done and [`UpdateStats::no_data`] says so.
     ///
     /// Forward and backward passes are computed by hand on CPU buffers (candle's gemm for the
     /// matrix products, no autograd graph): the target networks and the TD target need no
     /// gradient, and the actor step back-propagates through the critic to the action only.
     /// The actor step uses the critic's weights from before this update's critic step.
     pub fn update(&mut self, side: usize, replay: &ReplayBuffer) -> Result<UpdateStats> {
-        self.sample(replay)?;
+        self.sample_for(side, replay)?;
+        if self.idx.is_empty() {
+            return Ok(no_data());
+        }
         self.step(side, replay)
     }
 
-    /// One update of each side from one shared minibatch: both sides' target actions are
-    /// computed once, from the target actors before either side's step (a documented deviation
-    /// from two independent samples: the same batch size and update ratio, half the target-actor
-    /// passes and replay reads).
+    /// One update of each side.
+    ///
+    /// While the replay buffer holds only self-play entries, both sides train on one shared
+    /// minibatch and both sides' target actions are computed once, from the target actors
+    /// before either side's step (a documented deviation from two independent samples: the
+    /// same batch size and update ratio, half the target-actor passes and replay reads).
+    ///
+    /// Once it holds entries played against a frozen opponent, the sides' eligible entries
+    /// differ (a side never learns from a game its frozen copy played), so each side draws its
+    /// own minibatch, uniformly from the entries it learns from (exact per-side index sets, no
+    /// rejection sampling: [`ReplayBuffer::sample_side_into`]), and computes its own target
+    /// actions: side 0's update, then side 1's, exactly two [`Ddpg::update`]s. A side with no
+    /// entry to learn from is skipped ([`UpdateStats::no_data`]).
     pub fn update_pair(&mut self, replay: &ReplayBuffer) -> Result<[UpdateStats; 2]> {
+        if replay.has_frozen() {
+            let first = self.update(0, replay)?;
+            let second = self.update(1, replay)?;
+            return Ok([first, second]);
+        }
         self.sample(replay)?;
         let first = self.step(0, replay)?;
         let second = self.step(1, replay)?;
         Ok([first, second])
     }
 
-    /// Samples the minibatch of the next [`Ddpg::step`]s.
+    /// Samples the minibatch of the next [`Ddpg::step`]s from every stored entry.
     fn sample(&mut self, replay: &ReplayBuffer) -> Result<()> {
         if replay.is_empty() {
             return Err(ModelError::Usage(
@@ -374,6 +418,23 @@ impl Ddpg {
         }
         let mut idx = std::mem::take(&mut self.idx);
         replay.sample_into(&mut self.rng, self.cfg.batch_size, &mut idx);
+        self.idx = idx;
+        self.next_actions = None;
+        Ok(())
+    }
+
+    /// Samples the minibatch of `side`'s next [`Ddpg::step`] from the entries it learns from
+    /// (empty when there is none): [`Ddpg::sample`]'s draws while no entry was played against a
+    /// frozen `side`.
+    fn sample_for(&mut self, side: usize, replay: &ReplayBuffer) -> Result<()> {
+        if replay.is_empty() {
+            return Err(ModelError::Usage(
+                "cannot update from an empty replay buffer".into(),
+            ));
+        }
+        let s = Side::from_index(side).ok_or(ModelError::NoSide(side))?;
+        let mut idx = std::mem::take(&mut self.idx);
+        replay.sample_side_into(&mut self.rng, self.cfg.batch_size, s, &mut idx);
         self.idx = idx;
         self.next_actions = None;
         Ok(())

@@ -6,6 +6,14 @@
 //! the player's own observation (the self-play DDPG / PPO baselines), the comprehensive state
 //! `S` (SPAC with the opponent's observations) or `S` and every player's action (full SPAC).
 //!
+//! Games against frozen opponents (an opponent pool's stored snapshots, the scripted or the
+//! random player in one side's seat; [`spac_core::Transitions::frozen`]) train only the other,
+//! *learning* side, its comprehensive critic seeing the opponent's real observations and
+//! actions: the DDPG family draws each side's minibatches from the replay entries it learns from
+//! and puts the frozen policy's recorded next actions into the learning side's TD target, the
+//! PPO family keeps a frozen side's rows out of its losses and advantage normalisation.
+//! Self-play rows train both sides, as without pools.
+//!
 //! A plain library: no async runtime, no networking. The learner service wraps it. Each
 //! algorithm's module is ordered config → networks → update → `Trainer` impl → save/load; the
 //! modules form no cycle (the shared pieces — networks, optimizer, replay, exploration,
@@ -15,9 +23,10 @@
 //! - [`critic`]: [`CriticInput`] and the pure input-assembly functions;
 //! - [`nets`]: seeded MLPs, soft updates and copies, and the graph-free forward/backward path
 //!   with its AVX2 kernels; [`adam`]: Adam with saveable moments;
-//! - [`replay`]: the replay buffer of the self-play tuple; [`noise`]: Gaussian / OU noise;
-//!   [`explore`]: [`Exploration`], the one exploration path (noise or Gaussian sampling, one
-//!   annealing clock) of the learners and of [`Behavior`];
+//! - [`replay`]: the replay buffer of the self-play tuple (with the frozen opponents' part and
+//!   per-side sampling); [`nstep`]: n-step returns in front of it; [`noise`]: Gaussian / OU
+//!   noise; [`explore`]: [`Exploration`], the one exploration path (noise or Gaussian sampling,
+//!   one annealing clock) of the learners and of [`Behavior`];
 //! - [`ddpg`]: self-play DDPG and SPAC-DDPG: config and update, [`ddpg::learner::DdpgLearner`]
 //!   (replay and noise), its `Trainer` impl and [`ddpg::save`];
 //! - [`checkpoint`]: policy snapshots of an actor and the generic safetensors layout of a side's

@@ -13,9 +13,16 @@
 //!
 //! The actions inside the `h` steps are those the behaviour policy took: the n-step target is
 //! the uncorrected off-policy estimate, the usual practice (the bias is small for small `n`).
+//!
+//! Games against a frozen opponent ([`Frozen`]): the frozen side is the same for a whole episode
+//! and a stream's queue never spans two episodes, so an n-step transition keeps the frozen side
+//! of its first step, and the frozen players' next actions of its *last* step, the one whose
+//! next state it bootstraps from.
+
+use spac_core::{FROZEN_NONE, frozen_code, frozen_side};
 
 use crate::Result;
-use crate::replay::{ReplayBuffer, Transition, Widths};
+use crate::replay::{Frozen, ReplayBuffer, Transition, Widths};
 
 /// One stream's queue: a ring of up to `n` transitions in flat columns.
 #[derive(Debug, Clone, Default)]
@@ -29,6 +36,10 @@ struct Queue {
     next_obs: Vec<f32>,
     next_extra: Vec<f32>,
     terminated: Vec<bool>,
+    /// Frozen codes ([`spac_core::frozen_code`]).
+    frozen: Vec<u8>,
+    /// The frozen players' next actions (`actions` wide; written for frozen steps only).
+    frozen_next: Vec<f32>,
 }
 
 /// The n-step accumulator in front of a [`ReplayBuffer`].
@@ -39,6 +50,9 @@ pub struct NStep {
     widths: Widths,
     queues: Vec<Queue>,
     reward_sum: Vec<f32>,
+    /// `actions` zeros: the frozen next actions of a queue whose frozen side changed (a stream
+    /// is flushed at every episode end, so only a caller mixing episodes in one stream sees it).
+    zeros: Vec<f32>,
 }
 
 impl NStep {
@@ -51,6 +65,7 @@ impl NStep {
             widths,
             queues: Vec::new(),
             reward_sum: vec![0.0; widths.rewards],
+            zeros: vec![0.0; widths.actions],
         }
     }
 
@@ -70,6 +85,8 @@ impl NStep {
                 next_obs: vec![0.0; n * w.obs],
                 next_extra: vec![0.0; n * w.extra],
                 terminated: vec![false; n],
+                frozen: vec![FROZEN_NONE; n],
+                frozen_next: vec![0.0; n * w.actions],
                 ..Queue::default()
             });
         }
@@ -86,13 +103,33 @@ impl NStep {
         ended: bool,
         replay: &mut ReplayBuffer,
     ) -> Result<()> {
+        self.push_frozen(stream, t, None, ended, replay)
+    }
+
+    /// [`NStep::push`] of a step that may have been played against a frozen opponent
+    /// (`frozen`; `None`: self-play), checked as [`ReplayBuffer::push_entry`] checks it.
+    pub fn push_frozen(
+        &mut self,
+        stream: usize,
+        t: &Transition<'_>,
+        frozen: Option<Frozen<'_>>,
+        ended: bool,
+        replay: &mut ReplayBuffer,
+    ) -> Result<()> {
         if self.n == 1 {
-            return replay.push_n(t, 1);
+            return replay.push_entry(t, 1, frozen);
         }
         replay.check(t)?;
+        if let Some(f) = &frozen {
+            replay.check_frozen(f)?;
+        }
         let (n, w) = (self.n, self.widths);
         let q = self.queue(stream);
         let slot = (q.head + q.len) % n;
+        q.frozen[slot] = frozen_code(frozen.map(|f| f.side));
+        if let Some(f) = frozen {
+            q.frozen_next[slot * w.actions..(slot + 1) * w.actions].copy_from_slice(f.next_actions);
+        }
         q.obs[slot * w.obs..(slot + 1) * w.obs].copy_from_slice(t.obs);
         q.extra[slot * w.extra..(slot + 1) * w.extra].copy_from_slice(t.extra);
         q.actions[slot * w.actions..(slot + 1) * w.actions].copy_from_slice(t.actions);
@@ -150,6 +187,15 @@ impl NStep {
             disc *= gamma;
         }
         let (first, last) = (q.head, (q.head + h - 1) % n);
+        // The episode's frozen side; the next actions at the state bootstrapped from.
+        let frozen = frozen_side(q.frozen[first]).map(|side| Frozen {
+            side,
+            next_actions: if q.frozen[last] == q.frozen[first] {
+                &q.frozen_next[last * w.actions..(last + 1) * w.actions]
+            } else {
+                &self.zeros
+            },
+        });
         let t = Transition {
             obs: &q.obs[first * w.obs..(first + 1) * w.obs],
             extra: &q.extra[first * w.extra..(first + 1) * w.extra],
@@ -159,7 +205,7 @@ impl NStep {
             next_extra: &q.next_extra[last * w.extra..(last + 1) * w.extra],
             terminated: q.terminated[last],
         };
-        let pushed = replay.push_n(&t, h as u32);
+        let pushed = replay.push_entry(&t, h as u32, frozen);
         q.head = (q.head + 1) % n;
         q.len -= 1;
         pushed
@@ -254,5 +300,43 @@ mod tests {
         let mut one = NStep::new(1, 0.9, &rb);
         step(1.0, 2.0, false, |t| one.push(0, t, false, &mut rb).unwrap());
         assert_eq!((rb.len(), rb.horizon(0), rb.get(0).rewards[0]), (1, 1, 2.0));
+    }
+
+    #[test]
+    fn an_n_step_entry_keeps_its_frozen_side_and_its_last_steps_next_actions() {
+        let spec = GameKind::Push.spec();
+        let w = spec.players * spec.action_dim;
+        for n in [1, 3] {
+            let mut rb = ReplayBuffer::new(&spec, 100).unwrap();
+            let mut ns = NStep::new(n, 0.5, &rb);
+            // Stream 0: side 1 frozen, next actions 10 + k at step k; terminates at step 3.
+            // Stream 1: self-play, one step, cut by the flush.
+            for k in 0..4 {
+                let next = vec![10.0 + k as f32; w];
+                let f = Frozen {
+                    side: spac_core::Side::One,
+                    next_actions: &next,
+                };
+                step(k as f32, 1.0, k == 3, |t| {
+                    ns.push_frozen(0, t, Some(f), k == 3, &mut rb).unwrap()
+                });
+            }
+            step(20.0, 1.0, false, |t| ns.push(1, t, false, &mut rb).unwrap());
+            ns.flush_all(&mut rb).unwrap();
+            assert_eq!(rb.len(), 5);
+            for i in 0..4 {
+                let f = rb.frozen(i).unwrap();
+                assert_eq!(f.side, spac_core::Side::One, "n {n} entry {i}");
+                // The entry of step i bootstraps from step min(i + n, 4) - 1's next state.
+                let last = (i + n).min(4) - 1;
+                assert_eq!(rb.get(i).next_obs[0], last as f32 + 1.0);
+                assert_eq!(
+                    f.next_actions,
+                    vec![10.0 + last as f32; w],
+                    "n {n} entry {i}"
+                );
+            }
+            assert!(rb.frozen(4).is_none() && rb.get(4).obs[0] == 20.0);
+        }
     }
 }

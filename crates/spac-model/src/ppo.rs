@@ -13,7 +13,9 @@
 //! `mean[-(ratio · A) + β · KL(π_old(·|o) || π(·|o))] - c_ent · H(π)`, or, as an option, PPO's
 //! clipped surrogate `mean[-min(ratio · A, clip(ratio, 1 ± ε) · A)] - c_ent · H(π)`. Advantages
 //! come from GAE(λ) over the rollout with the side's critic ([`gae`]), normalised per side and
-//! update; the critic regresses the λ-returns `A + V`.
+//! update; the critic regresses the λ-returns `A + V`. Rows where a side was played by a frozen
+//! opponent (opponent pools) are in its GAE but in none of its losses nor its normalisation
+//! ([`learner`]).
 //!
 //! Teammates (soccer) share their side's actor and critic: every player of a side contributes
 //! one row per environment step. [`learner::PpoLearner`] is the [`crate::SelfPlayLearner`].

@@ -4,9 +4,17 @@
 //! (together they are `S`, see [`crate::critic`]), every player's action and reward, the same for
 //! the next step, and whether the episode *terminated* there. Truncated steps are stored as
 //! ordinary transitions whose next state is the final one, so that learners bootstrap from it.
+//!
+//! Opponent pools: an entry may come from a game against a frozen opponent ([`Frozen`]: which
+//! side was frozen, and the frozen players' actions at the next observation). Only the other
+//! side learns from it, so [`ReplayBuffer::sample_side_into`] draws a side's minibatch from the
+//! entries that side learns from. The frozen columns and the index of entries by frozen side are
+//! allocated with the first frozen entry: a buffer of self-play entries only stores, samples and
+//! costs what it did before pools existed.
 
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
+use spac_core::{FROZEN_NONE, Side, frozen_code, frozen_side};
 use spac_env::{GameSpec, SIDES};
 
 use crate::Result;
@@ -31,6 +39,17 @@ pub struct Transition<'a> {
     pub terminated: bool,
 }
 
+/// The opponent-pool part of an entry played against a frozen opponent.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Frozen<'a> {
+    /// The side a frozen opponent played (it does not learn from the entry).
+    pub side: Side,
+    /// Every player's slot of the frozen players' actions at the entry's next observation
+    /// (`players * action_dim`, the learning side's slots unused); the learning side's TD
+    /// target uses them as the frozen side's next actions.
+    pub next_actions: &'a [f32],
+}
+
 /// A ring buffer of transitions in flat columns, stored in blocks of [`BLOCK`] entries: a full
 /// block is never moved, so filling the buffer costs no reallocation copies (each value is
 /// written once and its memory faulted in once).
@@ -41,6 +60,43 @@ pub struct ReplayBuffer {
     len: usize,
     next: usize,
     blocks: Vec<Block>,
+    /// The entries by frozen code, from the first frozen entry on (`None`: all self-play).
+    by_code: Option<CodeIndex>,
+}
+
+/// The stored entries grouped by their frozen code ([`spac_core::frozen_code`]), so that a side's
+/// minibatch can be drawn uniformly from the entries it learns from.
+#[derive(Debug, Clone, Default)]
+struct CodeIndex {
+    /// `members[c]`: the entries of code `c`, in no particular order.
+    members: [Vec<u32>; 3],
+    /// `pos[i]`: where entry `i` is in `members[code of i]`.
+    pos: Vec<u32>,
+}
+
+impl CodeIndex {
+    /// Records that entry `i` (new when `i == pos.len()`) changed from code `old` to `new`.
+    fn set(&mut self, i: usize, old: Option<u8>, new: u8) {
+        if let Some(old) = old {
+            if old == new {
+                return;
+            }
+            let list = &mut self.members[old as usize];
+            let p = self.pos[i] as usize;
+            list.swap_remove(p);
+            if let Some(&moved) = list.get(p) {
+                self.pos[moved as usize] = p as u32;
+            }
+        }
+        let list = &mut self.members[new as usize];
+        let p = list.len() as u32;
+        list.push(i as u32);
+        if i == self.pos.len() {
+            self.pos.push(p);
+        } else {
+            self.pos[i] = p;
+        }
+    }
 }
 
 /// Entries per block (a power of two: entry `i` is entry `i % BLOCK` of block `i / BLOCK`).
@@ -57,6 +113,11 @@ struct Block {
     next_extra: Vec<f32>,
     terminated: Vec<f32>,
     horizon: Vec<u32>,
+    /// Frozen codes, one per entry; empty while every entry of the block is self-play.
+    frozen: Vec<u8>,
+    /// With `frozen`: the frozen players' next actions (`players * action_dim` per entry,
+    /// zeros for self-play entries).
+    frozen_next: Vec<f32>,
 }
 
 impl Block {
@@ -71,6 +132,30 @@ impl Block {
             next_extra: Vec::with_capacity(n * w.extra),
             terminated: Vec::with_capacity(n),
             horizon: Vec::with_capacity(n),
+            frozen: Vec::new(),
+            frozen_next: Vec::new(),
+        }
+    }
+
+    /// Code of entry `i` of the block.
+    fn code(&self, i: usize) -> u8 {
+        self.frozen.get(i).copied().unwrap_or(FROZEN_NONE)
+    }
+
+    /// Writes entry `i`'s frozen columns (after its other columns: the block holds it); allocates
+    /// the block's columns (zeros for the other entries) with its first frozen entry.
+    fn set_frozen(&mut self, i: usize, code: u8, next: Option<&[f32]>, width: usize) {
+        if self.frozen.is_empty() && code == FROZEN_NONE {
+            return;
+        }
+        let n = self.horizon.len();
+        self.frozen.resize(n, FROZEN_NONE);
+        self.frozen_next.resize(n * width, 0.0);
+        self.frozen[i] = code;
+        let slot = &mut self.frozen_next[i * width..(i + 1) * width];
+        match next {
+            Some(a) => slot.copy_from_slice(a),
+            None => slot.fill(0.0),
         }
     }
 }
@@ -87,10 +172,11 @@ pub(crate) struct Widths {
 impl ReplayBuffer {
     /// An empty buffer holding at most `capacity` transitions (memory is reserved as it fills).
     pub fn new(spec: &GameSpec, capacity: usize) -> Result<ReplayBuffer> {
-        if capacity == 0 {
-            return Err(crate::ModelError::Config(
-                "replay capacity must be at least 1".into(),
-            ));
+        if capacity == 0 || u32::try_from(capacity).is_err() {
+            return Err(crate::ModelError::Config(format!(
+                "replay capacity must be in 1..={}, got {capacity}",
+                u32::MAX
+            )));
         }
         Ok(ReplayBuffer {
             spec: spec.clone(),
@@ -98,6 +184,7 @@ impl ReplayBuffer {
             len: 0,
             next: 0,
             blocks: Vec::new(),
+            by_code: None,
         })
     }
 
@@ -161,7 +248,37 @@ impl ReplayBuffer {
     /// sum over `horizon` steps and its next state is `horizon` steps later, so a learner
     /// bootstraps with `γ^horizon`. Rejected like [`ReplayBuffer::push`].
     pub fn push_n(&mut self, t: &Transition<'_>, horizon: u32) -> Result<()> {
+        self.push_entry(t, horizon, None)
+    }
+
+    /// Checks the opponent-pool part of an entry: `players * action_dim` finite values.
+    pub fn check_frozen(&self, f: &Frozen<'_>) -> Result<()> {
+        check_len(
+            "frozen next actions",
+            f.next_actions.len(),
+            self.widths().actions,
+        )?;
+        if f.next_actions.iter().any(|x| !x.is_finite()) {
+            return Err(crate::ModelError::NonFinite {
+                what: "a transition's frozen next actions (not stored)",
+            });
+        }
+        Ok(())
+    }
+
+    /// [`ReplayBuffer::push_n`] of an entry that may have been played against a frozen opponent
+    /// (`frozen`; `None`: self-play). Rejected like [`ReplayBuffer::push`], and when the frozen
+    /// next actions have the wrong length or are not finite.
+    pub fn push_entry(
+        &mut self,
+        t: &Transition<'_>,
+        horizon: u32,
+        frozen: Option<Frozen<'_>>,
+    ) -> Result<()> {
         self.check(t)?;
+        if let Some(f) = &frozen {
+            self.check_frozen(f)?;
+        }
         if horizon == 0 {
             return Err(crate::ModelError::Config(
                 "a transition's horizon must be at least 1 step".into(),
@@ -169,12 +286,15 @@ impl ReplayBuffer {
         }
         let w = self.widths();
         let term = if t.terminated { 1.0 } else { 0.0 };
-        if self.len < self.capacity {
+        let code = frozen_code(frozen.map(|f| f.side));
+        let next_actions = frozen.map(|f| f.next_actions);
+        let (slot, old) = if self.len < self.capacity {
             if self.len.is_multiple_of(BLOCK) {
                 let n = BLOCK.min(self.capacity - self.len);
                 self.blocks.push(Block::with_capacity(n, w));
             }
             let b = self.blocks.last_mut().expect("a block was just added");
+            let i = b.horizon.len();
             b.obs.extend_from_slice(t.obs);
             b.extra.extend_from_slice(t.extra);
             b.actions.extend_from_slice(t.actions);
@@ -183,9 +303,12 @@ impl ReplayBuffer {
             b.next_extra.extend_from_slice(t.next_extra);
             b.terminated.push(term);
             b.horizon.push(horizon);
+            b.set_frozen(i, code, next_actions, w.actions);
             self.len += 1;
+            (self.len - 1, None)
         } else {
             let (b, i) = (&mut self.blocks[self.next / BLOCK], self.next % BLOCK);
+            let old = b.code(i);
             b.obs[i * w.obs..(i + 1) * w.obs].copy_from_slice(t.obs);
             b.extra[i * w.extra..(i + 1) * w.extra].copy_from_slice(t.extra);
             b.actions[i * w.actions..(i + 1) * w.actions].copy_from_slice(t.actions);
@@ -194,9 +317,50 @@ impl ReplayBuffer {
             b.next_extra[i * w.extra..(i + 1) * w.extra].copy_from_slice(t.next_extra);
             b.terminated[i] = term;
             b.horizon[i] = horizon;
+            b.set_frozen(i, code, next_actions, w.actions);
+            (self.next, Some(old))
+        };
+        match &mut self.by_code {
+            Some(ix) => ix.set(slot, old, code),
+            None if code != FROZEN_NONE => self.build_index(),
+            None => {}
         }
         self.next = (self.next + 1) % self.capacity;
         Ok(())
+    }
+
+    /// Builds the index of entries by code from the stored columns (once, with the first
+    /// frozen entry).
+    fn build_index(&mut self) {
+        let mut ix = CodeIndex::default();
+        ix.pos.reserve(self.len);
+        for i in 0..self.len {
+            ix.set(i, None, self.frozen_code(i));
+        }
+        self.by_code = Some(ix);
+    }
+
+    /// Whether the frozen columns and index exist (a frozen entry was stored once; tests).
+    #[cfg(test)]
+    pub(crate) fn has_frozen_index(&self) -> bool {
+        self.by_code.is_some()
+    }
+
+    /// Entries stored that were played against a frozen `side` (which does not learn from them).
+    pub fn frozen_entries(&self, side: Side) -> usize {
+        self.by_code
+            .as_ref()
+            .map_or(0, |ix| ix.members[frozen_code(Some(side)) as usize].len())
+    }
+
+    /// Whether some stored entry was played against a frozen opponent.
+    pub fn has_frozen(&self) -> bool {
+        Side::BOTH.iter().any(|&s| self.frozen_entries(s) > 0)
+    }
+
+    /// Entries `side` learns from: self-play ones and those where the other side was frozen.
+    pub fn learning_entries(&self, side: Side) -> usize {
+        self.len - self.frozen_entries(side)
     }
 
     /// `n` indices drawn uniformly with replacement into `out` (cleared first).
@@ -206,6 +370,38 @@ impl ReplayBuffer {
             return;
         }
         out.extend((0..n).map(|_| rng.random_range(0..self.len)));
+    }
+
+    /// `n` indices drawn uniformly with replacement from the entries `side` learns from
+    /// ([`ReplayBuffer::learning_entries`]) into `out` (cleared first; empty if there is none).
+    /// While no stored entry was played against a frozen `side` this is exactly
+    /// [`ReplayBuffer::sample_into`] (the same draws from `rng`).
+    pub fn sample_side_into(&self, rng: &mut Pcg64Mcg, n: usize, side: Side, out: &mut Vec<usize>) {
+        let Some(ix) = self
+            .by_code
+            .as_ref()
+            .filter(|_| self.frozen_entries(side) > 0)
+        else {
+            return self.sample_into(rng, n, out);
+        };
+        out.clear();
+        // Self-play entries, then those of a frozen other side.
+        let (own, other) = (
+            &ix.members[FROZEN_NONE as usize],
+            &ix.members[frozen_code(Some(side.opponent())) as usize],
+        );
+        let total = own.len() + other.len();
+        if total == 0 {
+            return;
+        }
+        out.extend((0..n).map(|_| {
+            let k = rng.random_range(0..total);
+            let i = match own.get(k) {
+                Some(&i) => i,
+                None => other[k - own.len()],
+            };
+            i as usize
+        }));
     }
 
     /// Reads one value of every cache line of the entries `idx` and returns a checksum of
@@ -225,7 +421,13 @@ impl ReplayBuffer {
         };
         idx.iter().fold(0u32, |sum, &i| {
             let (b, i) = (&self.blocks[i / BLOCK], i % BLOCK);
-            sum ^ touch(&b.obs, w.obs, i)
+            let frozen = if b.frozen.is_empty() {
+                0
+            } else {
+                u32::from(b.frozen[i]) ^ touch(&b.frozen_next, w.actions, i)
+            };
+            sum ^ frozen
+                ^ touch(&b.obs, w.obs, i)
                 ^ touch(&b.next_obs, w.obs, i)
                 ^ touch(&b.extra, w.extra, i)
                 ^ touch(&b.next_extra, w.extra, i)
@@ -239,6 +441,22 @@ impl ReplayBuffer {
     /// Steps spanned by entry `i` (1 unless it came from [`crate::nstep::NStep`]).
     pub fn horizon(&self, i: usize) -> u32 {
         self.blocks[i / BLOCK].horizon[i % BLOCK]
+    }
+
+    /// Entry `i`'s frozen code ([`spac_core::frozen_code`]; 0 for self-play).
+    pub fn frozen_code(&self, i: usize) -> u8 {
+        self.blocks[i / BLOCK].code(i % BLOCK)
+    }
+
+    /// Entry `i`'s opponent-pool part, `None` for a self-play entry.
+    pub fn frozen(&self, i: usize) -> Option<Frozen<'_>> {
+        let (b, i) = (&self.blocks[i / BLOCK], i % BLOCK);
+        let side = frozen_side(b.code(i))?;
+        let w = self.widths().actions;
+        Some(Frozen {
+            side,
+            next_actions: &b.frozen_next[i * w..(i + 1) * w],
+        })
     }
 
     /// Entry `i` as a borrowed transition.
@@ -370,5 +588,120 @@ mod tests {
             assert_eq!(rb.horizon(i), 1 + (k % 4) as u32);
         }
         std::hint::black_box(rb.touch(&[0, BLOCK, BLOCK + 2]));
+    }
+    /// Push entry `k` (every value `k`) with frozen code `code`, next actions `k + 0.25`.
+    fn push_coded(rb: &mut ReplayBuffer, spec: &GameSpec, k: usize, code: u8) {
+        let mut obs = Vec::new();
+        let (e, a, r, n) = t(k as f32, spec, &mut obs);
+        let next = vec![k as f32 + 0.25; spec.players * spec.action_dim];
+        let f = frozen_side(code).map(|side| Frozen {
+            side,
+            next_actions: &next,
+        });
+        let tr = Transition {
+            obs: &obs,
+            extra: &e,
+            actions: &a,
+            rewards: &r,
+            next_obs: &n,
+            next_extra: &e,
+            terminated: false,
+        };
+        rb.push_entry(&tr, 1, f).unwrap();
+    }
+
+    #[test]
+    fn a_sides_samples_come_only_from_the_entries_it_learns_from() {
+        let spec = GameKind::Push.spec();
+        let mut rb = ReplayBuffer::new(&spec, 9).unwrap();
+        let draws = |rb: &ReplayBuffer, side: Option<Side>| {
+            let mut idx = Vec::new();
+            let mut rng = Pcg64Mcg::seed_from_u64(3);
+            match side {
+                Some(s) => rb.sample_side_into(&mut rng, 400, s, &mut idx),
+                None => rb.sample_into(&mut rng, 400, &mut idx),
+            }
+            idx
+        };
+        // Self-play only: no frozen column, and per-side sampling is plain sampling.
+        for k in 0..3 {
+            push_coded(&mut rb, &spec, k, 0);
+        }
+        assert!(!rb.has_frozen() && rb.by_code.is_none());
+        assert!(rb.blocks[0].frozen.is_empty());
+        assert_eq!(draws(&rb, Some(Side::One)), draws(&rb, None));
+        // Codes 0, 0, 0, 2, 1, 2, 2, 0, 1 (entry k holds value k).
+        for (k, code) in [2, 1, 2, 2, 0, 1].into_iter().enumerate() {
+            push_coded(&mut rb, &spec, k + 3, code);
+        }
+        assert_eq!(
+            (rb.frozen_entries(Side::Zero), rb.frozen_entries(Side::One)),
+            (2, 3)
+        );
+        assert_eq!(rb.learning_entries(Side::One), 6);
+        assert_eq!(rb.frozen_code(3), 2);
+        let f = rb.frozen(3).unwrap();
+        assert_eq!((f.side, f.next_actions[0]), (Side::One, 3.25));
+        assert!(rb.frozen(0).is_none() && rb.frozen(7).is_none());
+        let codes = |rb: &ReplayBuffer, idx: &[usize]| -> Vec<u8> {
+            idx.iter().map(|&i| rb.frozen_code(i)).collect()
+        };
+        for (side, banned) in [(Side::Zero, 1), (Side::One, 2)] {
+            let idx = draws(&rb, Some(side));
+            assert_eq!(idx.len(), 400);
+            let c = codes(&rb, &idx);
+            assert!(!c.contains(&banned), "{side}: {c:?}");
+            // Every entry the side learns from is drawn (uniformly: 400 draws over 6 or 7).
+            let mut seen: Vec<usize> = idx.clone();
+            seen.sort_unstable();
+            seen.dedup();
+            assert_eq!(seen.len(), rb.learning_entries(side), "{side}");
+        }
+        // Overwriting (the ring wraps at 9) moves entries between the codes' index sets.
+        push_coded(&mut rb, &spec, 9, 1); // entry 0: 0 -> 1
+        push_coded(&mut rb, &spec, 10, 0); // entry 1: 0 -> 0
+        push_coded(&mut rb, &spec, 11, 0); // entry 2: 0 -> 0
+        push_coded(&mut rb, &spec, 12, 0); // entry 3: 2 -> 0
+        assert_eq!(
+            (rb.frozen_entries(Side::Zero), rb.frozen_entries(Side::One)),
+            (3, 2)
+        );
+        assert!(rb.frozen(3).is_none() && rb.get(3).obs[0] == 12.0);
+        assert_eq!(rb.frozen(0).unwrap().next_actions[1], 9.25);
+        assert!(!codes(&rb, &draws(&rb, Some(Side::Zero))).contains(&1));
+        // Once every frozen entry is overwritten, sampling is plain sampling again.
+        for k in 13..22 {
+            push_coded(&mut rb, &spec, k, 0);
+        }
+        assert!(!rb.has_frozen());
+        assert_eq!(draws(&rb, Some(Side::Zero)), draws(&rb, None));
+        std::hint::black_box(rb.touch(&[0, 4, 8]));
+        // Bad frozen next actions are rejected and nothing is stored.
+        let mut obs = Vec::new();
+        let (e, a, r, n) = t(1.0, &spec, &mut obs);
+        let tr = Transition {
+            obs: &obs,
+            extra: &e,
+            actions: &a,
+            rewards: &r,
+            next_obs: &n,
+            next_extra: &e,
+            terminated: false,
+        };
+        for next in [vec![0.0; 3], vec![f32::NAN; 4]] {
+            let f = Frozen {
+                side: Side::One,
+                next_actions: &next,
+            };
+            assert!(rb.push_entry(&tr, 1, Some(f)).is_err());
+        }
+        assert!(!rb.has_frozen());
+        // Only side 1 frozen everywhere: side 1 has nothing to learn from.
+        let mut all = ReplayBuffer::new(&spec, 4).unwrap();
+        for k in 0..4 {
+            push_coded(&mut all, &spec, k, 2);
+        }
+        assert!(draws(&all, Some(Side::One)).is_empty());
+        assert_eq!(draws(&all, Some(Side::Zero)), draws(&all, None));
     }
 }

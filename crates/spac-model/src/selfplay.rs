@@ -28,6 +28,11 @@ pub struct LearnStats {
     /// Updates skipped because a loss or a gradient was not finite: the weights and the
     /// optimizer state were left untouched (not counted in `updates`).
     pub skipped_nonfinite: u64,
+    /// Side updates not done because the side had nothing to learn from: every stored replay
+    /// entry (DDPG family, counted per update) or every row of the rollout (PPO family, counted
+    /// per rollout) was played against a frozen copy of that side (an opponent pool's games,
+    /// [`spac_core::Transitions::frozen`]). Not counted in `updates`.
+    pub skipped_no_learning_rows: u64,
 }
 
 /// A two-sided learner the self-play loop can drive.

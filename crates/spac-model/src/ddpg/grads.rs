@@ -8,6 +8,9 @@
 //! to a persistent helper thread ([`super::helper::Helper`]; the calling thread takes it back if
 //! the helper has not started it). Each job performs exactly the same arithmetic in the same order
 //! on either thread, so the results are bit-identical with and without the split.
+//!
+//! Entries played against a frozen opponent: the learning side's next-state critic input takes
+//! the frozen players' recorded next actions in their action columns ([`target_actions`]).
 
 use std::sync::Arc;
 
@@ -74,11 +77,26 @@ impl Ddpg {
         for v in b.next_obs.iter_mut() {
             v.clear();
         }
+        // The frozen players' next actions matter only where the critic sees other players'
+        // actions.
+        let frozen = replay.has_frozen() && input.others_action_dim(spec) > 0;
+        b.frozen.clear();
+        b.frozen_next.clear();
         let mut r = 0;
         let gamma_pow = &self.gamma_pow;
         for &i in &self.idx {
             let t = replay.get(i);
             let h = (replay.horizon(i) as usize).min(gamma_pow.len());
+            if frozen {
+                let f = replay.frozen(i);
+                b.frozen.push(spac_core::frozen_code(f.map(|f| f.side)));
+                match f {
+                    Some(f) => b.frozen_next.extend_from_slice(f.next_actions),
+                    None => b
+                        .frozen_next
+                        .resize(b.frozen_next.len() + spec.joint_action_dim(), 0.0),
+                }
+            }
             if need_next_obs {
                 for q in 0..2 {
                     let ps = spec.players_of(q);
@@ -139,11 +157,14 @@ impl Ddpg {
                 not_done,
                 next_obs,
                 y,
+                frozen,
+                frozen_next,
                 ..
             } = b;
+            let frozen = (&frozen[..], &frozen_next[..]);
             let (dims, rows) = (sh.dims(), sh.rows);
             let mut critic = |z1c: Option<Vec<f32>>| -> Result<CriticOut> {
-                target_actions(sh, sides, transitions, next_obs, xin_next, cached)?;
+                target_actions(sh, sides, transitions, next_obs, xin_next, cached, frozen)?;
                 let xn = storage(std::mem::take(xin_next));
                 let q_next = sides[side].target_critic.view().forward(&xn, rows);
                 *xin_next = take_values(xn);
@@ -183,6 +204,7 @@ impl Ddpg {
                 actor_loss,
                 q_mean,
                 skipped: false,
+                no_data: false,
             },
         ))
     }
@@ -191,6 +213,11 @@ impl Ddpg {
 /// Writes the target actions of every player (own, then the others laid out like the critic
 /// input) into the action columns of `xin_next`. No gradient. Both sides' target actions are
 /// computed once per minibatch and kept in `cached` for the other side's update.
+///
+/// `frozen` is `(codes, next actions)` per transition (empty when no sampled transition can be
+/// frozen): where the other side was played by a frozen opponent, its players' columns take the
+/// frozen policy's recorded next actions instead of its target actor's.
+#[allow(clippy::too_many_arguments)]
 fn target_actions(
     sh: Shapes<'_>,
     sides: &[DdpgSide; 2],
@@ -198,6 +225,7 @@ fn target_actions(
     next_obs: &mut [Vec<f32>; 2],
     xin_next: &mut [f32],
     cached: &mut Option<[Vec<f32>; 2]>,
+    (codes, frozen_next): (&[u8], &[f32]),
 ) -> Result<()> {
     let spec = sh.spec;
     let (ad, k, od) = (spec.action_dim, spec.players_per_side, spec.obs_dim);
@@ -225,15 +253,29 @@ fn target_actions(
         let row = t * k + (p - q * k);
         &next[q][row * ad..(row + 1) * ad]
     };
+    // The other side's players in transition t act with a frozen policy.
+    let other = 1 - sh.side;
+    let ja = spec.players * ad;
+    let frozen_at = |t: usize| {
+        codes
+            .get(t)
+            .is_some_and(|&c| spac_core::frozen_side(c).is_some_and(|s| s.index() == other))
+    };
     let mut r = 0;
     for t in 0..transitions {
+        let frozen = frozen_at(t);
         for p in spec.players_of(sh.side) {
             let row = &mut xin_next[r * qd..(r + 1) * qd];
             row[xd..xd + ad].copy_from_slice(at(t, p));
             if oad > 0 {
                 for (slot, q) in others(spec, p).enumerate() {
                     let o = xd + ad + slot * ad;
-                    row[o..o + ad].copy_from_slice(at(t, q));
+                    let a = if frozen && spec.side_of(q) == other {
+                        &frozen_next[t * ja + q * ad..t * ja + (q + 1) * ad]
+                    } else {
+                        at(t, q)
+                    };
+                    row[o..o + ad].copy_from_slice(a);
                 }
             }
             r += 1;

@@ -11,9 +11,11 @@ use crate::ddpg::{Ddpg, DdpgConfig};
 use crate::explore::Exploration;
 use crate::inference::FastActor;
 use crate::nstep::NStep;
-use crate::replay::{ReplayBuffer, Transition};
+use crate::replay::{Frozen, ReplayBuffer, Transition};
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
-use spac_core::{PolicyVersion, Side};
+use crate::{ModelError, error::check_len};
+use spac_core::transitions::frozen_code_valid;
+use spac_core::{FrozenStep, PolicyVersion, Side, frozen_side};
 
 /// Self-play (SPAC-)DDPG with replay and exploration.
 #[derive(Debug)]
@@ -71,10 +73,27 @@ impl DdpgLearner {
 
     /// Stores one step of `exp.terminated.len()` environments, environment `i` being n-step
     /// stream `first_stream + i`, and resets the exploration noise where an episode ended.
-    pub(crate) fn store(&mut self, exp: &Experience<'_>, first_stream: usize) -> Result<()> {
+    /// `frozen` holds the step's opponent-pool columns (`None`: every environment is
+    /// self-play); an environment whose side was played by a frozen opponent is stored with
+    /// that side and the frozen players' next actions ([`Frozen`]).
+    pub(crate) fn store(
+        &mut self,
+        exp: &Experience<'_>,
+        frozen: Option<FrozenStep<'_>>,
+        first_stream: usize,
+    ) -> Result<()> {
         let spec = self.ddpg.spec();
         let envs = exp.terminated.len();
         let (od, ed, ad, np) = crate::collector::widths(spec);
+        if let Some(f) = &frozen {
+            check_len("frozen codes", f.frozen.len(), envs)?;
+            check_len("frozen next actions", f.next_actions.len(), envs * ad)?;
+            if let Some(c) = f.frozen.iter().find(|&&c| !frozen_code_valid(c)) {
+                return Err(ModelError::Batch(format!(
+                    "frozen code {c} is not 0, 1 or 2"
+                )));
+            }
+        }
         for i in 0..envs {
             let ended = exp.terminated[i] || exp.truncated[i];
             let t = Transition {
@@ -86,8 +105,14 @@ impl DdpgLearner {
                 next_extra: &exp.next_extra[i * ed..(i + 1) * ed],
                 terminated: exp.terminated[i],
             };
+            let f = frozen.and_then(|f| {
+                Some(Frozen {
+                    side: frozen_side(f.frozen[i])?,
+                    next_actions: &f.next_actions[i * ad..(i + 1) * ad],
+                })
+            });
             self.nstep
-                .push(first_stream + i, &t, ended, &mut self.replay)?;
+                .push_frozen(first_stream + i, &t, f, ended, &mut self.replay)?;
             if ended {
                 self.explore.episode_ended(i * ad..(i + 1) * ad);
             }
@@ -122,6 +147,10 @@ impl DdpgLearner {
         while self.update_credit >= 1.0 {
             self.update_credit -= 1.0;
             for s in self.ddpg.update_pair(&self.replay)? {
+                if s.no_data {
+                    stats.skipped_no_learning_rows += 1;
+                    continue;
+                }
                 if s.skipped {
                     stats.skipped_nonfinite += 1;
                     continue;
@@ -132,7 +161,8 @@ impl DdpgLearner {
                 stats.q_mean += s.q_mean;
             }
         }
-        if stats.updates == 0 && stats.skipped_nonfinite == 0 {
+        if stats.updates == 0 && stats.skipped_nonfinite == 0 && stats.skipped_no_learning_rows == 0
+        {
             return Ok(None);
         }
         if stats.updates > 0 {
@@ -177,7 +207,7 @@ impl SelfPlayLearner for DdpgLearner {
     }
 
     fn record(&mut self, exp: &Experience<'_>) -> Result<Option<LearnStats>> {
-        self.store(exp, 0)?;
+        self.store(exp, None, 0)?;
         self.train(exp.terminated.len())
     }
 

@@ -390,3 +390,438 @@ fn critic_fits_the_td_target_and_replacement_copies_the_winner() {
     assert!(d.replace(Side::One, Side::One).is_err());
     assert!(d.act(0, &obs[1..], &mut a0).is_err());
 }
+
+/// Timing of `spac bench model`'s DDPG update on its shapes (the PyTorch peer's: 2 players,
+/// observation 16, action 2, 8192 random transitions, batch 32 / 256 / 1024), kept here so the
+/// update's speed can be measured without building the binary; `pair_frozen_us` is
+/// `update_pair` on the same entries with a third of them frozen on each side (per-side
+/// minibatches):
+/// `cargo test --release -p spac-model --lib update_timing -- --ignored --nocapture`.
+#[test]
+#[ignore = "a timing, not a check: run with --release --ignored --nocapture"]
+fn update_timing() {
+    use rand::Rng;
+    use std::time::Instant;
+    let spec = GameSpec {
+        name: "bench-maddpg",
+        players: 2,
+        players_per_side: 1,
+        obs_dim: 16,
+        action_dim: 2,
+        extra_state_dim: 0,
+        max_steps: 25,
+        dt: 0.1,
+        return_bounds: [-1e3, 1e3],
+    };
+    let median = |mut us: Vec<f64>| {
+        us.sort_by(f64::total_cmp);
+        us[us.len() / 2]
+    };
+    let mut rng = Pcg64Mcg::seed_from_u64(0);
+    let mut replay = ReplayBuffer::new(&spec, 8192).unwrap();
+    let mut v = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0..=1.0)).collect() };
+    for _ in 0..8192 {
+        let (o, a, r, n) = (v(32), v(4), v(2), v(32));
+        replay
+            .push(&Transition {
+                obs: &o,
+                extra: &[],
+                actions: &a,
+                rewards: &r,
+                next_obs: &n,
+                next_extra: &[],
+                terminated: false,
+            })
+            .unwrap();
+    }
+    // The same entries, a third of them played by a frozen side 1 and a third by a frozen
+    // side 0 (per-side minibatches).
+    let mut pooled = ReplayBuffer::new(&spec, 8192).unwrap();
+    let next = v(4);
+    for i in 0..8192 {
+        let f =
+            [None, Some(Side::Zero), Some(Side::One)][i % 3].map(|side| crate::replay::Frozen {
+                side,
+                next_actions: &next,
+            });
+        pooled.push_entry(&replay.get(i), 1, f).unwrap();
+    }
+    let updates = 2000;
+    for batch in [32usize, 256, 1024] {
+        let cfg = DdpgConfig {
+            batch_size: batch,
+            ..DdpgConfig::default()
+        };
+        let mut d = Ddpg::new(&spec, cfg, 0).unwrap();
+        for _ in 0..updates / 10 {
+            d.update(0, &replay).unwrap();
+        }
+        let (mut one, mut pair) = (Vec::new(), Vec::new());
+        for _ in 0..updates {
+            let t = Instant::now();
+            d.update(0, &replay).unwrap();
+            one.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        for _ in 0..updates / 2 {
+            let t = Instant::now();
+            d.update_pair(&replay).unwrap();
+            pair.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        let mut pooled_pair = Vec::new();
+        for _ in 0..updates / 2 {
+            let t = Instant::now();
+            d.update_pair(&pooled).unwrap();
+            pooled_pair.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        println!(
+            "timing ddpg batch={batch} us_per_update={:.1} pair_us={:.1} pair_frozen_us={:.1}",
+            median(one),
+            median(pair),
+            median(pooled_pair)
+        );
+    }
+}
+
+/// `filled_replay`'s entries (terminated every fifth), entry `k` with frozen code `code(k)`,
+/// the frozen players' next actions `0.1 * (k % 7) - 0.3 + 0.01 * slot`, and where it is not
+/// `None` rewards `reward(code)` for every player.
+fn coded_replay(
+    spec: &GameSpec,
+    n: usize,
+    code: impl Fn(usize) -> u8,
+    reward: impl Fn(u8) -> Option<f32>,
+) -> ReplayBuffer {
+    let plain = filled_replay(spec, n);
+    let mut rb = ReplayBuffer::new(spec, n).unwrap();
+    let w = spec.players * spec.action_dim;
+    for k in 0..n {
+        let c = code(k);
+        let next: Vec<f32> = (0..w)
+            .map(|s| 0.1 * (k % 7) as f32 - 0.3 + 0.01 * s as f32)
+            .collect();
+        let f = spac_core::frozen_side(c).map(|side| crate::replay::Frozen {
+            side,
+            next_actions: &next,
+        });
+        let t = plain.get(k);
+        let rewards = reward(c).map(|r| vec![r; spec.players]);
+        let t = Transition {
+            rewards: rewards.as_deref().unwrap_or(t.rewards),
+            ..t
+        };
+        rb.push_entry(&t, 1, f).unwrap();
+    }
+    rb
+}
+
+/// Every parameter of both sides (networks, targets), bit for bit.
+fn all_params(d: &Ddpg) -> Vec<Vec<u32>> {
+    d.sides
+        .iter()
+        .flat_map(|s| {
+            [&s.actor, &s.critic, &s.target_actor, &s.target_critic]
+                .into_iter()
+                .flat_map(|m| m.vars())
+        })
+        .map(|v| {
+            to_vec(v.as_tensor())
+                .unwrap()
+                .iter()
+                .map(|x| x.to_bits())
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn frozen_entries_never_reach_the_frozen_sides_minibatches() {
+    let spec = GameKind::Push.spec();
+    // Codes 0, 1, 2 in turn.
+    let rb = coded_replay(&spec, 60, |k| (k % 3) as u8, |_| None);
+    let cfg = DdpgConfig {
+        batch_size: 64,
+        ..DdpgConfig::default()
+    };
+    let mut d = Ddpg::new(&spec, cfg, 1).unwrap();
+    for (side, banned) in [(0, 1u8), (1, 2u8)] {
+        d.sample_for(side, &rb).unwrap();
+        let codes: Vec<u8> = d.idx.iter().map(|&i| rb.frozen_code(i)).collect();
+        assert_eq!(codes.len(), 64);
+        assert!(!codes.contains(&banned), "side {side}: {codes:?}");
+        assert!(codes.contains(&0) && codes.contains(&(3 - banned)));
+    }
+    // The effect on learning: entries where side 1 was frozen carry a reward of 4 for every
+    // player, the others 0; every entry is terminal (y = r). Side 0 learns from all of them,
+    // side 1 from the zeros only.
+    let mut rb = ReplayBuffer::new(&spec, 64).unwrap();
+    let src = coded_replay(
+        &spec,
+        64,
+        |k| if k % 2 == 0 { 2 } else { 0 },
+        |c| Some(if c == 2 { 4.0 } else { 0.0 }),
+    );
+    for i in 0..64 {
+        let t = Transition {
+            terminated: true,
+            ..src.get(i)
+        };
+        rb.push_entry(&t, 1, src.frozen(i)).unwrap();
+    }
+    let cfg = DdpgConfig {
+        batch_size: 32,
+        critic_adam: AdamConfig {
+            lr: 1e-2,
+            ..AdamConfig::default()
+        },
+        ..DdpgConfig::default()
+    };
+    let mut d = Ddpg::new(&spec, cfg, 2).unwrap();
+    let mut q = [0.0f32; 2];
+    for _ in 0..300 {
+        let s = d.update_pair(&rb).unwrap();
+        q = [s[0].q_mean, s[1].q_mean];
+    }
+    // Side 0's Q tracks its rows (mean reward 2), side 1's stays at its rows' 0.
+    assert!((q[0] - 2.0).abs() < 0.7, "{q:?}");
+    assert!(q[1].abs() < 0.3, "{q:?}");
+}
+
+#[test]
+fn without_frozen_entries_update_pair_is_the_shared_minibatch_update_of_before() {
+    for game in [GameKind::Push, GameKind::Soccer] {
+        let spec = game.spec();
+        let rb = filled_replay(&spec, 64);
+        // The same entries in a buffer whose frozen columns and index exist (it held frozen
+        // entries, all overwritten since).
+        let mut was_frozen = coded_replay(&spec, 64, |_| 2, |_| None);
+        for i in 0..64 {
+            was_frozen.push(&rb.get(i)).unwrap();
+        }
+        assert!(!was_frozen.has_frozen() && was_frozen.has_frozen_index());
+        let cfg = DdpgConfig {
+            batch_size: 16,
+            tau: 0.5,
+            ..DdpgConfig::default()
+        };
+        let mut pair = Ddpg::new(&spec, cfg.clone(), 5).unwrap();
+        let mut other = Ddpg::new(&spec, cfg.clone(), 5).unwrap();
+        let mut old = Ddpg::new(&spec, cfg, 5).unwrap();
+        for _ in 0..4 {
+            let a = pair.update_pair(&rb).unwrap();
+            let b = other.update_pair(&was_frozen).unwrap();
+            // What update_pair did before opponent pools: one minibatch for both sides, the
+            // target actions computed once.
+            old.sample(&rb).unwrap();
+            let c = [old.step(0, &rb).unwrap(), old.step(1, &rb).unwrap()];
+            assert_eq!(a, c, "{game:?}");
+            assert_eq!(b, c, "{game:?}");
+            assert!(old.next_actions.is_some(), "the target actions were shared");
+        }
+        assert_eq!(all_params(&pair), all_params(&old), "{game:?}");
+        assert_eq!(all_params(&other), all_params(&old), "{game:?}");
+        // A single side's update samples as before too.
+        let (mut one, mut two) = (
+            Ddpg::new(&spec, DdpgConfig::default(), 6).unwrap(),
+            Ddpg::new(&spec, DdpgConfig::default(), 6).unwrap(),
+        );
+        one.update(1, &was_frozen).unwrap();
+        two.sample(&rb).unwrap();
+        two.step(1, &rb).unwrap();
+        assert_eq!(all_params(&one), all_params(&two), "{game:?}");
+    }
+}
+
+/// The next-state critic input of `side`'s TD target for a one-entry buffer: the frozen side's
+/// action columns hold the recorded frozen next actions, every other player's the target
+/// actor's action at its next observation; the target is `r + γ Q'(that input)`.
+#[test]
+fn the_td_target_uses_the_frozen_players_recorded_next_actions() {
+    use crate::critic::{observation_part, others};
+    for game in [GameKind::Push, GameKind::Soccer] {
+        let spec = game.spec();
+        let (ad, od, ed) = (spec.action_dim, spec.obs_dim, spec.extra_state_dim);
+        for (code, learner) in [(2u8, 0usize), (1, 1), (0, 0), (0, 1)] {
+            // Entry 1 of `filled_replay` (entry 0 is terminal), alone in its buffer.
+            let two = coded_replay(&spec, 2, |_| code, |_| None);
+            let mut rb = ReplayBuffer::new(&spec, 1).unwrap();
+            rb.push_entry(&two.get(1), 1, two.frozen(1)).unwrap();
+            let entry = rb.get(0);
+            assert!(!entry.terminated);
+            let cfg = DdpgConfig {
+                batch_size: 3,
+                ..DdpgConfig::default()
+            };
+            let mut d = Ddpg::new(&spec, cfg, 7).unwrap();
+            d.sample_for(learner, &rb).unwrap();
+            assert_eq!(d.idx, [0, 0, 0]);
+            d.gradients(learner, &rb).unwrap();
+            let input = CriticInput::StateAndActions;
+            let (xd, qd) = (input.observation_dim(&spec), input.q_input_dim(&spec));
+            let target_action = |p: usize| -> Vec<f32> {
+                let s = &d.sides[spec.side_of(p)];
+                let o = matrix(&entry.next_obs[p * od..(p + 1) * od], od, &Device::Cpu).unwrap();
+                to_vec(&s.target_actor.forward(&o).unwrap().tanh().unwrap()).unwrap()
+            };
+            let frozen = rb.frozen(0);
+            let action = |p: usize| -> Vec<f32> {
+                match frozen {
+                    Some(f) if f.side.index() == spec.side_of(p) => {
+                        f.next_actions[p * ad..(p + 1) * ad].to_vec()
+                    }
+                    _ => target_action(p),
+                }
+            };
+            let b = &d.batch;
+            for (r, p) in spec.players_of(learner).enumerate() {
+                let mut want = vec![0.0; qd];
+                let extra = &entry.next_extra[learner * ed..(learner + 1) * ed];
+                observation_part(input, &spec, p, entry.next_obs, extra, &mut want[..xd]);
+                want[xd..xd + ad].copy_from_slice(&target_action(p));
+                for (slot, q) in others(&spec, p).enumerate() {
+                    let o = xd + ad + slot * ad;
+                    want[o..o + ad].copy_from_slice(&action(q));
+                }
+                for copy in 0..3 {
+                    let k = copy * spec.players_per_side + r;
+                    let got = &b.xin_next[k * qd..(k + 1) * qd];
+                    assert!(
+                        rel_diff(got, &want) < 1e-6,
+                        "{game:?} code {code} side {learner} player {p}: {got:?} vs {want:?}"
+                    );
+                }
+                // y = r + γ Q'(S', a').
+                let x = matrix(&want, qd, &Device::Cpu).unwrap();
+                let s = &d.sides[learner];
+                let q = to_vec(&s.target_critic.forward(&x).unwrap()).unwrap()[0];
+                let y = entry.rewards[p] + 0.99 * q;
+                assert!((b.y[r] - y).abs() < 1e-5, "{game:?}: {} vs {y}", b.y[r]);
+            }
+            if code != 0 {
+                // The frozen side's slots really differ from its target actor's actions.
+                let f = frozen.unwrap();
+                let p = spec.players_of(f.side.index()).start;
+                assert!(rel_diff(&target_action(p), &action(p)) > 1e-2);
+            }
+        }
+    }
+}
+
+#[test]
+fn a_side_with_nothing_to_learn_from_is_skipped_and_counted() {
+    let spec = GameKind::Push.spec();
+    // Side 1 was frozen in every entry.
+    let rb = coded_replay(&spec, 16, |_| 2, |_| None);
+    let cfg = DdpgConfig {
+        batch_size: 8,
+        ..DdpgConfig::default()
+    };
+    let mut d = Ddpg::new(&spec, cfg.clone(), 3).unwrap();
+    let before = all_params(&d);
+    let [s0, s1] = d.update_pair(&rb).unwrap();
+    assert!(!s0.no_data && s0.critic_loss > 0.0, "{s0:?}");
+    assert!(s1.no_data && !s1.skipped && s1.critic_loss == 0.0, "{s1:?}");
+    assert_eq!((d.side(0).updates, d.side(1).updates), (1, 0));
+    let after = all_params(&d);
+    let half = before.len() / 2;
+    assert_eq!(after[half..], before[half..], "side 1 untouched");
+    assert_ne!(after[..half], before[..half]);
+    // Through the trainer: a worker batch of 2 environments, side 1 frozen in environment 1
+    // only; each entry keeps its code and frozen next actions.
+    use spac_core::{BatchShape, FrozenStep, Transitions};
+    let shape = BatchShape {
+        steps: 0,
+        envs: 2,
+        players: spec.players,
+        obs_dim: spec.obs_dim,
+        action_dim: spec.action_dim,
+        extra_dim: spec.extra_state_dim,
+    };
+    let mut batch = Transitions::with_capacity(shape, 3, false);
+    let ja = spec.joint_action_dim();
+    for t in 0..3 {
+        let col = |w: usize| -> Vec<f32> { (0..2 * w).map(|i| 0.01 * (i + t) as f32).collect() };
+        let (o, e, a, r) = (
+            col(spec.players * spec.obs_dim),
+            col(2 * spec.extra_state_dim),
+            col(ja),
+            col(spec.players),
+        );
+        let x = spac_core::Experience {
+            obs: &o,
+            extra: &e,
+            actions: &a,
+            rewards: &r,
+            next_obs: &o,
+            next_extra: &e,
+            terminated: &[false, t == 1],
+            truncated: &[false, false],
+        };
+        let mut next = vec![0.0; 2 * ja];
+        next[ja + spec.action_dim..].fill(0.5 + t as f32);
+        batch.push_frozen(
+            &x,
+            None,
+            FrozenStep {
+                frozen: &[0, 2],
+                next_actions: &next,
+            },
+        );
+    }
+    let learner = super::learner::DdpgLearner::new(
+        &spec,
+        DdpgConfig {
+            warmup_steps: 0,
+            updates_per_step: 1.0,
+            n_step: 2,
+            ..cfg
+        },
+        4,
+    )
+    .unwrap();
+    let mut tr = super::trainer::DdpgTrainer {
+        algo: crate::Algo::SpacDdpg,
+        inner: learner,
+    };
+    let st = crate::Trainer::ingest(&mut tr, &batch).unwrap().unwrap();
+    let replay = tr.inner.replay();
+    assert_eq!(replay.len(), 6);
+    assert_eq!(
+        (
+            replay.frozen_entries(Side::Zero),
+            replay.frozen_entries(Side::One)
+        ),
+        (0, 3)
+    );
+    for i in 0..replay.len() {
+        if let Some(f) = replay.frozen(i) {
+            assert_eq!(f.side, Side::One);
+            assert_eq!(f.next_actions[..spec.action_dim], [0.0, 0.0]);
+            let last = f.next_actions[ja - 1];
+            assert!([0.5, 1.5, 2.5].contains(&last), "{f:?}");
+        }
+    }
+    assert_eq!(st.updates, 12, "{st:?}");
+    assert_eq!(st.skipped_no_learning_rows, 0);
+    // A learner whose replay holds only side-1-frozen entries counts side 1's skipped updates.
+    let mut l = super::learner::DdpgLearner::new(
+        &spec,
+        DdpgConfig {
+            warmup_steps: 0,
+            updates_per_step: 1.0,
+            batch_size: 4,
+            ..DdpgConfig::default()
+        },
+        1,
+    )
+    .unwrap();
+    let step = batch.step(0);
+    let next = vec![0.25; 2 * ja];
+    let f = FrozenStep {
+        frozen: &[2, 2],
+        next_actions: &next,
+    };
+    l.store(&step, Some(f), 0).unwrap();
+    l.flush().unwrap();
+    let st = l.train(2).unwrap().unwrap();
+    assert_eq!((st.updates, st.skipped_no_learning_rows), (2, 2), "{st:?}");
+}

@@ -1,5 +1,7 @@
 //! [`Trainer`] for the DDPG family: worker batches go to the replay buffer (one n-step stream
 //! per environment, flushed at the segment's end), then the learner trains at its replay ratio.
+//! Rows played against a frozen opponent keep their frozen side and the frozen players' next
+//! actions in the replay buffer ([`crate::replay::Frozen`]): only the other side learns from them.
 
 use std::path::Path;
 
@@ -39,7 +41,7 @@ impl Trainer for DdpgTrainer {
         // stream; the streams end with the batch (the next batch may come from another worker),
         // so what waits for its n-step return is flushed with a shorter horizon.
         for t in 0..batch.shape.steps {
-            if let Err(err) = self.inner.store(&batch.step(t), 0) {
+            if let Err(err) = self.inner.store(&batch.step(t), batch.step_frozen(t), 0) {
                 // Keep what was good; nothing of this batch may wait into the next one.
                 self.inner.flush()?;
                 return Err(err);

@@ -10,8 +10,15 @@
 //! Truncation: where an episode is truncated, and at the rollout's last step, GAE bootstraps
 //! from the value of the observation after the step (the final one where the episode ended).
 //! For a `StateAndActions` critic that value needs the other players' actions at that
-//! observation, which were never played: they are sampled from the current policies. At a
-//! termination nothing is bootstrapped.
+//! observation, which were never played: they are sampled from the current policies, except a
+//! frozen opponent's, whose recorded next actions are used. At a termination nothing is
+//! bootstrapped.
+//!
+//! Opponent pools: in a step where a side was played by a frozen opponent
+//! ([`spac_core::Transitions::frozen`]), that side's rows are stored (GAE runs over every row)
+//! but contribute nothing to its update: not to its policy, value or entropy losses, nor to its
+//! advantage normalisation. A side with no learning row in the rollout is not updated at all
+//! ([`LearnStats::skipped_no_learning_rows`]).
 //!
 //! Replacement: the loser gets copies of the winner's actor, log-std and critic, and fresh
 //! optimizers. PPO is on-policy, so the rollout in progress (collected partly by the replaced
@@ -34,6 +41,8 @@ use crate::inference::FastActor;
 use crate::nets::{Mlp, matrix, to_vec};
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
 use crate::{ModelError, Result};
+use spac_core::FrozenStep;
+use spac_core::transitions::frozen_code_valid;
 
 mod update;
 
@@ -236,12 +245,16 @@ impl PpoLearner {
 
     /// Stores one step sampled with log-probabilities `logp` (`[envs, players]`) and policy
     /// means `mu` (`[envs, players, action_dim]`) — from `act`, or a worker's batch — and
-    /// updates both sides when the rollout is complete.
+    /// updates both sides when the rollout is complete. `frozen` holds the step's
+    /// opponent-pool columns (`None`: every environment is self-play): a frozen side's rows are
+    /// marked as not learning, and its recorded next actions enter the other side's bootstrap
+    /// critic inputs.
     pub(crate) fn store(
         &mut self,
         exp: &Experience<'_>,
         logp: &[f32],
         mu: &[f32],
+        frozen: Option<FrozenStep<'_>>,
     ) -> Result<Option<LearnStats>> {
         let spec = self.spec.clone();
         let input = self.cfg.critic_input;
@@ -269,6 +282,22 @@ impl PpoLearner {
         check_len("experience truncated", exp.truncated.len(), envs)?;
         check_len("log-probabilities", logp.len(), envs * spec.players)?;
         check_len("policy means", mu.len(), envs * ja)?;
+        if let Some(f) = &frozen {
+            check_len("frozen codes", f.frozen.len(), envs)?;
+            check_len("frozen next actions", f.next_actions.len(), envs * ja)?;
+            if let Some(c) = f.frozen.iter().find(|&&c| !frozen_code_valid(c)) {
+                return Err(ModelError::Batch(format!(
+                    "frozen code {c} is not 0, 1 or 2"
+                )));
+            }
+            if f.next_actions.iter().any(|a| !a.is_finite()) {
+                return Err(ModelError::NonFinite {
+                    what: "frozen next actions",
+                });
+            }
+        }
+        // Per environment, the side a frozen opponent played.
+        let frozen_side = |e: usize| frozen.and_then(|f| spac_core::frozen_side(f.frozen[e]));
         if self.rollout.steps == 0 {
             self.rollout.envs = envs;
         } else if self.rollout.envs != envs {
@@ -282,11 +311,29 @@ impl PpoLearner {
         let need: Vec<bool> = (0..envs)
             .map(|e| !exp.terminated[e] && (exp.truncated[e] || last))
             .collect();
-        let joint_next = if input == CriticInput::StateAndActions && need.contains(&true) {
+        let mut joint_next = if input == CriticInput::StateAndActions && need.contains(&true) {
             self.sample_joint(exp.next_obs, &need)?
         } else {
             vec![0.0; envs * ja]
         };
+        if input == CriticInput::StateAndActions
+            && let Some(f) = &frozen
+        {
+            // A frozen opponent's next actions are known: the other side's critic gets them.
+            let ad = spec.action_dim;
+            for e in (0..envs).filter(|&e| need[e]) {
+                if let Some(side) = frozen_side(e) {
+                    let ps = spec.players_of(side.index());
+                    let span = (e * spec.players + ps.start) * ad..(e * spec.players + ps.end) * ad;
+                    for (dst, src) in joint_next[span.clone()]
+                        .iter_mut()
+                        .zip(&f.next_actions[span])
+                    {
+                        *dst = src.clamp(-1.0, 1.0);
+                    }
+                }
+            }
+        }
         let joint: Vec<f32> = exp.actions.iter().map(|a| a.clamp(-1.0, 1.0)).collect();
         let vd = input.v_input_dim(&spec);
         for side in 0..SIDES {
@@ -325,6 +372,8 @@ impl PpoLearner {
                     sr.rewards.push(exp.rewards[e * spec.players + player]);
                     sr.terminated.push(exp.terminated[e]);
                     sr.truncated.push(exp.truncated[e]);
+                    sr.learn
+                        .push(frozen_side(e).is_none_or(|s| s.index() != side));
                 }
             }
         }
@@ -427,7 +476,7 @@ impl SelfPlayLearner for PpoLearner {
                 "record's observations are not those of the last exploring act".into(),
             ));
         }
-        self.store(exp, &p.logp, &p.mu)
+        self.store(exp, &p.logp, &p.mu, None)
     }
 
     fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {

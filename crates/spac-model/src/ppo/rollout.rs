@@ -2,6 +2,9 @@
 //!
 //! Per side, rows are `(environment, player of the side)` pairs, `R = envs * players_per_side`
 //! of them per step, stored step-major (`[T, R, ...]`), the layout [`super::gae`] expects.
+//! Rows of a step where the side was played by a frozen opponent (an opponent pool's game) are
+//! stored like the others, so GAE runs over every row, and marked in [`SideRollout::learn`]: they
+//! take no part in the side's losses nor in its advantage normalisation.
 
 /// One side's columns of the rollout.
 #[derive(Debug, Default, Clone)]
@@ -25,6 +28,8 @@ pub(crate) struct SideRollout {
     pub(crate) terminated: Vec<bool>,
     /// Episode truncated at the step, `[T, R]`.
     pub(crate) truncated: Vec<bool>,
+    /// The side learns from the row (false where a frozen opponent played it), `[T, R]`.
+    pub(crate) learn: Vec<bool>,
 }
 
 impl SideRollout {
@@ -38,6 +43,7 @@ impl SideRollout {
         self.rewards.clear();
         self.terminated.clear();
         self.truncated.clear();
+        self.learn.clear();
     }
 }
 

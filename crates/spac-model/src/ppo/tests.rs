@@ -502,3 +502,233 @@ fn a_learner_that_cannot_learn_does_not_reach_the_bar() {
         "a learner with learning rate 0 made {broken} bounces vs random {random}"
     );
 }
+
+/// A one-environment rollout of `steps` steps of `spec` from seed `seed` (truncated halfway),
+/// with log-probabilities and means; `code` is its frozen code for every step (frozen next
+/// actions drawn too), its rewards are scaled by `reward_scale`.
+fn env_rollout(
+    spec: &spac_env::GameSpec,
+    steps: usize,
+    seed: u64,
+    code: u8,
+    reward_scale: f32,
+) -> spac_core::Transitions {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+    let shape = spac_core::BatchShape {
+        steps: 0,
+        envs: 1,
+        players: spec.players,
+        obs_dim: spec.obs_dim,
+        action_dim: spec.action_dim,
+        extra_dim: spec.extra_state_dim,
+    };
+    let mut b = spac_core::Transitions::with_capacity(shape, steps, true);
+    let (ad, ja) = (spec.action_dim, spec.joint_action_dim());
+    let mut draw = |n: usize, s: f32| -> Vec<f32> {
+        (0..n).map(|_| s * rng.random_range(-1.0..1.0)).collect()
+    };
+    for t in 0..steps {
+        let (obs, next) = (
+            draw(spec.players * spec.obs_dim, 1.0),
+            draw(spec.players * spec.obs_dim, 1.0),
+        );
+        let (extra, next_extra) = (
+            draw(2 * spec.extra_state_dim, 1.0),
+            draw(2 * spec.extra_state_dim, 1.0),
+        );
+        let mu = draw(ja, 0.9);
+        let noise = draw(ja, 0.5);
+        let actions: Vec<f32> = mu.iter().zip(&noise).map(|(m, n)| m + n).collect();
+        let rewards = draw(spec.players, reward_scale);
+        let frozen_next = draw(ja, 1.5);
+        let logp: Vec<f32> = (0..spec.players)
+            .map(|p| {
+                let span = p * ad..(p + 1) * ad;
+                gaussian_log_prob(&actions[span.clone()], &mu[span], &vec![0.0; ad])
+            })
+            .collect();
+        let x = Experience {
+            obs: &obs,
+            extra: &extra,
+            actions: &actions,
+            rewards: &rewards,
+            next_obs: &next,
+            next_extra: &next_extra,
+            terminated: &[false],
+            truncated: &[t == steps / 2],
+        };
+        let f = spac_core::FrozenStep {
+            frozen: &[code],
+            next_actions: &frozen_next,
+        };
+        b.push_frozen(&x, Some((&logp, &mu)), f);
+    }
+    b
+}
+
+/// Every parameter of `side` (actor, log-std, critic) bit for bit, and both optimizers' steps.
+fn side_state(l: &PpoLearner, side: usize) -> (Vec<Vec<u32>>, [u64; 3]) {
+    let s = l.side(side).unwrap();
+    let mut vars = s.actor.vars();
+    vars.push(s.log_std.clone());
+    vars.extend(s.critic.vars());
+    let bits = vars
+        .iter()
+        .map(|v| {
+            to_vec(v.as_tensor())
+                .unwrap()
+                .iter()
+                .map(|x| x.to_bits())
+                .collect()
+        })
+        .collect();
+    (bits, [s.actor_opt.steps(), s.critic_opt.steps(), s.updates])
+}
+
+#[test]
+fn a_side_frozen_in_every_row_is_left_bit_for_bit_unchanged() {
+    for game in [GameKind::Push, GameKind::Soccer] {
+        let spec = game.spec();
+        let parts = [
+            env_rollout(&spec, 8, 1, 2, 1.0),
+            env_rollout(&spec, 8, 2, 2, 1.0),
+        ];
+        let batch = spac_core::Transitions::concat_envs(&[&parts[0], &parts[1]]).unwrap();
+        crate::check_batch(&spec, &batch, Some(8)).unwrap();
+        let cfg = PpoConfig {
+            rollout: 8,
+            minibatch: 8,
+            ..PpoConfig::default()
+        };
+        let mut l = PpoLearner::new(&spec, cfg, 4).unwrap();
+        let before = [side_state(&l, 0), side_state(&l, 1)];
+        let stats = super::trainer::store_rollout(&mut l, &batch)
+            .unwrap()
+            .unwrap();
+        assert_eq!(stats.skipped_no_learning_rows, 1, "{game:?}: {stats:?}");
+        assert_eq!(stats.skipped_nonfinite, 0);
+        assert!(stats.critic_loss.is_finite() && stats.actor_loss.is_finite());
+        assert_eq!(side_state(&l, 1), before[1], "{game:?}: side 1 moved");
+        let after = side_state(&l, 0);
+        assert_ne!(after.0, before[0].0, "{game:?}: side 0 did not learn");
+        assert_eq!(after.1[2], stats.updates, "only side 0's steps are counted");
+        assert!(stats.updates > 0);
+    }
+}
+
+#[test]
+fn a_mixed_rollout_trains_each_side_on_its_learning_rows_only() {
+    let spec = GameKind::Push.spec();
+    let steps = 8;
+    // Environment 1 was played by a frozen side 1 and carries rewards 40 times larger, which
+    // would move side 1's critic and advantages a lot if it leaked into side 1's update;
+    // environment 2 by a frozen side 0.
+    let (e0, e1, e2) = (
+        env_rollout(&spec, steps, 10, 0, 1.0),
+        env_rollout(&spec, steps, 11, 2, 40.0),
+        env_rollout(&spec, steps, 12, 1, 1.0),
+    );
+    let mut e1_selfplay = e1.clone();
+    e1_selfplay.frozen.fill(0);
+    let e2_selfplay = {
+        let mut b = e2.clone();
+        b.frozen.fill(0);
+        b
+    };
+    // Full-batch steps: only the rows' order (rounding) can differ between two runs on the
+    // same learning rows.
+    let cfg = PpoConfig {
+        rollout: steps,
+        minibatch: 1024,
+        epochs: 2,
+        critic_input: CriticInput::State,
+        ..PpoConfig::default()
+    };
+    let run = |parts: &[&spac_core::Transitions]| -> PpoLearner {
+        let batch = spac_core::Transitions::concat_envs(parts).unwrap();
+        let mut l = PpoLearner::new(&spec, cfg.clone(), 4).unwrap();
+        let st = super::trainer::store_rollout(&mut l, &batch)
+            .unwrap()
+            .unwrap();
+        assert_eq!(st.skipped_no_learning_rows, 0);
+        l
+    };
+    let params = |l: &PpoLearner, side: usize| -> Vec<f32> {
+        let s = l.side(side).unwrap();
+        let mut vars = s.actor.vars();
+        vars.push(s.log_std.clone());
+        vars.extend(s.critic.vars());
+        vars.iter()
+            .flat_map(|v| to_vec(v.as_tensor()).unwrap())
+            .collect()
+    };
+    let init = params(&PpoLearner::new(&spec, cfg.clone(), 4).unwrap(), 1);
+    // Relative to how far the update moved the weights.
+    let diff = |a: &[f32], b: &[f32]| -> f32 {
+        let moved = b
+            .iter()
+            .zip(&init)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max);
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+            / moved
+    };
+    let mixed = run(&[&e0, &e1, &e2]);
+    // Side 1 learns from environments 0 and 2: as if environment 1 did not exist.
+    let side1_only = run(&[&e0, &e2_selfplay]);
+    let d = diff(&params(&mixed, 1), &params(&side1_only, 1));
+    assert!(d < 1e-5, "side 1: {d}");
+    // Side 0 learns from environments 0 and 1.
+    let side0_only = run(&[&e0, &e1_selfplay]);
+    let d = diff(&params(&mixed, 0), &params(&side0_only, 0));
+    assert!(d < 1e-5, "side 0: {d}");
+    // The comparison has teeth: with environment 1 as self-play, side 1's update differs.
+    let leaked = run(&[&e0, &e1_selfplay, &e2]);
+    let d = diff(&params(&leaked, 1), &params(&side1_only, 1));
+    assert!(d > 0.05, "{d}");
+    assert_eq!(
+        mixed.side(1).unwrap().updates,
+        side1_only.side(1).unwrap().updates
+    );
+}
+
+#[test]
+fn a_frozen_opponents_next_actions_enter_the_bootstrap_critic_input() {
+    let spec = GameKind::Push.spec(); // one player a side, action 2
+    let cfg = PpoConfig {
+        rollout: 100,
+        critic_input: CriticInput::StateAndActions,
+        ..PpoConfig::default()
+    };
+    // Two environments, one truncated step: environment 1's side 1 is frozen.
+    let (a, b) = (
+        env_rollout(&spec, 1, 5, 0, 1.0),
+        env_rollout(&spec, 1, 6, 2, 1.0),
+    );
+    let batch = spac_core::Transitions::concat_envs(&[&a, &b]).unwrap();
+    assert!(batch.truncated.iter().all(|&t| t));
+    let mut l = PpoLearner::new(&spec, cfg, 1).unwrap();
+    assert!(
+        super::trainer::store_rollout(&mut l, &batch)
+            .unwrap()
+            .is_none()
+    );
+    let r = l.rollout();
+    assert_eq!(r.sides[0].learn, [true, true]);
+    assert_eq!(r.sides[1].learn, [true, false]);
+    let vd = CriticInput::StateAndActions.v_input_dim(&spec);
+    let ad = spec.action_dim;
+    // Side 0's row of environment 1: its critic's other-player action is the frozen one
+    // (clipped to the action box); environment 0's is sampled from side 1's policy.
+    let boot = &r.sides[0].x_boot[vd..2 * vd];
+    let frozen =
+        &batch.frozen_next_actions[spec.joint_action_dim() + ad..2 * spec.joint_action_dim()];
+    let want: Vec<f32> = frozen.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
+    assert_eq!(&boot[vd - ad..], &want[..]);
+    let sampled = &r.sides[0].x_boot[vd - ad..vd];
+    assert_ne!(sampled, &want[..]);
+}

@@ -1,5 +1,6 @@
 //! [`Trainer`] for the PPO family: a batch is one complete rollout; storing it triggers the
-//! update of both sides.
+//! update of both sides. Rows where a side was played by a frozen opponent do not train that
+//! side ([`crate::ppo::learner`]).
 
 use std::path::Path;
 
@@ -76,7 +77,8 @@ impl Trainer for PpoTrainer {
 }
 
 /// Stores every step of `batch` in `ppo`'s rollout (the batch carries what an exploring `act`
-/// would have remembered, in the same layout); the last stored step's update report is returned.
+/// would have remembered, in the same layout, and the opponent-pool columns of games against
+/// frozen opponents); the last stored step's update report is returned.
 pub(crate) fn store_rollout(
     ppo: &mut PpoLearner,
     batch: &Transitions,
@@ -84,7 +86,7 @@ pub(crate) fn store_rollout(
     let mut last = None;
     for t in 0..batch.shape.steps {
         let (logp, mu) = batch.step_policy(t);
-        last = ppo.store(&batch.step(t), logp, mu)?;
+        last = ppo.store(&batch.step(t), logp, mu, batch.step_frozen(t))?;
     }
     Ok(last)
 }

@@ -2,6 +2,11 @@
 //! passes of minibatch steps of the KL-penalty (or clipped) actor loss and the value loss.
 //! Forward passes and gradients are computed by hand on CPU buffers ([`super::super::grads`]),
 //! without a candle graph, and applied with [`crate::adam::Adam::step_values`].
+//!
+//! Rows a frozen opponent played for the side ([`super::super::rollout::SideRollout::learn`])
+//! are in GAE (it runs over every row) but not in the advantage normalisation nor in any
+//! minibatch; a rollout of such rows only leaves the side untouched. With every row learning the
+//! update is the one without opponent pools, draw for draw.
 
 use rand::seq::SliceRandom;
 use spac_env::SIDES;
@@ -15,12 +20,16 @@ use crate::nets::{all_finite, storage, take_values, to_vec, with_values};
 use crate::selfplay::LearnStats;
 
 impl PpoLearner {
-    /// Trains both sides on the full rollout.
+    /// Trains both sides on the full rollout, each on the rows it learns from (a side without
+    /// any is counted in [`LearnStats::skipped_no_learning_rows`]).
     pub(super) fn update(&mut self) -> Result<LearnStats> {
         let mut stats = LearnStats::default();
         let (mut closs, mut aloss) = (0.0f64, 0.0f64);
         for side in 0..SIDES {
-            let (n, c, a, skipped) = self.update_side(side)?;
+            let Some((n, c, a, skipped)) = self.update_side(side)? else {
+                stats.skipped_no_learning_rows += 1;
+                continue;
+            };
             stats.updates += n;
             stats.skipped_nonfinite += skipped;
             closs += c;
@@ -33,10 +42,12 @@ impl PpoLearner {
         Ok(stats)
     }
 
-    /// `epochs` passes of minibatch updates of `side`'s actor and critic; returns the gradient
-    /// steps taken, the summed critic and actor losses, and the minibatch steps skipped for a
-    /// non-finite loss or gradient (nothing applied).
-    fn update_side(&mut self, side: usize) -> Result<(u64, f64, f64, u64)> {
+    /// `epochs` passes of minibatch updates of `side`'s actor and critic over its learning
+    /// rows; returns the gradient steps taken, the summed critic and actor losses, and the
+    /// minibatch steps skipped for a non-finite loss or gradient (nothing applied). `None` when
+    /// the rollout has rows but none `side` learns from (nothing computed or applied, no random
+    /// draw).
+    fn update_side(&mut self, side: usize) -> Result<Option<(u64, f64, f64, u64)>> {
         let PpoLearner {
             spec,
             cfg,
@@ -53,7 +64,13 @@ impl PpoLearner {
         let rows = rollout.envs * spec.players_per_side;
         let n = sr.rewards.len();
         if n == 0 {
-            return Ok((0, 0.0, 0.0, 0));
+            return Ok(Some((0, 0.0, 0.0, 0)));
+        }
+        // The rows the side learns from (`None`: all of them, the case without frozen rows).
+        let learning: Option<Vec<usize>> =
+            (!sr.learn.iter().all(|&l| l)).then(|| (0..n).filter(|&i| sr.learn[i]).collect());
+        if learning.as_ref().is_some_and(|l| l.is_empty()) {
+            return Ok(None);
         }
         let (values, boot) = {
             let cv = s.critic.view();
@@ -79,9 +96,22 @@ impl PpoLearner {
             &mut adv,
             &mut ret,
         )?;
-        normalise(&mut adv);
+        let mut idx: Vec<usize> = match learning {
+            None => {
+                normalise(&mut adv);
+                (0..n).collect()
+            }
+            Some(rows) => {
+                // Normalised over the learning rows only (the others are never read).
+                let mut a: Vec<f32> = rows.iter().map(|&i| adv[i]).collect();
+                normalise(&mut a);
+                for (&i, v) in rows.iter().zip(a) {
+                    adv[i] = v;
+                }
+                rows
+            }
+        };
         let old_log_std = to_vec(s.log_std.as_tensor())?;
-        let mut idx: Vec<usize> = (0..n).collect();
         let (mut steps, mut closs, mut aloss, mut skipped) = (0u64, 0.0f64, 0.0f64, 0u64);
         let (mb, scratch) = (&mut buffers.minibatch, &mut buffers.scratch);
         let loss = ActorLoss {
@@ -127,7 +157,7 @@ impl PpoLearner {
                 s.updates += 1;
             }
         }
-        Ok((steps, closs, aloss, skipped))
+        Ok(Some((steps, closs, aloss, skipped)))
     }
 }
 
