@@ -13,6 +13,7 @@ mod observe;
 mod outside;
 mod outside_py;
 mod plot;
+mod pool;
 mod runs;
 mod trust;
 mod util;

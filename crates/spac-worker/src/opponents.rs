@@ -45,13 +45,16 @@ pub(crate) struct OpponentQueue {
 }
 
 impl OpponentQueue {
-    /// A queue that keeps between `envs` and `2 * envs + 16` assignments in stock.
+    /// A queue that keeps between `4 * envs` and `8 * envs + 16` assignments in stock (at most
+    /// [`MAX_PER_CALL`]): episodes of equal length end in every environment at once, and the
+    /// stock must outlast a refill call to a league busy committing results (tens of ms).
     pub(crate) fn new(envs: usize) -> OpponentQueue {
+        let high_mark = (8 * envs + 16).min(MAX_PER_CALL);
         OpponentQueue {
             items: Mutex::new(VecDeque::new()),
             low: Notify::new(),
-            low_mark: envs.max(1),
-            high_mark: (2 * envs + 16).min(MAX_PER_CALL),
+            low_mark: (4 * envs).clamp(1, high_mark / 2),
+            high_mark,
             closed: AtomicBool::new(false),
         }
     }
