@@ -10,8 +10,12 @@
 //!   is replaced with the winner", over a window of episode results;
 //! - [`tensor_file`]: named f32 tensors in safetensors with strict, hostile-input-safe loading
 //!   and atomic writes; [`snapshot`]: [`PolicySnapshot`], an actor's weights with a content hash;
-//! - [`transitions`]: [`Transitions`], the columnar batch of experience (the wire layout), and
-//!   [`Experience`], one step of it borrowed.
+//! - [`transitions`]: [`Transitions`], the columnar batch of experience (the wire layout, with
+//!   the rows played against frozen opponents tagged), and [`Experience`], one step of it
+//!   borrowed;
+//! - [`pool`]: opponent-pool configuration ([`pool::PoolConfig`]) and one episode's opponent
+//!   ([`pool::Assignment`]), shared by the learner that registers a pool, the league that
+//!   samples it and the worker that plays it.
 
 pub mod pool;
 pub mod replacement;

@@ -9,7 +9,8 @@
 //! - [`v1`]: generated code (`v1::learner_client::LearnerClient`, `v1::league_server::LeagueServer`, ...);
 //! - [`columns`]: `TransitionBatch` to and from [`spac_core::Transitions`] (`From` / `TryFrom`,
 //!   validating): raw little-endian f32 `bytes` columns, the done flags;
-//! - [`convert`]: sides, snapshots and match results to and from their messages.
+//! - [`convert`]: sides, snapshots and match results to and from their messages;
+//! - [`pool`]: opponent pools and assignments to and from their messages.
 
 pub mod columns;
 pub mod convert;
