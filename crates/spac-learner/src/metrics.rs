@@ -38,6 +38,14 @@ pub(crate) fn describe() {
         "Gradient steps, both sides together"
     );
     describe_counter!(
+        "spac_learner_updates_skipped_no_learning_rows_total",
+        "Side updates skipped: every row was played against a frozen copy of the side (opponent pools)"
+    );
+    describe_counter!(
+        "spac_learner_frozen_rows_total",
+        "Transitions ingested that were played against a frozen opponent (opponent pools)"
+    );
+    describe_counter!(
         "spac_learner_replacements_total",
         "League replacements applied (loser's weights replaced by the winner's)"
     );
@@ -110,6 +118,14 @@ pub(crate) fn export(s: &Shared) {
         .absolute(v.load(Relaxed));
     }
     counter("spac_learner_updates_total", c.updates.load(Relaxed));
+    counter(
+        "spac_learner_updates_skipped_no_learning_rows_total",
+        c.updates_skipped_no_learning_rows.load(Relaxed),
+    );
+    counter(
+        "spac_learner_frozen_rows_total",
+        c.frozen_rows.load(Relaxed),
+    );
     counter(
         "spac_learner_updates_skipped_nonfinite_total",
         c.updates_skipped_nonfinite.load(Relaxed),

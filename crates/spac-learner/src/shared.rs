@@ -18,6 +18,11 @@ pub struct Counters {
     pub updates: AtomicU64,
     /// Updates skipped because a loss or gradient was not finite (weights untouched).
     pub updates_skipped_nonfinite: AtomicU64,
+    /// Side updates skipped because the side had no row to learn from (every sampled or
+    /// rolled-out row was played against a frozen copy of it: opponent pools).
+    pub updates_skipped_no_learning_rows: AtomicU64,
+    /// Transitions ingested that were played against a frozen opponent (opponent pools).
+    pub frozen_rows: AtomicU64,
     /// Batches ingested.
     pub accepted: AtomicU64,
     /// Batches seen before (retries), acknowledged without ingesting.

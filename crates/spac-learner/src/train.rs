@@ -321,8 +321,18 @@ impl TrainLoop {
         let c = &self.shared.counters;
         c.accepted.fetch_add(1, Relaxed);
         c.env_steps.store(self.env_steps(), Relaxed);
+        if b.has_frozen() {
+            let frozen = b
+                .frozen
+                .iter()
+                .filter(|&&f| f != spac_core::FROZEN_NONE)
+                .count();
+            c.frozen_rows.fetch_add(frozen as u64, Relaxed);
+        }
         if let Some(s) = stats {
             c.updates.fetch_add(s.updates, Relaxed);
+            c.updates_skipped_no_learning_rows
+                .fetch_add(s.skipped_no_learning_rows, Relaxed);
             if s.skipped_nonfinite > 0 {
                 c.updates_skipped_nonfinite
                     .fetch_add(s.skipped_nonfinite, Relaxed);
