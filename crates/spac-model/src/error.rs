@@ -76,6 +76,36 @@ pub enum ModelError {
 /// Result alias of the learning core.
 pub type Result<T, E = ModelError> = std::result::Result<T, E>;
 
+/// Checks one step's opponent-pool columns for `envs` environments of `joint_action` action
+/// values each: lengths, codes (0, 1 or 2) and finite next actions.
+pub(crate) fn check_frozen(
+    f: &spac_core::FrozenStep<'_>,
+    envs: usize,
+    joint_action: usize,
+) -> Result<()> {
+    check_len("frozen codes", f.frozen.len(), envs)?;
+    check_len(
+        "frozen next actions",
+        f.next_actions.len(),
+        envs * joint_action,
+    )?;
+    if let Some(c) = f
+        .frozen
+        .iter()
+        .find(|&&c| !spac_core::transitions::frozen_code_valid(c))
+    {
+        return Err(ModelError::Batch(format!(
+            "frozen code {c} is not 0, 1 or 2"
+        )));
+    }
+    if f.next_actions.iter().any(|a| !a.is_finite()) {
+        return Err(ModelError::NonFinite {
+            what: "frozen next actions",
+        });
+    }
+    Ok(())
+}
+
 pub(crate) fn check_len(what: &'static str, got: usize, expected: usize) -> Result<()> {
     if got == expected {
         Ok(())

@@ -13,8 +13,6 @@ use crate::inference::FastActor;
 use crate::nstep::NStep;
 use crate::replay::{Frozen, ReplayBuffer, Transition};
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
-use crate::{ModelError, error::check_len};
-use spac_core::transitions::frozen_code_valid;
 use spac_core::{FrozenStep, PolicyVersion, Side, frozen_side};
 
 /// Self-play (SPAC-)DDPG with replay and exploration.
@@ -86,13 +84,7 @@ impl DdpgLearner {
         let envs = exp.terminated.len();
         let (od, ed, ad, np) = crate::collector::widths(spec);
         if let Some(f) = &frozen {
-            check_len("frozen codes", f.frozen.len(), envs)?;
-            check_len("frozen next actions", f.next_actions.len(), envs * ad)?;
-            if let Some(c) = f.frozen.iter().find(|&&c| !frozen_code_valid(c)) {
-                return Err(ModelError::Batch(format!(
-                    "frozen code {c} is not 0, 1 or 2"
-                )));
-            }
+            crate::error::check_frozen(f, envs, ad)?;
         }
         for i in 0..envs {
             let ended = exp.terminated[i] || exp.truncated[i];

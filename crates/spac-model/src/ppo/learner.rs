@@ -42,7 +42,6 @@ use crate::nets::{Mlp, matrix, to_vec};
 use crate::selfplay::{Experience, LearnStats, SelfPlayLearner};
 use crate::{ModelError, Result};
 use spac_core::FrozenStep;
-use spac_core::transitions::frozen_code_valid;
 
 mod update;
 
@@ -283,18 +282,7 @@ impl PpoLearner {
         check_len("log-probabilities", logp.len(), envs * spec.players)?;
         check_len("policy means", mu.len(), envs * ja)?;
         if let Some(f) = &frozen {
-            check_len("frozen codes", f.frozen.len(), envs)?;
-            check_len("frozen next actions", f.next_actions.len(), envs * ja)?;
-            if let Some(c) = f.frozen.iter().find(|&&c| !frozen_code_valid(c)) {
-                return Err(ModelError::Batch(format!(
-                    "frozen code {c} is not 0, 1 or 2"
-                )));
-            }
-            if f.next_actions.iter().any(|a| !a.is_finite()) {
-                return Err(ModelError::NonFinite {
-                    what: "frozen next actions",
-                });
-            }
+            crate::error::check_frozen(f, envs, ja)?;
         }
         // Per environment, the side a frozen opponent played.
         let frozen_side = |e: usize| frozen.and_then(|f| spac_core::frozen_side(f.frozen[e]));
