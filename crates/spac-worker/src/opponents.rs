@@ -113,17 +113,9 @@ pub(crate) async fn supply(
                 tokio::time::timeout(std::time::Duration::from_secs(1), queue.low.notified()).await;
             continue;
         }
-        let c = match &mut client {
-            Some(c) => c,
-            None => match spac_rpc::connect(&addr, &net).await {
-                Ok(ch) => client
-                    .insert(LeagueClient::new(ch).max_decoding_message_size(net.max_message_bytes)),
-                Err(e) => {
-                    tracing::debug!(%addr, error = %e, "league unreachable; retrying");
-                    backoff.wait().await;
-                    continue;
-                }
-            },
+        let Some(c) = crate::results::connected(&mut client, &addr, &net).await else {
+            backoff.wait().await;
+            continue;
         };
         let count = queue.high_mark.saturating_sub(have).max(1);
         let mut req = tonic::Request::new(v1::AssignOpponentsRequest {

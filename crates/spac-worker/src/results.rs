@@ -134,6 +134,28 @@ fn request(
     }
 }
 
+/// The league client in `client`, connecting it first if needed; `None` (logged) when the
+/// league at `addr` cannot be reached now (the caller backs off and tries again).
+pub(crate) async fn connected<'a>(
+    client: &'a mut Option<LeagueClient<Channel>>,
+    addr: &str,
+    net: &NetConfig,
+) -> Option<&'a mut LeagueClient<Channel>> {
+    if client.is_none() {
+        match spac_rpc::connect(addr, net).await {
+            Ok(ch) => {
+                *client =
+                    Some(LeagueClient::new(ch).max_decoding_message_size(net.max_message_bytes));
+            }
+            Err(e) => {
+                tracing::debug!(%addr, error = %e, "league unreachable; retrying");
+                return None;
+            }
+        }
+    }
+    client.as_mut()
+}
+
 /// Results sent in one `ReportResults` call at most (what has queued up meanwhile).
 const MAX_PER_CALL: usize = 256;
 
@@ -185,16 +207,9 @@ pub(crate) async fn report_results(
                 None => break,
             }
         }
-        let c = match &mut client {
-            Some(c) => c,
-            None => match spac_rpc::connect(&addr, &net).await {
-                Ok(ch) => client.insert(LeagueClient::new(ch)),
-                Err(e) => {
-                    tracing::debug!(%addr, error = %e, "league unreachable; retrying");
-                    backoff.wait().await;
-                    continue;
-                }
-            },
+        let Some(c) = connected(&mut client, &addr, &net).await else {
+            backoff.wait().await;
+            continue;
         };
         let mut req = tonic::Request::new(v1::ReportResultsRequest {
             results: pending.iter().map(|p| p.msg.clone()).collect(),

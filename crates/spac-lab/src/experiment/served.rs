@@ -127,7 +127,13 @@ impl Experiment {
         drop(rt);
         drop(league_rt);
 
-        let results = LeagueFile::open(&db)?.results(&run.run_id)?;
+        // Self-play episodes only: with an opponent pool (`[learner.pool]`), games against a
+        // frozen opponent say nothing about which current side leads, and the local loop has none.
+        let results: Vec<RecordedResult> = LeagueFile::open(&db)?
+            .results(&run.run_id)?
+            .into_iter()
+            .filter(|r| r.opponent.is_none())
+            .collect();
         let stamp = |ms: i64| {
             let i = played.timeline.partition_point(|&(t, _)| t <= ms);
             i.checked_sub(1).map_or(0, |i| played.timeline[i].1)
