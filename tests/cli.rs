@@ -211,6 +211,10 @@ fn bench_model_prints_machine_readable_lines() {
     assert!(updates[0].contains("batch=8 us_per_update="), "{s}");
     assert!(updates.iter().all(|l| l.contains(" pair_us=")), "{s}");
     assert!(
+        updates.iter().all(|l| l.contains(" pair_frozen_us=")),
+        "{s}"
+    );
+    assert!(
         s.lines().any(|l| l.starts_with("bench model actor_b1_us=")),
         "{s}"
     );

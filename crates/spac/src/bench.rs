@@ -108,8 +108,12 @@ pub struct UpdateTiming {
     /// Median microseconds of updating both sides, each from its own minibatch.
     pub two_sides_us: f64,
     /// Median µs of [`spac_model::Ddpg::update_pair`]: both sides from one minibatch (what
-    /// training runs).
+    /// training runs while no replay entry was played against a frozen opponent).
     pub pair_us: f64,
+    /// Median µs of `update_pair` on the same entries with a third of them played by a frozen
+    /// side 1 and a third by a frozen side 0 (an opponent pool's games): each side then samples
+    /// its own minibatch from the entries it learns from.
+    pub pair_frozen_us: f64,
     /// 10th / 90th percentile of one side's update.
     pub p10_p90: (f64, f64),
 }
@@ -133,6 +137,21 @@ pub fn model_updates(batch: usize, updates: usize, warmup: usize) -> anyhow::Res
             next_extra: &[],
             terminated: false,
         })?;
+    }
+    // The same entries, a third of them against a frozen side 1, a third against a frozen side 0.
+    let mut pooled = ReplayBuffer::new(&spec, 8192)?;
+    let next = v(4);
+    for i in 0..8192 {
+        let frozen = [
+            None,
+            Some(spac_core::Side::Zero),
+            Some(spac_core::Side::One),
+        ][i % 3]
+            .map(|side| spac_model::replay::Frozen {
+                side,
+                next_actions: &next,
+            });
+        pooled.push_entry(&replay.get(i), 1, frozen)?;
     }
     let cfg = DdpgConfig {
         batch_size: batch,
@@ -161,12 +180,19 @@ pub fn model_updates(batch: usize, updates: usize, warmup: usize) -> anyhow::Res
         d.update_pair(&replay)?;
         pair.push(t.elapsed().as_secs_f64() * 1e6);
     }
+    let mut pair_frozen = Vec::with_capacity(updates / 2);
+    for _ in 0..updates / 2 {
+        let t = Instant::now();
+        d.update_pair(&pooled)?;
+        pair_frozen.push(t.elapsed().as_secs_f64() * 1e6);
+    }
     let (m, p10, p90) = percentiles(one);
     Ok(UpdateTiming {
         batch,
         one_side_us: m,
         two_sides_us: percentiles(two).0,
         pair_us: percentiles(pair).0,
+        pair_frozen_us: percentiles(pair_frozen).0,
         p10_p90: (p10, p90),
     })
 }

@@ -135,8 +135,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     anyhow::ensure!(b > 0, "--batch must be at least 1");
                     let t = crate::bench::model_updates(b, updates, (updates / 10).max(1))?;
                     println!(
-                        "bench model algo=spac-ddpg batch={} us_per_update={:.1} us_p10={:.1} us_p90={:.1} two_sides_us={:.1} pair_us={:.1}",
-                        t.batch, t.one_side_us, t.p10_p90.0, t.p10_p90.1, t.two_sides_us, t.pair_us
+                        "bench model algo=spac-ddpg batch={} us_per_update={:.1} us_p10={:.1} us_p90={:.1} two_sides_us={:.1} pair_us={:.1} pair_frozen_us={:.1}",
+                        t.batch,
+                        t.one_side_us,
+                        t.p10_p90.0,
+                        t.p10_p90.1,
+                        t.two_sides_us,
+                        t.pair_us,
+                        t.pair_frozen_us
                     );
                 }
                 for b in [32usize, 256, 1024] {
