@@ -25,28 +25,6 @@ const CHI2_001: [f64; 12] = [
     10.83, 13.82, 16.27, 18.47, 20.52, 22.46, 24.32, 26.12, 27.88, 29.59, 31.26, 32.91,
 ];
 
-fn register_req(
-    run: &str,
-    window: u32,
-    margin: f64,
-    pool: Option<v1::OpponentPool>,
-) -> v1::RegisterRunRequest {
-    v1::RegisterRunRequest {
-        run_id: run.into(),
-        game: "pong".into(),
-        algo: "spac".into(),
-        rule: Some(v1::ReplacementRule {
-            window,
-            margin,
-            enabled: true,
-            min_workers: 1,
-        }),
-        bounds: None,
-        accept_unannounced_versions: true,
-        pool,
-    }
-}
-
 async fn register_pool(
     c: &mut LeagueClient<Channel>,
     run: &str,
@@ -54,7 +32,7 @@ async fn register_pool(
     margin: f64,
     pool: v1::OpponentPool,
 ) {
-    c.register_run(register_req(run, window, margin, Some(pool)))
+    c.register_run(common::register_request(run, window, margin, Some(pool)))
         .await
         .unwrap();
 }
@@ -739,13 +717,13 @@ async fn bad_input_is_refused_with_a_clear_code_and_records_nothing() {
         (window_pool(3, 0.5, &[], 0.3), "anchor"),
     ] {
         let e = c
-            .register_run(register_req("new", 10, 1.0, Some(pool.clone())))
+            .register_run(common::register_request("new", 10, 1.0, Some(pool.clone())))
             .await
             .unwrap_err();
         assert_eq!(e.code(), Code::InvalidArgument, "{pool:?}: {e}");
         assert!(e.message().contains(field), "{field}: {e}");
         let e = c
-            .register_run(register_req("plain", 10, 1.0, Some(pool)))
+            .register_run(common::register_request("plain", 10, 1.0, Some(pool)))
             .await
             .unwrap_err();
         assert_eq!(e.code(), Code::InvalidArgument);
@@ -854,7 +832,8 @@ async fn bad_input_is_refused_with_a_clear_code_and_records_nothing() {
 
     // With version checks, the learning side's version must be announced; a scripted or
     // snapshot opponent's need not be.
-    let mut strict = register_req("strict", 10, 1.0, Some(window_pool(2, 0.5, &[], 0.0)));
+    let mut strict =
+        common::register_request("strict", 10, 1.0, Some(window_pool(2, 0.5, &[], 0.0)));
     strict.accept_unannounced_versions = false;
     c.register_run(strict).await.unwrap();
     publish_all(&mut c, "strict", &[1], &[2]).await;

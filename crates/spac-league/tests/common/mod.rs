@@ -57,13 +57,14 @@ pub async fn connect(addr: &str) -> LeagueClient<Channel> {
     LeagueClient::new(spac_rpc::connect(addr, &Default::default()).await.unwrap())
 }
 
-pub async fn register(
-    c: &mut LeagueClient<Channel>,
+/// The RegisterRun request of the tests' pong runs (`pool`: the run's opponent pool, if any).
+pub fn register_request(
     run: &str,
     window: u32,
     margin: f64,
-) -> v1::RegisterRunResponse {
-    c.register_run(v1::RegisterRunRequest {
+    pool: Option<v1::OpponentPool>,
+) -> v1::RegisterRunRequest {
+    v1::RegisterRunRequest {
         run_id: run.into(),
         game: "pong".into(),
         algo: "spac".into(),
@@ -76,11 +77,20 @@ pub async fn register(
         bounds: None,
         // The tests' results name versions at will; `checks.rs` tests the announced ones.
         accept_unannounced_versions: true,
-        pool: None,
-    })
-    .await
-    .unwrap()
-    .into_inner()
+        pool,
+    }
+}
+
+pub async fn register(
+    c: &mut LeagueClient<Channel>,
+    run: &str,
+    window: u32,
+    margin: f64,
+) -> v1::RegisterRunResponse {
+    c.register_run(register_request(run, window, margin, None))
+        .await
+        .unwrap()
+        .into_inner()
 }
 
 pub fn result(run: &str, id: u64, r0: f64, r1: f64, versions: [u64; 2]) -> v1::ReportResultRequest {
