@@ -76,56 +76,40 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
         side_label(s.leader),
         s.leader_margin
     );
-    match (&s.fitted_champion, &s.champion) {
-        (Some(f), _) => {
-            let provisional = if f.games < s.champion_min_games {
-                format!(
-                    "; provisional: no snapshot has {} games yet",
-                    s.champion_min_games
-                )
-            } else {
-                String::new()
-            };
+    match &s.fitted_champion {
+        Some(f) => {
             let _ = writeln!(
                 out,
-                "champion: side {} v{} rating {:.0} ± {:.0} (lower bound {:.0}, {} games{provisional}) (hash {})",
+                "champion: side {} v{} rating {:.0} ± {:.0} ({} games) (hash {})",
                 side_label(f.side),
                 f.version,
                 f.rating,
                 f.sd,
-                f.lower,
                 f.games,
                 short(&f.content_hash)
             );
         }
-        (None, Some(c)) => {
-            let _ = writeln!(
-                out,
-                "champion: side {} v{} elo {:.1} (hash {}; no stored snapshot has games yet)",
-                side_label(c.side),
-                c.version,
-                c.elo,
-                short(&c.content_hash)
-            );
-        }
-        (None, None) => out.push_str("champion: none yet\n"),
+        None => out.push_str(
+            "champion: none yet (no snapshot has beaten the random player in its rating games)\n",
+        ),
     }
+    format_gate(&mut out, s);
     if !s.snapshot_ratings.is_empty() {
         let _ = writeln!(
             out,
-            "\nstored snapshots, rated over all games (Bradley-Terry, ± 1 sd; the champion has \
-             the best lower bound among those with {} games):",
-            s.champion_min_games
+            "\nstored snapshots, rated over all games (Bradley-Terry fit, ± 1 sd; the random \
+             player is in the fit, not listed):"
         );
         let _ = writeln!(
             out,
             "{:>4} {:>6} {:>7} {:>5} {:>7} {:>7} {:>6} {:>6} {:>6}  hash",
             "side", "ver", "rating", "sd", "lower", "games", "wins", "draws", "losses"
         );
+        let champion = s.fitted_champion.as_ref().map(|c| c.version);
         for r in s.snapshot_ratings.iter().take(TOP_RATINGS) {
             let _ = writeln!(
                 out,
-                "{:>4} {:>6} {:>7.0} {:>5.0} {:>7.0} {:>7} {:>6} {:>6} {:>6}  {}",
+                "{:>4} {:>6} {:>7.0} {:>5.0} {:>7.0} {:>7} {:>6} {:>6} {:>6}  {}{}",
                 side_label(r.side),
                 r.version,
                 r.rating,
@@ -135,43 +119,17 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
                 r.wins,
                 r.draws,
                 r.losses,
-                short(&r.content_hash)
+                short(&r.content_hash),
+                if Some(r.version) == champion {
+                    "  champion"
+                } else {
+                    ""
+                }
             );
         }
         if s.snapshot_ratings.len() > TOP_RATINGS {
             let _ = writeln!(out, "  ... {} more", s.snapshot_ratings.len() - TOP_RATINGS);
         }
-        out.push_str("\nevery version, incremental Elo:\n");
-    }
-    let _ = writeln!(
-        out,
-        "\n{:>4} {:>4} {:>8} {:>8} {:>6} {:>6} {:>6} {:>6}  hash",
-        "side", "ver", "elo", "games", "wins", "draws", "losses", ""
-    );
-    for r in s.ratings.iter().take(TOP_RATINGS) {
-        let _ = writeln!(
-            out,
-            "{:>4} {:>4} {:>8.1} {:>8} {:>6} {:>6} {:>6} {:>6}  {}",
-            side_label(r.side),
-            r.version,
-            r.elo,
-            r.games,
-            r.wins,
-            r.draws,
-            r.losses,
-            "",
-            short(&r.content_hash)
-        );
-    }
-    let total = (s.total_ratings as usize).max(s.ratings.len());
-    if total > TOP_RATINGS {
-        let _ = writeln!(out, "  ... {} more", total - TOP_RATINGS);
-    }
-    if s.ratings.iter().any(|r| r.content_hash.is_empty()) {
-        out.push_str(
-            "hash `-`: a version whose weights were not stored (the league keeps only some of \
-             the published versions); the champion is the best-rated version that has them\n",
-        );
     }
     if s.refused_reports > 0 {
         let _ = writeln!(
@@ -241,6 +199,43 @@ pub fn describe_pool(p: &v1::OpponentPool) -> String {
         format!("; anchors {} ({})", p.anchors.join(", "), p.anchor_ratio)
     };
     format!("{selection}{anchors}; decay {}", p.decay)
+}
+
+/// The gate's latest decisions and the challenger being judged.
+fn format_gate(out: &mut String, s: &v1::StandingsResponse) {
+    if s.gate.is_empty() && s.challenger == 0 {
+        return;
+    }
+    let _ = writeln!(
+        out,
+        "gate: {} rating games; a challenger must beat the champion (random before the first) \
+         significantly to replace it{}",
+        s.rating_games,
+        if s.challenger > 0 {
+            format!("; judging v{} now", s.challenger)
+        } else {
+            String::new()
+        }
+    );
+    for d in s.gate.iter().rev().take(5) {
+        let against = if d.incumbent == 0 {
+            "random".to_string()
+        } else {
+            format!("v{}", d.incumbent)
+        };
+        let _ = writeln!(
+            out,
+            "  #{} v{} (side {}, {} env steps) vs {against}: {:.1} of {} points, z {:+.2}: {}",
+            d.sequence,
+            d.version,
+            side_label(d.side),
+            d.env_steps,
+            d.points,
+            d.games,
+            d.z,
+            if d.promoted { "promoted" } else { "rejected" }
+        );
+    }
 }
 
 /// The pool's win-rate table (when the run has one) under its configuration.
@@ -519,10 +514,6 @@ mod tests {
             ..Default::default()
         };
         let text = format_standings(&s);
-        assert!(
-            text.contains("hash `-`: a version whose weights were not stored"),
-            "{text}"
-        );
         assert!(text.contains("winner's newest stored snapshot"), "{text}");
         // The hash is named with its own version, not left to look like v26's.
         assert!(

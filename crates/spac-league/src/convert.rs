@@ -8,7 +8,8 @@ use spac_proto::v1;
 
 use crate::LeagueError;
 use crate::domain::{
-    Crosstable, NewRun, PolicyQuery, PoolRate, Published, Rating, RatingsAck, Registered,
+    Crosstable, GateDecision, NewRun, PolicyQuery, PoolRate, Published, Rating, RatingClaim,
+    RatingGame, RatingGamesAck, RatingsAck, Registered,
     ReplacementEvent, ReplacementRule, ReportAck, ResultBounds, RunInfo, SnapshotRating, Standings,
     StandingsQuery, StoredSnapshot, WorkerRefusals,
 };
@@ -128,6 +129,76 @@ impl From<RatingsAck> for v1::ReportRatingsResponse {
             duplicate: a.duplicate,
             a: Some(a.a.into()),
             b: Some(a.b.into()),
+            games_seen_before: a.seen_before,
+        }
+    }
+}
+
+/// A reported rating game, checked (its seat a side, its returns finite).
+pub(crate) fn rating_game(g: &v1::RatingGame) -> Result<RatingGame, LeagueError> {
+    if g.version_a == 0 || g.version_a == g.version_b {
+        return Err(LeagueError::InvalidArgument(format!(
+            "a rating game needs a snapshot (version_a > 0) against another player, got {} \
+             against {}",
+            g.version_a, g.version_b
+        )));
+    }
+    Ok(RatingGame {
+        a: g.version_a,
+        b: g.version_b,
+        seed: g.seed,
+        a_seat: spac_proto::side_from_wire(g.a_seat)?,
+        returns: [g.return_a, g.return_b],
+    })
+}
+
+impl From<RatingGame> for v1::RatingGame {
+    fn from(g: RatingGame) -> Self {
+        v1::RatingGame {
+            version_a: g.a,
+            version_b: g.b,
+            seed: g.seed,
+            a_seat: spac_proto::side_to_wire(g.a_seat) as i32,
+            return_a: g.returns[0],
+            return_b: g.returns[1],
+        }
+    }
+}
+
+impl From<RatingClaim> for v1::ClaimRatingGamesResponse {
+    fn from(c: RatingClaim) -> Self {
+        v1::ClaimRatingGamesResponse {
+            games: c.games.into_iter().map(Into::into).collect(),
+            lease_ms: c.lease_ms,
+            retry_after_ms: c.retry_after_ms,
+        }
+    }
+}
+
+impl From<RatingGamesAck> for v1::ReportRatingGamesResponse {
+    fn from(a: RatingGamesAck) -> Self {
+        v1::ReportRatingGamesResponse {
+            recorded: a.recorded,
+            duplicates: a.duplicates,
+            refused: a.refused,
+            champion: a.champion.map(Into::into),
+        }
+    }
+}
+
+impl From<GateDecision> for v1::GateDecision {
+    fn from(d: GateDecision) -> Self {
+        v1::GateDecision {
+            version: d.version,
+            side: spac_proto::side_to_wire(d.side) as i32,
+            incumbent: d.incumbent,
+            promoted: d.promoted,
+            games: d.games,
+            points: d.points,
+            z: d.z,
+            sequence: d.sequence,
+            unix_ms: d.unix_ms,
+            env_steps: d.env_steps,
         }
     }
 }
@@ -215,7 +286,10 @@ impl From<Standings> for v1::StandingsResponse {
             stored_snapshots: s.stored_snapshots,
             snapshot_ratings: s.snapshot_ratings.into_iter().map(Into::into).collect(),
             fitted_champion: s.fitted_champion.map(Into::into),
-            champion_min_games: s.champion_min_games,
+            champion_min_games: 0,
+            gate: s.gate.into_iter().map(Into::into).collect(),
+            challenger: s.challenger,
+            rating_games: s.rating_games,
             pool: Some(spac_proto::pool::pool_to_wire(&s.pool)),
             pool_rates: s.pool_rates.into_iter().map(Into::into).collect(),
         }

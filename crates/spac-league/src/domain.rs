@@ -200,6 +200,8 @@ pub(crate) struct RatingsReport {
     pub(crate) versions: [u64; 2],
     /// A's score per game, in order: each exactly 0, 0.5 or 1.
     pub(crate) scores_a: Vec<f32>,
+    /// Each game's seed (empty, or one per score).
+    pub(crate) seeds: Vec<u64>,
 }
 
 /// What the league answers a `ReportRatings`.
@@ -211,6 +213,8 @@ pub(crate) struct RatingsAck {
     pub(crate) a: Rating,
     /// Version B's rating after the report.
     pub(crate) b: Rating,
+    /// Games of the report rated before (by seed), not counted again.
+    pub(crate) seen_before: u32,
 }
 
 /// A checked snapshot to store.
@@ -269,7 +273,7 @@ pub(crate) enum PolicyQuery {
     Version(u64),
     /// The newest of a side.
     LatestOf(Side),
-    /// The best-rated stored one.
+    /// The champion (the gate's last promotion).
     Champion,
 }
 
@@ -303,15 +307,18 @@ pub(crate) struct Standings {
     pub(crate) leader: Side,
     /// By how much (mean return, absolute).
     pub(crate) leader_margin: f64,
-    /// The champion: the fitted champion's version (its Elo row when it has one), or, while no
-    /// stored snapshot has games, the best Elo-rated stored version (or any version).
+    /// The champion (the gate's last promotion), with `elo` its fitted rating.
     pub(crate) champion: Option<Rating>,
-    /// The fitted champion, if any stored snapshot has games.
+    /// The champion's fitted rating.
     pub(crate) fitted_champion: Option<SnapshotRating>,
     /// Every stored snapshot with games, fitted, best lower bound first.
     pub(crate) snapshot_ratings: Vec<SnapshotRating>,
-    /// Games a snapshot needs to be the champion.
-    pub(crate) champion_min_games: u64,
+    /// The gate's latest decisions, oldest first.
+    pub(crate) gate: Vec<GateDecision>,
+    /// The challenger being judged (0: none).
+    pub(crate) challenger: u64,
+    /// Rating games recorded (with seeds).
+    pub(crate) rating_games: u64,
     /// The page of ratings, best first.
     pub(crate) ratings: Vec<Rating>,
     /// The latest replacements, in order.
@@ -383,4 +390,68 @@ pub(crate) struct RunInfo {
     pub(crate) replacements: u64,
     /// Its opponent pool.
     pub(crate) pool: PoolConfig,
+}
+
+/// A rating game the league hands out (claims) or a rater reports back (with returns).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct RatingGame {
+    /// The challenger's version.
+    pub(crate) a: u64,
+    /// Its opponent's version (0: the random player).
+    pub(crate) b: u64,
+    /// The episode's reset seed.
+    pub(crate) seed: u64,
+    /// The seat A plays.
+    pub(crate) a_seat: Side,
+    /// Reports: A's and B's returns.
+    pub(crate) returns: [f64; 2],
+}
+
+/// Games handed to a rater.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct RatingClaim {
+    /// The games.
+    pub(crate) games: Vec<RatingGame>,
+    /// How long they are reserved for the rater (ms).
+    pub(crate) lease_ms: u32,
+    /// With no games: when to ask again (ms).
+    pub(crate) retry_after_ms: u32,
+}
+
+/// What the league answers a report of rating games.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct RatingGamesAck {
+    /// Recorded now.
+    pub(crate) recorded: u32,
+    /// Recorded before (repeats).
+    pub(crate) duplicates: u32,
+    /// Refused (not handed out, or outside the bounds).
+    pub(crate) refused: u32,
+    /// The champion after the report.
+    pub(crate) champion: Option<SnapshotRating>,
+}
+
+/// One decision of the gate.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct GateDecision {
+    /// The challenger.
+    pub(crate) version: u64,
+    /// Its side.
+    pub(crate) side: Side,
+    /// Whom it had to beat (0: the random player).
+    pub(crate) incumbent: u64,
+    /// Promoted (else rejected).
+    pub(crate) promoted: bool,
+    /// Games against the incumbent.
+    pub(crate) games: u64,
+    /// Points in them.
+    pub(crate) points: f64,
+    /// The test statistic.
+    pub(crate) z: f64,
+    /// Order of decisions in the run (1, 2, ...).
+    pub(crate) sequence: u64,
+    /// When.
+    pub(crate) unix_ms: i64,
+    /// The challenger's learner env steps at publication.
+    pub(crate) env_steps: u64,
 }

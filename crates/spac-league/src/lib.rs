@@ -37,6 +37,8 @@
 //! - [`pool`]: opponent pools (window, PFSP, anchors): the sampling rule and who does what
 //!   (the store keeps each run's pool and win-rate tables and answers `AssignOpponents`);
 //! - [`skill`]: ratings with uncertainty, a Bradley-Terry fit over every game at once;
+//! - [`gate`]: the one champion of a run: a challenger is promoted only after beating the
+//!   champion over rating games that workers play for the league (`ClaimRatingGames`);
 //! - `domain`: the league's records, plain types: what the store applies (a run's
 //!   registration, a report, a snapshot) and what it answers (standings, ratings, replacement
 //!   events, stored snapshots, runs);
@@ -59,6 +61,7 @@ pub mod client;
 mod convert;
 mod domain;
 pub mod file;
+pub mod gate;
 mod ingest;
 mod metrics;
 pub mod pool;
@@ -76,6 +79,7 @@ use spac_rpc::{NetConfig, ServingStatus};
 use tokio::net::TcpListener;
 
 pub use file::{LeagueFile, RecordedResult};
+pub use gate::GateConfig;
 pub use service::LeagueService;
 
 /// Methods that need the admin token when tokens are configured; the others accept the worker
@@ -104,8 +108,10 @@ pub struct LeagueConfig {
     pub max_snapshot_bytes: usize,
     /// What the league keeps as runs grow.
     pub retention: Retention,
-    /// How stored snapshots are rated and the champion chosen.
+    /// How stored snapshots are rated.
     pub ratings: RatingModel,
+    /// When a challenger becomes the champion ([`gate`]).
+    pub gate: GateConfig,
 }
 
 /// The rating model of stored snapshots ([`skill`]): a Bradley-Terry fit over every game, with
@@ -116,17 +122,11 @@ pub struct RatingModel {
     /// Standard deviation of the Gaussian prior on every snapshot's strength, Elo points
     /// (smaller: ratings shrink harder towards the mean until games say otherwise).
     pub prior_sd: f64,
-    /// Games a snapshot needs before it can be the champion (the best lower 95% bound among
-    /// those that have them; until one has, the best lower bound among all rated snapshots).
-    pub champion_min_games: u64,
 }
 
 impl Default for RatingModel {
     fn default() -> Self {
-        RatingModel {
-            prior_sd: 400.0,
-            champion_min_games: 30,
-        }
+        RatingModel { prior_sd: 400.0 }
     }
 }
 
@@ -175,6 +175,7 @@ impl Default for LeagueConfig {
             max_snapshot_bytes: 8 << 20,
             retention: Retention::default(),
             ratings: RatingModel::default(),
+            gate: GateConfig::default(),
         }
     }
 }

@@ -56,6 +56,18 @@ pub(crate) fn describe() {
          snapshot, scripted, random)"
     );
     describe_counter!(
+        "spac_league_rating_games_total",
+        "Rating games recorded for the gate (each game once), per run"
+    );
+    describe_counter!(
+        "spac_league_rating_games_refused_total",
+        "Rating games refused (not handed out by this league, or impossible returns), per run"
+    );
+    describe_counter!(
+        "spac_league_gate_decisions_total",
+        "Challengers judged by the gate, per run and outcome (promoted, rejected)"
+    );
+    describe_counter!(
         "spac_league_errors_total",
         "Requests answered with an error, by gRPC code"
     );
@@ -138,6 +150,26 @@ pub(crate) fn assigned(run_id: &str, kind: &'static str, n: u64) {
     metrics::counter!("spac_league_assignments_total", "run" => run_id.to_string(),
         "kind" => kind)
     .increment(n);
+}
+
+/// `n` rating games recorded.
+pub(crate) fn rating_games(run_id: &str, n: u32) {
+    metrics::counter!("spac_league_rating_games_total", "run" => run_id.to_string())
+        .increment(u64::from(n));
+}
+
+/// `n` rating games refused.
+pub(crate) fn rating_games_refused(run_id: &str, n: u32) {
+    metrics::counter!("spac_league_rating_games_refused_total", "run" => run_id.to_string())
+        .increment(u64::from(n));
+}
+
+/// A challenger judged.
+pub(crate) fn gate_decision(run_id: &str, promoted: bool) {
+    let outcome = if promoted { "promoted" } else { "rejected" };
+    metrics::counter!("spac_league_gate_decisions_total", "run" => run_id.to_string(),
+        "outcome" => outcome)
+    .increment(1);
 }
 
 /// One group commit of `reports` reports.

@@ -120,12 +120,20 @@ fn ratings_report(m: v1::ReportRatingsRequest) -> Result<RatingsReport, LeagueEr
             "scores_a[{i}] is {s}; a score is 1 (win), 0.5 (draw) or 0 (loss)"
         )));
     }
+    if !m.seeds.is_empty() && m.seeds.len() != m.scores_a.len() {
+        return Err(LeagueError::InvalidArgument(format!(
+            "seeds has {} entries for {} scores: give none, or one per game",
+            m.seeds.len(),
+            m.scores_a.len()
+        )));
+    }
     Ok(RatingsReport {
         run_id: m.run_id,
         evaluator_id: m.evaluator_id,
         report_id: m.report_id,
         versions: [m.version_a, m.version_b],
         scores_a: m.scores_a,
+        seeds: m.seeds,
     })
 }
 
@@ -151,8 +159,9 @@ impl LeagueService {
                 cfg.ratings.prior_sd
             )));
         }
+        cfg.gate.validate().map_err(LeagueError::InvalidArgument)?;
         let (events, _) = broadcast::channel(BROADCAST_CAPACITY);
-        let store = Store::open(
+        let mut store = Store::open(
             &cfg.db,
             cfg.elo_k,
             cfg.draw_margin,
@@ -160,6 +169,7 @@ impl LeagueService {
             cfg.ratings.clone(),
             events.clone(),
         )?;
+        store.set_gate(cfg.gate.clone());
         let (closing, _) = watch::channel(false);
         let (writable, _) = watch::channel(true);
         let store = Arc::new(Mutex::new(store));
@@ -462,6 +472,35 @@ impl League for LeagueService {
         let report = ratings_report(request.into_inner())?;
         let ack = self
             .with_store_write(move |s| s.report_ratings(report))
+            .await?;
+        Ok(Response::new(ack.into()))
+    }
+
+    async fn claim_rating_games(
+        &self,
+        request: Request<v1::ClaimRatingGamesRequest>,
+    ) -> Result<Response<v1::ClaimRatingGamesResponse>, Status> {
+        let m = request.into_inner();
+        check_id("rater_id", &m.rater_id)?;
+        let claim = self
+            .with_store(move |s| s.claim_rating_games(&m.run_id, m.max_games))
+            .await?;
+        Ok(Response::new(claim.into()))
+    }
+
+    async fn report_rating_games(
+        &self,
+        request: Request<v1::ReportRatingGamesRequest>,
+    ) -> Result<Response<v1::ReportRatingGamesResponse>, Status> {
+        let m = request.into_inner();
+        check_id("rater_id", &m.rater_id)?;
+        let games = m
+            .games
+            .iter()
+            .map(crate::convert::rating_game)
+            .collect::<Result<Vec<_>, LeagueError>>()?;
+        let ack = self
+            .with_store_write(move |s| s.report_rating_games(&m.run_id, &m.rater_id, &games))
             .await?;
         Ok(Response::new(ack.into()))
     }

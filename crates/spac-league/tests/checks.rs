@@ -443,10 +443,8 @@ async fn snapshots_and_results_stay_bounded_and_counts_survive() {
         .into_inner();
     assert_eq!(stored.total_ratings, 2);
     assert!(stored.ratings.iter().all(|r| !r.content_hash.is_empty()));
-    assert_eq!(
-        stored.champion.as_ref().map(|c| c.version),
-        Some(st.ratings[0].version)
-    );
+    // Self-play results rate versions, but only the gate's rating games crown a champion.
+    assert_eq!(stored.champion, None);
     server.stop().await;
     let conn = rusqlite::Connection::open(&db).unwrap();
     let rows: i64 = conn

@@ -164,9 +164,10 @@ async fn standings_ratings_and_policies() {
         "{}",
         best.elo
     );
-    assert_eq!(s.champion.as_ref(), Some(best));
+    // Self-play rates versions; only the gate's rating games crown a champion.
+    assert_eq!(s.champion, None);
     let text = client::format_standings(&s);
-    assert!(text.contains("champion: side 0 v0"), "{text}");
+    assert!(text.contains("champion: none yet"), "{text}");
 
     use v1::get_policy_request::Which;
     let get = |which| v1::GetPolicyRequest {
@@ -192,12 +193,8 @@ async fn standings_ratings_and_policies() {
         .unwrap()
         .into_inner();
     assert_eq!(p.version, 0);
-    let p = c
-        .get_policy(get(Which::Champion(true)))
-        .await
-        .unwrap()
-        .into_inner();
-    assert_eq!(p.version, 0);
+    let err = c.get_policy(get(Which::Champion(true))).await.unwrap_err();
+    assert_eq!(err.code(), tonic::Code::NotFound);
     let err = c.get_policy(get(Which::Version(9))).await.unwrap_err();
     assert_eq!(err.code(), Code::NotFound);
     let again = publish(&mut c, snapshot("r", Side::One, 1, 0.2))
@@ -382,7 +379,7 @@ async fn a_replacement_names_the_version_its_hash_belongs_to() {
 }
 
 #[tokio::test]
-async fn standings_come_in_pages_with_totals_and_the_champion_over_all_of_them() {
+async fn standings_come_in_pages_with_totals() {
     let dir = tempfile::tempdir().unwrap();
     let server = start(&dir.path().join("league.db")).await;
     let mut c = connect(&server.addr).await;
@@ -412,13 +409,11 @@ async fn standings_come_in_pages_with_totals_and_the_champion_over_all_of_them()
     // The last 20 replacements, in order.
     let seqs: Vec<u64> = s.history.iter().map(|e| e.sequence).collect();
     assert_eq!(seqs, (31..=50).collect::<Vec<_>>());
-    // The champion is the best stored version over every rating, wherever it ranks.
-    let champ = s.champion.clone().unwrap();
-    assert!(!champ.content_hash.is_empty(), "{champ:?}");
+    // No rating games were played: no champion, however the self-play ratings rank.
+    assert_eq!(s.champion, None);
     let stored = c.standings(page(1000, 0, true)).await.unwrap().into_inner();
     assert_eq!(stored.total_ratings, 10);
     assert!(stored.ratings.iter().all(|r| !r.content_hash.is_empty()));
-    assert_eq!(stored.ratings[0], champ);
     // Paging visits every rating once, best first.
     let mut seen = Vec::new();
     let mut offset = 0;

@@ -20,6 +20,7 @@ fn ratings(run: &str, id: u64, a: u64, b: u64, scores: &[f32]) -> v1::ReportRati
         version_a: a,
         version_b: b,
         scores_a: scores.to_vec(),
+        seeds: Vec::new(),
     }
 }
 
@@ -211,7 +212,8 @@ async fn a_lopsided_tournament_is_no_episode_and_replaces_nobody() {
     assert_eq!(record(v2), (1001, 1000, 0, 1));
     assert_eq!(record(v1_), (1001, 1, 0, 1000));
     assert!(v2.elo > v1_.elo + 400.0, "{v2:?} {v1_:?}");
-    assert_eq!(after.champion.as_ref().map(|c| c.version), Some(2));
+    // A tournament rates; it does not crown (only the gate does).
+    assert_eq!(after.champion, None);
 
     // The window holds self-play only: the second self-play episode completes it, and the
     // replacement it triggers is side 0's (as self-play says), at episode 2.
@@ -275,7 +277,7 @@ async fn an_old_unrated_snapshot_does_not_take_the_losers_seed() {
 /// champion. Self-play results of unstored versions count for the snapshot they descend from.
 /// A restarted league rates the same.
 #[tokio::test]
-async fn snapshots_are_rated_with_uncertainty_and_the_champion_is_the_best_lower_bound() {
+async fn snapshots_are_rated_with_uncertainty() {
     use rand::{Rng, SeedableRng};
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("league.db");
@@ -309,7 +311,6 @@ async fn snapshots_are_rated_with_uncertainty_and_the_champion_is_the_best_lower
     rate(&mut c, ratings("r", id, 6, 5, &[1.0; 4])).await;
 
     let s = standings(&mut c, "r").await;
-    assert_eq!(s.champion_min_games, 30);
     let by_version = |v: u64| {
         s.snapshot_ratings
             .iter()
@@ -329,27 +330,14 @@ async fn snapshots_are_rated_with_uncertainty_and_the_champion_is_the_best_lower
     let lucky = by_version(6);
     assert_eq!((lucky.games, lucky.wins), (4, 4));
     assert!(lucky.sd > 2.0 * by_version(5).sd, "{lucky:?}");
-    let champ = s.fitted_champion.clone().unwrap();
-    assert_eq!(champ.version, 5, "{champ:?}");
-    assert_eq!(s.champion.as_ref().unwrap().version, 5);
     assert!(
         s.snapshot_ratings
             .windows(2)
             .all(|w| w[0].lower >= w[1].lower),
         "best lower bound first"
     );
-    let text = spac_league::client::format_standings(&s);
-    assert!(text.contains("champion: side 1 v5 rating"), "{text}");
-    // GetPolicy(champion) hands out the same snapshot.
-    let got = c
-        .get_policy(v1::GetPolicyRequest {
-            run_id: "r".into(),
-            which: Some(v1::get_policy_request::Which::Champion(true)),
-        })
-        .await
-        .unwrap()
-        .into_inner();
-    assert_eq!(got.version, 5);
+    // Ratings are not the champion rule: without the gate's games there is none.
+    assert_eq!(s.fitted_champion, None);
 
     // Self-play: versions 8 (side 0, after the stored v6) and 7 (side 1, after the stored v5)
     // are unstored; their games count for v6 and v5.

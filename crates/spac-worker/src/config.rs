@@ -57,6 +57,9 @@ pub struct WorkerConfig {
     pub flush_ms: u64,
     /// Finished-episode results held for the league; when full the oldest is dropped.
     pub max_queued_results: usize,
+    /// Play the rating games the league's gate asks for (with a league): on by default, as
+    /// the champion is chosen from them. Several workers share the games (each is leased).
+    pub rate: bool,
     /// Network settings (message sizes, windows, keepalive, deadlines).
     pub net: NetConfig,
 }
@@ -81,6 +84,7 @@ impl Default for WorkerConfig {
             on_policy_wait_ms: 5_000,
             flush_ms: 2_000,
             max_queued_results: 1024,
+            rate: true,
             net: NetConfig::default(),
         }
     }

@@ -19,6 +19,9 @@
 //! - the **policy task**: `WatchPolicies`, every snapshot verified before the thread sees it;
 //! - the **league task** (optional): `ReportResults` of finished episodes, never blocking the
 //!   games (a full queue drops its oldest result);
+//! - the **rater** (with a league, `rate`): plays the rating games the league's gate claims
+//!   for it (challenger against champion, earlier champions and random) on the blocking pool
+//!   and reports their returns; none of their steps reach the learner;
 //! - the **opponent supply** (with a league): `AssignOpponents` ahead of time, so that each
 //!   episode starts with the opponent the run's pool drew (a frozen snapshot, the scripted
 //!   player, random actions, or self-play), snapshot weights fetched and verified beforehand.
@@ -34,6 +37,7 @@
 //! - `policies` — the policy watch;
 //! - `results` — the drop-oldest result queue and the league task;
 //! - `opponents` — the assignment queue and its supply task;
+//! - `rater` — rating games for the league's gate;
 //! - `session` — the process's session id and first sequence number (the dedup keys);
 //! - `metrics` — [`WorkerStats`] copied into Prometheus at each scrape, episode summaries.
 
@@ -45,6 +49,7 @@ pub mod health;
 mod metrics;
 mod opponents;
 mod policies;
+mod rater;
 mod results;
 mod session;
 pub mod stats;
@@ -210,12 +215,27 @@ pub async fn run_with_stats(
         _ => None,
     };
 
+    // Rating games for the league's gate, beside the training loop.
+    let rater = match &cfg.league {
+        Some(addr) if cfg.rate => Some(tokio::spawn(rater::rate(
+            addr.clone(),
+            cfg.net.clone(),
+            cfg.run_id.clone(),
+            worker_id.clone(),
+            cfg.game,
+            stats.clone(),
+        ))),
+        _ => None,
+    };
     let transport = Transport::new(client, batch_rx, stop.clone(), stats.clone(), &cfg);
     let sent = transport.run(shutdown.as_mut()).await;
     // The transport (and with it the batch receiver) is gone: a blocked thread wakes up.
     stop.store(true, Ordering::Relaxed);
     watch.abort();
     if let Some(t) = supply {
+        t.abort();
+    }
+    if let Some(t) = rater {
         t.abort();
     }
     if let (Some(task), Some(q)) = (league, &queue) {

@@ -59,6 +59,14 @@ pub(crate) fn describe() {
             "spac_worker_assignments_skipped_total",
             "Assigned opponents that could not be played (snapshot not fetched or not verified)",
         ),
+        (
+            "spac_worker_rating_games_total",
+            "Rating games played for the league's gate and recorded by it",
+        ),
+        (
+            "spac_worker_rating_games_refused_total",
+            "Rating games the league refused or did not take (handed out again)",
+        ),
     ] {
         describe_counter!(name, help);
     }
@@ -107,6 +115,11 @@ pub(crate) fn export(s: &WorkerStats, run_id: &str) {
         (
             "spac_worker_assignments_skipped_total",
             &s.assignments_skipped,
+        ),
+        ("spac_worker_rating_games_total", &s.rating_games),
+        (
+            "spac_worker_rating_games_refused_total",
+            &s.rating_games_refused,
         ),
     ] {
         metrics::counter!(name, &[run()]).absolute(get(c));

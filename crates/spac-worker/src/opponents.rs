@@ -154,7 +154,7 @@ pub(crate) async fn supply(
             let snapshot = match a.opponent {
                 Opponent::Snapshot(v) => {
                     let frozen = a.learning_side.opponent();
-                    match snapshot(c, &net, &run_id, v, frozen, &mut cache).await {
+                    match snapshot(c, &net, &run_id, v, Some(frozen), &mut cache).await {
                         Ok(s) => Some(s),
                         Err(why) => {
                             tracing::warn!(version = v, %why, "assigned snapshot not playable; skipped");
@@ -177,13 +177,14 @@ pub(crate) async fn supply(
     }
 }
 
-/// The verified weights of stored snapshot `version`, which must be the `frozen` side's.
-async fn snapshot(
+/// The verified weights of stored snapshot `version`, which must be the `frozen` side's (any
+/// side's for `None`).
+pub(crate) async fn snapshot(
     c: &mut LeagueClient<Channel>,
     net: &NetConfig,
     run_id: &str,
     version: u64,
-    frozen: Side,
+    frozen: Option<Side>,
     cache: &mut HashMap<u64, Arc<PolicySnapshot>>,
 ) -> Result<Arc<PolicySnapshot>, String> {
     if let Some(s) = cache.get(&version) {
@@ -200,7 +201,9 @@ async fn snapshot(
         .map_err(|s| format!("GetPolicy: {}", s.message()))?
         .into_inner();
     let (side, snap) = spac_proto::snapshot_from_wire(&m).map_err(|e| e.to_string())?;
-    if side != frozen {
+    if let Some(frozen) = frozen
+        && side != frozen
+    {
         return Err(format!(
             "snapshot v{version} was published for {side}, the frozen seat is {frozen}'s"
         ));

@@ -35,6 +35,10 @@ pub struct WorkerStats {
     pub unassigned_episodes: AtomicU64,
     /// Assignments the worker could not play (a snapshot it could not fetch or verify).
     pub assignments_skipped: AtomicU64,
+    /// Rating games played for the league's gate and recorded by it.
+    pub rating_games: AtomicU64,
+    /// Rating games the league refused or did not take (handed out again later).
+    pub rating_games_refused: AtomicU64,
     /// Policy version each side is acting with.
     pub versions: [AtomicU64; 2],
     /// 1 while a transition stream to the learner is open, else 0.
@@ -72,6 +76,8 @@ impl WorkerStats {
             frozen_episodes: get(&self.frozen_episodes),
             unassigned_episodes: get(&self.unassigned_episodes),
             assignments_skipped: get(&self.assignments_skipped),
+            rating_games: get(&self.rating_games),
+            rating_games_refused: get(&self.rating_games_refused),
             versions: [get(&self.versions[0]), get(&self.versions[1])],
         }
     }
@@ -112,6 +118,10 @@ pub struct WorkerReport {
     pub unassigned_episodes: u64,
     /// See [`WorkerStats::assignments_skipped`].
     pub assignments_skipped: u64,
+    /// See [`WorkerStats::rating_games`].
+    pub rating_games: u64,
+    /// See [`WorkerStats::rating_games_refused`].
+    pub rating_games_refused: u64,
     /// Policy versions of side 0 and 1 at the end.
     pub versions: [u64; 2],
 }

@@ -36,6 +36,8 @@ struct PairGames {
     a: usize,
     b: usize,
     scores_a: Vec<f32>,
+    /// Each game's reset seed: the league counts a (pair, seed) game once, whoever reports it.
+    seeds: Vec<u64>,
 }
 
 /// `tournament-<host>-<pid>`: who reports a tournament's games to the league.
@@ -52,23 +54,24 @@ fn evaluator_id() -> String {
 /// Reports every pair's games with ReportRatings (in chunks of at most
 /// [`spac_league::service::MAX_RATED_GAMES`]); report ids are this invocation's unix ms times
 /// 10^6 plus a counter, so a retry is recognised and another invocation does not collide.
-/// Returns (evaluator id, games, reports).
+/// Returns (evaluator id, games, reports, games the league had rated before by their seeds).
 async fn report_pairs(
     c: &mut v1::league_client::LeagueClient<spac_rpc::Channel>,
     run: &str,
     entrants: &[Entrant],
     pairs: &[PairGames],
     net: &NetConfig,
-) -> anyhow::Result<(String, usize, u64)> {
+) -> anyhow::Result<(String, usize, u64, u64)> {
     let evaluator = evaluator_id();
     let ms = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_millis() as u64)
         .unwrap_or(0);
     let base = ms.saturating_mul(1_000_000);
-    let (mut games, mut reports) = (0, 0u64);
+    let (mut games, mut reports, mut seen) = (0, 0u64, 0u64);
     for p in pairs {
-        for chunk in p.scores_a.chunks(spac_league::service::MAX_RATED_GAMES) {
+        let max = spac_league::service::MAX_RATED_GAMES;
+        for (chunk, seeds) in p.scores_a.chunks(max).zip(p.seeds.chunks(max)) {
             anyhow::ensure!(reports < 1_000_000, "too many reports for one tournament");
             let msg = v1::ReportRatingsRequest {
                 run_id: run.to_string(),
@@ -77,6 +80,7 @@ async fn report_pairs(
                 version_a: entrants[p.a].version,
                 version_b: entrants[p.b].version,
                 scores_a: chunk.to_vec(),
+                seeds: seeds.to_vec(),
             };
             let mut backoff = spac_rpc::Backoff::default();
             let mut attempt = 0;
@@ -84,7 +88,10 @@ async fn report_pairs(
                 let mut req = tonic::Request::new(msg.clone());
                 req.set_timeout(net.call_timeout());
                 match c.report_ratings(req).await {
-                    Ok(_) => break,
+                    Ok(r) => {
+                        seen += u64::from(r.into_inner().games_seen_before);
+                        break;
+                    }
                     // The report is idempotent: retrying a lost call or answer is safe.
                     Err(s)
                         if attempt < 3
@@ -111,7 +118,7 @@ async fn report_pairs(
             reports += 1;
         }
     }
-    Ok((evaluator, games, reports))
+    Ok((evaluator, games, reports, seen))
 }
 
 /// Fetches the entrants, plays every pair (on this thread, outside the runtime), reports the
@@ -199,8 +206,14 @@ fn tournament(
         for j in i + 1..entrants.len() {
             let mut a = spac_model::inference::FastActor::from_snapshot(&entrants[i].snap)?;
             let mut b = spac_model::inference::FastActor::from_snapshot(&entrants[j].snap)?;
-            let pair_seed = spac_env::derive_seed(seed, i as u64, j as u64);
+            // By versions, not places: the same --seed replays the same games of a pair, which
+            // the league then recognises and does not count again.
+            let pair_seed =
+                spac_env::derive_seed(seed, entrants[i].version, entrants[j].version);
             let m = spac_env::head_to_head(&mut *g, &mut a, &mut b, episodes, pair_seed)?;
+            let seeds = (0..episodes as u64)
+                .map(|e| spac_env::derive_seed(pair_seed, 0x5eed, e))
+                .collect();
             let mut scores_a = Vec::with_capacity(episodes);
             for (ra, rb) in m.a_returns.iter().zip(&m.b_returns) {
                 let score = if ra > rb {
@@ -227,6 +240,7 @@ fn tournament(
                 a: i,
                 b: j,
                 scores_a,
+                seeds,
             });
         }
     }
@@ -234,8 +248,8 @@ fn tournament(
     let reported = if dry_run {
         None
     } else {
-        let (evaluator, games, reports, now) = rt.block_on(async {
-            let (evaluator, games, reports) =
+        let (report, now) = rt.block_on(async {
+            let (evaluator, games, reports, seen) =
                 report_pairs(&mut c, run, &entrants, &pairs, &net).await?;
             let all_stored = v1::StandingsRequest {
                 run_id: run.to_string(),
@@ -244,7 +258,7 @@ fn tournament(
                 ..Default::default()
             };
             let now = spac_league::client::standings_page(addr, all_stored, &net).await?;
-            anyhow::Ok((evaluator, games, reports, now))
+            anyhow::Ok(((evaluator, games, reports, seen), now))
         })?;
         for e in &mut entrants {
             e.league_now = now
@@ -254,7 +268,7 @@ fn tournament(
                 .map(|r| r.elo);
         }
         fitted_after = Some(now);
-        Some((evaluator, games, reports))
+        Some(report)
     };
     entrants.sort_by(|a, b| b.elo.total_cmp(&a.elo));
     println!(
@@ -266,10 +280,18 @@ fn tournament(
     let after = reported.is_some();
     match reported {
         None => println!("dry run: nothing reported to the league"),
-        Some((evaluator, games, reports)) => println!(
-            "reported {games} games in {reports} reports to the league as {evaluator}; \
-             league elo: before and after the report"
-        ),
+        Some((evaluator, games, reports, seen)) => {
+            println!(
+                "reported {games} games in {reports} reports to the league as {evaluator}; \
+                 league elo: before and after the report"
+            );
+            if seen > 0 {
+                println!(
+                    "{seen} of them had been rated before (same versions and seed) and were not \
+                     counted again: a rerun needs another --seed to add evidence"
+                );
+            }
+        }
     }
     let mut head = format!(
         "{:>4} {:>7} {:>5} {:>11}",
@@ -319,8 +341,9 @@ fn tournament(
         }
         if let Some(c) = &now.fitted_champion {
             println!(
-                "champion: side {} v{} rating {:.0} ± {:.0} (lower bound {:.0}, {} games)",
-                c.side, c.version, c.rating, c.sd, c.lower, c.games
+                "champion (the gate's, unchanged by a tournament): side {} v{} rating {:.0} ± \
+                 {:.0} ({} games)",
+                c.side, c.version, c.rating, c.sd, c.games
             );
         }
     }

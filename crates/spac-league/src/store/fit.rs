@@ -12,9 +12,11 @@
 //! only when both its versions are credited to a stored snapshot: games of versions whose
 //! snapshot has since been pruned (their weights are gone), or that descend from no stored
 //! snapshot (published before the side's first stored one), are left out. The
-//! [`crate::skill`] fit over those games rates each stored snapshot with a standard deviation;
-//! the champion is the best lower 95% bound among the snapshots with at least
-//! `champion_min_games` games.
+//! [`crate::skill`] fit over those games rates each stored snapshot with a standard deviation.
+//! Rating games (`rating_games`: the gate's games and seeded tournament games) name stored
+//! snapshots exactly; those against the random player (version 0) enter the fit with random
+//! as one more player, which ties every challenger's games to a common anchor (random itself
+//! is not listed). The champion is not chosen here but by the gate (`store::gate`).
 
 use std::collections::{BTreeMap, HashMap};
 
@@ -25,6 +27,10 @@ use super::{Store, side_of};
 use crate::LeagueError;
 use crate::domain::{Crosstable, Pairing, SnapshotRating};
 use crate::skill::{self, PairGames};
+
+/// The random player's place in [`VersionGames`] (no version is negative but the folded
+/// scripted and random pool opponents, -2 and -3, which are not rated).
+const RANDOM: i64 = -1;
 
 /// Games between two versions: `(side-tagged version a, version b, games, points of a, wins
 /// of a, draws, wins of b)`.
@@ -83,7 +89,12 @@ impl Store {
         }
         let player: HashMap<i64, usize> =
             stored.iter().enumerate().map(|(i, s)| (s.1, i)).collect();
+        // The random player, one more player of the fit (never listed).
+        let random = stored.len();
         let credited = |side: Side, v: i64| -> Option<usize> {
+            if v == RANDOM {
+                return Some(random);
+            }
             let list = &published[side.index()];
             let at = list.partition_point(|&p| p <= v);
             let base = *list.get(at.checked_sub(1)?)?;
@@ -91,7 +102,7 @@ impl Store {
         };
         // Ordered, so that the fit sums in the same order every time (bit-identical answers).
         let mut pairs: BTreeMap<(usize, usize), PairGames> = BTreeMap::new();
-        let mut records = vec![[0u64; 3]; stored.len()];
+        let mut records = vec![[0u64; 3]; stored.len() + 1];
         for ((sa, va), (sb, vb), games, points, wins_a, draws, wins_b) in
             self.version_games(run_id, &side_of_version)?
         {
@@ -122,9 +133,10 @@ impl Store {
             records[b][2] += wins_a;
         }
         let pairs: Vec<PairGames> = pairs.into_values().collect();
-        let fitted = skill::fit(stored.len(), &pairs, self.ratings.prior_sd);
+        let fitted = skill::fit(stored.len() + 1, &pairs, self.ratings.prior_sd);
         let pairings = pairs
             .iter()
+            .filter(|p| p.b != random && p.a != random)
             .map(|p| Pairing {
                 a: stored[p.a].1 as u64,
                 b: stored[p.b].1 as u64,
@@ -157,23 +169,6 @@ impl Store {
             snapshots: out,
             pairs: pairings,
         })
-    }
-
-    /// The champion: the best lower bound among the rated snapshots with at least
-    /// `champion_min_games` games, or among all rated snapshots until one has them.
-    pub(crate) fn champion(&self, run_id: &str) -> Result<Option<SnapshotRating>, LeagueError> {
-        let rated = self.snapshot_ratings(run_id)?;
-        Ok(self.champion_among(&rated))
-    }
-
-    /// The champion rule over `rated` (best lower bound first).
-    pub(crate) fn champion_among(&self, rated: &[SnapshotRating]) -> Option<SnapshotRating> {
-        let min = self.ratings.champion_min_games;
-        rated
-            .iter()
-            .find(|r| r.games >= min)
-            .or_else(|| rated.first())
-            .cloned()
     }
 
     /// Every game of the run between two versions, grouped by version pair.
@@ -210,6 +205,43 @@ impl Store {
             for row in stmt.query_map(params![run_id], self_play)? {
                 out.push(row?);
             }
+        }
+        // Games played for rating (the gate's, seeded tournaments'), each recorded once.
+        let mut stmt = self.conn.prepare_cached(
+            "SELECT version_a, version_b, COUNT(*), SUM(score_a), SUM(score_a > 0.75),
+                    SUM(score_a >= 0.25 AND score_a <= 0.75), SUM(score_a < 0.25)
+             FROM rating_games WHERE run_id = ?1 GROUP BY version_a, version_b",
+        )?;
+        for row in stmt.query_map(params![run_id], |r| {
+            Ok((
+                r.get::<_, i64>(0)?,
+                r.get::<_, i64>(1)?,
+                r.get::<_, i64>(2)?,
+                r.get::<_, f64>(3)?,
+                [r.get::<_, i64>(4)?, r.get::<_, i64>(5)?, r.get::<_, i64>(6)?],
+            ))
+        })? {
+            let (va, vb, games, points, [w, d, l]) = row?;
+            // Version 0 in a rating game is the random player.
+            let player = |v: i64| {
+                if v == 0 {
+                    Some((Side::Zero, RANDOM))
+                } else {
+                    side_of_version.get(&v).map(|&s| (s, v))
+                }
+            };
+            let (Some(a), Some(b)) = (player(va), player(vb)) else {
+                continue;
+            };
+            out.push((
+                a,
+                b,
+                games as f64,
+                points,
+                w as u64,
+                d as u64,
+                l as u64,
+            ));
         }
         // Games outside self-play: fractional points, so wins and draws are whole games only
         // when the points say so (a game of 1 point is a win, ½ a draw).

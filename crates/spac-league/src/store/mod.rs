@@ -65,7 +65,19 @@
 //!                                                   player's side as version -2 or -3 */
 //! pool_rates(run_id, learning_side, kind, version, points REAL, weight REAL, games,
 //!            PK(run_id, learning_side, kind, version))  /* the pools' win-rate tables */
+//! rating_games(run_id, version_a, version_b /* 0: the random player */, seed,
+//!              score_a REAL, a_seat, return_a REAL, return_b REAL, rater, unix_ms,
+//!              PK(run_id, version_a, version_b, seed))  /* games played for rating: the
+//!                                      gate's and seeded tournament games, each once */
+//! gate_decisions(run_id, sequence, version, side, incumbent /* 0: random */, promoted,
+//!                games, points REAL, z REAL, env_steps, unix_ms, PK(run_id, sequence))
+//!                /* the champion is the last promoted row */
 //! ```
+//!
+//! The gate (`gate`): the run's champion is the last promoted row of `gate_decisions`; a
+//! rating game's outcome and the decision it completes are written in one transaction, so a
+//! restarted league has the same champion and resumes judging the same challenger (its games
+//! so far are in `rating_games`; unreported claims are simply handed out again).
 //!
 //! # Layout
 //! - this file: [`Store`] (the connection and every run's in-memory state), opening the
@@ -87,6 +99,7 @@
 //! converts them to and from wire messages.
 
 mod fit;
+mod gate;
 mod pool;
 mod query;
 mod ratings;
@@ -134,6 +147,10 @@ pub(crate) struct Store {
     events: broadcast::Sender<ReplacementEvent>,
     /// Per run: the assignment generator and the cached stored snapshots (`pool`).
     assigners: HashMap<String, pool::Assigner>,
+    /// The gate's settings.
+    gate: crate::GateConfig,
+    /// Per run: the challenger being judged and the games leased to raters (`gate`).
+    gates: HashMap<String, gate::Judging>,
 }
 
 fn now_ms() -> i64 {
@@ -221,7 +238,14 @@ impl Store {
             published_table,
             events,
             assigners: HashMap::new(),
+            gate: crate::GateConfig::default(),
+            gates: HashMap::new(),
         }
+    }
+
+    /// Sets the gate's settings (checked by the caller).
+    pub(crate) fn set_gate(&mut self, gate: crate::GateConfig) {
+        self.gate = gate;
     }
 
     /// Opens the database at `path` read-only (it may be served meanwhile: WAL readers see

@@ -161,34 +161,27 @@ impl Store {
             self.rating_rows.get(run_id).copied().unwrap_or(0) as i64
         };
         let snapshot_ratings = self.snapshot_ratings(run_id)?;
-        let fitted_champion = self.champion_among(&snapshot_ratings);
-        // The champion over every rating, not only this page's.
-        let best = self
-            .conn
-            .prepare_cached(STORED_RATING_QUERY)?
-            .query_map(params![run_id, 1, 1, 0], rating_row)?
-            .next()
-            .transpose()?;
-        let champion = match (&fitted_champion, best) {
-            (Some(f), _) => Some(
-                rating(&self.conn, run_id, f.side, f.version as i64)?.unwrap_or_else(|| Rating {
-                    side: f.side,
-                    version: f.version,
-                    elo: f.rating,
-                    games: f.games,
-                    wins: f.wins,
-                    draws: f.draws,
-                    losses: f.losses,
-                    content_hash: f.content_hash.clone(),
-                }),
+        // One champion: the gate's last promotion, shown with its fitted rating.
+        let fitted_champion = self.champion(run_id)?;
+        let champion = match &fitted_champion {
+            Some(f) => Some(
+                rating(&self.conn, run_id, f.side, f.version as i64)?
+                    .map(|r| Rating {
+                        elo: f.rating,
+                        ..r
+                    })
+                    .unwrap_or_else(|| Rating {
+                        side: f.side,
+                        version: f.version,
+                        elo: f.rating,
+                        games: f.games,
+                        wins: f.wins,
+                        draws: f.draws,
+                        losses: f.losses,
+                        content_hash: f.content_hash.clone(),
+                    }),
             ),
-            (None, Some(b)) => Some(b),
-            (None, None) => self
-                .conn
-                .prepare_cached(RATING_QUERY)?
-                .query_map(params![run_id, 0, 1, 0], rating_row)?
-                .next()
-                .transpose()?,
+            None => None,
         };
         let total_replacements: i64 = self.conn.query_row(
             "SELECT COUNT(*) FROM replacements WHERE run_id = ?1",
@@ -224,7 +217,9 @@ impl Store {
             champion,
             fitted_champion,
             snapshot_ratings,
-            champion_min_games: self.ratings.champion_min_games,
+            gate: self.gate_decisions(run_id)?,
+            challenger: self.current_challenger(run_id),
+            rating_games: self.rating_game_count(run_id)?,
             ratings,
             history,
             side_wins,
@@ -260,27 +255,14 @@ impl Store {
                 format!("{side}"),
             ),
             PolicyQuery::Champion => {
-                let fitted = self.champion(run_id)?.map(|c| c.version as i64);
-                let best: Option<i64> = match fitted {
-                    Some(v) => Some(v),
-                    None => self
-                        .conn
-                        .query_row(
-                            "SELECT s.version FROM snapshots s CROSS JOIN ratings r
-                               ON r.run_id = s.run_id AND r.version = s.version
-                               AND r.side = s.side
-                             WHERE s.run_id = ?1 ORDER BY r.elo DESC, r.version DESC LIMIT 1",
-                            params![run_id],
-                            |r| r.get(0),
-                        )
-                        .optional()?,
-                };
-                let Some(version) = best else {
+                let Some(version) = self.champion_version(run_id)? else {
                     return Err(LeagueError::NotFound(format!(
-                        "run `{run_id}` has no rated version with a stored snapshot yet"
+                        "run `{run_id}` has no champion yet: no snapshot has passed the gate \
+                         (beaten the random player over its rating games); rating games are \
+                         played by the run's workers"
                     )));
                 };
-                ("version = ?2", version, "the champion".to_string())
+                ("version = ?2", version as i64, "the champion".to_string())
             }
         };
         let found = self

@@ -1,5 +1,7 @@
 //! Ratings: a version's rating row (created by its first game, seeded as the `store` module
-//! says), its Elo updates, and `ReportRatings` (rated games outside self-play).
+//! says), its Elo updates, and `ReportRatings` (rated games outside self-play). A report's
+//! seeded games go to `rating_games`, once per (pair, seed): the fit reads them there, and
+//! `rating_reports` then counts only the unseeded ones (`games`, `score_a`).
 
 use rusqlite::{OptionalExtension, Transaction, params};
 use spac_core::Side;
@@ -48,6 +50,7 @@ impl Store {
                 duplicate: true,
                 a: rated(&tx, run_id, known_side(&tx, run_id, a)?, a)?,
                 b: rated(&tx, run_id, known_side(&tx, run_id, b)?, b)?,
+                seen_before: 0,
             });
         }
         let sides = [
@@ -58,9 +61,21 @@ impl Store {
         let mut b = rating_outside_self_play(&tx, run_id, sides[1], versions[1])?;
         let new_ratings = u64::from(a.games == 0) + u64::from(b.games == 0);
         let mut total = 0.0;
-        for &score in &rep.scores_a {
+        let mut counted = 0i64;
+        let mut seen_before = 0u32;
+        for (i, &score) in rep.scores_a.iter().enumerate() {
             let score = f64::from(score);
-            total += score;
+            // A seeded game is recorded in `rating_games` (the fit reads it there) once.
+            if let Some(&seed) = rep.seeds.get(i) {
+                let pair = [versions[0] as u64, versions[1] as u64];
+                if !super::gate::insert_seeded(&tx, run_id, pair, seed, score, &rep.evaluator_id)? {
+                    seen_before += 1;
+                    continue;
+                }
+            } else {
+                total += score;
+                counted += 1;
+            }
             (a.elo, b.elo) = rating::update(a.elo, b.elo, score, self.elo_k);
             a.games += 1;
             b.games += 1;
@@ -87,7 +102,7 @@ impl Store {
             report_id,
             versions[0],
             versions[1],
-            rep.scores_a.len() as i64,
+            counted,
             total,
             now_ms()
         ])?;
@@ -95,6 +110,7 @@ impl Store {
             duplicate: false,
             a: rated(&tx, run_id, sides[0], versions[0])?,
             b: rated(&tx, run_id, sides[1], versions[1])?,
+            seen_before,
         };
         tx.commit()?;
         *self.rating_rows.entry(run_id.to_string()).or_default() += new_ratings;

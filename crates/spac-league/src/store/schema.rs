@@ -154,6 +154,34 @@ CREATE TABLE IF NOT EXISTS rating_reports (
   unix_ms INTEGER NOT NULL,
   PRIMARY KEY (run_id, evaluator_id, report_id)
 ) STRICT;
+CREATE TABLE IF NOT EXISTS rating_games (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  version_a INTEGER NOT NULL,
+  version_b INTEGER NOT NULL,
+  seed INTEGER NOT NULL,
+  score_a REAL NOT NULL,
+  a_seat INTEGER NOT NULL,
+  return_a REAL NOT NULL,
+  return_b REAL NOT NULL,
+  rater TEXT NOT NULL,
+  unix_ms INTEGER NOT NULL,
+  PRIMARY KEY (run_id, version_a, version_b, seed)
+) STRICT, WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS gate_decisions (
+  run_id TEXT NOT NULL REFERENCES runs(run_id),
+  sequence INTEGER NOT NULL,
+  version INTEGER NOT NULL,
+  side INTEGER NOT NULL,
+  incumbent INTEGER NOT NULL,
+  promoted INTEGER NOT NULL,
+  games INTEGER NOT NULL,
+  points REAL NOT NULL,
+  z REAL NOT NULL,
+  env_steps INTEGER NOT NULL,
+  unix_ms INTEGER NOT NULL,
+  PRIMARY KEY (run_id, sequence)
+) STRICT;
+CREATE INDEX IF NOT EXISTS gate_by_version ON gate_decisions(run_id, version);
 CREATE TABLE IF NOT EXISTS pool_rates (
   run_id TEXT NOT NULL REFERENCES runs(run_id),
   learning_side INTEGER NOT NULL,
@@ -185,6 +213,18 @@ pub(super) const READ_ONLY_SHIMS: &[(&str, &str)] = &[
         "pool_rates",
         "CREATE TEMP TABLE pool_rates (run_id TEXT, learning_side INTEGER, kind INTEGER,
            version INTEGER, points REAL, weight REAL, games INTEGER)",
+    ),
+    (
+        "rating_games",
+        "CREATE TEMP TABLE rating_games (run_id TEXT, version_a INTEGER, version_b INTEGER,
+           seed INTEGER, score_a REAL, a_seat INTEGER, return_a REAL, return_b REAL,
+           rater TEXT, unix_ms INTEGER)",
+    ),
+    (
+        "gate_decisions",
+        "CREATE TEMP TABLE gate_decisions (run_id TEXT, sequence INTEGER, version INTEGER,
+           side INTEGER, incumbent INTEGER, promoted INTEGER, games INTEGER, points REAL,
+           z REAL, env_steps INTEGER, unix_ms INTEGER)",
     ),
 ];
 

@@ -43,9 +43,11 @@ impl Store {
                 snap.hash
             )));
         }
-        // The champion is kept whatever its incremental Elo (computed before the transaction:
-        // the new snapshot has no games yet, so it cannot change the champion).
-        let champion = self.champion(&run_id)?.map_or(-1, |c| c.version as i64);
+        // Every champion the gate promoted is kept (the current one and the gauntlet's), and
+        // so is the challenger being judged.
+        let champion = self
+            .gates_challenger(&run_id)
+            .map_or(-1, |c| c as i64);
         let tx = self.conn.transaction()?;
         announce_one(&tx, &run_id, snap.version, snap.side, now_ms())?;
         tx.execute(
@@ -82,8 +84,9 @@ impl Store {
     }
 }
 
-/// Deletes the run's stored snapshots that [`Retention`] does not keep (nor the fitted
-/// `champion` version, -1 for none); returns how many.
+/// Deletes the run's stored snapshots that [`Retention`] does not keep (nor any champion the
+/// gate promoted, nor the `champion` argument: the challenger being judged, -1 for none);
+/// returns how many.
 fn prune_snapshots(
     tx: &Transaction<'_>,
     ret: &Retention,
@@ -105,6 +108,7 @@ fn prune_snapshots(
            UNION SELECT version FROM (SELECT s.version FROM ratings r JOIN snapshots s
                  ON s.run_id = r.run_id AND s.version = r.version AND s.side = r.side
                  WHERE r.run_id = ?1 ORDER BY r.elo DESC, r.version DESC LIMIT ?4)
+           UNION SELECT version FROM gate_decisions WHERE run_id = ?1 AND promoted = 1
            UNION SELECT ?5)",
         params![
             run_id,

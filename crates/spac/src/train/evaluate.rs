@@ -1,19 +1,10 @@
-//! Evaluation during `spac train`: which side represents the run, fetching its policy from
+//! Evaluation during `spac train`: which side is ahead (evaluated during the run), fetching its policy from
 //! the learner, and waiting for the evaluation thread ([`spac_model::Evaluator`]) without
 //! blocking the runtime.
 
 use std::time::Duration;
 
 use spac_proto::v1;
-
-/// The side whose policy represents the run at its end: the league champion's side (the
-/// best-rated version, as the standings print it), else the [`leader`].
-pub(crate) fn champion_side(standings: Option<&v1::StandingsResponse>) -> usize {
-    match standings.and_then(|s| s.champion.as_ref()) {
-        Some(c) => usize::from(c.side == v1::Side::One as i32),
-        None => leader(standings),
-    }
-}
 
 /// The side ahead over the league's window (side 0 on a tie or without standings): the one
 /// evaluated during the run (the current leader, while the champion's rating may be old).
@@ -177,26 +168,17 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_run_is_represented_by_the_champions_side() {
+    fn the_leader_is_the_side_ahead_over_the_window() {
         let mut s = v1::StandingsResponse {
             window_means: vec![0.5, -0.5],
             ..Default::default()
         };
-        assert_eq!(champion_side(Some(&s)), 0);
-        assert_eq!(champion_side(None), 0);
-        s.champion = Some(v1::Rating {
-            side: v1::Side::One as i32,
-            ..Default::default()
-        });
-        assert_eq!(
-            champion_side(Some(&s)),
-            1,
-            "the champion's side, not the window's leader"
-        );
         assert_eq!(leader(Some(&s)), 0);
-        s.champion = None;
+        assert_eq!(leader(None), 0);
         s.window_means = vec![-0.1, 0.2];
-        assert_eq!(champion_side(Some(&s)), 1);
+        assert_eq!(leader(Some(&s)), 1);
+        s.window_means = vec![f64::NAN, 0.2];
+        assert_eq!(leader(Some(&s)), 1);
     }
 
     fn eval(version: u64, margin: f64) -> spac_model::Evaluation {

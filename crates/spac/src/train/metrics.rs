@@ -104,7 +104,7 @@ impl Metrics {
         self.tb.flush()?;
         if self.quiet {
             eprintln!(
-                "{} env steps: champion side {} (v{}) {}",
+                "{} env steps: leading side {} (v{}) {}",
                 e.env_steps,
                 e.side,
                 e.version,

@@ -10,7 +10,7 @@ use spac_lab::TrainConfig;
 use spac_proto::v1;
 
 use super::TrainSummary;
-use super::evaluate::{Best, champion_side, fetch_policy, leader, wait_for};
+use super::evaluate::{Best, fetch_policy, leader, wait_for};
 use super::metrics::Metrics;
 use super::role::{Role, crash_report, write_toml};
 
@@ -298,6 +298,21 @@ pub(super) async fn run(
         })
         .await?
         .into_inner();
+    // The run's one champion (the gate's last promotion): what the summary, the final PK and
+    // `RUN:champion` all name.
+    let champion = match league_client
+        .get_policy(v1::GetPolicyRequest {
+            run_id: cfg.run_id.clone(),
+            which: Some(v1::get_policy_request::Which::Champion(true)),
+        })
+        .await
+    {
+        Ok(p) => spac_proto::snapshot_from_wire(&p.into_inner()).ok(),
+        Err(s) => {
+            tracing::info!(why = s.message(), "no champion to evaluate");
+            None
+        }
+    };
     league.stop(Duration::from_secs(30)).await;
     // The final evaluation of the leading side, from the snapshot fetched above, on the
     // evaluation thread (CPU work stays off the runtime); first the periodic one still running.
@@ -323,9 +338,17 @@ pub(super) async fn run(
         }
         _ => None,
     };
-    let side = champion_side(Some(&standings));
+    // The champion's snapshot; without one (no snapshot has passed the gate), the final
+    // policy of the side ahead, and the summary says which.
+    let (side, candidate) = match champion {
+        Some((s, snap)) => (s.index(), Some(snap)),
+        None => {
+            let side = leader(Some(&standings));
+            (side, finals[side].take())
+        }
+    };
     let mut evaluation = None;
-    if let Some(snapshot) = finals[side].take()
+    if let Some(snapshot) = candidate
         && best.submit(
             &mut evaluator,
             spac_model::EvalRequest {

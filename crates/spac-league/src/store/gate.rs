@@ -1,0 +1,567 @@
+//! The gate's storage and schedule ([`crate::gate`] has the rule): which rating games a rater
+//! is handed, recording their outcomes once each, and the decision they complete, in the same
+//! transaction.
+//!
+//! Nothing here is kept only in memory except the leases (which game is reserved for which
+//! rater until when): the challenger is recomputed from the tables (the newest stored snapshot
+//! above every decided version), its record from `rating_games`, so a restarted league resumes
+//! the same challenge. A report of a game the league did not hand out in this process (a lease
+//! lost to a restart, or a forged game) is refused: the rater drops it and the game is handed
+//! out again, so nothing acknowledged is lost and nothing is counted twice.
+
+use std::collections::HashMap;
+
+use rusqlite::{OptionalExtension, Transaction, params};
+use spac_core::Side;
+
+use super::{Store, now_ms, side_of, side_sql};
+use crate::LeagueError;
+use crate::domain::{
+    GateDecision, RatingClaim, RatingGame, RatingGamesAck, SnapshotRating,
+};
+use crate::gate::{self, Decision, Record};
+
+/// Most games a claim hands out, and a report carries.
+pub(crate) const MAX_CLAIM: u32 = 1024;
+/// Most games in one report.
+pub(crate) const MAX_REPORT: usize = 4096;
+/// How long a rater waits before asking again when there is nothing to play (ms).
+const IDLE_RETRY_MS: u32 = 500;
+/// Decisions listed in `Standings`.
+const DECISIONS_SHOWN: i64 = 20;
+
+/// A run's judging in memory: the challenger (None: pick one on the next claim) and the
+/// games leased to raters, by (lower version, higher version, seed) → deadline (unix ms).
+#[derive(Debug, Default)]
+pub(crate) struct Judging {
+    challenger: Option<u64>,
+    leases: HashMap<(u64, u64, u64), i64>,
+}
+
+/// A pair's key in `rating_games`: the lower version first (the random player, 0, always).
+fn ordered(a: u64, b: u64) -> (u64, u64, bool) {
+    if a <= b { (a, b, false) } else { (b, a, true) }
+}
+
+impl Store {
+    /// The champion's version: the gate's last promotion (None before the first).
+    pub(crate) fn champion_version(&self, run_id: &str) -> Result<Option<u64>, LeagueError> {
+        Ok(self
+            .conn
+            .prepare_cached(
+                "SELECT version FROM gate_decisions WHERE run_id = ?1 AND promoted = 1
+                 ORDER BY sequence DESC LIMIT 1",
+            )?
+            .query_row(params![run_id], |r| r.get::<_, i64>(0))
+            .optional()?
+            .map(|v| v as u64))
+    }
+
+    /// The champion with its fitted rating (None before the first promotion).
+    pub(crate) fn champion(&self, run_id: &str) -> Result<Option<SnapshotRating>, LeagueError> {
+        let Some(v) = self.champion_version(run_id)? else {
+            return Ok(None);
+        };
+        if let Some(r) = self
+            .snapshot_ratings(run_id)?
+            .into_iter()
+            .find(|r| r.version == v)
+        {
+            return Ok(Some(r));
+        }
+        // Promoted, so it has games; only an unusable fit lands here.
+        let row: Option<(i64, String)> = self
+            .conn
+            .query_row(
+                "SELECT side, hash FROM snapshots WHERE run_id = ?1 AND version = ?2",
+                params![run_id, v as i64],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()?;
+        Ok(row.map(|(side, hash)| SnapshotRating {
+            side: side_of(side),
+            version: v,
+            content_hash: hash,
+            rating: crate::skill::ORIGIN,
+            sd: self.ratings.prior_sd,
+            lower: crate::skill::ORIGIN - 1.96 * self.ratings.prior_sd,
+            games: 0,
+            wins: 0,
+            draws: 0,
+            losses: 0,
+        }))
+    }
+
+    /// Every promoted version, newest first (never pruned).
+    pub(crate) fn champions(&self, run_id: &str) -> Result<Vec<u64>, LeagueError> {
+        Ok(self
+            .conn
+            .prepare_cached(
+                "SELECT version FROM gate_decisions WHERE run_id = ?1 AND promoted = 1
+                 ORDER BY sequence DESC",
+            )?
+            .query_map(params![run_id], |r| r.get::<_, i64>(0))?
+            .map(|v| v.map(|v| v as u64))
+            .collect::<Result<_, _>>()?)
+    }
+
+    /// The gate's latest decisions, oldest first.
+    pub(crate) fn gate_decisions(&self, run_id: &str) -> Result<Vec<GateDecision>, LeagueError> {
+        let mut out: Vec<GateDecision> = self
+            .conn
+            .prepare_cached(
+                "SELECT sequence, version, side, incumbent, promoted, games, points, z,
+                        env_steps, unix_ms
+                 FROM gate_decisions WHERE run_id = ?1 ORDER BY sequence DESC LIMIT ?2",
+            )?
+            .query_map(params![run_id, DECISIONS_SHOWN], |r| {
+                Ok(GateDecision {
+                    sequence: r.get::<_, i64>(0)? as u64,
+                    version: r.get::<_, i64>(1)? as u64,
+                    side: side_of(r.get(2)?),
+                    incumbent: r.get::<_, i64>(3)? as u64,
+                    promoted: r.get(4)?,
+                    games: r.get::<_, i64>(5)? as u64,
+                    points: r.get(6)?,
+                    z: r.get(7)?,
+                    env_steps: r.get::<_, i64>(8)? as u64,
+                    unix_ms: r.get(9)?,
+                })
+            })?
+            .collect::<Result<_, _>>()?;
+        out.reverse();
+        Ok(out)
+    }
+
+    /// The challenger being judged (0: none), as `Standings` shows it.
+    pub(crate) fn current_challenger(&self, run_id: &str) -> u64 {
+        self.gates_challenger(run_id).unwrap_or(0)
+    }
+
+    /// The challenger being judged, if one was picked.
+    pub(crate) fn gates_challenger(&self, run_id: &str) -> Option<u64> {
+        self.gates.get(run_id).and_then(|j| j.challenger)
+    }
+
+    /// Rating games recorded for the run.
+    pub(crate) fn rating_game_count(&self, run_id: &str) -> Result<u64, LeagueError> {
+        Ok(self
+            .conn
+            .prepare_cached("SELECT COUNT(*) FROM rating_games WHERE run_id = ?1")?
+            .query_row(params![run_id], |r| r.get::<_, i64>(0))? as u64)
+    }
+
+    /// Hands `rater` up to `max` rating games of the run's current challenge (see the module
+    /// doc of [`crate::gate`]), each leased to it.
+    pub(crate) fn claim_rating_games(
+        &mut self,
+        run_id: &str,
+        max: u32,
+    ) -> Result<RatingClaim, LeagueError> {
+        self.run(run_id)?;
+        if max == 0 || max > MAX_CLAIM {
+            return Err(LeagueError::InvalidArgument(format!(
+                "max_games must be 1 to {MAX_CLAIM}, got {max}"
+            )));
+        }
+        let cfg = self.gate.clone();
+        let idle = RatingClaim {
+            games: Vec::new(),
+            lease_ms: cfg.lease_ms,
+            retry_after_ms: IDLE_RETRY_MS,
+        };
+        let Some(challenger) = self.challenger(run_id)? else {
+            return Ok(idle);
+        };
+        let wanted = self.wanted(run_id, challenger)?;
+        let now = now_ms();
+        let judging = self.gates.entry(run_id.to_string()).or_default();
+        judging.leases.retain(|_, deadline| *deadline > now);
+        let mut games = Vec::new();
+        'pairs: for (opponent, indices, recorded) in wanted {
+            for i in indices {
+                if games.len() >= max as usize {
+                    break 'pairs;
+                }
+                let seed = gate::game_seed(run_id, challenger, opponent, i);
+                let (lo, hi, _) = ordered(challenger, opponent);
+                if recorded.contains_key(&seed) || judging.leases.contains_key(&(lo, hi, seed)) {
+                    continue;
+                }
+                judging
+                    .leases
+                    .insert((lo, hi, seed), now + i64::from(cfg.lease_ms));
+                games.push(RatingGame {
+                    a: challenger,
+                    b: opponent,
+                    seed,
+                    a_seat: if i % 2 == 0 { Side::Zero } else { Side::One },
+                    returns: [0.0; 2],
+                });
+            }
+        }
+        if games.is_empty() {
+            return Ok(idle);
+        }
+        Ok(RatingClaim {
+            games,
+            lease_ms: cfg.lease_ms,
+            retry_after_ms: 0,
+        })
+    }
+
+    /// Records reported rating games (each once, by its pair and seed) and applies the gate to
+    /// the current challenge, in one transaction.
+    pub(crate) fn report_rating_games(
+        &mut self,
+        run_id: &str,
+        rater: &str,
+        games: &[RatingGame],
+    ) -> Result<RatingGamesAck, LeagueError> {
+        let run = self.run(run_id)?;
+        if games.len() > MAX_REPORT {
+            return Err(LeagueError::InvalidArgument(format!(
+                "a report carries at most {MAX_REPORT} games, got {}",
+                games.len()
+            )));
+        }
+        let mut accepted = Vec::with_capacity(games.len());
+        let mut refused = 0u32;
+        let leases = self.gates.get(run_id).map(|j| &j.leases);
+        for g in games {
+            let (lo, hi, _) = ordered(g.a, g.b);
+            let leased = leases.is_some_and(|l| l.contains_key(&(lo, hi, g.seed)));
+            let bad = !leased
+                || g.returns.iter().any(|r| !r.is_finite())
+                || run.out_of_bounds(g.returns, 0).is_some();
+            if bad {
+                refused += 1;
+                continue;
+            }
+            accepted.push(*g);
+        }
+        if refused > 0 {
+            tracing::warn!(%run_id, rater, refused, "rating games refused (not handed out, or impossible returns)");
+            crate::metrics::rating_games_refused(run_id, refused);
+        }
+        let draw_margin = self.draw_margin;
+        let tx = self.conn.transaction()?;
+        let mut recorded = 0u32;
+        let mut duplicates = 0u32;
+        let now = now_ms();
+        for g in &accepted {
+            let diff = g.returns[0] - g.returns[1];
+            let score = if diff > draw_margin {
+                1.0
+            } else if diff < -draw_margin {
+                0.0
+            } else {
+                0.5
+            };
+            if insert_game(&tx, run_id, g, score, rater, now)? {
+                recorded += 1;
+            } else {
+                duplicates += 1;
+            }
+        }
+        let challenger = self.gates.get(run_id).and_then(|j| j.challenger);
+        let decision = match challenger {
+            Some(c) if recorded > 0 => judge(&tx, run_id, c, &self.gate)?,
+            _ => None,
+        };
+        tx.commit()?;
+        if let Some(j) = self.gates.get_mut(run_id) {
+            for g in &accepted {
+                let (lo, hi, _) = ordered(g.a, g.b);
+                j.leases.remove(&(lo, hi, g.seed));
+            }
+            if decision.is_some() {
+                j.challenger = None;
+                j.leases.clear();
+            }
+        }
+        if recorded > 0 {
+            crate::metrics::rating_games(run_id, recorded);
+            self.touched(run_id);
+        }
+        if let Some(d) = &decision {
+            tracing::info!(%run_id, version = d.version, incumbent = d.incumbent,
+                promoted = d.promoted, games = d.games, points = d.points, z = d.z,
+                "gate decided");
+            crate::metrics::gate_decision(run_id, d.promoted);
+        }
+        Ok(RatingGamesAck {
+            recorded,
+            duplicates,
+            refused,
+            champion: self.champion(run_id)?,
+        })
+    }
+
+    /// The challenger being judged, picking the newest stored snapshot above every decided
+    /// version when there is none (a challenger whose snapshot was pruned is dropped).
+    fn challenger(&mut self, run_id: &str) -> Result<Option<u64>, LeagueError> {
+        if let Some(c) = self.gates.get(run_id).and_then(|j| j.challenger) {
+            let stored: bool = self
+                .conn
+                .prepare_cached(
+                    "SELECT EXISTS(SELECT 1 FROM snapshots WHERE run_id = ?1 AND version = ?2)",
+                )?
+                .query_row(params![run_id, c as i64], |r| r.get(0))?;
+            if stored {
+                return Ok(Some(c));
+            }
+        }
+        let next: Option<i64> = self
+            .conn
+            .prepare_cached(
+                "SELECT version FROM snapshots WHERE run_id = ?1 AND version > 0 AND version >
+                   COALESCE((SELECT MAX(version) FROM gate_decisions WHERE run_id = ?1), 0)
+                 ORDER BY version DESC LIMIT 1",
+            )?
+            .query_row(params![run_id], |r| r.get(0))
+            .optional()?;
+        let judging = self.gates.entry(run_id.to_string()).or_default();
+        judging.challenger = next.map(|v| v as u64);
+        judging.leases.clear();
+        Ok(judging.challenger)
+    }
+
+    /// For each opponent of `challenger`: the game indices wanted now and the games recorded
+    /// (seed → challenger's score).
+    fn wanted(
+        &self,
+        run_id: &str,
+        challenger: u64,
+    ) -> Result<Vec<(u64, std::ops::Range<u64>, HashMap<u64, f64>)>, LeagueError> {
+        let cfg = &self.gate;
+        let incumbent = self.champion_version(run_id)?.unwrap_or(0);
+        let gauntlet = gauntlet(&self.champions(run_id)?, incumbent, cfg.gauntlet);
+        let mut out = Vec::new();
+        let mut gauntlet_done = true;
+        for &g in &gauntlet {
+            let recorded = scores(&self.conn, run_id, challenger, g)?;
+            let want = u64::from(cfg.gauntlet_games);
+            let rec = record_of(run_id, challenger, g, want, &recorded);
+            gauntlet_done &= rec.games() >= want;
+            out.push((g, 0..want, recorded));
+        }
+        let recorded = scores(&self.conn, run_id, challenger, incumbent)?;
+        let played = record_of(run_id, challenger, incumbent, max_incumbent(cfg), &recorded).games();
+        let round = u64::from(cfg.round_games);
+        // A complete round waits for the gauntlet (the decision is taken at its end).
+        let want = if played > 0 && played % round == 0 && !gauntlet_done {
+            played
+        } else {
+            gate::incumbent_games_wanted(played, cfg)
+        };
+        out.insert(0, (incumbent, 0..want, recorded));
+        Ok(out)
+    }
+}
+
+/// The gauntlet of a challenge: up to `n` earlier champions (newest first, not the incumbent)
+/// and the random player (0) when the incumbent is a snapshot.
+fn gauntlet(champions: &[u64], incumbent: u64, n: u32) -> Vec<u64> {
+    let mut g: Vec<u64> = champions
+        .iter()
+        .copied()
+        .filter(|&c| c != incumbent)
+        .take(n as usize)
+        .collect();
+    if incumbent != 0 {
+        g.push(0);
+    }
+    g
+}
+
+/// The most games a challenger plays against the incumbent.
+fn max_incumbent(cfg: &gate::GateConfig) -> u64 {
+    u64::from(cfg.max_rounds) * u64::from(cfg.round_games)
+}
+
+/// Inserts one rating game; false if that game (pair and seed) was recorded before.
+fn insert_game(
+    tx: &Transaction<'_>,
+    run_id: &str,
+    g: &RatingGame,
+    score_a: f64,
+    rater: &str,
+    now: i64,
+) -> Result<bool, LeagueError> {
+    let (lo, hi, flipped) = ordered(g.a, g.b);
+    let (score_lo, ret_lo, ret_hi) = if flipped {
+        (1.0 - score_a, g.returns[1], g.returns[0])
+    } else {
+        (score_a, g.returns[0], g.returns[1])
+    };
+    let seat_lo = if flipped { g.a_seat.opponent() } else { g.a_seat };
+    Ok(tx
+        .prepare_cached(
+            "INSERT OR IGNORE INTO rating_games (run_id, version_a, version_b, seed, score_a,
+               a_seat, return_a, return_b, rater, unix_ms)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+        )?
+        .execute(params![
+            run_id,
+            lo as i64,
+            hi as i64,
+            g.seed as i64,
+            score_lo,
+            side_sql(seat_lo),
+            ret_lo,
+            ret_hi,
+            rater,
+            now
+        ])?
+        == 1)
+}
+
+/// Records a seeded game of a tournament (`ReportRatings` with seeds); false if seen before.
+pub(super) fn insert_seeded(
+    tx: &Transaction<'_>,
+    run_id: &str,
+    versions: [u64; 2],
+    seed: u64,
+    score_a: f64,
+    evaluator: &str,
+) -> Result<bool, LeagueError> {
+    let g = RatingGame {
+        a: versions[0],
+        b: versions[1],
+        seed,
+        a_seat: Side::Zero,
+        returns: [score_a, 1.0 - score_a],
+    };
+    insert_game(tx, run_id, &g, score_a, evaluator, now_ms())
+}
+
+/// The recorded games between `challenger` and `opponent`: seed → the challenger's score.
+fn scores(
+    conn: &rusqlite::Connection,
+    run_id: &str,
+    challenger: u64,
+    opponent: u64,
+) -> Result<HashMap<u64, f64>, LeagueError> {
+    let (lo, hi, flipped) = ordered(challenger, opponent);
+    Ok(conn
+        .prepare_cached(
+            "SELECT seed, score_a FROM rating_games
+             WHERE run_id = ?1 AND version_a = ?2 AND version_b = ?3",
+        )?
+        .query_map(params![run_id, lo as i64, hi as i64], |r| {
+            let s: f64 = r.get(1)?;
+            Ok((r.get::<_, i64>(0)? as u64, if flipped { 1.0 - s } else { s }))
+        })?
+        .collect::<Result<_, _>>()?)
+}
+
+/// The challenger's record over the gate's own games against `opponent` (indices below
+/// `limit`: only seeds the gate issues count, never a tournament's games of the same pair).
+fn record_of(
+    run_id: &str,
+    challenger: u64,
+    opponent: u64,
+    limit: u64,
+    recorded: &HashMap<u64, f64>,
+) -> Record {
+    let mut rec = Record::default();
+    let mut found = 0usize;
+    let mut i = 0u64;
+    // Every recorded gate game has an index below what was handed out; stop once all the
+    // pair's rows are accounted for (or past any index the gate can have issued).
+    while found < recorded.len() && i < limit {
+        if let Some(&s) = recorded.get(&gate::game_seed(run_id, challenger, opponent, i)) {
+            rec.add(s);
+            found += 1;
+        }
+        i += 1;
+    }
+    rec
+}
+
+/// Applies the gate to `challenger` after new games; the decision written, if one was taken.
+fn judge(
+    tx: &Transaction<'_>,
+    run_id: &str,
+    challenger: u64,
+    cfg: &gate::GateConfig,
+) -> Result<Option<GateDecision>, LeagueError> {
+    let incumbent: u64 = tx
+        .prepare_cached(
+            "SELECT version FROM gate_decisions WHERE run_id = ?1 AND promoted = 1
+             ORDER BY sequence DESC LIMIT 1",
+        )?
+        .query_row(params![run_id], |r| r.get::<_, i64>(0))
+        .optional()?
+        .map_or(0, |v| v as u64);
+    let champions: Vec<u64> = tx
+        .prepare_cached(
+            "SELECT version FROM gate_decisions WHERE run_id = ?1 AND promoted = 1
+             ORDER BY sequence DESC",
+        )?
+        .query_map(params![run_id], |r| r.get::<_, i64>(0))?
+        .map(|v| v.map(|v| v as u64))
+        .collect::<Result<_, _>>()?;
+    let mut gauntlet_records = Vec::new();
+    for g in gauntlet(&champions, incumbent, cfg.gauntlet) {
+        let s = scores(tx, run_id, challenger, g)?;
+        gauntlet_records.push(record_of(
+            run_id,
+            challenger,
+            g,
+            u64::from(cfg.gauntlet_games),
+            &s,
+        ));
+    }
+    let s = scores(tx, run_id, challenger, incumbent)?;
+    let rec = record_of(run_id, challenger, incumbent, max_incumbent(cfg), &s);
+    let promoted = match gate::decide(&rec, &gauntlet_records, cfg) {
+        Decision::Continue => return Ok(None),
+        Decision::Promote => true,
+        Decision::Reject => false,
+    };
+    let snap: Option<(i64, i64)> = tx
+        .prepare_cached("SELECT side, env_steps FROM snapshots WHERE run_id = ?1 AND version = ?2")?
+        .query_row(params![run_id, challenger as i64], |r| {
+            Ok((r.get(0)?, r.get(1)?))
+        })
+        .optional()?;
+    let (side, env_steps) = snap.map_or((Side::Zero, 0), |(s, e)| (side_of(s), e as u64));
+    let sequence: i64 = tx
+        .prepare_cached(
+            "SELECT COALESCE(MAX(sequence), 0) + 1 FROM gate_decisions WHERE run_id = ?1",
+        )?
+        .query_row(params![run_id], |r| r.get(0))?;
+    let d = GateDecision {
+        version: challenger,
+        side,
+        incumbent,
+        promoted,
+        games: rec.games(),
+        points: rec.points(),
+        z: rec.z(),
+        sequence: sequence as u64,
+        unix_ms: now_ms(),
+        env_steps,
+    };
+    tx.prepare_cached(
+        "INSERT INTO gate_decisions (run_id, sequence, version, side, incumbent, promoted,
+           games, points, z, env_steps, unix_ms)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+    )?
+    .execute(params![
+        run_id,
+        sequence,
+        challenger as i64,
+        side_sql(side),
+        incumbent as i64,
+        promoted,
+        d.games as i64,
+        d.points,
+        d.z,
+        env_steps as i64,
+        d.unix_ms
+    ])?;
+    Ok(Some(d))
+}

@@ -1,0 +1,287 @@
+//! The gate over gRPC: one champion per run, promoted only after beating the incumbent (the
+//! random player before the first) over the rating games the league hands out; rejected
+//! challengers leave it in place; every game counts once; a restart keeps the champion and
+//! resumes the challenge; seeded tournament games are not counted twice.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use common::*;
+use spac_core::Side;
+use spac_proto::v1;
+use spac_proto::v1::league_client::LeagueClient;
+use spac_rpc::Channel;
+use tonic::Code;
+
+async fn claim(c: &mut LeagueClient<Channel>, run: &str, max: u32) -> Vec<v1::RatingGame> {
+    c.claim_rating_games(v1::ClaimRatingGamesRequest {
+        run_id: run.into(),
+        rater_id: "rater-test".into(),
+        max_games: max,
+    })
+    .await
+    .unwrap()
+    .into_inner()
+    .games
+}
+
+/// Reports `games` with A scoring `a_wins(game)` (a win +1 / −1, else a loss).
+async fn report(
+    c: &mut LeagueClient<Channel>,
+    run: &str,
+    games: &[v1::RatingGame],
+    a_wins: impl Fn(&v1::RatingGame) -> bool,
+) -> v1::ReportRatingGamesResponse {
+    let games = games
+        .iter()
+        .map(|g| {
+            let (ra, rb) = if a_wins(g) { (1.0, -1.0) } else { (-1.0, 1.0) };
+            v1::RatingGame {
+                return_a: ra,
+                return_b: rb,
+                ..g.clone()
+            }
+        })
+        .collect();
+    c.report_rating_games(v1::ReportRatingGamesRequest {
+        run_id: run.into(),
+        rater_id: "rater-test".into(),
+        games,
+    })
+    .await
+    .unwrap()
+    .into_inner()
+}
+
+/// Claims and reports until the league has nothing more for the current challenge.
+async fn play_out(
+    c: &mut LeagueClient<Channel>,
+    run: &str,
+    a_wins: impl Fn(&v1::RatingGame) -> bool + Copy,
+) -> Vec<v1::RatingGame> {
+    let mut all = Vec::new();
+    for _ in 0..20 {
+        let games = claim(c, run, 1024).await;
+        if games.is_empty() {
+            break;
+        }
+        report(c, run, &games, a_wins).await;
+        all.extend(games);
+    }
+    all
+}
+
+async fn champion(c: &mut LeagueClient<Channel>, run: &str) -> Option<u64> {
+    standings(c, run).await.fitted_champion.map(|r| r.version)
+}
+
+#[tokio::test]
+async fn a_challenger_becomes_champion_only_by_beating_the_incumbent() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&dir.path().join("league.db")).await;
+    let mut c = connect(&server.addr).await;
+    register(&mut c, "r", 50, 0.5).await;
+    // No snapshot: nothing to play, no champion (GetPolicy says why).
+    assert!(claim(&mut c, "r", 10).await.is_empty());
+    let err = c
+        .get_policy(v1::GetPolicyRequest {
+            run_id: "r".into(),
+            which: Some(v1::get_policy_request::Which::Champion(true)),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Code::NotFound);
+    assert!(err.message().contains("no champion yet"), "{}", err.message());
+
+    // v1 faces the random player first: one round of 40, seats alternating, distinct seeds.
+    publish(&mut c, snapshot("r", Side::Zero, 1, 0.1))
+        .await
+        .unwrap();
+    let first = claim(&mut c, "r", 1024).await;
+    assert_eq!(first.len(), 40, "one round against the incumbent (random)");
+    assert!(first.iter().all(|g| g.version_a == 1 && g.version_b == 0));
+    let seats = first
+        .iter()
+        .filter(|g| g.a_seat == v1::Side::One as i32)
+        .count();
+    assert_eq!(seats, 20);
+    let seeds: std::collections::HashSet<u64> = first.iter().map(|g| g.seed).collect();
+    assert_eq!(seeds.len(), 40);
+    // Leased: a second rater gets none of them meanwhile.
+    assert!(claim(&mut c, "r", 1024).await.is_empty());
+    // Winning half of them is no evidence: a second round is asked for, no champion yet.
+    let ack = report(&mut c, "r", &first, |g| g.a_seat == v1::Side::Zero as i32).await;
+    assert_eq!((ack.recorded, ack.duplicates, ack.refused), (40, 0, 0));
+    let s = standings(&mut c, "r").await;
+    assert_eq!(s.fitted_champion, None);
+    assert_eq!(s.challenger, 1);
+    assert!(s.gate.is_empty());
+    // Then it wins every game of the next round: promoted over random.
+    let second = play_out(&mut c, "r", |_| true).await;
+    assert_eq!(second.len(), 40);
+    let s = standings(&mut c, "r").await;
+    let champ = s.fitted_champion.clone().unwrap();
+    assert_eq!((champ.version, champ.side), (1, v1::Side::Zero as i32));
+    assert_eq!(s.champion.as_ref().unwrap().version, 1);
+    assert!((s.champion.unwrap().elo - champ.rating).abs() < 1e-9, "one rating");
+    let d = s.gate.last().unwrap();
+    assert!(d.promoted && d.incumbent == 0 && d.version == 1);
+
+    // Repeats are recognised, unclaimed games refused: nothing changes.
+    let again = report(&mut c, "r", &first, |_| false).await;
+    assert_eq!(again.recorded, 0);
+    let forged = v1::RatingGame {
+        version_a: 1,
+        version_b: 0,
+        seed: 12345,
+        a_seat: v1::Side::Zero as i32,
+        return_a: -1.0,
+        return_b: 1.0,
+    };
+    let r = report(&mut c, "r", &[forged], |_| false).await;
+    assert_eq!((r.recorded, r.refused), (0, 1));
+
+    // v2 and v3 published; v3 (the newest) is judged, v2 skipped. It loses to v1: rejected.
+    publish(&mut c, snapshot("r", Side::One, 2, 0.2))
+        .await
+        .unwrap();
+    publish(&mut c, snapshot("r", Side::One, 3, 0.3))
+        .await
+        .unwrap();
+    let games = play_out(&mut c, "r", |g| g.version_b == 0).await;
+    assert!(games.iter().all(|g| g.version_a == 3));
+    let vs_champion = games.iter().filter(|g| g.version_b == 1).count();
+    let vs_random = games.iter().filter(|g| g.version_b == 0).count();
+    assert_eq!(
+        (vs_champion, vs_random),
+        (40, 20),
+        "one round and the gauntlet"
+    );
+    assert_eq!(champion(&mut c, "r").await, Some(1), "a loser is not crowned");
+    let s = standings(&mut c, "r").await;
+    let d = s.gate.last().unwrap();
+    assert!(!d.promoted && d.version == 3 && d.incumbent == 1);
+    assert_eq!((d.games, d.points), (40, 0.0));
+    // v2 is older than a judged snapshot: never a challenger.
+    assert!(claim(&mut c, "r", 1024).await.is_empty());
+
+    // v4 beats v1 and random: the champion, for every reader.
+    publish(&mut c, snapshot("r", Side::Zero, 4, 0.4))
+        .await
+        .unwrap();
+    play_out(&mut c, "r", |_| true).await;
+    assert_eq!(champion(&mut c, "r").await, Some(4));
+    let p = c
+        .get_policy(v1::GetPolicyRequest {
+            run_id: "r".into(),
+            which: Some(v1::get_policy_request::Which::Champion(true)),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(p.version, 4);
+    let s = standings(&mut c, "r").await;
+    assert_eq!(s.gate.len(), 3);
+    assert_eq!(s.rating_games, 80 + 60 + 60);
+    // v5 must also hold off the earlier champion v1 (the gauntlet): it plays v4, v1, random.
+    publish(&mut c, snapshot("r", Side::One, 5, 0.5))
+        .await
+        .unwrap();
+    let games = play_out(&mut c, "r", |g| g.version_b != 1).await;
+    let mut opponents: Vec<u64> = games.iter().map(|g| g.version_b).collect();
+    opponents.sort();
+    opponents.dedup();
+    assert_eq!(opponents, vec![0, 1, 4]);
+    assert_eq!(
+        champion(&mut c, "r").await,
+        Some(4),
+        "beating the champion but losing every game to an earlier one is vetoed"
+    );
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn a_restart_keeps_the_champion_and_resumes_the_challenge() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("league.db");
+    let server = start(&db).await;
+    let mut c = connect(&server.addr).await;
+    register(&mut c, "r", 50, 0.5).await;
+    publish(&mut c, snapshot("r", Side::Zero, 1, 0.1))
+        .await
+        .unwrap();
+    play_out(&mut c, "r", |_| true).await;
+    publish(&mut c, snapshot("r", Side::One, 2, 0.2))
+        .await
+        .unwrap();
+    // Half the first round of v2 against v1 is played, a quarter claimed and lost with the
+    // league.
+    let games = claim(&mut c, "r", 20).await;
+    assert_eq!(games.len(), 20);
+    report(&mut c, "r", &games, |_| true).await;
+    let lost = claim(&mut c, "r", 10).await;
+    server.stop().await;
+
+    let server = start(&db).await;
+    let mut c = connect(&server.addr).await;
+    assert_eq!(champion(&mut c, "r").await, Some(1));
+    // The lease died with the old process: its games are refused and handed out again.
+    let r = report(&mut c, "r", &lost, |_| true).await;
+    assert_eq!((r.recorded, r.refused), (0, lost.len() as u32));
+    let rest = claim(&mut c, "r", 1024).await;
+    assert!(rest.iter().all(|g| g.version_a == 2));
+    let vs_v1 = rest.iter().filter(|g| g.version_b == 1).count();
+    assert_eq!(vs_v1, 20, "the round's other 20 games, none of the 20 played");
+    assert!(
+        rest.iter()
+            .all(|g| !games.iter().any(|p| p.seed == g.seed && p.version_b == g.version_b))
+    );
+    report(&mut c, "r", &rest, |_| true).await;
+    assert_eq!(champion(&mut c, "r").await, Some(2));
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn seeded_tournament_games_count_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&dir.path().join("league.db")).await;
+    let mut c = connect(&server.addr).await;
+    register(&mut c, "r", 50, 0.5).await;
+    publish(&mut c, snapshot("r", Side::Zero, 1, 0.1))
+        .await
+        .unwrap();
+    publish(&mut c, snapshot("r", Side::One, 2, 0.2))
+        .await
+        .unwrap();
+    let req = |id: u64| v1::ReportRatingsRequest {
+        run_id: "r".into(),
+        evaluator_id: "tournament-test".into(),
+        report_id: id,
+        version_a: 1,
+        version_b: 2,
+        scores_a: vec![1.0, 1.0, 0.0, 0.5],
+        seeds: vec![11, 12, 13, 14],
+    };
+    let first = c.report_ratings(req(1)).await.unwrap().into_inner();
+    assert_eq!(first.games_seen_before, 0);
+    let games = |s: &v1::StandingsResponse| {
+        s.snapshot_ratings
+            .iter()
+            .find(|r| r.version == 1)
+            .map_or(0, |r| r.games)
+    };
+    let s = standings(&mut c, "r").await;
+    assert_eq!(games(&s), 4);
+    assert_eq!(s.rating_games, 4);
+    // The same games again under a new report id (a rerun with the same seed): not counted.
+    let second = c.report_ratings(req(2)).await.unwrap().into_inner();
+    assert_eq!(second.games_seen_before, 4);
+    let s = standings(&mut c, "r").await;
+    assert_eq!(games(&s), 4);
+    // Seeds must match the scores one to one.
+    let mut bad = req(3);
+    bad.seeds.pop();
+    let err = c.report_ratings(bad).await.unwrap_err();
+    assert_eq!(err.code(), Code::InvalidArgument);
+    server.stop().await;
+}
