@@ -2,6 +2,7 @@
 #![allow(clippy::unwrap_used)]
 
 mod auth;
+mod champion;
 mod cli;
 mod deploy;
 mod e2e;

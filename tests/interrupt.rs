@@ -113,7 +113,12 @@ fn ctrl_c_to_the_process_group_stops_in_order_with_a_summary() {
     let (status, out, err, took) = wait_exit(child, Duration::from_secs(120));
     assert!(status.success(), "{status:?}\n{out}\n{err}");
     assert!(out.contains("stopped run ctrlc"), "{out}\n{err}");
-    assert!(out.contains("champion (side"), "{out}");
+    // The final PK: the champion's, or the leading side's when Ctrl-C came before the gate
+    // crowned one.
+    assert!(
+        out.contains("champion (side") || out.contains("leading side's final policy (side"),
+        "{out}"
+    );
     assert!(err.contains("Ctrl-C: stopping in order"), "{err}");
     assert!(run.join("policies/side0.safetensors").exists());
     assert!(

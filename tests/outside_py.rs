@@ -257,6 +257,7 @@ fn a_python_grpcio_client_reads_ratings_with_uncertainty_and_the_crosstable() {
             version_a: 1,
             version_b: 2,
             scores_a: [vec![1.0f32; 24], vec![0.0; 6]].concat(),
+            seeds: Vec::new(),
         })
         .await
         .unwrap();
@@ -295,12 +296,16 @@ fn a_python_grpcio_client_reads_ratings_with_uncertainty_and_the_crosstable() {
         .unwrap()
         .into_inner()
     });
-    let champ = mine.fitted_champion.unwrap();
-    assert_eq!(got["champion"]["version"].as_u64(), Some(champ.version));
-    assert_eq!(champ.version, 1);
-    assert!((got["champion"]["rating"].as_f64().unwrap() - champ.rating).abs() < 1e-9);
-    let sd = got["champion"]["sd"].as_f64().unwrap();
-    assert!(sd > 10.0 && (sd - champ.sd).abs() < 1e-9, "{got}");
+    // The best-rated snapshot as both read it, with its uncertainty; no champion without the
+    // gate's games (and no challenger: nobody claimed any).
+    let best = &mine.snapshot_ratings[0];
+    let theirs = &got["ratings"][0];
+    assert_eq!(theirs["version"].as_u64(), Some(best.version));
+    assert_eq!(best.version, 1);
+    assert!((theirs["rating"].as_f64().unwrap() - best.rating).abs() < 1e-9);
+    let sd = theirs["sd"].as_f64().unwrap();
+    assert!(sd > 10.0 && (sd - best.sd).abs() < 1e-9, "{got}");
     assert_eq!(got["ratings"].as_array().unwrap().len(), 2, "{got}");
-    assert_eq!(got["min_games"].as_u64(), Some(30));
+    assert!(got["champion"].is_null() && mine.fitted_champion.is_none(), "{got}");
+    assert_eq!(got["challenger"].as_u64(), Some(0));
 }

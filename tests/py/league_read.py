@@ -3,8 +3,8 @@
 generated at run time from proto/ reports a batch of results (ReportResults), then reads the
 run's standings with their uncertainty and its crosstable, and prints one JSON object:
 
-    {"recorded": N, "duplicates": N, "champion": {...}, "ratings": [...], "pairs": N,
-     "games": G}
+    {"recorded": N, "duplicates": N, "champion": {...} or null, "ratings": [...],
+     "pairs": N, "games": G}
 
 Usage: league_read.py --league HOST:PORT --run RUN_ID --proto-dir proto --out-dir DIR
 """
@@ -65,8 +65,10 @@ def main() -> int:
             {
                 "recorded": recorded,
                 "duplicates": duplicates,
-                "champion": rating(st.fitted_champion),
-                "min_games": st.champion_min_games,
+                "champion": (
+                    rating(st.fitted_champion) if st.HasField("fitted_champion") else None
+                ),
+                "challenger": st.challenger,
                 "ratings": [rating(r) for r in st.snapshot_ratings],
                 "crosstable_snapshots": [s.version for s in ct.snapshots],
                 "pairs": len(ct.pairs),

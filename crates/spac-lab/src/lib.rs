@@ -16,6 +16,8 @@
 //!   runs, evaluations at checkpoints, `results.csv`, the figure and summary;
 //! - [`eval`]: PK series between policies ([`eval::PolicyRef`]: random, scripted, files, run
 //!   directories, league snapshots), cooperative pairs, their reports;
+//! - [`exploit`]: `spac exploit`, a best response trained against any policy with the game's
+//!   preset, and its PK curve;
 //! - [`service`]: [`service::InProcess`], league, learner and workers in this process over
 //!   loopback gRPC (`spac bench e2e`, `spac experiment --service`);
 //! - [`plot`]: figures of means with 95% bands, drawn as PNG and SVG;
@@ -25,6 +27,7 @@
 
 pub mod eval;
 pub mod experiment;
+pub mod exploit;
 pub mod plot;
 pub mod presets;
 pub mod service;

@@ -39,6 +39,8 @@
 //! - [`collector`]: [`Collector`], the one stepping path (a game, its buffers, each step as an
 //!   [`Experience`]) under the local loop and the rollout worker;
 //! - [`selfplay`]: the [`SelfPlayLearner`] trait and the local self-play loop;
+//! - [`exploit`]: a best response trained against a frozen policy, and its PK curve (the
+//!   exploitability of any policy, `spac exploit`);
 //! - [`algo`]: [`Algo`], the six algorithms by name;
 //! - [`trainers`]: [`AlgoConfig`] (both families' hyper-parameters) and [`new_trainer`];
 //! - [`trainer`]: the learner as the service drives it: [`Trainer`], fed workers'
@@ -55,6 +57,7 @@ pub mod critic;
 pub mod ddpg;
 pub mod error;
 pub mod evaluator;
+pub mod exploit;
 pub mod explore;
 pub mod inference;
 pub mod nets;

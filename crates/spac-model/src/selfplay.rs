@@ -49,6 +49,15 @@ pub trait SelfPlayLearner {
     /// Takes one step of experience (following an exploring `act`), and trains when due.
     fn record(&mut self, exp: &Experience<'_>) -> Result<Option<LearnStats>>;
 
+    /// [`SelfPlayLearner::record`] for a step in which, per environment, one side's seat was
+    /// played by a frozen policy (`frozen`: its code and the frozen players' next actions, as
+    /// a worker's batch carries them): only the other side learns from that environment.
+    fn record_frozen(
+        &mut self,
+        exp: &Experience<'_>,
+        frozen: spac_core::FrozenStep<'_>,
+    ) -> Result<Option<LearnStats>>;
+
     /// Replaces `loser`'s networks with copies of `winner`'s.
     fn replace(&mut self, winner: Side, loser: Side) -> Result<()>;
 
@@ -243,6 +252,13 @@ mod tests {
                 }
             }
             Ok(())
+        }
+        fn record_frozen(
+            &mut self,
+            exp: &Experience<'_>,
+            _frozen: spac_core::FrozenStep<'_>,
+        ) -> Result<Option<LearnStats>> {
+            self.record(exp)
         }
         fn record(&mut self, exp: &Experience<'_>) -> Result<Option<LearnStats>> {
             assert_eq!(exp.obs.len(), exp.next_obs.len());

@@ -7,9 +7,11 @@
 //! - [`train`]: `spac train` and `spac experiment`;
 //! - [`league`]: the client subcommands of `spac league`;
 //! - [`pk`]: `spac pk`, `spac eval` and `spac render`;
+//! - [`exploit`](mod@exploit): `spac exploit`;
 //! - [`bench`](mod@bench): the `spac bench` targets.
 
 pub mod bench;
+pub mod exploit;
 pub mod league;
 pub mod pk;
 pub mod serve;
@@ -19,6 +21,7 @@ use clap::{Parser, Subcommand};
 use spac_env::GameKind;
 
 pub use bench::BenchWhat;
+pub use exploit::ExploitArgs;
 pub use league::{LeagueCmd, LeagueQuery, QueryArgs};
 pub use pk::{EvalArgs, PkArgs, PkOpts, RenderArgs};
 pub use serve::{
@@ -72,6 +75,7 @@ impl Command {
             Command::Worker(_) => "worker",
             Command::Pk(_) => "pk",
             Command::Eval(_) => "eval",
+            Command::Exploit(_) => "exploit",
             Command::Render(_) => "render",
             Command::Plot(_) => "plot",
             Command::Experiment(_) => "experiment",
@@ -97,6 +101,9 @@ pub enum Command {
     Pk(PkArgs),
     /// Evaluate one policy against random, scripted or another policy.
     Eval(EvalArgs),
+    /// Exploitability: train a best response against a policy (one side learning, the other
+    /// frozen as the policy) and report its PK margin with a 95% CI and a learning curve.
+    Exploit(ExploitArgs),
     /// Play one episode (built-in players or trained policies) and write it as an animated GIF.
     Render(RenderArgs),
     /// Draw learning curves of run directories (their metrics.csv) as PNG and SVG.

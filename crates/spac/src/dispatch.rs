@@ -3,6 +3,8 @@
 
 use std::time::Duration;
 
+use anyhow::Context;
+
 use spac_env::GameKind;
 use spac_lab::eval::PolicyRef;
 
@@ -22,6 +24,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Worker(a) => crate::roles::worker(a)?,
         Command::Pk(a) => pk_command(&a.a, &a.b, &a.opts)?,
         Command::Eval(a) => pk_command(&a.policy, &a.vs, &a.opts)?,
+        Command::Exploit(a) => exploit_command(&a)?,
         Command::Render(a) => {
             if let Some(f) = &a.league_token_file {
                 let _ = spac_lab::eval::LEAGUE_TOKEN_FILE.set(f.clone());
@@ -223,6 +226,92 @@ fn pk_command(a: &str, b: &str, o: &PkOpts) -> anyhow::Result<()> {
         println!("{}", spac_lab::eval::json(game, &a, &b, &r));
     } else {
         print!("{}", spac_lab::eval::format(game, &a, &b, &r));
+    }
+    Ok(())
+}
+
+fn exploit_command(a: &crate::cli::ExploitArgs) -> anyhow::Result<()> {
+    let target: PolicyRef = a.policy.parse()?;
+    let game = spac_lab::eval::resolve_game(a.game, &[&target])?;
+    anyhow::ensure!(
+        game != GameKind::PongCoop,
+        "pong-coop is cooperative: there is nothing to exploit"
+    );
+    anyhow::ensure!(a.checkpoints >= 1, "--checkpoints must be at least 1");
+    anyhow::ensure!(
+        a.episodes >= 2 && a.curve_episodes >= 2,
+        "--episodes and --curve-episodes must be at least 2"
+    );
+    let train = match &a.config {
+        Some(c) => spac_lab::TrainConfig::load(c)?,
+        None => spac_lab::TrainConfig::for_game(game.name())?,
+    };
+    anyhow::ensure!(
+        train.game == game.name(),
+        "config `{}` is for {}, the policy plays {game}",
+        a.config.as_deref().unwrap_or(game.name()),
+        train.game
+    );
+    let job = spac_lab::exploit::ExploitJob {
+        target,
+        game,
+        cfg: spac_model::exploit::ExploitConfig {
+            env_steps: a.env_steps,
+            envs: train.worker.envs,
+            seed: a.seed,
+            shaping: train.worker.shaping,
+            checkpoints: a.checkpoints,
+            curve_episodes: a.curve_episodes,
+            final_episodes: a.episodes,
+            draw_margin: train.league.draw_margin,
+        },
+        train,
+    };
+    let label = job.target.label();
+    let started = std::time::Instant::now();
+    let r = spac_lab::exploit::run(&job, |p| {
+        eprintln!(
+            "{} env steps: best response vs {label} {:+.3} ± {:.3} ({} won, {} drawn, {} lost)",
+            p.env_steps, p.pk.margin, p.pk.margin_ci95, p.pk.a.wins, p.pk.a.draws, p.pk.a.losses
+        );
+    })?;
+    let last = r.last().context("no measurement")?;
+    let json = serde_json::json!({
+        "game": game.name(),
+        "target": label,
+        "algo": job.train.algo.name(),
+        "env_steps": a.env_steps,
+        "seed": a.seed,
+        "exploitability": last.margin,
+        "ci95": last.margin_ci95,
+        "report": r,
+        "wall_s": started.elapsed().as_secs_f64(),
+    });
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::write(dir.join("curve.csv"), spac_lab::exploit::curve_csv(&r))?;
+        std::fs::write(dir.join("exploit.json"), serde_json::to_string_pretty(&json)?)?;
+    }
+    if a.json {
+        println!("{json}");
+    } else {
+        println!(
+            "exploitability of {label} ({game}): a best response trained for {} env steps ({}) \
+             beats it by {:+.3} ± {:.3} per episode over {} episodes ({} won, {} drawn, {} lost){}",
+            a.env_steps,
+            job.train.algo.name(),
+            last.margin,
+            last.margin_ci95,
+            last.a.episodes,
+            last.a.wins,
+            last.a.draws,
+            last.a.losses,
+            if last.a_significantly_better() {
+                ""
+            } else {
+                "; not significantly above 0"
+            }
+        );
     }
     Ok(())
 }

@@ -62,8 +62,11 @@ pub struct TrainSummary {
     pub episodes: u64,
     /// Replacements.
     pub replacements: u64,
-    /// The final evaluation of the champion against random and scripted opponents.
+    /// The final evaluation of the champion (or, with no champion yet, of the leading side's
+    /// final policy) against random and scripted opponents.
     pub evaluation: Option<spac_model::Evaluation>,
+    /// Whether `evaluation` is the champion's.
+    pub evaluated_champion: bool,
     /// The best policy of the periodic evaluations against the scripted player
     /// (`policies/best.safetensors`) and its re-check on fresh episodes.
     pub best: Option<(BestRecord, Option<spac_model::Evaluation>)>,
@@ -119,7 +122,12 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
                 format!("  vs {name}: margin {}", pk_result(r))
             };
             say!(
-                "champion (side {}, v{}), {} episodes per opponent, sides alternating:\n{}\n{}",
+                "{} (side {}, v{}), {} episodes per opponent, sides alternating:\n{}\n{}",
+                if summary.evaluated_champion {
+                    "champion"
+                } else {
+                    "no champion yet: the leading side's final policy"
+                },
                 e.side,
                 e.version,
                 e.vs_random.a.episodes,

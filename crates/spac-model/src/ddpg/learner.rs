@@ -203,6 +203,15 @@ impl SelfPlayLearner for DdpgLearner {
         self.train(exp.terminated.len())
     }
 
+    fn record_frozen(
+        &mut self,
+        exp: &Experience<'_>,
+        frozen: FrozenStep<'_>,
+    ) -> Result<Option<LearnStats>> {
+        self.store(exp, Some(frozen), 0)?;
+        self.train(exp.terminated.len())
+    }
+
     fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {
         self.ddpg.replace(winner, loser)
     }

@@ -467,6 +467,26 @@ impl SelfPlayLearner for PpoLearner {
         self.store(exp, &p.logp, &p.mu, None)
     }
 
+    fn record_frozen(
+        &mut self,
+        exp: &Experience<'_>,
+        frozen: FrozenStep<'_>,
+    ) -> Result<Option<LearnStats>> {
+        let Some(p) = self.pending.take() else {
+            return Err(ModelError::Usage(
+                "record needs a preceding exploring act".into(),
+            ));
+        };
+        if exp.obs != p.obs.as_slice() {
+            return Err(ModelError::Usage(
+                "record's observations are not those of the last exploring act".into(),
+            ));
+        }
+        // The frozen side's rows are masked out of its losses: its log-probabilities (of
+        // actions it did not play) are never used.
+        self.store(exp, &p.logp, &p.mu, Some(frozen))
+    }
+
     fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {
         if winner == loser {
             return Err(ModelError::Usage(format!(

@@ -340,6 +340,7 @@ pub(super) async fn run(
     };
     // The champion's snapshot; without one (no snapshot has passed the gate), the final
     // policy of the side ahead, and the summary says which.
+    let evaluated_champion = champion.is_some();
     let (side, candidate) = match champion {
         Some((s, snap)) => (s.index(), Some(snap)),
         None => {
@@ -420,6 +421,7 @@ pub(super) async fn run(
         episodes: standings.episodes,
         replacements: standings.history.len() as u64,
         evaluation,
+        evaluated_champion,
         best: best_summary,
         pair,
     })
