@@ -84,7 +84,10 @@ fn a_default_push_run_crowns_one_champion_that_beats_v1_and_the_scripted_player(
     let vs_scripted = pk(&champion, "scripted", "100");
     let (m, ci) = margin(&vs_scripted);
     eprintln!("champion v{version} vs scripted: {m:+.2} ± {ci:.2}; vs v1 {vs_v1}");
-    assert!(m > 0.0, "the champion loses to the scripted player: {vs_scripted}");
+    assert!(
+        m > 0.0,
+        "the champion loses to the scripted player: {vs_scripted}"
+    );
 }
 
 fn exploit(target: &str, steps: &str) -> serde_json::Value {

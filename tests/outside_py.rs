@@ -306,6 +306,9 @@ fn a_python_grpcio_client_reads_ratings_with_uncertainty_and_the_crosstable() {
     let sd = theirs["sd"].as_f64().unwrap();
     assert!(sd > 10.0 && (sd - best.sd).abs() < 1e-9, "{got}");
     assert_eq!(got["ratings"].as_array().unwrap().len(), 2, "{got}");
-    assert!(got["champion"].is_null() && mine.fitted_champion.is_none(), "{got}");
+    assert!(
+        got["champion"].is_null() && mine.fitted_champion.is_none(),
+        "{got}"
+    );
     assert_eq!(got["challenger"].as_u64(), Some(0));
 }

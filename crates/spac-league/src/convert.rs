@@ -9,9 +9,9 @@ use spac_proto::v1;
 use crate::LeagueError;
 use crate::domain::{
     Crosstable, GateDecision, NewRun, PolicyQuery, PoolRate, Published, Rating, RatingClaim,
-    RatingGame, RatingGamesAck, RatingsAck, Registered,
-    ReplacementEvent, ReplacementRule, ReportAck, ResultBounds, RunInfo, SnapshotRating, Standings,
-    StandingsQuery, StoredSnapshot, WorkerRefusals,
+    RatingGame, RatingGamesAck, RatingsAck, Registered, ReplacementEvent, ReplacementRule,
+    ReportAck, ResultBounds, RunInfo, SnapshotRating, Standings, StandingsQuery, StoredSnapshot,
+    WorkerRefusals,
 };
 
 impl From<v1::ReplacementRule> for ReplacementRule {

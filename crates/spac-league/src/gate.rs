@@ -69,7 +69,7 @@ impl Default for GateConfig {
 impl GateConfig {
     /// Checks the settings, naming the first bad one.
     pub fn validate(&self) -> Result<(), String> {
-        if self.round_games < 2 || self.round_games % 2 != 0 {
+        if self.round_games < 2 || !self.round_games.is_multiple_of(2) {
             return Err(format!(
                 "gate.round_games must be even and at least 2 (seats alternate), not {}",
                 self.round_games
@@ -93,7 +93,7 @@ impl GateConfig {
                 self.gauntlet
             ));
         }
-        if self.gauntlet_games % 2 != 0 || self.gauntlet_games > 1000 {
+        if !self.gauntlet_games.is_multiple_of(2) || self.gauntlet_games > 1000 {
             return Err(format!(
                 "gate.gauntlet_games must be even and at most 1000, not {}",
                 self.gauntlet_games
@@ -178,7 +178,7 @@ pub enum Decision {
 pub fn decide(incumbent: &Record, gauntlet: &[Record], cfg: &GateConfig) -> Decision {
     let n = incumbent.games();
     let round = u64::from(cfg.round_games.max(1));
-    if n == 0 || n % round != 0 {
+    if n == 0 || !n.is_multiple_of(round) {
         return Decision::Continue;
     }
     if gauntlet
@@ -249,7 +249,11 @@ mod tests {
         // var = (31 (11/42)² + 11 (31/42)²) / 42 = 31·11/42², se = √(31·11)/42^1.5,
         // z = (31/42 − 1/2) / se = (62 − 42)/84 · 42^1.5 / √341 = 20·√42 / (2·√341).
         let want = 20.0 * 42f64.sqrt() / (2.0 * 341f64.sqrt());
-        assert!((rec(30, 0, 10).z() - want).abs() < 1e-12, "{}", rec(30, 0, 10).z());
+        assert!(
+            (rec(30, 0, 10).z() - want).abs() < 1e-12,
+            "{}",
+            rec(30, 0, 10).z()
+        );
         // Symmetric, zero at an even score, finite when every game is won.
         assert!((rec(10, 0, 30).z() + want).abs() < 1e-12);
         assert_eq!(rec(20, 0, 20).z(), 0.0);
@@ -325,7 +329,10 @@ mod tests {
             }
         }
         assert!(promoted < 0.025, "false promotion probability {promoted}");
-        assert!(promoted > 0.005, "the test is not absurdly strict: {promoted}");
+        assert!(
+            promoted > 0.005,
+            "the test is not absurdly strict: {promoted}"
+        );
     }
 
     #[test]

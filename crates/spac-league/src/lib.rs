@@ -2,8 +2,11 @@
 //!
 //! The league records match results, applies the paper's replacement rule (a mean score margin
 //! over a window of episodes, per run), keeps every snapshot a learner publishes with its
-//! monotonic version and content hash, rates versions with Elo (as ML-Agents' ghost trainer
-//! does) and broadcasts every replacement to every subscriber. One league serves many runs; every
+//! monotonic version and content hash, keeps **one champion per run** chosen by a gate (a
+//! challenger is promoted only after beating the champion over rating games the league
+//! schedules and the workers play, [`gate`]), rates snapshots with uncertainty ([`skill`]) and
+//! versions with Elo (as ML-Agents' ghost trainer does) and broadcasts every replacement to
+//! every subscriber. One league serves many runs; every
 //! call names its run. It only coordinates and rates: it never runs a model. Games played outside
 //! self-play (a tournament among stored snapshots) can be rated too (`ReportRatings`): they move
 //! ratings only, never the replacement rule's window, the episode count or a replacement.
@@ -22,7 +25,9 @@
 //!
 //! With tokens configured (`net.auth`), the league's writes that decide which policy plays
 //! ([`ADMIN_METHODS`]: registering runs, publishing policies, reporting ratings) need the admin
-//! token; workers' calls (results, replacements, standings, snapshots) accept the worker token.
+//! token; workers' calls (results, replacements, standings, snapshots, rating games) accept the
+//! worker token. A rating game is recorded only if this league handed it out (by pair and
+//! seed), so a worker cannot invent games; like a result, its outcome is the worker's word.
 //!
 //! Opponent pools ([`pool`]): a run may register a pool beyond the paper's self-play (a window
 //! of stored snapshots, AlphaStar's PFSP, fixed anchors). Workers ask `AssignOpponents` for their

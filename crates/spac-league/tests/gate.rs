@@ -39,7 +39,7 @@ async fn report(
             v1::RatingGame {
                 return_a: ra,
                 return_b: rb,
-                ..g.clone()
+                ..*g
             }
         })
         .collect();
@@ -91,7 +91,11 @@ async fn a_challenger_becomes_champion_only_by_beating_the_incumbent() {
         .await
         .unwrap_err();
     assert_eq!(err.code(), Code::NotFound);
-    assert!(err.message().contains("no champion yet"), "{}", err.message());
+    assert!(
+        err.message().contains("no champion yet"),
+        "{}",
+        err.message()
+    );
 
     // v1 faces the random player first: one round of 40, seats alternating, distinct seeds.
     publish(&mut c, snapshot("r", Side::Zero, 1, 0.1))
@@ -123,7 +127,10 @@ async fn a_challenger_becomes_champion_only_by_beating_the_incumbent() {
     let champ = s.fitted_champion.clone().unwrap();
     assert_eq!((champ.version, champ.side), (1, v1::Side::Zero as i32));
     assert_eq!(s.champion.as_ref().unwrap().version, 1);
-    assert!((s.champion.unwrap().elo - champ.rating).abs() < 1e-9, "one rating");
+    assert!(
+        (s.champion.unwrap().elo - champ.rating).abs() < 1e-9,
+        "one rating"
+    );
     let d = s.gate.last().unwrap();
     assert!(d.promoted && d.incumbent == 0 && d.version == 1);
 
@@ -157,7 +164,11 @@ async fn a_challenger_becomes_champion_only_by_beating_the_incumbent() {
         (40, 20),
         "one round and the gauntlet"
     );
-    assert_eq!(champion(&mut c, "r").await, Some(1), "a loser is not crowned");
+    assert_eq!(
+        champion(&mut c, "r").await,
+        Some(1),
+        "a loser is not crowned"
+    );
     let s = standings(&mut c, "r").await;
     let d = s.gate.last().unwrap();
     assert!(!d.promoted && d.version == 3 && d.incumbent == 1);
@@ -231,11 +242,15 @@ async fn a_restart_keeps_the_champion_and_resumes_the_challenge() {
     let rest = claim(&mut c, "r", 1024).await;
     assert!(rest.iter().all(|g| g.version_a == 2));
     let vs_v1 = rest.iter().filter(|g| g.version_b == 1).count();
-    assert_eq!(vs_v1, 20, "the round's other 20 games, none of the 20 played");
-    assert!(
-        rest.iter()
-            .all(|g| !games.iter().any(|p| p.seed == g.seed && p.version_b == g.version_b))
+    assert_eq!(
+        vs_v1, 20,
+        "the round's other 20 games, none of the 20 played"
     );
+    assert!(rest.iter().all(|g| {
+        !games
+            .iter()
+            .any(|p| p.seed == g.seed && p.version_b == g.version_b)
+    }));
     report(&mut c, "r", &rest, |_| true).await;
     assert_eq!(champion(&mut c, "r").await, Some(2));
     server.stop().await;

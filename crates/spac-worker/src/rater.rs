@@ -198,7 +198,7 @@ fn play(
         out.push(v1::RatingGame {
             return_a: f64::from(ra),
             return_b: f64::from(rb),
-            ..rg.clone()
+            ..*rg
         });
     }
     Ok(out)

@@ -510,3 +510,102 @@ async fn assigned_frozen_opponents_play_their_seat_and_tag_the_rows() {
     assert_eq!(report.frozen_episodes as usize, kinds[1] + kinds[2]);
     assert_eq!(report.unassigned_episodes, 0);
 }
+
+/// The rater: the league's rating games are played beside training with the snapshots'
+/// deterministic actions (the random player for version 0, seeded from the game's seed), each
+/// from its seed and seat, and reported with both returns, exactly as a replay of the same
+/// games gives them.
+#[tokio::test]
+async fn claimed_rating_games_are_played_from_their_seed_and_seat_and_reported() {
+    use spac_env::{Policy, RandomPolicy, derive_seed, play_episode};
+    use spac_model::inference::FastActor;
+    use spac_proto::v1;
+    let fake = FakeLearner::new(initial(Algo::SpacDdpg));
+    let learner = serve_learner(fake.clone()).await;
+    let league_fake = FakeLeague::default();
+    let snaps = [
+        support::wire_snapshot(Algo::SpacDdpg, GameKind::Push, 11, Side::Zero, 5),
+        support::wire_snapshot(Algo::SpacDdpg, GameKind::Push, 12, Side::One, 8),
+    ];
+    for s in &snaps {
+        league_fake
+            .snapshots
+            .lock()
+            .unwrap()
+            .insert(s.version, s.clone());
+    }
+    let game = |a: u64, b: u64, seed: u64, seat: Side| v1::RatingGame {
+        version_a: a,
+        version_b: b,
+        seed,
+        a_seat: spac_proto::side_to_wire(seat) as i32,
+        ..Default::default()
+    };
+    let games = vec![
+        game(8, 5, 101, Side::Zero),
+        game(8, 5, 102, Side::One),
+        game(8, 0, 103, Side::Zero),
+        game(8, 0, 104, Side::One),
+    ];
+    *league_fake.rating_games.lock().unwrap() = Some(games.clone());
+    let league = serve_league(league_fake.clone()).await;
+    let cfg = WorkerConfig {
+        league: Some(league.addr.to_string()),
+        ..config(learner.addr)
+    };
+    let stats = Arc::new(WorkerStats::default());
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let worker = tokio::spawn(spac_worker::run_with_stats(cfg, stats.clone(), async {
+        let _ = stopped.await;
+    }));
+    wait_for("four rated games", LIMIT, || {
+        league_fake.rated.lock().unwrap().len() == 4
+    })
+    .await;
+    stop.send(()).unwrap();
+    let report = tokio::time::timeout(LIMIT, worker)
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
+    assert_eq!(report.rating_games, 4);
+    let rated = league_fake.rated.lock().unwrap().clone();
+    let actor = |v: u64| {
+        let s = snaps.iter().find(|s| s.version == v).unwrap();
+        FastActor::from_snapshot(&snapshot_from_wire(s).unwrap().1).unwrap()
+    };
+    let mut g = GameKind::Push.make();
+    for want in &games {
+        let got = rated.iter().find(|r| r.seed == want.seed).unwrap();
+        assert_eq!(
+            (got.version_a, got.version_b, got.a_seat),
+            (want.version_a, want.version_b, want.a_seat)
+        );
+        let mut a = actor(want.version_a);
+        let mut random = RandomPolicy::new(derive_seed(want.seed, 0x7a4d, 0));
+        let mut b_actor = (want.version_b != 0).then(|| actor(want.version_b));
+        let b: &mut dyn Policy = match b_actor.as_mut() {
+            Some(p) => p,
+            None => &mut random,
+        };
+        let a_first = want.a_seat == v1::Side::Zero as i32;
+        let s = if a_first {
+            play_episode(&mut *g, [&mut a, b], want.seed, |_| {}).unwrap()
+        } else {
+            play_episode(&mut *g, [b, &mut a], want.seed, |_| {}).unwrap()
+        };
+        let (ra, rb) = if a_first {
+            (s.returns[0], s.returns[1])
+        } else {
+            (s.returns[1], s.returns[0])
+        };
+        assert_eq!(
+            (got.return_a, got.return_b),
+            (f64::from(ra), f64::from(rb)),
+            "game {want:?}"
+        );
+    }
+    // The rating games' steps never reached the learner: every batch is a training batch of
+    // the configured environments.
+    check_batches(&fake.batches(), &GameKind::Push.spec(), 16);
+}

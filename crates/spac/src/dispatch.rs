@@ -290,7 +290,10 @@ fn exploit_command(a: &crate::cli::ExploitArgs) -> anyhow::Result<()> {
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         std::fs::write(dir.join("curve.csv"), spac_lab::exploit::curve_csv(&r))?;
-        std::fs::write(dir.join("exploit.json"), serde_json::to_string_pretty(&json)?)?;
+        std::fs::write(
+            dir.join("exploit.json"),
+            serde_json::to_string_pretty(&json)?,
+        )?;
     }
     if a.json {
         println!("{json}");

@@ -208,8 +208,7 @@ fn tournament(
             let mut b = spac_model::inference::FastActor::from_snapshot(&entrants[j].snap)?;
             // By versions, not places: the same --seed replays the same games of a pair, which
             // the league then recognises and does not count again.
-            let pair_seed =
-                spac_env::derive_seed(seed, entrants[i].version, entrants[j].version);
+            let pair_seed = spac_env::derive_seed(seed, entrants[i].version, entrants[j].version);
             let m = spac_env::head_to_head(&mut *g, &mut a, &mut b, episodes, pair_seed)?;
             let seeds = (0..episodes as u64)
                 .map(|e| spac_env::derive_seed(pair_seed, 0x5eed, e))

@@ -218,7 +218,11 @@ impl Store {
                 r.get::<_, i64>(1)?,
                 r.get::<_, i64>(2)?,
                 r.get::<_, f64>(3)?,
-                [r.get::<_, i64>(4)?, r.get::<_, i64>(5)?, r.get::<_, i64>(6)?],
+                [
+                    r.get::<_, i64>(4)?,
+                    r.get::<_, i64>(5)?,
+                    r.get::<_, i64>(6)?,
+                ],
             ))
         })? {
             let (va, vb, games, points, [w, d, l]) = row?;
@@ -233,15 +237,7 @@ impl Store {
             let (Some(a), Some(b)) = (player(va), player(vb)) else {
                 continue;
             };
-            out.push((
-                a,
-                b,
-                games as f64,
-                points,
-                w as u64,
-                d as u64,
-                l as u64,
-            ));
+            out.push((a, b, games as f64, points, w as u64, d as u64, l as u64));
         }
         // Games outside self-play: fractional points, so wins and draws are whole games only
         // when the points say so (a game of 1 point is a win, ½ a draw).

@@ -16,9 +16,7 @@ use spac_core::Side;
 
 use super::{Store, now_ms, side_of, side_sql};
 use crate::LeagueError;
-use crate::domain::{
-    GateDecision, RatingClaim, RatingGame, RatingGamesAck, SnapshotRating,
-};
+use crate::domain::{GateDecision, RatingClaim, RatingGame, RatingGamesAck, SnapshotRating};
 use crate::gate::{self, Decision, Record};
 
 /// Most games a claim hands out, and a report carries.
@@ -37,6 +35,10 @@ pub(crate) struct Judging {
     challenger: Option<u64>,
     leases: HashMap<(u64, u64, u64), i64>,
 }
+
+/// One opponent of a challenge: its version, the game indices wanted now, and the games
+/// recorded (seed → the challenger's score).
+type Wanted = (u64, std::ops::Range<u64>, HashMap<u64, f64>);
 
 /// A pair's key in `rating_games`: the lower version first (the random player, 0, always).
 fn ordered(a: u64, b: u64) -> (u64, u64, bool) {
@@ -329,11 +331,7 @@ impl Store {
 
     /// For each opponent of `challenger`: the game indices wanted now and the games recorded
     /// (seed → challenger's score).
-    fn wanted(
-        &self,
-        run_id: &str,
-        challenger: u64,
-    ) -> Result<Vec<(u64, std::ops::Range<u64>, HashMap<u64, f64>)>, LeagueError> {
+    fn wanted(&self, run_id: &str, challenger: u64) -> Result<Vec<Wanted>, LeagueError> {
         let cfg = &self.gate;
         let incumbent = self.champion_version(run_id)?.unwrap_or(0);
         let gauntlet = gauntlet(&self.champions(run_id)?, incumbent, cfg.gauntlet);
@@ -347,10 +345,11 @@ impl Store {
             out.push((g, 0..want, recorded));
         }
         let recorded = scores(&self.conn, run_id, challenger, incumbent)?;
-        let played = record_of(run_id, challenger, incumbent, max_incumbent(cfg), &recorded).games();
+        let played =
+            record_of(run_id, challenger, incumbent, max_incumbent(cfg), &recorded).games();
         let round = u64::from(cfg.round_games);
         // A complete round waits for the gauntlet (the decision is taken at its end).
-        let want = if played > 0 && played % round == 0 && !gauntlet_done {
+        let want = if played > 0 && played.is_multiple_of(round) && !gauntlet_done {
             played
         } else {
             gate::incumbent_games_wanted(played, cfg)
@@ -395,7 +394,11 @@ fn insert_game(
     } else {
         (score_a, g.returns[0], g.returns[1])
     };
-    let seat_lo = if flipped { g.a_seat.opponent() } else { g.a_seat };
+    let seat_lo = if flipped {
+        g.a_seat.opponent()
+    } else {
+        g.a_seat
+    };
     Ok(tx
         .prepare_cached(
             "INSERT OR IGNORE INTO rating_games (run_id, version_a, version_b, seed, score_a,
@@ -451,7 +454,10 @@ fn scores(
         )?
         .query_map(params![run_id, lo as i64, hi as i64], |r| {
             let s: f64 = r.get(1)?;
-            Ok((r.get::<_, i64>(0)? as u64, if flipped { 1.0 - s } else { s }))
+            Ok((
+                r.get::<_, i64>(0)? as u64,
+                if flipped { 1.0 - s } else { s },
+            ))
         })?
         .collect::<Result<_, _>>()?)
 }

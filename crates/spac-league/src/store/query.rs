@@ -166,10 +166,7 @@ impl Store {
         let champion = match &fitted_champion {
             Some(f) => Some(
                 rating(&self.conn, run_id, f.side, f.version as i64)?
-                    .map(|r| Rating {
-                        elo: f.rating,
-                        ..r
-                    })
+                    .map(|r| Rating { elo: f.rating, ..r })
                     .unwrap_or_else(|| Rating {
                         side: f.side,
                         version: f.version,

@@ -45,9 +45,7 @@ impl Store {
         }
         // Every champion the gate promoted is kept (the current one and the gauntlet's), and
         // so is the challenger being judged.
-        let champion = self
-            .gates_challenger(&run_id)
-            .map_or(-1, |c| c as i64);
+        let champion = self.gates_challenger(&run_id).map_or(-1, |c| c as i64);
         let tx = self.conn.transaction()?;
         announce_one(&tx, &run_id, snap.version, snap.side, now_ms())?;
         tx.execute(

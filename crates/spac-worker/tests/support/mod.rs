@@ -275,6 +275,11 @@ pub struct FakeLeague {
     pub assigned: Arc<Mutex<usize>>,
     /// Snapshots GetPolicy serves by version.
     pub snapshots: Arc<Mutex<std::collections::HashMap<u64, v1::PolicySnapshot>>>,
+    /// Rating games to hand out once (None: ClaimRatingGames is UNIMPLEMENTED, as in a league
+    /// without a gate).
+    pub rating_games: Arc<Mutex<Option<Vec<v1::RatingGame>>>>,
+    /// Rating games reported, in arrival order.
+    pub rated: Arc<Mutex<Vec<v1::RatingGame>>>,
 }
 
 #[tonic::async_trait]
@@ -411,6 +416,34 @@ impl League for FakeLeague {
         _r: Request<v1::ListRunsRequest>,
     ) -> Result<Response<v1::ListRunsResponse>, Status> {
         Err(Status::unimplemented("fake"))
+    }
+
+    async fn claim_rating_games(
+        &self,
+        _r: Request<v1::ClaimRatingGamesRequest>,
+    ) -> Result<Response<v1::ClaimRatingGamesResponse>, Status> {
+        let mut games = self.rating_games.lock().unwrap();
+        let Some(games) = games.as_mut() else {
+            return Err(Status::unimplemented("fake"));
+        };
+        Ok(Response::new(v1::ClaimRatingGamesResponse {
+            games: std::mem::take(games),
+            lease_ms: 30_000,
+            retry_after_ms: 50,
+        }))
+    }
+
+    async fn report_rating_games(
+        &self,
+        r: Request<v1::ReportRatingGamesRequest>,
+    ) -> Result<Response<v1::ReportRatingGamesResponse>, Status> {
+        let games = r.into_inner().games;
+        let n = games.len() as u32;
+        self.rated.lock().unwrap().extend(games);
+        Ok(Response::new(v1::ReportRatingGamesResponse {
+            recorded: n,
+            ..Default::default()
+        }))
     }
 
     async fn report_ratings(

@@ -238,10 +238,11 @@ fn rate(per_sec: f64) -> String {
     }
 }
 
-/// The bar's champion: version and Elo, or `-` before the league has rated anyone.
+/// The bar's champion: version and fitted rating (the one the standings show), or `-` before the
+/// gate has crowned one.
 fn champion(version: u64, elo: f64) -> String {
     if elo.is_finite() {
-        format!("champ v{version} (Elo {elo:.0})")
+        format!("champ v{version} (rating {elo:.0})")
     } else {
         "champ -".to_string()
     }
@@ -256,6 +257,6 @@ mod bar_tests {
         assert_eq!(rate(11_995.463_7), "11995 steps/s");
         assert_eq!(rate(f64::NAN), "- steps/s");
         assert_eq!(champion(0, f64::NAN), "champ -");
-        assert_eq!(champion(1280, 1325.4), "champ v1280 (Elo 1325)");
+        assert_eq!(champion(1280, 1325.4), "champ v1280 (rating 1325)");
     }
 }
