@@ -121,9 +121,16 @@ fn train_runs_league_learner_and_two_workers_and_the_policy_beats_random() {
             })
             .collect();
         assert!(evals.len() >= 3, "{id}: evaluations at {:?}", evals.keys());
+        // The final PK is the gate's champion's; the broken learner (lr 0) never makes a
+        // snapshot that beats random, so it gets none and its leading side is evaluated.
+        let crowned = if id == "trained" {
+            "champion (side"
+        } else {
+            "no champion yet: the leading side's final policy (side"
+        };
         assert!(
-            stdout.contains("champion (side") && stdout.contains("vs scripted: margin"),
-            "{stdout}"
+            stdout.contains(crowned) && stdout.contains("vs scripted: margin"),
+            "{id}: {stdout}"
         );
         let tags: Vec<String> = spac_lab::tensorboard::read_events(&tb[0].as_ref().unwrap().path())
             .unwrap()

@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Tables of docs/results/champion-gate from the raw outputs of its runs (plan: PLAN.md).
 
-Usage: analyze.py RESULTS_DIR GAME SEED...  (RESULTS_DIR holds runs/, pk-*.json, ex-*/)
+Usage: [EXPLOIT_PREFIX=ex240k-] analyze.py RESULTS_DIR GAME SEED...
+(RESULTS_DIR holds runs/, pk-*.json, ex-*/)
 Prints a Markdown table per game: the league's champion, best-of-yardstick and the final
 policies against the scripted player (200 episodes each), the gate's record, the drift of the
 periodic evaluations, and the exploitability of the champion and of side 0's final policy.
@@ -9,10 +10,15 @@ periodic evaluations, and the exploitability of the champion and of side 0's fin
 
 import csv
 import json
+import os
 import sqlite3
 import statistics
 import sys
 from pathlib import Path
+
+
+# The exploit runs' directory prefix (`ex-` by default; `ex240k-` for push's larger budget).
+PREFIX = os.environ.get("EXPLOIT_PREFIX", "ex-")
 
 
 def pk(d: Path, run: str, which: str) -> str:
@@ -30,8 +36,26 @@ def pk_margin(d: Path, run: str, which: str) -> float | None:
     return json.loads(f.read_text())["margin"]
 
 
+def exploit_margin(d: Path, run: str, which: str) -> float | None:
+    f = d / f"{PREFIX}{run}-{which}" / "exploit.json"
+    return json.loads(f.read_text())["exploitability"] if f.exists() else None
+
+
+# Two-sided 97.5% Student t quantiles by degrees of freedom.
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+
+
+def paired(name: str, xs: list[float], ys: list[float]) -> str:
+    d = [x - y for x, y in zip(xs, ys)]
+    if len(d) < 2:
+        return f"{name}: {len(d)} pair(s), no interval"
+    m, sd = statistics.mean(d), statistics.stdev(d)
+    ci = T975.get(len(d) - 1, 2.0) * sd / len(d) ** 0.5
+    return f"{name}: {m:+.2f} ± {ci:.2f} over {len(d)} seeds ({sum(1 for v in d if v > 0)} ahead)"
+
+
 def exploit(d: Path, run: str, which: str) -> str:
-    f = d / f"ex-{run}-{which}" / "exploit.json"
+    f = d / f"{PREFIX}{run}-{which}" / "exploit.json"
     if not f.exists():
         return "-"
     r = json.loads(f.read_text())
@@ -95,6 +119,36 @@ def main() -> int:
         for v in cols.values()
     )
     print(f"| mean | {means} | | | | |")
+    runs = [f"{game}-{s}" for s in seeds if (d / "runs" / f"{game}-{s}").exists()]
+    both = [r for r in runs if pk_margin(d, r, "champion") is not None]
+    get = lambda r, k: pk_margin(d, r, k)  # noqa: E731
+    print()
+    print(
+        "- "
+        + paired(
+            "champion − best vs scripted",
+            [get(r, "champion") for r in both],
+            [get(r, "best") for r in both],
+        )
+    )
+    print(
+        "- "
+        + paired(
+            "champion − final side 0 vs scripted",
+            [get(r, "champion") for r in both],
+            [get(r, "final0") for r in both],
+        )
+    )
+    ex = [r for r in runs if exploit_margin(d, r, "champion") is not None]
+    ex = [r for r in ex if exploit_margin(d, r, "final0") is not None]
+    print(
+        "- "
+        + paired(
+            "exploitability, champion − final side 0",
+            [exploit_margin(d, r, "champion") for r in ex],
+            [exploit_margin(d, r, "final0") for r in ex],
+        )
+    )
     return 0
 
 

@@ -242,6 +242,25 @@ impl PpoLearner {
         Ok(joint)
     }
 
+    /// Stores `exp` with the log-probabilities and means of the exploring `act` before it.
+    fn record_pending(
+        &mut self,
+        exp: &Experience<'_>,
+        frozen: Option<FrozenStep<'_>>,
+    ) -> Result<Option<LearnStats>> {
+        let Some(p) = self.pending.take() else {
+            return Err(ModelError::Usage(
+                "record needs a preceding exploring act".into(),
+            ));
+        };
+        if exp.obs != p.obs.as_slice() {
+            return Err(ModelError::Usage(
+                "record's observations are not those of the last exploring act".into(),
+            ));
+        }
+        self.store(exp, &p.logp, &p.mu, frozen)
+    }
+
     /// Stores one step sampled with log-probabilities `logp` (`[envs, players]`) and policy
     /// means `mu` (`[envs, players, action_dim]`) — from `act`, or a worker's batch — and
     /// updates both sides when the rollout is complete. `frozen` holds the step's
@@ -454,17 +473,7 @@ impl SelfPlayLearner for PpoLearner {
     }
 
     fn record(&mut self, exp: &Experience<'_>) -> Result<Option<LearnStats>> {
-        let Some(p) = self.pending.take() else {
-            return Err(ModelError::Usage(
-                "record needs a preceding exploring act".into(),
-            ));
-        };
-        if exp.obs != p.obs.as_slice() {
-            return Err(ModelError::Usage(
-                "record's observations are not those of the last exploring act".into(),
-            ));
-        }
-        self.store(exp, &p.logp, &p.mu, None)
+        self.record_pending(exp, None)
     }
 
     fn record_frozen(
@@ -472,19 +481,9 @@ impl SelfPlayLearner for PpoLearner {
         exp: &Experience<'_>,
         frozen: FrozenStep<'_>,
     ) -> Result<Option<LearnStats>> {
-        let Some(p) = self.pending.take() else {
-            return Err(ModelError::Usage(
-                "record needs a preceding exploring act".into(),
-            ));
-        };
-        if exp.obs != p.obs.as_slice() {
-            return Err(ModelError::Usage(
-                "record's observations are not those of the last exploring act".into(),
-            ));
-        }
         // The frozen side's rows are masked out of its losses: its log-probabilities (of
         // actions it did not play) are never used.
-        self.store(exp, &p.logp, &p.mu, Some(frozen))
+        self.record_pending(exp, Some(frozen))
     }
 
     fn replace(&mut self, winner: Side, loser: Side) -> Result<()> {
