@@ -259,7 +259,8 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
         assert_eq!(r[4], format!("{:.1}", now.elo), "{r:?}");
     }
     let all_drawn = printed.iter().all(|r| r[6] == "0" && r[8] == "0");
-    // The fit saw the tournament: every entrant has its 8 games more, and a champion.
+    // The fit saw the tournament: every entrant has its 8 games more (the champion is the
+    // gate's, crowned during training).
     assert!(
         text.contains("the league's fitted ratings of the entrants now"),
         "{text}"
@@ -276,6 +277,26 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
         assert_eq!(fitted(&after), fitted(&before) + 8, "v{version}");
     }
     assert!(moved > 1e-6 || all_drawn, "ratings did not move:\n{text}");
+    // The same tournament again (same seed): the games of every pair met before are the same
+    // ones, recognised and not counted twice (the entrants may differ: they are the best
+    // rated now); another seed adds new evidence.
+    let again = tournament(&[]);
+    let seen: u64 = again
+        .lines()
+        .find(|l| l.contains(" of them had been rated before"))
+        .and_then(|l| l.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0);
+    assert!(seen <= 12 && seen.is_multiple_of(4), "{again}");
+    let twice = standings();
+    assert_eq!(
+        twice.rating_games,
+        after.rating_games + 12 - seen,
+        "rerun games counted twice:\n{again}"
+    );
+    let fresh = tournament(&["--seed", "5"]);
+    assert!(!fresh.contains("had been rated before"), "{fresh}");
+    assert_eq!(standings().rating_games, twice.rating_games + 12);
     let runs = crate::util::rt().block_on(async {
         let ch = spac_rpc::connect(&league.addr, &Default::default())
             .await

@@ -133,6 +133,10 @@ async fn a_challenger_becomes_champion_only_by_beating_the_incumbent() {
     );
     let d = s.gate.last().unwrap();
     assert!(d.promoted && d.incumbent == 0 && d.version == 1);
+    assert_eq!((d.games, d.points), (80, 60.0));
+    // The games against random are in the fit (random is one more, unlisted player).
+    assert_eq!((champ.games, champ.wins, champ.losses), (80, 60, 20));
+    assert!(champ.sd < 200.0, "{champ:?}");
 
     // Repeats are recognised, unclaimed games refused: nothing changes.
     let again = report(&mut c, "r", &first, |_| false).await;

@@ -28,6 +28,9 @@ pub(crate) struct Metrics {
     /// An evaluation arrived that no CSV row carries yet: the next update writes one, so that
     /// every evaluation reaches metrics.csv.
     eval_unwritten: bool,
+    /// The champion (version, rating) of the last standings that arrived: a row whose
+    /// standings call failed (a busy league) keeps it instead of reading as "no champion".
+    champion: (u64, f64),
 }
 
 impl Metrics {
@@ -87,6 +90,7 @@ impl Metrics {
             next_print: 0.0,
             eval: None,
             eval_unwritten: false,
+            champion: (0, f64::NAN),
         })
     }
 
@@ -133,10 +137,13 @@ impl Metrics {
         let replacements = sd
             .map(|s| s.history.len() as u64)
             .unwrap_or(st.replacements);
-        let (cv, ce) = sd
-            .and_then(|s| s.champion.as_ref())
-            .map(|c| (c.version, c.elo))
-            .unwrap_or((0, f64::NAN));
+        if let Some(s) = sd {
+            self.champion = s
+                .champion
+                .as_ref()
+                .map_or((0, f64::NAN), |c| (c.version, c.elo));
+        }
+        let (cv, ce) = self.champion;
         let v = |i: usize| st.policy_versions.get(i).copied().unwrap_or(0);
         self.bar.set_position(st.env_steps);
         let eps = episodes as f64 / wall.as_secs_f64().max(1e-3);
