@@ -91,6 +91,8 @@
 //!   game, each version's games credited to the stored snapshot it descends from) and the
 //!   champion;
 //! - `snapshots`: publishing a snapshot and pruning to the [`Retention`] policy;
+//! - `gate`: the one champion: the challenger, the rating games handed out (leases) and
+//!   reported, and the gate's decisions (`gate::rows`: the SQL of games, records, decisions);
 //! - `pool`: the opponent pool's columns, win-rate rows, `AssignOpponents` and the pool's rows
 //!   of `Standings`;
 //! - `query`: read-only questions (events, standings, ratings, snapshots, runs).
