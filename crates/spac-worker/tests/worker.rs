@@ -558,8 +558,11 @@ async fn claimed_rating_games_are_played_from_their_seed_and_seat_and_reported()
     let worker = tokio::spawn(spac_worker::run_with_stats(cfg, stats.clone(), async {
         let _ = stopped.await;
     }));
-    wait_for("four rated games", LIMIT, || {
+    // The league records the games before its answer reaches the worker: wait for both, or the
+    // stop can abort the rater between the two (the race CI hit).
+    wait_for("four rated games, acknowledged", LIMIT, || {
         league_fake.rated.lock().unwrap().len() == 4
+            && stats.rating_games.load(std::sync::atomic::Ordering::Relaxed) == 4
     })
     .await;
     stop.send(()).unwrap();
