@@ -9,6 +9,10 @@
 //! - [`Selection::Pfsp`] (AlphaStar's prioritized fictitious self-play): the latest policy with
 //!   probability `latest_ratio`, otherwise a stored snapshot of the newest `size` drawn in
 //!   proportion to `f(p)`, `p` the learner's decayed win rate against it ([`Weighting`]);
+//! - [`Selection::Champions`] (AlphaZero's best player, OpenAI Five's past selves): the latest
+//!   policy with probability `latest_ratio`, otherwise one of the newest `size` champions the
+//!   league's gate promoted for the frozen side, uniformly: the strongest past selves, so a
+//!   policy keeps meeting what it once had to beat;
 //! - fixed anchors ([`Anchor`]: the scripted player, uniform random actions, or one stored
 //!   snapshot) mixed in with total probability `anchor_ratio`, shared equally.
 
@@ -30,6 +34,14 @@ pub enum Selection {
         /// The prioritization.
         weighting: Weighting,
         /// Snapshots considered (the newest).
+        size: usize,
+        /// Probability of the latest policy instead.
+        latest_ratio: f64,
+    },
+    /// The newest `size` champions of the gate (published for the frozen side) uniformly, the
+    /// latest policy with `latest_ratio` (and always while the side has no champion).
+    Champions {
+        /// Champions considered (the newest).
         size: usize,
         /// Probability of the latest policy instead.
         latest_ratio: f64,
@@ -117,6 +129,7 @@ impl PoolConfig {
         match &self.selection {
             Selection::Latest => Ok(()),
             Selection::Window { size, latest_ratio }
+            | Selection::Champions { size, latest_ratio }
             | Selection::Pfsp {
                 size, latest_ratio, ..
             } => {
@@ -211,7 +224,7 @@ impl std::fmt::Display for Anchor {
     }
 }
 
-/// Snapshots a `window` or `pfsp` pool considers when [`PoolConfig::parse_spec`] is not told.
+/// Snapshots a `window`, `pfsp` or `champions` pool considers when [`PoolConfig::parse_spec`] is not told.
 pub const DEFAULT_POOL_SIZE: usize = 8;
 
 /// Probability of self-play in a `window` or `pfsp` pool when not told.
@@ -221,8 +234,8 @@ pub const DEFAULT_LATEST_RATIO: f64 = 0.5;
 pub const DEFAULT_ANCHOR_RATIO: f64 = 0.1;
 
 impl PoolConfig {
-    /// A pool from a command-line spec: `latest`, `window[:SIZE[:LATEST_RATIO]]` or
-    /// `pfsp[:WEIGHTING[:SIZE[:LATEST_RATIO]]]`, then anchors `+scripted`, `+random`,
+    /// A pool from a command-line spec: `latest`, `window[:SIZE[:LATEST_RATIO]]`,
+    /// `pfsp[:WEIGHTING[:SIZE[:LATEST_RATIO]]]` or `champions[:SIZE[:LATEST_RATIO]]`, then anchors `+scripted`, `+random`,
     /// `+snapshot:V`, and their total probability `@RATIO` (default
     /// [`DEFAULT_ANCHOR_RATIO`]). Example: `pfsp:squared:8:0.5+scripted+random@0.2`.
     pub fn parse_spec(spec: &str) -> Result<PoolConfig, String> {
@@ -275,6 +288,13 @@ impl PoolConfig {
                     latest_ratio: latest(fields.get(1))?,
                 }
             }
+            "champions" => {
+                too_many(2)?;
+                Selection::Champions {
+                    size: size(fields.first())?,
+                    latest_ratio: latest(fields.get(1))?,
+                }
+            }
             "pfsp" => {
                 too_many(3)?;
                 let weighting = match fields.first().copied() {
@@ -293,7 +313,11 @@ impl PoolConfig {
                     latest_ratio: latest(fields.get(2))?,
                 }
             }
-            k => return Err(format!("`{k}`: a pool is latest, window or pfsp")),
+            k => {
+                return Err(format!(
+                    "`{k}`: a pool is latest, window, pfsp or champions"
+                ));
+            }
         };
         let anchor_ratio = match (anchors.is_empty(), ratio) {
             (true, Some(_)) => return Err("`@RATIO` needs anchors (`+scripted`...)".into()),
@@ -370,8 +394,29 @@ mod tests {
             }
         );
         assert_eq!(p.anchor_ratio, DEFAULT_ANCHOR_RATIO);
+        let p = PoolConfig::parse_spec("champions:16:0.25+random@0.05").unwrap();
+        assert_eq!(
+            p.selection,
+            Selection::Champions {
+                size: 16,
+                latest_ratio: 0.25
+            }
+        );
+        assert_eq!(
+            (p.anchors.as_slice(), p.anchor_ratio),
+            (&[Anchor::Random][..], 0.05)
+        );
+        assert_eq!(
+            PoolConfig::parse_spec("champions").unwrap().selection,
+            Selection::Champions {
+                size: DEFAULT_POOL_SIZE,
+                latest_ratio: DEFAULT_LATEST_RATIO
+            }
+        );
         for (bad, says) in [
-            ("league", "latest, window or pfsp"),
+            ("league", "latest, window, pfsp or champions"),
+            ("champions:0", "size must be at least 1"),
+            ("champions:4:0.5:1", "too many"),
             ("pfsp:cubic", "squared, variance or linear"),
             ("window:x", "whole number"),
             ("window:0", "size must be at least 1"),

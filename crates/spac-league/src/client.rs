@@ -191,6 +191,10 @@ pub fn describe_pool(p: &v1::OpponentPool) -> String {
             "pfsp {} over the newest {} snapshots, latest {}",
             p.weighting, p.size, p.latest_ratio
         ),
+        "champions" => format!(
+            "champions: the gate's newest {} of the frozen side, latest {}",
+            p.size, p.latest_ratio
+        ),
         other => other.to_string(),
     };
     let anchors = if p.anchors.is_empty() {

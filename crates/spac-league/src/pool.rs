@@ -9,6 +9,9 @@
 //!   proportion to `f(p)`, `p` the learner's decayed win rate against it: [`Weighting::Squared`]
 //!   `(1 − p)²` (focus on the opponents it loses to), [`Weighting::Variance`] `p (1 − p)` (on the
 //!   even ones), [`Weighting::Linear`] `1 − p`;
+//! - [`Selection::Champions`]: the latest policy with probability `latest_ratio`, otherwise one
+//!   of the newest `size` champions the gate ([`crate::gate`]) promoted for the frozen side,
+//!   uniformly (self-play while that side has none);
 //! - fixed anchors ([`Anchor`]: the scripted player, uniform random actions, or one stored
 //!   snapshot) mixed in with total probability `anchor_ratio`, shared equally.
 //!
@@ -96,15 +99,42 @@ impl WinRates {
     }
 }
 
+/// The frozen side as the league sees it when it assigns: the versions of the snapshots stored
+/// for it and, of those, the champions the gate promoted (any order).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Frozen<'a> {
+    /// Stored snapshots' versions.
+    pub stored: &'a [u64],
+    /// The gate's champions among them.
+    pub champions: &'a [u64],
+}
+
 /// What the league draws one learning side's opponents from: the [`distribution`] over
 /// `frozen_stored` (the versions of the snapshots stored for the frozen side; a `latest`
 /// selection is self-play with the anchors mixed in) with the anchors narrowed to those this side can meet: a
 /// `snapshot:<v>` anchor counts only while `v` is stored for the frozen side (an anchor of the
 /// other side serves the other learning side, an unstored one nobody); `anchor_ratio` is then
-/// shared among the remaining anchors (all gone: none is mixed in).
+/// shared among the remaining anchors (all gone: none is mixed in). Without champions (see
+/// [`assignable_from`]).
 pub fn assignable(
     cfg: &PoolConfig,
     frozen_stored: &[u64],
+    rates: &WinRates,
+) -> Vec<(Opponent, f64)> {
+    assignable_from(
+        cfg,
+        Frozen {
+            stored: frozen_stored,
+            champions: &[],
+        },
+        rates,
+    )
+}
+
+/// [`assignable`] with the frozen side's champions, which a `champions` selection draws from.
+pub fn assignable_from(
+    cfg: &PoolConfig,
+    frozen: Frozen<'_>,
     rates: &WinRates,
 ) -> Vec<(Opponent, f64)> {
     let anchors: Vec<Anchor> = cfg
@@ -112,12 +142,12 @@ pub fn assignable(
         .iter()
         .copied()
         .filter(|a| match a {
-            Anchor::Snapshot(v) => frozen_stored.contains(v),
+            Anchor::Snapshot(v) => frozen.stored.contains(v),
             Anchor::Scripted | Anchor::Random => true,
         })
         .collect();
     if anchors.len() == cfg.anchors.len() {
-        return distribution(cfg, frozen_stored, rates);
+        return distribution_from(cfg, frozen, rates);
     }
     let narrowed = PoolConfig {
         anchor_ratio: if anchors.is_empty() {
@@ -128,14 +158,36 @@ pub fn assignable(
         anchors,
         ..cfg.clone()
     };
-    distribution(&narrowed, frozen_stored, rates)
+    distribution_from(&narrowed, frozen, rates)
 }
 
 /// The probability of each opponent under `cfg`, given the stored snapshots' versions (any
 /// order) and the win rates; probabilities sum to 1, zero-probability opponents are left out.
+/// Without champions (a `champions` selection is then self-play; see [`distribution_from`]).
 pub fn distribution(cfg: &PoolConfig, stored: &[u64], rates: &WinRates) -> Vec<(Opponent, f64)> {
-    let mut newest: Vec<u64> = stored.to_vec();
-    newest.sort_unstable_by(|a, b| b.cmp(a));
+    distribution_from(
+        cfg,
+        Frozen {
+            stored,
+            champions: &[],
+        },
+        rates,
+    )
+}
+
+/// [`distribution`] with the frozen side's champions.
+pub fn distribution_from(
+    cfg: &PoolConfig,
+    frozen: Frozen<'_>,
+    rates: &WinRates,
+) -> Vec<(Opponent, f64)> {
+    let newest_first = |v: &[u64]| {
+        let mut v = v.to_vec();
+        v.sort_unstable_by(|a, b| b.cmp(a));
+        v
+    };
+    let newest = newest_first(frozen.stored);
+    let champions = newest_first(frozen.champions);
     let anchors = if cfg.anchors.is_empty() {
         0.0
     } else {
@@ -157,8 +209,12 @@ pub fn distribution(cfg: &PoolConfig, stored: &[u64], rates: &WinRates) -> Vec<(
     let pool = |size: usize| &newest[..newest.len().min(size)];
     match &cfg.selection {
         Selection::Latest => add(Opponent::Latest, rest),
-        Selection::Window { size, latest_ratio } => {
-            let window = pool(*size);
+        Selection::Window { size, latest_ratio } | Selection::Champions { size, latest_ratio } => {
+            let window = if matches!(cfg.selection, Selection::Champions { .. }) {
+                &champions[..champions.len().min(*size)]
+            } else {
+                pool(*size)
+            };
             if window.is_empty() {
                 add(Opponent::Latest, rest);
             } else {

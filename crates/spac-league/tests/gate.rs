@@ -7,69 +7,12 @@
 mod common;
 
 use common::*;
+use common::{claim_rating as claim, report_rating as report};
 use spac_core::Side;
 use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
 use spac_rpc::Channel;
 use tonic::Code;
-
-async fn claim(c: &mut LeagueClient<Channel>, run: &str, max: u32) -> Vec<v1::RatingGame> {
-    c.claim_rating_games(v1::ClaimRatingGamesRequest {
-        run_id: run.into(),
-        rater_id: "rater-test".into(),
-        max_games: max,
-    })
-    .await
-    .unwrap()
-    .into_inner()
-    .games
-}
-
-/// Reports `games` with A scoring `a_wins(game)` (a win +1 / −1, else a loss).
-async fn report(
-    c: &mut LeagueClient<Channel>,
-    run: &str,
-    games: &[v1::RatingGame],
-    a_wins: impl Fn(&v1::RatingGame) -> bool,
-) -> v1::ReportRatingGamesResponse {
-    let games = games
-        .iter()
-        .map(|g| {
-            let (ra, rb) = if a_wins(g) { (1.0, -1.0) } else { (-1.0, 1.0) };
-            v1::RatingGame {
-                return_a: ra,
-                return_b: rb,
-                ..*g
-            }
-        })
-        .collect();
-    c.report_rating_games(v1::ReportRatingGamesRequest {
-        run_id: run.into(),
-        rater_id: "rater-test".into(),
-        games,
-    })
-    .await
-    .unwrap()
-    .into_inner()
-}
-
-/// Claims and reports until the league has nothing more for the current challenge.
-async fn play_out(
-    c: &mut LeagueClient<Channel>,
-    run: &str,
-    a_wins: impl Fn(&v1::RatingGame) -> bool + Copy,
-) -> Vec<v1::RatingGame> {
-    let mut all = Vec::new();
-    for _ in 0..20 {
-        let games = claim(c, run, 1024).await;
-        if games.is_empty() {
-            break;
-        }
-        report(c, run, &games, a_wins).await;
-        all.extend(games);
-    }
-    all
-}
 
 async fn champion(c: &mut LeagueClient<Channel>, run: &str) -> Option<u64> {
     standings(c, run).await.fitted_champion.map(|r| r.version)

@@ -13,7 +13,7 @@ use std::collections::HashMap;
 use common::*;
 use spac_core::Side;
 use spac_core::pool::{Assignment, Opponent, PoolConfig};
-use spac_league::pool::{WinRates, distribution};
+use spac_league::pool::{Frozen, WinRates, distribution, distribution_from};
 use spac_proto::pool::{assignment_from_wire, assignment_to_wire, pool_from_wire};
 use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
@@ -186,7 +186,12 @@ fn assert_fits(got: &[Assignment], expected: &[Vec<(Opponent, f64)>; 2], what: &
         chi2 < limit,
         "{what}: chi2 {chi2} >= {limit} ({df} df): {expected:?}"
     );
-    // The learning sides of frozen episodes, ~50/50 (4 standard deviations).
+    // The learning sides of frozen episodes, ~50/50 (4 standard deviations), where both sides
+    // meet frozen opponents.
+    let meets_frozen = |d: &Vec<(Opponent, f64)>| d.iter().any(|(o, _)| *o != Opponent::Latest);
+    if !expected.iter().all(meets_frozen) {
+        return;
+    }
     let frozen: Vec<Side> = got
         .iter()
         .filter(|a| a.frozen_side().is_some())
@@ -324,6 +329,76 @@ async fn sampled_opponents_match_the_configured_weights() {
     eprintln!("{text}");
     let got = draw(&mut c, "pfsp", 20_000).await;
     assert_fits(&got, &expected, "pfsp + anchor");
+    server.stop().await;
+}
+
+/// A `champions` pool draws the frozen side's gate champions only (never a snapshot the gate
+/// did not promote), plays self-play while that side has none, and takes up a new champion as
+/// soon as the gate promotes it.
+#[tokio::test]
+async fn a_champions_pool_draws_the_gates_champions_of_the_frozen_side() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&dir.path().join("league.db")).await;
+    let mut c = connect(&server.addr).await;
+    let wire = v1::OpponentPool {
+        selection: "champions".into(),
+        size: 4,
+        latest_ratio: 0.5,
+        ..Default::default()
+    };
+    register_pool(&mut c, "ch", 100, 1e9, wire.clone()).await;
+    let cfg = config_of(&wire);
+    publish_all(&mut c, "ch", &[1], &[]).await;
+    // No champion yet: self-play only.
+    let got = draw(&mut c, "ch", 2_000).await;
+    assert!(got.iter().all(|a| a.opponent == Opponent::Latest));
+    // v1 (side 0) passes the gate; v2 (side 1) and v3 (side 0) are stored, not promoted.
+    play_out(&mut c, "ch", |g| g.version_a == 1).await;
+    assert_eq!(standings(&mut c, "ch").await.champion.unwrap().version, 1);
+    publish_all(&mut c, "ch", &[3], &[2]).await;
+    let expected = |zero_champions: &[u64]| {
+        [
+            distribution_from(
+                &cfg,
+                Frozen {
+                    stored: &[2],
+                    champions: &[],
+                },
+                &WinRates::default(),
+            ),
+            distribution_from(
+                &cfg,
+                Frozen {
+                    stored: &[1, 3],
+                    champions: zero_champions,
+                },
+                &WinRates::default(),
+            ),
+        ]
+    };
+    let want = expected(&[1]);
+    assert_eq!(want[0], [(Opponent::Latest, 1.0)], "side 1 has no champion");
+    assert!((prob(&want[1], Opponent::Snapshot(1)) - 0.5).abs() < 1e-12);
+    let got = draw(&mut c, "ch", 10_000).await;
+    assert!(
+        got.iter().all(|a| match a.opponent {
+            Opponent::Latest => true,
+            Opponent::Snapshot(v) => v == 1 && a.learning_side == Side::One,
+            _ => false,
+        }),
+        "only the champion, by the side that meets side 0"
+    );
+    assert_fits(&got, &want, "champions");
+    let text = spac_league::client::format_standings(&standings(&mut c, "ch").await);
+    assert!(text.contains("opponent pool: champions"), "{text}");
+    // v3 beats the champion: promoted, and drawn from at once.
+    play_out(&mut c, "ch", |g| g.version_a == 3).await;
+    assert_eq!(standings(&mut c, "ch").await.champion.unwrap().version, 3);
+    let want = expected(&[1, 3]);
+    assert!((prob(&want[1], Opponent::Snapshot(3)) - 0.25).abs() < 1e-12);
+    let got = draw(&mut c, "ch", 10_000).await;
+    assert!(got.iter().any(|a| a.opponent == Opponent::Snapshot(3)));
+    assert_fits(&got, &want, "champions after a promotion");
     server.stop().await;
 }
 

@@ -22,6 +22,11 @@ pub fn pool_to_wire(p: &PoolConfig) -> v1::OpponentPool {
             m.size = u32::try_from(*size).unwrap_or(u32::MAX);
             m.latest_ratio = *latest_ratio;
         }
+        Selection::Champions { size, latest_ratio } => {
+            m.selection = "champions".into();
+            m.size = u32::try_from(*size).unwrap_or(u32::MAX);
+            m.latest_ratio = *latest_ratio;
+        }
         Selection::Pfsp {
             weighting,
             size,
@@ -51,6 +56,10 @@ pub fn pool_from_wire(m: &v1::OpponentPool) -> Result<PoolConfig, ProtoError> {
             size: m.size as usize,
             latest_ratio: m.latest_ratio,
         },
+        "champions" => Selection::Champions {
+            size: m.size as usize,
+            latest_ratio: m.latest_ratio,
+        },
         "pfsp" => Selection::Pfsp {
             weighting: match m.weighting.as_str() {
                 "squared" => Weighting::Squared,
@@ -69,7 +78,7 @@ pub fn pool_from_wire(m: &v1::OpponentPool) -> Result<PoolConfig, ProtoError> {
         s => {
             return Err(bad(
                 "pool.selection",
-                format!("`{s}`: latest, window or pfsp"),
+                format!("`{s}`: latest, window, pfsp or champions"),
             ));
         }
     };
@@ -157,6 +166,13 @@ mod tests {
                 anchors: vec![Anchor::Scripted, Anchor::Snapshot(12)],
                 anchor_ratio: 0.1,
                 decay: 0.95,
+            },
+            PoolConfig {
+                selection: Selection::Champions {
+                    size: 16,
+                    latest_ratio: 0.5,
+                },
+                ..Default::default()
             },
             PoolConfig {
                 selection: Selection::Window {

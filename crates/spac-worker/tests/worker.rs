@@ -562,7 +562,10 @@ async fn claimed_rating_games_are_played_from_their_seed_and_seat_and_reported()
     // stop can abort the rater between the two (the race CI hit).
     wait_for("four rated games, acknowledged", LIMIT, || {
         league_fake.rated.lock().unwrap().len() == 4
-            && stats.rating_games.load(std::sync::atomic::Ordering::Relaxed) == 4
+            && stats
+                .rating_games
+                .load(std::sync::atomic::Ordering::Relaxed)
+                == 4
     })
     .await;
     stop.send(()).unwrap();

@@ -286,6 +286,10 @@ impl Store {
             crate::metrics::rating_games(run_id, recorded);
             self.touched(run_id);
         }
+        if decision.as_ref().is_some_and(|d| d.promoted) {
+            // A `champions` pool draws from the promoted snapshots.
+            self.pool_changed(run_id);
+        }
         if let Some(d) = &decision {
             tracing::info!(%run_id, version = d.version, incumbent = d.incumbent,
                 promoted = d.promoted, games = d.games, points = d.points, z = d.z,

@@ -28,9 +28,28 @@ pub(crate) const MAX_ASSIGNMENTS: u32 = 1024;
 /// Per run: the generator of its assignments and the cached stored snapshots.
 pub(super) struct Assigner {
     rng: rand_pcg::Pcg64Mcg,
-    /// Versions of the stored snapshots of each side (by side index); `None` once a change
+    /// Versions of the stored snapshots of each side and its champions; `None` once a change
     /// may have made them stale.
-    stored: Option<[Vec<u64>; 2]>,
+    stored: Option<StoredSides>,
+}
+
+/// The versions of each side's stored snapshots and, of those, the gate's champions (by side
+/// index).
+#[derive(Clone, Default)]
+pub(super) struct StoredSides {
+    versions: [Vec<u64>; 2],
+    champions: [Vec<u64>; 2],
+}
+
+impl StoredSides {
+    /// What a learning side's opponent is drawn from: the other side's.
+    fn frozen_for(&self, learning: Side) -> pool::Frozen<'_> {
+        let i = learning.opponent().index();
+        pool::Frozen {
+            stored: &self.versions[i],
+            champions: &self.champions[i],
+        }
+    }
 }
 
 /// `OpponentKind`'s number and the version column of an opponent (as `results` and
@@ -74,6 +93,9 @@ impl From<&PoolConfig> for PoolColumns {
         let (selection, size, latest_ratio, weighting) = match &p.selection {
             Selection::Latest => (None, 0, 0.0, ""),
             Selection::Window { size, latest_ratio } => (Some("window"), *size, *latest_ratio, ""),
+            Selection::Champions { size, latest_ratio } => {
+                (Some("champions"), *size, *latest_ratio, "")
+            }
             Selection::Pfsp {
                 weighting,
                 size,
@@ -121,6 +143,7 @@ pub(super) fn pool_of_columns(
     let selection = match selection.as_deref() {
         None | Some("latest") => Some(Selection::Latest),
         Some("window") => Some(Selection::Window { size, latest_ratio }),
+        Some("champions") => Some(Selection::Champions { size, latest_ratio }),
         Some("pfsp") => match weighting {
             "squared" => Some(Weighting::Squared),
             "variance" => Some(Weighting::Variance),
@@ -212,21 +235,33 @@ pub(super) fn load_rates(conn: &Connection, run_id: &str) -> Result<[WinRates; 2
     Ok(rates)
 }
 
-/// The versions of each side's stored snapshots (by side index).
-fn stored_by_side(conn: &Connection, run_id: &str) -> Result<[Vec<u64>; 2], LeagueError> {
-    let mut out: [Vec<u64>; 2] = Default::default();
-    let mut stmt = conn.prepare_cached("SELECT side, version FROM snapshots WHERE run_id = ?1")?;
+/// The versions of each side's stored snapshots, and the gate's champions among them.
+fn stored_by_side(conn: &Connection, run_id: &str) -> Result<StoredSides, LeagueError> {
+    let mut out = StoredSides::default();
+    let mut stmt = conn.prepare_cached(
+        "SELECT s.side, s.version, EXISTS (SELECT 1 FROM gate_decisions g
+           WHERE g.run_id = s.run_id AND g.version = s.version AND g.promoted = 1)
+         FROM snapshots s WHERE s.run_id = ?1",
+    )?;
     for row in stmt.query_map(params![run_id], |r| {
-        Ok((side_of(r.get(0)?), r.get::<_, i64>(1)?))
+        Ok((
+            side_of(r.get(0)?),
+            r.get::<_, i64>(1)?,
+            r.get::<_, bool>(2)?,
+        ))
     })? {
-        let (side, v) = row?;
-        out[side.index()].push(v as u64);
+        let (side, v, champion) = row?;
+        out.versions[side.index()].push(v as u64);
+        if champion {
+            out.champions[side.index()].push(v as u64);
+        }
     }
     Ok(out)
 }
 
 impl Store {
-    /// Drops what assigning cached for `run_id` (its stored snapshots or its pool changed).
+    /// Drops what assigning cached for `run_id` (its stored snapshots, its champions or its
+    /// pool changed).
     pub(super) fn pool_changed(&mut self, run_id: &str) {
         if let Some(a) = self.assigners.get_mut(run_id) {
             a.stored = None;
@@ -268,7 +303,7 @@ impl Store {
             .is_some_and(|a| a.stored.is_none())
         {
             let stored = stored_by_side(&self.conn, run_id)?;
-            warn_unstored_anchors(run_id, &self.runs[run_id].pool, &stored);
+            warn_unstored_anchors(run_id, &self.runs[run_id].pool, &stored.versions);
             if let Some(a) = self.assigners.get_mut(run_id) {
                 a.stored = Some(stored);
             }
@@ -276,14 +311,12 @@ impl Store {
         let (Some(state), Some(a)) = (self.runs.get(run_id), self.assigners.get_mut(run_id)) else {
             return Err(LeagueError::Internal("an assigned run vanished".into()));
         };
-        let stored = a
-            .stored
-            .as_ref()
-            .map_or([&[][..], &[][..]], |s| [s[0].as_slice(), s[1].as_slice()]);
+        let empty = StoredSides::default();
+        let stored = a.stored.as_ref().unwrap_or(&empty);
         let dists = Side::BOTH.map(|learning| {
-            pool::assignable(
+            pool::assignable_from(
                 &state.pool,
-                stored[learning.opponent().index()],
+                stored.frozen_for(learning),
                 &state.rates[learning.index()],
             )
         });
@@ -326,8 +359,9 @@ impl Store {
         let mut out = Vec::new();
         for learning in Side::BOTH {
             let rates = &state.rates[learning.index()];
-            let frozen_stored = &stored[learning.opponent().index()];
-            let dist = pool::assignable(&state.pool, frozen_stored, rates);
+            let frozen = stored.frozen_for(learning);
+            let frozen_stored = frozen.stored;
+            let dist = pool::assignable_from(&state.pool, frozen, rates);
             // Records against pruned snapshots are kept (a late result may still name one)
             // but not shown: the rows stay as few as the stored snapshots.
             let mut opponents: Vec<Opponent> = rates

@@ -183,3 +183,66 @@ pub async fn wins(c: &mut LeagueClient<Channel>, run: &str, first_id: u64, n: u6
         report(c, result(run, id, r0, r1, [0, 1])).await;
     }
 }
+
+/// The gate's rating games: up to `max` claimed for `run`.
+pub async fn claim_rating(
+    c: &mut LeagueClient<Channel>,
+    run: &str,
+    max: u32,
+) -> Vec<v1::RatingGame> {
+    c.claim_rating_games(v1::ClaimRatingGamesRequest {
+        run_id: run.into(),
+        rater_id: "rater-test".into(),
+        max_games: max,
+    })
+    .await
+    .unwrap()
+    .into_inner()
+    .games
+}
+
+/// Reports `games` with A scoring `a_wins(game)` (a win +1 / −1, else a loss).
+pub async fn report_rating(
+    c: &mut LeagueClient<Channel>,
+    run: &str,
+    games: &[v1::RatingGame],
+    a_wins: impl Fn(&v1::RatingGame) -> bool,
+) -> v1::ReportRatingGamesResponse {
+    let games = games
+        .iter()
+        .map(|g| {
+            let (ra, rb) = if a_wins(g) { (1.0, -1.0) } else { (-1.0, 1.0) };
+            v1::RatingGame {
+                return_a: ra,
+                return_b: rb,
+                ..*g
+            }
+        })
+        .collect();
+    c.report_rating_games(v1::ReportRatingGamesRequest {
+        run_id: run.into(),
+        rater_id: "rater-test".into(),
+        games,
+    })
+    .await
+    .unwrap()
+    .into_inner()
+}
+
+/// Claims and reports rating games until the league has nothing more for the current challenge.
+pub async fn play_out(
+    c: &mut LeagueClient<Channel>,
+    run: &str,
+    a_wins: impl Fn(&v1::RatingGame) -> bool + Copy,
+) -> Vec<v1::RatingGame> {
+    let mut all = Vec::new();
+    for _ in 0..20 {
+        let games = claim_rating(c, run, 1024).await;
+        if games.is_empty() {
+            break;
+        }
+        report_rating(c, run, &games, a_wins).await;
+        all.extend(games);
+    }
+    all
+}

@@ -45,8 +45,9 @@ pub struct TrainArgs {
     #[arg(long)]
     pub no_progress: bool,
     /// Opponent pool (beyond the paper; default `latest`, the paper's self-play):
-    /// `window[:SIZE[:LATEST_RATIO]]` or `pfsp[:squared|variance|linear[:SIZE[:LATEST_RATIO]]]`
-    /// (size 8, latest ratio 0.5 when left out), then anchors `+scripted`, `+random`,
+    /// `window[:SIZE[:LATEST_RATIO]]`, `pfsp[:squared|variance|linear[:SIZE[:LATEST_RATIO]]]` or
+    /// `champions[:SIZE[:LATEST_RATIO]]` (the gate's champions of the frozen side) (size 8,
+    /// latest ratio 0.5 when left out), then anchors `+scripted`, `+random`,
     /// `+snapshot:V` and their total probability `@RATIO` (default 0.1); e.g.
     /// `pfsp+scripted@0.2`. Sets `[learner.pool]` of the config.
     #[arg(long, value_parser = parse_pool, value_name = "SPEC")]
