@@ -39,7 +39,13 @@ const DECISIONS_SHOWN: i64 = 20;
 pub(crate) struct Judging {
     challenger: Option<u64>,
     leases: HashMap<(u64, u64, u64), i64>,
+    /// The last challengers decided (newest last): a game of theirs reported after the
+    /// decision is late (another rater finished first), not forged.
+    decided: Vec<u64>,
 }
+
+/// Decided challengers remembered to tell late games from forged ones.
+const DECIDED_KEPT: usize = 8;
 
 /// One opponent of a challenge: its version, the game indices wanted now, and the games
 /// recorded (seed → the challenger's score).
@@ -61,14 +67,36 @@ impl Store {
 
     /// The champion with its fitted rating (None before the first promotion).
     pub(crate) fn champion(&self, run_id: &str) -> Result<Option<SnapshotRating>, LeagueError> {
+        self.champion_rated(run_id, true)
+    }
+
+    /// The champion with its rating from the fit `fresh` (refitted if the run changed since)
+    /// or from the latest fit made (a report's acknowledgement: refitting the whole league
+    /// after every batch of rating games would cost more than playing them).
+    fn champion_rated(
+        &self,
+        run_id: &str,
+        fresh: bool,
+    ) -> Result<Option<SnapshotRating>, LeagueError> {
         let Some(v) = self.champion_version(run_id)? else {
             return Ok(None);
         };
-        if let Some(r) = self
-            .snapshot_ratings(run_id)?
-            .into_iter()
-            .find(|r| r.version == v)
-        {
+        let cached = if fresh {
+            None
+        } else {
+            self.fit_cache
+                .borrow()
+                .get(run_id)
+                .and_then(|(_, c)| c.snapshots.iter().find(|r| r.version == v).cloned())
+        };
+        let found = match cached {
+            Some(r) => Some(r),
+            None => self
+                .snapshot_ratings(run_id)?
+                .into_iter()
+                .find(|r| r.version == v),
+        };
+        if let Some(r) = found {
             return Ok(Some(r));
         }
         // Promoted, so it has games; only an unusable fit lands here.
@@ -228,22 +256,31 @@ impl Store {
             )));
         }
         let mut accepted = Vec::with_capacity(games.len());
-        let mut refused = 0u32;
-        let leases = self.gates.get(run_id).map(|j| &j.leases);
+        let (mut refused, mut late) = (0u32, 0u32);
+        let judging = self.gates.get(run_id);
         for g in games {
             let (lo, hi, _) = ordered(g.a, g.b);
-            let leased = leases.is_some_and(|l| l.contains_key(&(lo, hi, g.seed)));
-            let bad = !leased
-                || g.returns.iter().any(|r| !r.is_finite())
-                || run.out_of_bounds(g.returns, 0).is_some();
-            if bad {
-                refused += 1;
+            let leased = judging.is_some_and(|j| j.leases.contains_key(&(lo, hi, g.seed)));
+            let possible = g.returns.iter().all(|r| r.is_finite())
+                && run.out_of_bounds(g.returns, 0).is_none();
+            if leased && possible {
+                accepted.push(*g);
                 continue;
             }
-            accepted.push(*g);
+            refused += 1;
+            if possible && judging.is_some_and(|j| j.decided.contains(&g.a)) {
+                late += 1;
+            }
+        }
+        if refused > late {
+            tracing::warn!(%run_id, rater, refused = refused - late,
+                "rating games refused (not handed out, or impossible returns)");
+        }
+        if late > 0 {
+            tracing::debug!(%run_id, rater, late,
+                "rating games refused: their challenge was already decided");
         }
         if refused > 0 {
-            tracing::warn!(%run_id, rater, refused, "rating games refused (not handed out, or impossible returns)");
             crate::metrics::rating_games_refused(run_id, refused);
         }
         let draw_margin = self.draw_margin;
@@ -277,9 +314,13 @@ impl Store {
                 let (lo, hi, _) = ordered(g.a, g.b);
                 j.leases.remove(&(lo, hi, g.seed));
             }
-            if decision.is_some() {
+            if let Some(d) = &decision {
                 j.challenger = None;
                 j.leases.clear();
+                j.decided.push(d.version);
+                if j.decided.len() > DECIDED_KEPT {
+                    j.decided.remove(0);
+                }
             }
         }
         if recorded > 0 {
@@ -300,7 +341,7 @@ impl Store {
             recorded,
             duplicates,
             refused,
-            champion: self.champion(run_id)?,
+            champion: self.champion_rated(run_id, false)?,
         })
     }
 
