@@ -1,7 +1,8 @@
 //! One champion per run (issue 26): after a default push run the gate has crowned a snapshot
 //! that beats v1 and the scripted player, and every reader names the same one (the summary,
 //! the final PK, `RUN:champion`, the league's standings, metrics.csv). `spac exploit` trains a
-//! best response that beats what it can beat, and learns nothing with no budget.
+//! best response that beats what it can beat, and learns nothing with no budget. The champion
+//! renders in its own game.
 
 use crate::util::run_env;
 
@@ -88,6 +89,27 @@ fn a_default_push_run_crowns_one_champion_that_beats_v1_and_the_scripted_player(
         m > 0.0,
         "the champion loses to the scripted player: {vs_scripted}"
     );
+    // `spac render RUN:champion` films the champion's own game (it once took pong).
+    let gif = dir.path().join("champion.gif");
+    let out = run_env(
+        &[
+            "render",
+            &champion,
+            "--vs",
+            "scripted",
+            "--out",
+            gif.to_str().unwrap(),
+        ],
+        "warn",
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "render {champion}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("rendered push"), "{stdout}");
+    assert!(std::fs::metadata(&gif).unwrap().len() > 0);
 }
 
 fn exploit(target: &str, steps: &str) -> serde_json::Value {

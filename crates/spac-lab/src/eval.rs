@@ -28,6 +28,16 @@ pub use report::{format, format_pairs, json};
 
 /// The game of a series: `--game`, else the first snapshot's game; snapshots must agree.
 pub fn resolve_game(game: Option<GameKind>, refs: &[&PolicyRef]) -> anyhow::Result<GameKind> {
+    resolve_game_or(game, refs, None)
+}
+
+/// [`resolve_game`], with `default` when neither `--game` nor any policy names one (only
+/// built-in players): `spac render` films pong then.
+pub fn resolve_game_or(
+    game: Option<GameKind>,
+    refs: &[&PolicyRef],
+    default: Option<GameKind>,
+) -> anyhow::Result<GameKind> {
     let mut found = game;
     for r in refs {
         if let Some(g) = r.game()? {
@@ -40,7 +50,9 @@ pub fn resolve_game(game: Option<GameKind>, refs: &[&PolicyRef]) -> anyhow::Resu
             }
         }
     }
-    found.context("name the game with --game (no policy file to take it from)")
+    found
+        .or(default)
+        .context("name the game with --game (no policy file to take it from)")
 }
 
 /// Plays `episodes` PK episodes of A against B (A on each side half the time).
@@ -130,4 +142,48 @@ fn mean_ci95(xs: &[f64]) -> (f64, f64) {
     }
     let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
     (mean, 1.96 * (var / n).sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use spac_core::{PolicyVersion, Side};
+    use spac_model::{AlgoConfig, new_trainer};
+
+    fn stored(game: GameKind) -> PolicyRef {
+        let t = new_trainer(
+            spac_model::Algo::SpacDdpg,
+            &game.spec(),
+            &AlgoConfig::default(),
+            3,
+        )
+        .unwrap();
+        let snap = t.snapshot(Side::Zero, PolicyVersion(7)).unwrap();
+        PolicyRef::Stored(Box::new(snap), "RUN:champion".into())
+    }
+
+    /// A policy from a league or a run's database names its game (the render of a tennis
+    /// champion once defaulted to pong); built-in players alone take the default.
+    #[test]
+    fn a_stored_policy_names_the_game_and_built_in_players_take_the_default() {
+        for game in GameKind::ALL {
+            let champion = stored(game);
+            let got = resolve_game_or(
+                None,
+                &[&champion, &PolicyRef::Scripted],
+                Some(GameKind::Pong),
+            );
+            assert_eq!(got.unwrap(), game);
+        }
+        let only = [&PolicyRef::Random, &PolicyRef::Scripted];
+        assert_eq!(
+            resolve_game_or(None, &only, Some(GameKind::Pong)).unwrap(),
+            GameKind::Pong
+        );
+        assert!(resolve_game(None, &only).is_err());
+        let e = resolve_game_or(Some(GameKind::Pong), &[&stored(GameKind::Tennis)], None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("tennis policy") && e.contains("pong"), "{e}");
+    }
 }

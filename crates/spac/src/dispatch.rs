@@ -33,13 +33,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 Some(p) => (p.parse()?, a.vs.as_deref().unwrap_or("random").parse()?),
                 None => (a.blue.parse()?, a.red.parse()?),
             };
-            let any_file = [&blue, &red]
-                .iter()
-                .any(|p| matches!(p, PolicyRef::File(_)));
-            let game = match a.game {
-                None if !any_file => GameKind::Pong,
-                g => spac_lab::eval::resolve_game(g, &[&blue, &red])?,
-            };
+            // A policy (file, run, league) names its game; built-in players alone film pong.
+            let game =
+                spac_lab::eval::resolve_game_or(a.game, &[&blue, &red], Some(GameKind::Pong))?;
             let filming = spac_env::render::Filming {
                 size: (a.width, a.height),
                 episodes: a.episodes as usize,
