@@ -1,5 +1,6 @@
 //! `spac train` under a terminal's Ctrl-C (SIGINT to the whole foreground process group), a
-//! second Ctrl-C, and a child killed mid-run.
+//! second Ctrl-C, SIGTERM to it alone (`kill`, `timeout`, Kubernetes), closed output pipes
+//! (`spac train 2>&1 | head -3`), and a child killed mid-run.
 
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::Path;
@@ -126,6 +127,58 @@ fn ctrl_c_to_the_process_group_stops_in_order_with_a_summary() {
         "children left running"
     );
     eprintln!("stopped in {took:?}");
+}
+
+/// SIGTERM to `spac train` alone stops the run in order, as Ctrl-C does: final policies, the
+/// summary (printed and in `summary.txt`), no child left.
+#[test]
+fn sigterm_stops_in_order_with_a_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("term");
+    let mut child = start_train(dir.path(), "term");
+    wait_for_progress(&mut child, &run);
+    kill("-TERM", &child.id().to_string());
+    let (status, out, err, _) = wait_exit(child, Duration::from_secs(120));
+    assert!(status.success(), "{status:?}\n{out}\n{err}");
+    assert!(err.contains("SIGTERM: stopping in order"), "{err}");
+    assert!(out.contains("stopped run term"), "{out}\n{err}");
+    let saved = std::fs::read_to_string(run.join("summary.txt")).unwrap();
+    assert!(
+        saved.contains("stopped run term") && saved.contains("vs scripted"),
+        "{saved}"
+    );
+    assert!(run.join("policies/side0.safetensors").exists());
+    assert!(run.join("policies/side1.safetensors").exists());
+    assert!(
+        pids_with(run.to_str().unwrap()).is_empty(),
+        "children left running"
+    );
+}
+
+/// With its stdout and stderr closed (the reader of `spac train 2>&1 | head -3` gone), a run
+/// keeps training and, stopped, still leaves its final policies and `summary.txt`.
+#[test]
+fn closed_output_pipes_lose_the_output_not_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("pipe");
+    let mut child = start_train(dir.path(), "pipe");
+    // Read a little, as `head` would, then go away.
+    let mut stderr = child.stderr.take().unwrap();
+    let mut first = [0u8; 64];
+    let _ = std::io::Read::read(&mut stderr, &mut first).unwrap();
+    drop(stderr);
+    drop(child.stdout.take());
+    wait_for_progress(&mut child, &run);
+    kill("-TERM", &child.id().to_string());
+    let (status, _, _, _) = wait_exit(child, Duration::from_secs(120));
+    assert!(status.success(), "{status:?}");
+    let saved = std::fs::read_to_string(run.join("summary.txt")).unwrap();
+    assert!(saved.contains("stopped run pipe"), "{saved}");
+    assert!(run.join("policies/side0.safetensors").exists());
+    assert!(
+        pids_with(run.to_str().unwrap()).is_empty(),
+        "children left running"
+    );
 }
 
 #[test]

@@ -96,6 +96,8 @@ pub fn init(format: LogFormat, role: &str) {
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        // A closed stderr loses the log lines; reporting that would be another write to it.
+        .log_internal_errors(false)
         .with_ansi(ansi);
     let _ = match format {
         LogFormat::Text => builder

@@ -33,6 +33,15 @@ macro_rules! say {
     }};
 }
 
+/// `eprintln!` that ignores write errors, for the same reason: a closed stderr
+/// (`spac train 2>&1 | head -3`) must not kill the run before its summary and final policies.
+macro_rules! tell {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($t)*);
+    }};
+}
+
 mod evaluate;
 mod metrics;
 mod resolve;
@@ -72,6 +81,9 @@ pub struct TrainSummary {
     pub best: Option<(BestRecord, Option<spac_model::Evaluation>)>,
     /// Cooperative games: how the two final policies play together (bounces, misses, rally).
     pub pair: Option<String>,
+    /// The summary as printed, also saved as `summary.txt` in the run directory (a closed
+    /// stdout loses the printed copy, not this one).
+    pub text: String,
 }
 
 /// Runs `spac train`.
@@ -115,13 +127,20 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     cfg.learner.eval.enabled = false;
     write_toml(&dir.join("config.toml"), &cfg)?;
     crate::roles::log_config("train", &cfg);
-    let summary = crate::roles::runtime(2)?.block_on(supervise::run(cfg, dir, a.no_progress))?;
+    let mut summary =
+        crate::roles::runtime(2)?.block_on(supervise::run(cfg, dir, a.no_progress))?;
+    let mut text = std::mem::take(&mut summary.text);
+    let mut emit = |line: String| {
+        say!("{line}");
+        text.push_str(&line);
+        text.push('\n');
+    };
     match &summary.evaluation {
         Some(e) => {
             let line = |name: &str, r: &spac_env::PkReport| {
                 format!("  vs {name}: margin {}", pk_result(r))
             };
-            say!(
+            emit(format!(
                 "{} (side {}, v{}), {} episodes per opponent, sides alternating:\n{}\n{}",
                 if summary.evaluated_champion {
                     "champion"
@@ -133,12 +152,12 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
                 e.vs_random.a.episodes,
                 line("random", &e.vs_random),
                 line("scripted", &e.vs_scripted)
-            );
+            ));
         }
         None => tracing::warn!("the final policy could not be evaluated"),
     }
     if let Some((rec, recheck)) = &summary.best {
-        say!(
+        emit(format!(
             "best policy of the evaluations: side {}, v{} at {} env steps, vs scripted {:+.3} ± {:.3} \
              on the {} episodes that selected it\n  saved as {}",
             rec.side,
@@ -148,20 +167,25 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
             rec.vs_scripted_ci95,
             rec.episodes,
             summary.dir.join("policies/best.safetensors").display()
-        );
+        ));
         if let Some(e) = recheck {
-            say!(
+            emit(format!(
                 "  re-checked on {} fresh episodes: vs scripted {}, vs random {:+.3} ± {:.3}",
                 e.vs_scripted.a.episodes,
                 pk_result(&e.vs_scripted),
                 e.vs_random.margin,
                 e.vs_random.margin_ci95
-            );
+            ));
         }
     }
     if let Some(p) = &summary.pair {
-        say!("{p}");
+        emit(p.clone());
     }
+    let summary_file = summary.dir.join("summary.txt");
+    if let Err(e) = std::fs::write(&summary_file, &text) {
+        tracing::warn!(file = %summary_file.display(), error = %e, "cannot save the summary");
+    }
+    summary.text = text;
     Ok(summary)
 }
 

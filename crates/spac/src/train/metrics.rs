@@ -107,7 +107,7 @@ impl Metrics {
         )?;
         self.tb.flush()?;
         if self.quiet {
-            eprintln!(
+            tell!(
                 "{} env steps: leading side {} (v{}) {}",
                 e.env_steps,
                 e.side,
@@ -161,7 +161,7 @@ impl Metrics {
         }
         self.bar.set_message(msg.clone());
         if self.quiet && wall.as_secs_f64() >= self.next_print {
-            eprintln!("{} env steps {msg}", st.env_steps);
+            tell!("{} env steps {msg}", st.env_steps);
             self.next_print = wall.as_secs_f64() + 10.0;
         }
         if row {
@@ -225,7 +225,7 @@ impl Metrics {
     /// A line for the person watching, above the bar (or on stderr without one).
     pub(crate) fn note(&self, line: &str) {
         if self.quiet {
-            eprintln!("{line}");
+            tell!("{line}");
         } else {
             self.bar.println(line);
         }

@@ -67,7 +67,7 @@ pub(super) fn claim_run_dir(dir: &Path, id: &str, force: bool) -> anyhow::Result
             aside.display()
         )
     })?;
-    eprintln!(
+    tell!(
         "moved the existing run `{id}` aside to {} (--force)",
         aside.display()
     );

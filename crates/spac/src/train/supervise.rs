@@ -2,6 +2,7 @@
 //! budget is played (or Ctrl-C): progress and metrics, the periodic evaluations, and at the end
 //! the final policies, their evaluation and the summary.
 
+use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -151,8 +152,8 @@ pub(super) async fn run(
     let started = Instant::now();
     let mut interrupted = false;
     let mut last_row = Instant::now() - Duration::from_secs(3600);
-    let ctrl_c = tokio::signal::ctrl_c();
-    tokio::pin!(ctrl_c);
+    let stop = stop_requested();
+    tokio::pin!(stop);
     let rpc_wait = Duration::from_secs(5);
     loop {
         // A process that died is noticed at once: the others are stopped in order and the
@@ -250,20 +251,19 @@ pub(super) async fn run(
         }
         tokio::select! {
             _ = tokio::time::sleep(Duration::from_millis(250)) => {}
-            _ = &mut ctrl_c => {
+            how = &mut stop => {
                 interrupted = true;
-                metrics.note(
-                    "Ctrl-C: stopping in order (final policies, evaluation, summary); \
-                     Ctrl-C again stops at once",
-                );
+                metrics.note(&format!(
+                    "{how}: stopping in order (final policies, evaluation, summary); \
+                     {how} again stops at once"
+                ));
                 tokio::spawn(async {
-                    if tokio::signal::ctrl_c().await.is_ok() {
-                        eprintln!(
-                            "second Ctrl-C: stopped at once; the children stop as their input \
-                             closes, the checkpoints written so far are kept"
-                        );
-                        std::process::exit(130);
-                    }
+                    let again = stop_requested().await;
+                    tell!(
+                        "second {again}: stopped at once; the children stop as their input \
+                         closes, the checkpoints written so far are kept"
+                    );
+                    std::process::exit(130);
                 });
             }
         }
@@ -387,7 +387,9 @@ pub(super) async fn run(
     metrics.update(Some(&st), Some(&standings), started.elapsed(), true)?;
     metrics.finish();
     let elapsed = started.elapsed().as_secs_f64();
-    say!(
+    let mut text = String::new();
+    let _ = writeln!(
+        text,
         "{} run {} ({} {}): {} env steps, {} updates, {} episodes, {} replacements in {:.1} s ({:.0} env steps/s)",
         if interrupted { "stopped" } else { "finished" },
         cfg.run_id,
@@ -400,8 +402,13 @@ pub(super) async fn run(
         elapsed,
         (st.env_steps - start_steps) as f64 / elapsed.max(1e-9)
     );
-    say!("{}", spac_league::client::format_standings(&standings));
-    say!(
+    let _ = writeln!(
+        text,
+        "{}",
+        spac_league::client::format_standings(&standings)
+    );
+    let _ = writeln!(
+        text,
         "run directory: {}\n  policies: {}\n  checkpoints: {} (last: {})\n  metrics: {}",
         dir.display(),
         pol.display(),
@@ -414,6 +421,7 @@ pub(super) async fn run(
             .map_or_else(|| "-".to_string(), |n| n.to_string_lossy().into_owned()),
         dir.join("metrics.csv").display()
     );
+    say!("{}", text.trim_end());
     Ok(TrainSummary {
         dir,
         env_steps: st.env_steps,
@@ -424,5 +432,23 @@ pub(super) async fn run(
         evaluated_champion,
         best: best_summary,
         pair,
+        text,
     })
+}
+
+/// Resolves when the user or the system asks the run to stop: Ctrl-C (SIGINT) or, on Unix,
+/// SIGTERM (`kill`, `timeout`, Kubernetes stopping a pod); says which.
+async fn stop_requested() -> &'static str {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            return tokio::select! {
+                _ = tokio::signal::ctrl_c() => "Ctrl-C",
+                _ = term.recv() => "SIGTERM",
+            };
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
+    "Ctrl-C"
 }
