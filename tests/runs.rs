@@ -288,3 +288,68 @@ fn a_cooperative_run_reports_its_pairs_rally() {
         .unwrap_or_else(|| panic!("no pair line in:\n{out}"));
     assert!(line.contains("bounces per rally"), "{line}");
 }
+
+/// A config value that parses but cannot run, in any section, is refused before anything
+/// starts: the message names the section and the field, no run directory is left behind
+/// (a retry needs no `--force`: it was refused before the run directory, let alone a child).
+#[test]
+fn an_invalid_value_of_every_section_is_named_before_anything_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let cases = [
+        (
+            "[learner.model.ddpg]\nbatch_size = 0\n",
+            "[learner.model.ddpg] batch_size must be at least 1",
+        ),
+        (
+            "[learner.model.ddpg]\ngamma = 1.5\n",
+            "[learner.model.ddpg] gamma",
+        ),
+        (
+            "[learner.model.ddpg.actor_adam]\nlr = -1.0\n",
+            "actor_adam.lr",
+        ),
+        (
+            "algo = \"ppo\"\n[learner.model.ppo]\nminibatch = 0\n",
+            "[learner.model.ppo] minibatch must be at least 1",
+        ),
+        (
+            "[learner.replacement]\nwindow = 0\n",
+            "[learner.replacement]",
+        ),
+        (
+            "[learner.pool]\nanchor_ratio = 0.5\n",
+            "[learner.pool] anchor_ratio > 0 needs",
+        ),
+        ("[worker]\nenvs = 0\n", "[worker] `envs` must be at least 1"),
+        (
+            "[league]\nelo_k = -5.0\n",
+            "[league] elo_k must be a finite number > 0",
+        ),
+        (
+            "[league.gate]\nround_games = 0\n",
+            "[league] gate.round_games",
+        ),
+        ("[eval]\nepisodes = 1\n", "[eval] eval.episodes"),
+        ("metrics_every_s = 0.0\n", "metrics_every_s must be"),
+    ];
+    for (i, (toml, says)) in cases.iter().enumerate() {
+        let f = dir.path().join(format!("bad{i}.toml"));
+        std::fs::write(&f, toml).unwrap();
+        let (ok, out, err) = train(&[
+            "--config",
+            f.to_str().unwrap(),
+            "--runs-dir",
+            runs.to_str().unwrap(),
+            "--run-id",
+            "bad",
+        ]);
+        assert!(!ok, "{toml}: accepted\n{out}");
+        assert!(
+            err.contains("invalid config") && err.contains(says),
+            "{toml}: {err}"
+        );
+        assert!(!err.contains("transport error"), "{err}");
+        assert!(!runs.join("bad").exists(), "{toml}: left a run directory");
+    }
+}

@@ -95,6 +95,56 @@ impl TrainConfig {
         }
     }
 
+    /// Checks every section as the process that reads it would, before any process starts:
+    /// the error names the section and the field (`[learner.model.ddpg] batch_size must be at
+    /// least 1`), instead of a child dying behind a transport error.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let game: spac_env::GameKind = self
+            .game
+            .parse()
+            .map_err(|e: spac_env::GameError| anyhow::anyhow!("game: {e}"))?;
+        anyhow::ensure!(self.workers >= 1, "workers must be at least 1");
+        anyhow::ensure!(
+            self.metrics_every_s.is_finite() && self.metrics_every_s > 0.0,
+            "metrics_every_s must be a finite number > 0, got {}",
+            self.metrics_every_s
+        );
+        self.eval.validate().map_err(|e| match e {
+            spac_model::ModelError::Config(m) => anyhow::anyhow!("[eval] {m}"),
+            other => anyhow::anyhow!("[eval] {other}"),
+        })?;
+        // The learner and workers as the run fills them in.
+        let learner = spac_learner::LearnerConfig {
+            run_id: self.run_id.clone(),
+            game: self.game.clone(),
+            algo: self.algo,
+            ..self.learner.clone()
+        };
+        learner.validate().map_err(|m| match m.split_once(": ") {
+            Some((section, rest)) if !section.contains(' ') => {
+                anyhow::anyhow!("[learner.{section}] {rest}")
+            }
+            _ => anyhow::anyhow!("[learner] {m}"),
+        })?;
+        let worker = spac_worker::WorkerConfig {
+            run_id: if self.run_id.is_empty() {
+                "run".into()
+            } else {
+                self.run_id.clone()
+            },
+            game,
+            ..self.worker.clone()
+        };
+        worker.validate().map_err(|e| match e {
+            spac_worker::WorkerError::Config(m) => anyhow::anyhow!("[worker] {m}"),
+            other => anyhow::anyhow!("[worker] {other}"),
+        })?;
+        self.league
+            .validate()
+            .map_err(|m| anyhow::anyhow!("[league] {m}"))?;
+        Ok(())
+    }
+
     /// What a role (`spac learner`, `spac worker`) starts from without a config file: its
     /// game's `spac train` preset (the same hyper-parameters `spac train --game G` uses: one
     /// source of per-game defaults), with the preset's game and algorithm filled in; `push`

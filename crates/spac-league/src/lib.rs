@@ -119,6 +119,34 @@ pub struct LeagueConfig {
     pub gate: GateConfig,
 }
 
+impl LeagueConfig {
+    /// Checks the values the server cannot run with (the database is checked when opened).
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.elo_k.is_finite() && self.elo_k > 0.0) {
+            return Err(format!(
+                "elo_k must be a finite number > 0, got {}",
+                self.elo_k
+            ));
+        }
+        if !(self.draw_margin.is_finite() && self.draw_margin >= 0.0) {
+            return Err(format!(
+                "draw_margin must be a finite number >= 0, got {}",
+                self.draw_margin
+            ));
+        }
+        if !(self.ratings.prior_sd.is_finite() && self.ratings.prior_sd > 0.0) {
+            return Err(format!(
+                "ratings.prior_sd must be a finite number > 0, got {}",
+                self.ratings.prior_sd
+            ));
+        }
+        if self.max_snapshot_bytes == 0 {
+            return Err("max_snapshot_bytes must be at least 1".into());
+        }
+        self.gate.validate()
+    }
+}
+
 /// The rating model of stored snapshots ([`skill`]): a Bradley-Terry fit over every game, with
 /// uncertainty, recomputed from the database when asked (so it survives restarts and resumes).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

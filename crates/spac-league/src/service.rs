@@ -141,25 +141,7 @@ impl LeagueService {
     /// Opens (or creates) the database of `cfg` and restores every run. Blocks (file I/O):
     /// call it from `spawn_blocking` inside a runtime.
     pub fn open(cfg: &LeagueConfig) -> Result<LeagueService, LeagueError> {
-        if !(cfg.elo_k.is_finite() && cfg.elo_k > 0.0) {
-            return Err(LeagueError::InvalidArgument(format!(
-                "elo_k must be a finite number > 0, got {}",
-                cfg.elo_k
-            )));
-        }
-        if !(cfg.draw_margin.is_finite() && cfg.draw_margin >= 0.0) {
-            return Err(LeagueError::InvalidArgument(format!(
-                "draw_margin must be a finite number >= 0, got {}",
-                cfg.draw_margin
-            )));
-        }
-        if !(cfg.ratings.prior_sd.is_finite() && cfg.ratings.prior_sd > 0.0) {
-            return Err(LeagueError::InvalidArgument(format!(
-                "ratings.prior_sd must be a finite number > 0, got {}",
-                cfg.ratings.prior_sd
-            )));
-        }
-        cfg.gate.validate().map_err(LeagueError::InvalidArgument)?;
+        cfg.validate().map_err(LeagueError::InvalidArgument)?;
         let (events, _) = broadcast::channel(BROADCAST_CAPACITY);
         let mut store = Store::open(
             &cfg.db,

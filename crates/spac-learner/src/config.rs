@@ -75,6 +75,30 @@ pub struct LearnerConfig {
 /// has no budget to divide).
 pub const DEFAULT_EVAL_EVERY: u64 = 200_000;
 
+impl LearnerConfig {
+    /// Checks everything the learner would refuse at start, before it binds or trains: the
+    /// game, the replacement rule, the evaluation, the algorithm's hyper-parameters and the
+    /// pool. The error names the field (`model.ddpg.batch_size ...`).
+    pub fn validate(&self) -> Result<(), String> {
+        self.game
+            .parse::<spac_env::GameKind>()
+            .map_err(|e| format!("game: {e}"))?;
+        self.replacement
+            .validate()
+            .map_err(|e| format!("replacement: {e}"))?;
+        // Its messages name their `eval.` fields.
+        self.eval.validate().map_err(|e| match e {
+            spac_model::ModelError::Config(m) => m,
+            other => other.to_string(),
+        })?;
+        self.model
+            .validate(self.algo)
+            .map_err(|(section, m)| format!("model.{section}: {m}"))?;
+        self.pool.check().map_err(|e| format!("pool: {e}"))?;
+        Ok(())
+    }
+}
+
 impl Default for LearnerConfig {
     fn default() -> Self {
         LearnerConfig {

@@ -101,12 +101,7 @@ pub async fn serve_with(
     if cfg.run_id.is_empty() {
         return Err(LearnerError::Config("run_id must not be empty".into()));
     }
-    cfg.replacement
-        .validate()
-        .map_err(|e| LearnerError::Config(e.to_string()))?;
-    cfg.eval
-        .validate()
-        .map_err(|e| LearnerError::Config(e.to_string()))?;
+    cfg.validate().map_err(LearnerError::Config)?;
     let spec = game.spec();
     let mut trainer = spac_model::new_trainer(cfg.algo, &spec, &cfg.model, cfg.seed)?;
     let mut state = LearnerState {

@@ -20,6 +20,22 @@ pub struct AlgoConfig {
     pub ppo: PpoConfig,
 }
 
+impl AlgoConfig {
+    /// Checks the hyper-parameters `algo` uses (its family's), as [`new_trainer`] would: the
+    /// section (`ddpg` or `ppo`) and the message of the first bad value.
+    pub fn validate(&self, algo: Algo) -> std::result::Result<(), (&'static str, String)> {
+        let (section, r) = if algo.is_ppo() {
+            ("ppo", self.ppo.validate())
+        } else {
+            ("ddpg", self.ddpg.validate())
+        };
+        r.map_err(|e| match e {
+            crate::ModelError::Config(m) => (section, m),
+            other => (section, other.to_string()),
+        })
+    }
+}
+
 /// A trainer for `algo` on `spec`, seeded from `seed`.
 pub fn new_trainer(
     algo: Algo,

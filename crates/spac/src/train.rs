@@ -89,7 +89,9 @@ pub struct TrainSummary {
 /// Runs `spac train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     let (mut cfg, resume) = resolve(&a)?;
-    cfg.eval.validate()?;
+    // Every section checked before a run directory or a process exists.
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("invalid config: {e}"))?;
     crate::logging::set_context("", &cfg.run_id, "");
     let dir = cfg.runs_dir.join(&cfg.run_id);
     if !resume {

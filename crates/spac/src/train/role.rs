@@ -67,8 +67,9 @@ impl Role {
                     .with_context(|| format!("the {name} did not start within 60 s"))??;
                 let line = line.with_context(|| {
                     format!(
-                        "the {name} exited at start; see {}",
-                        logs.join(format!("{name}.log")).display()
+                        "the {name} exited at start. Last lines of {}:\n    {}",
+                        logs.join(format!("{name}.log")).display(),
+                        log_tail(logs, name)
                     )
                 })?;
                 addr = line.strip_prefix("listening on ").map(str::to_string);
@@ -116,12 +117,17 @@ pub(super) fn crash_report(
     status: std::process::ExitStatus,
 ) -> anyhow::Error {
     let log = logs.join(format!("{role}.log"));
-    let text = std::fs::read_to_string(&log).unwrap_or_default();
-    let lines: Vec<&str> = text.lines().collect();
-    let tail = lines[lines.len().saturating_sub(10)..].join("\n    ");
+    let tail = log_tail(logs, role);
     anyhow::anyhow!(
         "the {role} exited unexpectedly ({status}); the other processes were stopped, the \
          checkpoints written so far are kept (`--resume` continues). Last lines of {}:\n    {tail}",
         log.display()
     )
+}
+
+/// The last 10 lines of a role's log, indented under a message.
+fn log_tail(logs: &Path, role: &str) -> String {
+    let text = std::fs::read_to_string(logs.join(format!("{role}.log"))).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(10)..].join("\n    ")
 }

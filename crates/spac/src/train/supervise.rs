@@ -89,15 +89,23 @@ pub(super) async fn run(
     .await?;
     let learner_addr = learner_addr.context("learner address")?;
     let net = cfg.learner.net.clone();
-    let mut lc =
-        v1::learner_client::LearnerClient::new(spac_rpc::connect(&learner_addr, &net).await?)
-            .max_decoding_message_size(net.max_message_bytes);
-    let status = lc
-        .status(v1::LearnerStatusRequest {
-            run_id: cfg.run_id.clone(),
-        })
-        .await?
-        .into_inner();
+    let first = async {
+        let mut lc =
+            v1::learner_client::LearnerClient::new(spac_rpc::connect(&learner_addr, &net).await?)
+                .max_decoding_message_size(net.max_message_bytes);
+        let status = lc
+            .status(v1::LearnerStatusRequest {
+                run_id: cfg.run_id.clone(),
+            })
+            .await?
+            .into_inner();
+        anyhow::Ok((lc, status))
+    };
+    let (mut lc, status) = match first.await {
+        Ok(r) => r,
+        // A learner (or league) that died at start: name it and its log, not the transport.
+        Err(e) => return Err(died_at_start(&logs, [&mut league, &mut learner], e).await),
+    };
     let start_steps = status.env_steps;
     let remaining = cfg.env_steps.saturating_sub(start_steps);
     let mut workers = Vec::new();
@@ -451,4 +459,24 @@ async fn stop_requested() -> &'static str {
     }
     let _ = tokio::signal::ctrl_c().await;
     "Ctrl-C"
+}
+
+/// The error of a start that failed with `e`: the first of `roles` that has exited (given a
+/// moment to), with its log's last lines; else `e`.
+async fn died_at_start(
+    logs: &std::path::Path,
+    roles: [&mut Role; 2],
+    e: anyhow::Error,
+) -> anyhow::Error {
+    let t0 = Instant::now();
+    let mut roles = roles;
+    while t0.elapsed() < Duration::from_secs(3) {
+        for r in roles.iter_mut() {
+            if let Some(status) = r.exited() {
+                return crash_report(logs, &r.name, status);
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    e
 }
