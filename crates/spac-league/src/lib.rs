@@ -365,6 +365,7 @@ where
         }
     });
     let status = reporter.clone();
+    let store = svc.clone();
     let signal = async move {
         shutdown.await;
         tracing::info!("league shutting down");
@@ -372,6 +373,9 @@ where
         svc.close_streams();
     };
     spac_rpc::serve(router, listener, &cfg.net, &reporter, signal).await?;
+    // Everything into the database file itself: a copy of `league.db` alone, after a clean
+    // stop, holds every result (the `-wal` file is empty).
+    store.checkpoint().await;
     if refusals.total() > 0 {
         tracing::warn!(
             refused = refusals.total(),

@@ -50,6 +50,9 @@ struct Inner {
     /// False from a write that failed for want of disk (or an I/O error) until one succeeds:
     /// health is NOT_SERVING meanwhile.
     writable: watch::Sender<bool>,
+    /// `<db>.lock`, locked while this service lives: a second league on the same database
+    /// is refused instead of interleaving its writes with this one's.
+    _lock: Option<std::fs::File>,
 }
 
 impl std::fmt::Debug for LeagueService {
@@ -137,11 +140,45 @@ fn ratings_report(m: v1::ReportRatingsRequest) -> Result<RatingsReport, LeagueEr
     })
 }
 
+/// Takes the exclusive lock of `<db>.lock` (None for an in-memory database).
+fn lock_database(db: &std::path::Path) -> Result<Option<std::fs::File>, LeagueError> {
+    if db.as_os_str().is_empty() || db == std::path::Path::new(":memory:") {
+        return Ok(None);
+    }
+    let mut name = db.as_os_str().to_owned();
+    name.push(".lock");
+    let path = std::path::PathBuf::from(name);
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(|e| {
+            LeagueError::Internal(format!(
+                "cannot create the lock file {}: {e}",
+                path.display()
+            ))
+        })?;
+    match file.try_lock() {
+        Ok(()) => Ok(Some(file)),
+        Err(std::fs::TryLockError::WouldBlock) => Err(LeagueError::InvalidArgument(format!(
+            "another league is serving {} (it holds {}); stop it, or give this one another --db",
+            db.display(),
+            path.display()
+        ))),
+        Err(std::fs::TryLockError::Error(e)) => Err(LeagueError::Internal(format!(
+            "cannot lock {}: {e}",
+            path.display()
+        ))),
+    }
+}
+
 impl LeagueService {
     /// Opens (or creates) the database of `cfg` and restores every run. Blocks (file I/O):
     /// call it from `spawn_blocking` inside a runtime.
     pub fn open(cfg: &LeagueConfig) -> Result<LeagueService, LeagueError> {
         cfg.validate().map_err(LeagueError::InvalidArgument)?;
+        let lock = lock_database(&cfg.db)?;
         let (events, _) = broadcast::channel(BROADCAST_CAPACITY);
         let mut store = Store::open(
             &cfg.db,
@@ -164,6 +201,7 @@ impl LeagueService {
                 closing,
                 max_snapshot_bytes: cfg.max_snapshot_bytes,
                 writable,
+                _lock: lock,
             }),
         })
     }
@@ -172,6 +210,15 @@ impl LeagueService {
     /// waits for open streams, so the server calls this when it is asked to stop.
     pub fn close_streams(&self) {
         self.inner.closing.send_replace(true);
+    }
+
+    /// Moves the write-ahead log into the database file (at a clean stop); a failure is only
+    /// logged: the WAL keeps the data and the next open replays it.
+    pub async fn checkpoint(&self) {
+        let r = self.with_store(|s| s.checkpoint()).await;
+        if let Err(e) = r {
+            tracing::warn!(error = %e, "could not checkpoint the database; its -wal file holds the latest writes");
+        }
     }
 
     /// Follows whether the league is closing.

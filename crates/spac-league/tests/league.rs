@@ -577,3 +577,46 @@ async fn batched_reports_answer_each_result_and_record_each_once() {
     assert_eq!(e.code(), Code::InvalidArgument, "{e}");
     server.stop().await;
 }
+
+/// After a clean stop the database file alone holds everything: a copy of `league.db` without
+/// its `-wal` file reads every episode (the log was checkpointed into it and truncated).
+#[tokio::test]
+async fn a_copy_of_the_database_file_after_a_clean_stop_holds_every_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("league.db");
+    let server = start(&db).await;
+    let mut c = connect(&server.addr).await;
+    register(&mut c, "r", 100_000, 1e9).await;
+    for id in 1..=800u64 {
+        report(&mut c, result("r", id, 1.0, 0.0, [0, 1])).await;
+    }
+    server.stop().await;
+    let wal = dir.path().join("league.db-wal");
+    assert!(
+        std::fs::metadata(&wal).map_or(0, |m| m.len()) == 0,
+        "the WAL was not checkpointed"
+    );
+    let copy = dir.path().join("copy.db");
+    std::fs::copy(&db, &copy).unwrap();
+    let file = spac_league::LeagueFile::open(&copy).unwrap();
+    assert_eq!(file.results("r").unwrap().len(), 800);
+}
+
+/// Two leagues on one database: the second is refused, naming the database, while the first
+/// serves; once it has stopped, a new one opens it.
+#[tokio::test]
+async fn a_second_league_on_the_same_database_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("league.db");
+    let server = start(&db).await;
+    // Answering a call: the first has opened its store.
+    register(&mut connect(&server.addr).await, "r", 100, 1.0).await;
+    let second = spac_league::LeagueService::open(&config(&db)).unwrap_err();
+    assert!(
+        second.to_string().contains("another league is serving"),
+        "{second}"
+    );
+    server.stop().await;
+    let again = start(&db).await;
+    again.stop().await;
+}

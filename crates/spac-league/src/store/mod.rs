@@ -179,6 +179,21 @@ fn side_of(v: i64) -> Side {
 }
 
 impl Store {
+    /// Copies every page of the write-ahead log into the database file and truncates the log.
+    pub(crate) fn checkpoint(&mut self) -> Result<(), LeagueError> {
+        let (busy, _, _): (i64, i64, i64) =
+            self.conn
+                .query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |r| {
+                    Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+                })?;
+        if busy != 0 {
+            return Err(LeagueError::Internal(
+                "the checkpoint was blocked by another reader of the database".into(),
+            ));
+        }
+        Ok(())
+    }
+
     /// Opens (or creates) the database at `path` and rebuilds every run's state.
     pub(crate) fn open(
         path: &Path,
