@@ -222,6 +222,39 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
         before.ratings,
         "a dry run reports nothing"
     );
+    // The same dry run from the database file: the same entrants and games, the same table.
+    let db = run_dir.join("league.db");
+    let from_file = |extra: &[&str]| {
+        let mut args = vec![
+            "league",
+            "tournament",
+            "--db",
+            db.to_str().unwrap(),
+            "--run",
+            "pk",
+            "--top",
+            "3",
+            "--episodes",
+            "4",
+        ];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let out = from_file(&["--dry-run"]);
+    let file_text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(rows(&file_text, 5), rows(&text, 5));
+    // Reporting needs the running league, and the refusal says how to get there.
+    let out = from_file(&[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--dry-run") && err.contains("--addr"),
+        "{err}"
+    );
 
     let text = tournament(&[]);
     assert!(text.contains("reported 12 games in 3 reports"), "{text}");

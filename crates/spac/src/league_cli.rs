@@ -121,10 +121,12 @@ async fn report_pairs(
     Ok((evaluator, games, reports, seen))
 }
 
-/// Fetches the entrants, plays every pair (on this thread, outside the runtime), reports the
-/// games to the league unless `dry_run`, and prints the result.
+/// Fetches the entrants (from the league at `addr`, or the database file `db` for a dry run),
+/// plays every pair (on this thread, outside the runtime), reports the games to the league
+/// unless `dry_run`, and prints the result.
 fn tournament(
     addr: &str,
+    db: Option<&std::path::Path>,
     run: &str,
     top: usize,
     episodes: usize,
@@ -136,6 +138,11 @@ fn tournament(
     anyhow::ensure!(episodes >= 2, "--episodes must be at least 2");
     let net = spac_rpc::client_net();
     let rt = crate::roles::runtime(1)?;
+    let place = db.map_or_else(|| addr.to_string(), |p| p.display().to_string());
+    let file = db
+        .map(spac_league::LeagueFile::open)
+        .transpose()
+        .map_err(|e| explain(e, &place, run))?;
     let (mut c, mut entrants) = rt.block_on(async {
         // The versions whose weights are stored (the ones a tournament can load): the best by
         // the lower bound of their fitted rating, or, before any has games, by Elo.
@@ -145,9 +152,20 @@ fn tournament(
             max_ratings: 10_000,
             ..Default::default()
         };
-        let s = spac_league::client::standings_page(addr, stored, &net).await?;
-        let mut c = v1::league_client::LeagueClient::new(spac_rpc::connect(addr, &net).await?)
-            .max_decoding_message_size(net.max_message_bytes);
+        let (s, mut c) = match &file {
+            Some(f) => (
+                f.standings(&stored).map_err(|e| explain(e, &place, run))?,
+                None,
+            ),
+            None => {
+                let s = spac_league::client::standings_page(addr, stored, &net)
+                    .await
+                    .map_err(|e| explain(e, &place, run))?;
+                let c = v1::league_client::LeagueClient::new(spac_rpc::connect(addr, &net).await?)
+                    .max_decoding_message_size(net.max_message_bytes);
+                (s, Some(c))
+            }
+        };
         let elo_of = |version: u64| {
             s.ratings
                 .iter()
@@ -170,13 +188,15 @@ fn tournament(
         };
         let mut out = Vec::new();
         for (version, side, league_elo) in chosen {
-            let m = c
-                .get_policy(v1::GetPolicyRequest {
-                    run_id: run.to_string(),
-                    which: Some(Which::Version(version)),
-                })
-                .await?
-                .into_inner();
+            let req = v1::GetPolicyRequest {
+                run_id: run.to_string(),
+                which: Some(Which::Version(version)),
+            };
+            let m = match (&file, c.as_mut()) {
+                (Some(f), _) => f.policy(&req)?,
+                (None, Some(c)) => c.get_policy(req).await?.into_inner(),
+                (None, None) => anyhow::bail!("no league to read from"),
+            };
             let (_, snap) = spac_proto::snapshot_from_wire(&m)?;
             out.push(Entrant {
                 version,
@@ -247,9 +267,12 @@ fn tournament(
     let reported = if dry_run {
         None
     } else {
+        let c = c
+            .as_mut()
+            .ok_or_else(|| anyhow::anyhow!("a tournament reports to a running league (--addr)"))?;
         let (report, now) = rt.block_on(async {
             let (evaluator, games, reports, seen) =
-                report_pairs(&mut c, run, &entrants, &pairs, &net).await?;
+                report_pairs(c, run, &entrants, &pairs, &net).await?;
             let all_stored = v1::StandingsRequest {
                 run_id: run.to_string(),
                 stored_only: true,
@@ -439,10 +462,20 @@ pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
     } = &q
     {
         anyhow::ensure!(
-            q.db.is_none(),
-            "a tournament reports ratings to a running league: use --addr, not --db"
+            q.db.is_none() || *dry_run,
+            "a tournament reports its games to a running league: use --addr (`spac train` prints \
+             its league's address), or add --dry-run to play them from the file without \
+             reporting"
         );
-        return tournament(&q.addr, &q.run_id()?, *top, *episodes, *seed, *dry_run);
+        return tournament(
+            &q.addr,
+            q.db.as_deref(),
+            &q.run_id()?,
+            *top,
+            *episodes,
+            *seed,
+            *dry_run,
+        );
     }
     let net = spac_rpc::client_net();
     crate::roles::runtime(1)?.block_on(async move {

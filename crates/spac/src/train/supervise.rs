@@ -71,6 +71,13 @@ pub(super) async fn run(
     )
     .await?;
     let league_addr = league_addr.context("league address")?;
+    tell!(
+        "league of run {} at {league_addr} (`spac league standings --addr {league_addr} --run {}` \
+         while it runs; `--db {}` after)",
+        cfg.run_id,
+        cfg.run_id,
+        dir.join("league.db").display()
+    );
     let mut lcfg = cfg.learner.clone();
     lcfg.league = Some(league_addr.clone());
     write_toml(&dir.join("learner.toml"), &lcfg)?;
