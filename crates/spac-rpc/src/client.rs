@@ -60,11 +60,20 @@ pub async fn connect(addr: &str, cfg: &NetConfig) -> Result<Channel, RpcError> {
             .tls_config(tls)
             .map_err(|e| RpcError::Tls(format!("bad client TLS settings: {e}")))?;
     }
-    let channel = ep
-        .connect()
-        .await
-        .map_err(|source| RpcError::Connect { addr: uri, source })?;
+    let channel = ep.connect().await.map_err(|e| RpcError::Connect {
+        addr: uri,
+        reason: root_cause(&e),
+    })?;
     Ok(InterceptedService::new(channel, token))
+}
+
+/// The innermost cause of `e` (its own text when it has none).
+fn root_cause(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut cause = e;
+    while let Some(next) = cause.source() {
+        cause = next;
+    }
+    cause.to_string()
 }
 
 /// Exponential backoff with full jitter: attempt `n` waits a random time in

@@ -47,11 +47,12 @@ pub enum RpcError {
     #[error("transport: {0}")]
     Transport(#[from] tonic::transport::Error),
     /// The connection failed.
-    #[error("cannot connect to {addr}: {source}")]
+    #[error("cannot connect to {addr}: {reason}")]
     Connect {
         /// The address.
         addr: String,
-        /// Why.
-        source: tonic::transport::Error,
+        /// Why, in words: the innermost cause (`Connection refused (os error 111)`, a DNS
+        /// failure), not tonic's bare "transport error".
+        reason: String,
     },
 }

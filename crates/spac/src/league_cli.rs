@@ -443,9 +443,10 @@ fn explain(e: spac_league::LeagueError, place: &str, run: &str) -> anyhow::Error
                  league knows)"
             )
         }
-        spac_league::LeagueError::Transport(_) => anyhow::anyhow!(
-            "cannot reach the league at {place}: {e} (is it running? `--addr HOST:PORT`, or \
-             `--db runs/<id>/league.db` for a finished run)"
+        spac_league::LeagueError::Transport(_)
+        | spac_league::LeagueError::Rpc(spac_rpc::RpcError::Connect { .. }) => anyhow::anyhow!(
+            "{e} (is a league running there? `spac train` prints its league's address; \
+             `--addr HOST:PORT`, or `--db runs/<id>/league.db` for a finished run)"
         ),
         _ => anyhow::anyhow!("reading run `{run}` from the league at {place}: {e}"),
     }
