@@ -244,7 +244,11 @@ fn format_gate(out: &mut String, s: &v1::StandingsResponse) {
 
 /// The pool's win-rate table (when the run has one) under its configuration.
 fn format_pool(out: &mut String, s: &v1::StandingsResponse) {
-    if s.pool_rates.is_empty() {
+    let configured = s
+        .pool
+        .as_ref()
+        .is_some_and(|p| !matches!(p.selection.as_str(), "" | "latest") || !p.anchors.is_empty());
+    if s.pool_rates.is_empty() && !configured {
         return;
     }
     let pool = s.pool.as_ref().map_or_else(String::new, describe_pool);
@@ -253,8 +257,31 @@ fn format_pool(out: &mut String, s: &v1::StandingsResponse) {
         "
 opponent pool: {pool}"
     );
+    // An anchor naming a snapshot the league does not store is never assigned: say so here,
+    // not only in the league's log.
+    for a in s.pool.iter().flat_map(|p| &p.anchors) {
+        if let Some(v) = a
+            .strip_prefix("snapshot:")
+            .and_then(|v| v.parse::<u64>().ok())
+            && !s
+                .pool_rates
+                .iter()
+                .any(|r| r.kind == v1::OpponentKind::OpponentSnapshot as i32 && r.version == v)
+        {
+            let _ = writeln!(
+                out,
+                "  anchor {a} is not a stored snapshot of this run: it is never assigned"
+            );
+        }
+    }
+    if s.pool_rates.is_empty() {
+        let _ = writeln!(
+            out,
+            "  no frozen opponent to assign yet (self-play until the pool has one)"
+        );
+    }
     for side in [v1::Side::Zero as i32, v1::Side::One as i32] {
-        let rows: Vec<&v1::PoolRate> = s
+        let mut rows: Vec<&v1::PoolRate> = s
             .pool_rates
             .iter()
             .filter(|r| r.learning_side == side)
@@ -262,6 +289,15 @@ opponent pool: {pool}"
         if rows.is_empty() {
             continue;
         }
+        // The anchors first (they are few and often the most played), then the snapshots
+        // most likely to be assigned, newest first among equals.
+        rows.sort_by(|a, b| {
+            let snap = |r: &v1::PoolRate| r.kind == v1::OpponentKind::OpponentSnapshot as i32;
+            snap(a)
+                .cmp(&snap(b))
+                .then(b.probability.total_cmp(&a.probability))
+                .then(b.version.cmp(&a.version))
+        });
         let frozen: f64 = rows.iter().map(|r| r.probability).sum();
         let _ = writeln!(
             out,
@@ -288,7 +324,14 @@ opponent pool: {pool}"
             );
         }
         if rows.len() > TOP_POOL_RATES {
-            let _ = writeln!(out, "    ... {} more", rows.len() - TOP_POOL_RATES);
+            let hidden = &rows[TOP_POOL_RATES..];
+            let _ = writeln!(
+                out,
+                "    ... {} more snapshots ({} games, assigned {:.3} in all)",
+                hidden.len(),
+                hidden.iter().map(|r| r.games).sum::<u64>(),
+                hidden.iter().map(|r| r.probability).sum::<f64>()
+            );
         }
     }
     out.push_str(
@@ -492,6 +535,71 @@ pub async fn watch(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Anchors are listed first however many snapshots the pool holds; the hidden rows are
+    /// summed up; a snapshot anchor that is not stored is named; a pool with nothing to
+    /// assign yet is still shown.
+    #[test]
+    fn pool_tables_show_the_anchors_and_name_unstored_ones() {
+        let row = |kind: v1::OpponentKind, version: u64, games: u64, p: f64| v1::PoolRate {
+            learning_side: v1::Side::Zero as i32,
+            kind: kind as i32,
+            version,
+            win_rate: 0.5,
+            games,
+            weight: games as f64,
+            probability: p,
+        };
+        let mut rates: Vec<v1::PoolRate> = (1..=20)
+            .map(|v| row(v1::OpponentKind::OpponentSnapshot, v, 1, 0.01))
+            .collect();
+        rates.push(row(v1::OpponentKind::OpponentScripted, 0, 76, 0.1));
+        rates.push(row(v1::OpponentKind::OpponentRandom, 0, 51, 0.1));
+        let pool = v1::OpponentPool {
+            selection: "pfsp".into(),
+            weighting: "squared".into(),
+            size: 20,
+            latest_ratio: 0.5,
+            anchors: vec!["scripted".into(), "random".into(), "snapshot:99999".into()],
+            anchor_ratio: 0.2,
+            decay: 0.99,
+        };
+        let s = v1::StandingsResponse {
+            run_id: "r".into(),
+            pool: Some(pool.clone()),
+            pool_rates: rates,
+            ..Default::default()
+        };
+        let mut out = String::new();
+        format_pool(&mut out, &s);
+        let lines: Vec<&str> = out.lines().collect();
+        let first = lines
+            .iter()
+            .position(|l| l.trim_start().starts_with("opponent  "))
+            .unwrap();
+        assert!(lines[first + 1].contains("scripted"), "{out}");
+        assert!(lines[first + 2].contains("random"), "{out}");
+        assert!(out.contains("... 10 more snapshots (10 games"), "{out}");
+        assert!(
+            out.contains("anchor snapshot:99999 is not a stored snapshot"),
+            "{out}"
+        );
+        let empty = v1::StandingsResponse {
+            run_id: "r".into(),
+            pool: Some(pool),
+            ..Default::default()
+        };
+        let mut out = String::new();
+        format_pool(&mut out, &empty);
+        assert!(out.contains("opponent pool: pfsp squared"), "{out}");
+        assert!(out.contains("no frozen opponent to assign yet"), "{out}");
+        let mut out = String::new();
+        format_pool(&mut out, &v1::StandingsResponse::default());
+        assert!(
+            out.is_empty(),
+            "the paper's self-play has no pool section: {out}"
+        );
+    }
 
     #[test]
     fn standings_explain_unstored_versions_and_the_replacement_hash() {
