@@ -673,3 +673,37 @@ fn pk_of_cooperative_pong_compares_pairs_not_opponents() {
     ]);
     assert!(String::from_utf8_lossy(&o.stdout).contains("margin A - B"));
 }
+
+/// `spac league` refuses a database it cannot open, or one another league is serving, before
+/// it announces an address, and says which and why.
+#[test]
+fn a_league_refuses_a_bad_or_busy_database_before_listening() {
+    let o = run(&[
+        "league",
+        "--addr",
+        "127.0.0.1:0",
+        "--db",
+        "/nonexistent/x.db",
+    ]);
+    let (out, err) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(!o.status.success());
+    assert!(!out.contains("listening on"), "{out}");
+    assert!(
+        err.contains("/nonexistent does not exist") && err.matches("/nonexistent").count() <= 2,
+        "{err}"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("league.db");
+    let db = db.to_str().unwrap();
+    let first = crate::util::Proc::start(&["league", "--addr", "127.0.0.1:0", "--db", db], "warn");
+    assert!(!first.addr.is_empty());
+    let o = run(&["league", "--addr", "127.0.0.1:0", "--db", db]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(!String::from_utf8_lossy(&o.stdout).contains("listening on"));
+    assert!(err.contains("another league is serving"), "{err}");
+    drop(first);
+}

@@ -226,7 +226,9 @@ pub enum LeagueError {
     #[error("{0}")]
     UnknownVersion(String),
     /// The run was never registered.
-    #[error("unknown run `{0}`: register it with RegisterRun first")]
+    #[error(
+        "unknown run `{0}`: this league has no such run (a learner registers its run when it starts)"
+    )]
     UnknownRun(String),
     /// A run exists with a different game or rule.
     #[error("{0}")]
@@ -323,11 +325,31 @@ pub async fn serve<F>(
 where
     F: Future<Output = ()> + Send + 'static,
 {
-    tracing::info!(?cfg, addr = ?listener.local_addr().ok(), "league starting");
+    let svc = open(&cfg).await?;
+    serve_opened(listener, cfg, svc, shutdown).await
+}
+
+/// Opens (or creates) the league's database off the runtime's worker threads: what [`serve`]
+/// does first, for a caller that wants a bad database refused before it announces an address.
+pub async fn open(cfg: &LeagueConfig) -> Result<LeagueService, LeagueError> {
+    tracing::debug!(?cfg, "league config");
     let open_cfg = cfg.clone();
-    let svc = tokio::task::spawn_blocking(move || LeagueService::open(&open_cfg))
+    tokio::task::spawn_blocking(move || LeagueService::open(&open_cfg))
         .await
-        .map_err(|e| LeagueError::Internal(format!("opening the store panicked: {e}")))??;
+        .map_err(|e| LeagueError::Internal(format!("opening the store panicked: {e}")))?
+}
+
+/// [`serve`] with the service already [`open`]ed from `cfg`.
+pub async fn serve_opened<F>(
+    listener: TcpListener,
+    cfg: LeagueConfig,
+    svc: LeagueService,
+    shutdown: F,
+) -> Result<(), LeagueError>
+where
+    F: Future<Output = ()> + Send + 'static,
+{
+    tracing::info!(db = %cfg.db.display(), addr = ?listener.local_addr().ok(), "league starting");
     let access = spac_rpc::Access::with_admin_methods(ADMIN_METHODS);
     let refusals = access.refusals.clone();
     metrics::describe();

@@ -148,6 +148,15 @@ fn lock_database(db: &std::path::Path) -> Result<Option<std::fs::File>, LeagueEr
     let mut name = db.as_os_str().to_owned();
     name.push(".lock");
     let path = std::path::PathBuf::from(name);
+    if let Some(dir) = db.parent().filter(|d| !d.as_os_str().is_empty())
+        && !dir.is_dir()
+    {
+        return Err(LeagueError::InvalidArgument(format!(
+            "cannot open the league database {}: the directory {} does not exist",
+            db.display(),
+            dir.display()
+        )));
+    }
     let file = std::fs::OpenOptions::new()
         .create(true)
         .truncate(false)

@@ -44,12 +44,23 @@ pub fn secure_server(cfg: &NetConfig, access: Access) -> Result<SecureServer, Rp
             .tls_config(tls)
             .map_err(|e| RpcError::Tls(format!("bad server certificate or key: {e}")))?;
     }
-    tracing::info!(
-        tls = tls.is_some(),
-        worker_token = tokens.worker.is_some(),
-        admin_token = tokens.admin.is_some(),
-        "server security"
-    );
+    // Said once per server when something is on; a plain loopback server (every `spac train`
+    // child, every in-process service of an experiment) says it at debug only.
+    if tls.is_some() || tokens.enabled() {
+        tracing::info!(
+            tls = tls.is_some(),
+            worker_token = tokens.worker.is_some(),
+            admin_token = tokens.admin.is_some(),
+            "server security"
+        );
+    } else {
+        tracing::debug!(
+            tls = false,
+            worker_token = false,
+            admin_token = false,
+            "server security"
+        );
+    }
     if tokens.enabled() && tokens.admin.is_none() && !access.admin_methods.is_empty() {
         tracing::warn!("only a worker token is configured: nobody can make admin calls");
     }

@@ -93,7 +93,9 @@ pub async fn run_with_stats(
     cfg.validate()?;
     let worker_id = cfg.resolved_worker_id();
     let seed = cfg.resolved_seed(&worker_id);
-    tracing::info!(%worker_id, seed, config = ?cfg, "rollout worker starting");
+    tracing::info!(%worker_id, run_id = %cfg.run_id, game = %cfg.game, learner = %cfg.learner,
+        envs = cfg.envs, seed, env_steps = cfg.env_steps, "rollout worker starting");
+    tracing::debug!(config = ?cfg, "worker config");
     metrics::describe();
     let _metrics_hook = spac_rpc::metrics::on_scrape({
         let (stats, run_id) = (stats.clone(), cfg.run_id.clone());
@@ -260,7 +262,19 @@ pub async fn run_with_stats(
     let mut report = stats.report();
     report.worker_id = worker_id;
     report.batch_steps = batch_steps;
-    tracing::info!(report = ?report, "rollout worker stopped");
+    tracing::info!(
+        env_steps = report.env_steps,
+        episodes = report.episodes,
+        batches_acked = report.batches_acked,
+        batches_rejected = report.batches_rejected,
+        policy_updates = report.policy_updates,
+        results_reported = report.results_reported,
+        results_dropped = report.results_dropped,
+        rating_games = report.rating_games,
+        reconnects = report.reconnects,
+        "rollout worker stopped"
+    );
+    tracing::debug!(report = ?report, "worker report");
     Ok(report)
 }
 

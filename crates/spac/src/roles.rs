@@ -132,8 +132,10 @@ pub fn league(a: LeagueArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50050)));
     runtime(2)?.block_on(async move {
         a.serve.ops.metrics.start(&cfg.net, "league").await?;
+        // The database first: a bad one is refused before an address is announced.
+        let svc = spac_league::open(&cfg).await?;
         let l = bind(addr, &a.serve).await?;
-        spac_league::serve(l, cfg, shutdown_signal(a.serve.exit_on_stdin_eof)).await?;
+        spac_league::serve_opened(l, cfg, svc, shutdown_signal(a.serve.exit_on_stdin_eof)).await?;
         Ok(())
     })
 }

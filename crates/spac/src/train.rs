@@ -111,10 +111,11 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     if cfg.algo.is_ppo() && cfg.learner.max_version_lag < lag {
         // Every worker's rollout is one update, so with N workers a segment arrives up to ~2N
         // publications old (measured); a smaller limit would reject many of them.
-        tracing::warn!(
+        // Intended, every PPO run with more than one worker: said, not warned about.
+        tracing::info!(
             from = cfg.learner.max_version_lag,
             to = lag,
-            "raising learner.max_version_lag to twice the number of workers"
+            "learner.max_version_lag raised to twice the number of workers"
         );
         cfg.learner.max_version_lag = lag;
     }

@@ -87,7 +87,7 @@ impl Store {
         }
         for ev in pending.events {
             tracing::info!(run_id = %ev.run_id, sequence = ev.sequence, winner = ev.winner.index(),
-                margin = ev.margin, "replacement");
+                margin = %format_args!("{:.3}", ev.margin), "replacement");
             // No receivers is fine: watchers catch up from the database.
             let _ = self.events.send(ev);
         }

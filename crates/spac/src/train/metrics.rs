@@ -95,7 +95,9 @@ impl Metrics {
     }
 
     /// Records an evaluation: TensorBoard at its step now, the CSV and the bar from now on.
-    pub(crate) fn evaluation(&mut self, e: Evaluation) -> anyhow::Result<()> {
+    /// Records an evaluation (`new_best`: it is the best against scripted so far, saved as
+    /// `policies/best.safetensors`).
+    pub(crate) fn evaluation(&mut self, e: Evaluation, new_best: bool) -> anyhow::Result<()> {
         self.tb.scalars(
             e.env_steps,
             &[
@@ -108,11 +110,12 @@ impl Metrics {
         self.tb.flush()?;
         if self.quiet {
             tell!(
-                "{} env steps: leading side {} (v{}) {}",
+                "{} env steps: leading side {} (v{}) {}{}",
                 e.env_steps,
                 e.side,
                 e.version,
-                e.brief()
+                e.brief(),
+                if new_best { " | new best" } else { "" }
             );
         }
         self.eval = Some(e);

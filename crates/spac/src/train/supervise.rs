@@ -220,8 +220,9 @@ pub(super) async fn run(
         if let Some(r) = evaluator.poll() {
             match r {
                 Ok(e) => {
-                    if best.observe(&e)? {
-                        tracing::info!(
+                    let new_best = best.observe(&e)?;
+                    if new_best {
+                        tracing::debug!(
                             env_steps = e.env_steps,
                             side = e.side,
                             version = e.version,
@@ -229,7 +230,7 @@ pub(super) async fn run(
                             "new best policy against scripted"
                         );
                     }
-                    metrics.evaluation(e)?
+                    metrics.evaluation(e, new_best)?
                 }
                 Err(e) => tracing::warn!(error = %e, "evaluation failed"),
             }
@@ -332,8 +333,8 @@ pub(super) async fn run(
     // The final evaluation of the leading side, from the snapshot fetched above, on the
     // evaluation thread (CPU work stays off the runtime); first the periodic one still running.
     if let Some(e) = wait_for(&mut evaluator).await {
-        best.observe(&e)?;
-        metrics.evaluation(e)?;
+        let new_best = best.observe(&e)?;
+        metrics.evaluation(e, new_best)?;
         // Its row, before the final evaluation replaces it.
         metrics.update(Some(&st), Some(&standings), started.elapsed(), false)?;
     }
@@ -377,8 +378,8 @@ pub(super) async fn run(
     {
         evaluation = wait_for(&mut evaluator).await;
         if let Some(e) = &evaluation {
-            best.observe(e)?;
-            metrics.evaluation(e.clone())?;
+            let new_best = best.observe(e)?;
+            metrics.evaluation(e.clone(), new_best)?;
         }
     }
     // The best policy's margin on the episodes that selected it is biased upwards: re-check it
