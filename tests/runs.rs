@@ -353,3 +353,41 @@ fn an_invalid_value_of_every_section_is_named_before_anything_starts() {
         assert!(!runs.join("bad").exists(), "{toml}: left a run directory");
     }
 }
+
+/// `--log-format json`: every line `spac train` writes to stderr is a JSON object (progress
+/// lines, notes and the league's address included), and its summary still goes to stdout.
+#[test]
+fn json_logs_are_all_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = run_env(
+        &[
+            "--log-format",
+            "json",
+            "train",
+            "--no-progress",
+            "--workers",
+            "1",
+            "--env-steps",
+            "3000",
+            "--runs-dir",
+            dir.path().to_str().unwrap(),
+            "--run-id",
+            "j",
+        ],
+        "info",
+    );
+    let (out, err) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(o.status.success(), "{out}\n{err}");
+    assert!(out.contains("finished run j"), "{out}");
+    let lines: Vec<&str> = err.lines().collect();
+    assert!(lines.len() >= 3, "{err}");
+    for l in lines {
+        let v: serde_json::Value =
+            serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"));
+        assert!(v.is_object(), "{l}");
+    }
+    assert!(err.contains("league of run j at"), "{err}");
+}

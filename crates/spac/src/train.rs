@@ -35,10 +35,15 @@ macro_rules! say {
 
 /// `eprintln!` that ignores write errors, for the same reason: a closed stderr
 /// (`spac train 2>&1 | head -3`) must not kill the run before its summary and final policies.
+/// Under `--log-format json` the line is a log event instead, so stderr stays all JSON.
 macro_rules! tell {
     ($($t:tt)*) => {{
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stderr(), $($t)*);
+        if crate::logging::format() == crate::logging::LogFormat::Json {
+            tracing::info!("{}", format_args!($($t)*));
+        } else {
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stderr(), $($t)*);
+        }
     }};
 }
 
