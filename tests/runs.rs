@@ -219,6 +219,17 @@ fn a_reused_run_id_is_refused_forced_aside_or_resumed() {
         .unwrap_or_else(|| panic!("{out}"));
     let steps: u64 = line.split_whitespace().nth(5).unwrap().parse().unwrap();
     assert!((4000..6000).contains(&steps), "{line}");
+    // metrics.csv's clock continues across the resume instead of restarting at 0.
+    let csv = String::from_utf8(read(&run_dir.join("metrics.csv"))).unwrap();
+    let walls: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(
+        walls.windows(2).all(|w| w[1] >= w[0]),
+        "wall_s went back: {walls:?}"
+    );
 
     // --force: the old run is moved aside intact and a new one starts.
     let resumed_policy = read(&run_dir.join("policies/side0.safetensors"));

@@ -31,6 +31,11 @@ pub(crate) struct Metrics {
     /// The champion (version, rating) of the last standings that arrived: a row whose
     /// standings call failed (a busy league) keeps it instead of reading as "no champion".
     champion: (u64, f64),
+    /// `wall_s` of the file's last row (a resumed run's clock continues from it).
+    wall_offset: f64,
+    /// Episodes the league had when this process first saw its standings (a resumed run's
+    /// rate counts this session's episodes only).
+    start_episodes: Option<u64>,
 }
 
 impl Metrics {
@@ -50,6 +55,15 @@ impl Metrics {
             std::fs::rename(&path, &aside)?;
         }
         let exists = path.exists();
+        let wall_offset = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|t| {
+                t.lines()
+                    .skip(1)
+                    .filter_map(|l| l.split(',').next()?.parse::<f64>().ok())
+                    .last()
+            })
+            .unwrap_or(0.0);
         let mut csv = BufWriter::new(
             std::fs::OpenOptions::new()
                 .create(true)
@@ -91,6 +105,8 @@ impl Metrics {
             eval: None,
             eval_unwritten: false,
             champion: (0, f64::NAN),
+            wall_offset,
+            start_episodes: None,
         })
     }
 
@@ -149,7 +165,11 @@ impl Metrics {
         let (cv, ce) = self.champion;
         let v = |i: usize| st.policy_versions.get(i).copied().unwrap_or(0);
         self.bar.set_position(st.env_steps);
-        let eps = episodes as f64 / wall.as_secs_f64().max(1e-3);
+        if let Some(s) = sd {
+            self.start_episodes.get_or_insert(s.episodes);
+        }
+        let first = self.start_episodes.unwrap_or(episodes);
+        let eps = episodes.saturating_sub(first) as f64 / wall.as_secs_f64().max(1e-3);
         let champ = champion(cv, ce);
         let mut msg = format!(
             "| ret {:+.2}/{:+.2} | ep {} ({eps:.0}/s) | upd {} | repl {} | {champ}",
@@ -172,7 +192,7 @@ impl Metrics {
             writeln!(
                 self.csv,
                 "{:.2},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                wall.as_secs_f64(),
+                self.wall_offset + wall.as_secs_f64(),
                 st.env_steps,
                 st.updates,
                 episodes,
