@@ -707,3 +707,28 @@ fn a_league_refuses_a_bad_or_busy_database_before_listening() {
     assert!(err.contains("another league is serving"), "{err}");
     drop(first);
 }
+
+/// Odd arguments are refused with a reason instead of being bent silently: a GIF under
+/// another name, an odd tournament, an empty crosstable, a negative episode count.
+#[test]
+fn odd_arguments_are_refused_with_a_reason() {
+    for (args, says) in [
+        (&["render", "--out", "x.png"][..], "name the file *.gif"),
+        (
+            &["league", "tournament", "--run", "r", "--episodes", "3"][..],
+            "even number of episodes",
+        ),
+        (
+            &["league", "crosstable", "--run", "r", "--top", "0"][..],
+            "--top",
+        ),
+        (&["pk", "random", "scripted", "--episodes", "-5"][..], "-5"),
+    ] {
+        let o = run(args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} accepted");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!err.contains("-- -5"), "{args:?}: {err}");
+    }
+    assert!(!std::path::Path::new("x.png").exists());
+}

@@ -54,6 +54,13 @@ impl LeagueFile {
 
     /// [`open`](Self::open) with the rating model the league was configured with.
     pub fn open_with(path: &Path, ratings: RatingModel) -> Result<LeagueFile, LeagueError> {
+        // A run directory (`runs/<id>`) names its own `league.db`.
+        let in_run = path.join("league.db");
+        let path = if path.is_dir() && in_run.is_file() {
+            in_run.as_path()
+        } else {
+            path
+        };
         if !path.is_file() {
             return Err(LeagueError::NotFound(format!(
                 "no league database at {}",

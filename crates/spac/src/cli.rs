@@ -104,7 +104,7 @@ pub enum Command {
     /// Exploitability: train a best response against a policy (one side learning, the other
     /// frozen as the policy) and report its PK margin with a 95% CI and a learning curve.
     Exploit(ExploitArgs),
-    /// Play one episode (built-in players or trained policies) and write it as an animated GIF.
+    /// Play episodes (one by default; built-in players or trained policies) into an animated GIF.
     Render(RenderArgs),
     /// Draw learning curves of run directories (their metrics.csv) as PNG and SVG.
     Plot(crate::plot_cli::PlotArgs),

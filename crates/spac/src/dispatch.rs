@@ -41,6 +41,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 episodes: a.episodes as usize,
                 fps: a.fps,
             };
+            anyhow::ensure!(
+                a.out
+                    .extension()
+                    .is_some_and(|e| e.eq_ignore_ascii_case("gif")),
+                "--out {}: spac render writes an animated GIF; name the file *.gif",
+                a.out.display()
+            );
             let r = crate::render::render(game, [&blue, &red], a.seed, &a.out, filming)?;
             let mut total = spac_env::EpisodeSummary::default();
             for s in &r.episodes {
@@ -56,21 +63,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             } else {
                 format!("{n} episodes of {game} ({} steps)", total.length)
             };
+            // Push has no ball: its events would read as zeros.
+            let ball = if game == GameKind::Push {
+                String::new()
+            } else {
+                format!(
+                    "; score {}-{}, ball touches {}/{}, misses {}/{} (blue/red)",
+                    e.scores[0], e.scores[1], e.hits[0], e.hits[1], e.misses[0], e.misses[1]
+                )
+            };
             println!(
-                "rendered {what} to {}: {} frames at {:.0} fps, {:.1} s; returns blue {:.3}, red {:.3}; \
-                 score {}-{}, ball touches {}/{}, misses {}/{} (blue/red)",
+                "rendered {what} to {}: {} frames at {:.0} fps, {:.1} s; returns blue {:.3}, red {:.3}{ball}",
                 a.out.display(),
                 r.frames,
                 r.fps,
                 r.seconds,
                 total.returns[0],
                 total.returns[1],
-                e.scores[0],
-                e.scores[1],
-                e.hits[0],
-                e.hits[1],
-                e.misses[0],
-                e.misses[1]
             );
         }
         Command::Plot(a) => {

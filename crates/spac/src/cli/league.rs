@@ -45,7 +45,7 @@ pub enum LeagueQuery {
         #[command(flatten)]
         q: QueryArgs,
         /// Snapshots shown (the best by the lower bound of their rating).
-        #[arg(long, default_value_t = 12)]
+        #[arg(long, default_value_t = 12, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
         top: usize,
         /// Also draw the matrix as a PNG heatmap here.
         #[arg(long)]
@@ -72,10 +72,10 @@ pub enum LeagueQuery {
         #[command(flatten)]
         q: QueryArgs,
         /// Snapshots taking part (the best-rated ones that have stored weights).
-        #[arg(long, default_value_t = 6)]
+        #[arg(long, default_value_t = 6, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..))]
         top: usize,
-        /// Episodes per pair (each policy on each side half the time).
-        #[arg(long, default_value_t = 20)]
+        /// Episodes per pair, even (each policy on each side half the time).
+        #[arg(long, default_value_t = 20, value_parser = parse_even_episodes)]
         episodes: usize,
         /// Episode seed.
         #[arg(long, default_value_t = 0)]
@@ -116,4 +116,18 @@ impl QueryArgs {
             .and_then(|db| Some(db.parent()?.file_name()?.to_str()?.to_string()))
             .ok_or_else(|| anyhow::anyhow!("name the run with --run"))
     }
+}
+
+/// `--episodes` of a tournament: a positive even number, so sides alternate evenly.
+fn parse_even_episodes(s: &str) -> Result<usize, String> {
+    let n: usize = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a whole number of episodes"))?;
+    if n < 2 || n % 2 == 1 {
+        return Err(format!(
+            "{n}: a tournament plays an even number of episodes per pair (at least 2), so each \
+             policy plays each side as often"
+        ));
+    }
+    Ok(n)
 }

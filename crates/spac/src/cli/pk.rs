@@ -12,8 +12,9 @@ pub struct PkOpts {
     /// The game (default: the policies' game).
     #[arg(long, value_parser = parse_game)]
     pub game: Option<GameKind>,
-    /// Episodes to play.
-    #[arg(long, default_value_t = 50)]
+    /// Episodes to play (at least 2).
+    #[arg(long, default_value_t = 50, allow_hyphen_values = true,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..))]
     pub episodes: usize,
     /// Seed of the episodes and of random players.
     #[arg(long, default_value_t = 0)]
@@ -87,7 +88,8 @@ pub struct RenderArgs {
     pub height: u32,
     /// Episodes played one after the other into the GIF (seeds SEED, SEED+1, ...); the score
     /// drawn on the frames adds up their points. A tennis episode is one point.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    #[arg(long, default_value_t = 1, allow_hyphen_values = true,
+          value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub episodes: u32,
     /// Frames per second (default: real time, at most 50). Fewer frames make a smaller file;
     /// the GIF still plays at game speed.

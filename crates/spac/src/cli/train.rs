@@ -68,7 +68,7 @@ pub struct ExperimentArgs {
     /// `--quick`). An existing one is resumed.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// The preset's small variant: fewer seeds, steps and episodes (a few minutes).
+    /// The preset's small variant: fewer seeds, steps and episodes (seconds to minutes).
     #[arg(long)]
     pub quick: bool,
     /// Parallel training runs and evaluations (default: the machine's cores).

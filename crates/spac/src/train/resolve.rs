@@ -176,5 +176,11 @@ pub(super) fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
         "run id `{}` may only hold letters, digits, '-', '_' and '.'",
         cfg.run_id
     );
+    // `.` and `..` name a directory that is not a run's own (the runs directory, its parent).
+    anyhow::ensure!(
+        !cfg.run_id.chars().all(|c| c == '.'),
+        "run id `{}` is not a name (it must hold a letter, a digit, '-' or '_')",
+        cfg.run_id
+    );
     Ok((cfg, false))
 }

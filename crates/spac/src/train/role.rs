@@ -67,7 +67,8 @@ impl Role {
                     .with_context(|| format!("the {name} did not start within 60 s"))??;
                 let line = line.with_context(|| {
                     format!(
-                        "the {name} exited at start. Last lines of {}:\n    {}",
+                        "{} exited at start. Last lines of {}:\n    {}",
+                        who(name),
                         logs.join(format!("{name}.log")).display(),
                         log_tail(logs, name)
                     )
@@ -119,10 +120,20 @@ pub(super) fn crash_report(
     let log = logs.join(format!("{role}.log"));
     let tail = log_tail(logs, role);
     anyhow::anyhow!(
-        "the {role} exited unexpectedly ({status}); the other processes were stopped, the \
+        "{} exited unexpectedly ({status}); the other processes were stopped, the \
          checkpoints written so far are kept (`--resume` continues). Last lines of {}:\n    {tail}",
+        who(role),
         log.display()
     )
+}
+
+/// `the league`, `the learner`, `worker-0`.
+fn who(role: &str) -> String {
+    if role.starts_with("worker-") {
+        role.to_string()
+    } else {
+        format!("the {role}")
+    }
 }
 
 /// The last 10 lines of a role's log, indented under a message.

@@ -406,7 +406,7 @@ pub(super) async fn run(
     let mut text = String::new();
     let _ = writeln!(
         text,
-        "{} run {} ({} {}): {} env steps, {} updates, {} episodes, {} replacements in {:.1} s ({:.0} env steps/s)",
+        "{} run {} ({} {}): {} env steps, {} updates, {} episodes, {} replacement{} in {:.1} s ({:.0} env steps/s)",
         if interrupted { "stopped" } else { "finished" },
         cfg.run_id,
         cfg.algo,
@@ -415,6 +415,11 @@ pub(super) async fn run(
         st.updates,
         standings.episodes,
         standings.history.len(),
+        if standings.history.len() == 1 {
+            ""
+        } else {
+            "s"
+        },
         elapsed,
         (st.env_steps - start_steps) as f64 / elapsed.max(1e-9)
     );
