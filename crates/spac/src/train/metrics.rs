@@ -80,8 +80,10 @@ impl Metrics {
         };
         bar.set_style(
             ProgressStyle::with_template(
-                "{spinner} [{elapsed_precise}] {bar:30.cyan/blue} {human_pos}/{human_len} steps \
-                 ({rate}) {msg}",
+                // Two lines, the second cut to the terminal's width: a line wider than the
+                // terminal wraps, and every redraw would leave a stale copy in the scrollback.
+                "{spinner} [{elapsed_precise}] {bar:24.cyan/blue} {human_pos}/{human_len} steps \
+                 ({rate})\n  {wide_msg}",
             )
             .map(|st| {
                 // indicatif's `{per_sec}` prints `11,995.4637/s`.
@@ -172,7 +174,7 @@ impl Metrics {
         let eps = episodes.saturating_sub(first) as f64 / wall.as_secs_f64().max(1e-3);
         let champ = champion(cv, ce);
         let mut msg = format!(
-            "| ret {:+.2}/{:+.2} | ep {} ({eps:.0}/s) | upd {} | repl {} | {champ}",
+            "ret {:+.2}/{:+.2} | ep {} ({eps:.0}/s) | upd {} | repl {} | {champ}",
             mean(0),
             mean(1),
             episodes,
@@ -184,7 +186,7 @@ impl Metrics {
         }
         self.bar.set_message(msg.clone());
         if self.quiet && wall.as_secs_f64() >= self.next_print {
-            tell!("{} env steps {msg}", st.env_steps);
+            tell!("{} env steps | {msg}", st.env_steps);
             self.next_print = wall.as_secs_f64() + 10.0;
         }
         if row {
