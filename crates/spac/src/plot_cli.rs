@@ -194,7 +194,12 @@ pub fn figure(runs: &[(String, Table)], metrics: &[String], smooth_n: usize) -> 
             series: runs
                 .iter()
                 .map(|(name, t)| {
-                    let (xi, yi) = (t.column("env_steps"), t.column(m));
+                    // An evaluation column repeats its last value on every row until the next
+                    // evaluation: drawn at the steps it was measured at, once each (a repeat at
+                    // a later row's steps drew a vertical spike where the next one differed).
+                    let eval = m.starts_with("vs_") && t.column("eval_env_steps").is_ok();
+                    let x_col = if eval { "eval_env_steps" } else { "env_steps" };
+                    let (xi, yi) = (t.column(x_col), t.column(m));
                     let points = match (xi, yi) {
                         (Ok(xi), Ok(yi)) => {
                             // Real samples only, in env-step order: no empty cells (evaluation
@@ -212,7 +217,19 @@ pub fn figure(runs: &[(String, Table)], metrics: &[String], smooth_n: usize) -> 
                             if m != "env_steps" && rows.len() > 1 {
                                 rows.retain(|&(x, _)| x > 0.0);
                             }
+                            // Stable: rows of one step keep the file's order, and the last
+                            // (a final evaluation after a periodic one) is kept.
                             rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+                            if eval {
+                                let mut kept: Vec<(f64, f64)> = Vec::with_capacity(rows.len());
+                                for r in rows {
+                                    match kept.last_mut() {
+                                        Some(last) if last.0 == r.0 => *last = r,
+                                        _ => kept.push(r),
+                                    }
+                                }
+                                rows = kept;
+                            }
                             let ys: Vec<f64> = rows.iter().map(|r| r.1).collect();
                             rows.iter()
                                 .zip(smooth(&ys, smooth_n))
@@ -371,6 +388,30 @@ mod tests {
             default_metrics(std::iter::once(&t)),
             vec!["vs_scripted_margin", "critic_loss", "replacements"]
         );
+        // metrics.csv as written: each evaluation repeated on later rows until the next, the
+        // final one at the same steps as the last periodic one (and the last rows), a resume
+        // repeating it again: one point per evaluation, at its steps, the final one last.
+        let t = Table::parse(
+            "env_steps,eval_env_steps,vs_scripted_margin\n\
+             1000,,\n\
+             2000,2000,0.1\n\
+             3000,2000,0.1\n\
+             4000,4000,0.5\n\
+             4000,4000,-0.3\n\
+             4000,4000,-0.3\n",
+        )
+        .unwrap();
+        let fig = figure(
+            &[("r".to_string(), t)],
+            &["vs_scripted_margin".to_string()],
+            1,
+        );
+        let pts: Vec<(f64, f64)> = fig.panels[0].series[0]
+            .points
+            .iter()
+            .map(|b| (b.x, b.mean))
+            .collect();
+        assert_eq!(pts, vec![(2000.0, 0.1), (4000.0, -0.3)]);
         let old = Table::parse("env_steps,mean_return_side0,critic_loss\n1,0,0.5\n").unwrap();
         assert_eq!(
             default_metrics(std::iter::once(&old)),
