@@ -186,9 +186,6 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
             ));
         }
     }
-    if let Some(p) = &summary.pair {
-        emit(p.clone());
-    }
     let summary_file = summary.dir.join("summary.txt");
     if let Err(e) = std::fs::write(&summary_file, &text) {
         tracing::warn!(file = %summary_file.display(), error = %e, "cannot save the summary");

@@ -423,6 +423,11 @@ pub(super) async fn run(
         elapsed,
         (st.env_steps - start_steps) as f64 / elapsed.max(1e-9)
     );
+    // Cooperative pong: the pair's rally is the result, first; the league's contest lines
+    // after it are bookkeeping.
+    if let Some(p) = &pair {
+        let _ = writeln!(text, "{p}");
+    }
     let _ = writeln!(
         text,
         "{}",
