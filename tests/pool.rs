@@ -12,12 +12,18 @@ use spac_model::inference::FastActor;
 
 use crate::util::run_env;
 
-/// A counter of the worker's final report in its log (`, name: N` of its Debug form).
+/// A counter of the worker's final report in its log (`name=N` of its "rollout worker
+/// stopped" line).
 fn reported(log: &str, name: &str) -> u64 {
-    let key = format!(", {name}: ");
-    let at = log
-        .rfind(&key)
-        .unwrap_or_else(|| panic!("no `{name}` in the worker's log"));
+    let line = log
+        .lines()
+        .rfind(|l| l.contains("rollout worker stopped"))
+        .unwrap_or_else(|| panic!("no final report in the worker's log"));
+    let key = format!(" {name}=");
+    let at = line
+        .find(&key)
+        .unwrap_or_else(|| panic!("no `{name}` in the worker's report: {line}"));
+    let log = line;
     log[at + key.len()..]
         .split(|c: char| !c.is_ascii_digit())
         .next()

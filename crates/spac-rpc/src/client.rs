@@ -130,18 +130,34 @@ pub async fn connect_with_backoff(
     cfg: &NetConfig,
     give_up_after: Duration,
 ) -> Result<Channel, RpcError> {
-    let deadline = tokio::time::Instant::now() + give_up_after;
+    let start = tokio::time::Instant::now();
+    let deadline = start + give_up_after;
     let mut backoff = Backoff::default();
+    // Said at once and then every few seconds: a process waiting for its server is not silent.
+    let mut next_say = start;
     loop {
         match connect(addr, cfg).await {
-            Ok(c) => return Ok(c),
+            Ok(c) => {
+                if next_say > start {
+                    tracing::info!(%addr, "connected");
+                }
+                return Ok(c);
+            }
             // Bad token or TLS files do not get better by waiting.
             Err(e @ (RpcError::Auth(_) | RpcError::Tls(_) | RpcError::Address { .. })) => {
                 return Err(e);
             }
             Err(e) if tokio::time::Instant::now() >= deadline => return Err(e),
             Err(e) => {
-                tracing::debug!(%addr, error = %e, "connect failed; retrying");
+                let now = tokio::time::Instant::now();
+                if now >= next_say {
+                    tracing::info!(%addr, error = %e,
+                        "waiting for the server; retrying (gives up after {} s)",
+                        give_up_after.as_secs());
+                    next_say = now + Duration::from_secs(5);
+                } else {
+                    tracing::debug!(%addr, error = %e, "connect failed; retrying");
+                }
                 backoff.wait().await;
             }
         }

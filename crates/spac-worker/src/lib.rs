@@ -270,6 +270,8 @@ pub async fn run_with_stats(
         policy_updates = report.policy_updates,
         results_reported = report.results_reported,
         results_dropped = report.results_dropped,
+        frozen_episodes = report.frozen_episodes,
+        unassigned_episodes = report.unassigned_episodes,
         rating_games = report.rating_games,
         reconnects = report.reconnects,
         "rollout worker stopped"

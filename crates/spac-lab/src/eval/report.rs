@@ -53,16 +53,26 @@ pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> Str
         .count()
         .max(b.label().chars().count())
         .max(6);
+    // Push has no ball: no hits or scores columns.
+    let ball = game != GameKind::Push;
     let side = |name: &str, s: &spac_env::PkSide| {
-        format!(
-            "{name:<w$} {:+9.3} ± {:<7.3} {:>4} {:>5} {:>6} {:>7.2} {:>7.2}\n",
-            s.mean, s.ci95, s.wins, s.draws, s.losses, s.hits, s.scores
-        )
+        let mut row = format!(
+            "{name:<w$} {:+9.3} ± {:<7.3} {:>4} {:>5} {:>6}",
+            s.mean, s.ci95, s.wins, s.draws, s.losses
+        );
+        if ball {
+            row += &format!(" {:>7.2} {:>7.2}", s.hits, s.scores);
+        }
+        row + "\n"
     };
     let mut out = format!(
-        "{game}: {} episodes, each policy on each side half the time\n{:<w$} {:>21} {:>4} {:>5} {:>6} {:>7} {:>7}\n",
-        r.a.episodes, "policy", "mean return ± 95% CI", "wins", "draws", "losses", "hits", "scores"
+        "{game}: {} episodes, each policy on each side half the time\n{:<w$} {:>21} {:>4} {:>5} {:>6}",
+        r.a.episodes, "policy", "mean return ± 95% CI", "wins", "draws", "losses"
     );
+    if ball {
+        out += &format!(" {:>7} {:>7}", "hits", "scores");
+    }
+    out += "\n";
     out += &side(&a.label(), &r.a);
     out += &side(&b.label(), &r.b);
     let touches = match game {

@@ -1,0 +1,124 @@
+#!/usr/bin/env python3
+"""The no-drift comparison (plan: PLAN.md) from the committed raw outputs alone.
+
+Usage: analyze.py [SEED...]   (default 400 401 402 403 404)
+
+Per seed, the tennis preset as shipped (self-play, `../champion-gate/raw/`) against the same
+preset with `--pool champions` (`raw/`): the share of the run's second-half evaluations (the
+leading side vs the scripted player) above 0 and significantly above 0, and `spac pk REF
+scripted --episodes 200 --seed 9090` of both final policies, the league's champion and `best`.
+Paired differences (champions − self-play) with a 95% Student t interval over the seeds.
+"""
+
+import csv
+import json
+import statistics
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+DEFAULT = HERE.parent / "champion-gate" / "raw"
+POOL = HERE / "raw"
+
+# Two-sided 97.5% Student t quantiles by degrees of freedom.
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+
+
+def second_half(evals: Path) -> tuple[float, float, int] | None:
+    """(share > 0, share significantly > 0, evaluations) of the second half of a run."""
+    if not evals.exists():
+        return None
+    rows = [
+        (int(r["eval_env_steps"]), float(r["vs_scripted_margin"]), float(r["vs_scripted_ci95"]))
+        for r in csv.DictReader(evals.open())
+    ]
+    if not rows:
+        return None
+    last = max(k for k, _, _ in rows)
+    half = [(m, ci) for k, m, ci in rows if k > last / 2]
+    n = len(half)
+    return (
+        sum(1 for m, _ in half if m > 0) / n,
+        sum(1 for m, ci in half if m - ci > 0) / n,
+        n,
+    )
+
+
+def pk(d: Path, run: str, which: str) -> tuple[float, float] | None:
+    f = d / f"pk-{run}-{which}.json"
+    if not f.exists() or f.stat().st_size == 0:
+        return None
+    r = json.loads(f.read_text())
+    return r["margin"], r["margin_ci95"]
+
+
+def cell(v: tuple[float, float] | None) -> str:
+    return "-" if v is None else f"{v[0]:+.2f} ± {v[1]:.2f}"
+
+
+def share(v: tuple[float, float, int] | None) -> str:
+    return "-" if v is None else f"{v[0]:.2f} ({v[1]:.2f})"
+
+
+def paired(name: str, xs: list[float], ys: list[float]) -> str:
+    d = [x - y for x, y in zip(xs, ys)]
+    if len(d) < 2:
+        return f"{name}: {len(d)} pair(s), no interval"
+    m, sd = statistics.mean(d), statistics.stdev(d)
+    ci = T975.get(len(d) - 1, 2.0) * sd / len(d) ** 0.5
+    ahead = sum(1 for v in d if v > 0)
+    return f"{name}: {m:+.2f} ± {ci:.2f} over {len(d)} seeds (champions pool ahead on {ahead})"
+
+
+def main() -> int:
+    seeds = sys.argv[1:] or ["400", "401", "402", "403", "404"]
+    print(
+        "| tennis seed | recipe | 2nd-half evals > 0 (signif.) | final side 0 | final side 1 "
+        "| champion | best |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    pairs: dict[str, tuple[list[float], list[float]]] = {
+        k: ([], []) for k in ["half", "signif", "final0", "final1", "finals", "champion", "best"]
+    }
+    for s in seeds:
+        a, b = f"tennis-champ-{s}", f"tennis-{s}"
+        ha, hb = second_half(POOL / f"{a}-evals.csv"), second_half(DEFAULT / f"{b}-evals.csv")
+        if ha is None or hb is None:
+            continue
+        got = {}
+        for recipe, d, run, h in [("self-play", DEFAULT, b, hb), ("champions pool", POOL, a, ha)]:
+            vals = {w: pk(d, run, w) for w in ["final0", "final1", "champion", "best"]}
+            got[recipe] = (h, vals)
+            print(
+                f"| {s} | {recipe} | {share(h)} | {cell(vals['final0'])} | {cell(vals['final1'])} "
+                f"| {cell(vals['champion'])} | {cell(vals['best'])} |"
+            )
+        (h1, v1), (h0, v0) = got["champions pool"], got["self-play"]
+        pairs["half"][0].append(h1[0])
+        pairs["half"][1].append(h0[0])
+        pairs["signif"][0].append(h1[1])
+        pairs["signif"][1].append(h0[1])
+        for w in ["final0", "final1", "champion", "best"]:
+            if v1[w] is not None and v0[w] is not None:
+                pairs[w][0].append(v1[w][0])
+                pairs[w][1].append(v0[w][0])
+        if all(v is not None for v in [v1["final0"], v1["final1"], v0["final0"], v0["final1"]]):
+            pairs["finals"][0].append((v1["final0"][0] + v1["final1"][0]) / 2)
+            pairs["finals"][1].append((v0["final0"][0] + v0["final1"][0]) / 2)
+    print()
+    names = {
+        "half": "share of 2nd-half evaluations > 0",
+        "signif": "share of 2nd-half evaluations significantly > 0",
+        "final0": "final side 0 vs scripted",
+        "final1": "final side 1 vs scripted",
+        "finals": "mean of both final policies vs scripted",
+        "champion": "league's champion vs scripted",
+        "best": "best-of-yardstick vs scripted",
+    }
+    for k, (xs, ys) in pairs.items():
+        print("- " + paired(f"{names[k]}, champions − self-play", xs, ys))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
