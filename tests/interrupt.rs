@@ -130,7 +130,7 @@ fn ctrl_c_to_the_process_group_stops_in_order_with_a_summary() {
 }
 
 /// SIGTERM to `spac train` alone stops the run in order, as Ctrl-C does: final policies, the
-/// summary (printed and in `summary.txt`), no child left.
+/// summary (printed and in `summary.txt`), a league.db complete on its own, no child left.
 #[test]
 fn sigterm_stops_in_order_with_a_summary() {
     let dir = tempfile::tempdir().unwrap();
@@ -147,6 +147,18 @@ fn sigterm_stops_in_order_with_a_summary() {
         saved.contains("stopped run term") && saved.contains("vs scripted"),
         "{saved}"
     );
+    // The league stopped cleanly too: a copy of league.db alone (no -wal file beside it) holds
+    // every episode the summary counts.
+    let episodes: usize = saved
+        .split(" episodes,")
+        .next()
+        .and_then(|h| h.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no episode count: {saved}"));
+    let copy = dir.path().join("copy.db");
+    std::fs::copy(run.join("league.db"), &copy).unwrap();
+    let file = spac_league::LeagueFile::open(&copy).unwrap();
+    assert_eq!(file.results("term").unwrap().len(), episodes);
     assert!(run.join("policies/side0.safetensors").exists());
     assert!(run.join("policies/side1.safetensors").exists());
     assert!(
