@@ -170,21 +170,15 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
             ))
             .unwrap()
     };
-    let tournament = |extra: &[&str]| {
-        let mut args = vec![
-            "league",
-            "tournament",
-            "--addr",
-            &league.addr,
-            "--run",
-            "pk",
-            "--top",
-            "3",
-            "--episodes",
-            "4",
-        ];
+    // `spac league tournament` of run pk's top 3, 4 episodes a pair, from `source`.
+    let tournament_from = |source: [&str; 2], extra: &[&str]| {
+        let mut args = vec!["league", "tournament", source[0], source[1]];
+        args.extend_from_slice(&["--run", "pk", "--top", "3", "--episodes", "4"]);
         args.extend_from_slice(extra);
-        let out = run(&args);
+        run(&args)
+    };
+    let tournament = |extra: &[&str]| {
+        let out = tournament_from(["--addr", &league.addr], extra);
         let text = String::from_utf8_lossy(&out.stdout).into_owned();
         assert!(
             out.status.success(),
@@ -224,22 +218,7 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
     );
     // The same dry run from the database file: the same entrants and games, the same table.
     let db = run_dir.join("league.db");
-    let from_file = |extra: &[&str]| {
-        let mut args = vec![
-            "league",
-            "tournament",
-            "--db",
-            db.to_str().unwrap(),
-            "--run",
-            "pk",
-            "--top",
-            "3",
-            "--episodes",
-            "4",
-        ];
-        args.extend_from_slice(extra);
-        run(&args)
-    };
+    let from_file = |extra: &[&str]| tournament_from(["--db", db.to_str().unwrap()], extra);
     let out = from_file(&["--dry-run"]);
     let file_text = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(

@@ -16,6 +16,9 @@ import statistics
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "common"))
+from stats import paired  # noqa: E402
+
 
 # The exploit runs' directory prefix (`ex-` by default; `ex240k-` for push's larger budget).
 PREFIX = os.environ.get("EXPLOIT_PREFIX", "ex-")
@@ -39,19 +42,6 @@ def pk_margin(d: Path, run: str, which: str) -> float | None:
 def exploit_margin(d: Path, run: str, which: str) -> float | None:
     f = d / f"{PREFIX}{run}-{which}" / "exploit.json"
     return json.loads(f.read_text())["exploitability"] if f.exists() else None
-
-
-# Two-sided 97.5% Student t quantiles by degrees of freedom.
-T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
-
-
-def paired(name: str, xs: list[float], ys: list[float]) -> str:
-    d = [x - y for x, y in zip(xs, ys)]
-    if len(d) < 2:
-        return f"{name}: {len(d)} pair(s), no interval"
-    m, sd = statistics.mean(d), statistics.stdev(d)
-    ci = T975.get(len(d) - 1, 2.0) * sd / len(d) ** 0.5
-    return f"{name}: {m:+.2f} ± {ci:.2f} over {len(d)} seeds ({sum(1 for v in d if v > 0)} ahead)"
 
 
 def exploit(d: Path, run: str, which: str) -> str:

@@ -12,17 +12,15 @@ Paired differences (champions − self-play) with a 95% Student t interval over 
 
 import csv
 import json
-import statistics
 import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "common"))
+from stats import paired  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 DEFAULT = HERE.parent / "champion-gate" / "raw"
 POOL = HERE / "raw"
-
-# Two-sided 97.5% Student t quantiles by degrees of freedom.
-T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
-
 
 def second_half(evals: Path) -> tuple[float, float, int] | None:
     """(share > 0, share significantly > 0, evaluations) of the second half of a run."""
@@ -58,16 +56,6 @@ def cell(v: tuple[float, float] | None) -> str:
 
 def share(v: tuple[float, float, int] | None) -> str:
     return "-" if v is None else f"{v[0]:.2f} ({v[1]:.2f})"
-
-
-def paired(name: str, xs: list[float], ys: list[float]) -> str:
-    d = [x - y for x, y in zip(xs, ys)]
-    if len(d) < 2:
-        return f"{name}: {len(d)} pair(s), no interval"
-    m, sd = statistics.mean(d), statistics.stdev(d)
-    ci = T975.get(len(d) - 1, 2.0) * sd / len(d) ** 0.5
-    ahead = sum(1 for v in d if v > 0)
-    return f"{name}: {m:+.2f} ± {ci:.2f} over {len(d)} seeds (champions pool ahead on {ahead})"
 
 
 def main() -> int:
@@ -116,7 +104,7 @@ def main() -> int:
         "best": "best-of-yardstick vs scripted",
     }
     for k, (xs, ys) in pairs.items():
-        print("- " + paired(f"{names[k]}, champions − self-play", xs, ys))
+        print("- " + paired(f"{names[k]}, champions − self-play", xs, ys, "champions pool ahead"))
     return 0
 
 
