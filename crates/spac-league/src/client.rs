@@ -54,6 +54,12 @@ fn short(hash: &str) -> &str {
 
 /// A readable table: the run, the champion, the top ratings and the replacement history.
 pub fn format_standings(s: &v1::StandingsResponse) -> String {
+    format_standings_with(s, TOP_POOL_RATES)
+}
+
+/// [`format_standings`] with up to `pool_rows` rows of the opponent pool's table per learning
+/// side (`spac league standings --all`: every row).
+pub fn format_standings_with(s: &v1::StandingsResponse, pool_rows: usize) -> String {
     let mut out = String::new();
     let wins = |i: usize| s.side_wins.get(i).copied().unwrap_or(0);
     let mean = |i: usize| s.window_means.get(i).copied().unwrap_or(0.0);
@@ -142,7 +148,7 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
             let _ = writeln!(out, "  {} x{}: {}", r.worker_id, r.count, r.last_reason);
         }
     }
-    format_pool(&mut out, s);
+    format_pool(&mut out, s, pool_rows);
     if s.history.is_empty() {
         out.push_str("\nno replacements yet\n");
     } else {
@@ -176,7 +182,7 @@ pub fn format_standings(s: &v1::StandingsResponse) -> String {
 }
 
 /// Rows of the pool's table shown per learning side by [`format_standings`].
-const TOP_POOL_RATES: usize = 12;
+pub const TOP_POOL_RATES: usize = 12;
 
 /// `pfsp squared over the newest 8 snapshots, latest 0.5; anchors scripted, random (0.1);
 /// decay 0.99`: a pool in one line.
@@ -243,7 +249,7 @@ fn format_gate(out: &mut String, s: &v1::StandingsResponse) {
 }
 
 /// The pool's win-rate table (when the run has one) under its configuration.
-fn format_pool(out: &mut String, s: &v1::StandingsResponse) {
+fn format_pool(out: &mut String, s: &v1::StandingsResponse, limit: usize) {
     let configured = s
         .pool
         .as_ref()
@@ -310,7 +316,7 @@ opponent pool: {pool}"
             "    {:<16} {:>8} {:>7} {:>8} {:>9}",
             "opponent", "win_rate", "games", "weight", "assigned"
         );
-        for r in rows.iter().take(TOP_POOL_RATES) {
+        for r in rows.iter().take(limit) {
             let opponent = match v1::OpponentKind::try_from(r.kind) {
                 Ok(v1::OpponentKind::OpponentSnapshot) => format!("snapshot:{}", r.version),
                 Ok(v1::OpponentKind::OpponentScripted) => "scripted".to_string(),
@@ -323,11 +329,11 @@ opponent pool: {pool}"
                 opponent, r.win_rate, r.games, r.weight, r.probability
             );
         }
-        if rows.len() > TOP_POOL_RATES {
-            let hidden = &rows[TOP_POOL_RATES..];
+        if rows.len() > limit {
+            let hidden = &rows[limit..];
             let _ = writeln!(
                 out,
-                "    ... {} more snapshots ({} games, assigned {:.3} in all)",
+                "    ... {} more snapshots ({} games, assigned {:.3} in all; --all lists them)",
                 hidden.len(),
                 hidden.iter().map(|r| r.games).sum::<u64>(),
                 hidden.iter().map(|r| r.probability).sum::<f64>()
@@ -571,7 +577,7 @@ mod tests {
             ..Default::default()
         };
         let mut out = String::new();
-        format_pool(&mut out, &s);
+        format_pool(&mut out, &s, TOP_POOL_RATES);
         let lines: Vec<&str> = out.lines().collect();
         let first = lines
             .iter()
@@ -580,6 +586,12 @@ mod tests {
         assert!(lines[first + 1].contains("scripted"), "{out}");
         assert!(lines[first + 2].contains("random"), "{out}");
         assert!(out.contains("... 10 more snapshots (10 games"), "{out}");
+        let mut all = String::new();
+        format_pool(&mut all, &s, usize::MAX);
+        assert!(
+            all.contains("snapshot:1 ") && !all.contains("more snapshots"),
+            "{all}"
+        );
         assert!(
             out.contains("anchor snapshot:99999 is not a stored snapshot"),
             "{out}"
@@ -590,11 +602,11 @@ mod tests {
             ..Default::default()
         };
         let mut out = String::new();
-        format_pool(&mut out, &empty);
+        format_pool(&mut out, &empty, TOP_POOL_RATES);
         assert!(out.contains("opponent pool: pfsp squared"), "{out}");
         assert!(out.contains("no frozen opponent to assign yet"), "{out}");
         let mut out = String::new();
-        format_pool(&mut out, &v1::StandingsResponse::default());
+        format_pool(&mut out, &v1::StandingsResponse::default(), TOP_POOL_RATES);
         assert!(
             out.is_empty(),
             "the paper's self-play has no pool section: {out}"

@@ -481,9 +481,14 @@ pub fn query(q: LeagueQuery) -> anyhow::Result<()> {
     let net = spac_rpc::client_net();
     crate::roles::runtime(1)?.block_on(async move {
         match q {
-            LeagueQuery::Standings(a) => {
+            LeagueQuery::Standings { q: a, all } => {
                 let s = standings_of(&a, &net, 0).await?;
-                print!("{}", spac_league::client::format_standings(&s));
+                let rows = if all {
+                    usize::MAX
+                } else {
+                    spac_league::client::TOP_POOL_RATES
+                };
+                print!("{}", spac_league::client::format_standings_with(&s, rows));
             }
             LeagueQuery::History(a) => {
                 // Every replacement (the league pages at 10,000).

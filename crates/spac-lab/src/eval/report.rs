@@ -44,15 +44,27 @@ pub fn format_pairs(game: GameKind, r: &[PairStats]) -> String {
     out
 }
 
+/// `label` as shown in a table: at most [`LABEL_WIDTH`] characters, the middle elided.
+fn short_label(label: &str) -> String {
+    let n = label.chars().count();
+    if n <= LABEL_WIDTH {
+        return label.to_string();
+    }
+    let keep = (LABEL_WIDTH - 1) / 2;
+    let head: String = label.chars().take(keep).collect();
+    let tail: String = label.chars().skip(n - (LABEL_WIDTH - 1 - keep)).collect();
+    format!("{head}…{tail}")
+}
+
+/// Widest policy label of a text report.
+const LABEL_WIDTH: usize = 40;
+
 /// The report as text.
 pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> String {
-    // The name column fits the longest label, so long paths do not push the numbers about.
-    let w = a
-        .label()
-        .chars()
-        .count()
-        .max(b.label().chars().count())
-        .max(6);
+    // The name column fits the longest label, so long paths do not push the numbers about; a
+    // label past 40 characters keeps its start and end (the JSON keeps it whole).
+    let (la, lb) = (short_label(&a.label()), short_label(&b.label()));
+    let w = la.chars().count().max(lb.chars().count()).max(6);
     // Push has no ball: no hits or scores columns.
     let ball = game != GameKind::Push;
     let side = |name: &str, s: &spac_env::PkSide| {
@@ -73,8 +85,8 @@ pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> Str
         out += &format!(" {:>7} {:>7}", "hits", "scores");
     }
     out += "\n";
-    out += &side(&a.label(), &r.a);
-    out += &side(&b.label(), &r.b);
+    out += &side(&la, &r.a);
+    out += &side(&lb, &r.b);
     let touches = match game {
         GameKind::Pong | GameKind::PongCoop => Some("paddle bounces"),
         GameKind::Tennis => Some("racket hits"),
@@ -127,4 +139,22 @@ pub fn json(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> serde
         "margin_ci95": r.margin_ci95,
         "metrics": { "paddle_bounces": r.paddle_bounces },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_labels_keep_their_ends_within_the_width() {
+        assert_eq!(short_label("runs/a:champion"), "runs/a:champion");
+        let long = "/tmp/somewhere/deep/runs/pong-coop-1797933421/policies/side0.safetensors";
+        let s = short_label(long);
+        assert_eq!(s.chars().count(), LABEL_WIDTH);
+        assert!(
+            s.starts_with("/tmp/somewhere") && s.ends_with("side0.safetensors"),
+            "{s}"
+        );
+        assert!(s.contains('…'));
+    }
 }

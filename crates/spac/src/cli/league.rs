@@ -19,7 +19,15 @@ pub struct LeagueCmd {
 #[derive(Debug, Subcommand)]
 pub enum LeagueQuery {
     /// Ratings, champion and replacement history of a run.
-    Standings(QueryArgs),
+    Standings {
+        /// Which league and run.
+        #[command(flatten)]
+        q: QueryArgs,
+        /// Every row of the opponent pool's table (default: the anchors and the 12 likeliest
+        /// snapshots per learning side).
+        #[arg(long)]
+        all: bool,
+    },
     /// Follow a run's replacements live (catching up first).
     Watch {
         /// Which league and run.
