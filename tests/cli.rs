@@ -732,3 +732,28 @@ fn odd_arguments_are_refused_with_a_reason() {
     }
     assert!(!std::path::Path::new("x.png").exists());
 }
+
+/// `spac learner` with a config value it cannot train with is refused before it announces an
+/// address, naming the field.
+#[test]
+fn a_learner_refuses_a_bad_config_before_listening() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("learner.toml");
+    std::fs::write(&f, "[model.ddpg]\nbatch_size = 0\n").unwrap();
+    let o = run(&[
+        "learner",
+        "--config",
+        f.to_str().unwrap(),
+        "--addr",
+        "127.0.0.1:0",
+        "--run-id",
+        "x",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(!String::from_utf8_lossy(&o.stdout).contains("listening on"));
+    assert!(
+        err.contains("model.ddpg: batch_size must be at least 1"),
+        "{err}"
+    );
+}

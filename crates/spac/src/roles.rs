@@ -176,6 +176,9 @@ pub fn learner(a: LearnerArgs) -> anyhow::Result<()> {
         cfg.checkpoint_every = 0;
     }
     log_config("learner", &cfg);
+    // Refused before an address is announced (the learner checks again when it starts).
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("invalid learner config: {e}"))?;
     let addr = a
         .serve
         .addr
