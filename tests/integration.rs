@@ -6,6 +6,7 @@ mod champion;
 mod cli;
 mod deploy;
 mod e2e;
+mod env_server;
 mod eval;
 mod experiment;
 mod faults;

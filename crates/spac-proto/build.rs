@@ -9,6 +9,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "spac/v1/common.proto",
         "spac/v1/learner.proto",
         "spac/v1/league.proto",
+        "spac/v1/env.proto",
     ];
     for f in &files {
         println!("cargo:rerun-if-changed={}", root.join(f).display());

@@ -15,14 +15,18 @@
 //!   borrowed;
 //! - [`pool`]: opponent-pool configuration ([`pool::PoolConfig`]) and one episode's opponent
 //!   ([`pool::Assignment`]), shared by the learner that registers a pool, the league that
-//!   samples it and the worker that plays it.
+//!   samples it and the worker that plays it;
+//! - [`env_spec`]: [`EnvSpec`], an outside environment's agents (sides of any shape) as its
+//!   server states them over the environment protocol (`proto/spac/v1/env.proto`).
 
+pub mod env_spec;
 pub mod pool;
 pub mod replacement;
 pub mod snapshot;
 pub mod tensor_file;
 pub mod transitions;
 
+pub use env_spec::{AgentSpec, Bounds, EnvSpec};
 pub use replacement::{Replacement, ReplacementConfig, ReplacementRule};
 pub use snapshot::{POLICY_FORMAT, PolicyKind, PolicySnapshot};
 pub use tensor_file::{TensorFile, TensorFileError};

@@ -10,10 +10,13 @@
 //! - [`columns`]: `TransitionBatch` to and from [`spac_core::Transitions`] (`From` / `TryFrom`,
 //!   validating): raw little-endian f32 `bytes` columns, the done flags;
 //! - [`convert`]: sides, snapshots and match results to and from their messages;
-//! - [`pool`]: opponent pools and assignments to and from their messages.
+//! - [`pool`]: opponent pools and assignments to and from their messages;
+//! - [`env`]: the environment protocol's spec and tensors (`env.proto`) to and from
+//!   [`spac_env::EnvSpec`] and flat f32 buffers.
 
 pub mod columns;
 pub mod convert;
+pub mod env;
 pub mod pool;
 
 pub use columns::{DONE_TERMINATED, DONE_TRUNCATED};
@@ -65,6 +68,17 @@ pub enum ProtoError {
         /// What was wrong.
         why: String,
     },
+    /// A named tensor (an agent's observations, say) is malformed.
+    #[error("{what}: {why}")]
+    Tensor {
+        /// Which tensor (`agent `adversary_0`'s observations`).
+        what: String,
+        /// What was wrong.
+        why: String,
+    },
+    /// An environment spec failed its checks.
+    #[error("bad environment spec: {0}")]
+    EnvSpec(String),
     /// A policy snapshot failed its checks.
     #[error("bad policy snapshot: {0}")]
     Snapshot(String),

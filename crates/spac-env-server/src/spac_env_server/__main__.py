@@ -1,0 +1,89 @@
+"""Command line: ``python -m spac_env_server serve ENTRY [options]``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from typing import Sequence
+
+from . import __version__
+from .server import EnvironmentService, Server
+from .spec import SpecError, describe, parse_kwargs, resolve_factory
+
+
+def _bounds(text: str) -> tuple[float, float]:
+    lo, sep, hi = text.partition(",")
+    try:
+        if not sep:
+            raise ValueError
+        return float(lo), float(hi)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LOW,HIGH (e.g. -50,50), got `{text}`") from None
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m spac_env_server", description=__doc__)
+    p.add_argument("--version", action="version", version=f"spac-env-server {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("serve", help="serve an environment factory over spac's environment protocol")
+    s.add_argument("entry", help="MODULE:CALLABLE making one ParallelEnv, e.g. mpe2.simple_push_v3:parallel_env")
+    s.add_argument("--kwargs", nargs="*", default=[], metavar="NAME=VALUE", help="keyword arguments of the factory (values read as JSON)")
+    s.add_argument("--sides", help="agents of side 0 and side 1: A[,B...]:C[,D...] (default for two agents: one each)")
+    s.add_argument("--addr", default="127.0.0.1:50070", help="HOST:PORT to listen on (port 0: any free port)")
+    s.add_argument("--max-steps", type=int, help="episode limit (default: the environment's max_cycles)")
+    s.add_argument("--return-bounds", type=_bounds, help="LOW,HIGH of one agent's episode return (the league refuses results outside)")
+    s.add_argument("--mirrored", action="store_true", help="the sides are mirror images: policies may be copied across")
+    s.add_argument("--max-envs", type=int, default=4096, help="most environments one session may open")
+    s.add_argument("--log-level", default="INFO", help="Python logging level")
+    return p
+
+
+def serve(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    factory = resolve_factory(args.entry, parse_kwargs(args.kwargs))
+    info = describe(
+        factory,
+        args.entry,
+        sides=args.sides,
+        max_steps=args.max_steps,
+        return_bounds=args.return_bounds,
+        mirrored=args.mirrored,
+    )
+    server = Server(EnvironmentService(factory, info, max_envs=args.max_envs), args.addr)
+    shapes = ", ".join(f"{a.name} (side {a.side}, obs {a.obs_dim}, act {a.action_dim})" for a in info.agents)
+    logging.getLogger("spac_env_server").info("%s: %s; state %d; %d steps per episode", info.name, shapes, info.state_dim, info.max_steps)
+    # The one line on stdout: whoever started the server reads its address from it.
+    print(f"listening on {server.addr}", flush=True)
+
+    stopping = threading.Event()
+
+    def stop(_signum: int, _frame: object) -> None:
+        stopping.set()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    # Wake up now and then: a signal handler runs only between the main thread's bytecodes.
+    while not stopping.wait(0.2):
+        pass
+    server.stop(grace=1.0)
+    c = server.service.counters
+    logging.getLogger("spac_env_server").info("stopped: %d sessions, %d env steps, %d episodes, %d refused, %d faults", c.sessions, c.steps, c.episodes, c.refused, c.faults)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        if args.command == "serve":
+            return serve(args)
+    except (SpecError, OSError) as e:
+        print(f"spac-env-server: error: {e}", file=sys.stderr)
+        return 2
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
