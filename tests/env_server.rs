@@ -13,11 +13,11 @@ use std::time::Duration;
 
 use spac_bridge::{BridgeError, Options, RemoteEnvs, Stepped};
 
-fn python() -> String {
+pub(crate) fn python() -> String {
     std::env::var("SPAC_TEST_PYTHON").unwrap_or_else(|_| "python3".to_string())
 }
 
-fn package_dir() -> PathBuf {
+pub(crate) fn package_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/spac-env-server")
 }
 

@@ -9,6 +9,7 @@ mod e2e;
 mod env_server;
 mod eval;
 mod experiment;
+mod export;
 mod faults;
 mod interrupt;
 mod observe;

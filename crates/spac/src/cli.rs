@@ -8,10 +8,12 @@
 //! - [`league`]: the client subcommands of `spac league`;
 //! - [`pk`]: `spac pk`, `spac eval` and `spac render`;
 //! - [`exploit`](mod@exploit): `spac exploit`;
+//! - [`export`](mod@export): `spac export`;
 //! - [`bench`](mod@bench): the `spac bench` targets.
 
 pub mod bench;
 pub mod exploit;
+pub mod export;
 pub mod league;
 pub mod pk;
 pub mod serve;
@@ -22,6 +24,7 @@ use spac_env::GameKind;
 
 pub use bench::BenchWhat;
 pub use exploit::ExploitArgs;
+pub use export::ExportArgs;
 pub use league::{LeagueCmd, LeagueQuery, QueryArgs};
 pub use pk::{EvalArgs, PkArgs, PkOpts, RenderArgs};
 pub use serve::{
@@ -77,6 +80,7 @@ impl Command {
             Command::Eval(_) => "eval",
             Command::Exploit(_) => "exploit",
             Command::Render(_) => "render",
+            Command::Export(_) => "export",
             Command::Plot(_) => "plot",
             Command::Experiment(_) => "experiment",
             Command::Games => "games",
@@ -106,6 +110,9 @@ pub enum Command {
     Exploit(ExploitArgs),
     /// Play episodes (one by default; built-in players or trained policies) into an animated GIF.
     Render(RenderArgs),
+    /// Write a policy's actor as an ONNX model (observation → action; Unity ML-Agents / Sentis
+    /// names), to run it without spac.
+    Export(ExportArgs),
     /// Draw learning curves of run directories (their metrics.csv) as PNG and SVG.
     Plot(crate::plot_cli::PlotArgs),
     /// Reproduce one of the paper's figures: train every arm for every seed, evaluate at

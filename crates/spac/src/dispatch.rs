@@ -25,6 +25,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Pk(a) => pk_command(&a.a, &a.b, &a.opts)?,
         Command::Eval(a) => pk_command(&a.policy, &a.vs, &a.opts)?,
         Command::Exploit(a) => exploit_command(&a)?,
+        Command::Export(a) => crate::export::export(&a)?,
         Command::Render(a) => {
             if let Some(f) = &a.league_token_file {
                 let _ = spac_lab::eval::LEAGUE_TOKEN_FILE.set(f.clone());

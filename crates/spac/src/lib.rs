@@ -11,6 +11,7 @@
 //! - [`train`]: `spac train`, the whole system on one machine with a run directory;
 //! - [`league_cli`]: `spac league standings|watch|history|runs|tournament`;
 //! - [`render`]: `spac render`, an episode as an animated GIF;
+//! - [`export`]: `spac export`, a policy's actor as an ONNX model;
 //! - [`plot_cli`]: `spac plot`, learning curves of run directories;
 //! - [`bench`](mod@bench): `spac bench`, machine-readable throughput lines;
 //! - [`bench_e2e`]: `spac bench e2e|transport`, local loop vs loopback gRPC, and one stream;
@@ -26,6 +27,7 @@ pub mod bench_e2e;
 pub mod bench_league;
 pub mod cli;
 pub mod dispatch;
+pub mod export;
 pub mod league_cli;
 pub mod logging;
 pub mod plot_cli;

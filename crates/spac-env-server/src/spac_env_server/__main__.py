@@ -38,7 +38,42 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--mirrored", action="store_true", help="the sides are mirror images: policies may be copied across")
     s.add_argument("--max-envs", type=int, default=4096, help="most environments one session may open")
     s.add_argument("--log-level", default="INFO", help="Python logging level")
+    q = sub.add_parser("play", help="play an exported ONNX policy in the environment, without spac")
+    _env_args(q)
+    q.add_argument("--policy", required=True, help="ONNX file (spac export) played by side --side")
+    q.add_argument("--side", type=int, choices=(0, 1), default=0, help="the side the policy plays")
+    q.add_argument("--vs", default="random", help="the other side: `random` or another ONNX file")
+    q.add_argument("--episodes", type=int, default=10)
+    q.add_argument("--seed", type=int, default=0)
     return p
+
+
+def _env_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("entry", help="MODULE:CALLABLE making one ParallelEnv")
+    p.add_argument("--kwargs", nargs="*", default=[], metavar="NAME=VALUE", help="keyword arguments of the factory (values read as JSON)")
+    p.add_argument("--sides", help="agents of side 0 and side 1: A[,B...]:C[,D...]")
+    p.add_argument("--max-steps", type=int, help="episode limit (default: the environment's max_cycles)")
+
+
+def play_command(args: argparse.Namespace) -> int:
+    from .play import check_sizes, onnx_actor, play
+
+    factory = resolve_factory(args.entry, parse_kwargs(args.kwargs))
+    info = describe(factory, args.entry, sides=args.sides, max_steps=args.max_steps)
+    act, obs_dim, action_dim = onnx_actor(args.policy)
+    check_sizes((obs_dim, action_dim), info, args.side, args.policy)
+    other = None
+    if args.vs != "random":
+        other, o_obs, o_act = onnx_actor(args.vs)
+        check_sizes((o_obs, o_act), info, 1 - args.side, args.vs)
+    actors = (act, other) if args.side == 0 else (other, act)
+    r = play(factory, info, actors, args.episodes, args.seed)
+    print(
+        f"{r.episodes} episodes of {info.name}: side 0 return {r.returns[0]:+.3f}, "
+        f"side 1 return {r.returns[1]:+.3f} ({args.policy} on side {args.side}, {args.vs} on "
+        f"side {1 - args.side})"
+    )
+    return 0
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -79,7 +114,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "serve":
             return serve(args)
-    except (SpecError, OSError) as e:
+        if args.command == "play":
+            return play_command(args)
+    except (SpecError, OSError, ValueError) as e:
         print(f"spac-env-server: error: {e}", file=sys.stderr)
         return 2
     return 1

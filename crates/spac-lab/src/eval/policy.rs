@@ -130,6 +130,19 @@ impl PolicyRef {
         })
     }
 
+    /// The snapshot itself (weights and shapes), for a file or a stored policy.
+    pub fn snapshot(&self) -> anyhow::Result<PolicySnapshot> {
+        match self {
+            PolicyRef::Stored(snap, _) => Ok((**snap).clone()),
+            PolicyRef::File(p) => PolicySnapshot::load(p)
+                .with_context(|| format!("cannot load policy {}", p.display())),
+            PolicyRef::Random | PolicyRef::Scripted => anyhow::bail!(
+                "`{}` is a built-in player, not a trained policy: it has no weights",
+                self.label()
+            ),
+        }
+    }
+
     /// A short label.
     pub fn label(&self) -> String {
         match self {
