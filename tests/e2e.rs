@@ -121,17 +121,34 @@ fn train_runs_league_learner_and_two_workers_and_the_policy_beats_random() {
             })
             .collect();
         assert!(evals.len() >= 3, "{id}: evaluations at {:?}", evals.keys());
-        // The final PK is the gate's champion's; the broken learner (lr 0) never makes a
-        // snapshot that beats random, so it gets none and its leading side is evaluated.
-        let crowned = if id == "trained" {
-            "champion (side"
-        } else {
-            "no champion yet: the leading side's final policy (side"
-        };
+        // The final PK is the gate's champion's. The broken learner (lr 0) publishes its two
+        // initial sets of weights over and over, each judged once against random (the gate does not re-test the
+        // same weights): usually no champion, so its leading side is evaluated; an
+        // initialisation that happens to beat random may be crowned, which is no error.
+        let crowned = stdout.contains("champion (side");
+        let uncrowned = stdout.contains("no champion yet: the leading side's final policy (side");
         assert!(
-            stdout.contains(crowned) && stdout.contains("vs scripted: margin"),
+            (if id == "trained" {
+                crowned
+            } else {
+                crowned || uncrowned
+            }) && stdout.contains("vs scripted: margin"),
             "{id}: {stdout}"
         );
+        if id == "broken" {
+            let judged = stdout
+                .lines()
+                .filter(|l| {
+                    l.trim_start().starts_with('#')
+                        && (l.ends_with(": rejected") || l.ends_with(": promoted"))
+                })
+                .count();
+            // Two sets of weights exist: each side's initialisation (copies add none).
+            assert!(
+                judged <= 2,
+                "{id}: identical weights judged {judged} times: {stdout}"
+            );
+        }
         let tags: Vec<String> = spac_lab::tensorboard::read_events(&tb[0].as_ref().unwrap().path())
             .unwrap()
             .into_iter()

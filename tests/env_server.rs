@@ -286,7 +286,8 @@ fn mpe_simple_push_steps_through_the_bridge() {
         spec.agents.iter().map(|a| a.obs_dim).collect::<Vec<_>>(),
         [8, 19]
     );
-    assert_eq!((spec.state_dim, spec.max_steps), (27, 25));
+    // MPE's state() is the observations put together: the server does not send it twice.
+    assert_eq!((spec.state_dim, spec.max_steps), (0, 25));
     assert_eq!(spec.agents[0].action_bounds.low, vec![0.0; 5]);
     let actions: Vec<f32> = (0..4 * 10)
         .map(|i| ((i * 37 % 19) as f32 / 9.0) - 1.0)
@@ -296,5 +297,5 @@ fn mpe_simple_push_steps_through_the_bridge() {
         assert_eq!(envs.finished().len(), if t == 25 { 4 } else { 0 });
     }
     assert!(envs.truncated().iter().all(|t| *t));
-    assert_eq!(envs.state().len(), 4 * 27);
+    assert!(envs.state().is_empty() && !envs.has_state());
 }

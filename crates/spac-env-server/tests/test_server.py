@@ -180,6 +180,12 @@ def test_one_against_two_and_discrete_actions() -> None:
         describe(f, "tiny", sides="a_0:b_0,b_1", mirrored=True)
 
 
+def test_a_state_of_its_own_is_kept_and_can_be_turned_off() -> None:
+    f = resolve_factory("tiny:parallel_env")
+    assert describe(f, "tiny").state_dim == 3
+    assert describe(f, "tiny", with_state=False).state_dim == 0
+
+
 def test_action_bounds_map_both_ways() -> None:
     info = describe(resolve_factory("tiny:parallel_env"), "tiny")
     a = info.agents[0]
@@ -205,7 +211,8 @@ def test_mpe_simple_push_spec() -> None:
     pytest.importorskip("mpe2")
     info = describe(resolve_factory("mpe2.simple_push_v3:parallel_env", {"continuous_actions": True}), "push")
     assert [(a.name, a.obs_dim, a.action_dim) for a in info.agents] == [("adversary_0", 8, 5), ("agent_0", 19, 5)]
-    assert (info.state_dim, info.max_steps) == (27, 25)
+    # MPE's state() is the two observations put together: not sent twice.
+    assert (info.state_dim, info.max_steps) == (0, 25)
     assert float(info.agents[0].action_low[0]) == 0.0 and float(info.agents[0].action_high[0]) == 1.0
 
 

@@ -15,7 +15,9 @@
 //!
 //! - the **challenger** is the newest stored snapshot (of either side: observations are
 //!   mirrored, so any snapshot can play any seat) newer than every snapshot judged so far;
-//!   snapshots published while one is judged are skipped, so the gate keeps up with training;
+//!   snapshots published while one is judged are skipped, so the gate keeps up with training,
+//!   and so are snapshots with the weights of one already judged (same content hash): the same
+//!   policy tested again and again would pass by chance sooner or later;
 //! - the **incumbent** is the champion, or the uniform random player while there is none: the
 //!   first champion is the first snapshot that beats random, never an untrained v1 by default;
 //! - it plays the incumbent in rounds of [`GateConfig::round_games`] games, seats alternating,

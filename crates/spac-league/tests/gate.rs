@@ -159,6 +159,39 @@ async fn a_challenger_becomes_champion_only_by_beating_the_incumbent() {
 }
 
 #[tokio::test]
+async fn the_same_weights_are_not_judged_twice() {
+    // A learner that does not move (learning rate 0) publishes the same weights again and
+    // again: judged once, they would otherwise be re-tested until one test passed by chance.
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&dir.path().join("league.db")).await;
+    let mut c = connect(&server.addr).await;
+    register(&mut c, "r", 50, 0.5).await;
+    publish(&mut c, snapshot("r", Side::Zero, 1, 0.1))
+        .await
+        .unwrap();
+    let lost = play_out(&mut c, "r", |_| false).await;
+    assert!(!lost.is_empty() && lost.iter().all(|g| g.version_a == 1));
+    let s = standings(&mut c, "r").await;
+    assert!(!s.gate.last().unwrap().promoted);
+    // v2 and v3: v1's weights again (on either side): nothing to judge.
+    for (v, side) in [(2, Side::One), (3, Side::Zero)] {
+        publish(&mut c, snapshot("r", side, v, 0.1)).await.unwrap();
+        assert!(
+            claim(&mut c, "r", 1024).await.is_empty(),
+            "v{v} was judged as v1"
+        );
+    }
+    assert_eq!(standings(&mut c, "r").await.challenger, 0);
+    // New weights are judged (the newest).
+    publish(&mut c, snapshot("r", Side::One, 4, 0.4))
+        .await
+        .unwrap();
+    let games = claim(&mut c, "r", 1024).await;
+    assert!(!games.is_empty() && games.iter().all(|g| g.version_a == 4));
+    server.stop().await;
+}
+
+#[tokio::test]
 async fn a_restart_keeps_the_champion_and_resumes_the_challenge() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("league.db");

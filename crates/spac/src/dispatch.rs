@@ -116,6 +116,20 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Bench { what } => match what {
+            BenchWhat::Env {
+                python,
+                entry,
+                kwargs,
+                envs,
+                seconds,
+                seed,
+            } => {
+                for line in
+                    crate::bench_env::bench_env(&python, &entry, &kwargs, &envs, seconds, seed)?
+                {
+                    println!("{line}");
+                }
+            }
             BenchWhat::Games {
                 games,
                 envs,

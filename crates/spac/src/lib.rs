@@ -15,6 +15,7 @@
 //! - [`plot_cli`]: `spac plot`, learning curves of run directories;
 //! - [`bench`](mod@bench): `spac bench`, machine-readable throughput lines;
 //! - [`bench_e2e`]: `spac bench e2e|transport`, local loop vs loopback gRPC, and one stream;
+//! - [`bench_env`]: `spac bench env`, an outside environment bridged vs a bare Python loop;
 //! - [`bench_league`]: `spac bench league`, the league's database and Standings latency;
 //! - [`logging`]: text or JSON log lines carrying role, run and worker.
 //!
@@ -24,6 +25,7 @@
 
 pub mod bench;
 pub mod bench_e2e;
+pub mod bench_env;
 pub mod bench_league;
 pub mod cli;
 pub mod dispatch;

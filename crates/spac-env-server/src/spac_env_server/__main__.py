@@ -36,6 +36,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--max-steps", type=int, help="episode limit (default: the environment's max_cycles)")
     s.add_argument("--return-bounds", type=_bounds, help="LOW,HIGH of one agent's episode return (the league refuses results outside)")
     s.add_argument("--mirrored", action="store_true", help="the sides are mirror images: policies may be copied across")
+    s.add_argument("--no-state", action="store_true", help="do not send the environment's state() (the worker builds the comprehensive state from the observations)")
     s.add_argument("--max-envs", type=int, default=4096, help="most environments one session may open")
     s.add_argument("--log-level", default="INFO", help="Python logging level")
     q = sub.add_parser("play", help="play an exported ONNX policy in the environment, without spac")
@@ -45,6 +46,11 @@ def parser() -> argparse.ArgumentParser:
     q.add_argument("--vs", default="random", help="the other side: `random` or another ONNX file")
     q.add_argument("--episodes", type=int, default=10)
     q.add_argument("--seed", type=int, default=0)
+    b = sub.add_parser("bench", help="env-steps/s of the environments in a bare Python loop (the peer of `spac bench env`)")
+    _env_args(b)
+    b.add_argument("--envs", type=int, default=32)
+    b.add_argument("--seconds", type=float, default=3.0)
+    b.add_argument("--seed", type=int, default=0)
     return p
 
 
@@ -53,6 +59,18 @@ def _env_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kwargs", nargs="*", default=[], metavar="NAME=VALUE", help="keyword arguments of the factory (values read as JSON)")
     p.add_argument("--sides", help="agents of side 0 and side 1: A[,B...]:C[,D...]")
     p.add_argument("--max-steps", type=int, help="episode limit (default: the environment's max_cycles)")
+
+
+def bench_command(args: argparse.Namespace) -> int:
+    import json
+
+    from .bench import bare_loop
+
+    factory = resolve_factory(args.entry, parse_kwargs(args.kwargs))
+    info = describe(factory, args.entry, sides=args.sides, max_steps=args.max_steps)
+    rate = bare_loop(factory, info, args.envs, args.seconds, args.seed)
+    print(json.dumps({"envs": args.envs, "steps_per_s": rate}), flush=True)
+    return 0
 
 
 def play_command(args: argparse.Namespace) -> int:
@@ -86,6 +104,7 @@ def serve(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         return_bounds=args.return_bounds,
         mirrored=args.mirrored,
+        with_state=not args.no_state,
     )
     server = Server(EnvironmentService(factory, info, max_envs=args.max_envs), args.addr)
     shapes = ", ".join(f"{a.name} (side {a.side}, obs {a.obs_dim}, act {a.action_dim})" for a in info.agents)
@@ -116,6 +135,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return serve(args)
         if args.command == "play":
             return play_command(args)
+        if args.command == "bench":
+            return bench_command(args)
     except (SpecError, OSError, ValueError) as e:
         print(f"spac-env-server: error: {e}", file=sys.stderr)
         return 2

@@ -193,15 +193,39 @@ def _box(space: Any, what: str) -> tuple[F32, F32]:
     return lo, hi
 
 
-def _state_dim(env: Any) -> int:
+def _state_dim(env: Any, agents: Sequence[str], obs: Mapping[str, Any], seed: int) -> int:
+    """Length of the environment's ``state()``, or 0 when it has none, or when it is only the
+    agents' observations put together (MPE's is): the worker builds that from the observations
+    it already gets, so it is not computed and sent twice. Checked on the first state and a few
+    random steps."""
     state = getattr(env, "state", None)
     if state is None:
         return 0
     try:
-        s = state()
+        s = np.asarray(state(), dtype=np.float32).reshape(-1)
     except (NotImplementedError, AttributeError):
         return 0
-    return int(np.asarray(s).size)
+    rng = np.random.default_rng(seed)
+    for _ in range(4):
+        joined = np.concatenate(
+            [np.asarray(obs[a], dtype=np.float32).reshape(-1) for a in agents if a in obs] or [np.zeros(0, dtype=np.float32)]
+        )
+        if joined.shape != s.shape or not np.array_equal(joined, s):
+            return int(s.size)
+        if not env.agents:
+            break
+        obs, *_ = env.step({a: _sample(env, a, rng) for a in env.agents})
+        if not env.agents:
+            break
+        s = np.asarray(state(), dtype=np.float32).reshape(-1)
+    return 0
+
+
+def _sample(env: Any, agent: str, rng: np.random.Generator) -> Any:
+    space = env.action_space(agent)
+    lo = np.asarray(space.low, dtype=np.float32)
+    hi = np.asarray(space.high, dtype=np.float32)
+    return rng.uniform(lo, hi).astype(np.float32)
 
 
 def _max_cycles(env: Any) -> int | None:
@@ -220,11 +244,12 @@ def describe(
     return_bounds: tuple[float, float] | None = None,
     mirrored: bool = False,
     seed: int = 0,
+    with_state: bool = True,
 ) -> EnvInfo:
     """Makes one environment, resets it and reads its spec."""
     env = factory()
     try:
-        env.reset(seed=seed)
+        first_obs, _ = env.reset(seed=seed)
         possible = [str(a) for a in env.possible_agents]
         side_lists = parse_sides(sides, possible)
         agents: list[AgentInfo] = []
@@ -262,7 +287,7 @@ def describe(
         return EnvInfo(
             name=name,
             agents=tuple(agents),
-            state_dim=_state_dim(env),
+            state_dim=_state_dim(env, possible, first_obs, seed) if with_state else 0,
             max_steps=int(steps),
             return_low=float(lo),
             return_high=float(hi),

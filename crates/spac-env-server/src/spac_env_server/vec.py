@@ -51,6 +51,7 @@ class VecEnvs:
         self.steps = [0] * self.n
         for i in range(self.n):
             self._reset(i)
+        self._check_finite()
 
     def _reset(self, i: int) -> None:
         seed = (self.seeds[i] + self.episodes[i]) % SEED_MODULUS
@@ -63,34 +64,51 @@ class VecEnvs:
         self._write_obs(i, obs)
 
     def _write_obs(self, i: int, obs: dict[str, Any]) -> None:
+        """Copies environment ``i``'s observations (and state) into row ``i``; shapes are
+        checked here, finiteness once per step over every row (:meth:`_check_finite`)."""
         for a, buf in zip(self.info.agents, self.obs):
-            if a.name not in obs:
+            o = obs.get(a.name)
+            if o is None:
                 buf[i] = 0.0
                 continue
-            o = np.asarray(obs[a.name], dtype=np.float32).reshape(-1)
-            if o.size != a.obs_dim:
+            try:
+                buf[i] = o if getattr(o, "ndim", 0) == 1 else np.asarray(o).reshape(-1)
+            except (ValueError, TypeError):
+                size = np.asarray(o).size
                 raise EnvFault(
-                    f"environment {i}, agent `{a.name}`: observation of {o.size} values, the "
+                    f"environment {i}, agent `{a.name}`: observation of {size} values, the "
                     f"spec says {a.obs_dim}"
-                )
-            if not np.isfinite(o).all():
-                j = int(np.argwhere(~np.isfinite(o))[0][0])
-                raise EnvFault(
-                    f"environment {i}, agent `{a.name}`: non-finite observation value {o[j]} "
-                    f"at index {j}"
-                )
-            buf[i] = o
+                ) from None
         if self.state is not None:
             try:
                 s = np.asarray(self.envs[i].state(), dtype=np.float32).reshape(-1)
             except Exception as e:
                 raise EnvFault(f"environment {i}: state() raised {e!r}") from e
-            if s.size != self.info.state_dim or not np.isfinite(s).all():
+            if s.size != self.info.state_dim:
                 raise EnvFault(
-                    f"environment {i}: state of {s.size} values (spec {self.info.state_dim}) "
-                    "or non-finite"
+                    f"environment {i}: state of {s.size} values, the spec says "
+                    f"{self.info.state_dim}"
                 )
             self.state[i] = s
+
+    def _check_finite(self) -> None:
+        """Refuses a NaN or infinite observation, state or reward, naming where it is."""
+        for a, buf in zip(self.info.agents, self.obs):
+            if not np.isfinite(buf).all():
+                i, j = (int(x) for x in np.argwhere(~np.isfinite(buf))[0])
+                raise EnvFault(
+                    f"environment {i}, agent `{a.name}`: non-finite observation value "
+                    f"{buf[i, j]} at index {j}"
+                )
+        if self.state is not None and not np.isfinite(self.state).all():
+            i = int(np.argwhere(~np.isfinite(self.state))[0][0])
+            raise EnvFault(f"environment {i}: non-finite state")
+        if not np.isfinite(self.rewards).all():
+            i, k = (int(x) for x in np.argwhere(~np.isfinite(self.rewards))[0])
+            raise EnvFault(
+                f"environment {i}, agent `{self.info.agents[k].name}`: non-finite reward "
+                f"{self.rewards[i, k]}"
+            )
 
     def snapshot(self) -> tuple[list[F32], F32 | None]:
         """Copies of the current observations and states (to send or to keep)."""
@@ -106,7 +124,7 @@ class VecEnvs:
         final_state: list[F32] = []
         returns: list[npt.NDArray[np.float64]] = []
         lengths: list[int] = []
-        self.rewards[:] = 0.0
+        names = [a.name for a in agents]
         for i, env in enumerate(self.envs):
             live = set(env.agents)
             act = {a.name: env_actions[k][i] for k, a in enumerate(agents) if a.name in live}
@@ -114,11 +132,7 @@ class VecEnvs:
                 obs, rew, term, trunc, _ = env.step(act)
             except Exception as e:
                 raise EnvFault(f"environment {i}: step raised {e!r}") from e
-            for k, a in enumerate(agents):
-                r = float(rew.get(a.name, 0.0))
-                if not np.isfinite(r):
-                    raise EnvFault(f"environment {i}, agent `{a.name}`: non-finite reward {r}")
-                self.rewards[i, k] = r
+            self.rewards[i] = [rew.get(n, 0.0) for n in names]
             self.returns[i] += self.rewards[i]
             self.steps[i] += 1
             self._write_obs(i, obs)
@@ -129,6 +143,7 @@ class VecEnvs:
             self.terminated[i] = terminated
             self.truncated[i] = over and not terminated
             if over:
+                self._check_finite()
                 done_envs.append(i)
                 for k in range(len(agents)):
                     final_obs[k].append(self.obs[k][i].copy())
@@ -138,6 +153,7 @@ class VecEnvs:
                 lengths.append(self.steps[i])
                 self.episodes[i] += 1
                 self._reset(i)
+        self._check_finite()
         dims = [a.obs_dim for a in agents]
         return Finished(
             envs=done_envs,

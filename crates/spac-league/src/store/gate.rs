@@ -346,7 +346,10 @@ impl Store {
     }
 
     /// The challenger being judged, picking the newest stored snapshot above every decided
-    /// version when there is none (a challenger whose snapshot was pruned is dropped).
+    /// version when there is none (a challenger whose snapshot was pruned is dropped). A
+    /// snapshot with the weights of one already judged (the same content hash: a learner that
+    /// does not move, or the copy of a winner placed on the loser's side) is not judged again:
+    /// testing the same policy over and over would promote it by chance sooner or later.
     fn challenger(&mut self, run_id: &str) -> Result<Option<u64>, LeagueError> {
         if let Some(c) = self.gates.get(run_id).and_then(|j| j.challenger) {
             let stored: bool = self
@@ -362,9 +365,11 @@ impl Store {
         let next: Option<i64> = self
             .conn
             .prepare_cached(
-                "SELECT version FROM snapshots WHERE run_id = ?1 AND version > 0 AND version >
-                   COALESCE((SELECT MAX(version) FROM gate_decisions WHERE run_id = ?1), 0)
-                 ORDER BY version DESC LIMIT 1",
+                "SELECT s.version FROM snapshots s WHERE s.run_id = ?1 AND s.version > 0
+                   AND s.version >
+                     COALESCE((SELECT MAX(version) FROM gate_decisions WHERE run_id = ?1), 0)
+                   AND s.hash NOT IN (SELECT hash FROM gate_decisions WHERE run_id = ?1)
+                 ORDER BY s.version DESC LIMIT 1",
             )?
             .query_row(params![run_id], |r| r.get(0))
             .optional()?;

@@ -32,6 +32,11 @@ pub(super) const RESULTS_ADDED: &[(&str, &str)] = &[
     ("learning_side", "INTEGER NOT NULL DEFAULT 0"),
 ];
 
+/// Columns added to `gate_decisions` after its first release: the judged snapshot's content
+/// hash (so the same weights are not judged again after their snapshot is pruned; '' in an
+/// older file's rows).
+pub(super) const GATE_ADDED: &[(&str, &str)] = &[("hash", "TEXT NOT NULL DEFAULT ''")];
+
 /// Every table, created if missing. `STRICT` tables: SQLite refuses a value of the wrong type.
 pub(super) const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS runs (
@@ -179,6 +184,7 @@ CREATE TABLE IF NOT EXISTS gate_decisions (
   z REAL NOT NULL,
   env_steps INTEGER NOT NULL,
   unix_ms INTEGER NOT NULL,
+  hash TEXT NOT NULL DEFAULT '',
   PRIMARY KEY (run_id, sequence)
 ) STRICT;
 CREATE INDEX IF NOT EXISTS gate_by_version ON gate_decisions(run_id, version);
@@ -224,7 +230,7 @@ pub(super) const READ_ONLY_SHIMS: &[(&str, &str)] = &[
         "gate_decisions",
         "CREATE TEMP TABLE gate_decisions (run_id TEXT, sequence INTEGER, version INTEGER,
            side INTEGER, incumbent INTEGER, promoted INTEGER, games INTEGER, points REAL,
-           z REAL, env_steps INTEGER, unix_ms INTEGER)",
+           z REAL, env_steps INTEGER, unix_ms INTEGER, hash TEXT)",
     ),
 ];
 
@@ -236,9 +242,13 @@ pub(super) fn columns(conn: &Connection, table: &str) -> Result<Vec<String>, Lea
         .collect::<Result<_, _>>()?)
 }
 
-/// Adds the columns an older database's `runs` and `results` lack.
+/// Adds the columns an older database's `runs`, `results` and `gate_decisions` lack.
 pub(super) fn migrate(conn: &Connection) -> Result<(), LeagueError> {
-    for (table, added) in [("runs", RUNS_ADDED), ("results", RESULTS_ADDED)] {
+    for (table, added) in [
+        ("runs", RUNS_ADDED),
+        ("results", RESULTS_ADDED),
+        ("gate_decisions", GATE_ADDED),
+    ] {
         let have = columns(conn, table)?;
         for (col, decl) in added {
             if !have.iter().any(|h| h == col) {

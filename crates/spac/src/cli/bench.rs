@@ -106,4 +106,27 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 8)]
         window: usize,
     },
+    /// An outside environment over the environment protocol: env-steps/s through
+    /// `spac_bridge` (a `spac-env-server` started here) next to the same environments stepped in
+    /// a bare Python loop in the same run, and the worker's own CPU per step.
+    Env {
+        /// Python interpreter with the `spac-env-server` package installed.
+        #[arg(long, env = "SPAC_PYTHON", default_value = "python3")]
+        python: String,
+        /// The environment factory, `MODULE:CALLABLE`.
+        #[arg(long, default_value = "mpe2.simple_push_v3:parallel_env")]
+        entry: String,
+        /// Its keyword arguments, `NAME=VALUE` (JSON values).
+        #[arg(long = "kwargs", default_values_t = ["continuous_actions=true".to_string()])]
+        kwargs: Vec<String>,
+        /// Environments per server session (one line each).
+        #[arg(long = "envs", default_values_t = [1usize, 8, 32])]
+        envs: Vec<usize>,
+        /// Seconds to measure each, bridged and bare.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
 }

@@ -184,13 +184,17 @@ pub(super) fn judge(
         Decision::Promote => true,
         Decision::Reject => false,
     };
-    let snap: Option<(i64, i64)> = tx
-        .prepare_cached("SELECT side, env_steps FROM snapshots WHERE run_id = ?1 AND version = ?2")?
+    let snap: Option<(i64, i64, String)> = tx
+        .prepare_cached(
+            "SELECT side, env_steps, hash FROM snapshots WHERE run_id = ?1 AND version = ?2",
+        )?
         .query_row(params![run_id, challenger as i64], |r| {
-            Ok((r.get(0)?, r.get(1)?))
+            Ok((r.get(0)?, r.get(1)?, r.get(2)?))
         })
         .optional()?;
-    let (side, env_steps) = snap.map_or((Side::Zero, 0), |(s, e)| (side_of(s), e as u64));
+    let (side, env_steps, hash) = snap.map_or((Side::Zero, 0, String::new()), |(s, e, h)| {
+        (side_of(s), e as u64, h)
+    });
     let sequence: i64 = tx
         .prepare_cached(
             "SELECT COALESCE(MAX(sequence), 0) + 1 FROM gate_decisions WHERE run_id = ?1",
@@ -210,8 +214,8 @@ pub(super) fn judge(
     };
     tx.prepare_cached(
         "INSERT INTO gate_decisions (run_id, sequence, version, side, incumbent, promoted,
-           games, points, z, env_steps, unix_ms)
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+           games, points, z, env_steps, unix_ms, hash)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
     )?
     .execute(params![
         run_id,
@@ -224,7 +228,8 @@ pub(super) fn judge(
         d.points,
         d.z,
         env_steps as i64,
-        d.unix_ms
+        d.unix_ms,
+        hash
     ])?;
     Ok(Some(d))
 }
