@@ -13,9 +13,7 @@ use std::time::Duration;
 
 use spac_bridge::{BridgeError, Options, RemoteEnvs, Stepped};
 
-pub(crate) fn python() -> String {
-    std::env::var("SPAC_TEST_PYTHON").unwrap_or_else(|_| "python3".to_string())
-}
+use crate::util::{python, python_lacks};
 
 pub(crate) fn package_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/spac-env-server")
@@ -23,22 +21,10 @@ pub(crate) fn package_dir() -> PathBuf {
 
 /// Why the interpreter cannot run these tests, if it cannot.
 fn missing() -> Option<String> {
-    match Command::new(python())
-        .args([
-            "-c",
-            "import spac_env_server, pettingzoo, mpe2, pytest, mypy",
-        ])
-        .output()
-    {
-        Ok(o) if o.status.success() => None,
-        Ok(o) => Some(format!(
-            "{} cannot import spac_env_server, pettingzoo, mpe2, pytest and mypy (pip install \
-             './crates/spac-env-server[test]'): {}",
-            python(),
-            String::from_utf8_lossy(&o.stderr).trim()
-        )),
-        Err(e) => Some(format!("no {}: {e}", python())),
-    }
+    python_lacks(
+        "spac_env_server, pettingzoo, mpe2, pytest, mypy",
+        "pip install './crates/spac-env-server[test]'",
+    )
 }
 
 macro_rules! require_python {

@@ -15,22 +15,14 @@ use spac_env::GameKind;
 use spac_model::inference::FastActor;
 use spac_model::{Algo, AlgoConfig, new_trainer};
 
-use crate::env_server::{package_dir, python};
-use crate::util::run;
+use crate::env_server::package_dir;
+use crate::util::{python, python_lacks, run};
 
 fn missing() -> Option<String> {
-    match Command::new(python())
-        .args(["-c", "import onnxruntime, onnx, spac_env_server"])
-        .output()
-    {
-        Ok(o) if o.status.success() => None,
-        Ok(o) => Some(format!(
-            "{} cannot import onnxruntime, onnx and spac_env_server: {}",
-            python(),
-            String::from_utf8_lossy(&o.stderr).trim()
-        )),
-        Err(e) => Some(format!("no {}: {e}", python())),
-    }
+    python_lacks(
+        "onnxruntime, onnx, spac_env_server",
+        "pip install './crates/spac-env-server[test]'",
+    )
 }
 
 fn f32_file(path: &Path, values: &[f32]) {

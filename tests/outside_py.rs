@@ -13,31 +13,15 @@ use spac_proto::v1;
 use spac_proto::v1::league_client::LeagueClient;
 
 use crate::faults::worker_args;
-use crate::util::{Proc, rt};
+use crate::util::{Proc, python, python_lacks, rt};
 
 const WAIT: Duration = Duration::from_secs(60);
 const WORKER_TOKEN: &str = "py-worker-token-0123456789abcdef";
 const ADMIN_TOKEN: &str = "py-admin-token-fedcba9876543210";
 
-/// The Python interpreter to run the script with.
-fn python() -> String {
-    std::env::var("SPAC_TEST_PYTHON").unwrap_or_else(|_| "python3".to_string())
-}
-
-/// Why [`python`] cannot run the script, if it cannot.
+/// Why the interpreter cannot run the script, if it cannot.
 fn python_missing() -> Option<String> {
-    match Command::new(python())
-        .args(["-c", "import grpc, grpc_tools"])
-        .output()
-    {
-        Ok(o) if o.status.success() => None,
-        Ok(o) => Some(format!(
-            "{} cannot import grpc and grpc_tools (pip install grpcio grpcio-tools): {}",
-            python(),
-            String::from_utf8_lossy(&o.stderr).trim()
-        )),
-        Err(e) => Some(format!("no {}: {e}", python())),
-    }
+    python_lacks("grpc, grpc_tools", "pip install grpcio grpcio-tools")
 }
 
 /// Episodes the league recorded for `run` (0 before the learner registered it).

@@ -243,3 +243,26 @@ pub(crate) fn push_transitions(
         ..Default::default()
     }
 }
+
+/// The Python interpreter of the tests that run Python: `$SPAC_TEST_PYTHON` (`.ci/run` makes a
+/// virtualenv with what they need) or `python3`.
+pub(crate) fn python() -> String {
+    std::env::var("SPAC_TEST_PYTHON").unwrap_or_else(|_| "python3".to_string())
+}
+
+/// Why [`python`] cannot import `modules` (comma-separated, as in an `import` line), if it
+/// cannot; `install` says how to get them.
+pub(crate) fn python_lacks(modules: &str, install: &str) -> Option<String> {
+    match std::process::Command::new(python())
+        .args(["-c", &format!("import {modules}")])
+        .output()
+    {
+        Ok(o) if o.status.success() => None,
+        Ok(o) => Some(format!(
+            "{} cannot import {modules} ({install}): {}",
+            python(),
+            String::from_utf8_lossy(&o.stderr).trim()
+        )),
+        Err(e) => Some(format!("no {}: {e}", python())),
+    }
+}
