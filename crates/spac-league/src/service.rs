@@ -10,18 +10,25 @@
 
 use std::sync::{Arc, Mutex};
 
-use prost::Message;
+use spac_proto::v1;
 use spac_proto::v1::league_server::League;
-use spac_proto::{ProtoError, v1};
 use tokio::sync::{broadcast, mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
-use crate::domain::{NewSnapshot, RatingsReport, ReplacementEvent, ReplacementRule, Report};
+use crate::domain::{NewSnapshot, ReplacementEvent, ReplacementRule};
 use crate::ingest::Ingest;
 use crate::run::RefusalKind;
 use crate::store::Store;
 use crate::{LeagueConfig, LeagueError, convert};
+
+mod lock;
+mod requests;
+mod watcher;
+
+use lock::lock_database;
+use requests::{check_id, ratings_report, report_of};
+use watcher::Watcher;
 
 /// Live replacements buffered per subscriber before it lags (and re-reads the database).
 const BROADCAST_CAPACITY: usize = 256;
@@ -58,127 +65,6 @@ struct Inner {
 impl std::fmt::Debug for LeagueService {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("LeagueService").finish_non_exhaustive()
-    }
-}
-
-fn check_id(field: &str, id: &str) -> Result<(), LeagueError> {
-    if id.is_empty() || id.len() > MAX_ID_LEN || id.chars().any(char::is_control) {
-        return Err(LeagueError::InvalidArgument(format!(
-            "{field} must be 1 to {MAX_ID_LEN} printable characters, got {id:?}"
-        )));
-    }
-    Ok(())
-}
-
-/// A result report as the league's record, if its message passes spac-proto's checks (the
-/// result, and its opponent when it names one; an `OPPONENT_LATEST` opponent is self-play).
-/// The rest is checked by the store, against the run. A malformed one is returned as its run,
-/// its worker and why (the refusal is counted for them).
-fn report_of(m: v1::ReportResultRequest) -> Result<Report, Box<(String, String, ProtoError)>> {
-    let checked = spac_proto::match_result_from_wire(&m).and_then(|result| {
-        let opponent = m
-            .opponent
-            .as_ref()
-            .map(spac_proto::pool::assignment_from_wire)
-            .transpose()?
-            .filter(|a| a.opponent != spac_core::pool::Opponent::Latest);
-        Ok((result, opponent))
-    });
-    match checked {
-        Ok((result, opponent)) => Ok(Report {
-            returns: [m.returns[0], m.returns[1]],
-            events: m.events.as_ref().map(Message::encode_to_vec),
-            run_id: m.run_id,
-            worker_id: m.worker_id,
-            report_id: m.report_id,
-            result,
-            opponent,
-        }),
-        Err(e) => Err(Box::new((m.run_id, m.worker_id, e))),
-    }
-}
-
-/// The checks of a `ReportRatings` request that need no database.
-fn ratings_report(m: v1::ReportRatingsRequest) -> Result<RatingsReport, LeagueError> {
-    check_id("evaluator_id", &m.evaluator_id)?;
-    if m.version_a == m.version_b {
-        return Err(LeagueError::InvalidArgument(format!(
-            "version_a and version_b are both {}: a version cannot be rated against itself",
-            m.version_a
-        )));
-    }
-    if m.scores_a.is_empty() || m.scores_a.len() > MAX_RATED_GAMES {
-        return Err(LeagueError::InvalidArgument(format!(
-            "scores_a must hold 1 to {MAX_RATED_GAMES} games, has {}",
-            m.scores_a.len()
-        )));
-    }
-    if let Some((i, s)) = m
-        .scores_a
-        .iter()
-        .enumerate()
-        .find(|(_, s)| !(**s == 0.0 || **s == 0.5 || **s == 1.0))
-    {
-        return Err(LeagueError::InvalidArgument(format!(
-            "scores_a[{i}] is {s}; a score is 1 (win), 0.5 (draw) or 0 (loss)"
-        )));
-    }
-    if !m.seeds.is_empty() && m.seeds.len() != m.scores_a.len() {
-        return Err(LeagueError::InvalidArgument(format!(
-            "seeds has {} entries for {} scores: give none, or one per game",
-            m.seeds.len(),
-            m.scores_a.len()
-        )));
-    }
-    Ok(RatingsReport {
-        run_id: m.run_id,
-        evaluator_id: m.evaluator_id,
-        report_id: m.report_id,
-        versions: [m.version_a, m.version_b],
-        scores_a: m.scores_a,
-        seeds: m.seeds,
-    })
-}
-
-/// Takes the exclusive lock of `<db>.lock` (None for an in-memory database).
-fn lock_database(db: &std::path::Path) -> Result<Option<std::fs::File>, LeagueError> {
-    if db.as_os_str().is_empty() || db == std::path::Path::new(":memory:") {
-        return Ok(None);
-    }
-    let mut name = db.as_os_str().to_owned();
-    name.push(".lock");
-    let path = std::path::PathBuf::from(name);
-    if let Some(dir) = db.parent().filter(|d| !d.as_os_str().is_empty())
-        && !dir.is_dir()
-    {
-        return Err(LeagueError::InvalidArgument(format!(
-            "cannot open the league database {}: the directory {} does not exist",
-            db.display(),
-            dir.display()
-        )));
-    }
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&path)
-        .map_err(|e| {
-            LeagueError::Internal(format!(
-                "cannot create the lock file {}: {e}",
-                path.display()
-            ))
-        })?;
-    match file.try_lock() {
-        Ok(()) => Ok(Some(file)),
-        Err(std::fs::TryLockError::WouldBlock) => Err(LeagueError::InvalidArgument(format!(
-            "another league is serving {} (it holds {}); stop it, or give this one another --db",
-            db.display(),
-            path.display()
-        ))),
-        Err(std::fs::TryLockError::Error(e)) => Err(LeagueError::Internal(format!(
-            "cannot lock {}: {e}",
-            path.display()
-        ))),
     }
 }
 
@@ -567,79 +453,5 @@ impl League for LeagueService {
         Ok(Response::new(v1::ListRunsResponse {
             runs: runs.into_iter().map(Into::into).collect(),
         }))
-    }
-}
-
-/// The task behind one `WatchReplacements` stream.
-struct Watcher {
-    svc: LeagueService,
-    run_id: String,
-    /// Highest sequence sent (or the subscriber's `after_sequence`).
-    last: u64,
-    tx: mpsc::Sender<Result<v1::ReplacementEvent, Status>>,
-    closing: watch::Receiver<bool>,
-    /// `spac_league_watchers` counts this stream while it is open.
-    _open: crate::metrics::WatcherGauge,
-}
-
-impl Watcher {
-    async fn run(
-        mut self,
-        mut stored: Vec<ReplacementEvent>,
-        mut live: broadcast::Receiver<ReplacementEvent>,
-    ) {
-        loop {
-            for ev in stored.drain(..) {
-                if ev.sequence > self.last {
-                    let seq = ev.sequence;
-                    if !self.send(ev).await {
-                        return;
-                    }
-                    self.last = seq;
-                }
-            }
-            // Live events until a gap or a lag, then catch up from the database again.
-            loop {
-                let got = tokio::select! {
-                    biased;
-                    _ = self.closing.wait_for(|c| *c) => return,
-                    _ = self.tx.closed() => return,
-                    got = live.recv() => got,
-                };
-                match got {
-                    Ok(ev) if ev.run_id != self.run_id || ev.sequence <= self.last => {}
-                    Ok(ev) if ev.sequence == self.last + 1 => {
-                        let seq = ev.sequence;
-                        if !self.send(ev).await {
-                            return;
-                        }
-                        self.last = seq;
-                    }
-                    Ok(_) | Err(broadcast::error::RecvError::Lagged(_)) => break,
-                    Err(broadcast::error::RecvError::Closed) => return,
-                }
-            }
-            let (run_id, after) = (self.run_id.clone(), self.last);
-            match self
-                .svc
-                .with_store(move |s| s.events_after(&run_id, after))
-                .await
-            {
-                Ok(evs) => stored = evs,
-                Err(e) => {
-                    let _ = self.tx.send(Err(e.into())).await;
-                    return;
-                }
-            }
-        }
-    }
-
-    /// Sends one event; false when the subscriber left or the league is closing.
-    async fn send(&mut self, ev: ReplacementEvent) -> bool {
-        tokio::select! {
-            biased;
-            _ = self.closing.wait_for(|c| *c) => false,
-            sent = self.tx.send(Ok(ev.into())) => sent.is_ok(),
-        }
     }
 }
