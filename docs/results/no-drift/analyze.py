@@ -1,13 +1,14 @@
 #!/usr/bin/env python3
 """The no-drift comparison (plan: PLAN.md) from the committed raw outputs alone.
 
-Usage: analyze.py [SEED...]   (default 400 401 402 403 404)
+Usage: analyze.py [--recipe champ|anneal] [SEED...]   (default: champ; 400 401 402 403 404)
 
 Per seed, the tennis preset as shipped (self-play, `../champion-gate/raw/`) against the same
-preset with `--pool champions` (`raw/`): the share of the run's second-half evaluations (the
+preset with a no-drift recipe (`raw/`): `champ`, `--pool champions` (PLAN.md); `anneal`, the
+learning rates annealed to 0 over the run (PLAN-anneal.md, tennis-anneal.toml). The share of the run's second-half evaluations (the
 leading side vs the scripted player) above 0 and significantly above 0, and `spac pk REF
 scripted --episodes 200 --seed 9090` of both final policies, the league's champion and `best`.
-Paired differences (champions − self-play) with a 95% Student t interval over the seeds.
+Paired differences (recipe − self-play) with a 95% Student t interval over the seeds.
 """
 
 import csv
@@ -58,8 +59,16 @@ def share(v: tuple[float, float, int] | None) -> str:
     return "-" if v is None else f"{v[0]:.2f} ({v[1]:.2f})"
 
 
+RECIPES = {"champ": "champions pool", "anneal": "lr annealed to 0"}
+
+
 def main() -> int:
-    seeds = sys.argv[1:] or ["400", "401", "402", "403", "404"]
+    args = sys.argv[1:]
+    tag = "champ"
+    if args[:1] == ["--recipe"]:
+        tag, args = args[1], args[2:]
+    label = RECIPES[tag]
+    seeds = args or ["400", "401", "402", "403", "404"]
     print(
         "| tennis seed | recipe | 2nd-half evals > 0 (signif.) | final side 0 | final side 1 "
         "| champion | best |"
@@ -69,19 +78,19 @@ def main() -> int:
         k: ([], []) for k in ["half", "signif", "final0", "final1", "finals", "champion", "best"]
     }
     for s in seeds:
-        a, b = f"tennis-champ-{s}", f"tennis-{s}"
+        a, b = f"tennis-{tag}-{s}", f"tennis-{s}"
         ha, hb = second_half(POOL / f"{a}-evals.csv"), second_half(DEFAULT / f"{b}-evals.csv")
         if ha is None or hb is None:
             continue
         got = {}
-        for recipe, d, run, h in [("self-play", DEFAULT, b, hb), ("champions pool", POOL, a, ha)]:
+        for recipe, d, run, h in [("self-play", DEFAULT, b, hb), (label, POOL, a, ha)]:
             vals = {w: pk(d, run, w) for w in ["final0", "final1", "champion", "best"]}
             got[recipe] = (h, vals)
             print(
                 f"| {s} | {recipe} | {share(h)} | {cell(vals['final0'])} | {cell(vals['final1'])} "
                 f"| {cell(vals['champion'])} | {cell(vals['best'])} |"
             )
-        (h1, v1), (h0, v0) = got["champions pool"], got["self-play"]
+        (h1, v1), (h0, v0) = got[label], got["self-play"]
         pairs["half"][0].append(h1[0])
         pairs["half"][1].append(h0[0])
         pairs["signif"][0].append(h1[1])
@@ -104,7 +113,7 @@ def main() -> int:
         "best": "best-of-yardstick vs scripted",
     }
     for k, (xs, ys) in pairs.items():
-        print("- " + paired(f"{names[k]}, champions − self-play", xs, ys, "champions pool ahead"))
+        print("- " + paired(f"{names[k]}, {label} − self-play", xs, ys, f"{label} ahead"))
     return 0
 
 

@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
-# Copies the small raw outputs of the champions-pool tennis runs from RESULTS_DIR (default
-# /tmp/exp, where `run_pool.sh tennis champions champ SEED` left them) into raw/: the PK JSON
-# of each policy, each run's periodic evaluations, its gate decisions and its summary.
+# Copies the small raw outputs of one recipe's tennis runs from RESULTS_DIR (default /tmp/exp)
+# into raw/: the PK JSON of each policy, each run's periodic evaluations, its gate decisions and
+# its summary. TAG: `champ` (`run_pool.sh tennis champions champ SEED`, the default) or
+# `anneal` (`run_cfg.sh tennis-anneal.toml anneal SEED`).
+# Usage: collect.sh [RESULTS_DIR [TAG]]
 set -eu
 SRC=${1:-/tmp/exp}
+TAG=${2:-champ}
 DST=$(dirname "$0")/raw
 mkdir -p "$DST"
-cp "$SRC"/pk-tennis-champ-*.json "$DST"/ 2>/dev/null || true
-for r in "$SRC"/runs/tennis-champ-4??; do
+cp "$SRC"/pk-tennis-$TAG-*.json "$DST"/ 2>/dev/null || true
+for r in "$SRC"/runs/tennis-$TAG-4??; do
   [ -f "$r/league.db" ] || continue
   n=$(basename "$r")
   # The summary (runs made before summary.txt existed: from the run's stdout log).
