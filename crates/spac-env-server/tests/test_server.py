@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 from typing import Any, Iterator
 
 import grpc
@@ -238,3 +239,26 @@ def test_the_command_line_serves_prints_its_address_and_stops_on_sigterm() -> No
         capture_output=True, text=True, env=env,
     )
     assert bad.returncode == 2 and "unknown agent `zz`" in bad.stderr
+
+
+def test_calls_beyond_the_thread_budget_are_refused_at_once() -> None:
+    factory = resolve_factory("tiny:parallel_env")
+    info = describe(factory, "tiny", return_bounds=(-100.0, 100.0))
+    server = Server(EnvironmentService(factory, info), "127.0.0.1:0", threads=1)
+    try:
+        stub = services.EnvironmentStub(grpc.insecure_channel(server.addr))
+        release = threading.Event()
+
+        def requests() -> Iterator[Any]:
+            yield open_req(1)
+            release.wait(10)
+
+        held = stub.Session(requests())
+        next(held)  # the one thread is now busy with this session
+        with pytest.raises(grpc.RpcError) as e:
+            stub.Handshake(pb.HandshakeRequest(protocol_version=PROTOCOL_VERSION), timeout=10)
+        assert e.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+        release.set()
+        assert list(held) == []  # the session ends cleanly when its requests do
+    finally:
+        server.stop(0)

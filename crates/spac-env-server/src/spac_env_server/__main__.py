@@ -38,6 +38,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--mirrored", action="store_true", help="the sides are mirror images: policies may be copied across")
     s.add_argument("--no-state", action="store_true", help="do not send the environment's state() (the worker builds the comprehensive state from the observations)")
     s.add_argument("--max-envs", type=int, default=4096, help="most environments one session may open")
+    s.add_argument("--threads", type=int, default=16, help="calls served at once (a session holds one while open)")
     s.add_argument("--log-level", default="INFO", help="Python logging level")
     q = sub.add_parser("play", help="play an exported ONNX policy in the environment, without spac")
     _env_args(q)
@@ -106,7 +107,7 @@ def serve(args: argparse.Namespace) -> int:
         mirrored=args.mirrored,
         with_state=not args.no_state,
     )
-    server = Server(EnvironmentService(factory, info, max_envs=args.max_envs), args.addr)
+    server = Server(EnvironmentService(factory, info, max_envs=args.max_envs), args.addr, threads=args.threads)
     shapes = ", ".join(f"{a.name} (side {a.side}, obs {a.obs_dim}, act {a.action_dim})" for a in info.agents)
     logging.getLogger("spac_env_server").info("%s: %s; state %d; %d steps per episode", info.name, shapes, info.state_dim, info.max_steps)
     # The one line on stdout: whoever started the server reads its address from it.

@@ -176,10 +176,13 @@ class EnvironmentService(services.EnvironmentServicer):  # type: ignore[misc]
 class Server:
     """A running gRPC server; :attr:`port` is the bound port (``addr`` may ask for port 0)."""
 
-    def __init__(self, service: EnvironmentService, addr: str = "127.0.0.1:0", threads: int = 8) -> None:
+    def __init__(self, service: EnvironmentService, addr: str = "127.0.0.1:0", threads: int = 16) -> None:
         self.service = service
+        # One thread per open call: a session holds one for its lifetime. Beyond `threads`
+        # calls the server answers RESOURCE_EXHAUSTED at once instead of leaving them waiting.
         self.grpc = grpc.server(
             futures.ThreadPoolExecutor(max_workers=threads),
+            maximum_concurrent_rpcs=threads,
             options=[
                 ("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
                 ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
