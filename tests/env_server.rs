@@ -214,6 +214,34 @@ fn bad_observations_and_bad_actions_are_refused_naming_the_agent() {
 }
 
 #[test]
+fn a_malformed_reply_leaves_the_last_good_step_in_the_buffers() {
+    require_python!();
+    // Episode returns far outside the bounds the server states: the reply that ends the
+    // episodes is refused after its observations were decoded, and none of it is kept.
+    let server = Server::start(
+        "tiny:parallel_env",
+        &["--kwargs", "max_cycles=3", "--return-bounds=-0.001,0.001"],
+        "127.0.0.1:0",
+    );
+    let mut envs = RemoteEnvs::connect(&server.addr, 2, 3, quick()).unwrap();
+    let actions = vec![0.5; 2 * 4];
+    envs.step(&actions).unwrap();
+    envs.step(&actions).unwrap();
+    let (obs, rewards, finals) = (
+        envs.obs().to_vec(),
+        envs.rewards().to_vec(),
+        envs.final_obs().to_vec(),
+    );
+    let e = envs.step(&actions).unwrap_err();
+    assert!(matches!(e, BridgeError::Malformed { .. }), "{e}");
+    assert!(e.to_string().contains("episode return"), "{e}");
+    assert_eq!(envs.obs(), &obs[..]);
+    assert_eq!(envs.rewards(), &rewards[..]);
+    assert_eq!(envs.final_obs(), &finals[..]);
+    assert!(envs.finished().is_empty() && !envs.truncated().iter().any(|t| *t));
+}
+
+#[test]
 fn a_killed_server_is_reconnected_a_changed_one_refused_a_dead_one_reported() {
     require_python!();
     let mut server = Server::tiny(&["--kwargs", "max_cycles=10"]);

@@ -102,6 +102,8 @@ pub struct RemoteEnvs {
     truncated: Vec<bool>,
     final_obs: Vec<f32>,
     final_state: Vec<f32>,
+    /// Where a reply is decoded and checked before any of it reaches the buffers above.
+    staged: Staged,
     finished: Vec<RemoteEpisode>,
     reconnects: u64,
 }
@@ -114,6 +116,17 @@ impl std::fmt::Debug for RemoteEnvs {
             .field("envs", &self.envs)
             .finish()
     }
+}
+
+/// A reply's decoded columns, kept apart until every check of the reply has passed (a malformed
+/// reply must leave the last good step in place).
+#[derive(Default)]
+struct Staged {
+    obs: Vec<f32>,
+    state: Vec<f32>,
+    rewards: Vec<f32>,
+    final_obs: Vec<f32>,
+    final_state: Vec<f32>,
 }
 
 struct Link {
@@ -209,6 +222,7 @@ impl RemoteEnvs {
             truncated: vec![false; envs],
             final_obs: Vec::new(),
             final_state: Vec::new(),
+            staged: Staged::default(),
             finished: Vec::with_capacity(envs),
             reconnects: 0,
             addr,
@@ -322,6 +336,13 @@ impl RemoteEnvs {
         self.state = vec![0.0; n * sd];
         self.final_state = vec![0.0; n * sd];
         self.rewards = vec![0.0; n * agents];
+        self.staged = Staged {
+            obs: self.obs.clone(),
+            state: self.state.clone(),
+            rewards: self.rewards.clone(),
+            final_obs: self.final_obs.clone(),
+            final_state: self.final_state.clone(),
+        };
         Ok(())
     }
 

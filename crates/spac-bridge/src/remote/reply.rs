@@ -35,9 +35,9 @@ impl RemoteEnvs {
                 buf,
             )?;
             let dst = if final_rows {
-                &mut self.final_obs
+                &mut self.staged.final_obs
             } else {
-                &mut self.obs
+                &mut self.staged.obs
             };
             for r in 0..rows {
                 let env = envs.map_or(r, |e| e[r]);
@@ -48,6 +48,13 @@ impl RemoteEnvs {
         Ok(())
     }
 
+    /// Moves the staged observations and states (all rows) into the buffers.
+    pub(super) fn commit_obs(&mut self) {
+        self.obs.copy_from_slice(&self.staged.obs);
+        self.state.copy_from_slice(&self.staged.state);
+    }
+
+    /// Decodes every environment's observations (and states) into the staging buffers.
     pub(super) fn read_obs(
         &mut self,
         tensors: &[v1::Tensor],
@@ -60,7 +67,12 @@ impl RemoteEnvs {
                 why: "missing (the server has the `state` capability)".into(),
             })?;
             let sd = self.spec.state_dim;
-            read_tensor(t, &|| "state".into(), &[self.envs, sd], &mut self.state)?;
+            read_tensor(
+                t,
+                &|| "state".into(),
+                &[self.envs, sd],
+                &mut self.staged.state,
+            )?;
         }
         Ok(())
     }
@@ -112,7 +124,7 @@ impl RemoteEnvs {
             rewards,
             &|| "rewards".into(),
             &[n, agents],
-            &mut self.rewards,
+            &mut self.staged.rewards,
         )?;
         self.scatter_obs(
             &r.final_observations,
@@ -129,7 +141,7 @@ impl RemoteEnvs {
             let mut rows = vec![0.0; nf * sd];
             read_tensor(t, &|| "final state".into(), &[nf, sd], &mut rows)?;
             for (r, &env) in finished.iter().enumerate() {
-                self.final_state[env * sd..(env + 1) * sd]
+                self.staged.final_state[env * sd..(env + 1) * sd]
                     .copy_from_slice(&rows[r * sd..(r + 1) * sd]);
             }
         }
@@ -142,7 +154,7 @@ impl RemoteEnvs {
             read_tensor(t, &|| "episode returns".into(), &[nf, agents], &mut returns)?;
         }
         let [lo, hi] = self.spec.return_bounds;
-        self.finished.clear();
+        let mut episodes = Vec::with_capacity(nf);
         for (j, &env) in finished.iter().enumerate() {
             let rets = &returns[j * agents..(j + 1) * agents];
             if let Some(k) = rets.iter().position(|v| *v < lo || *v > hi) {
@@ -164,13 +176,32 @@ impl RemoteEnvs {
                     ),
                 ));
             }
-            self.finished.push(RemoteEpisode {
+            episodes.push(RemoteEpisode {
                 env,
                 returns: rets.to_vec(),
                 length,
                 terminated: r.terminated[env],
             });
         }
+        // Every check passed: the reply becomes the buffers' step (final rows of the environments
+        // that ended only; the other rows keep what they held).
+        self.commit_obs();
+        self.rewards.copy_from_slice(&self.staged.rewards);
+        let (od, sd) = (
+            self.obs_row,
+            if self.has_state {
+                self.spec.state_dim
+            } else {
+                0
+            },
+        );
+        for &env in &finished {
+            self.final_obs[env * od..(env + 1) * od]
+                .copy_from_slice(&self.staged.final_obs[env * od..(env + 1) * od]);
+            self.final_state[env * sd..(env + 1) * sd]
+                .copy_from_slice(&self.staged.final_state[env * sd..(env + 1) * sd]);
+        }
+        self.finished = episodes;
         self.terminated.copy_from_slice(&r.terminated);
         self.truncated.copy_from_slice(&r.truncated);
         Ok(())

@@ -162,6 +162,7 @@ impl RemoteEnvs {
         };
         self.read_obs(&o.observations, o.state.as_ref())
             .map_err(|e| self.malformed(e))?;
+        self.commit_obs();
         self.link = Some(Link { tx, rx: stream });
         self.sessions += 1;
         Ok(())
