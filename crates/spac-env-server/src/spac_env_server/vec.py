@@ -91,23 +91,26 @@ class VecEnvs:
                 )
             self.state[i] = s
 
-    def _check_finite(self) -> None:
-        """Refuses a NaN or infinite observation, state or reward, naming where it is."""
+    def _check_finite(self, env: int | None = None) -> None:
+        """Refuses a NaN or infinite observation, state or reward, naming where it is: in every
+        row, or only in environment ``env``'s (its last step before a reset)."""
+        rows = slice(None) if env is None else slice(env, env + 1)
+        first = 0 if env is None else env
         for a, buf in zip(self.info.agents, self.obs):
-            if not np.isfinite(buf).all():
-                i, j = (int(x) for x in np.argwhere(~np.isfinite(buf))[0])
+            if not np.isfinite(buf[rows]).all():
+                i, j = (int(x) for x in np.argwhere(~np.isfinite(buf[rows]))[0])
                 raise EnvFault(
-                    f"environment {i}, agent `{a.name}`: non-finite observation value "
-                    f"{buf[i, j]} at index {j}"
+                    f"environment {first + i}, agent `{a.name}`: non-finite observation value "
+                    f"{buf[first + i, j]} at index {j}"
                 )
-        if self.state is not None and not np.isfinite(self.state).all():
-            i = int(np.argwhere(~np.isfinite(self.state))[0][0])
-            raise EnvFault(f"environment {i}: non-finite state")
-        if not np.isfinite(self.rewards).all():
-            i, k = (int(x) for x in np.argwhere(~np.isfinite(self.rewards))[0])
+        if self.state is not None and not np.isfinite(self.state[rows]).all():
+            i = int(np.argwhere(~np.isfinite(self.state[rows]))[0][0])
+            raise EnvFault(f"environment {first + i}: non-finite state")
+        if not np.isfinite(self.rewards[rows]).all():
+            i, k = (int(x) for x in np.argwhere(~np.isfinite(self.rewards[rows]))[0])
             raise EnvFault(
-                f"environment {i}, agent `{self.info.agents[k].name}`: non-finite reward "
-                f"{self.rewards[i, k]}"
+                f"environment {first + i}, agent `{self.info.agents[k].name}`: non-finite "
+                f"reward {self.rewards[first + i, k]}"
             )
 
     def snapshot(self) -> tuple[list[F32], F32 | None]:
@@ -143,7 +146,7 @@ class VecEnvs:
             self.terminated[i] = terminated
             self.truncated[i] = over and not terminated
             if over:
-                self._check_finite()
+                self._check_finite(i)
                 done_envs.append(i)
                 for k in range(len(agents)):
                     final_obs[k].append(self.obs[k][i].copy())
