@@ -20,7 +20,7 @@ pub(crate) fn package_dir() -> PathBuf {
 }
 
 /// Why the interpreter cannot run these tests, if it cannot.
-fn missing() -> Option<String> {
+pub(crate) fn missing() -> Option<String> {
     python_lacks(
         "spac_env_server, pettingzoo, mpe2, pytest, mypy",
         "pip install './crates/spac-env-server[test]'",
@@ -37,13 +37,13 @@ macro_rules! require_python {
 }
 
 /// A `python -m spac_env_server serve ...` process, killed on drop.
-struct Server {
+pub(crate) struct Server {
     child: Child,
-    addr: String,
+    pub(crate) addr: String,
 }
 
 impl Server {
-    fn start(entry: &str, extra: &[&str], addr: &str) -> Server {
+    pub(crate) fn start(entry: &str, extra: &[&str], addr: &str) -> Server {
         let mut child = Command::new(python())
             .args(["-m", "spac_env_server", "serve", entry, "--addr", addr])
             .args(["--log-level", "WARNING"])
@@ -64,13 +64,13 @@ impl Server {
         Server { child, addr }
     }
 
-    fn tiny(extra: &[&str]) -> Server {
+    pub(crate) fn tiny(extra: &[&str]) -> Server {
         let mut args = vec!["--return-bounds=-100,100"];
         args.extend_from_slice(extra);
         Server::start("tiny:parallel_env", &args, "127.0.0.1:0")
     }
 
-    fn kill(&mut self) {
+    pub(crate) fn kill(&mut self) {
         self.child.kill().ok();
         self.child.wait().ok();
     }

@@ -7,6 +7,7 @@ mod cli;
 mod deploy;
 mod e2e;
 mod env_server;
+mod env_train;
 mod eval;
 mod experiment;
 mod export;

@@ -14,12 +14,24 @@
 //! ([`Stepped::Restarted`]). A server that comes back with another spec is refused
 //! ([`BridgeError::SpecChanged`]), as is one of another protocol version.
 //!
+//! The rest of spac sees an outside environment as a game ([`game::resolve`] makes a
+//! [`spac_env::GameDef`] of `grpc://HOST:PORT`, [`game::install`] makes every `--game` accept
+//! such names): [`RemoteVec`] steps N environments for a rollout worker, [`RemoteGame`] plays one
+//! episode per session for evaluations, and [`Layout`] carries sides of any shape in spac's
+//! uniform view (padded observations and actions, phantom seats for a smaller side).
+//!
 //! # Layout
 //! - [`remote`]: [`RemoteEnvs`], [`Options`], [`Stepped`], [`RemoteEpisode`];
+//! - [`game`]: [`RemoteVec`], [`RemoteGame`], [`resolve`], [`install`];
+//! - [`layout`]: [`Layout`], the uniform view of sides of any shape;
 //! - [`error`]: [`BridgeError`], every variant naming the server's address.
 
 pub mod error;
+pub mod game;
+pub mod layout;
 pub mod remote;
 
 pub use error::BridgeError;
+pub use game::{RemoteGame, RemoteVec, install, resolve, resolve_with};
+pub use layout::Layout;
 pub use remote::{Options, RemoteEnvs, RemoteEpisode, Stepped};

@@ -313,6 +313,20 @@ impl RemoteEnvs {
         self.reconnects
     }
 
+    /// Ends the session and opens a new one seeded from `seed` (environment `i`'s first episode
+    /// from the same seed as [`RemoteEnvs::connect`] with `seed` gives it): a fresh start for
+    /// episodes that must be reproducible from their own seed (evaluations, rating games).
+    pub fn reopen(&mut self, seed: u64) -> Result<(), BridgeError> {
+        self.link = None;
+        self.seed = seed;
+        self.sessions = 0;
+        self.finished.clear();
+        self.terminated.fill(false);
+        self.truncated.fill(false);
+        self.retrying(|me| me.open())?;
+        Ok(())
+    }
+
     fn size_buffers(&mut self) -> Result<(), BridgeError> {
         let (obs_at, obs_row) = offsets(self.spec.agents.iter().map(|a| a.obs_dim));
         let (act_at, act_row) = offsets(self.spec.agents.iter().map(|a| a.action_dim));

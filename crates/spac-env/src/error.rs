@@ -11,7 +11,7 @@ pub enum GameError {
     )]
     ActionLength {
         /// Name of the game.
-        game: &'static str,
+        game: String,
         /// Number of values the game needs.
         expected: usize,
         /// Number of values received.
@@ -27,7 +27,7 @@ pub enum GameError {
     )]
     NonFiniteAction {
         /// Name of the game.
-        game: &'static str,
+        game: String,
         /// Player whose action is bad (within its environment).
         player: usize,
         /// Index within that player's action.
@@ -53,11 +53,25 @@ pub enum GameError {
         /// Comma-separated valid names.
         valid: String,
     },
+    /// An evaluation needs the game's scripted player and the game has none.
+    #[error("{game} has no scripted player; evaluate against `random` or a stored policy instead")]
+    NoScripted {
+        /// Name of the game.
+        game: String,
+    },
+    /// An outside environment failed (its server unreachable, a malformed reply).
+    #[error("{game}: {message}")]
+    Env {
+        /// Name (address) of the environment.
+        game: String,
+        /// What went wrong, with the cause.
+        message: String,
+    },
     /// A configuration value out of its allowed range.
     #[error("invalid {game} config: {message}")]
     Config {
         /// Name of the game.
-        game: &'static str,
+        game: String,
         /// What is wrong and what is allowed.
         message: String,
     },

@@ -6,13 +6,13 @@ use crate::{Events, GameError, Scene};
 pub const SIDES: usize = 2;
 
 /// Largest `players * action_dim` of any game; lets [`Game::step_into`] clip actions on the stack.
-pub const MAX_JOINT_ACTION: usize = 16;
+pub const MAX_JOINT_ACTION: usize = 64;
 
 /// Sizes and constants of a game, everything a learner needs to build networks and buffers.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct GameSpec {
     /// Registry name of the game (`push`, `pong`, `pong-coop`, `tennis`, `soccer`).
-    pub name: &'static str,
+    pub name: String,
     /// Players in the game, ordered side-major: side 0's players first.
     pub players: usize,
     /// Players on each side (1, or 2 in soccer). Teammates share their side's policy.
@@ -59,7 +59,7 @@ impl GameSpec {
     pub fn check_actions(&self, actions: &[f32]) -> Result<(), GameError> {
         if actions.len() != self.joint_action_dim() {
             return Err(GameError::ActionLength {
-                game: self.name,
+                game: self.name.clone(),
                 expected: self.joint_action_dim(),
                 got: actions.len(),
                 players: self.players,
@@ -68,7 +68,7 @@ impl GameSpec {
         }
         if let Some(i) = actions.iter().position(|a| !a.is_finite()) {
             return Err(GameError::NonFiniteAction {
-                game: self.name,
+                game: self.name.clone(),
                 player: i / self.action_dim,
                 index: i % self.action_dim,
                 value: actions[i],
@@ -150,6 +150,19 @@ pub trait Game: Send {
     /// Steps taken in the current episode.
     fn elapsed(&self) -> u32;
 
+    /// [`Game::reset`] for games that can fail to start an episode (an outside environment
+    /// whose server is gone). Default: `reset`, which cannot fail.
+    fn try_reset(&mut self, seed: u64) -> Result<(), GameError> {
+        self.reset(seed);
+        Ok(())
+    }
+
+    /// [`Game::advance`] for games that can fail to step. Default: `advance`, which cannot
+    /// fail. [`Game::step_into`] steps through it.
+    fn try_advance(&mut self, actions: &[f32], rewards: &mut [f32]) -> Result<StepInfo, GameError> {
+        Ok(self.advance(actions, rewards))
+    }
+
     /// Appends the drawable shapes of the current frame to `scene`.
     fn draw(&self, scene: &mut Scene);
 
@@ -178,7 +191,7 @@ pub trait Game: Send {
         for (c, a) in clipped.iter_mut().zip(actions) {
             *c = a.clamp(-1.0, 1.0);
         }
-        Ok(self.advance(clipped, rewards))
+        self.try_advance(clipped, rewards)
     }
 
     /// Writes every player's observation, player-major (`players * obs_dim` values).
@@ -245,6 +258,12 @@ impl<G: Game + ?Sized> Game for Box<G> {
     }
     fn elapsed(&self) -> u32 {
         (**self).elapsed()
+    }
+    fn try_reset(&mut self, seed: u64) -> Result<(), GameError> {
+        (**self).try_reset(seed)
+    }
+    fn try_advance(&mut self, actions: &[f32], rewards: &mut [f32]) -> Result<StepInfo, GameError> {
+        (**self).try_advance(actions, rewards)
     }
     fn draw(&self, scene: &mut Scene) {
         (**self).draw(scene)

@@ -28,10 +28,15 @@
 //! - [`policy`]: the [`Policy`] trait, [`RandomPolicy`], seed derivation;
 //! - [`play`]: whole episodes and head-to-head series with fixed policies;
 //! - [`pk`]: the paper's PK statistics (means with 95% intervals, wins, draws, losses, metrics);
-//! - [`registry`]: [`GameKind`], names to games and scripted policies;
+//! - [`registry`]: [`GameKind`], the built-in games and their scripted policies;
+//! - [`def`]: [`GameDef`], a game by name, open to games registered at run time
+//!   ([`def::register`]) and to outside environments named by URL ([`def::register_scheme`]);
+//! - [`vec_env`]: the [`VecEnv`] trait, what rollout workers step ([`VecGame`] or an outside
+//!   environment's own batched stepping);
 //! - [`scene`] and [`render`]: frames as shapes, rasterised to RGBA and animated GIFs;
 //! - [`events`]: hits, misses, scores, bounces; [`error`]: [`GameError`].
 
+pub mod def;
 pub mod error;
 pub mod events;
 pub mod game;
@@ -42,14 +47,17 @@ pub mod policy;
 pub mod registry;
 pub mod render;
 pub mod scene;
+pub mod vec_env;
 pub mod vec_game;
 
+pub use def::{GameDef, GameDefBuilder};
 pub use error::GameError;
 pub use events::Events;
 pub use game::{Game, GameSpec, MAX_JOINT_ACTION, SIDES, Status, Step, StepInfo};
 pub use pk::{Paired, PkReport, PkSide, pk_report};
-pub use play::{EpisodeSummary, Matchup, head_to_head, play_episode};
+pub use play::{EpisodeSummary, Matchup, head_to_head, head_to_head_seated, play_episode};
 pub use policy::{Policy, RandomPolicy, derive_seed, mix64};
 pub use registry::GameKind;
 pub use scene::{Rgba, Scene, Shape};
+pub use vec_env::{Progress, VecEnv};
 pub use vec_game::{FinishedEpisode, VecBuffers, VecGame, VecStep};

@@ -24,7 +24,7 @@ pub fn play_episode(
     mut on_step: impl FnMut(&dyn Game),
 ) -> Result<EpisodeSummary, GameError> {
     let spec = game.spec().clone();
-    game.reset(seed);
+    game.try_reset(seed)?;
     on_step(game);
     let mut obs = vec![0.0; spec.obs_dim];
     let mut actions = vec![0.0; spec.joint_action_dim()];
@@ -95,10 +95,24 @@ pub fn head_to_head(
     episodes: usize,
     seed: u64,
 ) -> Result<Matchup, GameError> {
+    head_to_head_seated(game, a, b, episodes, seed, None)
+}
+
+/// [`head_to_head`] with A's side fixed when `a_side` is given (B plays the other in every
+/// episode): for a game whose sides are not mirror images, where a policy can only play the
+/// side it learned. `None`: sides alternate, exactly as [`head_to_head`].
+pub fn head_to_head_seated(
+    game: &mut dyn Game,
+    a: &mut dyn Policy,
+    b: &mut dyn Policy,
+    episodes: usize,
+    seed: u64,
+    a_side: Option<usize>,
+) -> Result<Matchup, GameError> {
     let mut m = Matchup::default();
     for e in 0..episodes {
         let ep_seed = derive_seed(seed, 0x5eed, e as u64);
-        let a_side = e % 2;
+        let a_side = a_side.map_or(e % 2, |s| s.min(1));
         let s = if a_side == 0 {
             play_episode(game, [&mut *a, &mut *b], ep_seed, |_| {})?
         } else {

@@ -179,7 +179,7 @@ impl VecGame {
     pub fn with_shaping(mut self, coef: f32) -> Result<Self, GameError> {
         if !(coef.is_finite() && coef >= 0.0) {
             return Err(GameError::Config {
-                game: self.spec.name,
+                game: self.spec.name.clone(),
                 message: format!("shaping must be a finite number >= 0, got {coef}"),
             });
         }
@@ -318,7 +318,7 @@ impl VecGame {
                     summary,
                 });
                 self.episodes[i] += 1;
-                g.reset(derive_seed(self.seed, i as u64, self.episodes[i]));
+                g.try_reset(derive_seed(self.seed, i as u64, self.episodes[i]))?;
                 if self.shaping > 0.0 {
                     scaled_potentials(
                         &**g,

@@ -20,55 +20,80 @@ pub mod policy;
 pub mod report;
 
 use anyhow::Context;
-use spac_env::{GameKind, PkReport, head_to_head, pk_report};
+use spac_env::{GameDef, GameKind, PkReport, head_to_head, pk_report};
 
 pub use league::LEAGUE_TOKEN_FILE;
 pub use policy::PolicyRef;
 pub use report::{format, format_pairs, json};
 
 /// The game of a series: `--game`, else the first snapshot's game; snapshots must agree.
-pub fn resolve_game(game: Option<GameKind>, refs: &[&PolicyRef]) -> anyhow::Result<GameKind> {
+pub fn resolve_game(game: Option<GameDef>, refs: &[&PolicyRef]) -> anyhow::Result<GameDef> {
     resolve_game_or(game, refs, None)
 }
 
 /// [`resolve_game`], with `default` when neither `--game` nor any policy names one (only
-/// built-in players): `spac render` films pong then.
+/// built-in players): `spac render` films pong then. A policy of an outside environment names
+/// its environment (`mpe2.simple_push_v3:parallel_env`), not where it is served: such a series
+/// needs `--env grpc://HOST:PORT`.
 pub fn resolve_game_or(
-    game: Option<GameKind>,
+    game: Option<GameDef>,
     refs: &[&PolicyRef],
     default: Option<GameKind>,
-) -> anyhow::Result<GameKind> {
-    let mut found = game;
+) -> anyhow::Result<GameDef> {
+    let mut named: Option<(String, String)> = game
+        .as_ref()
+        .map(|g| (g.name().to_string(), "--game".to_string()));
     for r in refs {
         if let Some(g) = r.game()? {
-            match found {
-                None => found = Some(g),
-                Some(f) if f != g => {
-                    anyhow::bail!("{} is a {g} policy, but the series is {f}", r.label())
-                }
+            match &named {
+                None => named = Some((g, r.label())),
+                Some((f, by)) if *f != g => anyhow::bail!(
+                    "{} is a {g} policy, but the series is {f} ({by})",
+                    r.label()
+                ),
                 _ => {}
             }
         }
     }
-    found
-        .or(default)
-        .context("name the game with --game (no policy file to take it from)")
+    if let Some(g) = game {
+        return Ok(g);
+    }
+    match named {
+        Some((name, by)) => GameDef::resolve(&name).map_err(|e| {
+            anyhow::anyhow!(
+                "{by} plays `{name}`: {e}\nhint: a policy of an outside environment needs the \
+                 environment's server: --env grpc://HOST:PORT"
+            )
+        }),
+        None => default
+            .map(GameDef::from)
+            .context("name the game with --game (no policy file to take it from)"),
+    }
 }
 
-/// Plays `episodes` PK episodes of A against B (A on each side half the time).
+/// Plays `episodes` PK episodes of A against B: A on each side half the time, or on side
+/// `a_side` in every episode. A game whose sides are not mirror images needs `a_side` (a
+/// policy plays only the side it learned).
 pub fn pk(
-    game: GameKind,
+    game: &GameDef,
     a: &PolicyRef,
     b: &PolicyRef,
     episodes: usize,
     seed: u64,
     draw_margin: f64,
+    a_side: Option<usize>,
 ) -> anyhow::Result<PkReport> {
     anyhow::ensure!(episodes >= 2, "--episodes must be at least 2");
+    anyhow::ensure!(a_side.is_none_or(|s| s < 2), "--a-side is 0 or 1");
+    anyhow::ensure!(
+        a_side.is_some() || game.mirrored(),
+        "the sides of {game} are not mirror images, so a policy plays only the side it learned: \
+         say which side A plays with --a-side 0 or --a-side 1 (B plays the other)"
+    );
     let mut pa = a.load(game, spac_env::derive_seed(seed, 0xa, 0))?;
     let mut pb = b.load(game, spac_env::derive_seed(seed, 0xb, 0))?;
     let mut g = game.make();
-    let m = head_to_head(&mut *g, &mut *pa, &mut *pb, episodes, seed)?;
+    let m = spac_env::head_to_head_seated(&mut *g, &mut *pa, &mut *pb, episodes, seed, a_side)?;
     Ok(pk_report(&m, draw_margin))
 }
 
@@ -93,7 +118,7 @@ pub struct PairStats {
 /// A cooperative game's evaluation: A with itself, B with itself, and A with B (A on each
 /// paddle half the time). Wins and margins mean nothing between partners; the rally does.
 pub fn pairs(
-    game: GameKind,
+    game: &GameDef,
     a: &PolicyRef,
     b: &PolicyRef,
     episodes: usize,
@@ -173,17 +198,23 @@ mod tests {
                 &[&champion, &PolicyRef::Scripted],
                 Some(GameKind::Pong),
             );
-            assert_eq!(got.unwrap(), game);
+            assert_eq!(got.unwrap().kind(), Some(game));
         }
         let only = [&PolicyRef::Random, &PolicyRef::Scripted];
         assert_eq!(
-            resolve_game_or(None, &only, Some(GameKind::Pong)).unwrap(),
-            GameKind::Pong
+            resolve_game_or(None, &only, Some(GameKind::Pong))
+                .unwrap()
+                .kind(),
+            Some(GameKind::Pong)
         );
         assert!(resolve_game(None, &only).is_err());
-        let e = resolve_game_or(Some(GameKind::Pong), &[&stored(GameKind::Tennis)], None)
-            .unwrap_err()
-            .to_string();
+        let e = resolve_game_or(
+            Some(GameKind::Pong.into()),
+            &[&stored(GameKind::Tennis)],
+            None,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("tennis policy") && e.contains("pong"), "{e}");
     }
 }

@@ -166,7 +166,7 @@ impl InProcess {
             let w = spac_worker::WorkerConfig {
                 run_id: self.cfg.run_id.clone(),
                 worker_id: format!("{}-worker-{i}", self.cfg.run_id),
-                game: self.game,
+                game: self.game.name().into(),
                 learner: self.learner_addr.clone(),
                 league: Some(self.league_addr.clone()),
                 seed: self.cfg.seed.wrapping_add(1 + i as u64),

@@ -16,8 +16,13 @@ use crate::presets::{self, Kind};
 pub struct TrainConfig {
     /// Run id (empty: `<game>-<algo>-<unix time>`).
     pub run_id: String,
-    /// Game name.
+    /// Game name: a built-in game, a registered one, or an outside environment's server
+    /// (`grpc://HOST:PORT`).
     pub game: String,
+    /// An environment server the run starts itself and stops with the run: `ENTRY [serve
+    /// options]` of `python -m spac_env_server serve` (`spac train --env python:ENTRY ...`);
+    /// `game` is then set to its address at every start (also when resumed).
+    pub env_server: Option<String>,
     /// Algorithm name.
     pub algo: Algo,
     /// Run seed (networks; worker `i` plays with `seed + 1 + i`).
@@ -48,6 +53,7 @@ impl Default for TrainConfig {
         TrainConfig {
             run_id: String::new(),
             game: "push".into(),
+            env_server: None,
             algo: Algo::SpacDdpg,
             seed: 0,
             workers: 2,
@@ -99,10 +105,14 @@ impl TrainConfig {
     /// the error names the section and the field (`[learner.model.ddpg] batch_size must be at
     /// least 1`), instead of a child dying behind a transport error.
     pub fn validate(&self) -> anyhow::Result<()> {
-        let game: spac_env::GameKind = self
-            .game
-            .parse()
-            .map_err(|e: spac_env::GameError| anyhow::anyhow!("game: {e}"))?;
+        // With a server the run starts itself, the game is its address, known only once it
+        // runs: the roles' configs are checked with a stand-in.
+        let game = if self.env_server.is_some() {
+            "push".to_string()
+        } else {
+            spac_env::GameDef::check_name(&self.game).map_err(|e| anyhow::anyhow!("game: {e}"))?;
+            self.game.clone()
+        };
         anyhow::ensure!(self.workers >= 1, "workers must be at least 1");
         anyhow::ensure!(
             self.metrics_every_s.is_finite() && self.metrics_every_s > 0.0,
@@ -116,7 +126,7 @@ impl TrainConfig {
         // The learner and workers as the run fills them in.
         let learner = spac_learner::LearnerConfig {
             run_id: self.run_id.clone(),
-            game: self.game.clone(),
+            game: game.clone(),
             algo: self.algo,
             ..self.learner.clone()
         };
@@ -154,10 +164,7 @@ impl TrainConfig {
         let mut p = TrainConfig::for_game(game)?;
         p.learner.game = p.game.clone();
         p.learner.algo = p.algo;
-        p.worker.game = p
-            .game
-            .parse()
-            .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+        p.worker.game = p.game.clone();
         Ok(p)
     }
 }

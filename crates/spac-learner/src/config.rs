@@ -80,9 +80,7 @@ impl LearnerConfig {
     /// game, the replacement rule, the evaluation, the algorithm's hyper-parameters and the
     /// pool. The error names the field (`model.ddpg.batch_size ...`).
     pub fn validate(&self) -> Result<(), String> {
-        self.game
-            .parse::<spac_env::GameKind>()
-            .map_err(|e| format!("game: {e}"))?;
+        spac_env::GameDef::check_name(&self.game).map_err(|e| format!("game: {e}"))?;
         self.replacement
             .validate()
             .map_err(|e| format!("replacement: {e}"))?;

@@ -27,6 +27,7 @@ fn call<T>(msg: T, net: &NetConfig) -> tonic::Request<T> {
 /// highest policy version the league stores for the run (0 if none).
 pub(crate) async fn register(
     cfg: &LearnerConfig,
+    game: &spac_env::GameDef,
     addr: &str,
     give_up: Duration,
 ) -> Result<(LeagueClient<Channel>, u64), crate::LearnerError> {
@@ -58,19 +59,17 @@ pub(crate) async fn register(
     let rule = v1::ReplacementRule {
         window: cfg.replacement.window as u32,
         margin: f64::from(cfg.replacement.margin),
-        enabled: cfg.replacement.enabled,
+        // Copying the winner into the loser needs sides that are mirror images.
+        enabled: cfg.replacement.enabled && game.mirrored(),
         min_workers: u32::try_from(cfg.replacement.min_workers).unwrap_or(u32::MAX),
     };
-    let spec = cfg
-        .game
-        .parse::<spac_env::GameKind>()
-        .map_err(|e| crate::LearnerError::Config(e.to_string()))?
-        .spec();
+    let spec = game.spec();
     client
         .register_run(call(
             v1::RegisterRunRequest {
                 run_id: cfg.run_id.clone(),
-                game: cfg.game.clone(),
+                // The game's own name (an outside environment's, not its server's address).
+                game: game.name().to_string(),
                 algo: cfg.algo.name().to_string(),
                 rule: Some(rule),
                 bounds: Some(v1::ResultBounds {

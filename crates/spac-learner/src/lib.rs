@@ -49,7 +49,7 @@ use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
 
-use spac_env::GameKind;
+use spac_env::GameDef;
 use spac_proto::v1::learner_server::LearnerServer;
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, watch};
@@ -94,15 +94,24 @@ pub async fn serve_with(
     shutdown: impl Future<Output = ()> + Send + 'static,
     on_start: impl FnOnce(Arc<Shared>),
 ) -> Result<LearnerReport, LearnerError> {
-    let game: GameKind = cfg
-        .game
-        .parse()
-        .map_err(|e: spac_env::GameError| LearnerError::Config(e.to_string()))?;
     if cfg.run_id.is_empty() {
         return Err(LearnerError::Config("run_id must not be empty".into()));
     }
     cfg.validate().map_err(LearnerError::Config)?;
-    let spec = game.spec();
+    // Resolving an outside environment's name asks its server (blocking I/O).
+    let name = cfg.game.clone();
+    let game = tokio::task::spawn_blocking(move || GameDef::resolve(&name))
+        .await
+        .map_err(|e| LearnerError::Config(format!("cannot resolve the game: {e}")))?
+        .map_err(|e| LearnerError::Config(e.to_string()))?;
+    if !game.mirrored() && cfg.replacement.enabled {
+        tracing::info!(
+            game = %game,
+            "the sides of this game are not mirror images: no replacement of the loser by a \
+             copy of the winner (train against the other side's snapshots with an opponent pool)"
+        );
+    }
+    let spec = game.spec().clone();
     let mut trainer = spac_model::new_trainer(cfg.algo, &spec, &cfg.model, cfg.seed)?;
     let mut state = LearnerState {
         run_id: cfg.run_id.clone(),
@@ -140,7 +149,7 @@ pub async fn serve_with(
     let mut announce_task = None;
     let mut league_tasks = Vec::new();
     if let Some(addr) = &cfg.league {
-        let (client, latest) = league::register(&cfg, addr, Duration::from_secs(30)).await?;
+        let (client, latest) = league::register(&cfg, &game, addr, Duration::from_secs(30)).await?;
         // Versions stay unique across restarts: start above anything the league stores.
         state.next_version = state.next_version.max(latest + 1);
         let (tx, rx) = mpsc::channel(64);
@@ -192,7 +201,14 @@ pub async fn serve_with(
             shared.clone(),
         )));
     }
-    let mut train = TrainLoop::new(trainer, shared.clone(), cfg.clone(), state, to_league);
+    let mut train = TrainLoop::new(
+        trainer,
+        shared.clone(),
+        cfg.clone(),
+        game.clone(),
+        state,
+        to_league,
+    );
     train.publish(true)?;
     if let Some(client) = &initial_client {
         // The first versions are stored before any worker can play with them, so every

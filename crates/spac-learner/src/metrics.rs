@@ -154,7 +154,9 @@ pub(crate) fn export(s: &Shared) {
     gauge("spac_learner_actor_loss", f64::from(actor));
     if let Some(e) = s.last_evaluation() {
         gauge("spac_learner_eval_vs_random_margin", e.vs_random.margin);
-        gauge("spac_learner_eval_vs_scripted_margin", e.vs_scripted.margin);
+        if let Some(r) = &e.vs_scripted {
+            gauge("spac_learner_eval_vs_scripted_margin", r.margin);
+        }
         gauge("spac_learner_eval_env_steps", e.env_steps as f64);
     }
     let board = s.board();

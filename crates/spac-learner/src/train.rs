@@ -62,6 +62,7 @@ impl TrainLoop {
         trainer: Box<dyn Trainer>,
         shared: Arc<Shared>,
         cfg: LearnerConfig,
+        game: spac_env::GameDef,
         state: LearnerState,
         to_league: Option<crate::league::ToLeague>,
     ) -> TrainLoop {
@@ -69,14 +70,8 @@ impl TrainLoop {
         let updates = trainer.updates(Side::Zero);
         let lag_metric = crate::metrics::lag_histograms(&shared.run_id);
         let evaluator = if cfg.eval.enabled {
-            let spawned = shared
-                .spec
-                .name
-                .parse::<spac_env::GameKind>()
-                .map_err(|e| spac_model::ModelError::Config(e.to_string()))
-                .and_then(|game| {
-                    spac_model::Evaluator::spawn(game, spac_env::derive_seed(cfg.seed, 0xe7a1, 0))
-                });
+            let spawned =
+                spac_model::Evaluator::spawn(game, spac_env::derive_seed(cfg.seed, 0xe7a1, 0));
             match spawned {
                 Ok(e) => Some(e),
                 Err(e) => {

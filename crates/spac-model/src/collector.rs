@@ -7,7 +7,7 @@
 //! compare the two all step through it, so the sequence act → step → next observations (the
 //! final ones where an episode ended) → each side's extra state exists once.
 
-use spac_env::{FinishedEpisode, GameKind, GameSpec, SIDES, VecBuffers, VecGame};
+use spac_env::{FinishedEpisode, GameDef, GameSpec, Progress, SIDES, VecBuffers, VecEnv};
 
 use crate::{ModelError, Result};
 
@@ -34,9 +34,9 @@ pub struct Step<'a> {
     pub finished: &'a [FinishedEpisode],
 }
 
-/// A [`VecGame`] and every buffer of its stepping loop, allocated once.
+/// A [`VecEnv`] and every buffer of its stepping loop, allocated once.
 pub struct Collector {
-    vg: VecGame,
+    vg: Box<dyn VecEnv>,
     spec: GameSpec,
     buf: VecBuffers,
     obs: Vec<f32>,
@@ -48,17 +48,24 @@ pub struct Collector {
     /// Whether the last step's new observations are still to be moved into `obs`.
     stepped: bool,
     env_steps: u64,
+    restarts: u64,
 }
 
 impl Collector {
     /// `envs` instances of `game` seeded from `seed`, training rewards shaped by `shaping`
-    /// ([`VecGame::with_shaping`]; 0: none), observed once.
-    pub fn new(game: GameKind, envs: usize, seed: u64, shaping: f32) -> Result<Collector> {
+    /// ([`spac_env::VecGame::with_shaping`]; 0: none), observed once.
+    pub fn new(
+        game: impl Into<GameDef>,
+        envs: usize,
+        seed: u64,
+        shaping: f32,
+    ) -> Result<Collector> {
         if envs == 0 {
             return Err(ModelError::Config("envs must be at least 1".into()));
         }
-        let vg = VecGame::new(envs, seed, || game.make())
-            .with_shaping(shaping)
+        let vg = game
+            .into()
+            .vec_env(envs, seed, shaping)
             .map_err(|e| ModelError::Config(e.to_string()))?;
         let spec = vg.spec().clone();
         let mut obs = vec![0.0; envs * spec.players * spec.obs_dim];
@@ -77,6 +84,7 @@ impl Collector {
             spec,
             stepped: false,
             env_steps: 0,
+            restarts: 0,
         };
         extract(&c.spec, &state, &mut c.extra);
         Ok(c)
@@ -97,18 +105,38 @@ impl Collector {
         self.env_steps
     }
 
+    /// Times the environments were lost and started again ([`Progress::Restarted`]): the
+    /// episodes in progress then were dropped, with no transition of the failed step.
+    pub fn restarts(&self) -> u64 {
+        self.restarts
+    }
+
     /// One step of every environment: `act` writes the actions (`[envs, players,
     /// action_dim]`) for the observations (`[envs, players, obs_dim]`); the game steps; the
-    /// result is borrowed until the next call.
-    pub fn step(&mut self, act: impl FnOnce(&[f32], &mut [f32]) -> Result<()>) -> Result<Step<'_>> {
+    /// result is borrowed until the next call. When the environments are lost and started
+    /// again ([`Progress::Restarted`]), the new episodes' first observations are acted on
+    /// afresh (`act` is called again): a step returned is always a whole one.
+    pub fn step(
+        &mut self,
+        mut act: impl FnMut(&[f32], &mut [f32]) -> Result<()>,
+    ) -> Result<Step<'_>> {
         if self.stepped {
             // Where an episode ended, the buffers already hold the next episode's start.
             self.obs.copy_from_slice(&self.buf.obs);
             extract(&self.spec, &self.buf.state, &mut self.extra);
             self.stepped = false;
         }
-        act(&self.obs, &mut self.actions)?;
-        self.vg.step(&self.actions, self.buf.view())?;
+        loop {
+            act(&self.obs, &mut self.actions)?;
+            match self.vg.step(&self.actions, self.buf.view())? {
+                Progress::Stepped => break,
+                Progress::Restarted => {
+                    self.restarts += 1;
+                    self.vg.observe(&mut self.obs, &mut self.next_state)?;
+                    extract(&self.spec, &self.next_state, &mut self.extra);
+                }
+            }
+        }
         // next_obs / next_extra: the final observation where an episode ended.
         self.buf.next_into(&mut self.next_obs, &mut self.next_state);
         extract(&self.spec, &self.next_state, &mut self.next_extra);
@@ -144,6 +172,7 @@ fn extract(spec: &GameSpec, state: &[f32], out: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use spac_env::GameKind;
 
     #[test]
     fn steps_carry_the_final_observation_and_the_next_episode_starts_from_the_reset() {

@@ -12,7 +12,7 @@ use std::thread::JoinHandle;
 use std::time::Instant;
 
 use spac_core::PolicySnapshot;
-use spac_env::{GameKind, PkReport, RandomPolicy, derive_seed, head_to_head, pk_report};
+use spac_env::{GameDef, PkReport, RandomPolicy, derive_seed, head_to_head_seated, pk_report};
 
 use crate::inference::FastActor;
 use crate::{ModelError, Result};
@@ -76,8 +76,8 @@ pub struct Evaluation {
     pub version: u64,
     /// PK against uniform random actions (A = the policy).
     pub vs_random: PkReport,
-    /// PK against the game's scripted player.
-    pub vs_scripted: PkReport,
+    /// PK against the game's scripted player (`None`: the game has none).
+    pub vs_scripted: Option<PkReport>,
     /// Seconds the evaluation took.
     pub wall_s: f64,
 }
@@ -85,13 +85,23 @@ pub struct Evaluation {
 impl Evaluation {
     /// `vs random +1.23 ± 0.40 | vs scripted -0.50 ± 0.30`.
     pub fn brief(&self) -> String {
+        let scripted = match &self.vs_scripted {
+            Some(r) => format!("{:+.2} ± {:.2}", r.margin, r.margin_ci95),
+            None => "n/a (no scripted player)".into(),
+        };
         format!(
-            "vs random {:+.2} ± {:.2} | vs scripted {:+.2} ± {:.2}",
-            self.vs_random.margin,
-            self.vs_random.margin_ci95,
-            self.vs_scripted.margin,
-            self.vs_scripted.margin_ci95
+            "vs random {:+.2} ± {:.2} | vs scripted {scripted}",
+            self.vs_random.margin, self.vs_random.margin_ci95,
         )
+    }
+
+    /// The fixed opponent the policy is judged against: the scripted player when the game has
+    /// one, otherwise the random player.
+    pub fn yardstick(&self) -> (&'static str, &PkReport) {
+        match &self.vs_scripted {
+            Some(r) => ("scripted", r),
+            None => ("random", &self.vs_random),
+        }
     }
 }
 
@@ -111,7 +121,7 @@ pub struct EvalRequest {
 /// PK of `req.snapshot` against random and scripted opponents on `game`. The episode seeds
 /// depend on `seed` and `req.env_steps` only, so equal requests give equal results, and the
 /// random and scripted matches share their episode seeds.
-pub fn evaluate(game: GameKind, req: &EvalRequest, seed: u64) -> Result<Evaluation> {
+pub fn evaluate(game: &GameDef, req: &EvalRequest, seed: u64) -> Result<Evaluation> {
     let t0 = Instant::now();
     let spec = game.spec();
     let snap = &req.snapshot;
@@ -130,15 +140,33 @@ pub fn evaluate(game: GameKind, req: &EvalRequest, seed: u64) -> Result<Evaluati
     let mut g = game.make();
     let pk_seed = derive_seed(seed, 0xe7a1, req.env_steps);
     let mut random = RandomPolicy::new(derive_seed(seed, 0x7a4d, req.env_steps));
+    // A policy of a game whose sides are not mirror images plays only its own side.
+    let seat = (!game.mirrored()).then_some(req.side);
     let vs_random = pk_report(
-        &head_to_head(&mut *g, &mut actor, &mut random, req.episodes, pk_seed)?,
+        &head_to_head_seated(
+            &mut *g,
+            &mut actor,
+            &mut random,
+            req.episodes,
+            pk_seed,
+            seat,
+        )?,
         0.0,
     );
-    let mut scripted = game.scripted();
-    let vs_scripted = pk_report(
-        &head_to_head(&mut *g, &mut actor, &mut *scripted, req.episodes, pk_seed)?,
-        0.0,
-    );
+    let vs_scripted = match game.scripted() {
+        Ok(mut scripted) => Some(pk_report(
+            &head_to_head_seated(
+                &mut *g,
+                &mut actor,
+                &mut *scripted,
+                req.episodes,
+                pk_seed,
+                seat,
+            )?,
+            0.0,
+        )),
+        Err(_) => None,
+    };
     Ok(Evaluation {
         env_steps: req.env_steps,
         side: req.side,
@@ -160,14 +188,15 @@ pub struct Evaluator {
 
 impl Evaluator {
     /// Starts the thread for `game`; `seed` fixes the evaluation episodes.
-    pub fn spawn(game: GameKind, seed: u64) -> Result<Evaluator> {
+    pub fn spawn(game: impl Into<GameDef>, seed: u64) -> Result<Evaluator> {
+        let game = game.into();
         let (req_tx, req_rx) = mpsc::channel::<EvalRequest>();
         let (res_tx, res_rx) = mpsc::channel();
         let thread = std::thread::Builder::new()
             .name("spac-eval".into())
             .spawn(move || {
                 for req in req_rx {
-                    if res_tx.send(evaluate(game, &req, seed)).is_err() {
+                    if res_tx.send(evaluate(&game, &req, seed)).is_err() {
                         break;
                     }
                 }
@@ -234,6 +263,7 @@ mod tests {
     use super::*;
     use crate::{AlgoConfig, new_trainer};
     use spac_core::{PolicyVersion, Side};
+    use spac_env::GameKind;
 
     fn snapshot(game: GameKind) -> PolicySnapshot {
         let spec = game.spec();
@@ -261,15 +291,16 @@ mod tests {
             snapshot: snapshot(game),
             episodes: 6,
         };
-        let direct = evaluate(game, &req, 11).unwrap();
+        let direct = evaluate(&game.into(), &req, 11).unwrap();
         assert_eq!(
             (direct.side, direct.version, direct.env_steps),
             (1, 7, 1000)
         );
         assert_eq!(direct.vs_random.a.episodes, 6);
-        assert_eq!(direct.vs_scripted.b.episodes, 6);
+        let scripted = direct.vs_scripted.clone().unwrap();
+        assert_eq!(scripted.b.episodes, 6);
         // The scripted push player beats an untrained policy.
-        assert!(direct.vs_scripted.margin < 0.0, "{:?}", direct.vs_scripted);
+        assert!(scripted.margin < 0.0, "{scripted:?}");
         let mut ev = Evaluator::spawn(game, 11).unwrap();
         assert!(ev.submit(req.clone()));
         assert!(ev.is_busy() && !ev.submit(req.clone()), "one at a time");

@@ -4,7 +4,6 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use spac_env::GameKind;
 use spac_model::noise::NoiseConfig;
 use spac_rpc::NetConfig;
 
@@ -21,8 +20,9 @@ pub struct WorkerConfig {
     /// the wall clock in microseconds at its start, so a worker restarted with the same id
     /// continues above its predecessor's numbers and none of its batches is taken for a retry.
     pub worker_id: String,
-    /// Game to play (must be the learner's).
-    pub game: GameKind,
+    /// Game to play (must be the learner's): a built-in game's name, a game registered by the
+    /// program, or an outside environment's address (`grpc://HOST:PORT`).
+    pub game: String,
     /// Learner address, `host:port` or `http://host:port`.
     pub learner: String,
     /// League address for match results; `None`: results are not reported.
@@ -69,7 +69,7 @@ impl Default for WorkerConfig {
         WorkerConfig {
             run_id: "default".into(),
             worker_id: String::new(),
-            game: GameKind::Push,
+            game: "push".into(),
             learner: "127.0.0.1:50051".into(),
             league: None,
             envs: 8,
@@ -183,7 +183,7 @@ mod tests {
         assert_eq!(c, WorkerConfig::default());
         assert!(c.validate().is_ok());
         let c: WorkerConfig = toml::from_str("game = \"pong\"\nenvs = 2\n").unwrap();
-        assert_eq!((c.game, c.envs), (GameKind::Pong, 2));
+        assert_eq!((c.game.as_str(), c.envs), ("pong", 2));
         assert!(toml::from_str::<WorkerConfig>("env = 2").is_err());
         let bad = WorkerConfig {
             envs: 0,

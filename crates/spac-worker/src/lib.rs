@@ -91,6 +91,12 @@ pub async fn run_with_stats(
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<WorkerReport, WorkerError> {
     cfg.validate()?;
+    // Resolving an outside environment's name asks its server (blocking I/O).
+    let name = cfg.game.clone();
+    let game = tokio::task::spawn_blocking(move || spac_env::GameDef::resolve(&name))
+        .await
+        .map_err(|e| WorkerError::Thread(format!("cannot resolve the game: {e}")))?
+        .map_err(|e| WorkerError::Config(e.to_string()))?;
     let worker_id = cfg.resolved_worker_id();
     let seed = cfg.resolved_seed(&worker_id);
     tracing::info!(%worker_id, run_id = %cfg.run_id, game = %cfg.game, learner = %cfg.learner,
@@ -103,7 +109,7 @@ pub async fn run_with_stats(
     });
     let mut shutdown = std::pin::pin!(shutdown);
     let started = tokio::select! {
-        s = start(&cfg) => s?,
+        s = start(&cfg, &game) => s?,
         () = shutdown.as_mut() => {
             tracing::info!("shutdown before the worker had started");
             let mut report = stats.report();
@@ -171,22 +177,23 @@ pub async fn run_with_stats(
         }
         _ => None,
     };
-    let stepper = Stepper::new(
-        cfg.game,
-        behavior,
-        StepperParams {
-            run_id: cfg.run_id.clone(),
-            worker_id: worker_id.clone(),
-            envs: cfg.envs,
-            batch_steps,
-            seed,
-            limit: cfg.env_steps,
-            shaping: cfg.shaping,
-            anneal_base: learner_steps,
-            on_policy_wait: (status.segment_steps > 0)
-                .then(|| std::time::Duration::from_millis(cfg.on_policy_wait_ms)),
-        },
-    )?;
+    let params = StepperParams {
+        run_id: cfg.run_id.clone(),
+        worker_id: worker_id.clone(),
+        envs: cfg.envs,
+        batch_steps,
+        seed,
+        limit: cfg.env_steps,
+        shaping: cfg.shaping,
+        anneal_base: learner_steps,
+        on_policy_wait: (status.segment_steps > 0)
+            .then(|| std::time::Duration::from_millis(cfg.on_policy_wait_ms)),
+    };
+    // An outside environment's sessions open with blocking I/O: not on the runtime's threads.
+    let g = game.clone();
+    let stepper = tokio::task::spawn_blocking(move || Stepper::new(g, behavior, params))
+        .await
+        .map_err(|e| WorkerError::Thread(format!("cannot start: {e}")))??;
     let thread = stepper
         .spawn(Links {
             batches: batch_tx,
@@ -217,14 +224,22 @@ pub async fn run_with_stats(
         _ => None,
     };
 
-    // Rating games for the league's gate, beside the training loop.
+    // Rating games for the league's gate, beside the training loop. The gate seats snapshots
+    // on either side, which only means something when the sides are mirror images.
+    if cfg.rate && cfg.league.is_some() && !game.mirrored() {
+        tracing::info!(
+            game = %game,
+            "the sides are not mirror images: this worker plays no rating games (the gate needs \
+             mirrored sides; the run has no champion)"
+        );
+    }
     let rater = match &cfg.league {
-        Some(addr) if cfg.rate => Some(tokio::spawn(rater::rate(
+        Some(addr) if cfg.rate && game.mirrored() => Some(tokio::spawn(rater::rate(
             addr.clone(),
             cfg.net.clone(),
             cfg.run_id.clone(),
             worker_id.clone(),
-            cfg.game,
+            game.clone(),
             stats.clone(),
         ))),
         _ => None,
@@ -291,7 +306,7 @@ struct Started {
 }
 
 /// Connects to the learner, checks its status and builds the behaviour from its policies.
-async fn start(cfg: &WorkerConfig) -> Result<Started, WorkerError> {
+async fn start(cfg: &WorkerConfig, game: &spac_env::GameDef) -> Result<Started, WorkerError> {
     let channel = spac_rpc::connect_with_backoff(&cfg.learner, &cfg.net, cfg.give_up())
         .await
         .map_err(|source| WorkerError::Connect {
@@ -312,10 +327,10 @@ async fn start(cfg: &WorkerConfig) -> Result<Started, WorkerError> {
         .await
         .map_err(|s| WorkerError::learner("Status", s))?
         .into_inner();
-    if status.game != cfg.game.name() {
+    if status.game != game.name() {
         return Err(WorkerError::WrongGame {
             learner: status.game,
-            worker: cfg.game.name().into(),
+            worker: game.name().into(),
         });
     }
     let batch_steps = match status.segment_steps {
@@ -324,7 +339,7 @@ async fn start(cfg: &WorkerConfig) -> Result<Started, WorkerError> {
     };
 
     let (snaps, learner_steps) = initial_policies(&mut client, cfg).await?;
-    let spec = cfg.game.spec();
+    let spec = game.spec().clone();
     let behavior = Behavior::new(
         &spec,
         [&snaps[0], &snaps[1]],

@@ -16,7 +16,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use spac_core::PolicySnapshot;
-use spac_env::{GameKind, Policy, RandomPolicy, derive_seed, play_episode};
+use spac_env::{GameDef, Policy, RandomPolicy, derive_seed, play_episode};
 use spac_model::inference::FastActor;
 use spac_proto::v1::{self, league_client::LeagueClient};
 use spac_rpc::{Backoff, Channel, NetConfig};
@@ -33,7 +33,7 @@ pub(crate) async fn rate(
     net: NetConfig,
     run_id: String,
     rater_id: String,
-    game: GameKind,
+    game: GameDef,
     stats: Arc<WorkerStats>,
 ) {
     let mut backoff = Backoff::default();
@@ -98,7 +98,8 @@ pub(crate) async fn rate(
             continue;
         }
         let games = claim.games;
-        let played = tokio::task::spawn_blocking(move || play(game, &games, &snaps)).await;
+        let g = game.clone();
+        let played = tokio::task::spawn_blocking(move || play(&g, &games, &snaps)).await;
         let played = match played {
             Ok(Ok(p)) => p,
             Ok(Err(e)) => {
@@ -144,7 +145,7 @@ pub(crate) async fn rate(
 
 /// Plays each claimed game whose players are at hand; the played games with their returns.
 fn play(
-    game: GameKind,
+    game: &GameDef,
     games: &[v1::RatingGame],
     snaps: &HashMap<u64, Arc<PolicySnapshot>>,
 ) -> Result<Vec<v1::RatingGame>, String> {

@@ -116,11 +116,11 @@ pub(crate) struct StepperParams {
 impl Stepper {
     /// A stepper playing `game` with `behavior`.
     pub(crate) fn new(
-        game: spac_env::GameKind,
+        game: spac_env::GameDef,
         behavior: Behavior,
         p: StepperParams,
     ) -> Result<Stepper, WorkerError> {
-        let collector = Collector::new(game, p.envs, p.seed, p.shaping)
+        let collector = Collector::new(&game, p.envs, p.seed, p.shaping)
             .map_err(|e| WorkerError::Config(e.to_string()))?;
         let spec = collector.spec().clone();
         let seats = Seats::new(game, &spec, p.envs, p.seed);

@@ -86,7 +86,7 @@ fn percentiles(mut us: Vec<f64>) -> (f64, f64, f64) {
 /// action 2 each, no extra state, so the full-SPAC critic sees 2x16 + 2x2 = 36 inputs.
 pub fn peer_spec() -> spac_env::GameSpec {
     spac_env::GameSpec {
-        name: "bench-maddpg",
+        name: "bench-maddpg".into(),
         players: 2,
         players_per_side: 1,
         obs_dim: 16,

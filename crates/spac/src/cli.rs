@@ -128,7 +128,16 @@ pub enum Command {
     },
 }
 
-/// Parses a game name (`--game push`).
+/// Parses the name of any game a run can play (`--game push`, `--env grpc://HOST:PORT`): a
+/// built-in game, a game the program registered, or an outside environment's URL. Nothing is
+/// connected to.
+pub fn parse_game_name(s: &str) -> Result<String, String> {
+    spac_env::GameDef::check_name(s)
+        .map(|()| s.to_string())
+        .map_err(|e| e.to_string())
+}
+
+/// Parses a built-in game's name (`--game push`).
 pub fn parse_game(s: &str) -> Result<GameKind, String> {
     s.parse::<GameKind>().map_err(|e| e.to_string())
 }

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 
-use spac_env::GameKind;
+use spac_env::{GameDef, GameKind};
 use spac_lab::eval::PolicyRef;
 
 use crate::cli::{BenchWhat, Cli, Command, PkOpts};
@@ -35,8 +35,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 None => (a.blue.parse()?, a.red.parse()?),
             };
             // A policy (file, run, league) names its game; built-in players alone film pong.
-            let game =
-                spac_lab::eval::resolve_game_or(a.game, &[&blue, &red], Some(GameKind::Pong))?;
+            let game = spac_lab::eval::resolve_game_or(
+                a.game.map(GameDef::from),
+                &[&blue, &red],
+                Some(GameKind::Pong),
+            )?;
+            let game = game.kind().with_context(|| {
+                format!("spac render films the built-in games; {game} is an outside environment")
+            })?;
             let filming = spac_env::render::Filming {
                 size: (a.width, a.height),
                 episodes: a.episodes as usize,
@@ -226,9 +232,10 @@ fn pk_command(a: &str, b: &str, o: &PkOpts) -> anyhow::Result<()> {
         let _ = spac_lab::eval::LEAGUE_TOKEN_FILE.set(f.clone());
     }
     let (a, b): (PolicyRef, PolicyRef) = (a.parse()?, b.parse()?);
-    let game = spac_lab::eval::resolve_game(o.game, &[&a, &b])?;
+    let named = o.game.as_deref().map(GameDef::resolve).transpose()?;
+    let game = &spac_lab::eval::resolve_game(named, &[&a, &b])?;
     anyhow::ensure!(o.draw_margin >= 0.0, "--draw-margin must be at least 0");
-    if game == GameKind::PongCoop {
+    if game.kind() == Some(GameKind::PongCoop) {
         // Partners, not opponents: compare the pairs each policy makes.
         let r = spac_lab::eval::pairs(game, &a, &b, o.episodes, o.seed)?;
         if o.json {
@@ -241,7 +248,15 @@ fn pk_command(a: &str, b: &str, o: &PkOpts) -> anyhow::Result<()> {
         }
         return Ok(());
     }
-    let r = spac_lab::eval::pk(game, &a, &b, o.episodes, o.seed, o.draw_margin)?;
+    let r = spac_lab::eval::pk(
+        game,
+        &a,
+        &b,
+        o.episodes,
+        o.seed,
+        o.draw_margin,
+        o.a_side.map(|s| s as usize),
+    )?;
     if o.json {
         println!("{}", spac_lab::eval::json(game, &a, &b, &r));
     } else {
@@ -252,7 +267,10 @@ fn pk_command(a: &str, b: &str, o: &PkOpts) -> anyhow::Result<()> {
 
 fn exploit_command(a: &crate::cli::ExploitArgs) -> anyhow::Result<()> {
     let target: PolicyRef = a.policy.parse()?;
-    let game = spac_lab::eval::resolve_game(a.game, &[&target])?;
+    let game = spac_lab::eval::resolve_game(a.game.map(GameDef::from), &[&target])?;
+    let game = game.kind().with_context(|| {
+        format!("spac exploit trains on the built-in games only; {game} is an outside environment")
+    })?;
     anyhow::ensure!(
         game != GameKind::PongCoop,
         "pong-coop is cooperative: there is nothing to exploit"

@@ -8,6 +8,8 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> std::process::ExitCode {
     pin_compute_threads();
+    // `grpc://HOST:PORT` names an outside environment wherever a game is named.
+    spac_bridge::install();
     let cli = spac::cli::Cli::parse();
     if !cli.command.manages_processes() {
         default_sigpipe();

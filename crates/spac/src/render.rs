@@ -19,8 +19,8 @@ pub fn render(
     filming: Filming,
 ) -> anyhow::Result<Recording> {
     let mut g = game.make();
-    let mut p0 = players[0].load(game, derive_seed(seed, 1, 0))?;
-    let mut p1 = players[1].load(game, derive_seed(seed, 1, 1))?;
+    let mut p0 = players[0].load(&game.into(), derive_seed(seed, 1, 0))?;
+    let mut p1 = players[1].load(&game.into(), derive_seed(seed, 1, 1))?;
     let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
     let (recording, w) = record_episodes(
         &mut *g,

@@ -202,7 +202,7 @@ pub fn learner(a: LearnerArgs) -> anyhow::Result<()> {
 pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     let mut cfg: spac_worker::WorkerConfig = match a.config.as_deref() {
         Some(path) => load_config(Some(path))?,
-        None => TrainConfig::role_defaults(a.game.map(spac_env::GameKind::name))?.worker,
+        None => TrainConfig::role_defaults(a.game.as_deref())?.worker,
     };
     if let Some(v) = a.learner {
         cfg.learner = v;

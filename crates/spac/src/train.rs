@@ -47,6 +47,7 @@ macro_rules! tell {
     }};
 }
 
+mod env_server;
 mod evaluate;
 mod metrics;
 mod resolve;
@@ -105,6 +106,16 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     std::fs::create_dir_all(dir.join("logs"))
         .with_context(|| format!("cannot create {}", dir.display()))?;
     let dir = dir.canonicalize()?;
+    // A server the run serves itself: its address is the game (also after a resume).
+    let _env_server = match &cfg.env_server {
+        Some(command) => {
+            let s = env_server::EnvServer::start(command, &dir.join("logs"))?;
+            cfg.game = format!("grpc://{}", s.addr);
+            tell!("environment server `{command}` listening on {}", s.addr);
+            Some(s)
+        }
+        None => None,
+    };
     // The roles' run-wide fields come from the run.
     cfg.learner.run_id = cfg.run_id.clone();
     cfg.learner.game = cfg.game.clone();
@@ -126,10 +137,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     }
     cfg.league.db = dir.join("league.db");
     cfg.worker.run_id = cfg.run_id.clone();
-    cfg.worker.game = cfg
-        .game
-        .parse()
-        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+    cfg.worker.game = cfg.game.clone();
     cfg.worker.noise = cfg.learner.model.ddpg.noise.clone();
     // spac train evaluates the leading side itself (it knows the league's standings).
     cfg.learner.eval.enabled = false;
@@ -159,18 +167,22 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
                 e.version,
                 e.vs_random.a.episodes,
                 line("random", &e.vs_random),
-                line("scripted", &e.vs_scripted)
+                match &e.vs_scripted {
+                    Some(r) => line("scripted", r),
+                    None => "vs scripted: n/a (the game has no scripted player)".into(),
+                }
             ));
         }
         None => tracing::warn!("the final policy could not be evaluated"),
     }
     if let Some((rec, recheck)) = &summary.best {
         emit(format!(
-            "best policy of the evaluations: side {}, v{} at {} env steps, vs scripted {:+.3} ± {:.3} \
+            "best policy of the evaluations: side {}, v{} at {} env steps, vs {} {:+.3} ± {:.3} \
              on the {} episodes that selected it\n  saved as {}",
             rec.side,
             rec.version,
             rec.env_steps,
+            rec.yardstick,
             rec.vs_scripted_margin,
             rec.vs_scripted_ci95,
             rec.episodes,
@@ -179,8 +191,11 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
         if let Some(e) = recheck {
             emit(format!(
                 "  re-checked on {} fresh episodes: vs scripted {}, vs random {:+.3} ± {:.3}",
-                e.vs_scripted.a.episodes,
-                pk_result(&e.vs_scripted),
+                e.yardstick().1.a.episodes,
+                match &e.vs_scripted {
+                    Some(r) => pk_result(r),
+                    None => "n/a".into(),
+                },
                 e.vs_random.margin,
                 e.vs_random.margin_ci95
             ));

@@ -134,7 +134,8 @@ impl Pong {
             name: match cfg.reward {
                 PongReward::Competitive => "pong",
                 PongReward::Cooperative => "pong-coop",
-            },
+            }
+            .into(),
             players: 2,
             players_per_side: 1,
             obs_dim: OBS_DIM,

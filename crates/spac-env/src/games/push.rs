@@ -92,7 +92,7 @@ impl Push {
     /// A new game (reset with seed 0).
     pub fn new(cfg: PushConfig) -> Self {
         let spec = GameSpec {
-            name: "push",
+            name: "push".into(),
             players: 2,
             players_per_side: 1,
             obs_dim: OBS_DIM,

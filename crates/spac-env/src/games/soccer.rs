@@ -214,7 +214,7 @@ impl Soccer {
     /// A new game (reset with seed 0).
     pub fn new(cfg: SoccerConfig) -> Self {
         let spec = GameSpec {
-            name: "soccer",
+            name: "soccer".into(),
             players: 4,
             players_per_side: 2,
             obs_dim: OBS_DIM,

@@ -201,7 +201,7 @@ impl Tennis {
     /// A new game (reset with seed 0).
     pub fn new(cfg: TennisConfig) -> Self {
         let spec = GameSpec {
-            name: "tennis",
+            name: "tennis".into(),
             players: 2,
             players_per_side: 1,
             obs_dim: OBS_DIM,

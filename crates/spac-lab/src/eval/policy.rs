@@ -6,7 +6,7 @@ use std::str::FromStr;
 
 use anyhow::Context;
 use spac_core::PolicySnapshot;
-use spac_env::{GameKind, Policy, RandomPolicy};
+use spac_env::{GameDef, Policy, RandomPolicy};
 use spac_model::inference::FastActor;
 
 use super::league::{fetch_from_league, fetch_from_run_league};
@@ -80,30 +80,24 @@ impl FromStr for PolicyRef {
 }
 
 impl PolicyRef {
-    /// The game a snapshot was trained on (`None` for built-in players).
-    pub fn game(&self) -> anyhow::Result<Option<GameKind>> {
+    /// The name of the game a snapshot was trained on (`None` for built-in players).
+    pub fn game(&self) -> anyhow::Result<Option<String>> {
         match self {
-            PolicyRef::Stored(snap, _) => {
-                Ok(Some(snap.game.parse().map_err(
-                    |e: spac_env::GameError| anyhow::anyhow!("{e}"),
-                )?))
-            }
+            PolicyRef::Stored(snap, _) => Ok(Some(snap.game.clone())),
             PolicyRef::File(p) => {
                 let s = PolicySnapshot::load(p)
                     .with_context(|| format!("cannot load policy {}", p.display()))?;
-                Ok(Some(s.game.parse().map_err(|e: spac_env::GameError| {
-                    anyhow::anyhow!("{}: {e}", p.display())
-                })?))
+                Ok(Some(s.game))
             }
             _ => Ok(None),
         }
     }
 
     /// A policy that plays `game`.
-    pub fn load(&self, game: GameKind, seed: u64) -> anyhow::Result<Box<dyn Policy>> {
+    pub fn load(&self, game: &GameDef, seed: u64) -> anyhow::Result<Box<dyn Policy>> {
         Ok(match self {
             PolicyRef::Random => Box::new(RandomPolicy::new(seed)),
-            PolicyRef::Scripted => game.scripted(),
+            PolicyRef::Scripted => game.scripted()?,
             PolicyRef::Stored(snap, name) => {
                 let spec = game.spec();
                 anyhow::ensure!(

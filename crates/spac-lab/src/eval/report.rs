@@ -1,12 +1,12 @@
 //! A series' report for people (a table) and for programs (one JSON object).
 
-use spac_env::{GameKind, PkReport};
+use spac_env::{GameDef, GameKind, PkReport};
 
 use super::PairStats;
 use super::PolicyRef;
 
 /// The pairs as text: one row per pair, then A's pair against B's.
-pub fn format_pairs(game: GameKind, r: &[PairStats]) -> String {
+pub fn format_pairs(game: &GameDef, r: &[PairStats]) -> String {
     let w = r
         .iter()
         .map(|p| p.pair.chars().count())
@@ -60,13 +60,14 @@ fn short_label(label: &str) -> String {
 const LABEL_WIDTH: usize = 40;
 
 /// The report as text.
-pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> String {
+pub fn format(game: &GameDef, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> String {
     // The name column fits the longest label, so long paths do not push the numbers about; a
     // label past 40 characters keeps its start and end (the JSON keeps it whole).
     let (la, lb) = (short_label(&a.label()), short_label(&b.label()));
     let w = la.chars().count().max(lb.chars().count()).max(6);
-    // Push has no ball: no hits or scores columns.
-    let ball = game != GameKind::Push;
+    // Push (and an outside environment, whose events spac does not know) has no ball: no hits
+    // or scores columns.
+    let ball = game.kind().is_some_and(|k| k != GameKind::Push);
     let side = |name: &str, s: &spac_env::PkSide| {
         let mut row = format!(
             "{name:<w$} {:+9.3} ± {:<7.3} {:>4} {:>5} {:>6}",
@@ -87,11 +88,11 @@ pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> Str
     out += "\n";
     out += &side(&la, &r.a);
     out += &side(&lb, &r.b);
-    let touches = match game {
-        GameKind::Pong | GameKind::PongCoop => Some("paddle bounces"),
-        GameKind::Tennis => Some("racket hits"),
-        GameKind::Soccer => Some("ball touches"),
-        GameKind::Push => None,
+    let touches = match game.kind() {
+        Some(GameKind::Pong | GameKind::PongCoop) => Some("paddle bounces"),
+        Some(GameKind::Tennis) => Some("racket hits"),
+        Some(GameKind::Soccer) => Some("ball touches"),
+        Some(GameKind::Push) | None => None,
     };
     out += &format!(
         "margin A - B: {:+.3} ± {:.3} ({}){}\n",
@@ -109,7 +110,7 @@ pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> Str
             r.paddle_bounces
         ))
     );
-    if game == GameKind::PongCoop {
+    if game.kind() == Some(GameKind::PongCoop) {
         // Partners: each side's `scores` are the other's misses.
         let misses = r.a.scores + r.b.scores;
         out += &format!(
@@ -123,7 +124,7 @@ pub fn format(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> Str
 }
 
 /// The report as one JSON object.
-pub fn json(game: GameKind, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> serde_json::Value {
+pub fn json(game: &GameDef, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> serde_json::Value {
     let side = |label: String, s: &spac_env::PkSide| {
         serde_json::json!({
             "policy": label, "mean": s.mean, "ci95": s.ci95, "wins": s.wins, "draws": s.draws,

@@ -20,8 +20,8 @@ impl TrainLoop {
                     version = e.version,
                     vs_random = e.vs_random.margin,
                     vs_random_ci95 = e.vs_random.margin_ci95,
-                    vs_scripted = e.vs_scripted.margin,
-                    vs_scripted_ci95 = e.vs_scripted.margin_ci95,
+                    vs_scripted = e.vs_scripted.as_ref().map(|r| r.margin),
+                    vs_scripted_ci95 = e.vs_scripted.as_ref().map(|r| r.margin_ci95),
                     "evaluation: {}",
                     e.brief()
                 );

@@ -219,7 +219,7 @@ impl SelfPlayLearner for DdpgLearner {
     fn policy(&self, side: usize) -> Result<Box<dyn Policy>> {
         let s = self.ddpg.side(side);
         let snap =
-            deterministic_snapshot(self.ddpg.spec().name, &s.actor, PolicyVersion(s.updates))?;
+            deterministic_snapshot(&self.ddpg.spec().name, &s.actor, PolicyVersion(s.updates))?;
         Ok(Box::new(FastActor::from_snapshot(&snap)?))
     }
 }

@@ -29,7 +29,7 @@ pub fn save_ddpg_side(d: &Ddpg, side: usize) -> Result<TensorFile> {
     let s = d.side(side);
     save_side(
         DDPG_SIDE_FORMAT,
-        d.spec().name,
+        &d.spec().name,
         s.updates,
         d.config(),
         ddpg_named(s),
@@ -40,11 +40,11 @@ pub fn save_ddpg_side(d: &Ddpg, side: usize) -> Result<TensorFile> {
 /// Restores side `side` of `d` from a file written by [`save_ddpg_side`]. The file must be for the
 /// same game and architecture; nothing is changed if any check fails.
 pub fn load_ddpg_side(d: &mut Ddpg, side: usize, f: &TensorFile, path: &str) -> Result<()> {
-    let game = d.spec().name;
+    let game = d.spec().name.clone();
     let s = d.side_mut(side);
     let named = ddpg_named(s);
     let opts = [&mut s.actor_opt, &mut s.critic_opt];
-    s.updates = load_side(f, path, DDPG_SIDE_FORMAT, game, named, opts)?;
+    s.updates = load_side(f, path, DDPG_SIDE_FORMAT, &game, named, opts)?;
     Ok(())
 }
 
@@ -58,7 +58,7 @@ pub fn save_ddpg(d: &Ddpg, dir: &Path) -> Result<()> {
     for side in 0..SIDES {
         save_ddpg_side(d, side)?.save(&dir.join(format!("side{side}.safetensors")))?;
         deterministic_snapshot(
-            d.spec().name,
+            &d.spec().name,
             &d.side(side).actor,
             PolicyVersion(d.side(side).updates),
         )?

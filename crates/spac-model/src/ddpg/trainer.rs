@@ -57,7 +57,7 @@ impl Trainer for DdpgTrainer {
 
     fn snapshot(&self, side: Side, version: PolicyVersion) -> Result<PolicySnapshot> {
         let d = self.inner.ddpg();
-        deterministic_snapshot(d.spec().name, &d.side(side.index()).actor, version)
+        deterministic_snapshot(&d.spec().name, &d.side(side.index()).actor, version)
     }
 
     fn updates(&self, side: Side) -> u64 {

@@ -29,7 +29,7 @@ pub fn save_ppo_side(p: &PpoLearner, side: usize) -> Result<TensorFile> {
     let s = p.side(side)?;
     save_side(
         PPO_SIDE_FORMAT,
-        p.spec().name,
+        &p.spec().name,
         s.updates,
         p.config(),
         ppo_named(s),
@@ -40,11 +40,11 @@ pub fn save_ppo_side(p: &PpoLearner, side: usize) -> Result<TensorFile> {
 /// Restores PPO side `side` from a file written by [`save_ppo_side`]; nothing changes on error.
 /// The rollout in progress is kept: it is the caller's choice to resume collecting.
 pub fn load_ppo_side(p: &mut PpoLearner, side: usize, f: &TensorFile, path: &str) -> Result<()> {
-    let game = p.spec().name;
+    let game = p.spec().name.clone();
     let s = p.side_mut(side)?;
     let named = ppo_named(s);
     let opts = [&mut s.actor_opt, &mut s.critic_opt];
-    s.updates = load_side(f, path, PPO_SIDE_FORMAT, game, named, opts)?;
+    s.updates = load_side(f, path, PPO_SIDE_FORMAT, &game, named, opts)?;
     Ok(())
 }
 

@@ -48,7 +48,7 @@ impl Trainer for PpoTrainer {
     fn snapshot(&self, side: Side, version: PolicyVersion) -> Result<PolicySnapshot> {
         let s = self.inner.side(side.index())?;
         gaussian_snapshot(
-            SelfPlayLearner::spec(&self.inner).name,
+            &SelfPlayLearner::spec(&self.inner).name,
             &s.actor,
             &s.log_std,
             version,

@@ -42,7 +42,7 @@ pub(super) struct Seats {
     /// Random opponents created (their seed stream index).
     randoms: u64,
     seed: u64,
-    game: spac_env::GameKind,
+    game: spac_env::GameDef,
     spec: GameSpec,
 }
 
@@ -50,7 +50,7 @@ pub(super) struct Seats {
 const ACTOR_CACHE: usize = 32;
 
 impl Seats {
-    pub(super) fn new(game: spac_env::GameKind, spec: &GameSpec, envs: usize, seed: u64) -> Seats {
+    pub(super) fn new(game: spac_env::GameDef, spec: &GameSpec, envs: usize, seed: u64) -> Seats {
         Seats {
             seats: (0..envs)
                 .map(|_| Seat {
@@ -97,7 +97,15 @@ impl Seats {
         };
         let frozen = match assignment.opponent {
             Opponent::Latest => return,
-            Opponent::Scripted => Frozen::Scripted(self.game.scripted()),
+            Opponent::Scripted => match self.game.scripted() {
+                Ok(p) => Frozen::Scripted(p),
+                Err(e) => {
+                    // The learner refuses such pools; an old league's assignment plays self-play.
+                    tracing::debug!(error = %e, "scripted opponent assigned; playing self-play");
+                    WorkerStats::add(&stats.unassigned_episodes, 1);
+                    return;
+                }
+            },
             Opponent::Random => {
                 self.randoms += 1;
                 Frozen::Random(RandomPolicy::new(spac_env::derive_seed(

@@ -4,18 +4,23 @@ use std::path::PathBuf;
 
 use spac_env::GameKind;
 
-use super::parse_game;
+use super::{parse_game, parse_game_name};
 
 /// Options of a PK series.
 #[derive(Debug, clap::Args)]
 pub struct PkOpts {
-    /// The game (default: the policies' game).
-    #[arg(long, value_parser = parse_game)]
-    pub game: Option<GameKind>,
+    /// The game (default: the policies' game), or with `--env` an outside environment's
+    /// server (`grpc://HOST:PORT`), which a policy of an outside environment needs.
+    #[arg(long, visible_alias = "env", value_parser = parse_game_name)]
+    pub game: Option<String>,
     /// Episodes to play (at least 2).
     #[arg(long, default_value_t = 50, allow_hyphen_values = true,
           value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..))]
     pub episodes: usize,
+    /// A plays this side (0 or 1) in every episode instead of each side half the time: for an
+    /// environment whose sides are not mirror images (a policy plays only the side it learned).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..2))]
+    pub a_side: Option<u64>,
     /// Seed of the episodes and of random players.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

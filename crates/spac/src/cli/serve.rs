@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use super::{parse_count, parse_game};
+use super::{parse_count, parse_game_name};
 
 /// Token and TLS files (every role; each overrides the config's `net.auth` / `net.tls` field).
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -199,9 +199,10 @@ pub struct WorkerArgs {
     /// Run id.
     #[arg(long, env = "SPAC_RUN_ID")]
     pub run_id: Option<String>,
-    /// Game.
-    #[arg(long, value_parser = parse_game)]
-    pub game: Option<spac_env::GameKind>,
+    /// Game: a built-in game's name or an outside environment's address
+    /// (`grpc://HOST:PORT`).
+    #[arg(long, value_parser = parse_game_name)]
+    pub game: Option<String>,
     /// Environments stepped together.
     #[arg(long)]
     pub envs: Option<usize>,

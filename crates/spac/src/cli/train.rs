@@ -15,6 +15,15 @@ pub struct TrainArgs {
     /// Game (picks its preset when no --config is given).
     #[arg(long)]
     pub game: Option<String>,
+    /// An outside environment instead of a built-in game: `grpc://HOST:PORT`, a server of the
+    /// environment protocol that is already running, or `'python:ENTRY [serve options]'`, a
+    /// PettingZoo environment the run serves itself with the spac-env-server package
+    /// (`python -m spac_env_server serve ENTRY [serve options]`, stopped with the run; the
+    /// interpreter is $SPAC_PYTHON or python3), e.g. `'python:mpe2.simple_push_v3:parallel_env
+    /// --kwargs continuous_actions=true'`. Without --config the run starts from the push preset
+    /// (Adversarial-Push is MPE's `simple_push`).
+    #[arg(long, conflicts_with = "game", value_parser = parse_env)]
+    pub env: Option<String>,
     /// Algorithm: ddpg, spac-ddpg, spac-ddpg-obs, ppo, spac-ppo, spac-ppo-obs.
     #[arg(long)]
     pub algo: Option<spac_model::Algo>,
@@ -52,6 +61,17 @@ pub struct TrainArgs {
     /// `pfsp+scripted@0.2`. Sets `[learner.pool]` of the config.
     #[arg(long, value_parser = parse_pool, value_name = "SPEC")]
     pub pool: Option<spac_core::pool::PoolConfig>,
+}
+
+fn parse_env(s: &str) -> Result<String, String> {
+    match s.strip_prefix("python:") {
+        Some(rest) if rest.split_whitespace().next().is_some() => Ok(s.to_string()),
+        Some(_) => Err(
+            "python: needs the environment's factory, e.g. python:mpe2.simple_push_v3:parallel_env"
+                .into(),
+        ),
+        None => crate::cli::parse_game_name(s),
+    }
 }
 
 fn parse_pool(s: &str) -> Result<spac_core::pool::PoolConfig, String> {

@@ -61,12 +61,20 @@ pub struct BestRecord {
     pub side: usize,
     /// Its policy version.
     pub version: u64,
-    /// Its margin against the scripted player on the episodes that selected it.
+    /// Its margin against the yardstick (the scripted player; the random player for a game
+    /// without one) on the episodes that selected it. (The name predates other yardsticks.)
     pub vs_scripted_margin: f64,
     /// The 95% half-width of that margin.
     pub vs_scripted_ci95: f64,
-    /// Selection episodes against the scripted player.
+    /// Selection episodes against the yardstick.
     pub episodes: usize,
+    /// The yardstick: `scripted` or `random`.
+    #[serde(default = "scripted")]
+    pub yardstick: String,
+}
+
+fn scripted() -> String {
+    "scripted".into()
 }
 
 /// The best policy seen by the periodic evaluations: the one with the highest margin against
@@ -140,7 +148,7 @@ impl Best {
             || self
                 .record
                 .as_ref()
-                .is_some_and(|r| r.vs_scripted_margin >= e.vs_scripted.margin)
+                .is_some_and(|r| r.vs_scripted_margin >= e.yardstick().1.margin)
         {
             return Ok(false);
         }
@@ -148,9 +156,10 @@ impl Best {
             env_steps: e.env_steps,
             side: e.side,
             version: e.version,
-            vs_scripted_margin: e.vs_scripted.margin,
-            vs_scripted_ci95: e.vs_scripted.margin_ci95,
-            episodes: e.vs_scripted.a.episodes,
+            vs_scripted_margin: e.yardstick().1.margin,
+            vs_scripted_ci95: e.yardstick().1.margin_ci95,
+            episodes: e.yardstick().1.a.episodes,
+            yardstick: e.yardstick().0.into(),
         };
         snap.save(&self.dir.join("best.safetensors"))?;
         spac_core::tensor_file::write_atomic(
@@ -198,7 +207,7 @@ mod tests {
             side: 0,
             version,
             vs_random: report.clone(),
-            vs_scripted: report,
+            vs_scripted: Some(report),
             wall_s: 0.0,
         }
     }

@@ -120,11 +120,18 @@ impl Metrics {
             e.env_steps,
             &[
                 ("eval/vs_random_margin", e.vs_random.margin),
-                ("eval/vs_scripted_margin", e.vs_scripted.margin),
                 ("eval/vs_random_return", e.vs_random.a.mean),
-                ("eval/vs_scripted_return", e.vs_scripted.a.mean),
             ],
         )?;
+        if let Some(r) = &e.vs_scripted {
+            self.tb.scalars(
+                e.env_steps,
+                &[
+                    ("eval/vs_scripted_margin", r.margin),
+                    ("eval/vs_scripted_return", r.a.mean),
+                ],
+            )?;
+        }
         self.tb.flush()?;
         if self.quiet {
             tell!(
@@ -235,13 +242,15 @@ impl Metrics {
     fn eval_columns(&self) -> String {
         match &self.eval {
             Some(e) => format!(
-                "{},{},{},{},{},{}",
+                "{},{},{},{},{}",
                 e.env_steps,
                 e.side,
                 e.vs_random.margin,
                 e.vs_random.margin_ci95,
-                e.vs_scripted.margin,
-                e.vs_scripted.margin_ci95
+                match &e.vs_scripted {
+                    Some(r) => format!("{},{}", r.margin, r.margin_ci95),
+                    None => ",".into(),
+                }
             ),
             None => ",,,,,".into(),
         }

@@ -92,6 +92,16 @@ pub(super) fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
         if let Some(g) = a.game.as_ref().filter(|g| **g != cfg.game) {
             clashes.push(format!("--game {g} (the run plays {})", cfg.game));
         }
+        if let Some(g) = a.env.as_ref() {
+            let same = match (g.strip_prefix("python:"), &cfg.env_server) {
+                (Some(c), Some(s)) => c.trim() == s,
+                (None, None) => *g == cfg.game,
+                _ => false,
+            };
+            if !same {
+                clashes.push(format!("--env {g} (the run plays {})", cfg.game));
+            }
+        }
         if let Some(v) = a.algo.filter(|v| *v != cfg.algo) {
             clashes.push(format!("--algo {v} (the run trains {})", cfg.algo));
         }
@@ -135,6 +145,18 @@ pub(super) fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
     if let Some(g) = &a.game {
         cfg.game = g.clone();
     }
+    match a.env.as_deref().map(|e| (e, e.strip_prefix("python:"))) {
+        // The server's address is the game, filled in when the run starts it.
+        Some((_, Some(command))) => {
+            cfg.env_server = Some(command.trim().to_string());
+            cfg.game = "python".into();
+        }
+        Some((url, None)) => {
+            cfg.env_server = None;
+            cfg.game = url.to_string();
+        }
+        None => {}
+    }
     if let Some(v) = a.algo {
         cfg.algo = v;
     }
@@ -156,10 +178,9 @@ pub(super) fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
     if let Some(v) = &a.runs_dir {
         cfg.runs_dir = v.clone();
     }
-    let _: spac_env::GameKind = cfg
-        .game
-        .parse()
-        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+    if cfg.env_server.is_none() {
+        spac_env::GameDef::check_name(&cfg.game)?;
+    }
     anyhow::ensure!(cfg.workers >= 1, "workers must be at least 1");
     anyhow::ensure!(cfg.env_steps >= 1, "env_steps must be at least 1");
     if cfg.run_id.is_empty() {
@@ -167,7 +188,13 @@ pub(super) fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.as_secs())
             .unwrap_or(0);
-        cfg.run_id = format!("{}-{}-{t}", cfg.game, cfg.algo);
+        // An outside environment's address is no part of a directory name.
+        let stem = if cfg.game.contains("://") || cfg.env_server.is_some() {
+            "env"
+        } else {
+            cfg.game.as_str()
+        };
+        cfg.run_id = format!("{stem}-{}-{t}", cfg.algo);
     }
     anyhow::ensure!(
         cfg.run_id

@@ -137,7 +137,7 @@ fn who(role: &str) -> String {
 }
 
 /// The last 10 lines of a role's log, indented under a message.
-fn log_tail(logs: &Path, role: &str) -> String {
+pub(super) fn log_tail(logs: &Path, role: &str) -> String {
     let text = std::fs::read_to_string(logs.join(format!("{role}.log"))).unwrap_or_default();
     let lines: Vec<&str> = text.lines().collect();
     lines[lines.len().saturating_sub(10)..].join("\n    ")

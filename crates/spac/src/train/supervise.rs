@@ -155,12 +155,11 @@ pub(super) async fn run(
     let mut league_client =
         v1::league_client::LeagueClient::new(spac_rpc::connect(&league_addr, &net).await?);
     let mut metrics = Metrics::create(&dir, cfg.env_steps, start_steps, no_progress)?;
-    let game: spac_env::GameKind = cfg
-        .game
-        .parse()
-        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
+    // An outside environment's name is resolved by asking its server: blocking I/O.
+    let name = cfg.game.clone();
+    let game = tokio::task::spawn_blocking(move || spac_env::GameDef::resolve(&name)).await??;
     let mut evaluator =
-        spac_model::Evaluator::spawn(game, spac_env::derive_seed(cfg.seed, 0xe7a1, 0))?;
+        spac_model::Evaluator::spawn(&game, spac_env::derive_seed(cfg.seed, 0xe7a1, 0))?;
     let mut best = Best::open(&dir.join("policies"))?;
     let every = cfg.eval.interval(cfg.env_steps);
     let mut next_eval = (start_steps / every + 1) * every;
@@ -226,8 +225,9 @@ pub(super) async fn run(
                             env_steps = e.env_steps,
                             side = e.side,
                             version = e.version,
-                            vs_scripted = e.vs_scripted.margin,
-                            "new best policy against scripted"
+                            yardstick = e.yardstick().0,
+                            margin = e.yardstick().1.margin,
+                            "new best policy against the yardstick"
                         );
                     }
                     metrics.evaluation(e, new_best)?
@@ -341,7 +341,7 @@ pub(super) async fn run(
     // Cooperative pong: the pair's rally is what the game is about (a margin between the two
     // partners, or against random, says nothing there).
     let pair = match (&finals[0], &finals[1]) {
-        (Some(a), Some(b)) if game == spac_env::GameKind::PongCoop => {
+        (Some(a), Some(b)) if game.kind() == Some(spac_env::GameKind::PongCoop) => {
             let (a, b) = (a.clone(), b.clone());
             let (episodes, seed) = (
                 cfg.eval.final_episodes,
@@ -387,7 +387,7 @@ pub(super) async fn run(
     let mut best_summary = None;
     if let (Some(rec), Some(snapshot)) = (best.record.clone(), best.snapshot.clone()) {
         let mut fresh =
-            spac_model::Evaluator::spawn(game, spac_env::derive_seed(cfg.seed, 0xbe57, 1))?;
+            spac_model::Evaluator::spawn(&game, spac_env::derive_seed(cfg.seed, 0xbe57, 1))?;
         let recheck = if fresh.submit(spac_model::EvalRequest {
             env_steps: rec.env_steps,
             side: rec.side,

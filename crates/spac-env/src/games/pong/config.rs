@@ -59,7 +59,7 @@ impl PongConfig {
     pub fn validate(&self) -> Result<(), GameError> {
         let bad = |message: String| {
             Err(GameError::Config {
-                game: "pong",
+                game: "pong".into(),
                 message,
             })
         };

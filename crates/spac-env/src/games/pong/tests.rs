@@ -48,7 +48,10 @@ fn step_until_event(g: &mut Pong, limit: usize) -> Step {
 #[test]
 fn specs_name_the_reward_tables() {
     let s = game().spec().clone();
-    assert_eq!((s.name, s.players, s.players_per_side), ("pong", 2, 1));
+    assert_eq!(
+        (s.name.as_str(), s.players, s.players_per_side),
+        ("pong", 2, 1)
+    );
     assert_eq!((s.obs_dim, s.action_dim, s.extra_state_dim), (13, 2, 0));
     assert_eq!((s.max_steps, s.dt), (200, 0.05));
     assert_eq!(with(PongReward::Cooperative, 0.1).spec().name, "pong-coop");

@@ -107,7 +107,7 @@ impl SelfPlayLearner for PpoLearner {
     fn policy(&self, side: usize) -> Result<Box<dyn Policy>> {
         let s = self.side(side)?;
         let snap = gaussian_snapshot(
-            self.spec.name,
+            &self.spec.name,
             &s.actor,
             &s.log_std,
             spac_core::PolicyVersion(s.updates),

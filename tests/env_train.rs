@@ -1,0 +1,165 @@
+//! Outside environments trained by `spac train --env grpc://…` (issue 28): a tiny PettingZoo
+//! environment written for the tests (`crates/spac-env-server/tests/tiny.py`: runners on a line,
+//! sides of different observation sizes, 1 v 1 or 1 v 2) served by the Python package as a real
+//! process on `127.0.0.1:0`; the whole run (league, learner, worker) steps it over gRPC. Skipped
+//! with a `SKIPPED:` line where the interpreter cannot import the package (see `env_server.rs`).
+
+use std::process::Output;
+use std::time::{Duration, Instant};
+
+use crate::env_server::{Server, missing};
+use crate::util::spac;
+
+/// `spac train --env grpc://ADDR` with a tiny budget in a fresh directory.
+fn train(addr: &str, steps: &str, dir: &std::path::Path) -> std::process::Command {
+    let mut c = spac();
+    c.args([
+        "train",
+        "--env",
+        &format!("grpc://{addr}"),
+        "--env-steps",
+        steps,
+    ])
+    .args(["--run-id", "r", "--no-progress", "--seed", "3"])
+    .arg("--runs-dir")
+    .arg(dir)
+    .env("SPAC_LOG", "info");
+    c
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// The final evaluation's `vs random: margin +M ± C` of the summary.
+fn vs_random(summary: &str) -> (f64, f64) {
+    let line = summary
+        .lines()
+        .find(|l| l.trim_start().starts_with("vs random: margin"))
+        .unwrap_or_else(|| panic!("no final evaluation in:\n{summary}"));
+    let nums: Vec<f64> = line
+        .split_whitespace()
+        .filter_map(|w| w.trim_start_matches('+').parse().ok())
+        .collect();
+    (nums[0], nums[1])
+}
+
+#[test]
+fn an_outside_pettingzoo_env_trains_through_spac_train_and_its_policy_beats_random() {
+    if let Some(why) = missing() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    // Side a sees 3 values, side b 4 (it also sees the time): not mirror images.
+    let server = Server::tiny(&["--kwargs", "max_cycles=10"]);
+    let dir = tempfile::tempdir().unwrap();
+    let out = train(&server.addr, "6000", dir.path()).output().unwrap();
+    let all = text(&out);
+    assert!(out.status.success(), "{all}");
+    assert!(all.contains("0 replacements"), "{all}");
+    // Per step the leading side earns its lead; random actions drift nowhere, so a policy that
+    // runs right wins by several points an episode.
+    let (m, ci) = vs_random(&all);
+    assert!(m - ci > 5.0, "champion vs random {m:+.2} ± {ci:.2}:\n{all}");
+    assert!(all.contains("vs scripted: n/a"), "{all}");
+    let learner = std::fs::read_to_string(dir.path().join("r/logs/learner.log")).unwrap();
+    assert!(learner.contains("not mirror images"), "{learner}");
+    // The gate seats snapshots on either side: off for sides that are not mirror images.
+    let worker = std::fs::read_to_string(dir.path().join("r/logs/worker-0.log")).unwrap();
+    assert!(worker.contains("plays no rating games"), "{worker}");
+
+    // PK through the same server: a policy plays only its own side here, so the side is named.
+    let run = dir.path().join("r");
+    let env = format!("grpc://{}", server.addr);
+    let pk = |extra: &[&str]| {
+        spac()
+            .arg("pk")
+            .arg(&run)
+            .args(["random", "--env", &env, "--episodes", "40", "--json"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let refused = pk(&[]);
+    assert!(!refused.status.success());
+    assert!(text(&refused).contains("--a-side"), "{}", text(&refused));
+    let o = pk(&["--a-side", "0"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let (m, ci) = (
+        j["margin"].as_f64().unwrap(),
+        j["margin_ci95"].as_f64().unwrap(),
+    );
+    assert!(m - ci > 5.0, "final side 0 vs random on its own side: {j}");
+    assert_eq!(j["game"], "tiny:parallel_env", "{j}");
+}
+
+#[test]
+fn one_against_two_trains_with_a_phantom_seat_and_beats_random() {
+    if let Some(why) = missing() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let server = Server::tiny(&[
+        "--kwargs",
+        "max_cycles=10",
+        "a=1",
+        "b=2",
+        "--sides",
+        "a_0:b_0,b_1",
+    ]);
+    let dir = tempfile::tempdir().unwrap();
+    let out = train(&server.addr, "6000", dir.path()).output().unwrap();
+    let all = text(&out);
+    assert!(out.status.success(), "{all}");
+    let (m, ci) = vs_random(&all);
+    assert!(m - ci > 5.0, "champion vs random {m:+.2} ± {ci:.2}:\n{all}");
+}
+
+#[test]
+fn a_server_killed_mid_run_is_reconnected_and_the_run_finishes() {
+    if let Some(why) = missing() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let args = ["--return-bounds=-100,100", "--kwargs", "max_cycles=10"];
+    let mut server = Server::tiny(&args);
+    let addr = server.addr.clone();
+    let dir = tempfile::tempdir().unwrap();
+    let run = train(&addr, "8000", dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until the worker is stepping (its log says the server connected), then kill the
+    // server and bring it back on the same port.
+    let log = dir.path().join("r/logs/worker-0.log");
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(&log)
+        .unwrap_or_default()
+        .contains("environment server connected")
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the worker never connected"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    server.kill();
+    std::thread::sleep(Duration::from_millis(500));
+    let _back = Server::start("tiny:parallel_env", &args, &addr);
+    let out = run.wait_with_output().unwrap();
+    let all = text(&out);
+    assert!(out.status.success(), "{all}");
+    let worker = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        worker.contains("environment server lost mid-episode") && worker.contains(&addr),
+        "{worker}"
+    );
+    assert!(all.contains("finished run r"), "{all}");
+}
