@@ -163,3 +163,54 @@ fn a_server_killed_mid_run_is_reconnected_and_the_run_finishes() {
     );
     assert!(all.contains("finished run r"), "{all}");
 }
+
+#[test]
+fn spac_train_serves_a_python_environment_itself_and_stops_it_with_the_run() {
+    if let Some(why) = missing() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = spac()
+        .args(["train", "--env"])
+        .arg("python:tiny:parallel_env --return-bounds=-100,100 --kwargs max_cycles=10")
+        .args([
+            "--env-steps",
+            "4000",
+            "--run-id",
+            "p",
+            "--no-progress",
+            "--seed",
+            "4",
+        ])
+        .arg("--runs-dir")
+        .arg(dir.path())
+        .env("SPAC_PYTHON", crate::util::python())
+        .env("PYTHONPATH", crate::env_server::package_dir().join("tests"))
+        .output()
+        .unwrap();
+    let all = text(&out);
+    assert!(out.status.success(), "{all}");
+    assert!(
+        all.contains("environment server `tiny:parallel_env"),
+        "{all}"
+    );
+    let (m, ci) = vs_random(&all);
+    assert!(m - ci > 5.0, "vs random {m:+.2} ± {ci:.2}:\n{all}");
+    // The saved config names the server's command, not its (ephemeral) address.
+    let cfg = std::fs::read_to_string(dir.path().join("p/config.toml")).unwrap();
+    assert!(cfg.contains("env_server = \"tiny:parallel_env"), "{cfg}");
+    // The server stopped with the run: its port no longer answers.
+    let log = std::fs::read_to_string(dir.path().join("p/logs/env-server.log")).unwrap();
+    assert!(log.contains("session opened"), "{log}");
+    let addr = all
+        .lines()
+        .find_map(|l| l.split("listening on ").nth(1))
+        .unwrap()
+        .trim()
+        .to_string();
+    assert!(
+        std::net::TcpStream::connect(&addr).is_err(),
+        "{addr} still answers"
+    );
+}

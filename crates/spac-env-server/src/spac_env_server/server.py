@@ -50,6 +50,10 @@ class EnvironmentService(services.EnvironmentServicer):  # type: ignore[misc]
         self.max_envs = max_envs
         self.spec = info.to_proto()
         self.counters = Counters()
+        # Sessions are served on several threads, but environments need not be thread-safe to
+        # build or close: MPE loads a pygame freetype font in its constructor, and two at once
+        # fail ("Failed to load font") or crash the process. Stepping stays concurrent.
+        self.lifecycle = threading.Lock()
 
     def Handshake(self, request: Any, context: Any) -> Any:
         if request.protocol_version != PROTOCOL_VERSION:
@@ -98,7 +102,8 @@ class EnvironmentService(services.EnvironmentServicer):  # type: ignore[misc]
                     self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT, "empty request")
         finally:
             if vec is not None:
-                vec.close()
+                with self.lifecycle:
+                    vec.close()
 
     def _open(self, req: Any, context: Any) -> VecEnvs:
         n = int(req.envs)
@@ -115,7 +120,8 @@ class EnvironmentService(services.EnvironmentServicer):  # type: ignore[misc]
                 f"open: {len(req.seeds)} seeds for {n} environments",
             )
         try:
-            vec = VecEnvs(self.factory, self.info, list(req.seeds))
+            with self.lifecycle:
+                vec = VecEnvs(self.factory, self.info, list(req.seeds))
         except EnvFault as e:
             self.counters.add(faults=1)
             context.abort(grpc.StatusCode.INTERNAL, str(e))

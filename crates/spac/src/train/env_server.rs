@@ -12,6 +12,8 @@ use anyhow::Context;
 /// The running server; killed when dropped (the run is over).
 pub(crate) struct EnvServer {
     child: Child,
+    /// Its stdout, kept open (a closed pipe would fail the server's next print).
+    _stdout: BufReader<std::process::ChildStdout>,
     /// `HOST:PORT` it listens on.
     pub(crate) addr: String,
 }
@@ -51,7 +53,8 @@ impl EnvServer {
         let mut line = String::new();
         let stdout = child.stdout.take().context("the server's stdout")?;
         // Blocks until the server has bound its port, or exits.
-        let read = BufReader::new(stdout).read_line(&mut line);
+        let mut stdout = BufReader::new(stdout);
+        let read = stdout.read_line(&mut line);
         let addr = match (read, line.trim().strip_prefix("listening on ")) {
             (Ok(_), Some(a)) => a.to_string(),
             _ => {
@@ -65,7 +68,11 @@ impl EnvServer {
             }
         };
         tracing::info!(%addr, entry, "environment server started");
-        Ok(EnvServer { child, addr })
+        Ok(EnvServer {
+            child,
+            _stdout: stdout,
+            addr,
+        })
     }
 }
 
