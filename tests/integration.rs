@@ -4,6 +4,7 @@
 mod auth;
 mod champion;
 mod cli;
+mod custom_game;
 mod deploy;
 mod e2e;
 mod env_server;

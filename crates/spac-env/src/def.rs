@@ -317,6 +317,13 @@ fn write<T>(l: &RwLock<T>) -> std::sync::RwLockWriteGuard<'_, T> {
     l.write().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Every game known by name: the built-in games, then the registered ones.
+pub fn all() -> Vec<GameDef> {
+    let mut v: Vec<GameDef> = GameKind::ALL.into_iter().map(GameDef::from).collect();
+    v.extend(read(registry()).iter().cloned());
+    v
+}
+
 /// Every game [`GameDef::resolve`] knows by name, comma-separated: built-in, then registered.
 pub fn names() -> String {
     let mut all: Vec<String> = GameKind::ALL.iter().map(|k| k.name().to_string()).collect();

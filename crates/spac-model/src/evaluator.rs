@@ -80,6 +80,9 @@ pub struct Evaluation {
     pub vs_scripted: Option<PkReport>,
     /// Seconds the evaluation took.
     pub wall_s: f64,
+    /// The policy played only its own side (the game's sides are not mirror images); otherwise
+    /// each side half the time.
+    pub own_side: bool,
 }
 
 impl Evaluation {
@@ -168,6 +171,7 @@ pub fn evaluate(game: &GameDef, req: &EvalRequest, seed: u64) -> Result<Evaluati
         Err(_) => None,
     };
     Ok(Evaluation {
+        own_side: seat.is_some(),
         env_steps: req.env_steps,
         side: req.side,
         version: req.snapshot.version.0,

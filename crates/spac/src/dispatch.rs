@@ -107,7 +107,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Games => {
             println!("game       players obs state action max_steps dt");
-            for k in GameKind::ALL {
+            for k in spac_env::def::all() {
                 let s = k.spec();
                 println!(
                     "{:<10} {:>7} {:>3} {:>5} {:>6} {:>9} {}",

@@ -6,6 +6,8 @@
 //!
 //! # Layout
 //! - [`cli`]: argument definitions (clap types) and value parsers, used by every command;
+//! - [`entry`]: the program's `main` as a function, for programs that register games of
+//!   their own first (`examples/custom_game.rs`);
 //! - [`dispatch`]: runs a parsed command (nothing else imports it);
 //! - [`roles`]: `spac league|learner|worker`, each role alone;
 //! - [`train`]: `spac train`, the whole system on one machine with a run directory;
@@ -29,6 +31,7 @@ pub mod bench_env;
 pub mod bench_league;
 pub mod cli;
 pub mod dispatch;
+pub mod entry;
 pub mod export;
 pub mod league_cli;
 pub mod logging;

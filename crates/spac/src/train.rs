@@ -157,7 +157,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
                 format!("  vs {name}: margin {}", pk_result(r))
             };
             emit(format!(
-                "{} (side {}, v{}), {} episodes per opponent, sides alternating:\n{}\n{}",
+                "{} (side {}, v{}), {} episodes per opponent, {}:\n{}\n{}",
                 if summary.evaluated_champion {
                     "champion"
                 } else {
@@ -166,6 +166,11 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
                 e.side,
                 e.version,
                 e.vs_random.a.episodes,
+                if e.own_side {
+                    "on its own side (the sides are not mirror images)"
+                } else {
+                    "sides alternating"
+                },
                 line("random", &e.vs_random),
                 match &e.vs_scripted {
                     Some(r) => line("scripted", r),

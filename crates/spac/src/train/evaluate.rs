@@ -203,6 +203,7 @@ mod tests {
             paddle_bounces: 0.0,
         };
         spac_model::Evaluation {
+            own_side: false,
             env_steps: version * 10,
             side: 0,
             version,
