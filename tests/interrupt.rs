@@ -167,6 +167,28 @@ fn sigterm_stops_in_order_with_a_summary() {
     );
 }
 
+/// `timeout 10 spac train ...` signals spac train and then its whole process group, so the
+/// one request arrives twice at once: it still stops in order, with its final policies and
+/// summary (it once stopped at once, with neither).
+#[test]
+fn a_sigterm_sent_twice_at_once_stops_in_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("dup");
+    let mut child = start_train(dir.path(), "dup");
+    wait_for_progress(&mut child, &run);
+    let pid = child.id().to_string();
+    let status = Command::new("sh")
+        .args(["-c", &format!("kill -TERM {pid}; kill -TERM {pid}")])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let (status, out, err, _) = wait_exit(child, Duration::from_secs(120));
+    assert!(status.success(), "{status:?}\n{out}\n{err}");
+    assert!(!err.contains("stopped at once"), "{err}");
+    assert!(run.join("summary.txt").exists(), "{out}\n{err}");
+    assert!(run.join("policies/side0.safetensors").exists());
+}
+
 /// With its stdout and stderr closed (the reader of `spac train 2>&1 | head -3` gone), a run
 /// keeps training and, stopped, still leaves its final policies and `summary.txt`.
 #[test]

@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """The no-drift comparison (plan: PLAN.md) from the committed raw outputs alone.
 
-Usage: analyze.py [--recipe champ|anneal] [SEED...]   (default: champ; 400 401 402 403 404)
+Usage: analyze.py [--recipe champ|anneal] [SEED...]   (default: champ; 400 401 402 403 404;
+the anneal follow-up: --recipe anneal 405 406 407 408 409)
 
 Per seed, the tennis preset as shipped (self-play, `../champion-gate/raw/`) against the same
 preset with a no-drift recipe (`raw/`): `champ`, `--pool champions` (PLAN.md); `anneal`, the
@@ -78,12 +79,15 @@ def main() -> int:
         k: ([], []) for k in ["half", "signif", "final0", "final1", "finals", "champion", "best"]
     }
     for s in seeds:
-        a, b = f"tennis-{tag}-{s}", f"tennis-{s}"
-        ha, hb = second_half(POOL / f"{a}-evals.csv"), second_half(DEFAULT / f"{b}-evals.csv")
+        # Seeds 400-404: the self-play runs of ../champion-gate/; 405 on (the follow-up of
+        # PLAN-anneal.md): trained for it, in raw/ as tennis-default-<seed>.
+        a = f"tennis-{tag}-{s}"
+        base, b = (DEFAULT, f"tennis-{s}") if int(s) < 405 else (POOL, f"tennis-default-{s}")
+        ha, hb = second_half(POOL / f"{a}-evals.csv"), second_half(base / f"{b}-evals.csv")
         if ha is None or hb is None:
             continue
         got = {}
-        for recipe, d, run, h in [("self-play", DEFAULT, b, hb), (label, POOL, a, ha)]:
+        for recipe, d, run, h in [("self-play", base, b, hb), (label, POOL, a, ha)]:
             vals = {w: pk(d, run, w) for w in ["final0", "final1", "champion", "best"]}
             got[recipe] = (h, vals)
             print(

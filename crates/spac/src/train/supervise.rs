@@ -273,8 +273,15 @@ pub(super) async fn run(
                     "{how}: stopping in order (final policies, evaluation, summary); \
                      {how} again stops at once"
                 ));
-                tokio::spawn(async {
-                    let again = stop_requested().await;
+                let first = Instant::now();
+                tokio::spawn(async move {
+                    // `timeout(1)` signals its child and then its whole process group: the
+                    // same request arrives twice at once. A repeat within 100 ms is that (a
+                    // person's second Ctrl-C comes later).
+                    let mut again = stop_requested().await;
+                    while first.elapsed() < Duration::from_millis(100) {
+                        again = stop_requested().await;
+                    }
                     tell!(
                         "second {again}: stopped at once; the children stop as their input \
                          closes, the checkpoints written so far are kept"
