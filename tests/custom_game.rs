@@ -57,14 +57,7 @@ fn a_registered_rust_game_trains_through_spac_train_and_its_champion_beats_rando
     );
     assert!(out.status.success(), "{all}");
     assert!(all.contains("finished run d (spac-ddpg duel)"), "{all}");
-    let line = all
-        .lines()
-        .find(|l| l.trim_start().starts_with("vs random: margin"))
-        .unwrap_or_else(|| panic!("no final evaluation:\n{all}"));
-    let nums: Vec<f64> = line
-        .split_whitespace()
-        .filter_map(|w| w.trim_start_matches('+').parse().ok())
-        .collect();
+    let (m, ci) = crate::env_train::vs_random(&all);
     // Random runners drift; a trained one runs to the target: several points an episode.
-    assert!(nums[0] - nums[1] > 3.0, "{line}\n{all}");
+    assert!(m - ci > 3.0, "champion vs random {m:+.2} ± {ci:.2}:\n{all}");
 }

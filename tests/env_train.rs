@@ -36,7 +36,7 @@ fn text(o: &Output) -> String {
 }
 
 /// The final evaluation's `vs random: margin +M ± C` of the summary.
-fn vs_random(summary: &str) -> (f64, f64) {
+pub(crate) fn vs_random(summary: &str) -> (f64, f64) {
     let line = summary
         .lines()
         .find(|l| l.trim_start().starts_with("vs random: margin"))

@@ -10,6 +10,8 @@ use spac_env::{
 };
 
 use crate::BridgeError;
+use spac_env::error::check_len;
+
 use crate::layout::Layout;
 use crate::remote::{Options, RemoteEnvs, Stepped};
 
@@ -130,18 +132,6 @@ impl RemoteVec {
         };
         self.layout
             .state_into(o, st, &mut state[env * sd..(env + 1) * sd]);
-    }
-}
-
-fn check_len(buffer: &'static str, got: usize, expected: usize) -> Result<(), GameError> {
-    if got == expected {
-        Ok(())
-    } else {
-        Err(GameError::BufferLength {
-            buffer,
-            expected,
-            got,
-        })
     }
 }
 

@@ -77,6 +77,20 @@ pub enum GameError {
     },
 }
 
+/// `Ok` when a caller's buffer `buffer` holds `expected` values, else [`GameError::BufferLength`]
+/// (for [`crate::VecEnv`] implementations, which check the caller's buffers before stepping).
+pub fn check_len(buffer: &'static str, got: usize, expected: usize) -> Result<(), GameError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(GameError::BufferLength {
+            buffer,
+            expected,
+            got,
+        })
+    }
+}
+
 impl GameError {
     /// Adds the environment index to an action error raised inside a [`crate::VecGame`].
     pub(crate) fn in_env(self, env: usize, players: usize) -> Self {

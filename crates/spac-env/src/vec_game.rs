@@ -1,6 +1,7 @@
 //! [`VecGame`]: N independent game instances stepped together, with automatic reset,
 //! writing into caller-provided flat buffers. This is what rollout workers run.
 
+use crate::error::check_len;
 use crate::{EpisodeSummary, Events, Game, GameError, GameSpec, SIDES, derive_seed};
 
 /// Mutable views of the flat buffers one [`VecGame::step`] writes. Row-major layouts:
@@ -360,18 +361,6 @@ fn write_obs(g: &dyn Game, spec: &GameSpec, obs: &mut [f32], state: &mut [f32]) 
         row[..side_block].copy_from_slice(&obs[own..own + side_block]);
         row[side_block..2 * side_block].copy_from_slice(&obs[other..other + side_block]);
         g.extra_state(s, &mut row[2 * side_block..]);
-    }
-}
-
-fn check_len(buffer: &'static str, got: usize, expected: usize) -> Result<(), GameError> {
-    if got == expected {
-        Ok(())
-    } else {
-        Err(GameError::BufferLength {
-            buffer,
-            expected,
-            got,
-        })
     }
 }
 
