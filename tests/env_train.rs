@@ -214,3 +214,24 @@ fn spac_train_serves_a_python_environment_itself_and_stops_it_with_the_run() {
         "{addr} still answers"
     );
 }
+
+#[test]
+fn an_unreachable_environment_is_said_before_a_run_directory_exists() {
+    let dir = tempfile::tempdir().unwrap();
+    // A port nothing listens on (bound, then released).
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let out = train(&format!("127.0.0.1:{port}"), "1000", dir.path())
+        .output()
+        .unwrap();
+    let all = text(&out);
+    assert!(!out.status.success(), "{all}");
+    assert!(
+        all.contains("cannot train grpc://127.0.0.1:") && all.contains("unreachable"),
+        "{all}"
+    );
+    assert!(!dir.path().join("r").exists(), "a run directory was left");
+}

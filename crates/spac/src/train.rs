@@ -99,6 +99,12 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("invalid config: {e}"))?;
     crate::logging::set_context("", &cfg.run_id, "");
+    // An outside environment that does not answer (or answers with a spec spac cannot train)
+    // is said now, before a run directory or a child exists.
+    if cfg.env_server.is_none() && cfg.game.contains("://") {
+        spac_env::GameDef::resolve(&cfg.game)
+            .map_err(|e| anyhow::anyhow!("cannot train {}: {e}", cfg.game))?;
+    }
     let dir = cfg.runs_dir.join(&cfg.run_id);
     if !resume {
         claim_run_dir(&dir, &cfg.run_id, a.force)?;
