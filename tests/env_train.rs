@@ -96,6 +96,21 @@ fn an_outside_pettingzoo_env_trains_through_spac_train_and_its_policy_beats_rand
     );
     assert!(m - ci > 5.0, "final side 0 vs random on its own side: {j}");
     assert_eq!(j["game"], "tiny:parallel_env", "{j}");
+
+    // Exploitability through the same server: a best response (side 0) trained against the
+    // random player (side 1) beats it.
+    let o = spac()
+        .args(["exploit", "random", "--env", &env, "--env-steps", "4000"])
+        .args(["--checkpoints", "1", "--episodes", "40", "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let (m, ci) = (
+        j["exploitability"].as_f64().unwrap(),
+        j["ci95"].as_f64().unwrap(),
+    );
+    assert!(m - ci > 5.0, "best response vs random: {j}");
 }
 
 #[test]

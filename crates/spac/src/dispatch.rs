@@ -267,12 +267,10 @@ fn pk_command(a: &str, b: &str, o: &PkOpts) -> anyhow::Result<()> {
 
 fn exploit_command(a: &crate::cli::ExploitArgs) -> anyhow::Result<()> {
     let target: PolicyRef = a.policy.parse()?;
-    let game = spac_lab::eval::resolve_game(a.game.map(GameDef::from), &[&target])?;
-    let game = game.kind().with_context(|| {
-        format!("spac exploit trains on the built-in games only; {game} is an outside environment")
-    })?;
+    let named = a.game.as_deref().map(GameDef::resolve).transpose()?;
+    let game = spac_lab::eval::resolve_game(named, &[&target])?;
     anyhow::ensure!(
-        game != GameKind::PongCoop,
+        game.kind() != Some(GameKind::PongCoop),
         "pong-coop is cooperative: there is nothing to exploit"
     );
     anyhow::ensure!(a.checkpoints >= 1, "--checkpoints must be at least 1");
@@ -282,17 +280,19 @@ fn exploit_command(a: &crate::cli::ExploitArgs) -> anyhow::Result<()> {
     );
     let train = match &a.config {
         Some(c) => spac_lab::TrainConfig::load(c)?,
+        // An outside environment has no preset of its own: the push preset (MPE's push).
+        None if game.kind().is_none() => spac_lab::TrainConfig::load("push")?,
         None => spac_lab::TrainConfig::for_game(game.name())?,
     };
     anyhow::ensure!(
-        train.game == game.name(),
+        game.kind().is_none() || train.game == game.name(),
         "config `{}` is for {}, the policy plays {game}",
         a.config.as_deref().unwrap_or(game.name()),
         train.game
     );
     let job = spac_lab::exploit::ExploitJob {
         target,
-        game,
+        game: game.clone(),
         cfg: spac_model::exploit::ExploitConfig {
             env_steps: a.env_steps,
             envs: train.worker.envs,
