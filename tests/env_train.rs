@@ -96,6 +96,7 @@ fn an_outside_pettingzoo_env_trains_through_spac_train_and_its_policy_beats_rand
     );
     assert!(m - ci > 5.0, "final side 0 vs random on its own side: {j}");
     assert_eq!(j["game"], "tiny:parallel_env", "{j}");
+    assert_eq!(j["a_side"], 0, "{j}");
 
     // Exploitability through the same server: a best response (side 0) trained against the
     // random player (side 1) beats it.

@@ -156,7 +156,7 @@ impl VecEnv for RemoteVec {
     }
 
     fn step(&mut self, actions: &[f32], out: VecStep<'_>) -> Result<Progress, GameError> {
-        let s = self.layout.spec().clone();
+        let s = self.layout.spec();
         let n = self.len();
         let (pad, row) = (s.joint_action_dim(), self.remote.action_row());
         check_len("actions", actions.len(), n * pad)?;

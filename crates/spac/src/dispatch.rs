@@ -258,9 +258,15 @@ fn pk_command(a: &str, b: &str, o: &PkOpts) -> anyhow::Result<()> {
         o.a_side.map(|s| s as usize),
     )?;
     if o.json {
-        println!("{}", spac_lab::eval::json(game, &a, &b, &r));
+        let mut j = spac_lab::eval::json(game, &a, &b, &r);
+        // Which side A played in every episode (absent: each side half the time).
+        if let Some(s) = o.a_side {
+            j["a_side"] = serde_json::json!(s);
+        }
+        println!("{j}");
     } else {
-        print!("{}", spac_lab::eval::format(game, &a, &b, &r));
+        let seat = o.a_side.map(|s| s as usize);
+        print!("{}", spac_lab::eval::format(game, &a, &b, &r, seat));
     }
     Ok(())
 }

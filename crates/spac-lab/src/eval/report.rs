@@ -60,7 +60,13 @@ fn short_label(label: &str) -> String {
 const LABEL_WIDTH: usize = 40;
 
 /// The report as text.
-pub fn format(game: &GameDef, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> String {
+pub fn format(
+    game: &GameDef,
+    a: &PolicyRef,
+    b: &PolicyRef,
+    r: &PkReport,
+    a_side: Option<usize>,
+) -> String {
     // The name column fits the longest label, so long paths do not push the numbers about; a
     // label past 40 characters keeps its start and end (the JSON keeps it whole).
     let (la, lb) = (short_label(&a.label()), short_label(&b.label()));
@@ -78,8 +84,12 @@ pub fn format(game: &GameDef, a: &PolicyRef, b: &PolicyRef, r: &PkReport) -> Str
         }
         row + "\n"
     };
+    let seats = match a_side {
+        Some(s) => format!("A on side {s} in every episode"),
+        None => "each policy on each side half the time".into(),
+    };
     let mut out = format!(
-        "{game}: {} episodes, each policy on each side half the time\n{:<w$} {:>21} {:>4} {:>5} {:>6}",
+        "{game}: {} episodes, {seats}\n{:<w$} {:>21} {:>4} {:>5} {:>6}",
         r.a.episodes, "policy", "mean return ± 95% CI", "wins", "draws", "losses"
     );
     if ball {
