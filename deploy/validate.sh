@@ -23,7 +23,7 @@ YAMLLINT=${YAMLLINT:-yamllint==1.38.0}
 # Its vendored schemas include the Compose Specification's (vendor.compose-spec).
 CHECK_JSONSCHEMA=${CHECK_JSONSCHEMA:-check-jsonschema==0.39.0}
 overlays=("$@")
-[ ${#overlays[@]} -gt 0 ] || overlays=(dev prod)
+[ ${#overlays[@]} -gt 0 ] || overlays=(dev prod mpe)
 
 step() { printf '\n== %s\n' "$*"; }
 die() { printf 'validate: %s\n' "$*" >&2; exit 1; }

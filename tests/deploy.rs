@@ -54,7 +54,7 @@ fn the_manifests_validate_offline_and_broken_ones_are_refused() {
     let out = text(&ok);
     assert!(ok.status.success(), "deploy/validate.sh failed:\n{out}");
     assert!(
-        out.contains("all checks passed (dev prod; Kubernetes 1.25.0 1.37.0)"),
+        out.contains("all checks passed (dev prod mpe; Kubernetes 1.25.0 1.37.0)"),
         "{out}"
     );
 

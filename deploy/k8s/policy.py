@@ -80,6 +80,16 @@ def check_workload(obj, overlay):
             check(probe_ports_numeric(spec), f"{cid}: {p} uses a numeric port")
         if init:
             continue
+        if c["name"] == "env-server":
+            # An outside environment's sidecar (components/env-sidecar): not spac, so no health
+            # service or metrics of spac's; it serves the pod's loopback only and is probed there.
+            args = c.get("args", [])
+            check("--addr" in args and args[args.index("--addr") + 1].startswith("127.0.0.1:"),
+                  f"{cid}: serves the pod's loopback only")
+            check("livenessProbe" in probes and ("startupProbe" in probes or "readinessProbe" in probes),
+                  f"{cid}: liveness and startup probes")
+            check(not c.get("ports"), f"{cid}: no container port (nothing outside the pod reaches it)")
+            continue
         ports = {p.get("name"): p.get("containerPort") for p in c.get("ports", [])}
         args, env = c.get("args", []), env_of(c)
         check("livenessProbe" in probes, f"{cid}: livenessProbe")
@@ -185,7 +195,7 @@ def check_manifests(path, overlay):
               "worker: SPAC_WORKER_ID from the pod name (downward API)")
         check(not any(a.startswith(("--worker-id", "--seed")) for a in pod["containers"][0]["args"]),
               "worker: no --worker-id/--seed flag (one value would be shared by every replica)")
-        want = 2 if overlay == "dev" else None
+        want = 2 if overlay in ("dev", "mpe") else None
         n = wk["spec"].get("replicas")
         check(n == want if want else n > 2, f"worker: {n} replicas")
     hpa = by.get(("HorizontalPodAutoscaler", "spac-worker"))
