@@ -21,6 +21,7 @@
 //!   and its run directory;
 //! - `role`: a child process, started with its config file and stopped by closing its input;
 //! - `supervise`: the run itself: children, progress, periodic and final evaluations;
+//! - `stop`: Ctrl-C and SIGTERM (in order first, at once the second time);
 //! - `evaluate`: which side represents the run, the best policy of the evaluations;
 //! - `metrics`: the progress bar, `metrics.csv` and the TensorBoard events.
 
@@ -52,6 +53,7 @@ mod evaluate;
 mod metrics;
 mod resolve;
 mod role;
+mod stop;
 mod supervise;
 
 use std::path::PathBuf;

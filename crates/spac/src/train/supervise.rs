@@ -166,7 +166,7 @@ pub(super) async fn run(
     let started = Instant::now();
     let mut interrupted = false;
     let mut last_row = Instant::now() - Duration::from_secs(3600);
-    let stop = stop_requested();
+    let stop = super::stop::requested();
     tokio::pin!(stop);
     let rpc_wait = Duration::from_secs(5);
     loop {
@@ -273,21 +273,7 @@ pub(super) async fn run(
                     "{how}: stopping in order (final policies, evaluation, summary); \
                      {how} again stops at once"
                 ));
-                let first = Instant::now();
-                tokio::spawn(async move {
-                    // `timeout(1)` signals its child and then its whole process group: the
-                    // same request arrives twice at once. A repeat within 100 ms is that (a
-                    // person's second Ctrl-C comes later).
-                    let mut again = stop_requested().await;
-                    while first.elapsed() < Duration::from_millis(100) {
-                        again = stop_requested().await;
-                    }
-                    tell!(
-                        "second {again}: stopped at once; the children stop as their input \
-                         closes, the checkpoints written so far are kept"
-                    );
-                    std::process::exit(130);
-                });
+                super::stop::exit_on_a_second_request();
             }
         }
     }
@@ -467,23 +453,6 @@ pub(super) async fn run(
         pair,
         text,
     })
-}
-
-/// Resolves when the user or the system asks the run to stop: Ctrl-C (SIGINT) or, on Unix,
-/// SIGTERM (`kill`, `timeout`, Kubernetes stopping a pod); says which.
-async fn stop_requested() -> &'static str {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{SignalKind, signal};
-        if let Ok(mut term) = signal(SignalKind::terminate()) {
-            return tokio::select! {
-                _ = tokio::signal::ctrl_c() => "Ctrl-C",
-                _ = term.recv() => "SIGTERM",
-            };
-        }
-    }
-    let _ = tokio::signal::ctrl_c().await;
-    "Ctrl-C"
 }
 
 /// The error of a start that failed with `e`: the first of `roles` that has exited (given a
