@@ -32,12 +32,7 @@ pub fn resolve(name: &str) -> Result<GameDef, GameError> {
 /// [`resolve`] with connection options.
 pub fn resolve_with(name: &str, opts: Options) -> Result<GameDef, GameError> {
     let probe = RemoteEnvs::connect(name, 1, 0, opts.clone()).map_err(|e| env_error(name, e))?;
-    let extra = if probe.has_state() {
-        probe.spec().state_dim
-    } else {
-        0
-    };
-    let layout = Layout::new(probe.spec(), extra)?;
+    let layout = layout_of(&probe)?;
     let mirrored = probe.spec().mirrored && layout.same_shapes();
     drop(probe);
     let spec = layout.spec().clone();
@@ -57,6 +52,12 @@ pub fn resolve_with(name: &str, opts: Options) -> Result<GameDef, GameError> {
         Ok(Box::new(RemoteVec::connect(&n2, l2.clone(), envs, seed, o2.clone())?) as Box<dyn VecEnv>)
     })
     .build())
+}
+
+/// The uniform view of a session's environments (with the server's state when it sends one).
+fn layout_of(r: &RemoteEnvs) -> Result<Layout, GameError> {
+    let extra = if r.has_state() { r.spec().state_dim } else { 0 };
+    Layout::new(r.spec(), extra)
 }
 
 /// Installs `grpc://…` as a game name scheme ([`spac_env::def::register_scheme`]).
@@ -91,14 +92,7 @@ impl RemoteVec {
         opts: Options,
     ) -> Result<RemoteVec, GameError> {
         let remote = RemoteEnvs::connect(name, envs, seed, opts).map_err(|e| env_error(name, e))?;
-        let here = Layout::new(
-            remote.spec(),
-            if remote.has_state() {
-                remote.spec().state_dim
-            } else {
-                0
-            },
-        )?;
+        let here = layout_of(&remote)?;
         if here != layout {
             return Err(GameError::Env {
                 game: name.to_string(),

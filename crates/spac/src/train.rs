@@ -101,12 +101,17 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("invalid config: {e}"))?;
     crate::logging::set_context("", &cfg.run_id, "");
-    // An outside environment that does not answer (or answers with a spec spac cannot train)
-    // is said now, before a run directory or a child exists.
-    if cfg.env_server.is_none() && cfg.game.contains("://") {
-        spac_env::GameDef::resolve(&cfg.game)
-            .map_err(|e| anyhow::anyhow!("cannot train {}: {e}", cfg.game))?;
-    }
+    // The game, resolved once here (outside the runtime: an outside environment's server is
+    // asked with blocking I/O). One that does not answer, or answers with a spec spac cannot
+    // train, is said now, before a run directory or a child exists; a server the run starts
+    // itself is asked once it runs.
+    let resolve = |name: &str| {
+        spac_env::GameDef::resolve(name).map_err(|e| anyhow::anyhow!("cannot train {name}: {e}"))
+    };
+    let resolved = match &cfg.env_server {
+        None => Some(resolve(&cfg.game)?),
+        Some(_) => None,
+    };
     let dir = cfg.runs_dir.join(&cfg.run_id);
     if !resume {
         claim_run_dir(&dir, &cfg.run_id, a.force)?;
@@ -123,6 +128,10 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
             Some(s)
         }
         None => None,
+    };
+    let game = match resolved {
+        Some(g) => g,
+        None => resolve(&cfg.game)?,
     };
     // The roles' run-wide fields come from the run.
     cfg.learner.run_id = cfg.run_id.clone();
@@ -152,7 +161,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
     write_toml(&dir.join("config.toml"), &cfg)?;
     crate::roles::log_config("train", &cfg);
     let mut summary =
-        crate::roles::runtime(2)?.block_on(supervise::run(cfg, dir, a.no_progress))?;
+        crate::roles::runtime(2)?.block_on(supervise::run(cfg, game, dir, a.no_progress))?;
     let mut text = std::mem::take(&mut summary.text);
     let mut emit = |line: String| {
         say!("{line}");

@@ -51,6 +51,7 @@ fn pair_rally(
 /// Runs the whole tree of processes for `cfg` in `dir`.
 pub(super) async fn run(
     cfg: TrainConfig,
+    game: spac_env::GameDef,
     dir: PathBuf,
     no_progress: bool,
 ) -> anyhow::Result<TrainSummary> {
@@ -155,9 +156,6 @@ pub(super) async fn run(
     let mut league_client =
         v1::league_client::LeagueClient::new(spac_rpc::connect(&league_addr, &net).await?);
     let mut metrics = Metrics::create(&dir, cfg.env_steps, start_steps, no_progress)?;
-    // An outside environment's name is resolved by asking its server: blocking I/O.
-    let name = cfg.game.clone();
-    let game = tokio::task::spawn_blocking(move || spac_env::GameDef::resolve(&name)).await??;
     let mut evaluator =
         spac_model::Evaluator::spawn(&game, spac_env::derive_seed(cfg.seed, 0xe7a1, 0))?;
     let mut best = Best::open(&dir.join("policies"))?;
