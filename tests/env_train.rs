@@ -146,27 +146,33 @@ fn a_server_killed_mid_run_is_reconnected_and_the_run_finishes() {
     let mut server = Server::tiny(&args);
     let addr = server.addr.clone();
     let dir = tempfile::tempdir().unwrap();
-    let run = train(&addr, "8000", dir.path())
+    // A budget the worker cannot finish before the kill (measured: about 1 600 steps/s per
+    // worker here, so 15 000 each take several seconds); the kill follows its first accepted
+    // batch, not a fixed sleep (a sleep lost the race once on a slow CI machine: the run had
+    // ended before the kill).
+    let run = train(&addr, "30000", dir.path())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // Wait until the worker is stepping (its log says the server connected), then kill the
-    // server and bring it back on the same port.
     let log = dir.path().join("r/logs/worker-0.log");
     let t0 = Instant::now();
     while !std::fs::read_to_string(&log)
         .unwrap_or_default()
-        .contains("environment server connected")
+        .contains("first batch accepted")
     {
         assert!(
             t0.elapsed() < Duration::from_secs(120),
-            "the worker never connected"
+            "the worker never sent a batch"
         );
-        std::thread::sleep(Duration::from_millis(200));
+        std::thread::sleep(Duration::from_millis(50));
     }
-    std::thread::sleep(Duration::from_secs(2));
     server.kill();
+    let stepping = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        !stepping.contains("rollout worker stopped"),
+        "the worker finished before the kill: the test proves nothing\n{stepping}"
+    );
     std::thread::sleep(Duration::from_millis(500));
     let _back = Server::start("tiny:parallel_env", &args, &addr);
     let out = run.wait_with_output().unwrap();
