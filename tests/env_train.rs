@@ -68,9 +68,6 @@ fn an_outside_pettingzoo_env_trains_through_spac_train_and_its_policy_beats_rand
     assert!(all.contains("vs scripted: n/a"), "{all}");
     let learner = std::fs::read_to_string(dir.path().join("r/logs/learner.log")).unwrap();
     assert!(learner.contains("not mirror images"), "{learner}");
-    // The gate seats snapshots on either side: off for sides that are not mirror images.
-    let worker = std::fs::read_to_string(dir.path().join("r/logs/worker-0.log")).unwrap();
-    assert!(worker.contains("plays no rating games"), "{worker}");
 
     // PK through the same server: a policy plays only its own side here, so the side is named.
     let run = dir.path().join("r");
@@ -128,12 +125,59 @@ fn one_against_two_trains_with_a_phantom_seat_and_beats_random() {
         "--sides",
         "a_0:b_0,b_1",
     ]);
+    // A smaller gate than the default (rounds of 20, two at most) so the tiny budget sees
+    // whole challenges of both sides.
     let dir = tempfile::tempdir().unwrap();
-    let out = train(&server.addr, "6000", dir.path()).output().unwrap();
+    let cfg = dir.path().join("gate.toml");
+    std::fs::write(
+        &cfg,
+        "[league.gate]\nround_games = 20\nmax_rounds = 2\ngauntlet_games = 10\n",
+    )
+    .unwrap();
+    let out = train(&server.addr, "20000", dir.path())
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
     let all = text(&out);
     assert!(out.status.success(), "{all}");
-    let (m, ci) = vs_random(&all);
-    assert!(m - ci > 5.0, "champion vs random {m:+.2} ± {ci:.2}:\n{all}");
+    // The sides differ in shape: one champion each, judged on its own side by paired games,
+    // and each beats the random player on its side in the final evaluation.
+    for side in 0..2 {
+        let head = format!("champion of side {side} (side {side}, v");
+        let block = all
+            .split_once(&head)
+            .unwrap_or_else(|| panic!("no champion of side {side}:\n{all}"))
+            .1;
+        let (m, ci) = vs_random(block);
+        assert!(
+            m - ci > 5.0,
+            "champion of side {side} vs random {m:+.2} ± {ci:.2}:\n{all}"
+        );
+    }
+    // `RUN:champion1` names side 1's (the pair's) champion; `RUN:champion` is refused with
+    // the names to use.
+    let env = format!("grpc://{}", server.addr);
+    let run = dir.path().join("r");
+    let pk = |which: &str, side: &str| {
+        spac()
+            .arg("pk")
+            .arg(format!("{}:{which}", run.display()))
+            .args(["random", "--env", &env, "--episodes", "40", "--json"])
+            .args(["--a-side", side])
+            .output()
+            .unwrap()
+    };
+    let o = pk("champion1", "1");
+    assert!(o.status.success(), "{}", text(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(
+        j["margin"].as_f64().unwrap() - j["margin_ci95"].as_f64().unwrap() > 5.0,
+        "{j}"
+    );
+    let refused = pk("champion", "0");
+    assert!(!refused.status.success());
+    assert!(text(&refused).contains("champion0"), "{}", text(&refused));
 }
 
 #[test]

@@ -356,6 +356,7 @@ async fn register_league_run(c: &mut LeagueClient<Channel>, run: &str) {
         // These results name versions nobody published.
         accept_unannounced_versions: true,
         pool: None,
+        fixed_sides: false,
     })
     .await
     .unwrap();

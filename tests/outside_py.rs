@@ -214,6 +214,7 @@ fn a_python_grpcio_client_reads_ratings_with_uncertainty_and_the_crosstable() {
             bounds: None,
             accept_unannounced_versions: true,
             pool: None,
+            fixed_sides: false,
         })
         .await
         .unwrap();

@@ -50,6 +50,7 @@ pub(crate) fn new_run(
         bounds: m.bounds.map(ResultBounds::from),
         check_versions: !m.accept_unannounced_versions,
         pool,
+        fixed_sides: m.fixed_sides,
     }
 }
 
@@ -149,6 +150,8 @@ pub(crate) fn rating_game(g: &v1::RatingGame) -> Result<RatingGame, LeagueError>
         seed: g.seed,
         a_seat: spac_proto::side_from_wire(g.a_seat)?,
         returns: [g.return_a, g.return_b],
+        paired: g.paired,
+        opponent: g.opponent,
     })
 }
 
@@ -161,6 +164,8 @@ impl From<RatingGame> for v1::RatingGame {
             a_seat: spac_proto::side_to_wire(g.a_seat) as i32,
             return_a: g.returns[0],
             return_b: g.returns[1],
+            paired: g.paired,
+            opponent: g.opponent,
         }
     }
 }
@@ -238,6 +243,7 @@ pub(crate) fn policy_query(
         Some(Which::Version(v)) => Ok(PolicyQuery::Version(*v)),
         Some(Which::LatestOf(s)) => Ok(PolicyQuery::LatestOf(spac_proto::side_from_wire(*s)?)),
         Some(Which::Champion(_)) => Ok(PolicyQuery::Champion),
+        Some(Which::ChampionOf(s)) => Ok(PolicyQuery::ChampionOf(spac_proto::side_from_wire(*s)?)),
     }
 }
 
@@ -286,6 +292,8 @@ impl From<Standings> for v1::StandingsResponse {
             stored_snapshots: s.stored_snapshots,
             snapshot_ratings: s.snapshot_ratings.into_iter().map(Into::into).collect(),
             fitted_champion: s.fitted_champion.map(Into::into),
+            fixed_sides: s.fixed_sides,
+            side_champions: s.side_champions.into_iter().map(Into::into).collect(),
             champion_min_games: 0,
             gate: s.gate.into_iter().map(Into::into).collect(),
             challenger: s.challenger,

@@ -49,6 +49,8 @@ pub(crate) struct NewRun {
     pub(crate) check_versions: bool,
     /// The opponent pool (checked; updated on re-registration).
     pub(crate) pool: PoolConfig,
+    /// The sides are not mirror images: one champion per side (updated on re-registration).
+    pub(crate) fixed_sides: bool,
 }
 
 /// What a registration did.
@@ -275,6 +277,8 @@ pub(crate) enum PolicyQuery {
     LatestOf(Side),
     /// The champion (the gate's last promotion).
     Champion,
+    /// The champion of a side (a fixed-sides run's own champion of that side).
+    ChampionOf(Side),
 }
 
 /// A page of standings to read.
@@ -311,6 +315,10 @@ pub(crate) struct Standings {
     pub(crate) champion: Option<Rating>,
     /// The champion's fitted rating.
     pub(crate) fitted_champion: Option<SnapshotRating>,
+    /// The sides are fixed: `champion` is absent and each side has its own.
+    pub(crate) fixed_sides: bool,
+    /// A fixed-sides run's champion of each side (version 0: none yet).
+    pub(crate) side_champions: Vec<SnapshotRating>,
     /// Every stored snapshot with games, fitted, best lower bound first.
     pub(crate) snapshot_ratings: Vec<SnapshotRating>,
     /// The gate's latest decisions, oldest first.
@@ -405,6 +413,10 @@ pub(crate) struct RatingGame {
     pub(crate) a_seat: Side,
     /// Reports: A's and B's returns.
     pub(crate) returns: [f64; 2],
+    /// Fixed sides: A and B both play `a_seat` against `opponent`, one episode each.
+    pub(crate) paired: bool,
+    /// The paired games' common opponent (0: the random player).
+    pub(crate) opponent: u64,
 }
 
 /// Games handed to a rater.

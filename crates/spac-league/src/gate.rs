@@ -1,6 +1,7 @@
 //! The gate: when a challenger becomes the run's champion, as pure functions.
 //!
-//! The league keeps **one champion per run**: the last snapshot the gate promoted. Everything
+//! The league keeps **one champion per run** (per side when the sides are fixed, below): the
+//! last snapshot the gate promoted. Everything
 //! that names "the champion" (`Standings`, `GetPolicy(champion)`, `league://…/champion`,
 //! `RUN:champion`, `spac train`'s progress bar, summary and final PK, pruning) reads that one
 //! record, so they cannot disagree, and it survives restarts and `--resume` (it is a row of
@@ -31,6 +32,16 @@
 //!   lost the ability the previous champion had, the cycle self-play is known for);
 //! - **promote** when `z ≥ z_crit` and no gauntlet member beats it (`z_g > −z_crit`); **reject**
 //!   when `z ≤ −z_crit`, when the gauntlet vetoes, or after [`GateConfig::max_rounds`] rounds.
+//!
+//! **Sides that are not mirror images** (`RegisterRunRequest.fixed_sides`: an outside
+//! environment whose sides differ in shape): a snapshot plays only its own side, so a
+//! challenger cannot meet its incumbent. Each side then has its own champion and its own
+//! challenges (the sides take turns): the challenger and the incumbent of its side (the random
+//! player before the first) each play that side against the **same opponent from the same
+//! reset seed**, the other side's champion in even games and the random player in odd ones,
+//! and the game's score is who of the two did better (a paired comparison: the seed's luck
+//! cancels). The rule above then applies unchanged, gauntlet included (that side's earlier
+//! champions and the random player).
 //!
 //! `z_crit` defaults to 2.4, a little above Pocock's constant for three looks at a one-sided
 //! 2.5% level (2.289), because the scores are discrete: a challenger exactly as strong as the

@@ -43,6 +43,8 @@ pub(crate) struct RunState {
     pub(crate) last_sequence: u64,
     /// The opponent pool (the paper's self-play unless the run registered one).
     pub(crate) pool: PoolConfig,
+    /// The sides are not mirror images: the gate keeps one champion per side.
+    pub(crate) fixed_sides: bool,
     /// The pool's win-rate table of each learning side (by side index): its record against
     /// every frozen opponent it played.
     pub(crate) rates: [WinRates; 2],
@@ -168,6 +170,7 @@ impl RunState {
             outcomes: [0; 3],
             last_sequence: 0,
             pool: PoolConfig::default(),
+            fixed_sides: false,
             rates: Default::default(),
         })
     }

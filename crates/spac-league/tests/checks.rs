@@ -200,6 +200,7 @@ async fn strict_run(c: &mut LeagueClient<Channel>, run: &str, window: u32, min_w
         }),
         accept_unannounced_versions: false,
         pool: None,
+        fixed_sides: false,
     })
     .await
     .unwrap();

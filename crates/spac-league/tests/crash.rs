@@ -87,6 +87,7 @@ async fn register(c: &mut LeagueClient<Channel>) {
         bounds: None,
         accept_unannounced_versions: true,
         pool: None,
+        fixed_sides: false,
     })
     .await
     .unwrap();

@@ -91,6 +91,7 @@ async fn a_challenger_becomes_champion_only_by_beating_the_incumbent() {
         a_seat: v1::Side::Zero as i32,
         return_a: -1.0,
         return_b: 1.0,
+        ..Default::default()
     };
     let r = report(&mut c, "r", &[forged], |_| false).await;
     assert_eq!((r.recorded, r.refused), (0, 1));
@@ -278,5 +279,119 @@ async fn seeded_tournament_games_count_once() {
     bad.seeds.pop();
     let err = c.report_ratings(bad).await.unwrap_err();
     assert_eq!(err.code(), Code::InvalidArgument);
+    server.stop().await;
+}
+
+/// A fixed-sides run's policy of a side.
+async fn champion_of(c: &mut LeagueClient<Channel>, run: &str, side: v1::Side) -> Option<u64> {
+    c.get_policy(v1::GetPolicyRequest {
+        run_id: run.into(),
+        which: Some(v1::get_policy_request::Which::ChampionOf(side as i32)),
+    })
+    .await
+    .ok()
+    .map(|p| p.into_inner().version)
+}
+
+#[tokio::test]
+async fn fixed_sides_keep_a_champion_per_side_judged_by_paired_games() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&dir.path().join("league.db")).await;
+    let mut c = connect(&server.addr).await;
+    let mut reg = register_request("f", 50, 0.5, None);
+    reg.fixed_sides = true;
+    c.register_run(reg).await.unwrap();
+    publish(&mut c, snapshot("f", Side::Zero, 1, 0.1))
+        .await
+        .unwrap();
+    publish(&mut c, snapshot("f", Side::One, 2, 0.2))
+        .await
+        .unwrap();
+
+    // Side 0 first: v1 against the random player *of side 0*, both playing side 0 against the
+    // same opponent (random: side 1 has no champion yet), never head to head.
+    let first = claim(&mut c, "f", 1024).await;
+    assert_eq!(first.len(), 40);
+    assert!(first.iter().all(|g| g.version_a == 1
+        && g.version_b == 0
+        && g.paired
+        && g.opponent == 0
+        && g.a_seat == v1::Side::Zero as i32));
+    // A head-to-head report of a paired game, or one naming another opponent, is refused.
+    let mut unpaired = first[0];
+    unpaired.paired = false;
+    let mut other = first[1];
+    other.opponent = 2;
+    let r = report(&mut c, "f", &[unpaired, other], |_| true).await;
+    assert_eq!((r.recorded, r.refused), (0, 2));
+    // Better in all 40 comparisons: promoted after one round.
+    report(&mut c, "f", &first, |_| true).await;
+    let s = standings(&mut c, "f").await;
+    assert!(s.fixed_sides);
+    assert_eq!((s.champion, s.fitted_champion), (None, None));
+    let v: Vec<u64> = s.side_champions.iter().map(|r| r.version).collect();
+    assert_eq!(v, [1, 0], "{:?}", s.side_champions);
+    // "The champion" means nothing here: the refusal names what to ask for.
+    let err = c
+        .get_policy(v1::GetPolicyRequest {
+            run_id: "f".into(),
+            which: Some(v1::get_policy_request::Which::Champion(true)),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Code::InvalidArgument);
+    assert!(err.message().contains("champion0"), "{}", err.message());
+    assert_eq!(champion_of(&mut c, "f", v1::Side::Zero).await, Some(1));
+    assert_eq!(champion_of(&mut c, "f", v1::Side::One).await, None);
+
+    // Then side 1 (the sides take turns): v2 plays side 1, against side 0's champion in even
+    // games and the random player in odd ones.
+    let games = claim(&mut c, "f", 1024).await;
+    assert!(!games.is_empty());
+    assert!(games.iter().all(|g| g.version_a == 2
+        && g.version_b == 0
+        && g.paired
+        && g.a_seat == v1::Side::One as i32));
+    let vs_champion = games.iter().filter(|g| g.opponent == 1).count();
+    assert_eq!(
+        vs_champion * 2,
+        games.len(),
+        "half against side 0's champion"
+    );
+    report(&mut c, "f", &games, |_| true).await;
+    play_out(&mut c, "f", |_| true).await;
+    assert_eq!(champion_of(&mut c, "f", v1::Side::One).await, Some(2));
+
+    // A newer side-0 snapshot must beat side 0's champion (v1) and the random player: it
+    // loses every comparison, so v1 stays.
+    publish(&mut c, snapshot("f", Side::Zero, 3, 0.3))
+        .await
+        .unwrap();
+    let games = play_out(&mut c, "f", |_| false).await;
+    assert!(
+        games
+            .iter()
+            .all(|g| g.version_a == 3 && g.a_seat == v1::Side::Zero as i32)
+    );
+    assert!(games.iter().any(|g| g.version_b == 1), "v3 meets v1");
+    assert!(
+        games.iter().any(|g| g.opponent == 2),
+        "against side 1's champion"
+    );
+    let s = standings(&mut c, "f").await;
+    let d = s.gate.last().unwrap();
+    assert!(!d.promoted && d.version == 3 && d.incumbent == 1, "{d:?}");
+    let v: Vec<u64> = s.side_champions.iter().map(|r| r.version).collect();
+    assert_eq!(v, [1, 2]);
+
+    // The league restarted: the same champions, read from its database.
+    let addr = server.addr.clone();
+    server.stop().await;
+    let server = start_on(&addr, config(&dir.path().join("league.db"))).await;
+    let mut c = connect(&server.addr).await;
+    let s = standings(&mut c, "f").await;
+    assert!(s.fixed_sides);
+    let v: Vec<u64> = s.side_champions.iter().map(|r| r.version).collect();
+    assert_eq!(v, [1, 2]);
     server.stop().await;
 }

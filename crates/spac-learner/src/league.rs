@@ -79,6 +79,8 @@ pub(crate) async fn register(
                 }),
                 accept_unannounced_versions: false,
                 pool: Some(spac_proto::pool::pool_to_wire(&cfg.pool)),
+                // A snapshot plays only its own side: the gate keeps a champion per side.
+                fixed_sides: !game.mirrored(),
             },
             &cfg.net,
         ))

@@ -224,17 +224,10 @@ pub async fn run_with_stats(
         _ => None,
     };
 
-    // Rating games for the league's gate, beside the training loop. The gate seats snapshots
-    // on either side, which only means something when the sides are mirror images.
-    if cfg.rate && cfg.league.is_some() && !game.mirrored() {
-        tracing::info!(
-            game = %game,
-            "the sides are not mirror images: this worker plays no rating games (the gate needs \
-             mirrored sides; the run has no champion)"
-        );
-    }
+    // Rating games for the league's gate, beside the training loop (with sides that are not
+    // mirror images, the league hands out paired games: each snapshot on its own side).
     let rater = match &cfg.league {
-        Some(addr) if cfg.rate && game.mirrored() => Some(tokio::spawn(rater::rate(
+        Some(addr) if cfg.rate => Some(tokio::spawn(rater::rate(
             addr.clone(),
             cfg.net.clone(),
             cfg.run_id.clone(),

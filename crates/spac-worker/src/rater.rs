@@ -77,7 +77,7 @@ pub(crate) async fn rate(
         for v in claim
             .games
             .iter()
-            .flat_map(|g| [g.version_a, g.version_b])
+            .flat_map(|g| [g.version_a, g.version_b, g.opponent])
             .filter(|&v| v != 0)
         {
             if snaps.contains_key(&v) {
@@ -143,6 +143,53 @@ pub(crate) async fn rate(
     }
 }
 
+/// A paired game of a run with fixed sides: A and then B (the random player for version 0)
+/// play `a_seat` against the same opponent from the same reset seed; the returns are A's and
+/// B's on that side.
+fn play_paired(
+    g: &mut dyn spac_env::Game,
+    rg: &v1::RatingGame,
+    actors: &mut HashMap<u64, FastActor>,
+) -> Result<v1::RatingGame, String> {
+    let seat = usize::from(rg.a_seat == v1::Side::One as i32);
+    let mut returns = [0.0f64; 2];
+    for (k, v) in [rg.version_a, rg.version_b].into_iter().enumerate() {
+        let mut own_random = RandomPolicy::new(derive_seed(rg.seed, 0x7a4d, 1 + k as u64));
+        let mut opp_random = RandomPolicy::new(derive_seed(rg.seed, 0x7a4d, 0));
+        let mut own = if v == 0 { None } else { actors.remove(&v) };
+        let mut opp = if rg.opponent == 0 {
+            None
+        } else {
+            actors.remove(&rg.opponent)
+        };
+        let result = {
+            let p: &mut dyn Policy = match own.as_mut() {
+                Some(p) => p,
+                None => &mut own_random,
+            };
+            let o: &mut dyn Policy = match opp.as_mut() {
+                Some(p) => p,
+                None => &mut opp_random,
+            };
+            let players: [&mut dyn Policy; 2] = if seat == 0 { [p, o] } else { [o, p] };
+            play_episode(g, players, rg.seed, |_| {})
+        };
+        if let Some(a) = own {
+            actors.insert(v, a);
+        }
+        if let Some(o) = opp {
+            actors.insert(rg.opponent, o);
+        }
+        let s = result.map_err(|e| format!("rating game: {e}"))?;
+        returns[k] = f64::from(s.returns[seat]);
+    }
+    Ok(v1::RatingGame {
+        return_a: returns[0],
+        return_b: returns[1],
+        ..*rg
+    })
+}
+
 /// Plays each claimed game whose players are at hand; the played games with their returns.
 fn play(
     game: &GameDef,
@@ -161,7 +208,12 @@ fn play(
     for rg in games {
         if !actors.contains_key(&rg.version_a)
             || (rg.version_b != 0 && !actors.contains_key(&rg.version_b))
+            || (rg.paired && rg.opponent != 0 && !actors.contains_key(&rg.opponent))
         {
+            continue;
+        }
+        if rg.paired {
+            out.push(play_paired(&mut *g, rg, &mut actors)?);
             continue;
         }
         let mut random = RandomPolicy::new(derive_seed(rg.seed, 0x7a4d, 0));

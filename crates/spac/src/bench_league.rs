@@ -158,6 +158,7 @@ async fn run(p: &LeagueBenchParams, db: PathBuf) -> anyhow::Result<Vec<LeagueBen
         }),
         accept_unannounced_versions: false,
         pool: None,
+        fixed_sides: false,
     })
     .await?;
     let trainer =

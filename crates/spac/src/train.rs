@@ -80,10 +80,11 @@ pub struct TrainSummary {
     /// Replacements.
     pub replacements: u64,
     /// The final evaluation of the champion (or, with no champion yet, of the leading side's
-    /// final policy) against random and scripted opponents.
-    pub evaluation: Option<spac_model::Evaluation>,
-    /// Whether `evaluation` is the champion's.
-    pub evaluated_champion: bool,
+    /// final policy) against random and scripted opponents, and whether it is the champion's;
+    /// with fixed sides, one per side (each side's champion, or its final policy).
+    pub evaluations: Vec<(bool, spac_model::Evaluation)>,
+    /// The sides are not mirror images: `evaluations` has one per side.
+    pub fixed_sides: bool,
     /// The best policy of the periodic evaluations against the scripted player
     /// (`policies/best.safetensors`) and its re-check on fresh episodes.
     pub best: Option<(BestRecord, Option<spac_model::Evaluation>)>,
@@ -168,34 +169,34 @@ pub fn train(a: TrainArgs) -> anyhow::Result<TrainSummary> {
         text.push_str(&line);
         text.push('\n');
     };
-    match &summary.evaluation {
-        Some(e) => {
-            let line = |name: &str, r: &spac_env::PkReport| {
-                format!("  vs {name}: margin {}", pk_result(r))
-            };
-            emit(format!(
-                "{} (side {}, v{}), {} episodes per opponent, {}:\n{}\n{}",
-                if summary.evaluated_champion {
-                    "champion"
-                } else {
-                    "no champion yet: the leading side's final policy"
-                },
-                e.side,
-                e.version,
-                e.vs_random.a.episodes,
-                if e.own_side {
-                    "on its own side (the sides are not mirror images)"
-                } else {
-                    "sides alternating"
-                },
-                line("random", &e.vs_random),
-                match &e.vs_scripted {
-                    Some(r) => line("scripted", r),
-                    None => "vs scripted: n/a (the game has no scripted player)".into(),
-                }
-            ));
-        }
-        None => tracing::warn!("the final policy could not be evaluated"),
+    if summary.evaluations.is_empty() {
+        tracing::warn!("the final policy could not be evaluated");
+    }
+    for (is_champion, e) in &summary.evaluations {
+        let line =
+            |name: &str, r: &spac_env::PkReport| format!("  vs {name}: margin {}", pk_result(r));
+        let what = match (*is_champion, summary.fixed_sides) {
+            (true, false) => "champion".to_string(),
+            (false, false) => "no champion yet: the leading side's final policy".to_string(),
+            (true, true) => format!("champion of side {}", e.side),
+            (false, true) => format!("no champion of side {} yet: its final policy", e.side),
+        };
+        emit(format!(
+            "{what} (side {}, v{}), {} episodes per opponent, {}:\n{}\n{}",
+            e.side,
+            e.version,
+            e.vs_random.a.episodes,
+            if e.own_side {
+                "on its own side (the sides are not mirror images)"
+            } else {
+                "sides alternating"
+            },
+            line("random", &e.vs_random),
+            match &e.vs_scripted {
+                Some(r) => line("scripted", r),
+                None => "vs scripted: n/a (the game has no scripted player)".into(),
+            }
+        ));
     }
     if let Some((rec, recheck)) = &summary.best {
         emit(format!(

@@ -32,13 +32,16 @@ pub(super) fn fetch_from_run_league(dir: &Path, which: &str) -> anyhow::Result<P
     Ok(snap)
 }
 
-/// `champion`, `side0`, `side1` or `v<N>` as a `GetPolicy` choice.
+/// `champion`, `champion0`, `champion1` (a side's: with fixed sides each has its own),
+/// `side0`, `side1` or `v<N>` as a `GetPolicy` choice.
 fn parse_which(
     which: &str,
 ) -> Result<spac_proto::v1::get_policy_request::Which, spac_league::LeagueError> {
     use spac_proto::v1::get_policy_request::Which;
     Ok(match which {
         "champion" => Which::Champion(true),
+        "champion0" => Which::ChampionOf(spac_proto::v1::Side::Zero as i32),
+        "champion1" => Which::ChampionOf(spac_proto::v1::Side::One as i32),
         "side0" => Which::LatestOf(spac_proto::v1::Side::Zero as i32),
         "side1" => Which::LatestOf(spac_proto::v1::Side::One as i32),
         v => Which::Version(
@@ -46,7 +49,7 @@ fn parse_which(
                 .and_then(|n| n.parse().ok())
                 .ok_or_else(|| {
                     spac_league::LeagueError::InvalidArgument(format!(
-                        "`{v}` is not champion, side0, side1 or v<N>"
+                        "`{v}` is not champion, champion0, champion1, side0, side1 or v<N>"
                     ))
                 })?,
         ),

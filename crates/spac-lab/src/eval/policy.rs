@@ -148,11 +148,15 @@ impl PolicyRef {
     }
 }
 
-/// `champion`, `side0`, `side1` or `v<N>`: which of a run's stored snapshots.
+/// `champion`, `champion0`, `champion1`, `side0`, `side1` or `v<N>`: which of a run's stored
+/// snapshots.
 fn is_league_which(w: &str) -> bool {
-    matches!(w, "champion" | "side0" | "side1")
-        || w.strip_prefix('v')
-            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+    matches!(
+        w,
+        "champion" | "champion0" | "champion1" | "side0" | "side1"
+    ) || w
+        .strip_prefix('v')
+        .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
 }
 
 /// A run directory: `s` itself, or `runs/<s>` (a run id of `spac train`'s default runs dir).

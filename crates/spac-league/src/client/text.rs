@@ -50,7 +50,30 @@ pub fn format_standings_with(s: &v1::StandingsResponse, pool_rows: usize) -> Str
         side_label(s.leader),
         s.leader_margin
     );
+    if s.fixed_sides {
+        // One champion per side: each beat its side's incumbent in paired games.
+        for (i, f) in s.side_champions.iter().enumerate() {
+            if f.version == 0 {
+                let _ = writeln!(
+                    out,
+                    "champion of side {i}: none yet (no snapshot of the side has beaten the \
+                     random player in its rating games)"
+                );
+            } else {
+                let _ = writeln!(
+                    out,
+                    "champion of side {i}: v{} rating {:.0} ± {:.0} ({} games) (hash {})",
+                    f.version,
+                    f.rating,
+                    f.sd,
+                    f.games,
+                    short(&f.content_hash)
+                );
+            }
+        }
+    }
     match &s.fitted_champion {
+        _ if s.fixed_sides => {}
         Some(f) => {
             let _ = writeln!(
                 out,

@@ -22,7 +22,10 @@ use crate::gate;
 mod rows;
 
 pub(super) use rows::insert_seeded;
-use rows::{gauntlet, insert_game, judge, max_incumbent, ordered, record_of, scores};
+pub(super) use rows::promoted;
+use rows::{
+    gauntlet, insert_game, judge, max_incumbent, ordered, record_of, scores, snapshot_side,
+};
 
 /// Most games a claim hands out, and a report carries.
 pub(crate) const MAX_CLAIM: u32 = 1024;
@@ -34,11 +37,12 @@ const IDLE_RETRY_MS: u32 = 500;
 const DECISIONS_SHOWN: i64 = 20;
 
 /// A run's judging in memory: the challenger (None: pick one on the next claim) and the
-/// games leased to raters, by (lower version, higher version, seed) → deadline (unix ms).
+/// games leased to raters, by (lower version, higher version, seed) → (deadline (unix ms),
+/// the paired game's opponent: 0 for a head-to-head game).
 #[derive(Debug, Default)]
 pub(crate) struct Judging {
     challenger: Option<u64>,
-    leases: HashMap<(u64, u64, u64), i64>,
+    leases: HashMap<(u64, u64, u64), (i64, u64)>,
     /// The last challengers decided (newest last): a game of theirs reported after the
     /// decision is late (another rater finished first), not forged.
     decided: Vec<u64>,
@@ -52,22 +56,65 @@ const DECIDED_KEPT: usize = 8;
 type Wanted = (u64, std::ops::Range<u64>, HashMap<u64, f64>);
 
 impl Store {
-    /// The champion's version: the gate's last promotion (None before the first).
+    /// The champion's version: the gate's last promotion (None before the first). A run
+    /// with fixed sides has one per side ([`Store::side_champion_version`]): its last
+    /// promotion of either side is what this returns.
     pub(crate) fn champion_version(&self, run_id: &str) -> Result<Option<u64>, LeagueError> {
-        Ok(self
-            .conn
-            .prepare_cached(
-                "SELECT version FROM gate_decisions WHERE run_id = ?1 AND promoted = 1
-                 ORDER BY sequence DESC LIMIT 1",
-            )?
-            .query_row(params![run_id], |r| r.get::<_, i64>(0))
-            .optional()?
-            .map(|v| v as u64))
+        Ok(promoted(&self.conn, run_id, None)?.first().copied())
     }
 
-    /// The champion with its fitted rating (None before the first promotion).
+    /// The champion of `side`: with fixed sides, that side's last promotion; otherwise the
+    /// run's champion if its snapshot was published for `side`.
+    pub(crate) fn side_champion_version(
+        &self,
+        run_id: &str,
+        side: Side,
+    ) -> Result<Option<u64>, LeagueError> {
+        if self.run(run_id)?.fixed_sides {
+            return Ok(promoted(&self.conn, run_id, Some(side))?.first().copied());
+        }
+        let Some(v) = self.champion_version(run_id)? else {
+            return Ok(None);
+        };
+        Ok((snapshot_side(&self.conn, run_id, v)? == Some(side)).then_some(v))
+    }
+
+    /// The champion with its fitted rating (None before the first promotion; None with fixed
+    /// sides, whose champions are [`Store::side_champions`]).
     pub(crate) fn champion(&self, run_id: &str) -> Result<Option<SnapshotRating>, LeagueError> {
+        if self.run(run_id)?.fixed_sides {
+            return Ok(None);
+        }
         self.champion_rated(run_id, true)
+    }
+
+    /// A fixed-sides run's champion of each side with its fitted rating (empty for a
+    /// mirrored run; a side without a champion yet has version 0).
+    pub(crate) fn side_champions(&self, run_id: &str) -> Result<Vec<SnapshotRating>, LeagueError> {
+        if !self.run(run_id)?.fixed_sides {
+            return Ok(Vec::new());
+        }
+        let mut out = Vec::with_capacity(2);
+        for side in [Side::Zero, Side::One] {
+            let v = promoted(&self.conn, run_id, Some(side))?.first().copied();
+            let rated = match v {
+                Some(v) => self.rated(run_id, v, true)?,
+                None => None,
+            };
+            out.push(rated.unwrap_or(SnapshotRating {
+                side,
+                version: 0,
+                content_hash: String::new(),
+                rating: crate::skill::ORIGIN,
+                sd: self.ratings.prior_sd,
+                lower: crate::skill::ORIGIN - 1.96 * self.ratings.prior_sd,
+                games: 0,
+                wins: 0,
+                draws: 0,
+                losses: 0,
+            }));
+        }
+        Ok(out)
     }
 
     /// The champion with its rating from the fit `fresh` (refitted if the run changed since)
@@ -81,6 +128,16 @@ impl Store {
         let Some(v) = self.champion_version(run_id)? else {
             return Ok(None);
         };
+        self.rated(run_id, v, fresh)
+    }
+
+    /// Snapshot `v` with its rating (see [`Store::champion_rated`]; None: not stored).
+    fn rated(
+        &self,
+        run_id: &str,
+        v: u64,
+        fresh: bool,
+    ) -> Result<Option<SnapshotRating>, LeagueError> {
         let cached = if fresh {
             None
         } else {
@@ -120,19 +177,6 @@ impl Store {
             draws: 0,
             losses: 0,
         }))
-    }
-
-    /// Every promoted version, newest first (never pruned).
-    pub(crate) fn champions(&self, run_id: &str) -> Result<Vec<u64>, LeagueError> {
-        Ok(self
-            .conn
-            .prepare_cached(
-                "SELECT version FROM gate_decisions WHERE run_id = ?1 AND promoted = 1
-                 ORDER BY sequence DESC",
-            )?
-            .query_map(params![run_id], |r| r.get::<_, i64>(0))?
-            .map(|v| v.map(|v| v as u64))
-            .collect::<Result<_, _>>()?)
     }
 
     /// The gate's latest decisions, oldest first.
@@ -203,10 +247,20 @@ impl Store {
         let Some(challenger) = self.challenger(run_id)? else {
             return Ok(idle);
         };
-        let wanted = self.wanted(run_id, challenger)?;
+        // Fixed sides: the challenger's side, and the other side's champion (random before
+        // one) as the common opponent of every other paired game (random in the rest).
+        let fixed = match self.run(run_id)?.fixed_sides {
+            true => {
+                let side = snapshot_side(&self.conn, run_id, challenger)?.unwrap_or(Side::Zero);
+                let other = promoted(&self.conn, run_id, Some(side.opponent()))?;
+                Some((side, other.first().copied().unwrap_or(0)))
+            }
+            false => None,
+        };
+        let wanted = self.wanted(run_id, challenger, fixed.map(|f| f.0))?;
         let now = now_ms();
         let judging = self.gates.entry(run_id.to_string()).or_default();
-        judging.leases.retain(|_, deadline| *deadline > now);
+        judging.leases.retain(|_, (deadline, _)| *deadline > now);
         let mut games = Vec::new();
         'pairs: for (opponent, indices, recorded) in wanted {
             for i in indices {
@@ -218,15 +272,22 @@ impl Store {
                 if recorded.contains_key(&seed) || judging.leases.contains_key(&(lo, hi, seed)) {
                     continue;
                 }
+                let (a_seat, common) = match fixed {
+                    Some((side, other)) => (side, if i % 2 == 0 { other } else { 0 }),
+                    None if i % 2 == 0 => (Side::Zero, 0),
+                    None => (Side::One, 0),
+                };
                 judging
                     .leases
-                    .insert((lo, hi, seed), now + i64::from(cfg.lease_ms));
+                    .insert((lo, hi, seed), (now + i64::from(cfg.lease_ms), common));
                 games.push(RatingGame {
                     a: challenger,
                     b: opponent,
                     seed,
-                    a_seat: if i % 2 == 0 { Side::Zero } else { Side::One },
+                    a_seat,
                     returns: [0.0; 2],
+                    paired: fixed.is_some(),
+                    opponent: common,
                 });
             }
         }
@@ -257,10 +318,16 @@ impl Store {
         }
         let mut accepted = Vec::with_capacity(games.len());
         let (mut refused, mut late) = (0u32, 0u32);
+        let fixed = run.fixed_sides;
         let judging = self.gates.get(run_id);
         for g in games {
             let (lo, hi, _) = ordered(g.a, g.b);
-            let leased = judging.is_some_and(|j| j.leases.contains_key(&(lo, hi, g.seed)));
+            // As handed out: paired (with its opponent) exactly when the sides are fixed.
+            let leased = judging.is_some_and(|j| {
+                j.leases.get(&(lo, hi, g.seed)).is_some_and(|&(_, common)| {
+                    g.paired == fixed && (!fixed || g.opponent == common)
+                })
+            });
             let possible = g.returns.iter().all(|r| r.is_finite())
                 && run.out_of_bounds(g.returns, 0).is_none();
             if leased && possible {
@@ -305,7 +372,13 @@ impl Store {
         }
         let challenger = self.gates.get(run_id).and_then(|j| j.challenger);
         let decision = match challenger {
-            Some(c) if recorded > 0 => judge(&tx, run_id, c, &self.gate)?,
+            Some(c) if recorded > 0 => {
+                let side = match fixed {
+                    true => snapshot_side(&tx, run_id, c)?,
+                    false => None,
+                };
+                judge(&tx, run_id, c, side, &self.gate)?
+            }
             _ => None,
         };
         tx.commit()?;
@@ -341,7 +414,10 @@ impl Store {
             recorded,
             duplicates,
             refused,
-            champion: self.champion_rated(run_id, false)?,
+            champion: match fixed {
+                true => None,
+                false => self.champion_rated(run_id, false)?,
+            },
         })
     }
 
@@ -362,17 +438,44 @@ impl Store {
                 return Ok(Some(c));
             }
         }
-        let next: Option<i64> = self
-            .conn
-            .prepare_cached(
-                "SELECT s.version FROM snapshots s WHERE s.run_id = ?1 AND s.version > 0
-                   AND s.version >
-                     COALESCE((SELECT MAX(version) FROM gate_decisions WHERE run_id = ?1), 0)
-                   AND s.hash NOT IN (SELECT hash FROM gate_decisions WHERE run_id = ?1)
-                 ORDER BY s.version DESC LIMIT 1",
-            )?
-            .query_row(params![run_id], |r| r.get(0))
-            .optional()?;
+        // Fixed sides: each side's newest above that side's decided versions, the sides
+        // taking turns (the one decided longer ago first; the other when it has none).
+        let sides: Vec<Option<i64>> = if self.run(run_id)?.fixed_sides {
+            let last = |side: i64| -> Result<i64, LeagueError> {
+                Ok(self
+                    .conn
+                    .prepare_cached(
+                        "SELECT COALESCE(MAX(sequence), 0) FROM gate_decisions
+                         WHERE run_id = ?1 AND side = ?2",
+                    )?
+                    .query_row(params![run_id, side], |r| r.get(0))?)
+            };
+            if last(1)? < last(0)? {
+                vec![Some(1), Some(0)]
+            } else {
+                vec![Some(0), Some(1)]
+            }
+        } else {
+            vec![None]
+        };
+        let mut next: Option<i64> = None;
+        for side in sides {
+            next = self
+                .conn
+                .prepare_cached(
+                    "SELECT s.version FROM snapshots s WHERE s.run_id = ?1 AND s.version > 0
+                       AND (?2 IS NULL OR s.side = ?2)
+                       AND s.version > COALESCE((SELECT MAX(version) FROM gate_decisions
+                         WHERE run_id = ?1 AND (?2 IS NULL OR side = ?2)), 0)
+                       AND s.hash NOT IN (SELECT hash FROM gate_decisions WHERE run_id = ?1)
+                     ORDER BY s.version DESC LIMIT 1",
+                )?
+                .query_row(params![run_id, side], |r| r.get(0))
+                .optional()?;
+            if next.is_some() {
+                break;
+            }
+        }
         let judging = self.gates.entry(run_id.to_string()).or_default();
         judging.challenger = next.map(|v| v as u64);
         judging.leases.clear();
@@ -380,11 +483,18 @@ impl Store {
     }
 
     /// For each opponent of `challenger`: the game indices wanted now and the games recorded
-    /// (seed → challenger's score).
-    fn wanted(&self, run_id: &str, challenger: u64) -> Result<Vec<Wanted>, LeagueError> {
+    /// (seed → challenger's score). With `side` (fixed sides), the opponents are that side's
+    /// champions.
+    fn wanted(
+        &self,
+        run_id: &str,
+        challenger: u64,
+        side: Option<Side>,
+    ) -> Result<Vec<Wanted>, LeagueError> {
         let cfg = &self.gate;
-        let incumbent = self.champion_version(run_id)?.unwrap_or(0);
-        let gauntlet = gauntlet(&self.champions(run_id)?, incumbent, cfg.gauntlet);
+        let champions = promoted(&self.conn, run_id, side)?;
+        let incumbent = champions.first().copied().unwrap_or(0);
+        let gauntlet = gauntlet(&champions, incumbent, cfg.gauntlet);
         let mut out = Vec::new();
         let mut gauntlet_done = true;
         for &g in &gauntlet {

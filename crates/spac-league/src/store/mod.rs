@@ -74,7 +74,9 @@
 //!                /* the champion is the last promoted row */
 //! ```
 //!
-//! The gate (`gate`): the run's champion is the last promoted row of `gate_decisions`; a
+//! The gate (`gate`): the run's champion is the last promoted row of `gate_decisions` (with
+//! fixed sides, `runs.fixed_sides`, each side's champion is that side's last promoted row, and
+//! `rating_games` rows with `paired` = 1 are two episodes of the same side against `opponent`); a
 //! rating game's outcome and the decision it completes are written in one transaction, so a
 //! restarted league has the same champion and resumes judging the same challenger (its games
 //! so far are in `rating_games`; unreported claims are simply handed out again).
@@ -322,12 +324,22 @@ impl Store {
     }
 
     fn rebuild(&mut self) -> Result<(), LeagueError> {
-        let mut stmt = self.conn.prepare(
+        // A file opened read-only keeps its columns: one from before fixed sides is mirrored.
+        let fixed = if schema::columns(&self.conn, "runs")?
+            .iter()
+            .any(|c| c == "fixed_sides")
+        {
+            "fixed_sides"
+        } else {
+            "0"
+        };
+        let mut stmt = self.conn.prepare(&format!(
             "SELECT run_id, game, algo, rule_window, rule_margin, rule_enabled, min_workers,
                     min_return, max_return, max_length, check_versions, pool_selection, pool_size,
-                    pool_latest_ratio, pool_weighting, pool_anchors, pool_anchor_ratio, pool_decay
-             FROM runs",
-        )?;
+                    pool_latest_ratio, pool_weighting, pool_anchors, pool_anchor_ratio, pool_decay,
+                    {fixed}
+             FROM runs"
+        ))?;
         let rows = stmt
             .query_map([], |r| {
                 let bounds = match (
@@ -365,12 +377,14 @@ impl Store {
                     bounds,
                     r.get::<_, bool>(10)?,
                     pool,
+                    r.get::<_, bool>(18)?,
                 ))
             })?
             .collect::<Result<Vec<_>, _>>()?;
         drop(stmt);
-        for (run_id, game, algo, rule, bounds, check_versions, pool) in rows {
+        for (run_id, game, algo, rule, bounds, check_versions, pool, fixed_sides) in rows {
             let mut state = RunState::new(game, algo, rule)?;
+            state.fixed_sides = fixed_sides;
             state.bounds = bounds;
             state.check_versions = check_versions;
             state.pool = pool;

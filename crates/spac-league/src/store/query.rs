@@ -213,6 +213,8 @@ impl Store {
             leader_margin: lead.abs(),
             champion,
             fitted_champion,
+            fixed_sides: run.fixed_sides,
+            side_champions: self.side_champions(run_id)?,
             snapshot_ratings,
             gate: self.gate_decisions(run_id)?,
             challenger: self.current_challenger(run_id),
@@ -251,6 +253,26 @@ impl Store {
                 side_sql(side),
                 format!("{side}"),
             ),
+            PolicyQuery::Champion if self.run(run_id)?.fixed_sides => {
+                return Err(LeagueError::InvalidArgument(format!(
+                    "run `{run_id}` has fixed sides (they are not mirror images): it has a \
+                     champion per side; ask for the champion of side 0 or 1 (`champion0`, \
+                     `champion1`)"
+                )));
+            }
+            PolicyQuery::ChampionOf(side) => {
+                let Some(version) = self.side_champion_version(run_id, side)? else {
+                    return Err(LeagueError::NotFound(format!(
+                        "run `{run_id}` has no champion of {side} yet: no snapshot of that side \
+                         has passed the gate (beaten its incumbent over its rating games)"
+                    )));
+                };
+                (
+                    "version = ?2",
+                    version as i64,
+                    format!("the champion of {side}"),
+                )
+            }
             PolicyQuery::Champion => {
                 let Some(version) = self.champion_version(run_id)? else {
                     return Err(LeagueError::NotFound(format!(

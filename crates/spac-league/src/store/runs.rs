@@ -75,7 +75,7 @@ impl Store {
         }
         tx.prepare_cached(
             "UPDATE runs SET min_workers = ?2, min_return = ?3, max_return = ?4, max_length = ?5,
-               check_versions = ?6 WHERE run_id = ?1",
+               check_versions = ?6, fixed_sides = ?7 WHERE run_id = ?1",
         )?
         .execute(params![
             run_id,
@@ -83,7 +83,8 @@ impl Store {
             min_return,
             max_return,
             max_length,
-            check_versions
+            check_versions,
+            m.fixed_sides
         ])?;
         let p = PoolColumns::from(&m.pool);
         tx.prepare_cached(
@@ -115,6 +116,13 @@ impl Store {
         s.min_workers = rule.min_workers;
         s.bounds = bounds;
         s.check_versions = check_versions;
+        if s.fixed_sides != m.fixed_sides {
+            tracing::info!(%run_id, fixed_sides = m.fixed_sides,
+                "sides registered as {}", if m.fixed_sides { "fixed (one champion per side)" } else { "mirrored" });
+            // A challenge begun under the other rule is judged again under this one.
+            self.gates.remove(run_id);
+        }
+        s.fixed_sides = m.fixed_sides;
         if s.pool != m.pool {
             tracing::info!(%run_id, pool = ?m.pool, "opponent pool registered");
         }

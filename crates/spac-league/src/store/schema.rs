@@ -21,6 +21,9 @@ const RUNS_ADDED: &[(&str, &str)] = &[
     ("pool_anchors", "TEXT NOT NULL DEFAULT ''"),
     ("pool_anchor_ratio", "REAL NOT NULL DEFAULT 0"),
     ("pool_decay", "REAL NOT NULL DEFAULT 0.99"),
+    // Sides that are not mirror images: one champion per side (an older file's runs are
+    // mirrored).
+    ("fixed_sides", "INTEGER NOT NULL DEFAULT 0"),
 ];
 
 /// Columns added to `results` after its first release (an older file's rows are self-play):
@@ -36,6 +39,13 @@ pub(super) const RESULTS_ADDED: &[(&str, &str)] = &[
 /// hash (so the same weights are not judged again after their snapshot is pruned; '' in an
 /// older file's rows).
 pub(super) const GATE_ADDED: &[(&str, &str)] = &[("hash", "TEXT NOT NULL DEFAULT ''")];
+
+/// Columns added to `rating_games` after its first release: a fixed-sides run's paired games
+/// (both versions played `a_seat` against `opponent`; an older file's games are head to head).
+pub(super) const RATING_GAMES_ADDED: &[(&str, &str)] = &[
+    ("paired", "INTEGER NOT NULL DEFAULT 0"),
+    ("opponent", "INTEGER NOT NULL DEFAULT 0"),
+];
 
 /// Every table, created if missing. `STRICT` tables: SQLite refuses a value of the wrong type.
 pub(super) const SCHEMA: &str = "
@@ -60,7 +70,8 @@ CREATE TABLE IF NOT EXISTS runs (
   pool_weighting TEXT NOT NULL DEFAULT '',
   pool_anchors TEXT NOT NULL DEFAULT '',
   pool_anchor_ratio REAL NOT NULL DEFAULT 0,
-  pool_decay REAL NOT NULL DEFAULT 0.99
+  pool_decay REAL NOT NULL DEFAULT 0.99,
+  fixed_sides INTEGER NOT NULL DEFAULT 0
 ) STRICT;
 CREATE TABLE IF NOT EXISTS results (
   run_id TEXT NOT NULL REFERENCES runs(run_id),
@@ -170,6 +181,8 @@ CREATE TABLE IF NOT EXISTS rating_games (
   return_b REAL NOT NULL,
   rater TEXT NOT NULL,
   unix_ms INTEGER NOT NULL,
+  paired INTEGER NOT NULL DEFAULT 0,
+  opponent INTEGER NOT NULL DEFAULT 0,
   PRIMARY KEY (run_id, version_a, version_b, seed)
 ) STRICT, WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS gate_decisions (
@@ -208,7 +221,7 @@ pub(super) const READ_ONLY_SHIMS: &[(&str, &str)] = &[
         "runs",
         "CREATE TEMP VIEW runs AS SELECT *, NULL AS pool_selection, 0 AS pool_size,
            0.0 AS pool_latest_ratio, '' AS pool_weighting, '' AS pool_anchors,
-           0.0 AS pool_anchor_ratio, 0.99 AS pool_decay FROM main.runs",
+           0.0 AS pool_anchor_ratio, 0.99 AS pool_decay, 0 AS fixed_sides FROM main.runs",
     ),
     (
         "results",
@@ -224,7 +237,7 @@ pub(super) const READ_ONLY_SHIMS: &[(&str, &str)] = &[
         "rating_games",
         "CREATE TEMP TABLE rating_games (run_id TEXT, version_a INTEGER, version_b INTEGER,
            seed INTEGER, score_a REAL, a_seat INTEGER, return_a REAL, return_b REAL,
-           rater TEXT, unix_ms INTEGER)",
+           rater TEXT, unix_ms INTEGER, paired INTEGER, opponent INTEGER)",
     ),
     (
         "gate_decisions",
@@ -248,6 +261,7 @@ pub(super) fn migrate(conn: &Connection) -> Result<(), LeagueError> {
         ("runs", RUNS_ADDED),
         ("results", RESULTS_ADDED),
         ("gate_decisions", GATE_ADDED),
+        ("rating_games", RATING_GAMES_ADDED),
     ] {
         let have = columns(conn, table)?;
         for (col, decl) in added {

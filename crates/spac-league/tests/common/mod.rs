@@ -78,6 +78,7 @@ pub fn register_request(
         // The tests' results name versions at will; `checks.rs` tests the announced ones.
         accept_unannounced_versions: true,
         pool,
+        fixed_sides: false,
     }
 }
 

@@ -31,6 +31,8 @@ pub(crate) struct Metrics {
     /// The champion (version, rating) of the last standings that arrived: a row whose
     /// standings call failed (a busy league) keeps it instead of reading as "no champion".
     champion: (u64, f64),
+    /// With fixed sides, each side's champion (0: none yet) instead.
+    side_champions: Option<[u64; 2]>,
     /// `wall_s` of the file's last row (a resumed run's clock continues from it).
     wall_offset: f64,
     /// Episodes the league had when this process first saw its standings (a resumed run's
@@ -107,6 +109,7 @@ impl Metrics {
             eval: None,
             eval_unwritten: false,
             champion: (0, f64::NAN),
+            side_champions: None,
             wall_offset,
             start_episodes: None,
         })
@@ -170,6 +173,10 @@ impl Metrics {
                 .champion
                 .as_ref()
                 .map_or((0, f64::NAN), |c| (c.version, c.elo));
+            self.side_champions = s.fixed_sides.then(|| {
+                let v = |i: usize| s.side_champions.get(i).map_or(0, |c| c.version);
+                [v(0), v(1)]
+            });
         }
         let (cv, ce) = self.champion;
         let v = |i: usize| st.policy_versions.get(i).copied().unwrap_or(0);
@@ -179,7 +186,10 @@ impl Metrics {
         }
         let first = self.start_episodes.unwrap_or(episodes);
         let eps = episodes.saturating_sub(first) as f64 / wall.as_secs_f64().max(1e-3);
-        let champ = champion(cv, ce);
+        let champ = match self.side_champions {
+            Some(v) => side_champions(v),
+            None => champion(cv, ce),
+        };
         let mut msg = format!(
             "ret {:+.2}/{:+.2} | ep {} ({eps:.0}/s) | upd {} | repl {} | {champ}",
             mean(0),
@@ -289,9 +299,21 @@ fn champion(version: u64, elo: f64) -> String {
     }
 }
 
+/// The bar's champions of a run with fixed sides (one per side; `-` before its first).
+fn side_champions(v: [u64; 2]) -> String {
+    let one = |v: u64| {
+        if v == 0 {
+            "-".to_string()
+        } else {
+            format!("v{v}")
+        }
+    };
+    format!("champs {}/{}", one(v[0]), one(v[1]))
+}
+
 #[cfg(test)]
 mod bar_tests {
-    use super::{champion, rate};
+    use super::{champion, rate, side_champions};
 
     #[test]
     fn the_bar_shows_whole_rates_and_no_nan_champion() {
@@ -299,5 +321,6 @@ mod bar_tests {
         assert_eq!(rate(f64::NAN), "- steps/s");
         assert_eq!(champion(0, f64::NAN), "champ -");
         assert_eq!(champion(1280, 1325.4), "champ v1280 (rating 1325)");
+        assert_eq!(side_champions([0, 17]), "champs -/v17");
     }
 }

@@ -306,20 +306,35 @@ pub(super) async fn run(
         .await?
         .into_inner();
     // The run's one champion (the gate's last promotion): what the summary, the final PK and
-    // `RUN:champion` all name.
-    let champion = match league_client
-        .get_policy(v1::GetPolicyRequest {
-            run_id: cfg.run_id.clone(),
-            which: Some(v1::get_policy_request::Which::Champion(true)),
-        })
-        .await
-    {
-        Ok(p) => spac_proto::snapshot_from_wire(&p.into_inner()).ok(),
-        Err(s) => {
-            tracing::info!(why = s.message(), "no champion to evaluate");
-            None
-        }
+    // `RUN:champion` all name. Sides that are not mirror images have one each
+    // (`RUN:champion0`, `RUN:champion1`).
+    use v1::get_policy_request::Which;
+    let wanted = if game.mirrored() {
+        vec![Which::Champion(true)]
+    } else {
+        vec![
+            Which::ChampionOf(v1::Side::Zero as i32),
+            Which::ChampionOf(v1::Side::One as i32),
+        ]
     };
+    let mut champions = Vec::with_capacity(wanted.len());
+    for which in wanted {
+        champions.push(
+            match league_client
+                .get_policy(v1::GetPolicyRequest {
+                    run_id: cfg.run_id.clone(),
+                    which: Some(which),
+                })
+                .await
+            {
+                Ok(p) => spac_proto::snapshot_from_wire(&p.into_inner()).ok(),
+                Err(s) => {
+                    tracing::info!(why = s.message(), "no champion to evaluate");
+                    None
+                }
+            },
+        );
+    }
     league.stop(Duration::from_secs(30)).await;
     // The final evaluation of the leading side, from the snapshot fetched above, on the
     // evaluation thread (CPU work stays off the runtime); first the periodic one still running.
@@ -346,31 +361,35 @@ pub(super) async fn run(
         _ => None,
     };
     // The champion's snapshot; without one (no snapshot has passed the gate), the final
-    // policy of the side ahead, and the summary says which.
-    let evaluated_champion = champion.is_some();
-    let (side, candidate) = match champion {
-        Some((s, snap)) => (s.index(), Some(snap)),
-        None => {
-            let side = leader(Some(&standings));
-            (side, finals[side].take())
-        }
-    };
-    let mut evaluation = None;
-    if let Some(snapshot) = candidate
-        && best.submit(
-            &mut evaluator,
-            spac_model::EvalRequest {
-                env_steps: st.env_steps,
-                side,
-                snapshot,
-                episodes: cfg.eval.final_episodes,
-            },
-        )
-    {
-        evaluation = wait_for(&mut evaluator).await;
-        if let Some(e) = &evaluation {
-            let new_best = best.observe(e)?;
+    // policy of the side ahead, and the summary says which. With fixed sides, each side's
+    // champion (or its final policy), on its own side.
+    let fixed = champions.len() == 2;
+    let mut evaluations = Vec::with_capacity(champions.len());
+    for (i, champion) in champions.into_iter().enumerate() {
+        let is_champion = champion.is_some();
+        let (side, candidate) = match champion {
+            Some((s, snap)) => (s.index(), Some(snap)),
+            None if fixed => (i, finals[i].take()),
+            None => {
+                let side = leader(Some(&standings));
+                (side, finals[side].take())
+            }
+        };
+        if let Some(snapshot) = candidate
+            && best.submit(
+                &mut evaluator,
+                spac_model::EvalRequest {
+                    env_steps: st.env_steps,
+                    side,
+                    snapshot,
+                    episodes: cfg.eval.final_episodes,
+                },
+            )
+            && let Some(e) = wait_for(&mut evaluator).await
+        {
+            let new_best = best.observe(&e)?;
             metrics.evaluation(e.clone(), new_best)?;
+            evaluations.push((is_champion, e));
         }
     }
     // The best policy's margin on the episodes that selected it is biased upwards: re-check it
@@ -445,8 +464,8 @@ pub(super) async fn run(
         updates: st.updates,
         episodes: standings.episodes,
         replacements: standings.history.len() as u64,
-        evaluation,
-        evaluated_champion,
+        evaluations,
+        fixed_sides: fixed,
         best: best_summary,
         pair,
         text,

@@ -51,7 +51,8 @@ pub(super) fn insert_game(
     } else {
         (score_a, g.returns[0], g.returns[1])
     };
-    let seat_lo = if flipped {
+    // Paired games: both played the same side.
+    let seat_lo = if flipped && !g.paired {
         g.a_seat.opponent()
     } else {
         g.a_seat
@@ -59,8 +60,8 @@ pub(super) fn insert_game(
     Ok(tx
         .prepare_cached(
             "INSERT OR IGNORE INTO rating_games (run_id, version_a, version_b, seed, score_a,
-               a_seat, return_a, return_b, rater, unix_ms)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+               a_seat, return_a, return_b, rater, unix_ms, paired, opponent)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
         )?
         .execute(params![
             run_id,
@@ -72,7 +73,9 @@ pub(super) fn insert_game(
             ret_lo,
             ret_hi,
             rater,
-            now
+            now,
+            g.paired,
+            g.opponent as i64
         ])?
         == 1)
 }
@@ -92,6 +95,8 @@ pub(in crate::store) fn insert_seeded(
         seed,
         a_seat: Side::Zero,
         returns: [score_a, 1.0 - score_a],
+        paired: false,
+        opponent: 0,
     };
     insert_game(tx, run_id, &g, score_a, evaluator, now_ms())
 }
@@ -143,29 +148,48 @@ pub(super) fn record_of(
     rec
 }
 
+/// Every promoted version of the run (of `side` only, if given), newest first.
+pub(in crate::store) fn promoted(
+    conn: &rusqlite::Connection,
+    run_id: &str,
+    side: Option<Side>,
+) -> Result<Vec<u64>, LeagueError> {
+    Ok(conn
+        .prepare_cached(
+            "SELECT version FROM gate_decisions WHERE run_id = ?1 AND promoted = 1
+               AND (?2 IS NULL OR side = ?2)
+             ORDER BY sequence DESC",
+        )?
+        .query_map(params![run_id, side.map(side_sql)], |r| r.get::<_, i64>(0))?
+        .map(|v| v.map(|v| v as u64))
+        .collect::<Result<_, _>>()?)
+}
+
+/// The side a stored snapshot was published for (None: not stored).
+pub(in crate::store) fn snapshot_side(
+    conn: &rusqlite::Connection,
+    run_id: &str,
+    version: u64,
+) -> Result<Option<Side>, LeagueError> {
+    Ok(conn
+        .prepare_cached("SELECT side FROM snapshots WHERE run_id = ?1 AND version = ?2")?
+        .query_row(params![run_id, version as i64], |r| r.get::<_, i64>(0))
+        .optional()?
+        .map(side_of))
+}
+
 /// Applies the gate to `challenger` after new games; the decision written, if one was taken.
+/// With `side` (a run with fixed sides: the challenger's), the incumbent and the gauntlet are
+/// that side's champions.
 pub(super) fn judge(
     tx: &Transaction<'_>,
     run_id: &str,
     challenger: u64,
+    side: Option<Side>,
     cfg: &gate::GateConfig,
 ) -> Result<Option<GateDecision>, LeagueError> {
-    let incumbent: u64 = tx
-        .prepare_cached(
-            "SELECT version FROM gate_decisions WHERE run_id = ?1 AND promoted = 1
-             ORDER BY sequence DESC LIMIT 1",
-        )?
-        .query_row(params![run_id], |r| r.get::<_, i64>(0))
-        .optional()?
-        .map_or(0, |v| v as u64);
-    let champions: Vec<u64> = tx
-        .prepare_cached(
-            "SELECT version FROM gate_decisions WHERE run_id = ?1 AND promoted = 1
-             ORDER BY sequence DESC",
-        )?
-        .query_map(params![run_id], |r| r.get::<_, i64>(0))?
-        .map(|v| v.map(|v| v as u64))
-        .collect::<Result<_, _>>()?;
+    let champions = promoted(tx, run_id, side)?;
+    let incumbent = champions.first().copied().unwrap_or(0);
     let mut gauntlet_records = Vec::new();
     for g in gauntlet(&champions, incumbent, cfg.gauntlet) {
         let s = scores(tx, run_id, challenger, g)?;
