@@ -301,3 +301,95 @@ fn an_unreachable_environment_is_said_before_a_run_directory_exists() {
     );
     assert!(!dir.path().join("r").exists(), "a run directory was left");
 }
+
+/// A figure of `spac experiment` on an outside environment: two arms (SPAC-DDPG and DDPG) on
+/// the tiny environment (sides of different shapes), PK against each other and random.
+const TINY_EXPERIMENT: &str = r#"
+name = "tiny-pk"
+title = "tiny: PK through an outside environment"
+claim = "a trained arm beats random"
+game = "push"
+seeds = 1
+env_steps = 3_000
+envs = 8
+checkpoints = 2
+episodes = 40
+[evaluation]
+first_seed = 100
+seeds = 1
+[model.ddpg]
+batch_size = 32
+warmup_steps = 300
+updates_per_step = 0.5
+[[arms]]
+name = "SPAC-DDPG"
+algo = "spac-ddpg"
+[[arms]]
+name = "DDPG"
+algo = "ddpg"
+[[panels]]
+title = "tiny: PK"
+[[panels.series]]
+kind = "pk"
+arm = "SPAC-DDPG"
+vs = "arm:DDPG"
+[[panels.series]]
+kind = "pk"
+arm = "DDPG"
+vs = "random"
+"#;
+
+#[test]
+fn spac_experiment_runs_a_figure_on_an_outside_environment() {
+    if let Some(why) = missing() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let server = Server::tiny(&["--kwargs", "max_cycles=10"]);
+    let env = format!("grpc://{}", server.addr);
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("tiny.toml");
+    std::fs::write(&cfg, TINY_EXPERIMENT).unwrap();
+    let out = dir.path().join("out");
+    let o = spac()
+        .arg("experiment")
+        .arg(&cfg)
+        .args(["--env", &env, "--no-progress", "--jobs", "2", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    // Sides that are not mirror images: each checkpoint keeps both sides' policies, and a PK
+    // plays each arm on both sides with its own policy for each.
+    for arm in ["SPAC-DDPG", "DDPG"] {
+        let run = out.join("runs").join(arm).join("seed-0");
+        for f in ["ckpt-2.safetensors", "ckpt-2-side1.safetensors"] {
+            assert!(run.join(f).is_file(), "{} lacks {f}", run.display());
+        }
+    }
+    let results = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let vs_random = results
+        .lines()
+        .find(|l| l.contains(",DDPG,random,0,2,"))
+        .unwrap_or_else(|| panic!("no final DDPG vs random row:\n{results}"));
+    let f: Vec<&str> = vs_random.split(',').collect();
+    let (margin, ci): (f64, f64) = (f[13].parse().unwrap(), f[14].parse().unwrap());
+    assert!(
+        margin - ci > 5.0,
+        "DDPG vs random {margin:+.2} ± {ci:.2}:\n{results}"
+    );
+    assert!(text(&o).contains("SPAC-DDPG vs arm:DDPG"), "{}", text(&o));
+
+    // The tiny environment has no scripted player: a series against it is refused up front.
+    let scripted = TINY_EXPERIMENT.replace("vs = \"random\"", "vs = \"scripted\"");
+    std::fs::write(&cfg, scripted).unwrap();
+    let o = spac()
+        .arg("experiment")
+        .arg(&cfg)
+        .args(["--env", &env, "--no-progress", "--out"])
+        .arg(dir.path().join("out2"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(text(&o).contains("no scripted player"), "{}", text(&o));
+}

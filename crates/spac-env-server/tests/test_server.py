@@ -217,6 +217,28 @@ def test_mpe_simple_push_spec() -> None:
     assert float(info.agents[0].action_low[0]) == 0.0 and float(info.agents[0].action_high[0]) == 1.0
 
 
+def test_episodes_are_filmed_with_the_environments_own_rendering(tmp_path: Any) -> None:
+    pytest.importorskip("mpe2")
+    image = pytest.importorskip("PIL.Image")
+    from spac_env_server.play import Film, play
+
+    entry = "mpe2.simple_push_v3:parallel_env"
+    factory = resolve_factory(entry, {"continuous_actions": True})
+    info = describe(factory, entry)
+    path = str(tmp_path / "push.gif")
+    film = Film(resolve_factory(entry, {"continuous_actions": True, "render_mode": "rgb_array"}), path)
+    r = play(factory, info, (None, None), episodes=1, seed=0, film=film)
+    # The first observation and one frame per step of the 25-step episode.
+    assert r.episodes == 1 and film.frames == 26
+    with image.open(path) as gif:
+        assert gif.n_frames > 1
+        assert gif.size == (700, 700)
+    # An environment that cannot draw itself is named, not written as a blank film.
+    tiny = resolve_factory("tiny:parallel_env", {})
+    with pytest.raises(ValueError, match="render"):
+        play(tiny, describe(tiny, "tiny"), (None, None), 1, 0, film=Film(tiny, str(tmp_path / "t.gif")))
+
+
 def test_the_command_line_serves_prints_its_address_and_stops_on_sigterm() -> None:
     env = dict(os.environ, PYTHONPATH=HERE + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen(

@@ -55,7 +55,9 @@ pub use error::GameError;
 pub use events::Events;
 pub use game::{Game, GameSpec, MAX_JOINT_ACTION, SIDES, Status, Step, StepInfo};
 pub use pk::{Paired, PkReport, PkSide, pk_report};
-pub use play::{EpisodeSummary, Matchup, head_to_head, head_to_head_seated, play_episode};
+pub use play::{
+    EpisodeSummary, Matchup, head_to_head, head_to_head_seated, head_to_head_sides, play_episode,
+};
 pub use policy::{Policy, RandomPolicy, derive_seed, mix64};
 pub use registry::GameKind;
 pub use scene::{Rgba, Scene, Shape};

@@ -98,6 +98,38 @@ pub fn head_to_head(
     head_to_head_seated(game, a, b, episodes, seed, None)
 }
 
+/// [`head_to_head`] for sides that are not mirror images, where each of A and B has a policy per
+/// side (`a[s]` plays side `s`): A plays side 0 in even episodes (against `b[1]`) and side 1
+/// in odd ones (against `b[0]`), from the same episode seeds as [`head_to_head`].
+pub fn head_to_head_sides(
+    game: &mut dyn Game,
+    a: [&mut dyn Policy; 2],
+    b: [&mut dyn Policy; 2],
+    episodes: usize,
+    seed: u64,
+) -> Result<Matchup, GameError> {
+    let [a0, a1] = a;
+    let [b0, b1] = b;
+    let mut m = Matchup::default();
+    for e in 0..episodes {
+        let ep_seed = derive_seed(seed, 0x5eed, e as u64);
+        let a_side = e % 2;
+        let s = if a_side == 0 {
+            play_episode(game, [&mut *a0, &mut *b1], ep_seed, |_| {})?
+        } else {
+            play_episode(game, [&mut *b0, &mut *a1], ep_seed, |_| {})?
+        };
+        m.a_returns.push(s.returns[a_side]);
+        m.b_returns.push(s.returns[1 - a_side]);
+        m.events.push(if a_side == 0 {
+            s.events
+        } else {
+            s.events.swapped()
+        });
+    }
+    Ok(m)
+}
+
 /// [`head_to_head`] with A's side fixed when `a_side` is given (B plays the other in every
 /// episode): for a game whose sides are not mirror images, where a policy can only play the
 /// side it learned. `None`: sides alternate, exactly as [`head_to_head`].

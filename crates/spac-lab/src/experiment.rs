@@ -79,6 +79,9 @@ pub struct Options {
     /// Train through the service with this many workers (`--service`, see
     /// [`ServiceOptions`]) instead of the local loop.
     pub service: Option<usize>,
+    /// Play every arm on this game instead of the preset's (a game name, or an outside
+    /// environment's `grpc://HOST:PORT`).
+    pub game: Option<String>,
 }
 
 /// What an experiment wrote.
@@ -118,6 +121,25 @@ pub fn run(args: &Options) -> anyhow::Result<Outcome> {
     }
     if let Some(workers) = args.service {
         cfg.service = Some(ServiceOptions { workers });
+    }
+    if let Some(g) = &args.game {
+        let def = spac_env::GameDef::resolve(g).map_err(|e| anyhow::anyhow!("--env {g}: {e}"))?;
+        cfg.game = g.clone();
+        for a in &mut cfg.arms {
+            a.game.clear();
+        }
+        let name: String = def
+            .name()
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        suffix += &format!("-{name}");
     }
     cfg.check()?;
     if cfg.service.is_some() {

@@ -7,7 +7,7 @@
 use spac_core::{
     MatchResult, PolicyVersion, Replacement, ReplacementConfig, ReplacementRule, Side,
 };
-use spac_env::{EpisodeSummary, GameKind, GameSpec, Policy};
+use spac_env::{EpisodeSummary, GameSpec, Policy};
 
 use crate::collector::Collector;
 pub use crate::collector::Experience;
@@ -115,7 +115,7 @@ pub struct SelfPlayReport {
 /// Plays `cfg.env_steps` steps of `game` with `learner`'s exploring policies, feeding it every
 /// step and applying replacements. `on_episode` sees every finished episode.
 pub fn run(
-    game: GameKind,
+    game: impl Into<spac_env::GameDef>,
     learner: &mut dyn SelfPlayLearner,
     cfg: &SelfPlayConfig,
     on_episode: impl FnMut(&EpisodeSummary),
@@ -137,7 +137,11 @@ pub struct SelfPlay {
 impl SelfPlay {
     /// A loop over `cfg.envs` instances of `game` (seeded from `cfg.seed`) for a learner built
     /// for `learner_spec`.
-    pub fn new(game: GameKind, learner_spec: &GameSpec, cfg: &SelfPlayConfig) -> Result<Self> {
+    pub fn new(
+        game: impl Into<spac_env::GameDef>,
+        learner_spec: &GameSpec,
+        cfg: &SelfPlayConfig,
+    ) -> Result<Self> {
         let rule = ReplacementRule::new(cfg.replacement.clone())
             .map_err(|e| ModelError::Config(e.to_string()))?;
         let collector = Collector::new(game, cfg.envs, cfg.seed, cfg.shaping)?;
@@ -225,6 +229,7 @@ impl SelfPlay {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use spac_env::GameKind;
     use spac_env::games::push;
 
     /// Side `s` plays the scripted push policy if `smart[s]`, else stands still.

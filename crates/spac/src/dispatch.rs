@@ -41,7 +41,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 Some(GameKind::Pong),
             )?;
             let game = game.kind().with_context(|| {
-                format!("spac render films the built-in games; {game} is an outside environment")
+                format!(
+                    "spac render draws the games it knows; {game} is an outside environment, \
+                     which renders itself: export the policy (`spac export POLICY --onnx p.onnx \
+                     --action-bounds ...`) and film it in its own environment with `python -m \
+                     spac_env_server play ENTRY --policy p.onnx --gif out.gif`"
+                )
             })?;
             let filming = spac_env::render::Filming {
                 size: (a.width, a.height),

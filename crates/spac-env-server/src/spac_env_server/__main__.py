@@ -47,6 +47,8 @@ def parser() -> argparse.ArgumentParser:
     q.add_argument("--vs", default="random", help="the other side: `random` or another ONNX file")
     q.add_argument("--episodes", type=int, default=10)
     q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--gif", help="also film the episodes into this animated GIF (the environment's own rgb_array rendering; needs Pillow)")
+    q.add_argument("--fps", type=float, default=20.0, help="frames per second of --gif")
     b = sub.add_parser("bench", help="env-steps/s of the environments in a bare Python loop (the peer of `spac bench env`)")
     _env_args(b)
     b.add_argument("--envs", type=int, default=32)
@@ -86,12 +88,21 @@ def play_command(args: argparse.Namespace) -> int:
         other, o_obs, o_act = onnx_actor(args.vs)
         check_sizes((o_obs, o_act), info, 1 - args.side, args.vs)
     actors = (act, other) if args.side == 0 else (other, act)
-    r = play(factory, info, actors, args.episodes, args.seed)
+    film = None
+    if args.gif:
+        from .play import Film
+
+        # PettingZoo's convention: the environment renders itself into RGB arrays.
+        kwargs = {**parse_kwargs(args.kwargs), "render_mode": "rgb_array"}
+        film = Film(resolve_factory(args.entry, kwargs), args.gif, args.fps)
+    r = play(factory, info, actors, args.episodes, args.seed, film=film)
     print(
         f"{r.episodes} episodes of {info.name}: side 0 return {r.returns[0]:+.3f}, "
         f"side 1 return {r.returns[1]:+.3f} ({args.policy} on side {args.side}, {args.vs} on "
         f"side {1 - args.side})"
     )
+    if film is not None:
+        print(f"wrote {args.gif}: {film.frames} frames")
     return 0
 
 

@@ -44,6 +44,53 @@ def onnx_actor(path: str) -> tuple[Actor, int, int]:
     return act, obs_dim, action_dim
 
 
+class Film:
+    """Episodes filmed into an animated GIF: the environments are made by ``factory`` with
+    ``render_mode="rgb_array"`` (the environment draws itself, as PettingZoo's ``render()``
+    does), every frame is kept, and :meth:`save` writes them with Pillow."""
+
+    def __init__(self, factory: Factory, path: str, fps: float = 20.0) -> None:
+        if not fps > 0:
+            raise ValueError(f"--fps must be positive, got {fps}")
+        try:
+            import PIL.Image  # noqa: F401
+        except ImportError as e:
+            raise ValueError("--gif needs Pillow: pip install pillow") from e
+        self.factory = factory
+        self.path = path
+        self.delay_ms = max(1, int(round(1000.0 / fps)))
+        self._frames: list[Any] = []
+
+    @property
+    def frames(self) -> int:
+        return len(self._frames)
+
+    def capture(self, env: Any) -> None:
+        try:
+            frame = env.render()
+        except NotImplementedError as e:
+            raise ValueError(
+                "the environment cannot render itself (render() is not implemented): nothing to film"
+            ) from e
+        a = np.asarray(frame)
+        if a.ndim != 3 or a.shape[2] not in (3, 4):
+            raise ValueError(
+                f"the environment's render() gave {type(frame).__name__} of shape "
+                f"{getattr(a, 'shape', None)}, not an RGB image (does it take render_mode=\"rgb_array\"?)"
+            )
+        self._frames.append(a[:, :, :3].astype(np.uint8, copy=False))
+
+    def save(self) -> None:
+        from PIL import Image
+
+        if not self._frames:
+            raise ValueError("no frame to write")
+        images = [Image.fromarray(f) for f in self._frames]
+        images[0].save(
+            self.path, save_all=True, append_images=images[1:], duration=self.delay_ms, loop=0
+        )
+
+
 @dataclass
 class PlayReport:
     """Mean episode return of each side (over its agents and the episodes), and the episodes."""
@@ -67,19 +114,23 @@ def play(
     actors: tuple[Actor | None, Actor | None],
     episodes: int,
     seed: int,
+    film: Film | None = None,
 ) -> PlayReport:
     """Plays ``episodes`` episodes (seeds ``seed``, ``seed + 1``, ...); a ``None`` actor plays
-    uniform random actions."""
+    uniform random actions. With ``film``, the episodes are played in its (rendering)
+    environment and every frame is kept, then written."""
     rng = np.random.default_rng(seed)
     per_agent: dict[str, Actor] = {}
     for a in info.agents:
         chosen = actors[a.side]
         per_agent[a.name] = chosen if chosen is not None else _random_actor(a, rng)
-    env: Any = factory()
+    env: Any = factory() if film is None else film.factory()
     results: list[tuple[float, float]] = []
     try:
         for ep in range(episodes):
             obs, _ = env.reset(seed=seed + ep)
+            if film is not None:
+                film.capture(env)
             totals = {a.name: 0.0 for a in info.agents}
             for _ in range(info.max_steps):
                 if not env.agents:
@@ -91,6 +142,8 @@ def play(
                         x = per_agent[a.name](o)[0]
                         act[a.name] = np.clip(x, a.action_low, a.action_high)
                 obs, rew, _, _, _ = env.step(act)
+                if film is not None:
+                    film.capture(env)
                 for n, r in rew.items():
                     totals[n] += float(r)
             side = [
@@ -102,6 +155,8 @@ def play(
         close = getattr(env, "close", None)
         if close is not None:
             close()
+    if film is not None:
+        film.save()
     mean = np.mean(np.asarray(results), axis=0) if results else np.zeros(2)
     return PlayReport(episodes, (float(mean[0]), float(mean[1])), results)
 

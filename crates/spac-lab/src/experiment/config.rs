@@ -1,11 +1,11 @@
 //! [`ExperimentConfig`]: one paper figure as a TOML file, or one of the presets compiled into
 //! the binary ([`crate::presets`], [`Kind::Experiment`]: `deploy/configs/paper/fig*.toml`).
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 
 use anyhow::Context;
 use spac_core::ReplacementConfig;
-use spac_env::GameKind;
+use spac_env::GameDef;
 use spac_model::{Algo, AlgoConfig};
 
 use crate::presets::{self, Kind};
@@ -338,15 +338,30 @@ impl ExperimentConfig {
             .with_context(|| format!("no arm named `{name}`"))
     }
 
-    /// The game an arm plays.
-    pub fn game_of(&self, arm: &Arm) -> anyhow::Result<GameKind> {
-        let g = if arm.game.is_empty() {
+    /// The name an arm's game is given by (a built-in or registered game, or an outside
+    /// environment's `grpc://HOST:PORT`).
+    pub fn game_ref<'a>(&'a self, arm: &'a Arm) -> &'a str {
+        if arm.game.is_empty() {
             &self.game
         } else {
             &arm.game
-        };
-        g.parse()
-            .map_err(|e: spac_env::GameError| anyhow::anyhow!("arm `{}`: {e}", arm.name))
+        }
+    }
+
+    /// The game an arm plays, resolved once per process (an outside environment is asked
+    /// for its spec once, not by every run and evaluation).
+    pub fn game_of(&self, arm: &Arm) -> anyhow::Result<GameDef> {
+        static RESOLVED: std::sync::Mutex<BTreeMap<String, GameDef>> =
+            std::sync::Mutex::new(BTreeMap::new());
+        let name = self.game_ref(arm);
+        if let Some(g) = RESOLVED.lock().ok().and_then(|m| m.get(name).cloned()) {
+            return Ok(g);
+        }
+        let g = GameDef::resolve(name).map_err(|e| anyhow::anyhow!("arm `{}`: {e}", arm.name))?;
+        if let Ok(mut m) = RESOLVED.lock() {
+            m.insert(name.to_string(), g.clone());
+        }
+        Ok(g)
     }
 
     /// The environment steps of checkpoint `k` (1-based): evenly spaced, the last at the end,
@@ -418,12 +433,19 @@ impl ExperimentConfig {
                             Opponent::Arm(o) | Opponent::Final(o) => {
                                 let other = self.arm(&o)?;
                                 anyhow::ensure!(
-                                    self.game_of(other)? == game,
+                                    self.game_of(other)?.name() == game.name(),
                                     "`{}` and `{o}` play different games",
                                     s.arm
                                 );
                             }
-                            Opponent::Random | Opponent::Scripted => {}
+                            Opponent::Scripted => anyhow::ensure!(
+                                game.has_scripted(),
+                                "series `{}` vs scripted: {} has no scripted player (an outside \
+                                 environment has none; use `random` or another arm)",
+                                s.arm,
+                                game.name()
+                            ),
+                            Opponent::Random => {}
                         }
                     }
                     SeriesKind::Bounces | SeriesKind::TrainingReturn => anyhow::ensure!(

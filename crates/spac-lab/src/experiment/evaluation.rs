@@ -99,27 +99,68 @@ impl Experiment {
         };
         match spec.kind {
             SeriesKind::Pk => {
-                let load = |arm: &str, k: usize| -> anyhow::Result<FastActor> {
-                    let p = self
-                        .run_dir(arm, job.seed)
-                        .join(format!("ckpt-{k}.safetensors"));
+                let load = |arm: &str, k: usize, side: usize| -> anyhow::Result<FastActor> {
+                    let p = self.checkpoint_file(arm, job.seed, k, side);
                     let s = PolicySnapshot::load(&p)
                         .with_context(|| format!("cannot load {}", p.display()))?;
                     Ok(FastActor::from_snapshot(&s)?)
                 };
-                let mut a = load(&arm.name, job.checkpoint)?;
+                // A player per side: the same policy on both where the sides are mirror
+                // images, else each side's own (`ckpt-k-side1`).
+                let sides = if game.mirrored() { 1 } else { 2 };
                 let opp_seed = derive_seed(job.seed, 0x0bb, job.checkpoint as u64);
-                let mut b: Box<dyn spac_env::Policy> = match Opponent::parse(&spec.vs)? {
-                    Opponent::Arm(o) => Box::new(load(&o, job.checkpoint)?),
-                    Opponent::Final(o) => Box::new(load(&o, cfg.checkpoints)?),
-                    Opponent::Random => Box::new(spac_env::RandomPolicy::new(opp_seed)),
-                    Opponent::Scripted => game.scripted(),
+                let player = |who: Option<(&str, usize)>,
+                              side: usize|
+                 -> anyhow::Result<Box<dyn spac_env::Policy>> {
+                    Ok(match who {
+                        Some((arm, k)) => Box::new(load(arm, k, side.min(sides - 1))?),
+                        None => Box::new(spac_env::RandomPolicy::new(derive_seed(
+                            opp_seed,
+                            0x51de,
+                            side as u64,
+                        ))),
+                    })
+                };
+                let mut a = [
+                    player(Some((&arm.name, job.checkpoint)), 0)?,
+                    player(Some((&arm.name, job.checkpoint)), 1)?,
+                ];
+                let mut b: [Box<dyn spac_env::Policy>; 2] = match Opponent::parse(&spec.vs)? {
+                    Opponent::Arm(o) => [
+                        player(Some((&o, job.checkpoint)), 0)?,
+                        player(Some((&o, job.checkpoint)), 1)?,
+                    ],
+                    Opponent::Final(o) => [
+                        player(Some((&o, cfg.checkpoints)), 0)?,
+                        player(Some((&o, cfg.checkpoints)), 1)?,
+                    ],
+                    // One random player on the mirrored games (as before), one per side else.
+                    Opponent::Random if sides == 1 => [
+                        Box::new(spac_env::RandomPolicy::new(opp_seed)),
+                        player(None, 1)?,
+                    ],
+                    Opponent::Random => [player(None, 0)?, player(None, 1)?],
+                    Opponent::Scripted => [game.scripted()?, game.scripted()?],
                 };
                 let mut g = game.make();
                 // The same episode seeds for every series of a seed and checkpoint: paired
                 // comparisons.
                 let pk_seed = derive_seed(job.seed, 0x9c, job.checkpoint as u64);
-                let m = head_to_head(&mut *g, &mut a, &mut *b, cfg.episodes, pk_seed)?;
+                let m = if sides == 1 {
+                    let [a0, _] = &mut a;
+                    let [b0, _] = &mut b;
+                    head_to_head(&mut *g, &mut **a0, &mut **b0, cfg.episodes, pk_seed)?
+                } else {
+                    let [a0, a1] = &mut a;
+                    let [b0, b1] = &mut b;
+                    spac_env::head_to_head_sides(
+                        &mut *g,
+                        [&mut **a0, &mut **a1],
+                        [&mut **b0, &mut **b1],
+                        cfg.episodes,
+                        pk_seed,
+                    )?
+                };
                 let r = pk_report(&m, cfg.draw_margin);
                 row.episodes = r.a.episodes;
                 row.arm_mean = r.a.mean;

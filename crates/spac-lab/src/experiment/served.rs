@@ -65,6 +65,15 @@ impl Experiment {
     /// The whole run the service trains for `job`.
     fn service_run(&self, job: &RunJob, svc: ServiceOptions) -> anyhow::Result<TrainConfig> {
         let cfg = &self.cfg;
+        // The service's checkpoints are the leading side's policy: one policy plays both
+        // sides in the evaluations, which needs sides that are mirror images.
+        anyhow::ensure!(
+            job.game.mirrored(),
+            "arm `{}`: --service trains games whose sides are mirror images; {} has fixed \
+             sides: train it with the local loop (without --service)",
+            job.arm.name,
+            job.game.name()
+        );
         let mut run = TrainConfig::for_game(job.game.name())?;
         let id: String = format!("{}-seed-{}", job.arm.name, job.seed)
             .chars()
@@ -77,7 +86,8 @@ impl Experiment {
             })
             .collect();
         run.run_id = id;
-        run.game = job.game.name().to_string();
+        // As the experiment names it: an outside environment by its address.
+        run.game = job.game_ref.clone();
         run.algo = job.arm.algo;
         run.seed = job.seed;
         run.workers = svc.workers;

@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::Context;
 use indicatif::ProgressBar;
 use spac_core::{PolicyVersion, tensor_file::write_atomic};
-use spac_env::{EpisodeSummary, GameKind, derive_seed};
+use spac_env::{EpisodeSummary, GameDef, derive_seed};
 use spac_model::{SelfPlay, SelfPlayConfig};
 
 use super::{Arm, Experiment, parallel};
@@ -17,7 +17,10 @@ use super::{Arm, Experiment, parallel};
 #[derive(Debug, Clone)]
 pub(super) struct RunJob {
     pub(super) arm: Arm,
-    pub(super) game: GameKind,
+    pub(super) game: GameDef,
+    /// The name the game was given by (`grpc://…` for an outside environment, whose
+    /// [`GameDef::name`] is the environment's own).
+    pub(super) game_ref: String,
     pub(super) seed: u64,
 }
 
@@ -89,6 +92,19 @@ impl Experiment {
             .unwrap_or_else(|| self.cfg.replacement.clone())
     }
 
+    /// A run's checkpoint `k` of `side`: `ckpt-k.safetensors` holds the side that represents
+    /// the arm (the leader); with sides that are not mirror images, side 0's, and side 1's is
+    /// `ckpt-k-side1.safetensors`.
+    pub(super) fn checkpoint_file(
+        &self,
+        arm: &str,
+        seed: u64,
+        k: usize,
+        side: usize,
+    ) -> std::path::PathBuf {
+        self.run_dir(arm, seed).join(checkpoint_name(k, side))
+    }
+
     /// Copies a finished run with the same key from a sibling experiment directory
     /// (`<out>/../*/runs/*/seed-<s>/`); true if one was found.
     fn reuse(&self, job: &RunJob, key: &str) -> anyhow::Result<bool> {
@@ -117,7 +133,10 @@ impl Experiment {
                 std::fs::create_dir_all(&dst)
                     .with_context(|| format!("cannot create {}", dst.display()))?;
                 let mut names = vec!["run.json".to_string(), "episodes.csv".to_string()];
-                names.extend((1..=self.cfg.checkpoints).map(|k| format!("ckpt-{k}.safetensors")));
+                names.extend((1..=self.cfg.checkpoints).map(|k| checkpoint_name(k, 0)));
+                if !job.game.mirrored() {
+                    names.extend((1..=self.cfg.checkpoints).map(|k| checkpoint_name(k, 1)));
+                }
                 for n in &names {
                     let bytes = std::fs::read(src.join(n))
                         .with_context(|| format!("cannot read {}", src.join(n).display()))?;
@@ -142,6 +161,7 @@ impl Experiment {
                     todo.push(RunJob {
                         arm: arm.clone(),
                         game: self.cfg.game_of(arm)?,
+                        game_ref: self.cfg.game_ref(arm).to_string(),
                         seed,
                     });
                 }
@@ -190,9 +210,15 @@ impl Experiment {
         let spec = job.game.spec();
         let mut model = cfg.model.clone();
         model.ddpg.update_threads = update_threads;
-        let mut trainer = spac_model::new_trainer(job.arm.algo, &spec, &model, job.seed)
+        let mut trainer = spac_model::new_trainer(job.arm.algo, spec, &model, job.seed)
             .with_context(|| format!("arm `{}`", job.arm.name))?;
-        let replacement = self.replacement_of(&job.arm);
+        let mut replacement = self.replacement_of(&job.arm);
+        let mirrored = job.game.mirrored();
+        if !mirrored && replacement.enabled {
+            // Copying the winner into the loser needs sides that are mirror images.
+            tracing::info!(game = %job.game.name(), "the sides are not mirror images: replacement is off");
+            replacement.enabled = false;
+        }
         let recent_n = replacement.window.max(20);
         let sp_cfg = SelfPlayConfig {
             envs: cfg.envs,
@@ -201,7 +227,7 @@ impl Experiment {
             seed: derive_seed(job.seed, 0xe4a, 0),
             shaping: self.cfg.shaping,
         };
-        let mut sp = SelfPlay::new(job.game, &spec, &sp_cfg)?;
+        let mut sp = SelfPlay::new(job.game.clone(), spec, &sp_cfg)?;
         let mut episodes = String::from(EPISODES_HEADER);
         episodes.push('\n');
         let mut learning = String::from(LEARNING_HEADER);
@@ -244,11 +270,16 @@ impl Experiment {
             }
             // The side ahead over the recent training episodes represents the arm (after a
             // replacement both are the same policy).
+            // Sides that are not mirror images: both sides are the arm, each in its role.
             let lead = recent.iter().map(|r| (r[1] - r[0]) as f64).sum::<f64>();
-            let leader = usize::from(lead > 0.0);
+            let leader = if mirrored { usize::from(lead > 0.0) } else { 0 };
             leaders.push(leader);
             let snap = trainer.snapshot(spac_core::Side::BOTH[leader], PolicyVersion(k as u64))?;
-            snap.save(&dir.join(format!("ckpt-{k}.safetensors")))?;
+            snap.save(&dir.join(checkpoint_name(k, 0)))?;
+            if !mirrored {
+                let other = trainer.snapshot(spac_core::Side::One, PolicyVersion(k as u64))?;
+                other.save(&dir.join(checkpoint_name(k, 1)))?;
+            }
         }
         write_atomic(&dir.join("episodes.csv"), episodes.as_bytes())?;
         write_atomic(&dir.join("learning.csv"), learning.as_bytes())?;
@@ -264,6 +295,16 @@ impl Experiment {
         write_atomic(&dir.join("done.json"), &serde_json::to_vec_pretty(&done)?)?;
         bar.set_message(format!("{} seed {} done", job.arm.name, job.seed));
         Ok(())
+    }
+}
+
+/// `ckpt-k.safetensors` (the arm's side), or `ckpt-k-side1.safetensors` (side 1 of a game
+/// whose sides are not mirror images).
+pub(super) fn checkpoint_name(k: usize, side: usize) -> String {
+    if side == 0 {
+        format!("ckpt-{k}.safetensors")
+    } else {
+        format!("ckpt-{k}-side1.safetensors")
     }
 }
 

@@ -117,6 +117,11 @@ pub struct ExperimentArgs {
     /// Workers of `--service` (default 1).
     #[arg(long, value_name = "N", requires = "service")]
     pub service_workers: Option<usize>,
+    /// Play every arm on this game instead of the preset's: a built-in game or an outside
+    /// environment, `grpc://HOST:PORT` (a server already running; default directory
+    /// `experiments/<name>-<the environment's name>`).
+    #[arg(long, alias = "game", value_name = "GAME|grpc://HOST:PORT")]
+    pub env: Option<String>,
     /// No progress bars.
     #[arg(long)]
     pub no_progress: bool,
@@ -136,6 +141,7 @@ impl ExperimentArgs {
             env_steps: self.env_steps,
             progress: !self.no_progress,
             service: self.service.then(|| self.service_workers.unwrap_or(1)),
+            game: self.env.clone(),
         }
     }
 }
