@@ -176,6 +176,18 @@ fn a_pettingzoo_env_served_by_python_steps_with_auto_reset_and_same_seed_same_ru
     assert_eq!(trace, trace2, "same seed, same actions: same session");
     let other = RemoteEnvs::connect(&server.addr, 3, 43, quick()).unwrap();
     assert_ne!(other.obs(), &first[..]);
+
+    // `reopen` restarts the same session's environments on a seed (the `reset` capability):
+    // the episodes a fresh connection with that seed plays, with no environment rebuilt.
+    let mut other = other;
+    other.reopen(42).unwrap();
+    assert_eq!(other.obs(), &first[..]);
+    let mut trace3 = Vec::new();
+    for _ in 0..10 {
+        other.step(&actions).unwrap();
+        trace3.extend_from_slice(other.obs());
+    }
+    assert_eq!(trace, trace3, "reopened on seed 42: the session of seed 42");
 }
 
 #[test]

@@ -86,6 +86,8 @@ pub struct RemoteEnvs {
     spec: EnvSpec,
     server: String,
     has_state: bool,
+    /// The server restarts a session's environments on new seeds (`reset` capability).
+    can_reset: bool,
     envs: usize,
     seed: u64,
     sessions: u64,
@@ -206,6 +208,7 @@ impl RemoteEnvs {
             },
             server: String::new(),
             has_state: false,
+            can_reset: false,
             envs,
             seed,
             sessions: 0,
@@ -317,6 +320,22 @@ impl RemoteEnvs {
     /// from the same seed as [`RemoteEnvs::connect`] with `seed` gives it): a fresh start for
     /// episodes that must be reproducible from their own seed (evaluations, rating games).
     pub fn reopen(&mut self, seed: u64) -> Result<(), BridgeError> {
+        // The same environments on new seeds where the server can (no rebuilding them); a
+        // session lost meanwhile is opened again below.
+        if self.can_reset && self.link.is_some() {
+            self.seed = seed;
+            self.sessions = 0;
+            match self.reset() {
+                Ok(()) => {
+                    self.finished.clear();
+                    self.terminated.fill(false);
+                    self.truncated.fill(false);
+                    return Ok(());
+                }
+                Err(BridgeError::Unreachable { .. }) => {}
+                Err(e) => return Err(e),
+            }
+        }
         self.link = None;
         self.seed = seed;
         self.sessions = 0;

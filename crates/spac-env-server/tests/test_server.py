@@ -104,6 +104,23 @@ def test_same_seeds_give_the_same_session(tiny: Any) -> None:
     assert c[0].SerializeToString() != a[0].SerializeToString()
 
 
+def test_reset_starts_the_same_environments_as_a_new_session_would(tiny: Any) -> None:
+    _, stub, info = tiny
+    reply = stub.Handshake(pb.HandshakeRequest(protocol_version=PROTOCOL_VERSION, client="t"))
+    assert "reset" in reply.capabilities
+    seeds = [11 + 1000 * i for i in range(2)]
+    reset = pb.EnvRequest(reset=pb.Reset(seeds=seeds))
+    steps = [step_req(info, 2, v) for v in (0.1, -0.3, 1.0)]
+    fresh = session(stub, [open_req(2, seed=11)] + steps)
+    # Played a while on other seeds, then reset onto these: the same episode, step for step.
+    again = session(stub, [open_req(2, seed=99), step_req(info, 2, 0.7), reset] + steps)
+    assert [r.SerializeToString() for r in again[2:]] == [r.SerializeToString() for r in fresh]
+    code, msg = status_of(stub, [open_req(2), pb.EnvRequest(reset=pb.Reset(seeds=[1]))])
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and "seeds" in msg
+    code, msg = status_of(stub, [reset])
+    assert code == grpc.StatusCode.FAILED_PRECONDITION and "before `open`" in msg
+
+
 def status_of(stub: Any, requests: list[Any]) -> tuple[Any, str]:
     with pytest.raises(grpc.RpcError) as e:
         session(stub, requests)

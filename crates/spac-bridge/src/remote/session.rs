@@ -101,6 +101,7 @@ impl RemoteEnvs {
         })?;
         let spec = spec_from_wire(&wire).map_err(|e| self.malformed(e))?;
         let has_state = reply.capabilities.iter().any(|c| c == "state") && spec.state_dim > 0;
+        self.can_reset = reply.capabilities.iter().any(|c| c == "reset");
         if first {
             if reply.max_envs != 0 && self.envs > reply.max_envs as usize {
                 return Err(BridgeError::Request {
@@ -164,6 +165,35 @@ impl RemoteEnvs {
             .map_err(|e| self.malformed(e))?;
         self.commit_obs();
         self.link = Some(Link { tx, rx: stream });
+        self.sessions += 1;
+        Ok(())
+    }
+
+    /// Starts the open session's environments again on the seeds a new session would get
+    /// (`EnvRequest.reset`), reading their first observations.
+    pub(super) fn reset(&mut self) -> Result<(), BridgeError> {
+        let Some(mut link) = self.link.take() else {
+            return Err(self.lost("no open session".into()));
+        };
+        let seeds = (0..self.envs as u64)
+            .map(|i| seed_of(self.seed, self.sessions, i))
+            .collect();
+        let req = v1::EnvRequest {
+            kind: Some(env_request::Kind::Reset(v1::Reset { seeds })),
+        };
+        if self.rt.block_on(link.tx.send(req)).is_err() {
+            return Err(self.lost("the session's request stream closed".into()));
+        }
+        let reply = self.next_reply(&mut link.rx)?;
+        let Some(env_reply::Kind::Opened(o)) = reply.kind else {
+            return Err(self.malformed(ProtoError::EnvSpec(
+                "the reply to `reset` is not the first observations".into(),
+            )));
+        };
+        self.read_obs(&o.observations, o.state.as_ref())
+            .map_err(|e| self.malformed(e))?;
+        self.commit_obs();
+        self.link = Some(link);
         self.sessions += 1;
         Ok(())
     }

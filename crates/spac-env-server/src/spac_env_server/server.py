@@ -63,7 +63,7 @@ class EnvironmentService(services.EnvironmentServicer):  # type: ignore[misc]
                 request.protocol_version,
                 PROTOCOL_VERSION,
             )
-        caps = ["state"] if self.info.state_dim else []
+        caps = ["reset"] + (["state"] if self.info.state_dim else [])
         return pb.HandshakeReply(
             protocol_version=PROTOCOL_VERSION,
             capabilities=caps,
@@ -98,6 +98,29 @@ class EnvironmentService(services.EnvironmentServicer):  # type: ignore[misc]
                         self._refuse(context, grpc.StatusCode.FAILED_PRECONDITION, "`step` before `open`")
                         return
                     yield self._step(vec, req.step, context)
+                elif kind == "reset":
+                    if vec is None:
+                        self._refuse(context, grpc.StatusCode.FAILED_PRECONDITION, "`reset` before `open`")
+                        return
+                    if len(req.reset.seeds) != vec.n:
+                        self._refuse(
+                            context,
+                            grpc.StatusCode.INVALID_ARGUMENT,
+                            f"reset: {len(req.reset.seeds)} seeds for {vec.n} environments",
+                        )
+                    try:
+                        vec.reseed(list(req.reset.seeds))
+                    except EnvFault as e:
+                        self.counters.add(faults=1)
+                        log.error("%s", e)
+                        context.abort(grpc.StatusCode.INTERNAL, str(e))
+                    obs, state = vec.snapshot()
+                    yield pb.EnvReply(
+                        opened=pb.Observations(
+                            observations=[encode(o) for o in obs],
+                            state=None if state is None else encode(state),
+                        )
+                    )
                 else:
                     self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT, "empty request")
         finally:

@@ -113,6 +113,19 @@ class VecEnvs:
                 f"reward {self.rewards[first + i, k]}"
             )
 
+    def reseed(self, seeds: Sequence[int]) -> None:
+        """Starts every environment again as :meth:`__init__` with ``seeds`` would, keeping the
+        environments (episode ``k`` of environment ``i`` from ``seeds[i] + k`` again)."""
+        if len(seeds) != self.n:
+            raise ValueError(f"{len(seeds)} seeds for {self.n} environments")
+        self.seeds = [int(s) % SEED_MODULUS for s in seeds]
+        self.episodes = [0] * self.n
+        self.terminated[:] = False
+        self.truncated[:] = False
+        for i in range(self.n):
+            self._reset(i)
+        self._check_finite()
+
     def snapshot(self) -> tuple[list[F32], F32 | None]:
         """Copies of the current observations and states (to send or to keep)."""
         return [o.copy() for o in self.obs], None if self.state is None else self.state.copy()
