@@ -3,6 +3,12 @@
 //! ([`spac_bridge::RemoteEnvs`], fixed random actions) is measured, then the same environments
 //! in a bare Python loop (`python -m spac_env_server bench`), in the same run, and this
 //! process's own CPU time per environment step (the worker's share; the server's is not in it).
+//!
+//! The two are measured in alternating rounds (bridged, bare, bridged, bare, ...) and the ratio
+//! reported is the median of the rounds' ratios: a shared machine's speed drifts by tens of
+//! percent within a minute (measured here: the bare loop alone from 4 300 to 7 200 steps/s in
+//! consecutive runs), and one long measurement of each, one after the other, compared whichever
+//! speed each happened to get.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -67,8 +73,12 @@ fn start_server(python: &str, entry: &str, kwargs: &[String]) -> anyhow::Result<
 }
 
 /// Bridged env-steps/s and this process's CPU µs per env step, over `seconds`.
-fn bridged(addr: &str, envs: usize, seconds: f64, seed: u64) -> anyhow::Result<(f64, Option<f64>)> {
-    let mut remote = RemoteEnvs::connect(addr, envs, seed, Options::default())?;
+fn bridged(
+    remote: &mut RemoteEnvs,
+    envs: usize,
+    seconds: f64,
+    seed: u64,
+) -> anyhow::Result<(f64, Option<f64>)> {
     let mut state = seed | 1;
     let actions: Vec<f32> = (0..envs * remote.action_row())
         .map(|_| {
@@ -135,6 +145,8 @@ fn bare(
 
 /// One line per session size: bridged and bare env-steps/s, their ratio, and the worker's CPU
 /// µs per env step.
+/// Measures each session size of `envs` in `rounds` alternating rounds of `seconds` each
+/// (bridged, then bare); one line per size.
 pub fn bench_env(
     python: &str,
     entry: &str,
@@ -142,19 +154,50 @@ pub fn bench_env(
     envs: &[usize],
     seconds: f64,
     seed: u64,
+    rounds: usize,
 ) -> anyhow::Result<Vec<String>> {
     anyhow::ensure!(envs.iter().all(|&n| n > 0), "--envs must be at least 1");
     anyhow::ensure!(seconds > 0.0, "--seconds must be positive");
+    anyhow::ensure!(rounds > 0, "--rounds must be at least 1");
     let (_server, addr) = start_server(python, entry, kwargs)?;
     let mut lines = Vec::new();
     for &n in envs {
-        let (rate, cpu) = bridged(&addr, n, seconds, seed)?;
-        let base = bare(python, entry, kwargs, n, seconds, seed)?;
+        let mut remote = RemoteEnvs::connect(&addr, n, seed, Options::default())?;
+        let (mut ratios, mut rates, mut bases, mut cpus) = (vec![], vec![], vec![], vec![]);
+        for _ in 0..rounds {
+            let (rate, cpu) = bridged(&mut remote, n, seconds, seed)?;
+            let base = bare(python, entry, kwargs, n, seconds, seed)?;
+            ratios.push(rate / base);
+            rates.push(rate);
+            bases.push(base);
+            cpus.extend(cpu);
+        }
+        let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         lines.push(format!(
-            "bench env entry={entry} envs={n} bridged_steps_per_s={rate:.0} bare_steps_per_s={base:.0} ratio={:.3} worker_cpu_us_per_step={}",
-            rate / base,
-            cpu.map_or("n/a".to_string(), |c| format!("{c:.1}"))
+            "bench env entry={entry} envs={n} rounds={rounds} bridged_steps_per_s={:.0} bare_steps_per_s={:.0} ratio={:.3} ratio_min={lo:.3} ratio_max={hi:.3} worker_cpu_us_per_step={}",
+            median(&mut rates),
+            median(&mut bases),
+            median(&mut ratios),
+            if cpus.is_empty() {
+                "n/a".to_string()
+            } else {
+                format!("{:.1}", median(&mut cpus))
+            }
         ));
     }
     Ok(lines)
+}
+
+/// The median (the mean of the middle two for an even count).
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
 }

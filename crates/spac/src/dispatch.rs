@@ -133,11 +133,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 kwargs,
                 envs,
                 seconds,
+                rounds,
                 seed,
             } => {
-                for line in
-                    crate::bench_env::bench_env(&python, &entry, &kwargs, &envs, seconds, seed)?
-                {
+                for line in crate::bench_env::bench_env(
+                    &python, &entry, &kwargs, &envs, seconds, seed, rounds,
+                )? {
                     println!("{line}");
                 }
             }

@@ -122,9 +122,13 @@ pub enum BenchWhat {
         /// Environments per server session (one line each).
         #[arg(long = "envs", default_values_t = [1usize, 8, 32])]
         envs: Vec<usize>,
-        /// Seconds to measure each, bridged and bare.
-        #[arg(long, default_value_t = 3.0)]
+        /// Seconds of each round, bridged and bare.
+        #[arg(long, default_value_t = 2.0)]
         seconds: f64,
+        /// Alternating rounds (bridged, bare, ...) per session size; the ratio is their
+        /// median.
+        #[arg(long, default_value_t = 5)]
+        rounds: usize,
         /// Seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
