@@ -182,6 +182,13 @@ impl GameDef {
         self.inner.mirrored
     }
 
+    /// Whether the game steps its environments itself ([`GameDefBuilder::vec_env`]: an
+    /// outside environment's server), so that an episode waits on messages more than on this
+    /// process's CPU (worth playing several at once).
+    pub fn steps_elsewhere(&self) -> bool {
+        self.inner.vec.is_some()
+    }
+
     /// A new instance.
     pub fn make(&self) -> Box<dyn Game> {
         (self.inner.make)()

@@ -191,7 +191,39 @@ fn play_paired(
 }
 
 /// Plays each claimed game whose players are at hand; the played games with their returns.
+/// Rating games played at once on a game that steps elsewhere (each episode waits on its
+/// server's replies; these wait together).
+const REMOTE_PARALLEL: usize = 4;
+
 fn play(
+    game: &GameDef,
+    games: &[v1::RatingGame],
+    snaps: &HashMap<u64, Arc<PolicySnapshot>>,
+) -> Result<Vec<v1::RatingGame>, String> {
+    if !game.steps_elsewhere() || games.len() < 2 {
+        return play_some(game, games, snaps);
+    }
+    // Each thread its own instance (its own session) and actors; the order of the games is
+    // kept (each game comes from its own seed, so the results do not depend on the split).
+    let chunk = games.len().div_ceil(REMOTE_PARALLEL);
+    std::thread::scope(|s| {
+        let handles: Vec<_> = games
+            .chunks(chunk)
+            .map(|part| s.spawn(move || play_some(game, part, snaps)))
+            .collect();
+        let mut out = Vec::with_capacity(games.len());
+        for h in handles {
+            out.extend(
+                h.join()
+                    .map_err(|_| "a rating thread panicked".to_string())??,
+            );
+        }
+        Ok(out)
+    })
+}
+
+/// Plays `games` one after the other on one instance.
+fn play_some(
     game: &GameDef,
     games: &[v1::RatingGame],
     snaps: &HashMap<u64, Arc<PolicySnapshot>>,
