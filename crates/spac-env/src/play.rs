@@ -108,26 +108,7 @@ pub fn head_to_head_sides(
     episodes: usize,
     seed: u64,
 ) -> Result<Matchup, GameError> {
-    let [a0, a1] = a;
-    let [b0, b1] = b;
-    let mut m = Matchup::default();
-    for e in 0..episodes {
-        let ep_seed = derive_seed(seed, 0x5eed, e as u64);
-        let a_side = e % 2;
-        let s = if a_side == 0 {
-            play_episode(game, [&mut *a0, &mut *b1], ep_seed, |_| {})?
-        } else {
-            play_episode(game, [&mut *b0, &mut *a1], ep_seed, |_| {})?
-        };
-        m.a_returns.push(s.returns[a_side]);
-        m.b_returns.push(s.returns[1 - a_side]);
-        m.events.push(if a_side == 0 {
-            s.events
-        } else {
-            s.events.swapped()
-        });
-    }
-    Ok(m)
+    matchup(game, a, b, episodes, seed, None)
 }
 
 /// [`head_to_head`] with A's side fixed when `a_side` is given (B plays the other in every
@@ -141,14 +122,28 @@ pub fn head_to_head_seated(
     seed: u64,
     a_side: Option<usize>,
 ) -> Result<Matchup, GameError> {
+    matchup(game, [a], [b], episodes, seed, a_side)
+}
+
+/// The episodes of a match: episode `e` from its own seed, A on side `a_side` (alternating
+/// when `None`), each player's policy for that side (`a[side]`, or its only one).
+fn matchup<const N: usize>(
+    game: &mut dyn Game,
+    a: [&mut dyn Policy; N],
+    b: [&mut dyn Policy; N],
+    episodes: usize,
+    seed: u64,
+    a_side: Option<usize>,
+) -> Result<Matchup, GameError> {
     let mut m = Matchup::default();
     for e in 0..episodes {
         let ep_seed = derive_seed(seed, 0x5eed, e as u64);
         let a_side = a_side.map_or(e % 2, |s| s.min(1));
+        let (pa, pb) = (a_side.min(N - 1), (1 - a_side).min(N - 1));
         let s = if a_side == 0 {
-            play_episode(game, [&mut *a, &mut *b], ep_seed, |_| {})?
+            play_episode(game, [&mut *a[pa], &mut *b[pb]], ep_seed, |_| {})?
         } else {
-            play_episode(game, [&mut *b, &mut *a], ep_seed, |_| {})?
+            play_episode(game, [&mut *b[pb], &mut *a[pa]], ep_seed, |_| {})?
         };
         m.a_returns.push(s.returns[a_side]);
         m.b_returns.push(s.returns[1 - a_side]);

@@ -128,18 +128,7 @@ pub fn run(args: &Options) -> anyhow::Result<Outcome> {
         for a in &mut cfg.arms {
             a.game.clear();
         }
-        let name: String = def
-            .name()
-            .chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || "-_.".contains(c) {
-                    c
-                } else {
-                    '_'
-                }
-            })
-            .collect();
-        suffix += &format!("-{name}");
+        suffix += &format!("-{}", path_safe(def.name()));
     }
     cfg.check()?;
     if cfg.service.is_some() {
@@ -157,6 +146,20 @@ pub fn run(args: &Options) -> anyhow::Result<Outcome> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     Experiment::open(cfg, dir, jobs, args.progress)?.run()
+}
+
+/// `s` with every character but ASCII letters, digits, `-`, `_` and `.` replaced by `_` (a
+/// directory or run name).
+pub(crate) fn path_safe(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
 }
 
 /// An experiment bound to its output directory.

@@ -75,17 +75,7 @@ impl Experiment {
             job.game.name()
         );
         let mut run = TrainConfig::for_game(job.game.name())?;
-        let id: String = format!("{}-seed-{}", job.arm.name, job.seed)
-            .chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || "-_.".contains(c) {
-                    c
-                } else {
-                    '_'
-                }
-            })
-            .collect();
-        run.run_id = id;
+        run.run_id = super::path_safe(&format!("{}-seed-{}", job.arm.name, job.seed));
         // As the experiment names it: an outside environment by its address.
         run.game = job.game_ref.clone();
         run.algo = job.arm.algo;

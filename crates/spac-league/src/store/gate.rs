@@ -101,18 +101,7 @@ impl Store {
                 Some(v) => self.rated(run_id, v, true)?,
                 None => None,
             };
-            out.push(rated.unwrap_or(SnapshotRating {
-                side,
-                version: 0,
-                content_hash: String::new(),
-                rating: crate::skill::ORIGIN,
-                sd: self.ratings.prior_sd,
-                lower: crate::skill::ORIGIN - 1.96 * self.ratings.prior_sd,
-                games: 0,
-                wins: 0,
-                draws: 0,
-                losses: 0,
-            }));
+            out.push(rated.unwrap_or_else(|| self.unrated(side, 0, String::new())));
         }
         Ok(out)
     }
@@ -165,10 +154,15 @@ impl Store {
                 |r| Ok((r.get(0)?, r.get(1)?)),
             )
             .optional()?;
-        Ok(row.map(|(side, hash)| SnapshotRating {
-            side: side_of(side),
-            version: v,
-            content_hash: hash,
+        Ok(row.map(|(side, hash)| self.unrated(side_of(side), v, hash)))
+    }
+
+    /// A snapshot's rating before any game: the prior.
+    fn unrated(&self, side: Side, version: u64, content_hash: String) -> SnapshotRating {
+        SnapshotRating {
+            side,
+            version,
+            content_hash,
             rating: crate::skill::ORIGIN,
             sd: self.ratings.prior_sd,
             lower: crate::skill::ORIGIN - 1.96 * self.ratings.prior_sd,
@@ -176,7 +170,7 @@ impl Store {
             wins: 0,
             draws: 0,
             losses: 0,
-        }))
+        }
     }
 
     /// The gate's latest decisions, oldest first.
