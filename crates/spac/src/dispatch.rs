@@ -35,11 +35,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 None => (a.blue.parse()?, a.red.parse()?),
             };
             // A policy (file, run, league) names its game; built-in players alone film pong.
-            let game = spac_lab::eval::resolve_game_or(
-                a.game.map(GameDef::from),
-                &[&blue, &red],
-                Some(GameKind::Pong),
-            )?;
+            let named = match &a.game {
+                Some(g) if g.contains("://") => anyhow::bail!(
+                    "spac render draws the games it knows; {g} is an outside environment, which \
+                     renders itself: export the policy (`spac export POLICY --onnx p.onnx \
+                     --action-bounds ...`) and film it in its own environment with `python -m \
+                     spac_env_server play ENTRY --policy p.onnx --gif out.gif`"
+                ),
+                Some(g) => Some(GameDef::resolve(g)?),
+                None => None,
+            };
+            let game =
+                spac_lab::eval::resolve_game_or(named, &[&blue, &red], Some(GameKind::Pong))?;
             let game = game.kind().with_context(|| {
                 format!(
                     "spac render draws the games it knows; {game} is an outside environment, \

@@ -2,9 +2,7 @@
 
 use std::path::PathBuf;
 
-use spac_env::GameKind;
-
-use super::{parse_game, parse_game_name};
+use super::parse_game_name;
 
 /// Options of a PK series.
 #[derive(Debug, clap::Args)]
@@ -65,8 +63,8 @@ pub struct EvalArgs {
 #[derive(Debug, clap::Args)]
 pub struct RenderArgs {
     /// The game to play (default: the policies' game, or pong with built-in players).
-    #[arg(long, value_parser = parse_game)]
-    pub game: Option<GameKind>,
+    #[arg(long, visible_alias = "env", value_parser = parse_game_name)]
+    pub game: Option<String>,
     /// Output GIF file.
     #[arg(long, default_value = "episode.gif")]
     pub out: PathBuf,

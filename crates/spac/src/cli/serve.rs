@@ -164,8 +164,9 @@ pub struct LearnerArgs {
     /// Run id.
     #[arg(long, env = "SPAC_RUN_ID")]
     pub run_id: Option<String>,
-    /// Game.
-    #[arg(long)]
+    /// Game: a built-in game's name or an outside environment's address
+    /// (`grpc://HOST:PORT`).
+    #[arg(long, visible_alias = "env", value_parser = parse_game_name)]
     pub game: Option<String>,
     /// Algorithm (ddpg, spac-ddpg, spac-ddpg-obs, ppo, spac-ppo, spac-ppo-obs).
     #[arg(long)]
@@ -201,7 +202,7 @@ pub struct WorkerArgs {
     pub run_id: Option<String>,
     /// Game: a built-in game's name or an outside environment's address
     /// (`grpc://HOST:PORT`).
-    #[arg(long, value_parser = parse_game_name)]
+    #[arg(long, visible_alias = "env", value_parser = parse_game_name)]
     pub game: Option<String>,
     /// Environments stepped together.
     #[arg(long)]
