@@ -93,8 +93,9 @@
 //!   game, each version's games credited to the stored snapshot it descends from) and the
 //!   champion;
 //! - `snapshots`: publishing a snapshot and pruning to the [`Retention`] policy;
-//! - `gate`: the one champion: the challenger, the rating games handed out (leases) and
-//!   reported, and the gate's decisions (`gate::rows`: the SQL of games, records, decisions);
+//! - `gate`: the challenger, the rating games handed out (leases) and reported, and the
+//!   gate's decisions (`gate::champions`: the champion, or each side's, with its rating;
+//!   `gate::rows`: the SQL of games, records, decisions);
 //! - `pool`: the opponent pool's columns, win-rate rows, `AssignOpponents` and the pool's rows
 //!   of `Standings`;
 //! - `query`: read-only questions (events, standings, ratings, snapshots, runs).
