@@ -190,11 +190,11 @@ fn play_paired(
     })
 }
 
-/// Plays each claimed game whose players are at hand; the played games with their returns.
 /// Rating games played at once on a game that steps elsewhere (each episode waits on its
 /// server's replies; these wait together).
 const REMOTE_PARALLEL: usize = 4;
 
+/// Plays each claimed game whose players are at hand; the played games with their returns.
 fn play(
     game: &GameDef,
     games: &[v1::RatingGame],

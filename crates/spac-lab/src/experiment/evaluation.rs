@@ -113,7 +113,7 @@ impl Experiment {
                               side: usize|
                  -> anyhow::Result<Box<dyn spac_env::Policy>> {
                     Ok(match who {
-                        Some((arm, k)) => Box::new(load(arm, k, side.min(sides - 1))?),
+                        Some((arm, k)) => Box::new(load(arm, k, side)?),
                         None => Box::new(spac_env::RandomPolicy::new(derive_seed(
                             opp_seed,
                             0x51de,
@@ -121,45 +121,40 @@ impl Experiment {
                         ))),
                     })
                 };
-                let mut a = [
-                    player(Some((&arm.name, job.checkpoint)), 0)?,
-                    player(Some((&arm.name, job.checkpoint)), 1)?,
-                ];
-                let mut b: [Box<dyn spac_env::Policy>; 2] = match Opponent::parse(&spec.vs)? {
-                    Opponent::Arm(o) => [
-                        player(Some((&o, job.checkpoint)), 0)?,
-                        player(Some((&o, job.checkpoint)), 1)?,
-                    ],
-                    Opponent::Final(o) => [
-                        player(Some((&o, cfg.checkpoints)), 0)?,
-                        player(Some((&o, cfg.checkpoints)), 1)?,
-                    ],
+                // Only the sides a player needs: one policy where the sides are mirror images.
+                let players =
+                    |who: Option<(&str, usize)>| -> anyhow::Result<Vec<Box<dyn spac_env::Policy>>> {
+                        (0..sides).map(|side| player(who, side)).collect()
+                    };
+                let mut a = players(Some((&arm.name, job.checkpoint)))?;
+                let mut b: Vec<Box<dyn spac_env::Policy>> = match Opponent::parse(&spec.vs)? {
+                    Opponent::Arm(o) => players(Some((&o, job.checkpoint)))?,
+                    Opponent::Final(o) => players(Some((&o, cfg.checkpoints)))?,
                     // One random player on the mirrored games (as before), one per side else.
-                    Opponent::Random if sides == 1 => [
-                        Box::new(spac_env::RandomPolicy::new(opp_seed)),
-                        player(None, 1)?,
-                    ],
-                    Opponent::Random => [player(None, 0)?, player(None, 1)?],
-                    Opponent::Scripted => [game.scripted()?, game.scripted()?],
+                    Opponent::Random if sides == 1 => {
+                        vec![Box::new(spac_env::RandomPolicy::new(opp_seed))]
+                    }
+                    Opponent::Random => players(None)?,
+                    Opponent::Scripted => (0..sides)
+                        .map(|_| game.scripted())
+                        .collect::<Result<_, _>>()?,
                 };
                 let mut g = game.make();
                 // The same episode seeds for every series of a seed and checkpoint: paired
                 // comparisons.
                 let pk_seed = derive_seed(job.seed, 0x9c, job.checkpoint as u64);
-                let m = if sides == 1 {
-                    let [a0, _] = &mut a;
-                    let [b0, _] = &mut b;
-                    head_to_head(&mut *g, &mut **a0, &mut **b0, cfg.episodes, pk_seed)?
-                } else {
-                    let [a0, a1] = &mut a;
-                    let [b0, b1] = &mut b;
-                    spac_env::head_to_head_sides(
+                let m = match (&mut a[..], &mut b[..]) {
+                    ([a0], [b0]) => {
+                        head_to_head(&mut *g, &mut **a0, &mut **b0, cfg.episodes, pk_seed)?
+                    }
+                    ([a0, a1], [b0, b1]) => spac_env::head_to_head_sides(
                         &mut *g,
                         [&mut **a0, &mut **a1],
                         [&mut **b0, &mut **b1],
                         cfg.episodes,
                         pk_seed,
-                    )?
+                    )?,
+                    _ => anyhow::bail!("a PK needs one policy per side of each player"),
                 };
                 let r = pk_report(&m, cfg.draw_margin);
                 row.episodes = r.a.episodes;
