@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from spac_env_server.server import EnvironmentService, Server
-from spac_env_server.spec import EnvInfo, SpecError, describe, parse_kwargs, parse_sides, resolve_factory
+from spac_env_server.spec import EnvInfo, SpecError, describe, parse_kwargs, parse_sides, resolve_factory, source_id
 from spac_env_server.wire import PROTOCOL_VERSION, decode, encode, pb, services
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -269,6 +270,8 @@ def test_the_command_line_serves_prints_its_address_and_stops_on_sigterm() -> No
         stub = services.EnvironmentStub(grpc.insecure_channel(line.split()[-1]))
         reply = stub.Handshake(pb.HandshakeRequest(protocol_version=PROTOCOL_VERSION))
         assert reply.spec.max_steps == 5 and reply.spec.return_high == 10.0
+        # The handshake names the environment with its arguments (spac keys runs by it).
+        assert reply.server.endswith('tiny:parallel_env {"max_cycles": 5}'), reply.server
         proc.terminate()
         assert proc.wait(timeout=10) == 0
     finally:
@@ -301,3 +304,37 @@ def test_calls_beyond_the_thread_budget_are_refused_at_once() -> None:
         assert list(held) == []  # the session ends cleanly when its requests do
     finally:
         server.stop(0)
+
+
+def test_a_second_episode_returns_only_its_own_rewards(tiny: Any) -> None:
+    _, stub, info = tiny
+    n = 2
+    replies = session(stub, [open_req(n)] + [step_req(info, n, v) for v in [0.5] * 10 + [-0.7] * 10])
+    sums = np.zeros((n, 2))
+    ends = []
+    for r in replies[1:]:
+        sums += decode(r.step.rewards, "rewards", (n, 2))
+        if list(r.step.finished):
+            ends.append(decode(r.step.episode_returns, "returns", (n, 2)))
+            assert np.allclose(ends[-1], sums, atol=1e-4), (ends[-1], sums)
+            sums[:] = 0.0
+    assert len(ends) == 2 and not np.allclose(ends[0], ends[1])
+
+
+def test_the_bare_loop_peer_measures_one_round_per_line_of_stdin() -> None:
+    env = dict(os.environ, PYTHONPATH=HERE + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "spac_env_server", "bench", "tiny:parallel_env", "--envs", "3"]
+    out = subprocess.run(cmd + ["--stdin"], input="0.05\n0.05\n", capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = [json.loads(x) for x in out.stdout.splitlines()]
+    assert lines[0] == {"envs": 3, "ready": True}
+    assert len(lines) == 3 and all(x["steps_per_s"] > 0 for x in lines[1:])
+    bad = subprocess.run(cmd + ["--stdin"], input="soon\n", capture_output=True, text=True, env=env, timeout=60)
+    assert bad.returncode == 2 and "soon" in bad.stderr
+
+
+def test_the_source_id_names_the_providing_distribution_and_its_version() -> None:
+    import importlib.metadata as md
+
+    got = source_id("numpy.random:default_rng", {"seed": 3})
+    assert got == f'numpy.random:default_rng {{"seed": 3}} (numpy {md.version("numpy")})', got

@@ -1,21 +1,24 @@
 //! `spac bench env`: what stepping an outside environment through the environment protocol
 //! costs. A `spac-env-server` process is started here; for each session size the bridged rate
 //! ([`spac_bridge::RemoteEnvs`], fixed random actions) is measured, then the same environments
-//! in a bare Python loop (`python -m spac_env_server bench`), in the same run, and this
-//! process's own CPU time per environment step (the worker's share; the server's is not in it).
+//! in a bare Python loop (`python -m spac_env_server bench --stdin`, a peer process that keeps
+//! its environments), in the same run, and this process's own CPU time per environment step
+//! (the worker's share; the server's is not in it).
 //!
-//! The two are measured in alternating rounds (bridged, bare, bridged, bare, ...) and the ratio
-//! reported is the median of the rounds' ratios: a shared machine's speed drifts by tens of
-//! percent within a minute (measured here: the bare loop alone from 4 300 to 7 200 steps/s in
-//! consecutive runs), and one long measurement of each, one after the other, compared whichever
-//! speed each happened to get.
+//! The two are measured in many short alternating rounds (bridged, bare, bridged, bare, ...)
+//! and the ratio reported is the median of the adjacent pairs' ratios: a shared machine's speed
+//! drifts by tens of percent within seconds (measured here: the bare loop alone from 3 600 to
+//! 7 900 steps/s in consecutive 2-second rounds of one process), and one long measurement of
+//! each, one after the other, compared whichever speed each happened to get.
 
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::Context;
 use spac_bridge::{Options, RemoteEnvs};
+
+pub use crate::cli::bench::EnvBench;
 
 /// A child process killed on drop.
 struct Killed(Child);
@@ -72,119 +75,167 @@ fn start_server(python: &str, entry: &str, kwargs: &[String]) -> anyhow::Result<
     Ok((child, addr))
 }
 
-/// Bridged env-steps/s and this process's CPU µs per env step, over `seconds`.
+/// One bridged round: env-steps/s of `sessions` (each stepped by its own thread, as separate
+/// workers would), the env steps, and this process's CPU seconds over them.
 fn bridged(
-    remote: &mut RemoteEnvs,
-    envs: usize,
+    sessions: &mut [RemoteEnvs],
     seconds: f64,
     seed: u64,
-) -> anyhow::Result<(f64, Option<f64>)> {
+) -> anyhow::Result<(f64, u64, Option<f64>)> {
+    let (t0, c0) = (Instant::now(), cpu_seconds());
+    let steps = std::thread::scope(|scope| {
+        let threads: Vec<_> = sessions
+            .iter_mut()
+            .map(|remote| {
+                scope.spawn(move || -> anyhow::Result<u64> {
+                    let actions = random_actions(remote.envs() * remote.action_row(), seed);
+                    let mut steps = 0u64;
+                    while t0.elapsed().as_secs_f64() < seconds {
+                        remote.step(&actions)?;
+                        steps += remote.envs() as u64;
+                    }
+                    Ok(steps)
+                })
+            })
+            .collect();
+        threads
+            .into_iter()
+            .map(|t| {
+                t.join()
+                    .map_err(|_| anyhow::anyhow!("a bench thread panicked"))?
+            })
+            .sum::<anyhow::Result<u64>>()
+    })?;
+    let elapsed = t0.elapsed().as_secs_f64();
+    let cpu = c0.zip(cpu_seconds()).map(|(a, b)| b - a);
+    Ok((steps as f64 / elapsed, steps, cpu))
+}
+
+/// `n` fixed pseudo-random actions in [-1, 1).
+fn random_actions(n: usize, seed: u64) -> Vec<f32> {
     let mut state = seed | 1;
-    let actions: Vec<f32> = (0..envs * remote.action_row())
+    (0..n)
         .map(|_| {
             state = state
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
         })
-        .collect();
-    let warm = Instant::now();
-    while warm.elapsed() < Duration::from_millis(200) {
-        remote.step(&actions)?;
-    }
-    let (t0, c0) = (Instant::now(), cpu_seconds());
-    let mut steps = 0u64;
-    while t0.elapsed().as_secs_f64() < seconds {
-        remote.step(&actions)?;
-        steps += envs as u64;
-    }
-    let elapsed = t0.elapsed().as_secs_f64();
-    let cpu = c0
-        .zip(cpu_seconds())
-        .map(|(a, b)| (b - a) * 1e6 / steps as f64);
-    Ok((steps as f64 / elapsed, cpu))
+        .collect()
 }
 
-/// The bare Python loop's env-steps/s for `envs` environments.
-fn bare(
-    python: &str,
-    entry: &str,
-    kwargs: &[String],
-    envs: usize,
-    seconds: f64,
-    seed: u64,
-) -> anyhow::Result<f64> {
-    let out = Command::new(python)
-        .args(["-m", "spac_env_server", "bench", entry, "--kwargs"])
-        .args(kwargs)
-        .args([
-            "--envs",
-            &envs.to_string(),
-            "--seconds",
-            &seconds.to_string(),
-            "--seed",
-            &seed.to_string(),
-        ])
-        .output()
-        .with_context(|| format!("cannot run `{python} -m spac_env_server bench`"))?;
+/// The bare-loop peer (`python -m spac_env_server bench --stdin`): a process that keeps its
+/// environments and measures one round per request, so rounds can be short and many.
+struct BarePeer {
+    _child: Killed,
+    stdin: std::process::ChildStdin,
+    stdout: BufReader<std::process::ChildStdout>,
+}
+
+impl BarePeer {
+    fn start(
+        python: &str,
+        entry: &str,
+        kwargs: &[String],
+        envs: usize,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
+        let mut child = Command::new(python)
+            .args(["-m", "spac_env_server", "bench", entry, "--kwargs"])
+            .args(kwargs)
+            .args(["--envs", &envs.to_string(), "--seed", &seed.to_string()])
+            .arg("--stdin")
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("cannot run `{python} -m spac_env_server bench`"))?;
+        let stdin = child.stdin.take().context("the peer's stdin")?;
+        let stdout = BufReader::new(child.stdout.take().context("the peer's stdout")?);
+        let mut peer = Self {
+            _child: Killed(child),
+            stdin,
+            stdout,
+        };
+        let ready = peer.line()?;
+        anyhow::ensure!(
+            ready["ready"].as_bool() == Some(true),
+            "the bare-loop peer printed {ready} instead of being ready"
+        );
+        Ok(peer)
+    }
+
+    fn line(&mut self) -> anyhow::Result<serde_json::Value> {
+        let mut line = String::new();
+        self.stdout.read_line(&mut line)?;
+        anyhow::ensure!(
+            !line.is_empty(),
+            "the bare-loop peer stopped (its error is above)"
+        );
+        serde_json::from_str(&line).with_context(|| format!("the bare-loop peer printed {line:?}"))
+    }
+
+    /// Env-steps/s of one round of `seconds`.
+    fn round(&mut self, seconds: f64) -> anyhow::Result<f64> {
+        writeln!(self.stdin, "{seconds}")?;
+        self.stdin.flush()?;
+        self.line()?["steps_per_s"]
+            .as_f64()
+            .context("no steps_per_s in the peer's line")
+    }
+}
+
+/// Measures each (environments, sessions) pair in `rounds` alternating rounds of `seconds`
+/// each (bridged, then bare); one line per pair.
+pub fn bench_env(b: &EnvBench) -> anyhow::Result<Vec<String>> {
+    anyhow::ensure!(b.envs.iter().all(|&n| n > 0), "--envs must be at least 1");
     anyhow::ensure!(
-        out.status.success(),
-        "the bare-loop peer failed: {}",
-        String::from_utf8_lossy(&out.stderr).trim()
+        b.sessions.iter().all(|&k| k > 0),
+        "--sessions must be at least 1"
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).with_context(|| {
-        format!(
-            "the bare-loop peer printed {:?}",
-            String::from_utf8_lossy(&out.stdout)
-        )
-    })?;
-    v["steps_per_s"]
-        .as_f64()
-        .context("no steps_per_s in the peer's line")
-}
-
-/// One line per session size: bridged and bare env-steps/s, their ratio, and the worker's CPU
-/// µs per env step.
-/// Measures each session size of `envs` in `rounds` alternating rounds of `seconds` each
-/// (bridged, then bare); one line per size.
-pub fn bench_env(
-    python: &str,
-    entry: &str,
-    kwargs: &[String],
-    envs: &[usize],
-    seconds: f64,
-    seed: u64,
-    rounds: usize,
-) -> anyhow::Result<Vec<String>> {
-    anyhow::ensure!(envs.iter().all(|&n| n > 0), "--envs must be at least 1");
-    anyhow::ensure!(seconds > 0.0, "--seconds must be positive");
-    anyhow::ensure!(rounds > 0, "--rounds must be at least 1");
+    anyhow::ensure!(b.seconds > 0.0, "--seconds must be positive");
+    anyhow::ensure!(b.rounds > 0, "--rounds must be at least 1");
+    let (python, entry, kwargs, seed) = (&b.python[..], &b.entry[..], &b.kwargs[..], b.seed);
     let (_server, addr) = start_server(python, entry, kwargs)?;
     let mut lines = Vec::new();
-    for &n in envs {
-        let mut remote = RemoteEnvs::connect(&addr, n, seed, Options::default())?;
-        let (mut ratios, mut rates, mut bases, mut cpus) = (vec![], vec![], vec![], vec![]);
-        for _ in 0..rounds {
-            let (rate, cpu) = bridged(&mut remote, n, seconds, seed)?;
-            let base = bare(python, entry, kwargs, n, seconds, seed)?;
-            ratios.push(rate / base);
-            rates.push(rate);
-            bases.push(base);
-            cpus.extend(cpu);
-        }
-        let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        lines.push(format!(
-            "bench env entry={entry} envs={n} rounds={rounds} bridged_steps_per_s={:.0} bare_steps_per_s={:.0} ratio={:.3} ratio_min={lo:.3} ratio_max={hi:.3} worker_cpu_us_per_step={}",
-            median(&mut rates),
-            median(&mut bases),
-            median(&mut ratios),
-            if cpus.is_empty() {
-                "n/a".to_string()
-            } else {
-                format!("{:.1}", median(&mut cpus))
+    for &n in &b.envs {
+        let mut peer = BarePeer::start(python, entry, kwargs, n, seed)?;
+        peer.round(0.2)?;
+        for &k in &b.sessions {
+            anyhow::ensure!(
+                n % k == 0,
+                "{n} environments do not split into {k} equal sessions"
+            );
+            let mut sessions = (0..k as u64)
+                .map(|i| RemoteEnvs::connect(&addr, n / k, seed + i, Options::default()))
+                .collect::<Result<Vec<_>, _>>()?;
+            let (mut ratios, mut rates, mut bases) = (vec![], vec![], vec![]);
+            // CPU time is counted in clock ticks (10 ms): summed over every round, not per round.
+            let (mut steps, mut cpu) = (0u64, Some(0.0));
+            bridged(&mut sessions, 0.2, seed)?;
+            for _ in 0..b.rounds {
+                let (rate, n, c) = bridged(&mut sessions, b.seconds, seed)?;
+                let base = peer.round(b.seconds)?;
+                ratios.push(rate / base);
+                rates.push(rate);
+                bases.push(base);
+                steps += n;
+                cpu = cpu.zip(c).map(|(a, c)| a + c);
             }
-        ));
+            let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            lines.push(format!(
+                "bench env entry={entry} envs={n} sessions={k} rounds={} bridged_steps_per_s={:.0} bare_steps_per_s={:.0} ratio={:.3} ratio_min={lo:.3} ratio_max={hi:.3} worker_cpu_us_per_step={}",
+                b.rounds,
+                median(&mut rates),
+                median(&mut bases),
+                median(&mut ratios),
+                cpu.map_or("n/a".to_string(), |c| format!(
+                    "{:.1}",
+                    c * 1e6 / steps.max(1) as f64
+                ))
+            ));
+        }
     }
     Ok(lines)
 }

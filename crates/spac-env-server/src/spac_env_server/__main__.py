@@ -11,7 +11,7 @@ from typing import Sequence
 
 from . import __version__
 from .server import EnvironmentService, Server
-from .spec import SpecError, describe, parse_kwargs, resolve_factory
+from .spec import SpecError, describe, parse_kwargs, resolve_factory, source_id
 
 
 def _bounds(text: str) -> tuple[float, float]:
@@ -54,6 +54,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--envs", type=int, default=32)
     b.add_argument("--seconds", type=float, default=3.0)
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--stdin", action="store_true", help="keep the environments and measure one round per line of stdin (its length in seconds), one JSON line each")
     return p
 
 
@@ -67,12 +68,23 @@ def _env_args(p: argparse.ArgumentParser) -> None:
 def bench_command(args: argparse.Namespace) -> int:
     import json
 
-    from .bench import bare_loop
+    from .bench import BareLoop
 
+    if args.envs < 1 or args.seconds <= 0:
+        raise SpecError("bench: --envs must be at least 1 and --seconds positive")
     factory = resolve_factory(args.entry, parse_kwargs(args.kwargs))
     info = describe(factory, args.entry, sides=args.sides, max_steps=args.max_steps)
-    rate = bare_loop(factory, info, args.envs, args.seconds, args.seed)
-    print(json.dumps({"envs": args.envs, "steps_per_s": rate}), flush=True)
+    loop = BareLoop(factory, info, args.envs, args.seed)
+    if not args.stdin:
+        loop.run(0.2)
+        print(json.dumps({"envs": args.envs, "steps_per_s": loop.run(args.seconds)}), flush=True)
+        return 0
+    print(json.dumps({"envs": args.envs, "ready": True}), flush=True)
+    for line in sys.stdin:
+        seconds = float(line)
+        if not seconds > 0:
+            raise SpecError(f"bench --stdin: a round of {line.strip()!r} seconds")
+        print(json.dumps({"envs": args.envs, "steps_per_s": loop.run(seconds)}), flush=True)
     return 0
 
 
@@ -108,7 +120,8 @@ def play_command(args: argparse.Namespace) -> int:
 
 def serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    factory = resolve_factory(args.entry, parse_kwargs(args.kwargs))
+    kwargs = parse_kwargs(args.kwargs)
+    factory = resolve_factory(args.entry, kwargs)
     info = describe(
         factory,
         args.entry,
@@ -118,7 +131,8 @@ def serve(args: argparse.Namespace) -> int:
         mirrored=args.mirrored,
         with_state=not args.no_state,
     )
-    server = Server(EnvironmentService(factory, info, max_envs=args.max_envs), args.addr, threads=args.threads)
+    service = EnvironmentService(factory, info, max_envs=args.max_envs, source=source_id(args.entry, kwargs))
+    server = Server(service, args.addr, threads=args.threads)
     shapes = ", ".join(f"{a.name} (side {a.side}, obs {a.obs_dim}, act {a.action_dim})" for a in info.agents)
     logging.getLogger("spac_env_server").info("%s: %s; state %d; %d steps per episode", info.name, shapes, info.state_dim, info.max_steps)
     # The one line on stdout: whoever started the server reads its address from it.

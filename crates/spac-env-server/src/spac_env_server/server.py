@@ -44,8 +44,11 @@ class Counters:
 class EnvironmentService(services.EnvironmentServicer):  # type: ignore[misc]
     """Serves ``factory``'s environments, described by ``info``."""
 
-    def __init__(self, factory: Factory, info: EnvInfo, max_envs: int = 4096) -> None:
+    def __init__(self, factory: Factory, info: EnvInfo, max_envs: int = 4096, source: str | None = None) -> None:
         self.factory = factory
+        # Who this is in the handshake: the package, and the environment (by default its
+        # entry; `spec.source_id` adds the arguments and the providing package's version).
+        self.ident = f"spac-env-server {__version__} {source or info.name}"
         self.info = info
         self.max_envs = max_envs
         self.spec = info.to_proto()
@@ -68,7 +71,7 @@ class EnvironmentService(services.EnvironmentServicer):  # type: ignore[misc]
             protocol_version=PROTOCOL_VERSION,
             capabilities=caps,
             spec=self.spec,
-            server=f"spac-env-server {__version__} {self.info.name}",
+            server=self.ident,
             max_envs=self.max_envs,
         )
 

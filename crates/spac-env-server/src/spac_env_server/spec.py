@@ -103,6 +103,19 @@ class EnvInfo:
         )
 
 
+def source_id(entry: str, kwargs: Mapping[str, Any] | None = None) -> str:
+    """What identifies the served environment beyond its shapes: the factory, its keyword
+    arguments and the version of the distribution that provides it (``mpe2 0.0.1``); spac keys
+    training runs by it, so a run is not reused after the environment changed."""
+    import importlib.metadata as md
+
+    top = entry.partition(":")[0].split(".")[0]
+    dists = md.packages_distributions().get(top, [])
+    provided = ", ".join(f"{d} {md.version(d)}" for d in sorted(set(dists)))
+    args = json.dumps(dict(kwargs or {}), sort_keys=True)
+    return f"{entry} {args}" + (f" ({provided})" if provided else "")
+
+
 def resolve_factory(entry: str, kwargs: Mapping[str, Any] | None = None) -> Factory:
     """``module.path:attr`` (a callable making one environment) bound to ``kwargs``."""
     module_name, sep, attr = entry.partition(":")

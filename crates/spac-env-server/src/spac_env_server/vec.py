@@ -141,34 +141,40 @@ class VecEnvs:
         returns: list[npt.NDArray[np.float64]] = []
         lengths: list[int] = []
         names = [a.name for a in agents]
+        keyed = list(zip(names, range(len(agents))))
+        rewards, max_steps = self.rewards, self.info.max_steps
         for i, env in enumerate(self.envs):
-            live = set(env.agents)
-            act = {a.name: env_actions[k][i] for k, a in enumerate(agents) if a.name in live}
+            live = tuple(env.agents)
+            act = {n: env_actions[k][i] for n, k in keyed if n in live}
             try:
                 obs, rew, term, trunc, _ = env.step(act)
             except Exception as e:
                 raise EnvFault(f"environment {i}: step raised {e!r}") from e
-            self.rewards[i] = [rew.get(n, 0.0) for n in names]
-            self.returns[i] += self.rewards[i]
+            rewards[i] = [rew.get(n, 0.0) for n in names]
             self.steps[i] += 1
             self._write_obs(i, obs)
-            capped = self.steps[i] >= self.info.max_steps
-            over = not env.agents or capped
+            capped = self.steps[i] >= max_steps
+            over = capped or not env.agents
+            if not over:
+                self.terminated[i] = self.truncated[i] = False
+                continue
             truncated = capped or any(bool(trunc.get(n, False)) for n in live)
-            terminated = over and not truncated and any(bool(term.get(n, False)) for n in live)
+            terminated = not truncated and any(bool(term.get(n, False)) for n in live)
             self.terminated[i] = terminated
-            self.truncated[i] = over and not terminated
-            if over:
-                self._check_finite(i)
-                done_envs.append(i)
-                for k in range(len(agents)):
-                    final_obs[k].append(self.obs[k][i].copy())
-                if self.state is not None:
-                    final_state.append(self.state[i].copy())
-                returns.append(self.returns[i].copy())
-                lengths.append(self.steps[i])
-                self.episodes[i] += 1
-                self._reset(i)
+            self.truncated[i] = not terminated
+            self._check_finite(i)
+            done_envs.append(i)
+            for k in range(len(agents)):
+                final_obs[k].append(self.obs[k][i].copy())
+            if self.state is not None:
+                final_state.append(self.state[i].copy())
+            returns.append(self.returns[i] + rewards[i])
+            lengths.append(self.steps[i])
+            self.episodes[i] += 1
+            self._reset(i)
+        # Returns accumulate for the episodes going on; the ones just reset start from 0.
+        self.returns += rewards
+        self.returns[done_envs] = 0.0
         self._check_finite()
         dims = [a.obs_dim for a in agents]
         return Finished(
