@@ -334,3 +334,84 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no/such.safetensors"));
 }
+
+/// `spac probe critic`: a small probe on push writes its summary (every critic input with the
+/// reductions vs local), CSV, JSON and figure; bad arguments are refused with the reason.
+#[test]
+fn the_critic_probe_writes_its_summary_csv_and_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("probe");
+    let out = run(&[
+        "probe",
+        "critic",
+        "--game",
+        "push",
+        "--seeds",
+        "2",
+        "--episodes",
+        "8",
+        "--fit-steps",
+        "200",
+        "--train-steps",
+        "0",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for input in [
+        "| local |",
+        "| state |",
+        "| state-and-actions |",
+        "pool: random, scripted",
+    ] {
+        assert!(stdout.contains(input), "{input} missing:\n{stdout}");
+    }
+    let csv = std::fs::read_to_string(out_dir.join("probe.csv")).unwrap();
+    // 2 seeds x 3 inputs x 10 points along the fit, and a header.
+    assert_eq!(csv.lines().count(), 1 + 2 * 3 * 10, "{csv}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("probe.json")).unwrap())
+            .unwrap();
+    assert_eq!(json["seeds"].as_array().unwrap().len(), 2);
+    assert!(out_dir.join("probe.png").is_file() && out_dir.join("summary.md").is_file());
+    // --redraw writes the summary again from probe.json, probing nothing.
+    std::fs::remove_file(out_dir.join("summary.md")).unwrap();
+    let again = run(&[
+        "probe",
+        "critic",
+        "--game",
+        "push",
+        "--redraw",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    assert!(
+        std::fs::read_to_string(out_dir.join("summary.md"))
+            .unwrap()
+            .contains("| state-and-actions |")
+    );
+    let bad = run(&["probe", "critic", "--game", "push", "--seeds", "0"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--seeds must be at least 1"));
+    let bad = run(&[
+        "probe",
+        "critic",
+        "--game",
+        "push",
+        "--policy",
+        "nope.safetensors",
+        "--seeds",
+        "1",
+    ]);
+    assert!(!bad.status.success());
+}

@@ -34,6 +34,8 @@ pub fn resolve_with(name: &str, opts: Options) -> Result<GameDef, GameError> {
     let probe = RemoteEnvs::connect(name, 1, 0, opts.clone()).map_err(|e| env_error(name, e))?;
     let layout = layout_of(&probe)?;
     let mirrored = probe.spec().mirrored && layout.same_shapes();
+    // Who serves it (package, version, environment): what a run trained on it depends on.
+    let version = probe.server().to_string();
     drop(probe);
     let spec = layout.spec().clone();
     let (l1, l2, o1, o2) = (layout.clone(), layout, opts.clone(), opts);
@@ -42,6 +44,7 @@ pub fn resolve_with(name: &str, opts: Options) -> Result<GameDef, GameError> {
         Box::new(RemoteGame::new(&n1, l1.clone(), o1.clone())) as Box<dyn Game>
     })?
     .mirrored(mirrored)
+    .version(version)
     .vec_env(move |envs, seed, shaping| {
         if shaping != 0.0 {
             return Err(GameError::Config {

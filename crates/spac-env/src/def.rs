@@ -16,6 +16,10 @@ use std::sync::{Arc, OnceLock, RwLock};
 
 use crate::{Game, GameError, GameKind, GameSpec, Policy, VecEnv, VecGame};
 
+/// The built-in games' version, raised whenever one of their rules, physics, rewards or
+/// observations changes (the code digest experiments key runs by covers their code too).
+pub const BUILTIN_VERSION: &str = "1";
+
 /// Makes one instance of a game.
 pub type MakeGame = dyn Fn() -> Box<dyn Game> + Send + Sync;
 /// Makes one scripted player of a game.
@@ -35,6 +39,7 @@ struct Inner {
     spec: GameSpec,
     kind: Option<GameKind>,
     mirrored: bool,
+    version: String,
     make: Box<MakeGame>,
     scripted: Option<Box<MakePolicy>>,
     vec: Option<Box<MakeVecEnv>>,
@@ -83,6 +88,14 @@ impl GameDefBuilder {
         self
     }
 
+    /// The game's version: change it whenever the game's rules, physics, rewards or
+    /// observations change, so that experiments do not reuse runs trained on the old game
+    /// (default: empty). An outside environment's is its server's identification.
+    pub fn version(mut self, version: impl Into<String>) -> Self {
+        self.inner.version = version.into();
+        self
+    }
+
     /// The game's own batched stepping, used by rollout workers instead of a [`VecGame`] of
     /// single instances (an outside environment steps all its instances in one message).
     pub fn vec_env(
@@ -114,6 +127,7 @@ impl GameDef {
                 spec,
                 kind: None,
                 mirrored: true,
+                version: String::new(),
                 make: Box::new(make),
                 scripted: None,
                 vec: None,
@@ -180,6 +194,12 @@ impl GameDef {
     /// Whether policies may be copied from one side to the other.
     pub fn mirrored(&self) -> bool {
         self.inner.mirrored
+    }
+
+    /// The game's version ([`GameDefBuilder::version`]; the built-in games' is
+    /// [`BUILTIN_VERSION`]): part of what identifies a training run.
+    pub fn version(&self) -> &str {
+        &self.inner.version
     }
 
     /// Whether the game steps its environments itself ([`GameDefBuilder::vec_env`]: an
@@ -290,6 +310,7 @@ impl From<GameKind> for GameDef {
                 spec,
                 kind: Some(k),
                 mirrored: true,
+                version: BUILTIN_VERSION.to_string(),
                 make: Box::new(move || k.make()),
                 scripted: Some(Box::new(move || k.scripted())),
                 vec: None,

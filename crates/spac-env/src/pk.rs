@@ -70,6 +70,26 @@ pub fn t975(df: usize) -> f64 {
     }
 }
 
+/// One-sided 80% quantile of Student's t with `df` degrees of freedom (the power term of a
+/// minimum detectable effect at 80% power).
+pub fn t80(df: usize) -> f64 {
+    const TABLE: [f64; 30] = [
+        1.376, 1.061, 0.978, 0.941, 0.920, 0.906, 0.896, 0.889, 0.883, 0.879, 0.876, 0.873, 0.870,
+        0.868, 0.866, 0.865, 0.863, 0.862, 0.861, 0.860, 0.859, 0.858, 0.858, 0.857, 0.856, 0.856,
+        0.855, 0.855, 0.854, 0.854,
+    ];
+    match df {
+        0 => f64::INFINITY,
+        1..=30 => TABLE[df - 1],
+        _ => {
+            let z = 0.841_621f64;
+            let d = df as f64;
+            z + (z.powi(3) + z) / (4.0 * d)
+                + (5.0 * z.powi(5) + 16.0 * z.powi(3) + 3.0 * z) / (96.0 * d * d)
+        }
+    }
+}
+
 /// Mean and 95% confidence half-width of `x` (infinite for fewer than two values).
 pub fn mean_ci95(x: &[f64]) -> (f64, f64) {
     let n = x.len();
@@ -100,13 +120,23 @@ pub struct Paired {
     pub wilcoxon_p: f64,
     /// Exact two-sided p-value of the sign test (zeros dropped).
     pub sign_p: f64,
+    /// Minimum detectable effect: the true mean difference a paired t-test at the 5% level
+    /// (two-sided) detects with 80% power given this spread and `n`,
+    /// `(t(0.975, n-1) + t(0.80, n-1)) · s / sqrt(n)`. An effect smaller than this can hide.
+    pub mde: f64,
 }
 
 impl Paired {
     /// Compares per-seed differences `d` (e.g. arm A's PK margin over arm B, one per seed).
     pub fn of(d: &[f64]) -> Paired {
         let (mean, ci95) = mean_ci95(d);
+        let df = d.len().saturating_sub(1);
         Paired {
+            mde: if df == 0 {
+                f64::INFINITY
+            } else {
+                ci95 * (1.0 + t80(df) / t975(df))
+            },
             n: d.len(),
             mean,
             ci95,
@@ -250,6 +280,8 @@ mod tests {
         assert!((t975(49) - 2.0096).abs() < 2e-3, "{}", t975(49));
         assert!((t975(10_000) - 1.96).abs() < 1e-3);
         assert!(t975(31) < t975(30) && t975(31) > t975(1000));
+        assert!((t80(10_000) - 0.8416).abs() < 1e-3);
+        assert!(t80(31) < t80(30) && t80(31) > t80(1000));
     }
 
     #[test]
@@ -279,6 +311,14 @@ mod tests {
         assert_eq!((p.n, p.ahead), (5, 4));
         assert!((p.mean - 2.2).abs() < 1e-12 && !p.significantly_positive());
         assert!(Paired::of(&all_up).significantly_positive());
+        // Ten seeds of sd 1: (2.262 + 0.883) / sqrt(10) = 0.9945.
+        let sd_one: Vec<f64> = (0..10)
+            .map(|i| if i % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let s = (10.0f64 / 9.0).sqrt();
+        let m = Paired::of(&sd_one).mde;
+        assert!((m - 3.145 * s / 10f64.sqrt()).abs() < 1e-9, "{m}");
+        assert!(Paired::of(&[1.0]).mde.is_infinite());
     }
 
     #[test]

@@ -51,6 +51,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use spac_core::tensor_file::write_atomic;
 
 pub use config::{Arm, ExperimentConfig, Opponent, SeriesKind, ServiceOptions};
+pub use training::TRAINING_CODE;
 
 use report::figure_csv;
 

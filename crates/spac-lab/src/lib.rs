@@ -30,6 +30,7 @@ pub mod experiment;
 pub mod exploit;
 pub mod plot;
 pub mod presets;
+pub mod probe;
 pub mod service;
 pub mod tensorboard;
 pub mod train_config;

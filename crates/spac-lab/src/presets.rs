@@ -47,6 +47,8 @@ pub const PRESETS: &[Preset] = &[
     preset!(Experiment, "fig3-pong"),
     preset!(Experiment, "fig3-tennis"),
     preset!(Experiment, "fig3-soccer"),
+    preset!(Experiment, "fig3-tennis-n1"),
+    preset!(Experiment, "fig3-soccer-n1"),
     preset!(Experiment, "fig4-tennis"),
     preset!(Experiment, "fig4-soccer"),
     preset!(Experiment, "fig5-pong"),

@@ -23,6 +23,19 @@ pub enum CriticInput {
     StateAndActions,
 }
 
+/// `deserialize_with` of the config fields `critic_input`: a configuration file cannot choose
+/// the critic, the algorithm's name does (`ddpg` local, `spac-ddpg` state and actions, ...), so
+/// a file that tries is refused rather than silently overruled.
+pub(crate) fn refuse_critic_input<'de, D: serde::Deserializer<'de>>(
+    _: D,
+) -> std::result::Result<CriticInput, D::Error> {
+    Err(serde::de::Error::custom(
+        "`critic_input` is set by the algorithm, not by a config file (ddpg and ppo: local; \
+         spac-ddpg and spac-ppo: state-and-actions; spac-ddpg-obs and spac-ppo-obs: state): \
+         remove the line and choose the algorithm (--algo)",
+    ))
+}
+
 impl CriticInput {
     /// Every variant.
     pub const ALL: [CriticInput; 3] = [

@@ -33,6 +33,13 @@ use crate::{ModelError, Result};
 #[serde(default, deny_unknown_fields)]
 pub struct DdpgConfig {
     /// What each side's critic sees: `local` (DDPG baseline), `state` or `state-and-actions` (SPAC).
+    ///
+    /// Set from the algorithm ([`crate::Algo::critic_input`]) by [`crate::new_trainer`]; never
+    /// written to a config, and a config file that sets it is refused.
+    #[serde(
+        skip_serializing,
+        deserialize_with = "crate::critic::refuse_critic_input"
+    )]
     pub critic_input: CriticInput,
     /// Hidden layer sizes of the actor (paper: two layers of 64 relu units).
     pub actor_hidden: Vec<usize>,

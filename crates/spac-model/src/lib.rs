@@ -64,6 +64,7 @@ pub mod nets;
 pub mod noise;
 pub mod nstep;
 pub mod ppo;
+pub mod probe;
 pub mod replay;
 pub mod selfplay;
 pub mod trainer;

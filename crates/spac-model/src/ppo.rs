@@ -66,6 +66,13 @@ impl Default for Objective {
 pub struct PpoConfig {
     /// What each side's value critic sees: `local` (PPO baseline), `state` or
     /// `state-and-actions` (SPAC-PPO, the default).
+    ///
+    /// Set from the algorithm ([`crate::Algo::critic_input`]) by [`crate::new_trainer`]; never
+    /// written to a config, and a config file that sets it is refused.
+    #[serde(
+        skip_serializing,
+        deserialize_with = "crate::critic::refuse_critic_input"
+    )]
     pub critic_input: CriticInput,
     /// Hidden layer sizes of the actor (paper: 64 and 32 units).
     pub actor_hidden: Vec<usize>,

@@ -9,6 +9,7 @@
 //! - [`pk`]: `spac pk`, `spac eval` and `spac render`;
 //! - [`exploit`](mod@exploit): `spac exploit`;
 //! - [`export`](mod@export): `spac export`;
+//! - [`probe`](mod@probe): `spac probe critic`;
 //! - [`bench`](mod@bench): the `spac bench` targets.
 
 pub mod bench;
@@ -16,6 +17,7 @@ pub mod exploit;
 pub mod export;
 pub mod league;
 pub mod pk;
+pub mod probe;
 pub mod serve;
 pub mod train;
 
@@ -27,6 +29,7 @@ pub use exploit::ExploitArgs;
 pub use export::ExportArgs;
 pub use league::{LeagueCmd, LeagueQuery, QueryArgs};
 pub use pk::{EvalArgs, PkArgs, PkOpts, RenderArgs};
+pub use probe::{ProbeCmd, ProbeCriticArgs};
 pub use serve::{
     LeagueArgs, LearnerArgs, MetricsArgs, OpsArgs, SecurityArgs, ServeArgs, WorkerArgs,
 };
@@ -83,6 +86,7 @@ impl Command {
             Command::Export(_) => "export",
             Command::Plot(_) => "plot",
             Command::Experiment(_) => "experiment",
+            Command::Probe { .. } => "probe",
             Command::Games => "games",
             Command::Bench { .. } => "bench",
         }
@@ -118,6 +122,12 @@ pub enum Command {
     /// Reproduce one of the paper's figures: train every arm for every seed, evaluate at
     /// checkpoints, write CSV, a summary and the figure (resumable).
     Experiment(ExperimentArgs),
+    /// Measure what a comprehensive critic's extra input buys in a game (`spac probe critic`).
+    Probe {
+        /// What to probe.
+        #[command(subcommand)]
+        what: ProbeCmd,
+    },
     /// List the games with their observation, state and action sizes.
     Games,
     /// Print machine-readable throughput figures.

@@ -25,6 +25,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Pk(a) => pk_command(&a.a, &a.b, &a.opts)?,
         Command::Eval(a) => pk_command(&a.policy, &a.vs, &a.opts)?,
         Command::Exploit(a) => exploit_command(&a)?,
+        Command::Probe { what } => crate::probe_cli::probe(what)?,
         Command::Export(a) => crate::export::export(&a)?,
         Command::Render(a) => {
             if let Some(f) = &a.league_token_file {
@@ -134,18 +135,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Bench { what } => match what {
-            BenchWhat::Env {
-                python,
-                entry,
-                kwargs,
-                envs,
-                seconds,
-                rounds,
-                seed,
-            } => {
-                for line in crate::bench_env::bench_env(
-                    &python, &entry, &kwargs, &envs, seconds, seed, rounds,
-                )? {
+            BenchWhat::Env(b) => {
+                for line in crate::bench_env::bench_env(&b)? {
                     println!("{line}");
                 }
             }

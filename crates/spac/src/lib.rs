@@ -15,6 +15,7 @@
 //! - [`render`]: `spac render`, an episode as an animated GIF;
 //! - [`export`]: `spac export`, a policy's actor as an ONNX model;
 //! - [`plot_cli`]: `spac plot`, learning curves of run directories;
+//! - [`probe_cli`]: `spac probe critic`, what a comprehensive critic predicts better;
 //! - [`bench`](mod@bench): `spac bench`, machine-readable throughput lines;
 //! - [`bench_e2e`]: `spac bench e2e|transport`, local loop vs loopback gRPC, and one stream;
 //! - [`bench_env`]: `spac bench env`, an outside environment bridged vs a bare Python loop;
@@ -36,6 +37,7 @@ pub mod export;
 pub mod league_cli;
 pub mod logging;
 pub mod plot_cli;
+pub mod probe_cli;
 pub mod render;
 pub mod roles;
 pub mod train;

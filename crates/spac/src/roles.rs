@@ -259,3 +259,30 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
         Ok(())
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A learner config file cannot pick the critic against the algorithm's name: the file is
+    /// refused, naming the field and the reason.
+    #[test]
+    fn a_learner_config_that_sets_the_critic_input_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("learner.toml");
+        std::fs::write(
+            &path,
+            "algo = \"ddpg\"\n[model.ddpg]\ncritic_input = \"state-and-actions\"\n",
+        )
+        .unwrap();
+        let err = load_config::<spac_learner::LearnerConfig>(Some(&path)).unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(
+            msg.contains("critic_input") && msg.contains("set by the algorithm"),
+            "{msg}"
+        );
+        std::fs::write(&path, "algo = \"ddpg\"\n[model.ddpg]\nbatch_size = 64\n").unwrap();
+        let cfg = load_config::<spac_learner::LearnerConfig>(Some(&path)).unwrap();
+        assert_eq!(cfg.model.ddpg.batch_size, 64);
+    }
+}

@@ -40,6 +40,9 @@ pub struct ExperimentConfig {
     pub checkpoints: usize,
     /// Episodes of every PK evaluation (each policy on each side half the time).
     pub episodes: usize,
+    /// Episodes of the PKs at the final checkpoint, where claims are read (never fewer than
+    /// `episodes`): a final margin measured on 50 mostly drawn episodes is mostly noise.
+    pub final_episodes: usize,
     /// Returns within this of each other count as a draw.
     pub draw_margin: f64,
     /// The replacement rule of every arm (an arm may override it).
@@ -89,6 +92,7 @@ impl Default for ExperimentConfig {
             envs: 8,
             checkpoints: 10,
             episodes: 50,
+            final_episodes: 200,
             draw_margin: 0.0,
             replacement: ReplacementConfig::default(),
             shaping: 0.0,
@@ -136,6 +140,8 @@ pub struct Quick {
     pub checkpoints: usize,
     /// PK episodes per evaluation.
     pub episodes: usize,
+    /// PK episodes at the final checkpoint (0: `episodes`).
+    pub final_episodes: usize,
 }
 
 impl Default for Quick {
@@ -145,6 +151,7 @@ impl Default for Quick {
             env_steps: 20_000,
             checkpoints: 3,
             episodes: 10,
+            final_episodes: 0,
         }
     }
 }
@@ -302,7 +309,17 @@ impl ExperimentConfig {
         self.env_steps = self.quick.env_steps;
         self.checkpoints = self.quick.checkpoints;
         self.episodes = self.quick.episodes;
+        self.final_episodes = self.quick.final_episodes;
         self
+    }
+
+    /// PK episodes at checkpoint `k`: `final_episodes` at the last, `episodes` before.
+    pub fn episodes_at(&self, k: usize) -> usize {
+        if k == self.checkpoints {
+            self.final_episodes.max(self.episodes)
+        } else {
+            self.episodes
+        }
     }
 
     /// The seeds every arm is trained on (`first_seed..first_seed + seeds`).

@@ -143,15 +143,14 @@ impl Experiment {
                 // The same episode seeds for every series of a seed and checkpoint: paired
                 // comparisons.
                 let pk_seed = derive_seed(job.seed, 0x9c, job.checkpoint as u64);
+                let episodes = cfg.episodes_at(job.checkpoint);
                 let m = match (&mut a[..], &mut b[..]) {
-                    ([a0], [b0]) => {
-                        head_to_head(&mut *g, &mut **a0, &mut **b0, cfg.episodes, pk_seed)?
-                    }
+                    ([a0], [b0]) => head_to_head(&mut *g, &mut **a0, &mut **b0, episodes, pk_seed)?,
                     ([a0, a1], [b0, b1]) => spac_env::head_to_head_sides(
                         &mut *g,
                         [&mut **a0, &mut **a1],
                         [&mut **b0, &mut **b1],
-                        cfg.episodes,
+                        episodes,
                         pk_seed,
                     )?,
                     _ => anyhow::bail!("a PK needs one policy per side of each player"),

@@ -1,6 +1,7 @@
 //! What an experiment reports: the figure (means and 95% bands across seeds), `figure.csv`
 //! and the final-checkpoint table of `summary.md`.
 
+use std::collections::BTreeSet;
 use std::fmt::Write as _;
 
 use crate::plot::{Band, Figure, Panel, Series};
@@ -110,14 +111,39 @@ impl Experiment {
         } else {
             "not the preset's evaluation seeds: a tuning or exploratory result"
         };
+        // What was played, read from the rows (a directory evaluated before `final_episodes`
+        // existed played `episodes` at its final checkpoint too).
+        let played = |fin: bool| -> String {
+            let n: BTreeSet<usize> = rows
+                .iter()
+                .filter(|r| (r.checkpoint == cfg.checkpoints) == fin && r.episodes > 0)
+                .filter(|r| cfg.panels[r.panel].series[r.series].kind == SeriesKind::Pk)
+                .map(|r| r.episodes)
+                .collect();
+            let v: Vec<String> = n.iter().map(|e| e.to_string()).collect();
+            if v.is_empty() {
+                "no".into()
+            } else {
+                v.join("/")
+            }
+        };
         out += &format!(
-            "Seeds {}..{} ({which}) x {} env steps per run, {} checkpoints, {} PK episodes each. \
-             Final checkpoint, mean ± 95% CI across seeds; for a PK series the arm − opponent \
-             margins are paired by seed, with exact two-sided p-values of Wilcoxon's signed-rank \
-             test and the sign test:\n\n",
-            seeds.start, seeds.end, cfg.env_steps, cfg.checkpoints, cfg.episodes
+            "Seeds {}..{} ({which}) x {} env steps per run, {} checkpoints, {} PK episodes each \
+             before the final checkpoint and {} at it. Final checkpoint, mean ± 95% CI across \
+             seeds; for a PK series the arm − opponent margins are paired by seed, with exact \
+             two-sided p-values of Wilcoxon's signed-rank test and the sign test, and the \
+             minimum detectable effect (MDE: the true mean margin a paired t-test at the 5% level \
+             finds with 80% power at this spread and number of seeds; a smaller effect can hide). \
+             The last column is each seed's mean over all checkpoints, averaged over seeds, with \
+             its own MDE:\n\n",
+            seeds.start,
+            seeds.end,
+            cfg.env_steps,
+            cfg.checkpoints,
+            played(false),
+            played(true)
         );
-        out += "| panel | series | arm | opponent | arm − opponent | seeds arm ahead | Wilcoxon p | sign p | mean over checkpoints |\n|---|---|---|---|---|---|---|---|---|\n";
+        out += "| panel | series | arm | opponent | arm − opponent | seeds arm ahead | Wilcoxon p | sign p | MDE | mean over checkpoints (MDE) |\n|---|---|---|---|---|---|---|---|---|---|\n";
         let pm = |v: &[f64]| {
             let (m, ci) = spac_env::pk::mean_ci95(v);
             if v.len() > 1 {
@@ -153,8 +179,9 @@ impl Experiment {
                         let vs: Vec<f64> = fin.iter().map(|r| r.vs_mean).collect();
                         let margin: Vec<f64> = fin.iter().map(|r| r.margin).collect();
                         let paired = spac_env::Paired::of(&margin);
+                        let over = per_seed(&|r| r.margin);
                         out += &format!(
-                            "| {} | {} vs {} | {} | {} | {}{} | {}/{} | {:.3} | {:.3} | {} |\n",
+                            "| {} | {} vs {} | {} | {} | {}{} | {}/{} | {:.3} | {:.3} | {:.3} | {} ({:.3}) |\n",
                             spec.title,
                             s.arm,
                             s.vs,
@@ -172,12 +199,14 @@ impl Experiment {
                             paired.n,
                             paired.wilcoxon_p,
                             paired.sign_p,
-                            pm(&per_seed(&|r| r.margin))
+                            paired.mde,
+                            pm(&over),
+                            spac_env::Paired::of(&over).mde
                         );
                     }
                     SeriesKind::Bounces | SeriesKind::TrainingReturn => {
                         out += &format!(
-                            "| {} | {} ({}) | {} | | | | | | {} |\n",
+                            "| {} | {} ({}) | {} | | | | | | | {} |\n",
                             spec.title,
                             s.arm,
                             if s.kind == SeriesKind::Bounces {

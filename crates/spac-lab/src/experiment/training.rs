@@ -13,6 +13,10 @@ use spac_model::{SelfPlay, SelfPlayConfig};
 
 use super::{Arm, Experiment, parallel};
 
+/// A digest of the code a training run depends on (every library crate's sources and
+/// `Cargo.lock`, taken when this crate was built).
+pub const TRAINING_CODE: &str = env!("SPAC_TRAINING_CODE");
+
 /// One training run: an arm and a seed.
 #[derive(Debug, Clone)]
 pub(super) struct RunJob {
@@ -40,7 +44,15 @@ pub(super) struct RunDone {
 /// equal keys share them instead of training twice (Fig. 3 and Fig. 4 train the same arms).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 struct RunKey {
+    /// The digest of the code that trains ([`TRAINING_CODE`]): a run trained by other code is
+    /// never reused (keys written before it existed have none, and never match).
+    #[serde(default)]
+    code: String,
     game: String,
+    /// The game's version ([`GameDef::version`]: built-ins' constant, a registered game's own,
+    /// an outside environment's server identification).
+    #[serde(default)]
+    game_version: String,
     algo: spac_model::Algo,
     model: spac_model::AlgoConfig,
     replacement: spac_core::ReplacementConfig,
@@ -73,7 +85,9 @@ impl Experiment {
         // Threads change speed, not results (the two-thread update is bit-identical).
         model.ddpg.update_threads = 1;
         RunKey {
+            code: TRAINING_CODE.to_string(),
             game: job.game.name().to_string(),
+            game_version: job.game.version().to_string(),
             algo: job.arm.algo,
             model,
             replacement: self.replacement_of(&job.arm),
@@ -103,6 +117,13 @@ impl Experiment {
         side: usize,
     ) -> std::path::PathBuf {
         self.run_dir(arm, seed).join(checkpoint_name(k, side))
+    }
+
+    /// Whether `job`'s run was copied from a sibling experiment: one trained with the same key
+    /// (the same configuration, game version and code).
+    pub(super) fn reused(&self, job: &RunJob) -> anyhow::Result<bool> {
+        let key = serde_json::to_string_pretty(&self.run_key(job))?;
+        self.reuse(job, &key)
     }
 
     /// Copies a finished run with the same key from a sibling experiment directory
@@ -169,8 +190,7 @@ impl Experiment {
         }
         let mut fresh = Vec::new();
         for job in todo {
-            let key = serde_json::to_string_pretty(&self.run_key(&job))?;
-            if !self.reuse(&job, &key)? {
+            if !self.reused(&job)? {
                 fresh.push(job);
             }
         }

@@ -51,6 +51,10 @@ pub fn load_ppo_side(p: &mut PpoLearner, side: usize, f: &TensorFile, path: &str
 /// Saves both sides of `p` to `dir/side0.safetensors` and `dir/side1.safetensors` (each
 /// atomically).
 pub fn save_ppo(p: &PpoLearner, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|source| crate::ModelError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
     for side in 0..SIDES {
         save_ppo_side(p, side)?.save(&dir.join(format!("side{side}.safetensors")))?;
     }

@@ -250,3 +250,62 @@ fn behavior_plays_snapshots_with_noise_or_sampling() {
     b.set_policy(Side::One, &snaps[0]).unwrap();
     assert_eq!(b.versions()[1], PolicyVersion(3));
 }
+
+/// Whatever a configuration says about the critic, each algorithm builds the critic its name
+/// promises: the width of the saved critic's first layer is the algorithm's critic input, in
+/// every game (where the inputs differ in width, so the check can fail).
+#[test]
+fn each_algorithm_builds_the_critic_its_name_promises_whatever_the_config_says() {
+    let dir = tempfile::tempdir().unwrap();
+    for game in GameKind::ALL {
+        let spec = game.spec();
+        assert_ne!(
+            CriticInput::Local.q_input_dim(&spec),
+            CriticInput::StateAndActions.q_input_dim(&spec),
+            "{}",
+            spec.name
+        );
+        for algo in Algo::ALL {
+            for contrary in CriticInput::ALL {
+                let mut cfg = AlgoConfig::default();
+                cfg.ddpg.critic_input = contrary;
+                cfg.ppo.critic_input = contrary;
+                let t = new_trainer(algo, &spec, &cfg, 1).unwrap();
+                let out = dir
+                    .path()
+                    .join(format!("{}-{}-{contrary:?}", spec.name, algo.name()));
+                t.save(&out).unwrap();
+                let f = spac_core::TensorFile::load(&out.join("side0.safetensors")).unwrap();
+                let width = f.tensors["critic.0.w"].shape[0];
+                let want = if algo.is_ppo() {
+                    algo.critic_input().v_input_dim(&spec)
+                } else {
+                    algo.critic_input().q_input_dim(&spec)
+                };
+                assert_eq!(
+                    width,
+                    want,
+                    "{} {} configured {contrary:?}",
+                    spec.name,
+                    algo.name()
+                );
+            }
+        }
+    }
+}
+
+/// A configuration file cannot choose the critic: the line is refused with the reason, not
+/// silently overruled.
+#[test]
+fn a_config_file_that_sets_the_critic_input_is_refused_with_the_reason() {
+    for section in ["ddpg", "ppo"] {
+        let text = format!("{{\"{section}\": {{\"critic_input\": \"local\"}}}}");
+        let err = serde_json::from_str::<AlgoConfig>(&text)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("set by the algorithm"), "{err}");
+    }
+    let ok: AlgoConfig = serde_json::from_str(r#"{"ddpg": {"batch_size": 64}}"#).unwrap();
+    assert_eq!(ok.ddpg.batch_size, 64);
+    assert!(!serde_json::to_string(&ok).unwrap().contains("critic_input"));
+}

@@ -14,9 +14,14 @@ fn every_experiment_preset_parses_checks_and_has_a_quick_variant() {
             c.evaluation.seeds >= 10 && !c.tuning().overlaps(&c.evaluation),
             "{name}: at least 10 evaluation seeds, disjoint from the tuning seeds"
         );
+        // Claims are read at the final checkpoint: at least 200 PK episodes there.
+        assert_eq!(c.episodes_at(1), 50, "{name}");
+        assert!(c.episodes_at(c.checkpoints) >= 200, "{name}");
         let q = c.clone().quick();
         q.check().unwrap();
         assert!(q.env_steps < c.env_steps && q.seeds <= c.seeds, "{name}");
+        // `--quick` stays quick: its final PKs are as long as the others.
+        assert_eq!(q.episodes_at(q.checkpoints), q.episodes, "{name}");
     }
 }
 
@@ -111,4 +116,21 @@ fn checkpoints_are_evenly_spaced_and_end_at_the_budget() {
     let c = ExperimentConfig { envs: 8, ..c };
     let s: Vec<_> = (1..=4).map(|k| c.checkpoint_steps(k)).collect();
     assert_eq!(s, [256, 504, 752, 1000]);
+}
+
+#[test]
+fn the_n_step_ablation_differs_from_its_recipe_only_in_n_and_its_seeds() {
+    for g in ["tennis", "soccer"] {
+        let five = ExperimentConfig::load(&format!("fig3-{g}")).unwrap();
+        let one = ExperimentConfig::load(&format!("fig3-{g}-n1")).unwrap();
+        assert_eq!((five.model.ddpg.n_step, one.model.ddpg.n_step), (5, 1));
+        let mut same = one.model.clone();
+        same.ddpg.n_step = 5;
+        assert_eq!(same, five.model, "{g}: only n_step differs");
+        assert_eq!(
+            (one.env_steps, one.envs, one.shaping),
+            (five.env_steps, five.envs, five.shaping)
+        );
+        assert!(!one.evaluation.overlaps(&five.evaluation), "{g}: new seeds");
+    }
 }
