@@ -183,6 +183,13 @@ fn unknown_and_broken_experiments_are_clear_errors() {
         stderr.contains("fig3-push") && stderr.contains("fig6-soccer"),
         "{stderr}"
     );
+    // `--redraw` names a directory that holds an experiment.
+    let o = run(&["experiment", tmp.path().to_str().unwrap(), "--redraw"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && stderr.contains("--redraw takes an experiment's output directory"),
+        "{stderr}"
+    );
     let bad = tmp.path().join("bad.toml");
     std::fs::write(
         &bad,
@@ -237,6 +244,19 @@ fn first_seed_moves_every_run_to_other_seeds_and_the_summary_tests_the_pairs() {
         (0.5..=1.0).contains(&w) && (0.5..=1.0).contains(&s),
         "{row}"
     );
+
+    // `--redraw` writes the report again from the directory alone (its runs gone, as under
+    // docs/results/): the same summary, nothing trained or evaluated.
+    let before = std::fs::read_to_string(a.join("summary.md")).unwrap();
+    std::fs::remove_dir_all(a.join("runs")).unwrap();
+    std::fs::remove_file(a.join("figure.png")).unwrap();
+    let stdout = ok(&run(&["experiment", a.to_str().unwrap(), "--redraw"]));
+    assert!(stdout.contains("redrawn from experiment.toml"), "{stdout}");
+    assert_eq!(
+        std::fs::read_to_string(a.join("summary.md")).unwrap(),
+        before
+    );
+    assert!(a.join("figure.png").is_file() && !a.join("runs").exists());
 
     // The declared evaluation seeds are disjoint from the tuning seeds; `--evaluation` runs on
     // them (two of them here, to keep the test short).

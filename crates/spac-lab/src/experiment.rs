@@ -83,6 +83,9 @@ pub struct Options {
     /// Play every arm on this game instead of the preset's (a game name, or an outside
     /// environment's `grpc://HOST:PORT`).
     pub game: Option<String>,
+    /// `config` names an experiment directory: write its figure and summary again from its
+    /// `experiment.toml` and `results.csv`, training and evaluating nothing ([`redraw`]).
+    pub redraw: bool,
 }
 
 /// What an experiment wrote.
@@ -100,6 +103,9 @@ pub struct Outcome {
 
 /// Runs (or resumes) the experiment.
 pub fn run(args: &Options) -> anyhow::Result<Outcome> {
+    if args.redraw {
+        return redraw(std::path::Path::new(&args.config));
+    }
     let mut cfg = ExperimentConfig::load(&args.config)?;
     let quick = args.quick;
     if quick {
@@ -147,6 +153,50 @@ pub fn run(args: &Options) -> anyhow::Result<Outcome> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     Experiment::open(cfg, dir, jobs, args.progress)?.run()
+}
+
+/// The figure and summary of the experiment in `dir` written again from what it holds
+/// (`experiment.toml`, `results.csv`): a directory whose runs are gone (as committed under
+/// `docs/results/`) gets the current report (e.g. its rows' minimum detectable effects). The
+/// previous summary's account of its time is kept.
+pub fn redraw(dir: &std::path::Path) -> anyhow::Result<Outcome> {
+    let path = dir.join("experiment.toml");
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "cannot read {}: --redraw takes an experiment's output directory",
+            path.display()
+        )
+    })?;
+    let cfg: ExperimentConfig = toml::from_str(&text)
+        .with_context(|| format!("{} is not an experiment config", path.display()))?;
+    cfg.check()
+        .with_context(|| format!("{} is not a valid experiment", path.display()))?;
+    anyhow::ensure!(
+        dir.join("results.csv").is_file(),
+        "{} has no results.csv: nothing to redraw",
+        dir.display()
+    );
+    let ex = Experiment {
+        cfg,
+        dir: dir.to_path_buf(),
+        jobs: 1,
+        progress: false,
+        episodes: Mutex::default(),
+    };
+    let rows = ex.read_results()?;
+    anyhow::ensure!(
+        !rows.is_empty(),
+        "{}: results.csv holds no rows",
+        dir.display()
+    );
+    let old = std::fs::read_to_string(dir.join("summary.md")).unwrap_or_default();
+    let summary = ex.report(&rows, Some(&old), 0, 0.0, 0.0)?;
+    Ok(Outcome {
+        dir: dir.to_path_buf(),
+        runs_trained: 0,
+        evaluations_done: 0,
+        summary,
+    })
 }
 
 /// `s` with every character but ASCII letters, digits, `-`, `_` and `.` replaced by `_` (a
@@ -234,21 +284,42 @@ impl Experiment {
         let evaluations_done = self.evaluate_all()?;
         let t_eval = t0.elapsed().as_secs_f64() - t_train;
         let rows = self.read_results()?;
-        let fig = self.figure(&rows)?;
-        crate::plot::draw(
-            &fig,
-            &self.dir.join("figure.png"),
-            &self.dir.join("figure.svg"),
-        )?;
-        write_atomic(&self.dir.join("figure.csv"), figure_csv(&fig).as_bytes())?;
-        let summary = self.summary(&rows, runs_trained, t_train, t_eval)?;
-        write_atomic(&self.dir.join("summary.md"), summary.as_bytes())?;
+        let summary = self.report(&rows, None, runs_trained, t_train, t_eval)?;
         Ok(Outcome {
             dir: self.dir.clone(),
             runs_trained,
             evaluations_done,
             summary,
         })
+    }
+
+    /// Draws the figure and writes `figure.csv` and `summary.md`; returns the summary. With
+    /// `previous` (a redraw), that summary's account of time replaces this invocation's.
+    fn report(
+        &self,
+        rows: &[results::Row],
+        previous: Option<&str>,
+        runs_trained: usize,
+        t_train: f64,
+        t_eval: f64,
+    ) -> anyhow::Result<String> {
+        let fig = self.figure(rows)?;
+        crate::plot::draw(
+            &fig,
+            &self.dir.join("figure.png"),
+            &self.dir.join("figure.svg"),
+        )?;
+        write_atomic(&self.dir.join("figure.csv"), figure_csv(&fig).as_bytes())?;
+        let mut summary = self.summary(rows, runs_trained, t_train, t_eval)?;
+        if let Some(old) = previous {
+            const TIME: &str = "\nThis invocation: ";
+            if let (Some(i), Some(j)) = (summary.find(TIME), old.find(TIME)) {
+                summary.truncate(i);
+                summary += &old[j..];
+            }
+        }
+        write_atomic(&self.dir.join("summary.md"), summary.as_bytes())?;
+        Ok(summary)
     }
 
     fn bar(&self, len: u64, what: &str) -> ProgressBar {

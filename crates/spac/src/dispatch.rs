@@ -110,6 +110,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Experiment(a) => {
             let o = spac_lab::experiment::run(&a.to_options())?;
             print!("{}", o.summary);
+            if a.redraw {
+                println!(
+                    "{}: redrawn from experiment.toml and results.csv; wrote figure.csv, \
+                     summary.md, figure.png and figure.svg",
+                    o.dir.display()
+                );
+                return Ok(());
+            }
             println!(
                 "{}: {} training runs and {} evaluations done now; wrote results.csv, figure.csv, \
                  summary.md, figure.png and figure.svg",

@@ -125,6 +125,11 @@ pub struct ExperimentArgs {
     /// No progress bars.
     #[arg(long)]
     pub no_progress: bool,
+    /// CONFIG is an experiment's output directory: write its `summary.md` and figure again
+    /// from its `experiment.toml` and `results.csv` (training and evaluating nothing; e.g. the
+    /// committed `docs/results/*/`, whose runs are not kept).
+    #[arg(long, conflicts_with_all = ["out", "quick", "seeds", "first_seed", "evaluation", "env_steps", "service", "env"])]
+    pub redraw: bool,
 }
 
 impl ExperimentArgs {
@@ -142,6 +147,7 @@ impl ExperimentArgs {
             progress: !self.no_progress,
             service: self.service.then(|| self.service_workers.unwrap_or(1)),
             game: self.env.clone(),
+            redraw: self.redraw,
         }
     }
 }
