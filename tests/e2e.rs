@@ -320,6 +320,7 @@ fn a_replacement_reaches_the_learner_both_workers_and_a_late_subscriber() {
                         .get_policy(v1::LearnerPolicyRequest {
                             run_id: "repl".into(),
                             side,
+                            ..Default::default()
                         })
                         .await
                         .unwrap()

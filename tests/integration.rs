@@ -2,6 +2,7 @@
 #![allow(clippy::unwrap_used)]
 
 mod auth;
+mod averaged;
 mod champion;
 mod cli;
 mod custom_game;

@@ -376,9 +376,17 @@ impl Learner for LearnerService {
         let r = req.into_inner();
         self.check_run(&r.run_id)?;
         let side = side_from_wire(r.side).map_err(LearnerError::from)?;
-        Ok(Response::new(
-            self.shared.board().snapshots[side.index()].clone(),
-        ))
+        let board = self.shared.board();
+        if !r.averaged {
+            return Ok(Response::new(board.snapshots[side.index()].clone()));
+        }
+        match &board.averaged {
+            Some(avg) => Ok(Response::new(avg[side.index()].clone())),
+            None => Err(Status::failed_precondition(
+                "this learner keeps no averaged policy: set average_actor_env_steps under \
+                 [learner.model.ddpg] (DDPG family only)",
+            )),
+        }
     }
 
     async fn status(

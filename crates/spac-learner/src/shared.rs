@@ -56,6 +56,10 @@ pub struct Board {
     pub versions: [u64; 2],
     /// Their snapshots as wire messages.
     pub snapshots: [v1::PolicySnapshot; 2],
+    /// The moving averages of both actors at this publication, labelled with the same
+    /// versions, when the learner keeps them (`average_actor_env_steps`): served by
+    /// `GetPolicy { averaged }` for evaluation, never sent to workers or the league.
+    pub averaged: Option<[v1::PolicySnapshot; 2]>,
 }
 
 /// Everything the handlers and the training thread share.

@@ -208,9 +208,22 @@ impl TrainLoop {
         let [s0, s1]: [v1::PolicySnapshot; 2] = snaps
             .try_into()
             .map_err(|_| LearnerError::Config("two sides".into()))?;
+        let mut averaged = Vec::with_capacity(2);
+        for (side, v) in Side::BOTH.into_iter().zip(versions) {
+            if let Some(snap) = self.trainer.averaged_snapshot(side, PolicyVersion(v))? {
+                averaged.push(snapshot_to_wire(
+                    &self.cfg.run_id,
+                    side,
+                    &snap,
+                    self.trainer.updates(side),
+                    env_steps,
+                )?);
+            }
+        }
         let board = Board {
             versions,
             snapshots: [s0, s1],
+            averaged: averaged.try_into().ok(),
         };
         match &self.to_league {
             // Workers get it once the league knows its versions (the first one: at once, it is

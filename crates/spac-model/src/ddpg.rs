@@ -73,6 +73,13 @@ pub struct DdpgConfig {
     /// Threads one update may use, 1 or 2: with 2, batches of at least [`PARALLEL_ROWS`] rows
     /// compute the actor's step on a second thread while the critic's runs (same results).
     pub update_threads: usize,
+    /// Time constant, in environment steps, of an exponential moving average of each actor's
+    /// weights kept beside it ([`DdpgSide::average_actor`]; 0: none). Training is unchanged:
+    /// the workers act with, and the league stores, the training actor; the average is the
+    /// policy `spac train` also evaluates and saves (`policies/averaged-side<k>.safetensors`).
+    /// In a zero-sum game the last iterate of gradient play can cycle while the average of the
+    /// iterates settles (as averaged generators do in GAN training).
+    pub average_actor_env_steps: u64,
 }
 
 impl Default for DdpgConfig {
@@ -93,11 +100,21 @@ impl Default for DdpgConfig {
             lr_schedule: LrSchedule::default(),
             n_step: 1,
             update_threads: 2,
+            average_actor_env_steps: 0,
         }
     }
 }
 
 impl DdpgConfig {
+    /// The weight of the actor in the average after the side's `updates`-th update: the
+    /// average's time constant in updates is `average_actor_env_steps × updates_per_step`, and
+    /// until that many updates have been made it is the plain mean of all of them (`1/updates`;
+    /// no bias towards the initial weights).
+    pub fn average_rate(&self, updates: u64) -> f64 {
+        let horizon = (self.average_actor_env_steps as f64 * self.updates_per_step).max(1.0);
+        (1.0 / horizon).max(1.0 / updates.max(1) as f64)
+    }
+
     /// Checks value ranges.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(ModelError::Config(m));
@@ -163,6 +180,9 @@ pub struct DdpgSide {
     pub critic_opt: Adam,
     /// Updates applied to this side.
     pub updates: u64,
+    /// The exponential moving average of the actor's weights
+    /// ([`DdpgConfig::average_actor_env_steps`]; `None` when off).
+    pub average_actor: Option<Mlp>,
 }
 
 /// Losses of one update of one side.
@@ -265,6 +285,11 @@ fn new_side(
     let actor = Mlp::new(&a_sizes, Activation::Relu, 3e-3, rng, dev)?;
     let critic = Mlp::new(&c_sizes, Activation::Relu, 3e-3, rng, dev)?;
     Ok(DdpgSide {
+        average_actor: if cfg.average_actor_env_steps > 0 {
+            Some(actor.deep_clone()?)
+        } else {
+            None
+        },
         target_actor: actor.deep_clone()?,
         target_critic: critic.deep_clone()?,
         actor_opt: Adam::new(actor.vars(), cfg.actor_adam)?,
@@ -431,6 +456,9 @@ impl Ddpg {
         s.actor_opt
             .step_values_and_track(&actor_grads, &s.actor, &s.target_actor, tau)?;
         s.updates += 1;
+        if let Some(avg) = &s.average_actor {
+            avg.soft_update_from(&s.actor, self.cfg.average_rate(s.updates))?;
+        }
         Ok(stats)
     }
 
@@ -452,6 +480,9 @@ impl Ddpg {
         l.critic.copy_from(&w.critic)?;
         l.target_actor.copy_from(&w.target_actor)?;
         l.target_critic.copy_from(&w.target_critic)?;
+        if let (Some(la), Some(wa)) = (&l.average_actor, &w.average_actor) {
+            la.copy_from(wa)?;
+        }
         l.actor_opt.reset()?;
         l.critic_opt.reset()?;
         Ok(())

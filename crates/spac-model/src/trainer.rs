@@ -84,6 +84,16 @@ pub trait Trainer: Send {
     fn replace(&mut self, winner: Side, loser: Side) -> Result<()>;
     /// `side`'s current actor as a snapshot labelled `version`.
     fn snapshot(&self, side: Side, version: PolicyVersion) -> Result<PolicySnapshot>;
+    /// The moving average of `side`'s actor weights as a snapshot labelled `version`, when the
+    /// learner keeps one (`average_actor_env_steps` of DDPG); `None` otherwise.
+    fn averaged_snapshot(
+        &self,
+        side: Side,
+        version: PolicyVersion,
+    ) -> Result<Option<PolicySnapshot>> {
+        let _ = (side, version);
+        Ok(None)
+    }
     /// Gradient steps applied to `side`.
     fn updates(&self, side: Side) -> u64;
     /// Environment steps ingested.

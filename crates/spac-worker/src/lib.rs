@@ -381,6 +381,7 @@ async fn initial_policies(
                 v1::LearnerPolicyRequest {
                     run_id: cfg.run_id.clone(),
                     side: side_to_wire(side) as i32,
+                    ..Default::default()
                 },
                 cfg,
             ))

@@ -48,6 +48,7 @@ macro_rules! tell {
     }};
 }
 
+mod averaged;
 mod env_server;
 mod evaluate;
 mod metrics;

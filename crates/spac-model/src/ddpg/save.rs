@@ -1,6 +1,6 @@
 //! Saving and loading a (SPAC-)DDPG learner's complete training state: per side the actor, the
-//! critic, both target networks, both optimizers' moments and step counts, the update counter
-//! and the config, in the generic layout of [`crate::checkpoint`].
+//! critic, both target networks, the averaged actor when kept, both optimizers' moments and step
+//! counts, the update counter and the config, in the generic layout of [`crate::checkpoint`].
 
 use std::path::Path;
 
@@ -15,13 +15,21 @@ use crate::{ModelError, Result};
 /// Format tag of a DDPG side's training state.
 pub const DDPG_SIDE_FORMAT: &str = "spac-ddpg-side/1";
 
-fn ddpg_named(s: &DdpgSide) -> Vec<(String, Var)> {
+/// The side's parameters by name; the averaged actor's only `with_average` (and only when the
+/// side keeps one).
+fn ddpg_named(s: &DdpgSide, with_average: bool) -> Vec<(String, Var)> {
     let mut v = s.actor.named_vars("actor");
     v.extend(s.critic.named_vars("critic"));
     v.extend(s.target_actor.named_vars("target_actor"));
     v.extend(s.target_critic.named_vars("target_critic"));
+    if let Some(avg) = s.average_actor.as_ref().filter(|_| with_average) {
+        v.extend(avg.named_vars(AVERAGE));
+    }
     v
 }
+
+/// Name prefix of the averaged actor's parameters in a side's file.
+const AVERAGE: &str = "average_actor";
 
 /// The complete training state of DDPG side `side`: actor, critic, both targets, both
 /// optimizers' moments and step counts, the update counter and the config.
@@ -32,7 +40,7 @@ pub fn save_ddpg_side(d: &Ddpg, side: usize) -> Result<TensorFile> {
         &d.spec().name,
         s.updates,
         d.config(),
-        ddpg_named(s),
+        ddpg_named(s, true),
         [&s.actor_opt, &s.critic_opt],
     )
 }
@@ -42,9 +50,23 @@ pub fn save_ddpg_side(d: &Ddpg, side: usize) -> Result<TensorFile> {
 pub fn load_ddpg_side(d: &mut Ddpg, side: usize, f: &TensorFile, path: &str) -> Result<()> {
     let game = d.spec().name.clone();
     let s = d.side_mut(side);
-    let named = ddpg_named(s);
+    // A file written without an average (before averaging was turned on) starts the average
+    // at the loaded actor.
+    let has_average = f.tensors.contains_key(&format!("{AVERAGE}.0.w"));
+    if has_average && s.average_actor.is_none() {
+        return Err(ModelError::Checkpoint {
+            path: path.to_string(),
+            reason: "it keeps an averaged actor and this learner does not \
+                     (average_actor_env_steps = 0): resume with the run's own config"
+                .into(),
+        });
+    }
+    let named = ddpg_named(s, has_average);
     let opts = [&mut s.actor_opt, &mut s.critic_opt];
     s.updates = load_side(f, path, DDPG_SIDE_FORMAT, &game, named, opts)?;
+    if let Some(avg) = s.average_actor.as_ref().filter(|_| !has_average) {
+        avg.copy_from(&s.actor)?;
+    }
     Ok(())
 }
 

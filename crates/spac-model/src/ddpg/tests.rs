@@ -734,3 +734,5 @@ fn a_side_with_nothing_to_learn_from_is_skipped_and_counted() {
     let st = l.train(2).unwrap().unwrap();
     assert_eq!((st.updates, st.skipped_no_learning_rows), (2, 2), "{st:?}");
 }
+
+mod average;

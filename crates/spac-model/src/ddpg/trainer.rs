@@ -60,6 +60,19 @@ impl Trainer for DdpgTrainer {
         deterministic_snapshot(&d.spec().name, &d.side(side.index()).actor, version)
     }
 
+    fn averaged_snapshot(
+        &self,
+        side: Side,
+        version: PolicyVersion,
+    ) -> Result<Option<PolicySnapshot>> {
+        let d = self.inner.ddpg();
+        d.side(side.index())
+            .average_actor
+            .as_ref()
+            .map(|avg| deterministic_snapshot(&d.spec().name, avg, version))
+            .transpose()
+    }
+
     fn updates(&self, side: Side) -> u64 {
         self.inner.ddpg().side(side.index()).updates
     }

@@ -28,6 +28,7 @@ pub(crate) async fn fetch_policy(
         .get_policy(v1::LearnerPolicyRequest {
             run_id: run_id.to_string(),
             side: side as i32,
+            ..Default::default()
         })
         .await?
         .into_inner();
@@ -170,6 +171,39 @@ impl Best {
         self.snapshot = Some(snap);
         Ok(true)
     }
+}
+
+/// The two final policies of a cooperative run playing together: bounces and misses per
+/// episode, and bounces per rally (a rally runs from a serve to a miss or the episode's end).
+pub(crate) fn pair_rally(
+    a: &spac_core::PolicySnapshot,
+    b: &spac_core::PolicySnapshot,
+    episodes: usize,
+    seed: u64,
+) -> anyhow::Result<String> {
+    let mut pa = spac_model::inference::FastActor::from_snapshot(a)?;
+    let mut pb = spac_model::inference::FastActor::from_snapshot(b)?;
+    let mut g = spac_env::GameKind::PongCoop.make();
+    let m = spac_env::head_to_head(&mut *g, &mut pa, &mut pb, episodes, seed)?;
+    let n = m.events.len().max(1) as f64;
+    let bounces = m
+        .events
+        .iter()
+        .map(|e| f64::from(e.paddle_bounces()))
+        .sum::<f64>()
+        / n;
+    let misses = m
+        .events
+        .iter()
+        .map(|e| f64::from(e.misses[0] + e.misses[1]))
+        .sum::<f64>()
+        / n;
+    Ok(format!(
+        "pair (side 0 with side 1), {episodes} episodes: {bounces:.2} bounces and {misses:.2} \
+         misses per episode, {:.2} bounces per rally (the scripted pair: about 6.4 and no \
+         misses; a random pair: about 0.4 per rally)",
+        bounces / (misses + 1.0)
+    ))
 }
 
 #[cfg(test)]

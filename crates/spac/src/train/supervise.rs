@@ -11,42 +11,9 @@ use spac_lab::TrainConfig;
 use spac_proto::v1;
 
 use super::TrainSummary;
-use super::evaluate::{Best, fetch_policy, leader, wait_for};
+use super::evaluate::{Best, fetch_policy, leader, pair_rally, wait_for};
 use super::metrics::Metrics;
 use super::role::{Role, crash_report, write_toml};
-
-/// The two final policies of a cooperative run playing together: bounces and misses per
-/// episode, and bounces per rally (a rally runs from a serve to a miss or the episode's end).
-fn pair_rally(
-    a: &spac_core::PolicySnapshot,
-    b: &spac_core::PolicySnapshot,
-    episodes: usize,
-    seed: u64,
-) -> anyhow::Result<String> {
-    let mut pa = spac_model::inference::FastActor::from_snapshot(a)?;
-    let mut pb = spac_model::inference::FastActor::from_snapshot(b)?;
-    let mut g = spac_env::GameKind::PongCoop.make();
-    let m = spac_env::head_to_head(&mut *g, &mut pa, &mut pb, episodes, seed)?;
-    let n = m.events.len().max(1) as f64;
-    let bounces = m
-        .events
-        .iter()
-        .map(|e| f64::from(e.paddle_bounces()))
-        .sum::<f64>()
-        / n;
-    let misses = m
-        .events
-        .iter()
-        .map(|e| f64::from(e.misses[0] + e.misses[1]))
-        .sum::<f64>()
-        / n;
-    Ok(format!(
-        "pair (side 0 with side 1), {episodes} episodes: {bounces:.2} bounces and {misses:.2} \
-         misses per episode, {:.2} bounces per rally (the scripted pair: about 6.4 and no \
-         misses; a random pair: about 0.4 per rally)",
-        bounces / (misses + 1.0)
-    ))
-}
 
 /// Runs the whole tree of processes for `cfg` in `dir`.
 pub(super) async fn run(
@@ -159,6 +126,7 @@ pub(super) async fn run(
     let mut evaluator =
         spac_model::Evaluator::spawn(&game, spac_env::derive_seed(cfg.seed, 0xe7a1, 0))?;
     let mut best = Best::open(&dir.join("policies"))?;
+    let mut averaged = super::averaged::Averaged::open(&cfg, &game, &dir)?;
     let every = cfg.eval.interval(cfg.env_steps);
     let mut next_eval = (start_steps / every + 1) * every;
     let started = Instant::now();
@@ -233,6 +201,9 @@ pub(super) async fn run(
                 Err(e) => tracing::warn!(error = %e, "evaluation failed"),
             }
         }
+        if let Some(a) = averaged.as_mut() {
+            a.poll()?;
+        }
         if let Some(st) = &st
             && cfg.eval.enabled
             && st.env_steps >= next_eval
@@ -251,6 +222,9 @@ pub(super) async fn run(
                             episodes: cfg.eval.episodes,
                         },
                     );
+                    if let Some(a) = averaged.as_mut() {
+                        a.submit(&mut lc, &cfg.run_id, side, st.env_steps).await;
+                    }
                 }
                 Err(e) => tracing::warn!(error = %e, "cannot fetch the policy to evaluate"),
             }
@@ -291,6 +265,10 @@ pub(super) async fn run(
             Err(e) => tracing::warn!(side, error = %e, "cannot fetch the final policy"),
         }
     }
+    let averaged_files = match averaged.as_mut() {
+        Some(a) => a.finish(&mut lc, &cfg.run_id, &pol).await?,
+        None => Vec::new(),
+    };
     let st = lc
         .status(v1::LearnerStatusRequest {
             run_id: cfg.run_id.clone(),
@@ -457,6 +435,18 @@ pub(super) async fn run(
             .map_or_else(|| "-".to_string(), |n| n.to_string_lossy().into_owned()),
         dir.join("metrics.csv").display()
     );
+    if !averaged_files.is_empty() {
+        let _ = writeln!(
+            text,
+            "  averaged policies: {} (their evaluations: {})",
+            averaged_files
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            dir.join("averaged.csv").display()
+        );
+    }
     say!("{}", text.trim_end());
     Ok(TrainSummary {
         dir,
