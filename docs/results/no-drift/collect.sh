@@ -2,7 +2,9 @@
 # Copies the small raw outputs of one recipe's tennis runs from RESULTS_DIR (default /tmp/exp)
 # into raw/: the PK JSON of each policy, each run's periodic evaluations, its gate decisions and
 # its summary. TAG: `champ` (`run_pool.sh tennis champions champ SEED`, the default) or
-# `anneal` (`run_cfg.sh tennis-anneal.toml anneal SEED`).
+# `anneal` (`run_cfg.sh tennis-anneal.toml anneal SEED`) or `average` (`run_cfg.sh
+# tennis-average.toml average SEED`, whose runs also write averaged.csv: the averaged actor's
+# evaluations, copied as -averaged.csv).
 # Usage: collect.sh [RESULTS_DIR [TAG]]
 set -eu
 SRC=${1:-/tmp/exp}
@@ -20,5 +22,6 @@ for r in "$SRC"/runs/tennis-$TAG-4??; do
     sed -n '/^finished run/,$p' "$SRC/logs-$n.txt" | grep -v '^\[' > "$DST/$n-summary.txt" || true
   fi
   python3 "$(dirname "$0")/../common/run_raw.py" "$r" "$DST/$n" --opponents
+  if [ -f "$r/averaged.csv" ]; then cp "$r/averaged.csv" "$DST/$n-averaged.csv"; fi
 done
 ls "$DST" | wc -l
