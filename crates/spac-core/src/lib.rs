@@ -27,11 +27,11 @@ pub mod tensor_file;
 pub mod transitions;
 
 pub use env_spec::{AgentSpec, Bounds, EnvSpec};
-pub use replacement::{Replacement, ReplacementConfig, ReplacementRule};
+pub use replacement::{Replacement, ReplacementConfig, ReplacementRule, leader};
 pub use snapshot::{POLICY_FORMAT, PolicyKind, PolicySnapshot};
 pub use tensor_file::{TensorFile, TensorFileError};
 pub use transitions::{
-    BatchShape, Experience, FROZEN_NONE, FrozenStep, MAX_BATCH_TRANSITIONS, ShapeError,
+    BatchShape, Experience, FROZEN_NONE, FrozenStep, MAX_BATCH_TRANSITIONS, RowWidths, ShapeError,
     Transitions, frozen_code, frozen_side,
 };
 

@@ -98,6 +98,19 @@ pub fn decide(margins: &[f32], cfg: &ReplacementConfig) -> Option<Replacement> {
     })
 }
 
+/// The side ahead, from `lead`: side 1's return minus side 0's, summed or averaged over a
+/// window of recent episodes. Side 1 only when strictly ahead; side 0 on a tie, with no
+/// episodes (`lead` 0) or with a non-finite `lead`. The one definition of "the leading side":
+/// the league's standings, the side `spac train` evaluates and the experiments' checkpoints all
+/// use it (the replacement rule, [`decide`], is the stricter question of a margin).
+pub fn leader(lead: f64) -> Side {
+    if lead.is_finite() && lead > 0.0 {
+        Side::One
+    } else {
+        Side::Zero
+    }
+}
+
 /// The rule with its window: feed it results, it says when to replace.
 #[derive(Debug, Clone)]
 pub struct ReplacementRule {
@@ -170,6 +183,16 @@ mod tests {
             enabled: true,
             min_workers: 1,
         }
+    }
+
+    #[test]
+    fn the_leader_is_side_one_only_when_strictly_ahead() {
+        assert_eq!(leader(0.5), Side::One);
+        assert_eq!(leader(1e-300), Side::One);
+        assert_eq!(leader(0.0), Side::Zero, "a tie");
+        assert_eq!(leader(-0.5), Side::Zero);
+        assert_eq!(leader(f64::NAN), Side::Zero);
+        assert_eq!(leader(f64::INFINITY), Side::Zero, "not finite");
     }
 
     #[test]

@@ -75,30 +75,56 @@ pub struct BatchShape {
     pub extra_dim: usize,
 }
 
+/// Values per row (one environment at one step) of each column: the one definition of a
+/// transition's widths, for batches, the collector's steps and the replay buffer's entries
+/// (`next_obs` and `next_extra` are as wide as `obs` and `extra`; PPO's means as wide as
+/// `actions`, its log-probabilities and values as `rewards`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RowWidths {
+    /// Every player's observation.
+    pub obs: usize,
+    /// Both sides' extra state.
+    pub extra: usize,
+    /// Every player's action (the joint action).
+    pub actions: usize,
+    /// One reward per player.
+    pub rewards: usize,
+}
+
 impl BatchShape {
     /// Transitions (steps x envs).
     pub fn rows(&self) -> usize {
         self.steps * self.envs
     }
 
+    /// The widths of one row of each column.
+    pub fn row_widths(&self) -> RowWidths {
+        RowWidths {
+            obs: self.players * self.obs_dim,
+            extra: SIDES * self.extra_dim,
+            actions: self.players * self.action_dim,
+            rewards: self.players,
+        }
+    }
+
     /// f32 values of the observation column.
     pub fn obs_len(&self) -> usize {
-        self.rows() * self.players * self.obs_dim
+        self.rows() * self.row_widths().obs
     }
 
     /// f32 values of the extra-state column.
     pub fn extra_len(&self) -> usize {
-        self.rows() * SIDES * self.extra_dim
+        self.rows() * self.row_widths().extra
     }
 
     /// f32 values of the action (and mean) column.
     pub fn action_len(&self) -> usize {
-        self.rows() * self.players * self.action_dim
+        self.rows() * self.row_widths().actions
     }
 
     /// f32 values of the reward (and log-probability) column.
     pub fn player_len(&self) -> usize {
-        self.rows() * self.players
+        self.rows() * self.row_widths().rewards
     }
 
     /// Checks that the shape could be a spac batch: at least one transition, at most
@@ -389,13 +415,14 @@ impl Transitions {
         let s = &self.shape;
         let n = s.envs;
         let rows = |w: usize| (t * n * w)..((t + 1) * n * w);
+        let w = s.row_widths();
         Experience {
-            obs: &self.obs[rows(s.players * s.obs_dim)],
-            extra: &self.extra[rows(SIDES * s.extra_dim)],
-            actions: &self.actions[rows(s.players * s.action_dim)],
-            rewards: &self.rewards[rows(s.players)],
-            next_obs: &self.next_obs[rows(s.players * s.obs_dim)],
-            next_extra: &self.next_extra[rows(SIDES * s.extra_dim)],
+            obs: &self.obs[rows(w.obs)],
+            extra: &self.extra[rows(w.extra)],
+            actions: &self.actions[rows(w.actions)],
+            rewards: &self.rewards[rows(w.rewards)],
+            next_obs: &self.next_obs[rows(w.obs)],
+            next_extra: &self.next_extra[rows(w.extra)],
             terminated: &self.terminated[rows(1)],
             truncated: &self.truncated[rows(1)],
         }

@@ -53,8 +53,10 @@ pub(crate) struct TrainLoop {
     evaluator: Option<spac_model::Evaluator>,
     /// Env steps at which the next evaluation is due.
     next_eval: u64,
-    /// The side that won the latest replacement (side 0 before any): the one evaluated.
-    leader: Side,
+    /// The side that won the latest replacement (side 0 before any): the one the standalone
+    /// learner evaluates (after a replacement both sides hold its weights; the learner sees no
+    /// standings, so this is not [`spac_core::leader`]).
+    last_winner: Side,
 }
 
 impl TrainLoop {
@@ -86,7 +88,7 @@ impl TrainLoop {
         TrainLoop {
             evaluator,
             next_eval,
-            leader: Side::Zero,
+            last_winner: Side::Zero,
             trainer,
             shared,
             cfg,
@@ -391,7 +393,7 @@ impl TrainLoop {
             return Err(LearnerError::Invalid("a side cannot replace itself".into()));
         }
         self.trainer.replace(winner, loser)?;
-        self.leader = winner;
+        self.last_winner = winner;
         self.state.applied_replacement = ev.sequence;
         tracing::info!(
             sequence = ev.sequence,

@@ -12,16 +12,25 @@ use spac_env::{FinishedEpisode, GameDef, GameSpec, Progress, SIDES, VecBuffers, 
 use crate::{ModelError, Result};
 
 pub use spac_core::Experience;
+use spac_core::{BatchShape, RowWidths};
 
-/// Values per environment of an [`Experience`]'s `(obs, extra, actions, rewards)` columns
-/// (`next_obs` and `next_extra` are as wide as `obs` and `extra`).
-pub(crate) fn widths(spec: &GameSpec) -> (usize, usize, usize, usize) {
-    (
-        spec.players * spec.obs_dim,
-        SIDES * spec.extra_state_dim,
-        spec.joint_action_dim(),
-        spec.players,
-    )
+/// The shape of `steps` steps of `envs` environments of the game `spec`: its
+/// [`BatchShape::row_widths`] are every column's widths (the one definition, for batches, the
+/// collector's steps and the replay buffer's entries).
+pub fn batch_shape(spec: &GameSpec, steps: usize, envs: usize) -> BatchShape {
+    BatchShape {
+        steps,
+        envs,
+        players: spec.players,
+        obs_dim: spec.obs_dim,
+        action_dim: spec.action_dim,
+        extra_dim: spec.extra_state_dim,
+    }
+}
+
+/// Values per environment of each of a step's columns.
+pub(crate) fn widths(spec: &GameSpec) -> RowWidths {
+    batch_shape(spec, 1, 1).row_widths()
 }
 
 /// What one [`Collector::step`] produced: the step's columns and the episodes it finished
@@ -68,17 +77,18 @@ impl Collector {
             .vec_env(envs, seed, shaping)
             .map_err(|e| ModelError::Config(e.to_string()))?;
         let spec = vg.spec().clone();
-        let mut obs = vec![0.0; envs * spec.players * spec.obs_dim];
+        let w = widths(&spec);
+        let mut obs = vec![0.0; envs * w.obs];
         let mut state = vec![0.0; envs * SIDES * spec.state_dim()];
         vg.observe(&mut obs, &mut state)?;
-        let extra_len = envs * SIDES * spec.extra_state_dim;
+        let extra_len = envs * w.extra;
         let mut c = Collector {
             buf: VecBuffers::new(&spec, envs),
             extra: vec![0.0; extra_len],
             next_obs: vec![0.0; obs.len()],
             next_state: vec![0.0; state.len()],
             next_extra: vec![0.0; extra_len],
-            actions: vec![0.0; envs * spec.joint_action_dim()],
+            actions: vec![0.0; envs * w.actions],
             obs,
             vg,
             spec,

@@ -72,7 +72,7 @@ pub mod trainers;
 
 pub use algo::Algo;
 pub use behavior::Behavior;
-pub use collector::{Collector, Step};
+pub use collector::{Collector, Step, batch_shape};
 pub use critic::CriticInput;
 pub use ddpg::{Ddpg, DdpgConfig, LrSchedule, UpdateStats};
 pub use error::{ModelError, Result};

@@ -22,7 +22,8 @@
 use spac_core::{FROZEN_NONE, frozen_code, frozen_side};
 
 use crate::Result;
-use crate::replay::{Frozen, ReplayBuffer, Transition, Widths};
+use crate::replay::{Frozen, ReplayBuffer, Transition};
+use spac_core::RowWidths;
 
 /// One stream's queue: a ring of up to `n` transitions in flat columns.
 #[derive(Debug, Clone, Default)]
@@ -47,7 +48,7 @@ struct Queue {
 pub struct NStep {
     n: usize,
     gamma: f32,
-    widths: Widths,
+    widths: RowWidths,
     queues: Vec<Queue>,
     reward_sum: Vec<f32>,
     /// `actions` zeros: the frozen next actions of a queue whose frozen side changed (a stream

@@ -14,8 +14,8 @@
 
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
-use spac_core::{FROZEN_NONE, Side, frozen_code, frozen_side};
-use spac_env::{GameSpec, SIDES};
+use spac_core::{FROZEN_NONE, RowWidths, Side, frozen_code, frozen_side};
+use spac_env::GameSpec;
 
 use crate::Result;
 use crate::error::check_len;
@@ -122,7 +122,7 @@ struct Block {
 
 impl Block {
     /// An empty block with room for `n` entries.
-    fn with_capacity(n: usize, w: Widths) -> Block {
+    fn with_capacity(n: usize, w: RowWidths) -> Block {
         Block {
             obs: Vec::with_capacity(n * w.obs),
             extra: Vec::with_capacity(n * w.extra),
@@ -160,15 +160,6 @@ impl Block {
     }
 }
 
-/// Column widths of one entry.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Widths {
-    pub(crate) obs: usize,
-    pub(crate) extra: usize,
-    pub(crate) actions: usize,
-    pub(crate) rewards: usize,
-}
-
 impl ReplayBuffer {
     /// An empty buffer holding at most `capacity` transitions (memory is reserved as it fills).
     pub fn new(spec: &GameSpec, capacity: usize) -> Result<ReplayBuffer> {
@@ -188,14 +179,9 @@ impl ReplayBuffer {
         })
     }
 
-    pub(crate) fn widths(&self) -> Widths {
-        let s = &self.spec;
-        Widths {
-            obs: s.players * s.obs_dim,
-            extra: SIDES * s.extra_state_dim,
-            actions: s.players * s.action_dim,
-            rewards: s.players,
-        }
+    /// Column widths of one entry.
+    pub(crate) fn widths(&self) -> RowWidths {
+        crate::collector::widths(&self.spec)
     }
 
     /// Transitions stored.

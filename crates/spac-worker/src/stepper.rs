@@ -21,7 +21,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::Receiver;
 
-use spac_core::{BatchShape, FrozenStep, PolicySnapshot, Side, Transitions};
+use spac_core::{FrozenStep, PolicySnapshot, Side, Transitions};
 use spac_model::{Behavior, Collector};
 use spac_proto::v1::TransitionBatch;
 use tokio::sync::mpsc;
@@ -125,14 +125,7 @@ impl Stepper {
         let spec = collector.spec().clone();
         let seats = Seats::new(game, &spec, p.envs, p.seed);
         let n = p.envs;
-        let shape = BatchShape {
-            steps: p.batch_steps,
-            envs: n,
-            players: spec.players,
-            obs_dim: spec.obs_dim,
-            action_dim: spec.action_dim,
-            extra_dim: spec.extra_state_dim,
-        };
+        let shape = spac_model::batch_shape(&spec, p.batch_steps, n);
         let episode_metrics = EpisodeMetrics::new(&p.run_id);
         let batch = Transitions {
             run_id: p.run_id,

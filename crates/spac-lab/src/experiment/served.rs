@@ -151,7 +151,7 @@ impl Experiment {
                 .iter()
                 .map(|r| r.returns[1] - r.returns[0])
                 .sum();
-            let leader = usize::from(lead > 0.0);
+            let leader = spac_core::leader(lead).index();
             leaders.push(leader);
             let (_, snap) = spac_proto::snapshot_from_wire(&t.board.snapshots[leader])
                 .with_context(|| {

@@ -292,7 +292,11 @@ impl Experiment {
             // replacement both are the same policy).
             // Sides that are not mirror images: both sides are the arm, each in its role.
             let lead = recent.iter().map(|r| (r[1] - r[0]) as f64).sum::<f64>();
-            let leader = if mirrored { usize::from(lead > 0.0) } else { 0 };
+            let leader = if mirrored {
+                spac_core::leader(lead).index()
+            } else {
+                0
+            };
             leaders.push(leader);
             let snap = trainer.snapshot(spac_core::Side::BOTH[leader], PolicyVersion(k as u64))?;
             snap.save(&dir.join(checkpoint_name(k, 0)))?;

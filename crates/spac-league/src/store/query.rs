@@ -202,8 +202,8 @@ impl Store {
         )?;
         let refused = self.refused.get(run_id);
         let means = run.window_means();
-        let lead = means[0] - means[1];
-        let leader = if lead >= 0.0 { Side::Zero } else { Side::One };
+        let lead = means[1] - means[0];
+        let leader = spac_core::leader(lead);
         Ok(Standings {
             run_id: run_id.to_string(),
             game: run.game.clone(),

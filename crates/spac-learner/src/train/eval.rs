@@ -35,7 +35,7 @@ impl TrainLoop {
         }
         let every = eval_every(&self.cfg);
         self.next_eval = (steps / every + 1) * every;
-        let side = self.leader;
+        let side = self.last_winner;
         let version = self.shared.board().versions[side.index()];
         match self
             .trainer

@@ -82,7 +82,8 @@ impl DdpgLearner {
     ) -> Result<()> {
         let spec = self.ddpg.spec();
         let envs = exp.terminated.len();
-        let (od, ed, ad, np) = crate::collector::widths(spec);
+        let w = crate::collector::widths(spec);
+        let (od, ed, ad, np) = (w.obs, w.extra, w.actions, w.rewards);
         if let Some(f) = &frozen {
             crate::error::check_frozen(f, envs, ad)?;
         }

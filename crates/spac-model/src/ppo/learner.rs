@@ -278,22 +278,20 @@ impl PpoLearner {
         let spec = self.spec.clone();
         let input = self.cfg.critic_input;
         let envs = exp.terminated.len();
-        let (od, ed, ja) = (
-            spec.players * spec.obs_dim,
-            spec.extra_state_dim,
-            spec.joint_action_dim(),
-        );
+        let w = crate::collector::widths(&spec);
+        // `ed`: one side's extra state (`w.extra` is both sides').
+        let (od, ed, ja) = (w.obs, spec.extra_state_dim, w.actions);
         check_len("experience observations", exp.obs.len(), envs * od)?;
         check_len(
             "experience next observations",
             exp.next_obs.len(),
             envs * od,
         )?;
-        check_len("experience extra state", exp.extra.len(), envs * SIDES * ed)?;
+        check_len("experience extra state", exp.extra.len(), envs * w.extra)?;
         check_len(
             "experience next extra state",
             exp.next_extra.len(),
-            envs * SIDES * ed,
+            envs * w.extra,
         )?;
         check_len("experience actions", exp.actions.len(), envs * ja)?;
         check_len("experience rewards", exp.rewards.len(), envs * spec.players)?;

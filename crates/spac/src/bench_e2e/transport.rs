@@ -15,7 +15,7 @@ use anyhow::Context;
 use prost::Message;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-use spac_core::{BatchShape, Transitions};
+use spac_core::Transitions;
 use spac_env::GameKind;
 use spac_proto::v1::learner_client::LearnerClient;
 use spac_proto::v1::learner_server::{Learner, LearnerServer};
@@ -155,14 +155,7 @@ pub fn push_batch(rows: usize, seed: u64) -> anyhow::Result<TransitionBatch> {
     } else {
         (1, rows)
     };
-    let shape = BatchShape {
-        steps,
-        envs,
-        players: spec.players,
-        obs_dim: spec.obs_dim,
-        action_dim: spec.action_dim,
-        extra_dim: spec.extra_state_dim,
-    };
+    let shape = spac_model::batch_shape(&spec, steps, envs);
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let mut col =
         |n: usize, r: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(-r..=r)).collect() };

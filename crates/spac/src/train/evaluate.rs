@@ -15,7 +15,7 @@ pub(crate) fn leader(standings: Option<&v1::StandingsResponse>) -> usize {
             .filter(|v| v.is_finite())
             .unwrap_or(0.0)
     };
-    usize::from(m(1) > m(0))
+    spac_core::leader(m(1) - m(0)).index()
 }
 
 /// The learner's current policy of `side`.
