@@ -278,11 +278,32 @@ impl Opponent {
 }
 
 impl ExperimentConfig {
-    /// A preset by name, or a TOML file by path; checked.
+    /// A preset by name, or a TOML file by path, resolved on its `base` and checked.
+    ///
+    /// `base = "tennis"` (a `spac train` preset, or a run file by path, relative to the figure's
+    /// own file) makes the figure start from that run's settings: the game, `[learner.model]`
+    /// as `model`, `[learner.replacement]` as `replacement`, `[worker] envs` and `shaping`. The
+    /// figure's own fields override them field by field (`[model.ddpg] n_step = 1` changes only
+    /// `n_step`), so a figure and `spac train` cannot drift apart. The resolved configuration is
+    /// what runs and what `experiment.toml` records.
     pub fn load(what: &str) -> anyhow::Result<ExperimentConfig> {
         let text = presets::text(Kind::Experiment, what, "an experiment preset")?;
-        let c: ExperimentConfig =
-            toml::from_str(&text).map_err(|e| anyhow::anyhow!("bad experiment `{what}`: {e}"))?;
+        let bad = |e: &dyn std::fmt::Display| anyhow::anyhow!("bad experiment `{what}`: {e}");
+        let mut table: toml::Table = toml::from_str(&text).map_err(|e| bad(&e))?;
+        if let Some(base) = table.remove("base") {
+            let base = base
+                .as_str()
+                .ok_or_else(|| bad(&"`base` must be a string: a train preset or a run file"))?
+                .to_string();
+            let here = presets::find(Kind::Experiment, what)
+                .is_none()
+                .then(|| std::path::Path::new(what).parent())
+                .flatten();
+            let mut resolved = base::table(&base, here).map_err(|e| bad(&format!("{e:#}")))?;
+            base::merge(&mut resolved, table);
+            table = resolved;
+        }
+        let c: ExperimentConfig = table.try_into().map_err(|e| bad(&e))?;
         c.check()
             .with_context(|| format!("bad experiment `{what}`"))?;
         // As written (before any `--first-seed`), evaluation seeds never reuse a tuning seed.
@@ -477,5 +498,6 @@ impl ExperimentConfig {
     }
 }
 
+mod base;
 #[cfg(test)]
 mod tests;
