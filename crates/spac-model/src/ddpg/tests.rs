@@ -1,4 +1,6 @@
 use super::*;
+use crate::adam::AdamConfig;
+use crate::critic::CriticInput;
 use crate::nets::{matrix, to_vec};
 use crate::replay::Transition;
 use spac_env::GameKind;
