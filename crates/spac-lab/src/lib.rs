@@ -21,10 +21,12 @@
 //! - [`service`]: [`service::InProcess`], league, learner and workers in this process over
 //!   loopback gRPC (`spac bench e2e`, `spac experiment --service`);
 //! - [`plot`]: figures of means with 95% bands, drawn as PNG and SVG;
+//! - [`curves`]: `spac plot`'s learning curves of run directories (their `metrics.csv`);
 //! - [`tensorboard`]: TensorBoard event files (writer and reader).
 
 #![forbid(unsafe_code)]
 
+pub mod curves;
 pub mod eval;
 pub mod experiment;
 pub mod exploit;

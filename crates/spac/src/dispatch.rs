@@ -103,7 +103,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             );
         }
         Command::Plot(a) => {
-            let (png, svg) = crate::plot_cli::plot(&a)?;
+            let (png, svg) = spac_lab::curves::plot(&a.request())?;
             println!("wrote {}", png.display());
             println!("wrote {}", svg.display());
         }
