@@ -210,7 +210,7 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
     let before = standings();
     let text = tournament(&["--dry-run"]);
     assert!(text.contains("dry run: nothing reported"), "{text}");
-    rows(&text, 5);
+    rows(&text, 6);
     assert_eq!(
         standings().ratings,
         before.ratings,
@@ -226,7 +226,7 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert_eq!(rows(&file_text, 5), rows(&text, 5));
+    assert_eq!(rows(&file_text, 6), rows(&text, 6));
     // Reporting needs the running league, and the refusal says how to get there.
     let out = from_file(&[]);
     let err = String::from_utf8_lossy(&out.stderr);
@@ -237,7 +237,7 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
 
     let text = tournament(&[]);
     assert!(text.contains("reported 12 games in 3 reports"), "{text}");
-    let printed = rows(&text, 6);
+    let printed = rows(&text, 7);
     let after = standings();
     assert_eq!(
         after.episodes, before.episodes,
@@ -270,7 +270,7 @@ fn pk_of_a_trained_policy_against_random_and_against_itself() {
         }
         assert_eq!(r[4], format!("{:.1}", now.elo), "{r:?}");
     }
-    let all_drawn = printed.iter().all(|r| r[6] == "0" && r[8] == "0");
+    let all_drawn = printed.iter().all(|r| r[7] == "0" && r[9] == "0");
     // The fit saw the tournament: every entrant has its 8 games more (the champion is the
     // gate's, crowned during training).
     assert!(

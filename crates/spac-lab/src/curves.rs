@@ -57,10 +57,7 @@ impl Table {
             .iter()
             .map(str::to_string)
             .collect();
-        anyhow::ensure!(
-            columns.iter().any(|c| !c.is_empty()),
-            "the file is empty"
-        );
+        anyhow::ensure!(columns.iter().any(|c| !c.is_empty()), "the file is empty");
         anyhow::ensure!(
             columns.iter().all(|c| !c.is_empty()),
             "the header `{}` has an empty column name",

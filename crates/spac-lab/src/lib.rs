@@ -21,6 +21,7 @@
 //! - [`service`]: [`service::InProcess`], league, learner and workers in this process over
 //!   loopback gRPC (`spac bench e2e`, `spac experiment --service`);
 //! - [`plot`]: figures of means with 95% bands, drawn as PNG and SVG;
+//! - [`tournament`]: a round-robin PK among stored policies, rated by the league's own fit;
 //! - [`curves`]: `spac plot`'s learning curves of run directories (their `metrics.csv`);
 //! - [`tensorboard`]: TensorBoard event files (writer and reader).
 
@@ -35,6 +36,7 @@ pub mod presets;
 pub mod probe;
 pub mod service;
 pub mod tensorboard;
+pub mod tournament;
 pub mod train_config;
 
 pub use train_config::TrainConfig;

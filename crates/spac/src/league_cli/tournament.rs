@@ -6,7 +6,7 @@ use spac_rpc::NetConfig;
 
 use super::explain;
 
-/// One entrant of a tournament.
+/// One entrant of a tournament, as the league knows it.
 struct Entrant {
     version: u64,
     side: i32,
@@ -14,17 +14,8 @@ struct Entrant {
     league_elo: f64,
     league_now: Option<f64>,
     snap: spac_core::PolicySnapshot,
-    elo: f64,
-    record: [u32; 3],
-}
-
-/// The games of one pair: entrants `a` and `b`, A's score per game in the order played.
-struct PairGames {
-    a: usize,
-    b: usize,
-    scores_a: Vec<f32>,
-    /// Each game's reset seed: the league counts a (pair, seed) game once, whoever reports it.
-    seeds: Vec<u64>,
+    /// Its result in the tournament.
+    result: spac_lab::tournament::Standing,
 }
 
 /// `tournament-<host>-<pid>`: who reports a tournament's games to the league.
@@ -46,7 +37,7 @@ async fn report_pairs(
     c: &mut v1::league_client::LeagueClient<spac_rpc::Channel>,
     run: &str,
     entrants: &[Entrant],
-    pairs: &[PairGames],
+    pairs: &[spac_lab::tournament::PairResult],
     net: &NetConfig,
 ) -> anyhow::Result<(String, usize, u64, u64)> {
     let evaluator = evaluator_id();
@@ -191,8 +182,11 @@ pub(super) fn tournament(
                 league_elo,
                 league_now: None,
                 snap,
-                elo: spac_league::rating::INITIAL_ELO,
-                record: [0; 3],
+                result: spac_lab::tournament::Standing {
+                    rating: f64::NAN,
+                    sd: f64::NAN,
+                    record: [0; 3],
+                },
             });
         }
         anyhow::Ok((c, out))
@@ -202,54 +196,19 @@ pub(super) fn tournament(
         "run {run} has {} rated snapshots with stored weights; a tournament needs 2",
         entrants.len()
     );
-    let game: spac_env::GameKind = entrants[0]
-        .snap
-        .game
-        .parse()
-        .map_err(|e: spac_env::GameError| anyhow::anyhow!("{e}"))?;
-    let mut g = game.make();
-    let mut pairs = Vec::new();
-    for i in 0..entrants.len() {
-        for j in i + 1..entrants.len() {
-            let mut a = spac_model::inference::FastActor::from_snapshot(&entrants[i].snap)?;
-            let mut b = spac_model::inference::FastActor::from_snapshot(&entrants[j].snap)?;
-            // By versions, not places: the same --seed replays the same games of a pair, which
-            // the league then recognises and does not count again.
-            let pair_seed = spac_env::derive_seed(seed, entrants[i].version, entrants[j].version);
-            let m = spac_env::head_to_head(&mut *g, &mut a, &mut b, episodes, pair_seed)?;
-            let seeds = (0..episodes as u64)
-                .map(|e| spac_env::derive_seed(pair_seed, 0x5eed, e))
-                .collect();
-            let mut scores_a = Vec::with_capacity(episodes);
-            for (ra, rb) in m.a_returns.iter().zip(&m.b_returns) {
-                let score = if ra > rb {
-                    1.0
-                } else if ra < rb {
-                    0.0
-                } else {
-                    0.5
-                };
-                scores_a.push(score as f32);
-                let (x, y) =
-                    spac_league::rating::update(entrants[i].elo, entrants[j].elo, score, 16.0);
-                entrants[i].elo = x;
-                entrants[j].elo = y;
-                let (wi, wj) = match score {
-                    s if s > 0.75 => (0, 2),
-                    s if s < 0.25 => (2, 0),
-                    _ => (1, 1),
-                };
-                entrants[i].record[wi] += 1;
-                entrants[j].record[wj] += 1;
-            }
-            pairs.push(PairGames {
-                a: i,
-                b: j,
-                scores_a,
-                seeds,
-            });
-        }
+    let game = entrants[0].snap.game.clone();
+    let played: Vec<spac_lab::tournament::Entrant> = entrants
+        .iter()
+        .map(|e| spac_lab::tournament::Entrant {
+            version: e.version,
+            snapshot: e.snap.clone(),
+        })
+        .collect();
+    let t = spac_lab::tournament::play(&played, episodes, seed)?;
+    for (e, r) in entrants.iter_mut().zip(&t.standings) {
+        e.result = *r;
     }
+    let pairs = t.pairs;
     let mut fitted_after = None;
     let reported = if dry_run {
         None
@@ -279,9 +238,10 @@ pub(super) fn tournament(
         fitted_after = Some(now);
         Some(report)
     };
-    entrants.sort_by(|a, b| b.elo.total_cmp(&a.elo));
+    entrants.sort_by(|a, b| b.result.rating.total_cmp(&a.result.rating));
     println!(
-        "tournament of run {run} ({game}): {} snapshots, {episodes} episodes per pair",
+        "tournament of run {run} ({game}): {} snapshots, {episodes} episodes per pair; rating \
+         ± sd: the league's fit over these games alone",
         entrants.len()
     );
     let hash = |e: &Entrant| e.snap.content_hash().get(..12).unwrap_or("").to_string();
@@ -313,8 +273,8 @@ pub(super) fn tournament(
         head.push_str(&format!(" {:>11}", "league elo"));
     }
     println!(
-        "{head} {:>15} {:>5} {:>5} {:>6}  hash",
-        "tournament elo", "wins", "draws", "losses"
+        "{head} {:>8} {:>5} {:>5} {:>5} {:>6}  hash",
+        "rating", "sd", "wins", "draws", "losses"
     );
     for (k, e) in entrants.iter().enumerate() {
         let before = if e.league_elo.is_finite() {
@@ -329,12 +289,14 @@ pub(super) fn tournament(
                 .map_or_else(|| "-".to_string(), |x| format!("{x:.1}"));
             row.push_str(&format!(" {now:>11}"));
         }
+        let r = &e.result;
         println!(
-            "{row} {:>15.1} {:>5} {:>5} {:>6}  {}",
-            e.elo,
-            e.record[0],
-            e.record[1],
-            e.record[2],
+            "{row} {:>8.1} {:>5.1} {:>5} {:>5} {:>6}  {}",
+            r.rating,
+            r.sd,
+            r.record[0],
+            r.record[1],
+            r.record[2],
             hash(e)
         );
     }
