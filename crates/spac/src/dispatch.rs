@@ -144,7 +144,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Bench { what } => match what {
             BenchWhat::Env(b) => {
-                for line in crate::bench_env::bench_env(&b)? {
+                for line in spac_bench::env::bench_env(&b)? {
                     println!("{line}");
                 }
             }
@@ -157,7 +157,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 anyhow::ensure!(envs > 0, "--envs must be at least 1");
                 let (games, time) = bench_games(games, seconds)?;
                 for g in games {
-                    println!("{}", crate::bench::games(g, envs, time, seed)?.line());
+                    println!("{}", spac_bench::games(g, envs, time, seed)?.line());
                 }
             }
             BenchWhat::Train {
@@ -167,14 +167,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             } => {
                 let (games, time) = bench_games(games, seconds)?;
                 for g in games {
-                    println!("{}", crate::bench::train(g, time, seed)?.line());
+                    println!("{}", spac_bench::train(g, time, seed)?.line());
                 }
             }
             BenchWhat::Model { batches, updates } => {
                 anyhow::ensure!(updates >= 2, "--updates must be at least 2");
                 for b in batches {
                     anyhow::ensure!(b > 0, "--batch must be at least 1");
-                    let t = crate::bench::model_updates(b, updates, (updates / 10).max(1))?;
+                    let t = spac_bench::model_updates(b, updates, (updates / 10).max(1))?;
                     println!(
                         "bench model algo=spac-ddpg batch={} us_per_update={:.1} us_p10={:.1} us_p90={:.1} two_sides_us={:.1} pair_us={:.1} pair_frozen_us={:.1}",
                         t.batch,
@@ -187,12 +187,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     );
                 }
                 for b in [32usize, 256, 1024] {
-                    let us = crate::bench::ppo_update(b, 128, 3)?;
+                    let us = spac_bench::ppo_update(b, 128, 3)?;
                     println!(
                         "bench model algo=spac-ppo minibatch={b} us_per_minibatch_step={us:.1}"
                     );
                 }
-                let (candle, fast) = crate::bench::actor_b1(20_000)?;
+                let (candle, fast) = spac_bench::actor_b1(20_000)?;
                 println!("bench model actor_b1_us={fast:.2} candle_actor_b1_us={candle:.2}");
             }
             BenchWhat::E2e {
@@ -201,7 +201,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 envs,
                 seed,
                 scrape_ms,
-            } => crate::bench_e2e::e2e_command(&crate::bench_e2e::E2eParams {
+            } => spac_bench::e2e::e2e_command(&spac_bench::e2e::E2eParams {
                 env_steps,
                 workers,
                 envs,
@@ -217,7 +217,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 report_every,
                 dir,
             } => {
-                crate::bench_league::league_command(&crate::bench_league::LeagueBenchParams {
+                spac_bench::league::league_command(&spac_bench::league::LeagueBenchParams {
                     episodes,
                     clients,
                     batch,
@@ -232,7 +232,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 seconds,
                 window,
             } => {
-                crate::bench_e2e::transport::transport_command(&batch_transitions, seconds, window)?
+                spac_bench::e2e::transport::transport_command(&batch_transitions, seconds, window)?
             }
         },
     }

@@ -14,22 +14,14 @@
 //! - [`league_cli`]: `spac league standings|watch|history|runs|tournament`;
 //! - [`render`]: `spac render`, an episode as an animated GIF;
 //! - [`export`]: `spac export`, a policy's actor as an ONNX model;
-//! - [`plot_cli`]: `spac plot`, learning curves of run directories;
+//! - [`plot_cli`]: `spac plot`'s arguments (the curves are [`spac_lab::curves`]);
 //! - [`probe_cli`]: `spac probe critic`, what a comprehensive critic predicts better;
-//! - [`bench`](mod@bench): `spac bench`, machine-readable throughput lines;
-//! - [`bench_e2e`]: `spac bench e2e|transport`, local loop vs loopback gRPC, and one stream;
-//! - [`bench_env`]: `spac bench env`, an outside environment bridged vs a bare Python loop;
-//! - [`bench_league`]: `spac bench league`, the league's database and Standings latency;
 //! - [`logging`]: text or JSON log lines carrying role, run and worker.
 //!
-//! `spac pk`, `spac eval` and `spac experiment` call [`spac_lab::eval`] and
+//! `spac bench` calls [`spac_bench`]; `spac pk`, `spac eval` and `spac experiment` call [`spac_lab::eval`] and
 //! [`spac_lab::experiment`]; the run configuration and presets are [`spac_lab::TrainConfig`]
 //! and [`spac_lab::presets`].
 
-pub mod bench;
-pub mod bench_e2e;
-pub mod bench_env;
-pub mod bench_league;
 pub mod cli;
 pub mod dispatch;
 pub mod entry;

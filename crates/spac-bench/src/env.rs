@@ -18,7 +18,36 @@ use std::time::Instant;
 use anyhow::Context;
 use spac_bridge::{Options, RemoteEnvs};
 
-pub use crate::cli::bench::EnvBench;
+/// What `spac bench env` measures.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EnvBench {
+    /// Python interpreter with the `spac-env-server` package installed.
+    #[arg(long, env = "SPAC_PYTHON", default_value = "python3")]
+    pub python: String,
+    /// The environment factory, `MODULE:CALLABLE`.
+    #[arg(long, default_value = "mpe2.simple_push_v3:parallel_env")]
+    pub entry: String,
+    /// Its keyword arguments, `NAME=VALUE` (JSON values).
+    #[arg(long = "kwargs", default_values_t = ["continuous_actions=true".to_string()])]
+    pub kwargs: Vec<String>,
+    /// Environments per server (one line each; repeat the flag for several).
+    #[arg(long = "envs", default_values_t = [1usize, 8, 32])]
+    pub envs: Vec<usize>,
+    /// Concurrent sessions sharing those environments, each stepped by its own thread as
+    /// separate workers would (one line each; must divide every `--envs`).
+    #[arg(long = "sessions", default_values_t = [1usize])]
+    pub sessions: Vec<usize>,
+    /// Seconds of each round, bridged and bare.
+    #[arg(long, default_value_t = 0.1)]
+    pub seconds: f64,
+    /// Alternating rounds (bridged, bare, ...) per session size; the ratio is the median
+    /// of the adjacent pairs' ratios.
+    #[arg(long, default_value_t = 100)]
+    pub rounds: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
 
 /// A child process killed on drop.
 struct Killed(Child);

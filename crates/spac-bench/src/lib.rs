@@ -1,6 +1,18 @@
-//! `spac bench`: machine-readable throughput figures.
+//! # spac-bench: the measurements behind `spac bench`
+//!
+//! Machine-readable throughput lines (`bench <what> key=value ...`) for the games, the learning
+//! core, the whole service and the league, as a library the `spac` binary calls: games and
+//! training throughput, update and inference costs (this module); [`e2e`], the local loop
+//! against league, learner and workers over loopback gRPC, and one transition stream
+//! ([`e2e::transport`]); [`env`], an outside environment bridged against a bare Python loop;
+//! [`league`], the league's durable ingest and how its database and Standings grow. Speed and
+//! memory targets are checked here, never by timed unit tests.
 
 use std::time::{Duration, Instant};
+
+pub mod e2e;
+pub mod env;
+pub mod league;
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;

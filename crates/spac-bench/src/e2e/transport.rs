@@ -286,7 +286,7 @@ pub fn transport_command(rows: &[usize], seconds: f64, window: usize) -> anyhow:
         "--seconds must be a positive number"
     );
     anyhow::ensure!(!rows.is_empty(), "give at least one --batch-transitions");
-    let rt = crate::roles::runtime(2)?;
+    let rt = spac_rpc::runtime(2).context("cannot start the async runtime")?;
     for &r in rows {
         anyhow::ensure!(r > 0, "--batch-transitions must be at least 1");
         let f = rt.block_on(measure(r, Duration::from_secs_f64(seconds), window))?;

@@ -201,7 +201,7 @@ pub fn grpc(p: &E2eParams) -> anyhow::Result<E2eFigures> {
         .enable_all()
         .build()
         .context("cannot start the league's runtime")?;
-    let rt = crate::roles::runtime(2)?;
+    let rt = spac_rpc::runtime(2).context("cannot start the async runtime")?;
     let scraper = match p.scrape_ms {
         0 => None,
         ms => {
