@@ -12,6 +12,8 @@
 //!   game's `spac train` run and each paper figure) and their loader;
 //! - [`train_config`]: [`TrainConfig`], a whole local run (`spac train`), and the roles'
 //!   per-game defaults;
+//! - [`train`]: `spac train` itself: the league, learner and workers as child processes, the
+//!   progress bar, metrics, periodic and final evaluations, the run directory;
 //! - [`experiment`]: one paper figure end to end: [`config`](experiment::config), training
 //!   runs, evaluations at checkpoints, `results.csv`, the figure and summary;
 //! - [`eval`]: PK series between policies ([`eval::PolicyRef`]: random, scripted, files, run
@@ -37,6 +39,7 @@ pub mod probe;
 pub mod service;
 pub mod tensorboard;
 pub mod tournament;
+pub mod train;
 pub mod train_config;
 
 pub use train_config::TrainConfig;

@@ -23,22 +23,7 @@ use spac_lab::TrainConfig;
 
 use crate::cli::{LeagueArgs, LearnerArgs, ServeArgs, WorkerArgs};
 
-/// Environment variables the role subcommands read in place of flags (besides
-/// `SPAC_WORKER_TOKEN`/`SPAC_ADMIN_TOKEN` for tokens and `SPAC_LOG`/`SPAC_LOG_FORMAT` for logs).
-pub const ROLE_ENV: [&str; 12] = [
-    "SPAC_CONFIG",
-    "SPAC_ADDR",
-    "SPAC_HEALTH_ADDR",
-    "SPAC_METRICS_ADDR",
-    "SPAC_DB",
-    "SPAC_RUN_ID",
-    "SPAC_LEARNER",
-    "SPAC_LEAGUE",
-    "SPAC_CHECKPOINT_DIR",
-    "SPAC_SEED",
-    "SPAC_WORKER_ID",
-    "SPAC_SEED_PER_WORKER",
-];
+pub use spac_lab::train::{ROLE_ENV, log_config};
 
 /// Reads a TOML config, or the default when there is no file.
 pub fn load_config<T: DeserializeOwned + Default>(path: Option<&Path>) -> anyhow::Result<T> {
@@ -106,16 +91,6 @@ pub async fn bind(addr: SocketAddr, args: &ServeArgs) -> anyhow::Result<tokio::n
     writeln!(out, "listening on {bound}")?;
     out.flush()?;
     Ok(l)
-}
-
-/// Logs a resolved config: one line at INFO, the full TOML at DEBUG (`SPAC_LOG=debug`); under
-/// `spac train` every role's file is also saved in the run directory.
-pub fn log_config<T: serde::Serialize>(role: &str, cfg: &T) {
-    tracing::info!(role, "config resolved (SPAC_LOG=debug prints it in full)");
-    match toml::to_string(cfg) {
-        Ok(t) => tracing::debug!(role, "resolved config:\n{t}"),
-        Err(e) => tracing::warn!(role, error = %e, "cannot print the config"),
-    }
 }
 
 /// Runs the league until shut down.

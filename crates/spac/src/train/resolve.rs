@@ -36,44 +36,6 @@ fn checkpointed_env_steps(run_dir: &Path) -> u64 {
         .unwrap_or(0)
 }
 
-/// A new run may not reuse the directory of an existing one: that would overwrite its policies,
-/// config and checkpoints and mix its metrics and league. With `force` the old directory is
-/// moved aside (never deleted).
-pub(super) fn claim_run_dir(dir: &Path, id: &str, force: bool) -> anyhow::Result<()> {
-    let occupied = std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_some());
-    if !occupied {
-        return Ok(());
-    }
-    anyhow::ensure!(
-        force,
-        "run `{id}` already exists in {}: continue it with `--resume {id}`, or pass `--force` to \
-         move it aside and start again",
-        dir.display()
-    );
-    let t = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    let mut aside = dir.with_file_name(format!("{id}.old-{t}"));
-    let mut n = 1;
-    while aside.exists() {
-        aside = dir.with_file_name(format!("{id}.old-{t}-{n}"));
-        n += 1;
-    }
-    std::fs::rename(dir, &aside).with_context(|| {
-        format!(
-            "cannot move the existing run {} aside to {}",
-            dir.display(),
-            aside.display()
-        )
-    })?;
-    tell!(
-        "moved the existing run `{id}` aside to {} (--force)",
-        aside.display()
-    );
-    Ok(())
-}
-
 /// The run's config, and whether it resumes a run.
 pub(super) fn resolve(a: &TrainArgs) -> anyhow::Result<(TrainConfig, bool)> {
     if let Some(run) = &a.resume {

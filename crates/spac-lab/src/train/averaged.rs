@@ -24,7 +24,7 @@ pub(crate) struct Averaged {
 impl Averaged {
     /// `None` unless the run's learner keeps averaged actors.
     pub(crate) fn open(
-        cfg: &spac_lab::TrainConfig,
+        cfg: &crate::TrainConfig,
         game: &spac_env::GameDef,
         dir: &Path,
     ) -> anyhow::Result<Option<Averaged>> {

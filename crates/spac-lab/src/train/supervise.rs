@@ -6,8 +6,8 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use crate::TrainConfig;
 use anyhow::Context;
-use spac_lab::TrainConfig;
 use spac_proto::v1;
 
 use super::TrainSummary;

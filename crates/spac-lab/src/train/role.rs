@@ -46,11 +46,11 @@ impl Role {
         cmd.process_group(0);
         // Children get their settings from their arguments and config files only: role
         // variables meant for this process (SPAC_ADDR, SPAC_CONFIG, ...) must not reach them.
-        for var in crate::roles::ROLE_ENV {
+        for var in super::ROLE_ENV {
             cmd.env_remove(var);
         }
         let mut child = cmd
-            .env("SPAC_LOG_FORMAT", crate::logging::format().as_str())
+            .env("SPAC_LOG_FORMAT", super::log_format())
             .args(args)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())

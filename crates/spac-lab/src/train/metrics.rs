@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use spac_model::Evaluation;
 use spac_proto::v1;
 
-use spac_lab::tensorboard::EventWriter;
+use crate::tensorboard::EventWriter;
 
 /// Columns of `metrics.csv`.
 pub(crate) const CSV_HEADER: &str = "wall_s,env_steps,updates,episodes,mean_return_side0,\
