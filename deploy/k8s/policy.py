@@ -229,7 +229,7 @@ STRUCTS = {
     "TlsConfig": "crates/spac-rpc/src/tls.rs",
     "ReplacementConfig": "crates/spac-core/src/replacement.rs",
     "AlgoConfig": "crates/spac-model/src/trainers.rs",
-    "DdpgConfig": "crates/spac-model/src/ddpg.rs",
+    "DdpgConfig": "crates/spac-model/src/ddpg/config.rs",
     "PpoConfig": "crates/spac-model/src/ppo.rs",
     "AdamConfig": "crates/spac-model/src/adam.rs",
     "NoiseConfig": "crates/spac-model/src/noise.rs",
