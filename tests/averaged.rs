@@ -43,6 +43,20 @@ fn a_run_with_an_averaged_actor_evaluates_and_saves_it() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains("averaged policies: "), "{stdout}");
+    // Both final averages are evaluated for the summary, on the final episodes.
+    for side in 0..2 {
+        assert!(
+            stdout.contains(&format!(
+                "averaged policy of side {side} (the moving average"
+            )),
+            "{stdout}"
+        );
+    }
+    assert_eq!(
+        stdout.matches("  vs random: margin ").count(),
+        3,
+        "{stdout}"
+    );
     let run = dir.path().join("avg");
     // One row per periodic evaluation (ten over the budget; one may still be running at the
     // end), each with a finite margin against the random player.

@@ -2,7 +2,8 @@
 //! at every periodic evaluation the moving average of the evaluated side's actor is played
 //! against the same opponents on its own evaluation thread (the same seed, so its episodes
 //! pair with the training actor's), one row per evaluation in `averaged.csv`; at the end both
-//! sides' averages are saved as `policies/averaged-side<k>.safetensors`. Training is unchanged
+//! sides' averages are saved as `policies/averaged-side<k>.safetensors` and evaluated on
+//! `final_episodes` episodes per opponent for the summary. Training is unchanged
 //! by it: workers act with, and the league stores, the training actor.
 
 use std::io::Write as _;
@@ -19,6 +20,8 @@ pub(crate) struct Averaged {
     evaluator: spac_model::Evaluator,
     path: PathBuf,
     episodes: usize,
+    /// Both sides' final averaged policies, once saved.
+    finals: Vec<(usize, spac_core::PolicySnapshot)>,
 }
 
 impl Averaged {
@@ -43,6 +46,7 @@ impl Averaged {
             )?,
             path,
             episodes: cfg.eval.episodes,
+            finals: Vec::new(),
         }))
     }
 
@@ -97,6 +101,7 @@ impl Averaged {
                     let p = policies.join(format!("averaged-side{side}.safetensors"));
                     snap.save(&p)?;
                     saved.push(p);
+                    self.finals.push((side, snap));
                 }
                 Err(e) => {
                     tracing::warn!(side, error = %e, "cannot fetch the final averaged policy")
@@ -107,6 +112,30 @@ impl Averaged {
             self.write(&e)?;
         }
         Ok(saved)
+    }
+
+    /// The final evaluation of each saved averaged policy on `episodes` episodes per opponent
+    /// (after [`Averaged::finish`]; not written to `averaged.csv`, which holds the periodic ones).
+    pub(crate) async fn evaluate_finals(
+        &mut self,
+        env_steps: u64,
+        episodes: usize,
+    ) -> Vec<spac_model::Evaluation> {
+        let mut out = Vec::with_capacity(self.finals.len());
+        for (side, snapshot) in std::mem::take(&mut self.finals) {
+            let req = spac_model::EvalRequest {
+                env_steps,
+                side,
+                snapshot,
+                episodes,
+            };
+            if self.evaluator.submit(req)
+                && let Some(e) = super::evaluate::wait_for(&mut self.evaluator).await
+            {
+                out.push(e);
+            }
+        }
+        out
     }
 
     fn write(&self, e: &spac_model::Evaluation) -> anyhow::Result<()> {

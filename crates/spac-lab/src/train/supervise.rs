@@ -275,6 +275,13 @@ pub(super) async fn run(
         })
         .await?
         .into_inner();
+    let averaged_finals = match averaged.as_mut() {
+        Some(a) => {
+            a.evaluate_finals(st.env_steps, cfg.eval.final_episodes)
+                .await
+        }
+        None => Vec::new(),
+    };
     learner.stop(Duration::from_secs(120)).await;
     let standings = league_client
         .standings(v1::StandingsRequest {
@@ -445,6 +452,21 @@ pub(super) async fn run(
                 .collect::<Vec<_>>()
                 .join(", "),
             dir.join("averaged.csv").display()
+        );
+    }
+    for e in &averaged_finals {
+        let _ = writeln!(
+            text,
+            "averaged policy of side {} (the moving average of its actor at the end), {} \
+             episodes per opponent, sides alternating:\n  vs random: margin {}\n  vs \
+             scripted: {}",
+            e.side,
+            e.vs_random.a.episodes,
+            super::pk_result(&e.vs_random),
+            e.vs_scripted.as_ref().map_or_else(
+                || "n/a".to_string(),
+                |r| format!("margin {}", super::pk_result(r))
+            )
         );
     }
     say!("{}", text.trim_end());
