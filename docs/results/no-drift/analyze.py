@@ -69,6 +69,17 @@ def share(v: tuple[float, float, int] | None) -> str:
 
 RECIPES = {"champ": "champions pool", "anneal": "lr annealed to 0"}
 
+# The measures' names, by key.
+NAMES = {
+    "half": "share of 2nd-half evaluations > 0",
+    "signif": "share of 2nd-half evaluations significantly > 0",
+    "final0": "final side 0 vs scripted",
+    "final1": "final side 1 vs scripted",
+    "finals": "mean of both final policies vs scripted",
+    "champion": "league's champion vs scripted",
+    "best": "best-of-yardstick vs scripted",
+}
+
 
 def average(seeds: list[str]) -> int:
     """The third recipe (PLAN-average.md): per run `tennis-average-<seed>`, its averaged actors
@@ -111,13 +122,7 @@ def average(seeds: list[str]) -> int:
             pairs["finals"][0].append((v["avg0"][0] + v["avg1"][0]) / 2)
             pairs["finals"][1].append((v["final0"][0] + v["final1"][0]) / 2)
     print()
-    names = {
-        "half": "share of 2nd-half evaluations > 0",
-        "signif": "share of 2nd-half evaluations significantly > 0",
-        "final0": "final side 0 vs scripted",
-        "final1": "final side 1 vs scripted",
-        "finals": "mean of both final policies vs scripted",
-    }
+    names = NAMES
     for k, (xs, ys) in pairs.items():
         p = wilcoxon_p([x - y for x, y in zip(xs, ys)])
         tail = "" if p is None else f", Wilcoxon p = {p:.3f}"
@@ -171,15 +176,7 @@ def main() -> int:
             pairs["finals"][0].append((v1["final0"][0] + v1["final1"][0]) / 2)
             pairs["finals"][1].append((v0["final0"][0] + v0["final1"][0]) / 2)
     print()
-    names = {
-        "half": "share of 2nd-half evaluations > 0",
-        "signif": "share of 2nd-half evaluations significantly > 0",
-        "final0": "final side 0 vs scripted",
-        "final1": "final side 1 vs scripted",
-        "finals": "mean of both final policies vs scripted",
-        "champion": "league's champion vs scripted",
-        "best": "best-of-yardstick vs scripted",
-    }
+    names = NAMES
     for k, (xs, ys) in pairs.items():
         print("- " + paired(f"{names[k]}, {label} − self-play", xs, ys, f"{label} ahead"))
     return 0
