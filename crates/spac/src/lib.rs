@@ -10,7 +10,8 @@
 //!   their own first (`examples/custom_game.rs`);
 //! - [`dispatch`]: runs a parsed command (nothing else imports it);
 //! - [`roles`]: `spac league|learner|worker`, each role alone;
-//! - [`train`]: `spac train`, the whole system on one machine with a run directory;
+//! - [`train`]: `spac train`'s flags resolved into a run config (the run itself is
+//!   [`spac_lab::train`]);
 //! - [`league_cli`]: `spac league standings|watch|history|runs|tournament`;
 //! - [`render`]: `spac render`, an episode as an animated GIF;
 //! - [`export`]: `spac export`, a policy's actor as an ONNX model;
