@@ -169,3 +169,41 @@ async fn fetch(
         .into_inner();
     Ok(spac_proto::snapshot_from_wire(&p)?.1)
 }
+
+/// The summary's lines about the averaged policies: where they were saved, and each final
+/// average's evaluation.
+pub(crate) fn summary(
+    text: &mut String,
+    files: &[PathBuf],
+    finals: &[spac_model::Evaluation],
+    dir: &Path,
+) {
+    use std::fmt::Write as _;
+    if !files.is_empty() {
+        let _ = writeln!(
+            text,
+            "  averaged policies: {} (their evaluations: {})",
+            files
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            dir.join("averaged.csv").display()
+        );
+    }
+    for e in finals {
+        let _ = writeln!(
+            text,
+            "averaged policy of side {} (the moving average of its actor at the end), {} \
+             episodes per opponent, sides alternating:\n  vs random: margin {}\n  vs \
+             scripted: {}",
+            e.side,
+            e.vs_random.a.episodes,
+            super::pk_result(&e.vs_random),
+            e.vs_scripted.as_ref().map_or_else(
+                || "n/a".to_string(),
+                |r| format!("margin {}", super::pk_result(r))
+            )
+        );
+    }
+}

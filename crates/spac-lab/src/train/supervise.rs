@@ -442,33 +442,7 @@ pub(super) async fn run(
             .map_or_else(|| "-".to_string(), |n| n.to_string_lossy().into_owned()),
         dir.join("metrics.csv").display()
     );
-    if !averaged_files.is_empty() {
-        let _ = writeln!(
-            text,
-            "  averaged policies: {} (their evaluations: {})",
-            averaged_files
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", "),
-            dir.join("averaged.csv").display()
-        );
-    }
-    for e in &averaged_finals {
-        let _ = writeln!(
-            text,
-            "averaged policy of side {} (the moving average of its actor at the end), {} \
-             episodes per opponent, sides alternating:\n  vs random: margin {}\n  vs \
-             scripted: {}",
-            e.side,
-            e.vs_random.a.episodes,
-            super::pk_result(&e.vs_random),
-            e.vs_scripted.as_ref().map_or_else(
-                || "n/a".to_string(),
-                |r| format!("margin {}", super::pk_result(r))
-            )
-        );
-    }
+    super::averaged::summary(&mut text, &averaged_files, &averaged_finals, &dir);
     say!("{}", text.trim_end());
     Ok(TrainSummary {
         dir,
